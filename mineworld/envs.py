@@ -1,0 +1,219 @@
+"""gymnasium environments over ``rules.WorldBatch``: one batched implementation, served two ways.
+
+``MineVectorEnv`` is the native vector env (``gymnasium.make_vec``): B worlds stepped by array ops, with
+same-step autoreset. ``MineEnv`` is the single env (``gymnasium.make``): the batch of one, not a copy.
+Observations are MineRL's raw dicts or, with ``obfuscated=True``, VectorObf's ``{"pov", "vector"}``.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from mineworld import items as T
+from mineworld.obfuscation import ACTION_HIGH, ACTION_LOW, OBS_HIGH, OBS_LOW, Obfuscator
+from mineworld.render import POV, make_atlas, render
+from mineworld.rules import TASKS, RawActions, WorldBatch
+
+POV_SPACE = spaces.Box(0, 255, (POV, POV, 3), np.uint8)
+
+
+def raw_action_space() -> spaces.Dict:
+    keys = {k: spaces.Discrete(2) for k in T.KEYS}
+    camera = {"camera": spaces.Box(-180.0, 180.0, (2,), np.float32)}
+    return spaces.Dict({**keys, **camera, **{k: spaces.Discrete(len(v)) for k, v in T.ENUMS.items()}})
+
+
+def raw_observation_space() -> spaces.Dict:
+    count = spaces.Box(0, T.MAX_COUNT, (), np.int64)
+    mainhand = spaces.Dict({"type": spaces.Discrete(len(T.MAINHAND)), "damage": spaces.Box(0, 250, (), np.int64),
+                            "maxDamage": spaces.Box(0, 250, (), np.int64)})
+    return spaces.Dict({"pov": POV_SPACE, "inventory": spaces.Dict({k: count for k in T.INVENTORY_ITEMS}),
+                        "equipped_items": spaces.Dict({"mainhand": mainhand})})
+
+
+def obf_action_space() -> spaces.Dict:
+    return spaces.Dict({"vector": spaces.Box(ACTION_LOW, ACTION_HIGH, (64,), np.float32)})
+
+
+def obf_observation_space() -> spaces.Dict:
+    return spaces.Dict({"pov": POV_SPACE, "vector": spaces.Box(OBS_LOW, OBS_HIGH, (64,), np.float32)})
+
+
+class MineBatch:
+    """B worlds with MineRL's observation and action formats; no autoreset (the env classes decide that)."""
+
+    def __init__(self, num_envs: int, task: str, obfuscated: bool, obf_key: int, texture_key: int,
+                 max_episode_steps: int | None, start_inventory: dict[str, int] | None,
+                 start_equipped: str | None):
+        if task not in TASKS:
+            raise ValueError(f"task={task!r} is not one of {sorted(TASKS)}")
+        spec = TASKS[task]
+        if max_episode_steps is not None:
+            spec = type(spec)(**{**spec.__dict__, "max_episode_steps": int(max_episode_steps)})
+        self.world = WorldBatch(num_envs, spec)
+        self.obfuscated = obfuscated
+        self.obfuscator = Obfuscator(obf_key)
+        self.atlas = make_atlas(texture_key)
+        self.start_inventory, self.start_equipped = start_inventory, start_equipped
+        self.seed_rngs = [np.random.default_rng() for _ in range(num_envs)]
+
+    def reseed(self, seed: int | None) -> None:
+        """Env i's episodes draw their world seeds from a generator seeded with ``seed + i``."""
+        self.seed_rngs = [np.random.default_rng(None if seed is None else seed + i)
+                          for i in range(self.world.num_worlds)]
+
+    def reset(self, index: np.ndarray, options: dict[str, Any] | None = None) -> None:
+        options = options or {}
+        unknown = set(options) - {"inventory", "equipped"}
+        if unknown:
+            raise ValueError(f"reset options {sorted(unknown)} are not supported; use 'inventory' and 'equipped'")
+        seeds = np.array([self.seed_rngs[i].integers(2**31) for i in index], dtype=np.int64)
+        self.world.reset_worlds(index, seeds, options.get("inventory", self.start_inventory),
+                                options.get("equipped", self.start_equipped))
+
+    def observe(self, index: np.ndarray | slice = slice(None)) -> dict[str, Any]:
+        w = self.world
+        pov = render(w.tiles[index], w.pos[index], w.facing[index], self.atlas)
+        mainhand = w.mainhand[index]
+        damage = w.tool_damage[index][np.arange(len(mainhand)), mainhand]
+        if self.obfuscated:
+            return {"pov": pov, "vector": self.obfuscator.encode_state(w.inventory[index], mainhand, damage)}
+        inventory = w.inventory[index]
+        return {"pov": pov, "inventory": {k: inventory[:, i] for i, k in enumerate(T.INVENTORY_ITEMS)},
+                "equipped_items": {"mainhand": {"type": mainhand, "damage": damage,
+                                                "maxDamage": T.MAX_DAMAGE[mainhand]}}}
+
+    def raw_actions(self, action: dict[str, Any]) -> RawActions:
+        if self.obfuscated:
+            vector = np.asarray(action["vector"], dtype=np.float32).reshape(self.world.num_worlds, 64)
+            return self.obfuscator.decode_action(vector)
+        b = self.world.num_worlds
+        keys = np.stack([np.asarray(action[k]).reshape(b) for k in T.KEYS], axis=1).astype(bool)
+        camera = np.asarray(action["camera"], dtype=np.float32).reshape(b, 2)
+        enums = {k: np.asarray(action[k], dtype=np.int64).reshape(b) for k in T.ENUMS}
+        for k, values in T.ENUMS.items():
+            if ((enums[k] < 0) | (enums[k] >= len(values))).any():
+                raise ValueError(f"action[{k!r}] = {enums[k]} is outside 0..{len(values) - 1} ({values})")
+        return RawActions(keys=keys, camera=camera, **enums)
+
+    def state_info(self) -> dict[str, np.ndarray]:
+        """The raw state for logging (never for agents)."""
+        w = self.world
+        return {"inventory": w.inventory[:, :T.N_INVENTORY].copy(), "mainhand": w.mainhand.copy(),
+                "diamond": w.inventory[:, T.ITEM["diamond"]].copy(), "dead": w.dead.copy()}
+
+
+class MineVectorEnv(VectorEnv):
+    """Native vector env. Same-step autoreset: when an episode ends, the returned observation is the next
+    episode's first, and ``info["final_obs"]`` holds the batch's last observations (rows where
+    ``info["_final_obs"]`` is True are the finished episodes'). ``info_state=True`` adds the raw state to info,
+    for logging only."""
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"]}
+
+    def __init__(self, num_envs: int = 1, task: str = "ObtainDiamond", obfuscated: bool = True, obf_key: int = 0,
+                 texture_key: int = 0, max_episode_steps: int | None = None,
+                 start_inventory: dict[str, int] | None = None, start_equipped: str | None = None,
+                 info_state: bool = False, render_mode: str | None = None):
+        self.core = MineBatch(num_envs, task, obfuscated, obf_key, texture_key, max_episode_steps,
+                              start_inventory, start_equipped)
+        self.num_envs = num_envs
+        self.info_state = info_state
+        self.render_mode = render_mode
+        self.single_observation_space = obf_observation_space() if obfuscated else raw_observation_space()
+        self.single_action_space = obf_action_space() if obfuscated else raw_action_space()
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._all = np.arange(num_envs)
+        self._obs: dict[str, Any] | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self.core.reseed(seed)
+            self.single_action_space.seed(seed)
+            self.action_space.seed(seed)
+        self.core.reset(self._all, options)
+        self._obs = self.core.observe()
+        return self._obs, self._info()
+
+    def step(self, actions: dict[str, Any]):
+        core = self.core
+        reward, terminated, truncated = core.world.step(core.raw_actions(actions))
+        obs = core.observe()
+        info = self._info()
+        done = np.flatnonzero(terminated | truncated)
+        if done.size:
+            info["final_obs"] = obs
+            info["_final_obs"] = terminated | truncated
+            obs = _copy_tree(obs)
+            core.reset(done)
+            _assign_rows(obs, done, core.observe(done))
+        self._obs = obs
+        return obs, reward, terminated, truncated, info
+
+    def _info(self) -> dict[str, Any]:
+        return self.core.state_info() if self.info_state else {}
+
+    def render(self):
+        return None if self._obs is None else tuple(self._obs["pov"])
+
+
+class MineEnv(gymnasium.Env):
+    """Single env: the batch of one. ``reset(options={"inventory": {...}, "equipped": ...})`` sets the start,
+    for evaluating one sub-task at a time; ``info`` is empty unless ``info_state=True`` (logging only)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(self, task: str = "ObtainDiamond", obfuscated: bool = True, obf_key: int = 0,
+                 texture_key: int = 0, max_episode_steps: int | None = None,
+                 start_inventory: dict[str, int] | None = None, start_equipped: str | None = None,
+                 info_state: bool = False, render_mode: str | None = None):
+        self.core = MineBatch(1, task, obfuscated, obf_key, texture_key, max_episode_steps,
+                              start_inventory, start_equipped)
+        self.info_state = info_state
+        self.render_mode = render_mode
+        self.observation_space = obf_observation_space() if obfuscated else raw_observation_space()
+        self.action_space = obf_action_space() if obfuscated else raw_action_space()
+        self._obs: dict[str, Any] | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self.core.reseed(seed)
+            self.action_space.seed(seed)
+        self.core.reset(np.zeros(1, dtype=np.int64), options)
+        self._obs = _unbatch(self.core.observe())
+        return self._obs, self._info()
+
+    def step(self, action: dict[str, Any]):
+        reward, terminated, truncated = self.core.world.step(self.core.raw_actions(action))
+        self._obs = _unbatch(self.core.observe())
+        return self._obs, float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._info()
+
+    def _info(self) -> dict[str, Any]:
+        return _unbatch(self.core.state_info()) if self.info_state else {}
+
+    def render(self):
+        return None if self._obs is None else self._obs["pov"]
+
+
+def _unbatch(tree):
+    return {k: _unbatch(v) for k, v in tree.items()} if isinstance(tree, dict) else np.asarray(tree[0])
+
+
+def _copy_tree(tree):
+    return {k: _copy_tree(v) for k, v in tree.items()} if isinstance(tree, dict) else tree.copy()
+
+
+def _assign_rows(tree, rows: np.ndarray, values) -> None:
+    for k, v in tree.items():
+        if isinstance(v, dict):
+            _assign_rows(v, rows, values[k])
+        else:
+            v[rows] = values[k]
