@@ -79,11 +79,13 @@ class MineBatch:
     def observe(self, index: np.ndarray | slice = slice(None)) -> dict[str, Any]:
         w = self.world
         pov = render(w.tiles[index], w.pos[index], w.facing[index], self.atlas)
-        mainhand = w.mainhand[index]
+        # Copies, not views: the world updates its arrays in place (recipes, resets), and an observation
+        # already handed out (or kept as info["final_obs"]) must not change with it.
+        mainhand = w.mainhand[index].copy()
         damage = w.tool_damage[index][np.arange(len(mainhand)), mainhand]
         if self.obfuscated:
             return {"pov": pov, "vector": self.obfuscator.encode_state(w.inventory[index], mainhand, damage)}
-        inventory = w.inventory[index]
+        inventory = w.inventory[index].copy()
         return {"pov": pov, "inventory": {k: inventory[:, i] for i, k in enumerate(T.INVENTORY_ITEMS)},
                 "equipped_items": {"mainhand": {"type": mainhand, "damage": damage,
                                                 "maxDamage": T.MAX_DAMAGE[mainhand]}}}
@@ -111,8 +113,9 @@ class MineBatch:
 class MineVectorEnv(VectorEnv):
     """Native vector env. Same-step autoreset: when an episode ends, the returned observation is the next
     episode's first, and ``info["final_obs"]`` holds the batch's last observations (rows where
-    ``info["_final_obs"]`` is True are the finished episodes'). ``info_state=True`` adds the raw state to info,
-    for logging only."""
+    ``info["_final_obs"]`` is True are the finished episodes'; batched, unlike SyncVectorEnv's object array).
+    ``info_state=True`` adds the raw state to info, for logging only; ``info["final_info"]`` then holds the
+    ended episodes' last state."""
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"]}
 
@@ -147,13 +150,16 @@ class MineVectorEnv(VectorEnv):
         reward, terminated, truncated = core.world.step(core.raw_actions(actions))
         obs = core.observe()
         info = self._info()
-        done = np.flatnonzero(terminated | truncated)
+        ended = terminated | truncated
+        done = np.flatnonzero(ended)
         if done.size:
-            info["final_obs"] = obs
-            info["_final_obs"] = terminated | truncated
+            # gymnasium's same-step convention: obs and info describe the new episodes' starts (as reset() would)
+            # and final_obs / final_info the ended episodes' last step.
+            final = {"final_obs": obs, "_final_obs": ended, "final_info": info, "_final_info": ended}
             obs = _copy_tree(obs)
             core.reset(done)
             _assign_rows(obs, done, core.observe(done))
+            info = {**self._info(), **final}
         self._obs = obs
         return obs, reward, terminated, truncated, info
 
@@ -188,12 +194,12 @@ class MineEnv(gymnasium.Env):
             self.core.reseed(seed)
             self.action_space.seed(seed)
         self.core.reset(np.zeros(1, dtype=np.int64), options)
-        self._obs = _unbatch(self.core.observe())
+        self._obs = _unbatch(self.core.observe(), self.observation_space)
         return self._obs, self._info()
 
     def step(self, action: dict[str, Any]):
         reward, terminated, truncated = self.core.world.step(self.core.raw_actions(action))
-        self._obs = _unbatch(self.core.observe())
+        self._obs = _unbatch(self.core.observe(), self.observation_space)
         return self._obs, float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._info()
 
     def _info(self) -> dict[str, Any]:
@@ -203,8 +209,12 @@ class MineEnv(gymnasium.Env):
         return None if self._obs is None else self._obs["pov"]
 
 
-def _unbatch(tree):
-    return {k: _unbatch(v) for k, v in tree.items()} if isinstance(tree, dict) else np.asarray(tree[0])
+def _unbatch(tree, space: spaces.Space | None = None):
+    """Row 0 of every leaf: an np.int64 where ``space`` is Discrete (the mainhand type), else an array, as
+    gymnasium's checker expects of each space."""
+    if isinstance(tree, dict):
+        return {k: _unbatch(v, None if space is None else space[k]) for k, v in tree.items()}
+    return np.int64(tree[0]) if isinstance(space, spaces.Discrete) else np.asarray(tree[0])
 
 
 def _copy_tree(tree):

@@ -88,7 +88,8 @@ def render(tiles: np.ndarray, pos: np.ndarray, facing: np.ndarray, atlas: np.nda
     ids[:, VIEW // 2, VIEW // 2] = AGENT
     # Row index into the atlas for every (tile row, pixel row, tile col): the gather lands in frame layout.
     rows = ids[:, :, None, :] * TILE + _PIXEL_ROWS[None, None, :, None]
-    view = atlas.reshape(-1, TILE * 3)[rows]  # (B, VIEW, TILE, VIEW, TILE*3)
+    # np.take copies whole rows; the equivalent fancy index atlas[rows] is ~5x slower here (numpy 2.4).
+    view = np.take(atlas.reshape(-1, TILE * 3), rows, axis=0)  # (B, VIEW, TILE, VIEW, TILE*3)
     frame = np.zeros((b, POV, POV, 3), dtype=np.uint8)
     frame[:, :VIEW * TILE, :VIEW * TILE] = view.reshape(b, VIEW * TILE, VIEW * TILE, 3)
     return frame

@@ -82,7 +82,7 @@ class WorldBatch:
         self.mainhand = np.zeros(b, dtype=np.int64)  # index into items.MAINHAND
         self.tool_damage = np.zeros((b, len(T.MAINHAND)), dtype=np.int64)  # damage of the top item of each tool
         self.progress = np.zeros(b, dtype=np.int64)  # consecutive attack steps on the current target
-        self.target = np.full((b, 2), -1, dtype=np.int64)
+        self.target = np.full((b, 4), -1, dtype=np.int64)  # (row, col, block, mainhand) being mined; -1: none
         self.obtained = np.zeros((b, T.N_ITEMS), dtype=bool)  # sparse reward already paid
         self.steps = np.zeros(b, dtype=np.int64)
         self.dead = np.zeros(b, dtype=bool)
@@ -190,21 +190,26 @@ class WorldBatch:
         self.tiles[w, spot[w, 0], spot[w, 1]] = T.PLACE_BLOCK[act.place[w]]
         self.inventory[w, place_item[w]] -= 1
 
-        # Attack: hold it on the same faced tile for BREAK_HITS[block, mainhand] consecutive steps.
-        target = self.faced()
+        # Attack: hold it for BREAK_HITS[block, mainhand] consecutive steps on the same faced tile, block and
+        # tool. Any change restarts the count, so hits made bare-handed (or on open ground, before placing a
+        # block there) never count towards a block that needs a tool.
+        faced = self.faced()
+        block = self._tile(faced)
+        target = np.concatenate([faced, block[:, None], self.mainhand[:, None]], axis=1)
         attacking = keys[:, T.KEY["attack"]]
         same = (target == self.target).all(axis=1)
         self.progress = np.where(attacking, np.where(same, self.progress + 1, 1), 0)
         self.target = np.where(attacking[:, None], target, -1)
-        block = self._tile(target)
         hits = T.BREAK_HITS[block, self.mainhand]
         broken = attacking & (hits > 0) & (self.progress >= hits)
         w = np.flatnonzero(broken)
         ty, tx, blk = target[w, 0], target[w, 1], block[w]
         np.add.at(self.inventory, (w, T.DROP[blk]), 1)
         is_tree = blk == T.BLOCK["tree"]
-        self.tree_logs[w, ty, tx] -= is_tree
-        felled = ~is_tree | (self.tree_logs[w, ty, tx] == 0)
+        # Saturating: a tree tile written without a log count (a hand-edited scene) falls after one log.
+        logs_left = np.maximum(self.tree_logs[w, ty, tx].astype(np.int64) - is_tree, 0)
+        self.tree_logs[w, ty, tx] = logs_left
+        felled = ~is_tree | (logs_left == 0)
         self.tiles[w[felled], ty[felled], tx[felled]] = T.LEAVES[blk[felled]]
         self.progress[w] = 0
         # Tools wear by one per broken block; a worn-out tool is gone and the hand is empty.

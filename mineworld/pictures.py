@@ -1,0 +1,105 @@
+"""README pictures of a seeded world: pov frames and the whole map.
+
+    python -m mineworld.pictures --out docs [--seed 0]
+
+Writes ``pov.png`` (the agent's 64x64 view, upscaled x4, at four spots of one ObtainDiamond world chosen for
+their scenery: forest, lake, desert, mountain ores; then the first spot again under ``texture_key=1``) and
+``map.png`` (the whole world, the agent's spawn outlined by its 9x9-tile view). A diagnostic: it reads and
+moves the world's true state. PNGs are written by a small zlib + struct encoder, no imaging dependency.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from mineworld import items as T
+from mineworld.envs import MineEnv
+from mineworld.render import TILE, VIEW, render_map
+
+SCALE = 4
+GAP = 8  # pixels between frames
+SCENERY = {"forest": ("tree",), "lake": ("water",), "desert": ("sand",),
+           "ores": ("coal_ore", "iron_ore", "diamond_ore")}
+OUTLINE = np.array([230, 30, 30], dtype=np.uint8)
+
+
+def write_png(path: Path, image: np.ndarray) -> None:
+    """Write an (H, W, 3) uint8 image as an 8-bit RGB PNG, atomically (temp file, then rename)."""
+    h, w, _ = image.shape
+    rows = np.zeros((h, 1 + 3 * w), dtype=np.uint8)  # filter byte 0 (none) before every row
+    rows[:, 1:] = image.reshape(h, 3 * w)
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+           + chunk(b"IDAT", zlib.compress(rows.tobytes(), 9)) + chunk(b"IEND", b""))
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_bytes(png)
+    os.replace(tmp, path)
+
+
+def scenic_spot(tiles: np.ndarray, blocks: tuple[str, ...]) -> tuple[int, int]:
+    """The standable tile whose 9x9 view holds the most of ``blocks`` (a box filter by cumulative sums)."""
+    hits = np.isin(tiles, [T.BLOCK[b] for b in blocks]).astype(np.int64)
+    c = np.pad(hits.cumsum(0).cumsum(1), ((1, 0), (1, 0)))
+    r = VIEW // 2
+    h, w = tiles.shape
+    window = np.zeros((h, w), dtype=np.int64)  # the border (bedrock) keeps 0: it can never be the best spot
+    window[r:h - r, r:w - r] = (c[VIEW:, VIEW:] - c[:-VIEW, VIEW:] - c[VIEW:, :-VIEW] + c[:-VIEW, :-VIEW])
+    standable = np.isin(tiles, [T.BLOCK[b] for b in ("grass", "sand", "path")])
+    best = np.argmax(np.where(standable, window, -1))
+    return int(best // w), int(best % w)
+
+
+def _frame_at(env: MineEnv, spot: tuple[int, int]) -> np.ndarray:
+    env.core.world.pos[0] = spot
+    env.core.world.facing[0] = 0
+    return env.core.observe()["pov"][0]
+
+
+def pov_strip(seed: int) -> np.ndarray:
+    """The scenery frames of world ``seed`` and the first again with texture_key=1, side by side, x4."""
+    env, recoloured = MineEnv(), MineEnv(texture_key=1)
+    env.reset(seed=seed)
+    recoloured.reset(seed=seed)  # same seed, same world
+    spots = [scenic_spot(env.core.world.tiles[0], blocks) for blocks in SCENERY.values()]
+    frames = [_frame_at(env, spot) for spot in spots] + [_frame_at(recoloured, spots[0])]
+    big = [f.repeat(SCALE, 0).repeat(SCALE, 1) for f in frames]
+    gap = np.full((big[0].shape[0], GAP, 3), 255, dtype=np.uint8)
+    return np.concatenate([x for f in big for x in (f, gap)][:-1], axis=1)
+
+
+def world_map(seed: int) -> np.ndarray:
+    """World ``seed`` at spawn, the agent drawn in and its view outlined."""
+    env = MineEnv()
+    env.reset(seed=seed)
+    world = env.core.world
+    y, x = (int(v) for v in world.pos[0])
+    image = render_map(world.tiles[0], (y, x))
+    r = VIEW // 2
+    top, left, bottom, right = (y - r) * TILE, (x - r) * TILE, (y + r + 1) * TILE - 1, (x + r + 1) * TILE - 1
+    for t in (0, 1):  # a 2-pixel outline
+        image[top + t, left:right + 1] = image[bottom - t, left:right + 1] = OUTLINE
+        image[top:bottom + 1, left + t] = image[top:bottom + 1, right - t] = OUTLINE
+    return image
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m mineworld.pictures", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=Path("docs"), help="output folder (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="env seed of the pictured world (default: %(default)s)")
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_png(args.out / "pov.png", pov_strip(args.seed))
+    write_png(args.out / "map.png", world_map(args.seed))
+    print(f"wrote {args.out / 'pov.png'} and {args.out / 'map.png'}")
+
+
+if __name__ == "__main__":
+    main()

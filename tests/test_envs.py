@@ -1,0 +1,239 @@
+"""The gymnasium surface: registration, check_env, the native vector env against single envs, autoreset with
+RecordEpisodeStatistics, reset options, seeding and fuzzing."""
+from __future__ import annotations
+
+import warnings
+import zlib
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from gymnasium.vector import AutoresetMode
+from gymnasium.wrappers.vector import RecordEpisodeStatistics
+
+import mineworld
+from mineworld import bench, calibrate, pictures
+from mineworld import items as T
+from mineworld.envs import MineEnv, MineVectorEnv
+from mineworld.obfuscation import ACTION_HIGH, ACTION_LOW
+from mineworld.rules import RawActions
+
+OBF = "mineworld/ObtainDiamondVectorObf-v0"
+RAW = "mineworld/ObtainDiamond-v0"
+
+
+def test_all_ids_registered_with_both_entry_points():
+    assert set(mineworld.ENV_IDS) == {f"mineworld/{t}{s}-v0" for t in ("Treechop", "ObtainDiamond",
+                                                                      "ObtainDiamondDense")
+                                      for s in ("", "VectorObf")}
+    for env_id in mineworld.ENV_IDS:
+        spec = gymnasium.spec(env_id)
+        assert spec.entry_point == "mineworld.envs:MineEnv"
+        assert spec.vector_entry_point == "mineworld.envs:MineVectorEnv"
+
+
+@pytest.mark.parametrize("env_id", sorted(mineworld.ENV_IDS))
+def test_check_env(env_id):
+    env = gymnasium.make(env_id)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    # MineRL's camera Box(-180, 180) and VectorObf's 1.05 bound are the spec; nothing else may be flagged.
+    assert [str(w.message) for w in caught if "symmetric and normalized" not in str(w.message)] == []
+
+
+@pytest.mark.parametrize("env_id", [OBF, "mineworld/TreechopVectorObf-v0"])
+def test_make_vec_is_the_native_batched_env(env_id):
+    envs = gymnasium.make_vec(env_id, num_envs=64)
+    assert isinstance(envs.unwrapped, MineVectorEnv)
+    assert envs.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    obs, _ = envs.reset(seed=0)
+    assert obs["pov"].shape == (64, 64, 64, 3) and obs["vector"].shape == (64, 64)
+    assert envs.observation_space.contains(obs)
+    assert envs.single_action_space["vector"].shape == (64,)
+    assert float(envs.single_action_space["vector"].high[0]) == pytest.approx(1.05)
+    assert float(envs.single_observation_space["vector"].high[0]) == pytest.approx(1.2)
+    obs, reward, terminated, truncated, _ = envs.step(envs.action_space.sample())
+    assert reward.shape == terminated.shape == truncated.shape == (64,)
+    assert envs.observation_space.contains(obs)
+    assert len({tiles.tobytes() for tiles in envs.unwrapped.core.world.tiles}) == 64  # 64 different worlds
+
+
+def _assert_tree_equal(a, b, where: str) -> None:
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            _assert_tree_equal(a[k], b[k], f"{where}.{k}")
+    else:
+        assert np.array_equal(np.asarray(a), np.asarray(b)), where
+
+
+def _row(tree, i: int):
+    return {k: _row(v, i) for k, v in tree.items()} if isinstance(tree, dict) else np.asarray(tree)[i]
+
+
+@pytest.mark.parametrize("env_id", [OBF, RAW])
+def test_vector_env_agrees_with_single_envs_step_for_step(env_id):
+    """Vector env i seeded seed+i == single env seeded seed+i, through several same-step autoresets."""
+    n, seed, limit = 3, 11, 15
+    vec = gymnasium.make_vec(env_id, num_envs=n, max_episode_steps=limit)
+    singles = [gymnasium.make(env_id, max_episode_steps=limit) for _ in range(n)]
+    vobs, _ = vec.reset(seed=seed)
+    for i, env in enumerate(singles):
+        sobs, _ = env.reset(seed=seed + i)
+        _assert_tree_equal(_row(vobs, i), sobs, f"reset[{i}]")
+    vec.action_space.seed(seed)
+    ends = 0
+    for t in range(2 * limit + 5):
+        actions = vec.action_space.sample()
+        vobs, vrew, vterm, vtrunc, vinfo = vec.step(actions)
+        for i, env in enumerate(singles):
+            sobs, srew, sterm, strunc, _ = env.step(_row(actions, i))
+            assert (vrew[i], vterm[i], vtrunc[i]) == (srew, sterm, strunc), (t, i)
+            if sterm or strunc:
+                ends += 1
+                assert vinfo["_final_obs"][i]
+                _assert_tree_equal(_row(vinfo["final_obs"], i), sobs, f"final_obs[{t}, {i}]")
+                sobs, _ = env.reset()  # the next world seed from the same per-env stream
+            else:
+                assert "final_obs" not in vinfo or not vinfo["_final_obs"][i]
+            _assert_tree_equal(_row(vobs, i), sobs, f"obs[{t}, {i}]")
+    assert ends == 2 * n
+
+
+def _craft_vectors(envs, rng: np.random.Generator) -> np.ndarray:
+    """Encoded raw actions that craft planks in about half the worlds (so returns differ), else no-op."""
+    n = envs.num_envs
+    raw = RawActions.noop(n)
+    raw.craft[:] = np.where(rng.random(n) < 0.5, T.CRAFT.index("planks"), 0)
+    return envs.unwrapped.core.obfuscator.encode_action(raw)  # a test may use the world's own encoder
+
+
+def test_record_episode_statistics_and_final_obs_under_same_step_autoreset():
+    n, limit = 4, 6
+    envs = RecordEpisodeStatistics(gymnasium.make_vec(
+        "mineworld/ObtainDiamondDenseVectorObf-v0", num_envs=n, max_episode_steps=limit,
+        start_inventory={"log": 40}, info_state=True))
+    obs, info = envs.reset(seed=3)
+    world = envs.unwrapped.core.world
+    world.steps[:] = np.arange(n)  # stagger the first episodes: env i's first episode lasts limit - i steps
+    decode = envs.unwrapped.core.obfuscator.decode_state
+    rng = np.random.default_rng(0)
+    returns, lengths, crafts = np.zeros(n), np.zeros(n, dtype=int), np.zeros(n, dtype=int)
+    seen = []
+    for t in range(3 * limit):
+        vectors = _craft_vectors(envs, rng)
+        crafted = envs.unwrapped.core.obfuscator.decode_action(vectors).craft > 0
+        obs, reward, terminated, truncated, info = envs.step({"vector": vectors})
+        assert np.array_equal(reward, 8.0 * crafted)  # 4 planks x 2 each, every time (dense)
+        returns += reward
+        lengths += 1
+        crafts += crafted
+        done = terminated | truncated
+        if done.any():
+            assert np.array_equal(info["_episode"], done) and np.array_equal(info["_final_obs"], done)
+            np.testing.assert_allclose(info["episode"]["r"][done], returns[done])
+            assert np.array_equal(info["episode"]["l"][done], lengths[done])
+            final = decode(info["final_obs"]["vector"][done])["inventory"]
+            assert np.array_equal(final[:, T.ITEM["planks"]], 4 * crafts[done])
+            assert np.array_equal(final[:, T.ITEM["log"]], 40 - crafts[done])
+            assert np.array_equal(info["final_info"]["inventory"][done], final)
+            # The returned rows and info already belong to the new episodes.
+            fresh = decode(obs["vector"][done])["inventory"]
+            assert (fresh[:, T.ITEM["log"]] == 40).all() and (fresh[:, T.ITEM["planks"]] == 0).all()
+            assert (info["inventory"][done, T.ITEM["log"]] == 40).all()
+            seen += lengths[done].tolist()
+            returns[done], lengths[done], crafts[done] = 0, 0, 0
+    assert sorted(seen[:n]) == list(range(limit - n + 1, limit + 1)) and set(seen[n:]) == {limit}
+    assert list(envs.length_queue) == seen
+
+
+def test_reset_options_set_the_start_inventory_and_tool():
+    env = gymnasium.make(RAW)
+    obs, _ = env.reset(seed=0, options={"inventory": {"log": 3, "stone_pickaxe": 1}, "equipped": "stone_pickaxe"})
+    assert {k: int(v) for k, v in obs["inventory"].items() if v} == {"log": 3, "stone_pickaxe": 1}
+    assert obs["equipped_items"]["mainhand"]["type"] == T.HAND["stone_pickaxe"]
+    assert obs["equipped_items"]["mainhand"]["maxDamage"] == 131
+    obs, _ = env.reset(seed=0)  # options apply to one reset only
+    assert all(int(v) == 0 for v in obs["inventory"].values())
+    for bad in ({"inventory": {"gold": 1}}, {"inventory": {"log": -1}}, {"equipped": "sword"}, {"mode": 1}):
+        with pytest.raises(ValueError):
+            env.reset(options=bad)
+    envs = gymnasium.make_vec(OBF, num_envs=2, info_state=True)
+    _, info = envs.reset(seed=0, options={"inventory": {"planks": 5}, "equipped": "air"})
+    assert (info["inventory"][:, T.ITEM["planks"]] == 5).all() and (info["mainhand"] == T.HAND["air"]).all()
+
+
+def test_raw_observation_reports_mainhand_damage():
+    env = MineEnv(task="ObtainDiamond", obfuscated=False)
+    env.reset(seed=1, options={"inventory": {"wooden_pickaxe": 1}, "equipped": "wooden_pickaxe"})
+    env.core.world.tool_damage[0, T.HAND["wooden_pickaxe"]] = 17
+    obs, *_ = env.step(env.action_space.sample() | {"equip": 0, "craft": 0})
+    mainhand = obs["equipped_items"]["mainhand"]
+    assert (mainhand["type"], mainhand["damage"], mainhand["maxDamage"]) == (T.HAND["wooden_pickaxe"], 17, 59)
+
+
+def test_treechop_env_starts_with_an_iron_axe():
+    env = gymnasium.make("mineworld/Treechop-v0")
+    obs, _ = env.reset(seed=0)
+    assert int(obs["inventory"]["iron_axe"]) == 1
+    assert obs["equipped_items"]["mainhand"]["type"] == T.HAND["iron_axe"]
+
+
+def test_same_seed_same_trajectory_and_different_seeds_differ():
+    def rollout(seed: int) -> list[np.ndarray]:
+        env = gymnasium.make(OBF)
+        obs, _ = env.reset(seed=seed)
+        frames = [obs["pov"], obs["vector"]]
+        for _ in range(60):
+            obs, reward, *_ = env.step(env.action_space.sample())
+            frames += [obs["pov"], obs["vector"], np.float32(reward)]
+        return frames
+
+    a, b, c = rollout(5), rollout(5), rollout(6)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_fuzzed_action_vectors_never_crash_and_keep_observations_in_the_box():
+    envs = gymnasium.make_vec(OBF, num_envs=8, max_episode_steps=100, info_state=True)
+    envs.reset(seed=2)
+    rng = np.random.default_rng(2)
+    for t in range(300):
+        kind = t % 3
+        vectors = (rng.uniform(ACTION_LOW, ACTION_HIGH, (8, 64)) if kind == 0 else
+                   rng.choice([ACTION_LOW, ACTION_HIGH], (8, 64)) if kind == 1 else
+                   np.zeros((8, 64)))
+        obs, reward, terminated, truncated, info = envs.step({"vector": vectors.astype(np.float32)})
+        assert envs.observation_space.contains(obs)
+        assert (info["inventory"] >= 0).all() and np.isfinite(reward).all() and (reward >= 0).all()
+
+
+def test_render_returns_the_pov():
+    env = MineEnv(render_mode="rgb_array")
+    obs, _ = env.reset(seed=0)
+    assert np.array_equal(env.render(), obs["pov"])
+
+
+def test_observations_handed_out_do_not_change_with_the_world():
+    envs = gymnasium.make_vec(RAW, num_envs=2)
+    first, _ = envs.reset(seed=0, options={"inventory": {"log": 1}, "equipped": "air"})
+    action = envs.action_space.sample() | {"craft": np.full(2, T.CRAFT.index("planks")), "equip": np.zeros(2, int)}
+    envs.step(action)
+    assert (first["inventory"]["log"] == 1).all() and (first["inventory"]["planks"] == 0).all()
+    assert (first["equipped_items"]["mainhand"]["type"] == T.HAND["air"]).all()
+
+
+def test_bench_calibrate_and_pictures_run(tmp_path):
+    assert bench.bench_single(50)[0] > 0 and bench.bench_vector(5, num_envs=4)[0] > 0
+    report = calibrate.summarize(*calibrate.random_episodes(2, seed=0, num_envs=2))
+    assert report["episodes"] == 2 and report["contract_holds"] == (report["mean_score"] <= 5
+                                                                     and report["item_rates"]["wooden_pickaxe"] == 0)
+    image = np.arange(5 * 7 * 3, dtype=np.uint8).reshape(5, 7, 3)
+    pictures.write_png(tmp_path / "x.png", image)
+    data = (tmp_path / "x.png").read_bytes()
+    assert data.startswith(b"\x89PNG\r\n\x1a\n")
+    idat = data[data.index(b"IDAT") + 4:data.index(b"IEND") - 8]
+    rows = np.frombuffer(zlib.decompress(idat), dtype=np.uint8).reshape(5, 1 + 7 * 3)
+    assert (rows[:, 0] == 0).all() and np.array_equal(rows[:, 1:].reshape(5, 7, 3), image)
