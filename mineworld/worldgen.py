@@ -89,7 +89,7 @@ def generate(seed: int, params: WorldParams) -> tuple[np.ndarray, np.ndarray, tu
     desert = ~mountain & ~lake & (moisture < params.desert_fraction / (1 - params.mountain_fraction))
     tiles[desert] = BLOCK["sand"]
     tiles[lake] = BLOCK["water"]
-    grass = tiles == BLOCK["grass"]
+    grass = (tiles == BLOCK["grass"]) & ~mountain  # mountains turn to stone below; no trees buried there
     trees = grass & (forest >= 1 - params.forest_fraction) & (rng.random((size, size)) < params.tree_density)
     tiles[trees] = BLOCK["tree"]
 
@@ -104,9 +104,10 @@ def generate(seed: int, params: WorldParams) -> tuple[np.ndarray, np.ndarray, tu
     tiles[stone & (depth >= 3) & (roll >= 1 - params.iron_rate)] = BLOCK["iron_ore"]
     deep = stone & (depth >= 5)
     diamonds = deep & (ore < params.diamond_rate * 4) & (roll > 0.75)
-    if not diamonds.any():  # at least one diamond per world, at the deepest stone
-        candidates = np.flatnonzero((depth == depth[stone].max()) & stone)
-        diamonds.flat[rng.choice(candidates)] = True
+    if not diamonds.any():  # at least one diamond per world: at the deep stone tile of the lowest ore noise, the
+        # likeliest diamond spot, far from the lava (the highest ore noise), which used to wall some in
+        pool = deep if deep.any() else stone & (depth == depth[stone].max())
+        diamonds.flat[np.flatnonzero(pool)[ore[pool].argmin()]] = True
     tiles[diamonds] = BLOCK["diamond_ore"]
     lava = deep & ~diamonds & (ore >= 1 - params.lava_rate)
     tiles[lava] = BLOCK["lava"]

@@ -1,0 +1,178 @@
+"""CraftWoodenPickaxe agent (SEIHAI paper, Method: "The CraftWoodenPickaxe Agent"): behaviour cloning.
+
+The critical actions of the CraftWoodenPickaxe phase (those that change the observation vector) are labelled
+with their nearest crafting centroid from discretize.py's Dirichlet-process codebook, and a fully connected
+network with two hidden layers of 64 learns observation vector -> centroid index. The pov is left out: what to
+craft next depends only on the inventory, which the obfuscated vector carries.
+
+At the end it plays in mineworld from a reset holding the learned log threshold's logs (the phase's start) and
+reports the conditional success rate: the share of episodes that make the wooden pickaxe within the budget.
+
+    python craft_wooden.py --data-dir data        # -> artifacts/craft_wooden.pt, runs/<run_name>/craft_wooden.json
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+import seihai
+
+SCRIPT = "craft_wooden.py"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
+    parser.add_argument("--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS,
+                        help="codebooks written by discretize.py")
+    parser.add_argument("--out", type=str, default="artifacts/craft_wooden.pt", help="where to write the agent")
+    parser.add_argument("--seed", type=int, default=1, help="seed of numpy, torch, the split and the envs")
+    parser.add_argument("--run-name", type=str, default=None,
+                        help="metrics go to runs/<run_name>/ (default: craft_wooden__<seed>__<time>)")
+    parser.add_argument("--hidden", type=int, default=64, help="width of each of the two hidden layers (paper: 64)")
+    parser.add_argument("--epochs", type=int, default=100, help="passes over the training set")
+    parser.add_argument("--batch-size", type=int, default=128, help="minibatch size")
+    parser.add_argument("--learning-rate", type=float, default=1e-3, help="Adam learning rate")
+    parser.add_argument("--validation-fraction", type=float, default=0.2,
+                        help="share of demos held out whole for validation accuracy")
+    parser.add_argument("--greedy", action=argparse.BooleanOptionalAction, default=False,
+                        help="act by argmax; by default the action is sampled from the classifier, so an action "
+                             "that did not work (e.g. no room to place the table) is not repeated forever")
+    parser.add_argument("--eval-episodes", type=int, default=32, help="online evaluation episodes (0: skip)")
+    parser.add_argument("--eval-max-steps", type=int, default=200, help="step budget of each evaluation episode")
+    parser.add_argument("--device", type=str, default="cpu", help="torch device")
+    args = parser.parse_args(argv)
+    args.run_name = args.run_name or f"craft_wooden__{args.seed}__{int(time.time())}"
+    return args
+
+
+class CraftClassifier(nn.Module):
+    """Observation vector (64) -> logits over the K crafting actions; two hidden layers (paper: 64 each)."""
+
+    def __init__(self, n_actions: int, hidden: int = 64):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(64, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                                 nn.Linear(hidden, n_actions))
+
+    def forward(self, obs_vector: torch.Tensor) -> torch.Tensor:
+        return self.net(obs_vector)
+
+
+def bc_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """Behaviour cloning: cross-entropy of the demonstrator's (discretized) action."""
+    return F.cross_entropy(logits, labels)
+
+
+def nearest_centroid(actions: np.ndarray, centroids: np.ndarray) -> np.ndarray:
+    """(N,) index of each action's nearest centroid (Euclidean), i.e. its discrete action."""
+    dist = (actions ** 2).sum(1, keepdims=True) - 2 * actions @ centroids.T + (centroids ** 2).sum(1)
+    return dist.argmin(axis=1)
+
+
+class CraftWoodenPolicy:
+    """The trained classifier acting through the crafting centroids: ``act(obs)`` -> (B, 64) action vectors."""
+
+    def __init__(self, model: CraftClassifier, centroids: np.ndarray, greedy: bool, seed: int, device: str):
+        self.model, self.centroids, self.greedy, self.device = model.eval(), centroids, greedy, device
+        self.generator = torch.Generator(device="cpu").manual_seed(seed)
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        logits = self.model(torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device))
+        if self.greedy:
+            index = logits.argmax(dim=1).cpu()
+        else:
+            index = torch.multinomial(F.softmax(logits, dim=1).cpu(), 1, generator=self.generator)[:, 0]
+        return self.centroids[index.numpy()]
+
+
+def load_policy(path: str = "artifacts/craft_wooden.pt", device: str = "cpu",
+                expect: dict[str, Any] | None = None) -> CraftWoodenPolicy:
+    """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
+    payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
+    model = CraftClassifier(len(payload["centroids"]), meta["flags"]["hidden"]).to(device)
+    model.load_state_dict(payload["model"])
+    return CraftWoodenPolicy(model, payload["centroids"], meta["flags"]["greedy"], meta["seed"], device)
+
+
+def evaluate(policy: CraftWoodenPolicy, env_kwargs: dict[str, Any], log_threshold: int, episodes: int,
+             max_steps: int, seed: int) -> dict[str, Any]:
+    """Conditional success rate: from a reset holding ``log_threshold`` logs (where the phase starts), the share
+    of episodes whose sparse reward pays for the wooden pickaxe within ``max_steps``."""
+    start_inventory, equipped = seihai.phase_starts(log_threshold, 0)[seihai.CRAFT_WOODEN]
+    result = seihai.crafting_success_rate(policy, env_kwargs, start_inventory, equipped, episodes, max_steps,
+                                          seed, goal_reward=seihai.WOODEN_PICKAXE)
+    return {**result, "start_inventory": start_inventory}
+
+
+def train(args: argparse.Namespace) -> dict[str, Any]:
+    """Behaviour-clone the CraftWoodenPickaxe phase, save the agent and evaluate it online."""
+    start = time.time()
+    seihai.seed_everything(args.seed)
+    demos = seihai.load_demos(args.data_dir)
+    codebooks = seihai.load_codebooks(args.codebooks, expect={"data_fingerprint": demos.fingerprint})
+    centroids = codebooks.craft_wooden_actions
+    data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold)
+    critical = (data.phase == seihai.CRAFT_WOODEN) & data.changed
+    obs, labels = data.obs_vector[critical], nearest_centroid(data.action_vector[critical], centroids)
+    is_val = seihai.split_trajectories(len(data.names), args.validation_fraction, args.seed)[data.trajectory[critical]]
+    label_counts = np.bincount(labels, minlength=len(centroids)).tolist()
+    print(f"{critical.sum()} critical CraftWoodenPickaxe actions ({(~is_val).sum()} train / {is_val.sum()} "
+          f"validation), {len(centroids)} crafting actions; label counts {label_counts}")
+
+    device = torch.device(args.device)
+    model = CraftClassifier(len(centroids), args.hidden).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
+    x = torch.as_tensor(obs, device=device)
+    y = torch.as_tensor(labels, device=device)
+    train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    rng = np.random.default_rng(args.seed)
+
+    def accuracy(index: np.ndarray) -> float:
+        if len(index) == 0:
+            return float("nan")
+        with torch.no_grad():
+            return float((model(x[index]).argmax(1) == y[index]).float().mean())
+
+    for epoch in range(args.epochs):
+        model.train()
+        for batch in np.array_split(rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)):
+            loss = bc_loss(model(x[batch]), y[batch])
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        if epoch % max(1, args.epochs // 5) == 0 or epoch == args.epochs - 1:
+            model.eval()
+            print(f"epoch {epoch:4d} loss {loss.item():.4f} train acc {accuracy(train_idx):.3f} "
+                  f"val acc {accuracy(val_idx):.3f}")
+    model.eval()
+    metrics: dict[str, Any] = {"train_accuracy": accuracy(train_idx), "validation_accuracy": accuracy(val_idx),
+                               "n_train": len(train_idx), "n_validation": len(val_idx),
+                               "n_actions": len(centroids)}
+    meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=demos.env_kwargs)
+    seihai.save_artifact(args.out, {"model": model.state_dict(), "centroids": centroids}, meta)
+    metrics["train_seconds"] = time.time() - start
+
+    if args.eval_episodes > 0:
+        policy = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
+        metrics["eval"] = evaluate(policy, demos.env_kwargs, codebooks.log_threshold, args.eval_episodes,
+                                   args.eval_max_steps, args.seed)
+        print(f"online: wooden pickaxe from {metrics['eval']['start_inventory']} within {args.eval_max_steps} "
+              f"steps in "
+              f"{metrics['eval']['success_rate']:.1%} of {args.eval_episodes} episodes")
+    metrics["wall_seconds"] = time.time() - start
+    seihai.write_json(Path("runs") / args.run_name / "craft_wooden.json", metrics)
+    print(f"train acc {metrics['train_accuracy']:.3f}, val acc {metrics['validation_accuracy']:.3f} -> {args.out} "
+          f"({metrics['wall_seconds']:.1f}s)")
+    return metrics
+
+
+if __name__ == "__main__":
+    train(parse_args())

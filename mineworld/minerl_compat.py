@@ -1,0 +1,127 @@
+"""One way to build envs of either world: ``make_env`` and ``make_vec_env`` take mineworld or MineRL ids.
+
+mineworld ids (``mineworld/ObtainDiamondVectorObf-v0``) build the native envs. MineRL ids
+(``MineRLObtainDiamondVectorObf-v0``) build the real ``minerl`` env, which speaks the old gym API (``reset() ->
+obs``; ``step -> obs, reward, done, info`` with ``info["TimeLimit.truncated"]``), through ``OldGymAdapter``.
+``minerl`` is not a dependency (it needs Java and Minecraft); MineRL ids without it raise a clear error.
+"""
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AsyncVectorEnv, AutoresetMode, VectorEnv, VectorWrapper
+
+
+def is_minerl_id(env_id: str) -> bool:
+    """True for real MineRL ids (``MineRL...-v0``), False for mineworld's (``mineworld/...-v0``)."""
+    return env_id.startswith("MineRL")
+
+
+def make_env(env_id: str, **kwargs: Any) -> gymnasium.Env:
+    """A single gymnasium env. mineworld ids take mineworld's kwargs (``obf_key``, ``texture_key``, ...);
+    MineRL ids take none (MineRL fixes its own obfuscation, textures and time limits)."""
+    if not is_minerl_id(env_id):
+        return gymnasium.make(env_id, **kwargs)
+    if kwargs:
+        raise TypeError(f"{env_id} takes no kwargs, got {sorted(kwargs)}: MineRL's env fixes its obfuscation, "
+                        f"textures and time limit itself")
+    return OldGymAdapter(_make_minerl(env_id))
+
+
+def make_vec_env(env_id: str, num_envs: int, **kwargs: Any) -> VectorEnv:
+    """A vector env with same-step autoreset in both worlds (finished episodes' last observations in
+    ``info["final_obs"]``). ``reset(seed=s)`` seeds env i with ``s + i`` in both. mineworld ids use the native
+    batched env; MineRL ids run one adapted minerl env per process."""
+    if not is_minerl_id(env_id):
+        return gymnasium.make_vec(env_id, num_envs, vectorization_mode="vector_entry_point", **kwargs)
+    make_one = functools.partial(make_env, env_id, **kwargs)
+    return BatchedFinalObs(AsyncVectorEnv([make_one] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP))
+
+
+class BatchedFinalObs(VectorWrapper):
+    """``info["final_obs"]`` as mineworld's native vector env gives it: one batched observation whose rows
+    where ``info["_final_obs"]`` is True are the ended episodes' last observations (other rows: the current
+    ones), instead of gymnasium's object array of per-env observations, so agent code reads both alike."""
+
+    def step(self, actions: Any):
+        obs, reward, terminated, truncated, info = self.env.step(actions)
+        if "final_obs" in info:
+            ended = np.flatnonzero(info["_final_obs"])
+            info = {**info, "final_obs": _with_rows(obs, ended, [info["final_obs"][i] for i in ended])}
+        return obs, reward, terminated, truncated, info
+
+
+class OldGymAdapter(gymnasium.Env):
+    """A gymnasium env over an old-gym env such as minerl's: ``reset(seed=)`` calls the old ``seed()``,
+    ``done`` splits into terminated and truncated by ``info["TimeLimit.truncated"]`` (how gym's TimeLimit marks
+    a time-out), and observations are cast to the converted spaces' dtypes."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, env: Any):
+        self.env = env
+        self.observation_space = convert_space(env.observation_space)
+        self.action_space = convert_space(env.action_space)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if options:
+            raise ValueError(f"the old gym API's reset takes no options, got {sorted(options)}")
+        if seed is not None:
+            self.env.seed(seed)
+            self.action_space.seed(seed)
+        return _cast(self.env.reset(), self.observation_space), {}
+
+    def step(self, action: Any):
+        obs, reward, done, info = self.env.step(action)
+        truncated = bool(done) and bool(info.get("TimeLimit.truncated", False))
+        return _cast(obs, self.observation_space), float(reward), bool(done) and not truncated, truncated, info
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def convert_space(space: Any) -> spaces.Space:
+    """An old gym (or minerl) space -> the gymnasium space of the same shape, by duck typing, since old gym's
+    classes are not gymnasium's. minerl's string-valued Enum (non-VectorObf envs) has no equivalent."""
+    if isinstance(getattr(space, "spaces", None), Mapping):
+        return spaces.Dict({k: convert_space(v) for k, v in space.spaces.items()})
+    if hasattr(space, "values") and hasattr(space, "n"):
+        raise TypeError(f"{space!r}: minerl's Enum spaces are not supported; use the VectorObf envs")
+    if hasattr(space, "n"):
+        return spaces.Discrete(int(space.n))
+    if all(hasattr(space, a) for a in ("low", "high", "shape", "dtype")):
+        return spaces.Box(np.asarray(space.low), np.asarray(space.high), tuple(space.shape), space.dtype)
+    raise TypeError(f"cannot convert {space!r} to a gymnasium space")
+
+
+def _cast(obs: Any, space: spaces.Space) -> Any:
+    if isinstance(space, spaces.Dict):
+        return {k: _cast(obs[k], s) for k, s in space.spaces.items()}
+    return np.asarray(obs, dtype=space.dtype)
+
+
+def _with_rows(batch: Any, rows: np.ndarray, values: list[Any]) -> Any:
+    """A copy of the batched tree ``batch`` with row ``rows[j]`` replaced by the unbatched tree ``values[j]``."""
+    if isinstance(batch, Mapping):
+        return {k: _with_rows(v, rows, [value[k] for value in values]) for k, v in batch.items()}
+    out = np.array(batch)
+    for row, value in zip(rows, values):
+        out[row] = value
+    return out
+
+
+def _make_minerl(env_id: str) -> Any:
+    try:
+        import gym  # noqa: F401 - minerl's envs are old-gym envs
+        import minerl  # noqa: F401 - importing registers the MineRL ids with gym
+    except ImportError:
+        raise ModuleNotFoundError(
+            f"{env_id} is a real MineRL env and needs the minerl package (with Java 8), which is not installed; "
+            f"use the mineworld id {env_id.replace('MineRL', 'mineworld/', 1)} instead") from None
+    return gym.make(env_id)

@@ -1,0 +1,198 @@
+"""The Scheduler (SEIHAI paper, Method: "The Scheduler"): a supervised classifier picking the agent to run.
+
+Each ObtainDiamond demo is split into the five phases at its division points (seihai.division_points, from the
+dense and sparse rewards, with the thresholds discretize.py learned), and every observation is labelled with
+its phase. A fully connected network (two hidden layers of 64) learns observation -> phase.
+
+Input: the obfuscated observation vector only. Every division point is defined by the inventory (logs
+collected, wooden pickaxe made, cobblestones collected, stone pickaxe and furnace made), which the vector
+carries and the pov does not; the pov would only add scene noise and cost. Its one use would be ChopTree vs
+CraftWoodenPickaxe before the threshold's last log, which the demos label ChopTree anyway.
+
+Phases are imbalanced (RandomSearch holds most steps), so the loss weights classes by inverse frequency and
+the report gives the confusion matrix and the balanced accuracy besides the plain one. Online it resets
+mineworld into each phase's start (seihai.phase_starts) and checks the phase it picks.
+
+    python scheduler.py --data-dir data           # -> artifacts/scheduler.pt, runs/<run_name>/scheduler.json
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+import seihai
+
+SCRIPT = "scheduler.py"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
+    parser.add_argument("--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS,
+                        help="codebooks written by discretize.py (they hold the learned thresholds)")
+    parser.add_argument("--out", type=str, default="artifacts/scheduler.pt", help="where to write the scheduler")
+    parser.add_argument("--seed", type=int, default=1, help="seed of numpy, torch, the split and the envs")
+    parser.add_argument("--run-name", type=str, default=None,
+                        help="metrics go to runs/<run_name>/ (default: scheduler__<seed>__<time>)")
+    parser.add_argument("--hidden", type=int, default=64, help="width of each of the two hidden layers")
+    parser.add_argument("--epochs", type=int, default=10, help="passes over the training set")
+    parser.add_argument("--batch-size", type=int, default=256, help="minibatch size")
+    parser.add_argument("--learning-rate", type=float, default=1e-3, help="Adam learning rate")
+    parser.add_argument("--validation-fraction", type=float, default=0.2,
+                        help="share of demos held out whole for validation")
+    parser.add_argument("--balance-classes", action=argparse.BooleanOptionalAction, default=True,
+                        help="weight the loss by inverse phase frequency (short crafting phases count as much "
+                             "as the long RandomSearch)")
+    parser.add_argument("--eval-episodes", type=int, default=8,
+                        help="envs per phase start in the online check (0: skip)")
+    parser.add_argument("--device", type=str, default="cpu", help="torch device")
+    args = parser.parse_args(argv)
+    args.run_name = args.run_name or f"scheduler__{args.seed}__{int(time.time())}"
+    return args
+
+
+class PhaseClassifier(nn.Module):
+    """Observation vector (64) -> logits over the five phases."""
+
+    def __init__(self, hidden: int = 64, n_phases: int = len(seihai.PHASES)):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(64, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                                 nn.Linear(hidden, n_phases))
+
+    def forward(self, obs_vector: torch.Tensor) -> torch.Tensor:
+        return self.net(obs_vector)
+
+
+def scheduler_loss(logits: torch.Tensor, labels: torch.Tensor, class_weights: torch.Tensor | None) -> torch.Tensor:
+    """Cross-entropy of the demo's phase, optionally class-weighted."""
+    return F.cross_entropy(logits, labels, weight=class_weights)
+
+
+class Scheduler:
+    """``predict(obs)`` -> (B,) index into ``phases``: which agent to run on each env's observation."""
+
+    phases = seihai.PHASES
+
+    def __init__(self, model: PhaseClassifier, device: str):
+        self.model, self.device = model.eval(), device
+
+    @torch.no_grad()
+    def predict(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        vector = torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device)
+        return self.model(vector).argmax(dim=1).cpu().numpy()
+
+
+def load_policy(path: str = "artifacts/scheduler.pt", device: str = "cpu",
+                expect: dict[str, Any] | None = None) -> Scheduler:
+    """Load a trained scheduler; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
+    payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
+    model = PhaseClassifier(meta["flags"]["hidden"]).to(device)
+    model.load_state_dict(payload["model"])
+    return Scheduler(model, device)
+
+
+def confusion_matrix(labels: np.ndarray, predicted: np.ndarray, n: int = len(seihai.PHASES)) -> np.ndarray:
+    """(n, n) counts, rows the true phase, columns the predicted one."""
+    return np.bincount(labels * n + predicted, minlength=n * n).reshape(n, n)
+
+
+def format_confusion(matrix: np.ndarray) -> str:
+    short = [p[:12] for p in seihai.PHASES]
+    lines = ["true \\ predicted".ljust(18) + "".join(s.rjust(13) for s in short)]
+    lines += [short[i].ljust(18) + "".join(str(v).rjust(13) for v in row) for i, row in enumerate(matrix)]
+    return "\n".join(lines)
+
+
+def evaluate(scheduler: Scheduler, env_kwargs: dict[str, Any], log_threshold: int, stone_threshold: int,
+             episodes: int, seed: int) -> dict[str, Any]:
+    """Online check: reset ``episodes`` mineworld envs into each phase's start (seihai.phase_starts) and report
+    the share of them the scheduler assigns to that phase."""
+    result = {}
+    for phase, (inventory, equipped) in seihai.phase_starts(log_threshold, stone_threshold).items():
+        envs = seihai.make_eval_envs(env_kwargs, episodes, inventory, equipped, max_steps=1)
+        obs, _ = envs.reset(seed=seed)
+        predicted = scheduler.predict(obs)
+        envs.close()
+        result[seihai.PHASES[phase]] = {"start_inventory": inventory, "equipped": equipped,
+                                        "correct": float((predicted == phase).mean()),
+                                        "predicted": [seihai.PHASES[p] for p in np.unique(predicted)]}
+    result["mean_correct"] = float(np.mean([r["correct"] for r in result.values()]))
+    return result
+
+
+def train(args: argparse.Namespace) -> dict[str, Any]:
+    """Label the demos' observations with their phases, fit the classifier, save it and check it online."""
+    start = time.time()
+    seihai.seed_everything(args.seed)
+    demos = seihai.load_demos(args.data_dir)
+    codebooks = seihai.load_codebooks(args.codebooks, expect={"data_fingerprint": demos.fingerprint})
+    data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold)
+    is_val = seihai.split_trajectories(len(data.names), args.validation_fraction, args.seed)[data.trajectory]
+    train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    counts = np.bincount(data.phase[train_idx], minlength=len(seihai.PHASES))
+    print(f"{len(data.phase)} labelled observations ({len(train_idx)} train / {len(val_idx)} validation); "
+          f"train per phase: {dict(zip(seihai.PHASES, counts.tolist()))}")
+
+    device = torch.device(args.device)
+    model = PhaseClassifier(args.hidden).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
+    x = torch.as_tensor(data.obs_vector, device=device)
+    y = torch.as_tensor(data.phase, device=device)
+    weights = None
+    if args.balance_classes:
+        present = np.maximum(counts, 1)
+        weights = torch.as_tensor(counts.sum() / (len(counts) * present), dtype=torch.float32, device=device)
+    rng = np.random.default_rng(args.seed)
+
+    def predict(index: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return model(x[index]).argmax(1).cpu().numpy()
+
+    for epoch in range(args.epochs):
+        model.train()
+        for batch in np.array_split(rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)):
+            loss = scheduler_loss(model(x[batch]), y[batch], weights)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        model.eval()
+        print(f"epoch {epoch:3d} loss {loss.item():.4f} train acc "
+              f"{(predict(train_idx) == data.phase[train_idx]).mean():.3f} val acc "
+              f"{(predict(val_idx) == data.phase[val_idx]).mean():.3f}")
+
+    model.eval()
+    metrics: dict[str, Any] = {}
+    for split, index in (("train", train_idx), ("validation", val_idx)):
+        matrix = confusion_matrix(data.phase[index], predict(index))
+        recall = np.diag(matrix) / np.maximum(matrix.sum(1), 1)
+        metrics[split] = {"accuracy": float(np.trace(matrix) / max(matrix.sum(), 1)),
+                          "balanced_accuracy": float(recall[matrix.sum(1) > 0].mean()),
+                          "confusion": matrix.tolist()}
+    val = metrics["validation"]
+    print(f"validation accuracy {val['accuracy']:.3f} (balanced {val['balanced_accuracy']:.3f}); confusion "
+          f"matrix:\n{format_confusion(np.array(val['confusion']))}")
+    meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=demos.env_kwargs)
+    seihai.save_artifact(args.out, {"model": model.state_dict()}, meta)
+    metrics["train_seconds"] = time.time() - start
+    if args.eval_episodes > 0:
+        scheduler = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
+        metrics["eval"] = evaluate(scheduler, demos.env_kwargs, codebooks.log_threshold,
+                                   codebooks.stone_threshold, args.eval_episodes, args.seed)
+        for phase in seihai.PHASES:
+            r = metrics["eval"][phase]
+            print(f"online: start of {phase:18s} {r['start_inventory']} -> {r['predicted']} ({r['correct']:.0%})")
+    metrics["wall_seconds"] = time.time() - start
+    seihai.write_json(Path("runs") / args.run_name / "scheduler.json", metrics)
+    print(f"-> {args.out} ({metrics['wall_seconds']:.1f}s)")
+    return metrics
+
+
+if __name__ == "__main__":
+    train(parse_args())

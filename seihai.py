@@ -1,0 +1,470 @@
+"""Shared SEIHAI data helpers (paper: Method, "The Scheduler" and "Action Discretization").
+
+Only what several component scripts need, and no learning algorithm:
+
+* phase division points of a demonstration from its rewards (the scheduler's labels, and which transitions
+  each agent and each action codebook is built from), with the log and stone thresholds learned from the demos;
+* the demos joined with their phase labels, as flat transition arrays;
+* codebook and artifact I/O: every file records what made it and loaders refuse a mismatch; writes are atomic.
+
+Rewards, the obfuscated vectors and their changes are what an agent may see; nothing here decodes the
+obfuscation or reads a raw inventory. The reward values are MineRL's published table.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import random
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import gymnasium
+import numpy as np
+import torch
+
+import mineworld.data  # also registers the mineworld envs
+
+from mineworld.items import REWARD_VALUES
+
+PHASES = ("ChopTree", "CraftWoodenPickaxe", "DigStone", "CraftStonePickaxe", "RandomSearch")
+CHOP_TREE, CRAFT_WOODEN, DIG_STONE, CRAFT_STONE, RANDOM_SEARCH = range(len(PHASES))
+
+OBTAIN_DIAMOND = "MineRLObtainDiamondVectorObf-v0"
+OBTAIN_DIAMOND_DENSE = "MineRLObtainDiamondDenseVectorObf-v0"
+TREECHOP = "MineRLTreechopVectorObf-v0"
+ENV_ID = "mineworld/ObtainDiamondVectorObf-v0"  # the online counterpart of the ObtainDiamond demos
+
+LOG = REWARD_VALUES["log"]  # 1: the only odd reward, so a step's dense reward is odd exactly when a log came in
+WOODEN_PICKAXE = REWARD_VALUES["wooden_pickaxe"]  # 8
+COBBLESTONE = REWARD_VALUES["cobblestone"]  # 16
+STONE_TOOL = REWARD_VALUES["stone_pickaxe"]  # 32, shared with the furnace: the phase needs both, in any order
+IRON_ORE = REWARD_VALUES["iron_ore"]  # 64
+assert REWARD_VALUES["furnace"] == STONE_TOOL
+
+CHANGE_TOLERANCE = 1e-6  # the obfuscated state is a deterministic function of the inventory: equal or changed
+DEFAULT_CODEBOOKS = "artifacts/codebooks.npz"
+
+
+# --------------------------------------------------------------------------------------------- reward events
+@dataclass(frozen=True)
+class RewardEvents:
+    """Per-step events of one demonstration, read off its sparse and dense rewards (each (N,) ints)."""
+
+    logs: np.ndarray  # logs collected at step t (dense reward odd)
+    wooden_pickaxe: np.ndarray  # the first wooden pickaxe (sparse value 8)
+    cobblestone: np.ndarray  # cobblestones collected (dense value 16, once a wooden pickaxe is held)
+    stone_tools: np.ndarray  # the first stone pickaxe or the first furnace (sparse value 32)
+    iron_ore: np.ndarray  # the first iron ore (sparse value 64)
+
+
+def reward_events(dense: np.ndarray, sparse: np.ndarray) -> RewardEvents:
+    """Decompose a demonstration's rewards into the events that divide it into phases.
+
+    Sparse rewards pay each item's value once, the first time, and MineRL's values are powers of two, so a
+    step's sparse reward is the sum of distinct bits (the two 32s, stone pickaxe and furnace, are both
+    nearby-crafts and never share a step). Dense rewards pay value x count at every increase and give the
+    counts: odd means a log (every other value is even); the 16 bit after the first wooden pickaxe is a
+    cobblestone (a re-crafted batch of sticks is also 16 and would be counted as one: a known ambiguity).
+    """
+    dense_int = np.rint(np.asarray(dense, dtype=np.float64)).astype(np.int64)
+    sparse_int = np.rint(np.asarray(sparse, dtype=np.float64)).astype(np.int64)
+    if dense_int.shape != sparse_int.shape or dense_int.ndim != 1:
+        raise ValueError(f"dense {dense_int.shape} and sparse {sparse_int.shape} rewards must be equal 1-D arrays")
+    wooden_pickaxe = (sparse_int & WOODEN_PICKAXE) > 0
+    has_pickaxe = np.cumsum(wooden_pickaxe) > 0
+    # A pickaxe crafted at step t can mine only from step t+1 on.
+    mining = np.concatenate([[False], has_pickaxe[:-1]])
+    return RewardEvents(
+        logs=(dense_int & LOG).astype(np.int64),
+        wooden_pickaxe=wooden_pickaxe,
+        cobblestone=(((dense_int & COBBLESTONE) > 0) & mining).astype(np.int64),
+        stone_tools=(sparse_int & STONE_TOOL) > 0,
+        iron_ore=(sparse_int & IRON_ORE) > 0,
+    )
+
+
+def _first_reached(cumulative: np.ndarray, target: float) -> int:
+    """Observation index at which a per-step count's running total first reaches ``target`` (N+1: never).
+    Observation i follows step i-1, so index 0 is the start and the total there is 0."""
+    totals = np.concatenate([[0], np.cumsum(cumulative)])
+    hit = np.flatnonzero(totals >= target)
+    return int(hit[0]) if hit.size else len(totals)
+
+
+def _stone_tools_done(events: RewardEvents) -> int:
+    """Observation index where the stone pickaxe and the furnace are both made (or iron ore, which needs the
+    stone pickaxe, came in first); N+1 if never."""
+    both = _first_reached(events.stone_tools, 2)
+    iron = _first_reached(events.iron_ore, 1)
+    return min(both, iron)
+
+
+def division_points(dense: np.ndarray, sparse: np.ndarray, log_threshold: int, stone_threshold: int) -> np.ndarray:
+    """(4,) observation indices where CraftWoodenPickaxe, DigStone, CraftStonePickaxe and RandomSearch begin.
+
+    ChopTree lasts until ``log_threshold`` logs have been collected, CraftWoodenPickaxe until the wooden pickaxe
+    is made, DigStone until ``stone_threshold`` cobblestones have been collected, CraftStonePickaxe until the
+    stone pickaxe and the furnace are made, RandomSearch to the end. Points never reached are N+1 and the
+    points are non-decreasing (a phase never starts before the previous one), e.g. logs beyond the threshold
+    collected while crafting stay in CraftWoodenPickaxe."""
+    events = reward_events(dense, sparse)
+    points = [_first_reached(events.logs, log_threshold), _first_reached(events.wooden_pickaxe, 1),
+              _first_reached(events.cobblestone, stone_threshold), _stone_tools_done(events)]
+    return np.maximum.accumulate(np.array(points, dtype=np.int64))
+
+
+def phase_labels(points: np.ndarray, n_observations: int) -> np.ndarray:
+    """(n_observations,) phase index of each observation given its trajectory's division points."""
+    return np.searchsorted(np.asarray(points), np.arange(n_observations), side="right").astype(np.int64)
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """The footnote's minimums learned from the demos, and how many demos each was learned from."""
+
+    log_threshold: int
+    stone_threshold: int
+    log_support: int
+    stone_support: int
+    source: str  # "stone_tools" (the paper's definition) or a named fallback
+
+
+def learn_thresholds(rewards: list[tuple[np.ndarray, np.ndarray]]) -> Thresholds:
+    """Learn the thresholds from (dense, sparse) reward pairs of ObtainDiamond demos.
+
+    The log threshold is the fewest logs any demo collected before it had made the stone pickaxe and the
+    furnace, the stone threshold the fewest cobblestones (collected with the wooden pickaxe) by then. Where no
+    demo got that far (tiny datasets), the log threshold falls back to the fewest logs before the wooden
+    pickaxe and the stone threshold to the fewest cobblestones before the first stone tool; with no demo
+    that far either, a ValueError says so."""
+    logs_done, cobble_done, logs_wooden, cobble_first = [], [], [], []
+    for dense, sparse in rewards:
+        events = reward_events(dense, sparse)
+        logs_total = np.concatenate([[0], np.cumsum(events.logs)])
+        cobble_total = np.concatenate([[0], np.cumsum(events.cobblestone)])
+        done = _first_reached(events.stone_tools, 2)
+        if done < len(logs_total):
+            logs_done.append(logs_total[done])
+            cobble_done.append(cobble_total[done])
+        wooden = _first_reached(events.wooden_pickaxe, 1)
+        if wooden < len(logs_total):
+            logs_wooden.append(logs_total[wooden])
+        first_tool = _first_reached(events.stone_tools, 1)
+        if first_tool < len(logs_total):
+            cobble_first.append(cobble_total[first_tool])
+    if logs_done:
+        return Thresholds(int(min(logs_done)), int(min(cobble_done)), len(logs_done), len(cobble_done),
+                          "stone_tools")
+    if logs_wooden and cobble_first:
+        return Thresholds(int(min(logs_wooden)), int(min(cobble_first)), len(logs_wooden), len(cobble_first),
+                          "fallback: wooden pickaxe / first stone tool")
+    raise ValueError(f"none of the {len(rewards)} demos made a wooden pickaxe and a stone tool, so the log and "
+                     "stone thresholds cannot be learned; make a larger dataset")
+
+
+# --------------------------------------------------------------------------------------------- the demos
+@dataclass
+class PhasedTransitions:
+    """ObtainDiamond demo transitions, flat over trajectories, each with its phase and whether it changed the
+    (obfuscated) inventory vector. ``names[trajectory[i]]`` names transition i's demo."""
+
+    obs_vector: np.ndarray  # (T, 64) float32
+    action_vector: np.ndarray  # (T, 64) float32
+    next_obs_vector: np.ndarray  # (T, 64) float32
+    trajectory: np.ndarray  # (T,) int
+    step: np.ndarray  # (T,) int
+    phase: np.ndarray  # (T,) int, index into PHASES
+    changed: np.ndarray  # (T,) bool, obs vector at t+1 differs from t
+    names: list[str]
+    points: dict[str, list[int]]  # each demo's division points
+
+
+def inventory_changed(obs_vector: np.ndarray, next_obs_vector: np.ndarray) -> np.ndarray:
+    """(T,) whether the observation vector changed between t and t+1 (the paper's inventory-changing set)."""
+    return np.abs(np.asarray(next_obs_vector) - np.asarray(obs_vector)).max(axis=1) > CHANGE_TOLERANCE
+
+
+def _group_rewards(transitions: dict[str, np.ndarray], n_trajectories: int) -> list[np.ndarray]:
+    order = np.lexsort((transitions["step"], transitions["trajectory"]))
+    trajectory, reward = transitions["trajectory"][order], transitions["reward"][order]
+    bounds = np.searchsorted(trajectory, np.arange(n_trajectories + 1))
+    return [reward[bounds[i]:bounds[i + 1]] for i in range(n_trajectories)]
+
+
+@dataclass
+class Demos:
+    """The ObtainDiamond demos (sparse and dense joined), their learned thresholds and provenance."""
+
+    transitions: dict[str, np.ndarray]
+    dense_rewards: list[np.ndarray]
+    sparse_rewards: list[np.ndarray]
+    names: list[str]
+    env_kwargs: dict[str, Any]
+    fingerprint: str
+
+
+def load_demos(data_dir: str | None) -> Demos:
+    """Load the ObtainDiamond demos with both reward streams. The sparse and dense datasets hold the same
+    trajectories; this checks that they do (names and observations) before joining them."""
+    sparse_pipe = mineworld.data.make(OBTAIN_DIAMOND, data_dir=data_dir)
+    dense_pipe = mineworld.data.make(OBTAIN_DIAMOND_DENSE, data_dir=data_dir)
+    names = list(sparse_pipe.get_trajectory_names())
+    if names != list(dense_pipe.get_trajectory_names()):
+        raise ValueError(f"{OBTAIN_DIAMOND} and {OBTAIN_DIAMOND_DENSE} under {data_dir} hold different "
+                         "trajectories; regenerate the dataset")
+    if not names:
+        raise ValueError(f"no {OBTAIN_DIAMOND} demos under {data_dir}")
+    sparse_tr = sparse_pipe.transitions()
+    dense_tr = dense_pipe.transitions()
+    for key in ("trajectory", "step", "obs_vector"):
+        if not np.array_equal(sparse_tr[key], dense_tr[key]):
+            raise ValueError(f"sparse and dense demos differ in {key!r}; regenerate the dataset")
+    env_kwargs = dict(sparse_pipe.env_kwargs)
+    return Demos(transitions=sparse_tr, dense_rewards=_group_rewards(dense_tr, len(names)),
+                 sparse_rewards=_group_rewards(sparse_tr, len(names)), names=names, env_kwargs=env_kwargs,
+                 fingerprint=_fingerprint(sparse_pipe, dense_pipe))
+
+
+def _fingerprint(sparse_pipe: mineworld.data.DataPipeline, dense_pipe: mineworld.data.DataPipeline) -> str:
+    return hash_strings([sparse_pipe.fingerprint(), dense_pipe.fingerprint()])
+
+
+def demos_fingerprint(data_dir: str | None) -> str:
+    """The fingerprint ``load_demos(data_dir).fingerprint`` has, without loading the demos."""
+    return _fingerprint(mineworld.data.make(OBTAIN_DIAMOND, data_dir=data_dir),
+                        mineworld.data.make(OBTAIN_DIAMOND_DENSE, data_dir=data_dir))
+
+
+def phased_transitions(demos: Demos, log_threshold: int, stone_threshold: int) -> PhasedTransitions:
+    """Label every demo transition with the phase of its observation t."""
+    tr = demos.transitions
+    phase = np.zeros(len(tr["step"]), dtype=np.int64)
+    points = {}
+    for i, name in enumerate(demos.names):
+        where = np.flatnonzero(tr["trajectory"] == i)
+        traj_points = division_points(demos.dense_rewards[i], demos.sparse_rewards[i], log_threshold,
+                                      stone_threshold)
+        points[name] = traj_points.tolist()
+        phase[where] = phase_labels(traj_points, len(demos.dense_rewards[i]))[tr["step"][where]]
+    return PhasedTransitions(
+        obs_vector=np.asarray(tr["obs_vector"], dtype=np.float32),
+        action_vector=np.asarray(tr["action_vector"], dtype=np.float32),
+        next_obs_vector=np.asarray(tr["next_obs_vector"], dtype=np.float32),
+        trajectory=np.asarray(tr["trajectory"], dtype=np.int64), step=np.asarray(tr["step"], dtype=np.int64),
+        phase=phase, changed=inventory_changed(tr["obs_vector"], tr["next_obs_vector"]), names=demos.names,
+        points=points)
+
+
+def split_trajectories(n_trajectories: int, validation_fraction: float, seed: int) -> np.ndarray:
+    """(n,) bool, True for validation demos: whole demos are held out, so validation states are unseen."""
+    rng = np.random.default_rng(seed)
+    n_val = int(round(validation_fraction * n_trajectories))
+    n_val = min(max(n_val, 1 if n_trajectories > 1 else 0), n_trajectories - 1)
+    is_val = np.zeros(n_trajectories, dtype=bool)
+    is_val[rng.permutation(n_trajectories)[:n_val]] = True
+    return is_val
+
+
+# --------------------------------------------------------------------------------------------- online evaluation
+def phase_starts(log_threshold: int, stone_threshold: int) -> dict[int, tuple[dict[str, int], str]]:
+    """Phase -> (start inventory, item in hand) for evaluating one phase from a reset: the state at each division
+    point on the fewest-resources route the learned thresholds allow. An evaluation setting written from the
+    game's recipes, never shown to an agent: ``log_threshold`` logs make 4 planks each; the crafting table (4
+    planks, left placed behind), sticks (2 planks make 4) and the wooden pickaxe (3 planks, 2 sticks) leave
+    4 x logs - 9 planks and 2 sticks; the stone pickaxe (3 cobblestones, 2 sticks) and the furnace (8) leave
+    ``stone_threshold`` - 11 cobblestones."""
+    planks = 4 * log_threshold - 9
+    return {
+        CHOP_TREE: ({}, "none"),
+        CRAFT_WOODEN: ({"log": log_threshold}, "none"),
+        DIG_STONE: ({"planks": planks, "stick": 2, "wooden_pickaxe": 1}, "wooden_pickaxe"),
+        CRAFT_STONE: ({"planks": planks, "stick": 2, "wooden_pickaxe": 1, "cobblestone": stone_threshold},
+                      "wooden_pickaxe"),
+        RANDOM_SEARCH: ({"planks": planks, "wooden_pickaxe": 1, "stone_pickaxe": 1, "furnace": 1,
+                         "cobblestone": max(0, stone_threshold - 11)}, "stone_pickaxe"),
+    }
+
+
+def make_eval_envs(env_kwargs: dict[str, Any], num_envs: int, start_inventory: dict[str, int],
+                   start_equipped: str | None, max_steps: int) -> gymnasium.vector.VectorEnv:
+    """The batched ObtainDiamond env (sparse rewards) matching the demos' obfuscation, from a phase's start."""
+    return gymnasium.make_vec(ENV_ID, num_envs=num_envs, obf_key=env_kwargs["obf_key"],
+                              texture_key=env_kwargs["texture_key"], start_inventory=start_inventory,
+                              start_equipped=start_equipped, max_episode_steps=max_steps)
+
+
+def crafting_success_rate(policy: Any, env_kwargs: dict[str, Any], start_inventory: dict[str, int],
+                          start_equipped: str | None, episodes: int, max_steps: int, seed: int, goal_reward: int,
+                          goal_count: int = 1) -> dict[str, float]:
+    """Conditional success rate of a crafting agent: ``episodes`` vectorized episodes of the sparse
+    ObtainDiamond env from ``start_inventory``; an episode succeeds once ``goal_count`` of its steps' sparse
+    rewards include the ``goal_reward`` bit (the item's first time) within ``max_steps`` steps."""
+    envs = make_eval_envs(env_kwargs, episodes, start_inventory, start_equipped, max_steps)
+    obs, _ = envs.reset(seed=seed)
+    goals = np.zeros(episodes, dtype=np.int64)
+    steps_to_goal = np.full(episodes, np.nan)
+    running = np.ones(episodes, dtype=bool)  # only each env's first episode counts
+    for t in range(max_steps):
+        obs, reward, terminated, truncated, _ = envs.step({"vector": policy.act(obs)})
+        hit = running & ((np.rint(reward).astype(np.int64) & goal_reward) > 0)
+        goals += hit
+        reached = running & (goals >= goal_count) & np.isnan(steps_to_goal)
+        steps_to_goal[reached] = t + 1
+        running &= ~(terminated | truncated) & np.isnan(steps_to_goal)
+        if not running.any():
+            break
+    envs.close()
+    success = ~np.isnan(steps_to_goal)
+    return {"success_rate": float(success.mean()), "episodes": episodes, "max_steps": max_steps,
+            "mean_steps_to_success": float(np.nanmean(steps_to_goal)) if success.any() else float("nan")}
+
+
+# --------------------------------------------------------------------------------------------- provenance
+def hash_strings(parts: list[str]) -> str:
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
+
+
+def hash_arrays(arrays: dict[str, np.ndarray]) -> str:
+    digest = hashlib.sha256()
+    for key in sorted(arrays):
+        value = np.ascontiguousarray(arrays[key])
+        digest.update(f"{key}:{value.dtype}:{value.shape}".encode())
+        digest.update(value.tobytes())
+    return digest.hexdigest()[:16]
+
+
+def seed_everything(seed: int) -> None:
+    """Seed Python, numpy and torch (the CPU kernels used here are deterministic: same seed, same result)."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+class ArtifactMismatchError(ValueError):
+    """An artifact was made from other data, another obfuscation key or other codebooks than expected."""
+
+
+def check_provenance(meta: dict[str, Any], expect: dict[str, Any] | None, path: str | Path) -> None:
+    """Refuse ``meta`` unless it agrees with every key of ``expect``, naming each disagreement."""
+    wrong = [f"{key}: the file has {meta.get(key)!r}, expected {value!r}"
+             for key, value in (expect or {}).items() if meta.get(key) != value]
+    if wrong:
+        raise ArtifactMismatchError(f"{path} was made for something else ({'; '.join(wrong)}); rebuild it with "
+                                    f"the script that made it ({meta.get('script', 'unknown')})")
+
+
+def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
+    """Write through ``write(temp_path)`` into a temp file beside ``path``, then rename it into place, so a
+    reader never sees a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json(path: str | Path, value: Any) -> None:
+    atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(value, indent=2, sort_keys=True) + "\n"))
+
+
+# --------------------------------------------------------------------------------------------- codebooks
+CODEBOOK_KEYS = ("discrete_actions", "craft_wooden_actions", "craft_stone_actions")
+
+
+@dataclass(frozen=True)
+class Codebooks:
+    """The shared action codebooks: ``discrete_actions`` (60, 64), the first half the centroids of actions that
+    leave the inventory vector unchanged (moving) and the second half of those that change it (chopping,
+    digging); ``craft_wooden_actions`` and ``craft_stone_actions`` (K, 64) the crafting phases' actions."""
+
+    discrete_actions: np.ndarray
+    craft_wooden_actions: np.ndarray
+    craft_stone_actions: np.ndarray
+    meta: dict[str, Any]
+
+    @property
+    def fingerprint(self) -> str:
+        return self.meta["codebook_fingerprint"]
+
+    @property
+    def log_threshold(self) -> int:
+        return int(self.meta["log_threshold"])
+
+    @property
+    def stone_threshold(self) -> int:
+        return int(self.meta["stone_threshold"])
+
+
+def save_codebooks(path: str | Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> Codebooks:
+    """Save the codebooks with their metadata (JSON inside the npz); adds ``codebook_fingerprint``, a hash of
+    the centroids and the thresholds, which every artifact built on them records."""
+    missing = set(CODEBOOK_KEYS) - set(arrays)
+    if missing:
+        raise ValueError(f"codebooks need {sorted(missing)}")
+    arrays = {k: np.asarray(arrays[k], dtype=np.float32) for k in CODEBOOK_KEYS}
+    meta = dict(meta, codebook_fingerprint=hash_arrays(arrays) + hash_strings(
+        [str(meta.get("log_threshold")), str(meta.get("stone_threshold"))])[:8])
+    blob = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            np.savez(f, meta_json=blob, **arrays)
+
+    atomic_write(path, write)
+    return Codebooks(**arrays, meta=meta)
+
+
+def load_codebooks(path: str | Path = DEFAULT_CODEBOOKS, expect: dict[str, Any] | None = None) -> Codebooks:
+    """Load codebooks written by discretize.py, refusing them unless their metadata agrees with ``expect``
+    (e.g. ``{"obf_key": ..., "data_fingerprint": ...}``)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path} not found: run `python discretize.py` first")
+    with np.load(path) as f:
+        meta = json.loads(f["meta_json"].tobytes().decode())
+        arrays = {k: f[k] for k in CODEBOOK_KEYS}
+    if hash_arrays(arrays) != meta["codebook_fingerprint"][:16]:
+        raise ArtifactMismatchError(f"{path}: centroids do not match the recorded fingerprint (file damaged?)")
+    check_provenance(meta, expect, path)
+    return Codebooks(**arrays, meta=meta)
+
+
+# --------------------------------------------------------------------------------------------- artifacts
+def save_artifact(path: str | Path, payload: dict[str, Any], meta: dict[str, Any]) -> None:
+    """Save a component's artifact (``payload``: tensors, arrays, state dicts) with its provenance ``meta``."""
+    atomic_write(path, lambda tmp: torch.save({"meta": meta, "payload": payload}, tmp))
+
+
+def load_artifact(path: str | Path, expect: dict[str, Any] | None = None,
+                  script: str | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Load (payload, meta) of an artifact, refusing it if ``script`` did not make it or ``expect`` disagrees
+    with its provenance."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path} not found: run `python {script or 'the component script'}` first")
+    blob = torch.load(path, map_location="cpu", weights_only=False)
+    meta = blob["meta"]
+    if script is not None:
+        check_provenance(meta, {"script": script}, path)
+    check_provenance(meta, expect, path)
+    return blob["payload"], meta
+
+
+def provenance(script: str, args: Any, codebooks: Codebooks | None = None, **extra: Any) -> dict[str, Any]:
+    """What made an artifact: the script, its flags and seed, the obfuscation key, data and codebook
+    fingerprints (from the codebooks it was built on) and anything in ``extra``."""
+    meta = {"script": script, "flags": {k: v for k, v in vars(args).items()}, "seed": int(args.seed)}
+    if codebooks is not None:
+        for key in ("obf_key", "texture_key", "data_fingerprint", "codebook_fingerprint", "log_threshold",
+                    "stone_threshold"):
+            meta[key] = codebooks.meta[key]
+    meta.update(extra)
+    return meta

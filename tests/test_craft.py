@@ -1,0 +1,79 @@
+"""Smoke tests of craft_wooden.py and craft_stone.py on the tiny real dataset: train with tiny flags, load the
+artifact, act in the box, refuse mismatches."""
+import shutil
+
+import numpy as np
+import pytest
+
+import craft_stone
+import craft_wooden
+import discretize
+import seihai
+
+
+@pytest.fixture(scope="module")
+def workdir(tiny_dataset, tmp_path_factory):
+    """A directory with codebooks of the tiny dataset; scripts run with it as the working directory."""
+    out = tmp_path_factory.mktemp("craft")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(out)
+        discretize.train(discretize.parse_args(["--data-dir", str(tiny_dataset), "--out", "codebooks.npz",
+                                                "--kmeans-n-init", "1", "--dp-n-init", "1",
+                                                "--max-kmeans-samples", "2000"]))
+    return out
+
+
+def _obs(batch: int) -> dict:
+    rng = np.random.default_rng(0)
+    return {"vector": rng.uniform(-1.2, 1.2, (batch, 64)).astype(np.float32),
+            "pov": np.zeros((batch, 64, 64, 3), np.uint8)}
+
+
+def _flags(tiny_dataset, out: str, *extra: str) -> list[str]:
+    return ["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz", "--out", out, "--run-name", "smoke",
+            "--eval-episodes", "4", "--eval-max-steps", "30", *extra]
+
+
+def test_craft_wooden_trains_loads_and_acts(workdir, tiny_dataset, monkeypatch):
+    monkeypatch.chdir(workdir)
+    metrics = craft_wooden.train(craft_wooden.parse_args(_flags(tiny_dataset, "cw.pt", "--epochs", "5")))
+    assert 0 <= metrics["train_accuracy"] <= 1 and 0 <= metrics["eval"]["success_rate"] <= 1
+    assert (workdir / "runs" / "smoke" / "craft_wooden.json").exists()
+    codebooks = seihai.load_codebooks("codebooks.npz")
+    policy = craft_wooden.load_policy("cw.pt", "cpu", expect={"codebook_fingerprint": codebooks.fingerprint})
+    actions = policy.act(_obs(5))
+    assert actions.shape == (5, 64) and np.abs(actions).max() <= 1.05
+    assert any(np.allclose(actions[0], c) for c in codebooks.craft_wooden_actions)
+    with pytest.raises(seihai.ArtifactMismatchError, match="codebook_fingerprint"):
+        craft_wooden.load_policy("cw.pt", expect={"codebook_fingerprint": "other"})
+    with pytest.raises(seihai.ArtifactMismatchError, match="script"):
+        craft_stone.load_policy("cw.pt")
+
+
+def test_craft_wooden_same_seed_same_result(workdir, tiny_dataset, monkeypatch):
+    monkeypatch.chdir(workdir)
+    runs = [craft_wooden.train(craft_wooden.parse_args(_flags(tiny_dataset, f"cw{i}.pt", "--epochs", "3",
+                                                              "--eval-episodes", "0"))) for i in range(2)]
+    assert runs[0]["train_accuracy"] == runs[1]["train_accuracy"]
+    weights = [craft_wooden.load_policy(f"cw{i}.pt").model.state_dict() for i in range(2)]
+    assert all(np.array_equal(weights[0][k], weights[1][k]) for k in weights[0])
+
+
+def test_craft_stone_trains_loads_and_acts(workdir, tiny_dataset, monkeypatch):
+    monkeypatch.chdir(workdir)
+    metrics = craft_stone.train(craft_stone.parse_args(_flags(tiny_dataset, "cs.pt")))
+    assert 0 <= metrics["eval"]["success_rate"] <= 1
+    assert metrics["eval"]["start_inventory"]["cobblestone"] == seihai.load_codebooks("codebooks.npz").stone_threshold
+    actions = craft_stone.load_policy("cs.pt").act(_obs(7))
+    assert actions.shape == (7, 64) and np.abs(actions).max() <= 1.05
+
+
+def test_codebooks_of_other_data_are_refused(workdir, tiny_dataset, tmp_path, monkeypatch):
+    other = tmp_path / "other"
+    shutil.copytree(tiny_dataset, other)
+    for env in (seihai.OBTAIN_DIAMOND, seihai.OBTAIN_DIAMOND_DENSE):
+        shutil.rmtree(sorted((other / env).glob("0*"))[-1])
+    monkeypatch.chdir(workdir)
+    with pytest.raises(seihai.ArtifactMismatchError, match="data_fingerprint"):
+        craft_stone.train(craft_stone.parse_args(_flags(other, "refused.pt")))
+    assert not (workdir / "refused.pt").exists()

@@ -1,0 +1,166 @@
+"""The dataset writer: MineRL's layout, the data against the env it claims, the shared compressed bytes, atomic
+writes and resuming, and the summary."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import zipfile
+
+import numpy as np
+import pytest
+
+from mineworld import data, demos
+from mineworld.demonstrator import Episode
+from mineworld.minerl_compat import make_env
+
+ENV_DIRS = ("MineRLTreechopVectorObf-v0", "MineRLObtainDiamondVectorObf-v0", "MineRLObtainDiamondDenseVectorObf-v0")
+NPZ_KEYS = {"reward", "action$vector", "observation$vector", "observation$pov"}
+QUIET = {"log": lambda line: None}
+
+
+def fake_play(task, world_seed, skill_seed, obf_key=0, texture_key=0) -> Episode:
+    """A fast stand-in demonstrator: random arrays of a seeded length, items obtained at known steps."""
+    rng = np.random.default_rng([world_seed, skill_seed])
+    n = int(rng.integers(5, 20))
+    names = demos.DATASETS[task]
+    return Episode(pov=rng.integers(0, 256, (n + 1, 64, 64, 3), dtype=np.uint8),
+                   obs_vector=rng.uniform(-1, 1, (n + 1, 64)).astype(np.float32),
+                   action_vector=rng.uniform(-1, 1, (n, 64)).astype(np.float32),
+                   rewards={r: rng.random(n).astype(np.float32) for r in names}, success=n % 2 == 0,
+                   meta={"items": {"log": 0, "diamond": n - 1 if n % 2 == 0 else -1}, "skill": {"slip": 0.1}})
+
+
+def failing_play(task, world_seed, skill_seed, obf_key=0, texture_key=0) -> Episode:
+    """``fake_play``, but demonstration 2 of ObtainDiamond crashes (an interrupted run)."""
+    if world_seed == demos.episode_seeds(0, "ObtainDiamond", 2)[0]:
+        raise RuntimeError("interrupted")
+    return fake_play(task, world_seed, skill_seed, obf_key, texture_key)
+
+
+def test_layout_keys_shapes_and_metadata(tiny_dataset):
+    assert sorted(os.listdir(tiny_dataset)) == sorted(ENV_DIRS)
+    for env_dir in ENV_DIRS:
+        names = sorted(n for n in os.listdir(tiny_dataset / env_dir) if n != "dataset.json")
+        assert len(names) == 3
+        info = json.loads((tiny_dataset / env_dir / "dataset.json").read_text())
+        assert info["env_id"] == "mineworld/" + env_dir[len("MineRL"):]
+        assert (info["obf_key"], info["texture_key"], info["made_with"]["seed"]) == (0, 0, 0)
+        for name in names:
+            traj = tiny_dataset / env_dir / name
+            assert sorted(os.listdir(traj)) == ["metadata.json", "rendered.npz"]
+            with np.load(traj / "rendered.npz") as npz:
+                assert set(npz.files) == NPZ_KEYS
+                n = len(npz["reward"])
+                assert npz["action$vector"].shape == (n, 64) and npz["action$vector"].dtype == np.float32
+                assert npz["observation$vector"].shape == (n + 1, 64)
+                assert npz["observation$pov"].shape == (n + 1, 64, 64, 3) and npz["observation$pov"].dtype == np.uint8
+                reward = npz["reward"]
+            meta = json.loads((traj / "metadata.json").read_text())
+            assert meta["stream_name"] == name and meta["duration_steps"] == n
+            assert meta["total_reward"] == pytest.approx(float(reward.sum()), rel=1e-6)
+            assert isinstance(meta["success"], bool)
+            assert (meta["obf_key"], meta["texture_key"]) == (0, 0)
+            assert meta["world_seed"] == meta["demonstrator"]["world_seed"]
+            assert "skill" in meta["demonstrator"] and "items" in meta["demonstrator"]
+
+
+def test_sparse_and_dense_share_trajectories_and_compressed_bytes(tiny_dataset):
+    sparse, dense = (tiny_dataset / d for d in ENV_DIRS[1:])
+    names = sorted(n for n in os.listdir(sparse) if n != "dataset.json")
+    assert names == sorted(n for n in os.listdir(dense) if n != "dataset.json")
+    differ = 0
+    for name in names:
+        with zipfile.ZipFile(sparse / name / "rendered.npz") as a, zipfile.ZipFile(dense / name / "rendered.npz") as b:
+            assert a.testzip() is None and b.testzip() is None  # every CRC checks out
+            for key in ("observation$pov.npy", "observation$vector.npy", "action$vector.npy"):
+                assert a.getinfo(key).compress_type == zipfile.ZIP_DEFLATED
+                assert a.getinfo(key).CRC == b.getinfo(key).CRC and a.read(key) == b.read(key)
+            differ += a.read("reward.npy") != b.read("reward.npy")
+    assert differ > 0  # dense rewards pay for every increase, sparse only for firsts
+
+
+@pytest.mark.parametrize("env_dir", ENV_DIRS)
+def test_data_replays_exactly_in_the_env_it_records(tiny_dataset, env_dir):
+    """The recorded world seed, env kwargs and actions reproduce the recorded observations and rewards."""
+    pipe = data.make(env_dir, tiny_dataset)
+    traj = pipe.load_trajectory(pipe.get_trajectory_names()[0])
+    env_id = pipe.env_kwargs["env_id"]
+    env = make_env(env_id, obf_key=pipe.env_kwargs["obf_key"], texture_key=pipe.env_kwargs["texture_key"])
+    obs, _ = env.reset(seed=traj.metadata["world_seed"])
+    np.testing.assert_array_equal(obs["pov"], traj.pov[0])
+    np.testing.assert_array_equal(obs["vector"], traj.obs_vector[0])
+    for t in range(len(traj)):
+        obs, reward, terminated, truncated, _ = env.step({"vector": traj.action_vector[t]})
+        np.testing.assert_array_equal(obs["vector"], traj.obs_vector[t + 1])
+        np.testing.assert_array_equal(obs["pov"], traj.pov[t + 1])
+        assert reward == traj.reward[t], t
+    env.close()
+
+
+def test_interrupted_run_leaves_whole_trajectories_and_a_rerun_completes(tmp_path):
+    with pytest.raises(RuntimeError, match="interrupted"):
+        demos.write_dataset(tmp_path, treechop=2, obtain_diamond=4, workers=1, play=failing_play, **QUIET)
+    sparse = data.make("MineRLObtainDiamondVectorObf-v0", tmp_path)
+    kept = sparse.get_trajectory_names()
+    treechop_missing = 2 - len(data.make(ENV_DIRS[0], tmp_path).get_trajectory_names())
+    crashed = demos.trajectory_name(2, demos.episode_seeds(0, "ObtainDiamond", 2)[0])
+    assert crashed not in kept and kept  # the crash lost only its own demonstration
+    for name in kept:
+        assert len(sparse.load_trajectory(name)) > 0
+    # A write killed halfway leaves a temp dir with a partial file: never read as a trajectory.
+    temp = tmp_path / ENV_DIRS[1] / f"{demos.TEMP}{crashed}-123"
+    temp.mkdir()
+    (temp / "rendered.npz").write_bytes(b"PK\x03\x04 half")
+    assert sparse.get_trajectory_names() == kept
+    # An ObtainDiamond demonstration whose dense copy was not yet renamed into place.
+    shutil.rmtree(tmp_path / ENV_DIRS[2] / kept[0])
+    inodes = {name: os.stat(tmp_path / ENV_DIRS[1] / name / "rendered.npz").st_ino for name in kept}
+
+    lines = []
+    demos.write_dataset(tmp_path, treechop=2, obtain_diamond=4, workers=1, play=fake_play, log=lines.append)
+    assert lines[0].startswith(f"writing {4 - len(kept) + 1 + treechop_missing} of 2 Treechop + 4 ObtainDiamond")
+    assert not temp.exists()
+    for env_dir in ENV_DIRS[1:]:
+        assert len(data.make(env_dir, tmp_path).get_trajectory_names()) == 4
+    for name, inode in inodes.items():  # complete trajectories were not rewritten
+        assert os.stat(tmp_path / ENV_DIRS[1] / name / "rendered.npz").st_ino == inode
+    assert not [n for d in ENV_DIRS for n in os.listdir(tmp_path / d) if n.startswith(demos.TEMP)]
+
+
+def test_resuming_with_other_settings_is_refused(tmp_path):
+    demos.write_dataset(tmp_path, treechop=1, obtain_diamond=1, workers=1, play=fake_play, **QUIET)
+    with pytest.raises(data.DatasetError, match=r"dataset\.json.*obf_key"):
+        demos.write_dataset(tmp_path, treechop=1, obtain_diamond=1, obf_key=1, workers=1, play=fake_play, **QUIET)
+
+
+def test_more_demonstrations_extend_without_changing_existing_ones(tmp_path):
+    demos.write_dataset(tmp_path, treechop=1, obtain_diamond=2, workers=1, play=fake_play, **QUIET)
+    first = data.make(ENV_DIRS[1], tmp_path).get_trajectory_names()
+    demos.write_dataset(tmp_path, treechop=1, obtain_diamond=3, workers=1, play=fake_play, **QUIET)
+    assert data.make(ENV_DIRS[1], tmp_path).get_trajectory_names()[:2] == first
+
+
+def test_summary_rates_from_metadata(tmp_path):
+    summary = demos.write_dataset(tmp_path, treechop=2, obtain_diamond=5, workers=2, play=fake_play, **QUIET)
+    episodes = [fake_play("ObtainDiamond", *demos.episode_seeds(0, "ObtainDiamond", i)) for i in range(5)]
+    od = summary["tasks"]["ObtainDiamond"]
+    assert od["demonstrations"] == 5
+    assert od["success_rate"] == pytest.approx(np.mean([e.success for e in episodes]))
+    assert od["median_steps"] == np.median([len(e.action_vector) for e in episodes])
+    assert od["item_rates"] == {"log": 1.0, "diamond": pytest.approx(np.mean([e.success for e in episodes]))}
+    assert summary["disk_bytes"] > 0 and summary["wall_seconds"] > 0
+    text = demos.format_summary(summary)
+    assert "ObtainDiamond: 5 demonstrations" in text and "wall time" in text and "disk" in text
+
+
+def test_cli_writes_with_the_real_demonstrator(tmp_path, capsys):
+    demos.main(["--out", str(tmp_path), "--treechop", "1", "--obtain-diamond", "1", "--seed", "7",
+                "--obf-key", "3", "--texture-key", "2", "--workers", "1"])
+    printed = capsys.readouterr().out
+    assert "[2/2]" in printed and "success" in printed and "median length" in printed and "wall time" in printed
+    pipe = data.make("mineworld/TreechopVectorObf-v0", tmp_path)
+    assert pipe.env_kwargs == {"env_id": "mineworld/TreechopVectorObf-v0", "obf_key": 3, "texture_key": 2}
+    meta = pipe.load_trajectory(pipe.get_trajectory_names()[0]).metadata
+    assert (meta["obf_key"], meta["texture_key"]) == (3, 2)
+    assert (meta["world_seed"], meta["skill_seed"]) == demos.episode_seeds(7, "Treechop", 0)

@@ -1,0 +1,28 @@
+"""Smoke test of scheduler.py on the tiny real dataset."""
+import numpy as np
+import pytest
+
+import discretize
+import scheduler
+import seihai
+
+
+def test_scheduler_trains_loads_and_predicts(tiny_dataset, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    discretize.train(discretize.parse_args(["--data-dir", str(tiny_dataset), "--out", "codebooks.npz",
+                                            "--kmeans-n-init", "1", "--dp-n-init", "1",
+                                            "--max-kmeans-samples", "2000"]))
+    metrics = scheduler.train(scheduler.parse_args(["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz",
+                                                    "--out", "scheduler.pt", "--run-name", "smoke", "--epochs", "2",
+                                                    "--eval-episodes", "2"]))
+    confusion = np.array(metrics["validation"]["confusion"])
+    assert confusion.shape == (5, 5) and confusion.sum() > 0
+    assert 0 <= metrics["validation"]["accuracy"] <= 1
+    assert set(seihai.PHASES) <= set(metrics["eval"])
+    assert (tmp_path / "runs" / "smoke" / "scheduler.json").exists()
+    fingerprint = seihai.load_codebooks("codebooks.npz").fingerprint
+    loaded = scheduler.load_policy("scheduler.pt", "cpu", expect={"codebook_fingerprint": fingerprint})
+    phases = loaded.predict({"vector": np.zeros((6, 64), np.float32)})
+    assert phases.shape == (6,) and ((0 <= phases) & (phases < len(seihai.PHASES))).all()
+    with pytest.raises(seihai.ArtifactMismatchError):
+        scheduler.load_policy("scheduler.pt", expect={"obf_key": 99})

@@ -1,0 +1,175 @@
+"""Unit tests of seihai.py: phase division on synthetic rewards with known answers, codebook and artifact I/O."""
+import argparse
+
+import numpy as np
+import pytest
+
+import seihai
+
+
+def synthetic_demo(logs: int, cobble: int, extra_sticks: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(dense, sparse, expected) of a scripted demo: chop ``logs``, craft planks x3, table, sticks, wooden
+    pickaxe, dig ``cobble``, stone pickaxe, furnace, iron ore, then idle."""
+    events = [("log", 1, 1)] + [("log", 1, 0)] * (logs - 1)
+    events += [("planks", 8, 2), ("planks", 8, 0), ("idle", 0, 0), ("planks", 8, 0), ("table", 4, 4),
+               ("sticks", 16, 4), ("place", 0, 0), ("wooden_pickaxe", 8, 8), ("idle", 0, 0)]
+    events += [("cobble", 16, 16)] + [("cobble", 16, 0)] * (cobble - 1)
+    if extra_sticks:
+        events.insert(3, ("log_and_planks", 9, 0))
+    events += [("stone_pickaxe", 32, 32), ("idle", 0, 0), ("furnace", 32, 32), ("iron_ore", 64, 64),
+               ("idle", 0, 0)]
+    dense = np.array([d for _, d, _ in events], dtype=np.float32)
+    sparse = np.array([s for _, _, s in events], dtype=np.float32)
+    names = [n for n, _, _ in events]
+    return dense, sparse, {"names": names}
+
+
+def test_division_points_known_answer():
+    dense, sparse, info = synthetic_demo(logs=4, cobble=11)
+    names = info["names"]
+    points = seihai.division_points(dense, sparse, log_threshold=3, stone_threshold=11)
+    # Observation i follows step i-1: the third log is step 2, so CraftWoodenPickaxe starts at observation 3.
+    assert points[0] == 3
+    assert points[1] == names.index("wooden_pickaxe") + 1
+    last_cobble = len(names) - 1 - names[::-1].index("cobble")
+    assert points[2] == last_cobble + 1  # the 11th cobblestone; the earlier 16 (sticks) is not counted
+    assert points[3] == names.index("furnace") + 1
+    labels = seihai.phase_labels(points, len(dense) + 1)
+    assert labels[0] == seihai.CHOP_TREE and labels[-1] == seihai.RANDOM_SEARCH
+    assert (np.diff(labels) >= 0).all()
+    assert np.bincount(labels, minlength=5).tolist() == [3, points[1] - 3, points[2] - points[1],
+                                                         points[3] - points[2], len(dense) + 1 - points[3]]
+
+
+def test_division_points_unreached_and_monotone():
+    dense, sparse, _ = synthetic_demo(logs=3, cobble=5)
+    points = seihai.division_points(dense, sparse, log_threshold=3, stone_threshold=11)
+    n_obs = len(dense) + 1
+    # 5 cobblestones never reach 11, so DigStone lasts to the end: the stone tools made anyway do not start
+    # CraftStonePickaxe before DigStone has ended (points stay ordered).
+    assert points[2] == n_obs and points[3] == n_obs
+    nothing = np.zeros(10, dtype=np.float32)
+    assert seihai.division_points(nothing, nothing, 3, 11).tolist() == [11, 11, 11, 11]
+
+
+def test_log_counted_when_it_shares_a_step_with_a_craft():
+    dense, sparse, _ = synthetic_demo(logs=2, cobble=11, extra_sticks=True)
+    events = seihai.reward_events(dense, sparse)
+    assert events.logs.sum() == 3
+    assert seihai.division_points(dense, sparse, 3, 11)[0] == 4
+
+
+def test_learn_thresholds_are_minimums():
+    demos = [synthetic_demo(logs=5, cobble=12)[:2], synthetic_demo(logs=3, cobble=14)[:2],
+             synthetic_demo(logs=4, cobble=11)[:2]]
+    thresholds = seihai.learn_thresholds(demos)
+    assert (thresholds.log_threshold, thresholds.stone_threshold) == (3, 11)
+    assert thresholds.log_support == 3 and thresholds.source == "stone_tools"
+    with pytest.raises(ValueError, match="cannot be learned"):
+        seihai.learn_thresholds([(np.zeros(5), np.zeros(5))])
+
+
+def _codebook_arrays(rng):
+    return {"discrete_actions": rng.uniform(-1, 1, (60, 64)), "craft_wooden_actions": rng.uniform(-1, 1, (5, 64)),
+            "craft_stone_actions": rng.uniform(-1, 1, (3, 64))}
+
+
+def test_codebook_roundtrip_and_refusal(tmp_path):
+    rng = np.random.default_rng(0)
+    meta = {"obf_key": 7, "data_fingerprint": "abc", "log_threshold": 3, "stone_threshold": 11}
+    path = tmp_path / "sub" / "codebooks.npz"
+    saved = seihai.save_codebooks(path, _codebook_arrays(rng), meta)
+    loaded = seihai.load_codebooks(path, expect={"obf_key": 7, "data_fingerprint": "abc"})
+    assert loaded.fingerprint == saved.fingerprint
+    assert loaded.discrete_actions.shape == (60, 64) and loaded.craft_stone_actions.shape == (3, 64)
+    assert (loaded.log_threshold, loaded.stone_threshold) == (3, 11)
+    assert [p.name for p in path.parent.iterdir()] == ["codebooks.npz"]  # no temp file left behind
+    with pytest.raises(seihai.ArtifactMismatchError, match="obf_key"):
+        seihai.load_codebooks(path, expect={"obf_key": 8})
+    with pytest.raises(FileNotFoundError, match="discretize.py"):
+        seihai.load_codebooks(tmp_path / "missing.npz")
+    other = seihai.save_codebooks(tmp_path / "other.npz", _codebook_arrays(rng), meta)
+    assert other.fingerprint != saved.fingerprint
+
+
+def test_artifact_roundtrip_and_refusal(tmp_path):
+    args = argparse.Namespace(seed=3, lr=0.1)
+    meta = seihai.provenance("craft_wooden.py", args, obf_key=1, codebook_fingerprint="x")
+    path = tmp_path / "a.pt"
+    seihai.save_artifact(path, {"weights": np.arange(3)}, meta)
+    payload, loaded = seihai.load_artifact(path, expect={"codebook_fingerprint": "x"}, script="craft_wooden.py")
+    assert payload["weights"].tolist() == [0, 1, 2] and loaded["flags"] == {"seed": 3, "lr": 0.1}
+    with pytest.raises(seihai.ArtifactMismatchError, match="codebook_fingerprint"):
+        seihai.load_artifact(path, expect={"codebook_fingerprint": "y"})
+    with pytest.raises(seihai.ArtifactMismatchError, match="script"):
+        seihai.load_artifact(path, script="scheduler.py")
+
+
+def test_atomic_write_leaves_old_file_on_failure(tmp_path):
+    path = tmp_path / "x.json"
+    seihai.write_json(path, {"a": 1})
+
+    def fail(tmp):
+        raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError):
+        seihai.atomic_write(path, fail)
+    assert path.read_text().strip().startswith("{") and len(list(tmp_path.iterdir())) == 1
+
+
+def test_inventory_changed():
+    a = np.zeros((3, 64), dtype=np.float32)
+    b = a.copy()
+    b[1, 5] = 0.01
+    assert seihai.inventory_changed(a, b).tolist() == [False, True, False]
+
+
+def _true_points(inventory: np.ndarray, log_threshold: int, stone_threshold: int) -> list[int]:
+    """The division points from the decoded inventory (tests may decode; agents may not)."""
+    from mineworld.items import INVENTORY_ITEMS
+
+    col = {name: INVENTORY_ITEMS.index(name) for name in INVENTORY_ITEMS}
+    gained = np.vstack([np.zeros((1, inventory.shape[1]), np.int64), np.maximum(np.diff(inventory, axis=0), 0)])
+    collected = np.cumsum(gained, axis=0)
+    held_ever = np.maximum.accumulate(inventory > 0, axis=0)
+    n = len(inventory)
+
+    def first(mask):
+        hit = np.flatnonzero(mask)
+        return int(hit[0]) if hit.size else n
+
+    wooden = first(held_ever[:, col["wooden_pickaxe"]])
+    cobble_since = collected[:, col["cobblestone"]] - (collected[wooden, col["cobblestone"]] if wooden < n else 0)
+    points = [first(collected[:, col["log"]] >= log_threshold), wooden,
+              first((np.arange(n) >= wooden) & (cobble_since >= stone_threshold)),
+              first(held_ever[:, col["stone_pickaxe"]] & held_ever[:, col["furnace"]])]
+    return np.maximum.accumulate(points).tolist()
+
+
+def test_division_points_match_the_true_inventory(tiny_dataset):
+    from mineworld.items import INVENTORY_ITEMS
+    from mineworld.obfuscation import Obfuscator
+
+    demos = seihai.load_demos(tiny_dataset)
+    thresholds = seihai.learn_thresholds(list(zip(demos.dense_rewards, demos.sparse_rewards)))
+    assert thresholds.source == "stone_tools"
+    decoder = Obfuscator(demos.env_kwargs["obf_key"])
+    tr = demos.transitions
+    true_logs = []
+    for i, name in enumerate(demos.names):
+        rows = np.flatnonzero(tr["trajectory"] == i)
+        vectors = np.vstack([tr["obs_vector"][rows], tr["next_obs_vector"][rows[-1:]]])
+        inventory = decoder.decode_state(vectors)["inventory"]
+        expected = _true_points(inventory, thresholds.log_threshold, thresholds.stone_threshold)
+        got = seihai.division_points(demos.dense_rewards[i], demos.sparse_rewards[i], thresholds.log_threshold,
+                                     thresholds.stone_threshold)
+        # A batch of sticks crafted after the wooden pickaxe is also a dense 16, counted as a cobblestone (the
+        # documented ambiguity): the stone points are exact only in demos without one.
+        sticks = INVENTORY_ITEMS.index("stick")
+        recrafted = (np.diff(inventory[expected[1]:, sticks]) > 0).any() if expected[1] < len(inventory) else False
+        compared = 2 if recrafted else 4
+        assert got.tolist()[:compared] == expected[:compared], name
+        done = expected[3]
+        if done < len(inventory):  # the threshold is learned from the demos that made both stone tools
+            true_logs.append(np.maximum(np.diff(inventory[:done + 1, INVENTORY_ITEMS.index("log")]), 0).sum())
+    assert thresholds.log_threshold == min(true_logs)
