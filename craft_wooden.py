@@ -3,7 +3,7 @@
 The critical actions of the CraftWoodenPickaxe phase (those that change the observation vector) are labelled
 with their nearest crafting centroid from discretize.py's Dirichlet-process codebook, and a fully connected
 network with two hidden layers of 64 learns observation vector -> centroid index. The pov is left out: what to
-craft next depends only on the inventory, which the obfuscated vector carries.
+craft next depends only on the inventory, which the observation vector carries (encoded).
 
 At the end it plays in mineworld from a reset holding the learned log threshold's logs (the phase's start) and
 reports the conditional success rate: the share of episodes that make the wooden pickaxe within the budget.
@@ -46,6 +46,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="act by argmax; by default the action is sampled from the classifier, so an action "
                              "that did not work (e.g. no room to place the table) is not repeated forever")
     parser.add_argument("--eval-episodes", type=int, default=32, help="online evaluation episodes (0: skip)")
+    parser.add_argument("--eval-logs", type=int, default=None,
+                        help="logs held at the evaluation's start (default: the learned log threshold, where the "
+                             "phase starts; 3 is the recipes' minimum)")
     parser.add_argument("--eval-max-steps", type=int, default=200, help="step budget of each evaluation episode")
     parser.add_argument("--device", type=str, default="cpu", help="torch device")
     args = parser.parse_args(argv)
@@ -102,11 +105,11 @@ def load_policy(path: str = "artifacts/craft_wooden.pt", device: str = "cpu",
     return CraftWoodenPolicy(model, payload["centroids"], meta["flags"]["greedy"], meta["seed"], device)
 
 
-def evaluate(policy: CraftWoodenPolicy, env_kwargs: dict[str, Any], log_threshold: int, episodes: int,
+def evaluate(policy: CraftWoodenPolicy, env_kwargs: dict[str, Any], logs: int, episodes: int,
              max_steps: int, seed: int) -> dict[str, Any]:
-    """Conditional success rate: from a reset holding ``log_threshold`` logs (where the phase starts), the share
-    of episodes whose sparse reward pays for the wooden pickaxe within ``max_steps``."""
-    start_inventory, equipped = seihai.phase_starts(log_threshold, 0)[seihai.CRAFT_WOODEN]
+    """Conditional success rate: from a reset holding ``logs`` logs (the learned threshold is where the phase
+    starts), the share of episodes whose sparse reward pays for the wooden pickaxe within ``max_steps``."""
+    start_inventory, equipped = seihai.phase_starts(logs, 0)[seihai.CRAFT_WOODEN]
     result = seihai.crafting_success_rate(policy, env_kwargs, start_inventory, equipped, episodes, max_steps,
                                           seed, goal_reward=seihai.WOODEN_PICKAXE)
     return {**result, "start_inventory": start_inventory}
@@ -162,7 +165,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
 
     if args.eval_episodes > 0:
         policy = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
-        metrics["eval"] = evaluate(policy, demos.env_kwargs, codebooks.log_threshold, args.eval_episodes,
+        eval_logs = codebooks.log_threshold if args.eval_logs is None else args.eval_logs
+        metrics["eval"] = evaluate(policy, demos.env_kwargs, eval_logs, args.eval_episodes,
                                    args.eval_max_steps, args.seed)
         print(f"online: wooden pickaxe from {metrics['eval']['start_inventory']} within {args.eval_max_steps} "
               f"steps in "

@@ -4,7 +4,7 @@ Each ObtainDiamond demo is split into the five phases at its division points (se
 dense and sparse rewards, with the thresholds discretize.py learned), and every observation is labelled with
 its phase. A fully connected network (two hidden layers of 64) learns observation -> phase.
 
-Input: the obfuscated observation vector only. Every division point is defined by the inventory (logs
+Input: the observation vector only. Every division point is defined by the inventory (logs
 collected, wooden pickaxe made, cobblestones collected, stone pickaxe and furnace made), which the vector
 carries and the pov does not; the pov would only add scene noise and cost. Its one use would be ChopTree vs
 CraftWoodenPickaxe before the threshold's last log, which the demos label ChopTree anyway.
