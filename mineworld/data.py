@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from mineworld.minerl_compat import is_minerl_id
 from mineworld.rules import TASKS
 
 MINERL_NAMES = {f"mineworld/{task}VectorObf-v0": f"MineRL{task}VectorObf-v0" for task in TASKS}
@@ -197,7 +198,7 @@ class DataPipeline:
         Arguments left None are not checked."""
         source = os.path.join(self.env_dir, DATASET_FILE)
         recorded = self.env_kwargs
-        if env_id is not None and _is_minerl_id(env_id) != _is_minerl_id(recorded["env_id"]):
+        if env_id is not None and is_minerl_id(env_id) != is_minerl_id(recorded["env_id"]):
             raise DatasetError(f"{source}: the data is from {recorded['env_id']}, whose observations and actions "
                                f"do not match {env_id}'s; build the env from pipeline.env_kwargs")
         for key, value in (("obf_key", obf_key), ("texture_key", texture_key)):
@@ -342,7 +343,3 @@ def _checked(npz, key: str, shape: tuple[int, ...], steps: int, path: str) -> np
         raise DatasetError(f"{path}: {key!r} has shape {array.shape}, expected {shape} for "
                            f"len({REWARD_KEY!r}) = {steps} steps")
     return array
-
-
-def _is_minerl_id(env_id: str) -> bool:
-    return not env_id.startswith("mineworld/")
