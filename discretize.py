@@ -47,9 +47,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="truncation level of the Dirichlet-process mixture (an upper bound, not the count)")
     parser.add_argument("--dp-concentration", type=float, default=0.01,
                         help="Dirichlet-process concentration: smaller prefers fewer crafting actions")
-    parser.add_argument("--dp-min-share", type=float, default=0.01,
+    parser.add_argument("--dp-min-share", type=float, default=0.03,
                         help="a mixture component counts as a crafting action if it holds at least this share "
-                             "of the phase's inventory-changing actions")
+                             "of the phase's inventory-changing actions (rarer ones are demonstrators' misclicks, "
+                             "e.g. a stone axe, which a uniform CraftStonePickaxe policy would waste stone on)")
     parser.add_argument("--dp-n-init", type=int, default=3, help="mixture restarts (best lower bound kept)")
     parser.add_argument("--decode-diagnostic", action="store_true",
                         help="DIAGNOSTIC ONLY: decode the crafting centroids with the world's decoder to show what "

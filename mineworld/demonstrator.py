@@ -130,7 +130,7 @@ def draw_skill(rng: random.Random, task: str) -> Skill:
         walk_back=rng.randint(6, 24),
         gather_coal=rng.random() < 0.85,
         patience=rng.randint(400, 900) + int((500 if task == "Treechop" else 2500) * q),
-        quit_step=rng.randint(50, TASKS[task].max_episode_steps // 2) if rng.random() < quit_rate else -1,
+        quit_step=rng.randint(50, TASKS[task].max_episode_steps // 6) if rng.random() < quit_rate else -1,
     )
 
 
@@ -369,7 +369,7 @@ class Player:
         return self._wander()
 
     def _window(self) -> np.ndarray:
-        """The tiles on screen (the view is a 9x9 square around the agent, whatever the facing)."""
+        """The tiles on screen (the view is a VIEW x VIEW square around the agent, whatever the facing)."""
         rad = VIEW // 2
         return self.world.tiles[0, self.row - rad:self.row + rad + 1, self.col - rad:self.col + rad + 1]
 

@@ -4,7 +4,7 @@
 
 Writes ``pov.png`` (the agent's 64x64 view, upscaled x4, at four spots of one ObtainDiamond world chosen for
 their scenery: forest, lake, desert, mountain ores; then the first spot again under ``texture_key=1``) and
-``map.png`` (the whole world, the agent's spawn outlined by its 9x9-tile view). A diagnostic: it reads and
+``map.png`` (the whole world, the agent's spawn outlined by its view). A diagnostic: it reads and
 moves the world's true state. PNGs are written by a small zlib + struct encoder, no imaging dependency.
 """
 from __future__ import annotations
@@ -45,7 +45,7 @@ def write_png(path: Path, image: np.ndarray) -> None:
 
 
 def scenic_spot(tiles: np.ndarray, blocks: tuple[str, ...]) -> tuple[int, int]:
-    """The standable tile whose 9x9 view holds the most of ``blocks`` (a box filter by cumulative sums)."""
+    """The standable tile whose view holds the most of ``blocks`` (a box filter by cumulative sums)."""
     hits = np.isin(tiles, [T.BLOCK[b] for b in blocks]).astype(np.int64)
     c = np.pad(hits.cumsum(0).cumsum(1), ((1, 0), (1, 0)))
     r = VIEW // 2

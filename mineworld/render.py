@@ -1,5 +1,6 @@
-"""The pov: an egocentric top-down view, 9x9 tiles of 7x7 pixels around the agent, rotated so the agent
-always faces up (what is ahead in the world is above it on screen), in a 64x64x3 uint8 frame.
+"""The pov: an egocentric top-down view, 15x15 tiles of 4x4 pixels around the agent, rotated so the agent
+always faces up (what is ahead in the world is above it on screen), in a 64x64x3 uint8 frame. Seven tiles
+each way is enough to spot trees and mountains from a distance, as a first-person Minecraft view does.
 
 Rendering is two gathers: the view's tile ids from the map, then each tile's texture rows from an atlas laid
 out so that the gathered rows are already the frame's memory layout.
@@ -10,9 +11,10 @@ import numpy as np
 
 from mineworld.items import BLOCK, N_BLOCKS
 
-VIEW = 9  # tiles across; the agent is in the centre
-TILE = 7  # pixels per tile
-POV = 64  # frame size; the view fills 63x63 and a 1-pixel black border completes it
+VIEW = 15  # tiles across; the agent is in the centre
+TILE = 4  # pixels per tile
+POV = 64  # frame size; the view fills 60x60 inside a 2-pixel black border
+BORDER = (POV - VIEW * TILE) // 2
 AGENT = N_BLOCKS  # texture id of the agent sprite
 
 # Base colours (RGB) and a second "detail" colour per texture; patterns make blocks distinct beyond hue.
@@ -36,16 +38,17 @@ _PATTERNS = {  # which pixels take the detail colour
 
 
 def _pattern(kind: str) -> np.ndarray:
+    """Which pixels of a TILE x TILE texture take the detail colour."""
     y, x = np.mgrid[:TILE, :TILE]
-    c = TILE // 2
+    inner = (y >= 1) & (y <= TILE - 2) & (x >= 1) & (x <= TILE - 2)
     masks = {
-        "speckle": (3 * y + 5 * x) % 7 == 0,
-        "waves": (y % 3 == 1) & (x % 4 != 0),
-        "trunk": (abs(y - c) <= 1) & (abs(x - c) <= 1),
-        "spots": ((y - 1) % 3 == 0) & ((x + y) % 3 == 0),
-        "grid": (y % 3 == 0) | (x % 3 == 0),
-        "centre": (abs(y - c) <= 1) & (abs(x - c) <= 1),
-        "nose": (y <= 1) & (abs(x - c) <= 1),  # marks the facing: always up
+        "speckle": ((y == 1) & (x == 2)) | ((y == 3) & (x == 0)),
+        "waves": (y % 2 == 1) & (x % 3 != 0),
+        "trunk": inner,
+        "spots": ((y == 1) & (x == 1)) | ((y == 2) & (x == 3)) | ((y == 3) & (x == 0)),
+        "grid": (y == 0) | (x == 0),
+        "centre": inner,
+        "nose": (y == 0) & inner.any(axis=0)[None, :],  # marks the facing: always up
     }
     return masks[kind]
 
@@ -91,7 +94,7 @@ def render(tiles: np.ndarray, pos: np.ndarray, facing: np.ndarray, atlas: np.nda
     # np.take copies whole rows; the equivalent fancy index atlas[rows] is ~5x slower here (numpy 2.4).
     view = np.take(atlas.reshape(-1, TILE * 3), rows, axis=0)  # (B, VIEW, TILE, VIEW, TILE*3)
     frame = np.zeros((b, POV, POV, 3), dtype=np.uint8)
-    frame[:, :VIEW * TILE, :VIEW * TILE] = view.reshape(b, VIEW * TILE, VIEW * TILE, 3)
+    frame[:, BORDER:BORDER + VIEW * TILE, BORDER:BORDER + VIEW * TILE] = view.reshape(b, VIEW * TILE, VIEW * TILE, 3)
     return frame
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from mineworld.items import BLOCK
 
-PAD = 5  # bedrock border; >= the pov's view radius so rendering never indexes outside the map
+PAD = 8  # bedrock border; >= the pov's view radius so rendering never indexes outside the map
 
 
 @dataclass(frozen=True)
