@@ -113,13 +113,16 @@ def test_interrupted_run_leaves_whole_trajectories_and_a_rerun_completes(tmp_pat
     temp.mkdir()
     (temp / "rendered.npz").write_bytes(b"PK\x03\x04 half")
     assert sparse.get_trajectory_names() == kept
-    # An ObtainDiamond demonstration whose dense copy was not yet renamed into place.
-    shutil.rmtree(tmp_path / ENV_DIRS[2] / kept[0])
-    inodes = {name: os.stat(tmp_path / ENV_DIRS[1] / name / "rendered.npz").st_ino for name in kept}
+    # An ObtainDiamond demonstration whose dense copy was not yet renamed into place. (The pool is terminated
+    # while its worker may still be writing, so the crash itself can leave such a half pair too.)
+    whole = sorted(set(kept) & set(data.make(ENV_DIRS[2], tmp_path).get_trajectory_names()))
+    shutil.rmtree(tmp_path / ENV_DIRS[2] / whole[0])
+    whole = whole[1:]
+    inodes = {name: os.stat(tmp_path / ENV_DIRS[1] / name / "rendered.npz").st_ino for name in whole}
 
     lines = []
     demos.write_dataset(tmp_path, treechop=2, obtain_diamond=4, workers=1, play=fake_play, log=lines.append)
-    assert lines[0].startswith(f"writing {4 - len(kept) + 1 + treechop_missing} of 2 Treechop + 4 ObtainDiamond")
+    assert lines[0].startswith(f"writing {4 - len(whole) + treechop_missing} of 2 Treechop + 4 ObtainDiamond")
     assert not temp.exists()
     for env_dir in ENV_DIRS[1:]:
         assert len(data.make(env_dir, tmp_path).get_trajectory_names()) == 4

@@ -1,0 +1,314 @@
+"""DigStone agent (SEIHAI paper, Method: "The DigStone Agent"): Large Margin Imitation (LarMI), offline.
+
+The DigStone phase of each ObtainDiamond demo (from the wooden pickaxe to the learned stone threshold of
+cobblestones, seihai.division_points) is labelled with each step's nearest action of discretize.py's 60-action
+codebook, and the ChopTree agent's network shape (three convs, two fully connected layers with a dueling last
+layer, on the grey pov; no reconstruction decoder) learns "relative values" Q(s, a) with the paper's loss
+
+    J(Q) = max_a [Q(s, a) + T * (a != a_D)] - Q(s, a_D),
+
+which is zero once the demonstrator's action a_D beats every other action by the margin T (``--margin``).
+By default the margin of each other action is scaled by its vector's distance from a_D (``margin_matrix``):
+K-means splits one behaviour into centroids that differ only in camera jitter, and a flat margin then leaves
+their values tied (no single one is the demonstrator's most of the time), so argmax picks among them and every
+other action at random. ``--no-margin-by-distance`` gives the paper's flat margin.
+The agent samples softmax(Q / ``--temperature``) (0: the paper's argmax, which gets stuck against walls here).
+No environment frames are used for training.
+
+At the end it plays from a reset holding the DigStone start (a wooden pickaxe equipped, seihai.phase_starts)
+and reports the conditional success rate: the share of episodes that collect the learned stone threshold of
+cobblestones within the budget, counted from ObtainDiamondDense rewards (+16 per cobblestone), beside the
+rate of uniformly random codebook actions.
+
+    python digstone.py --data-dir data            # -> artifacts/digstone.pt, runs/<run_name>/digstone.json
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+import mineworld.data
+import seihai
+
+SCRIPT = "digstone.py"
+OBTAIN_DIAMOND_DENSE_ENV = "mineworld/ObtainDiamondDenseVectorObf-v0"
+GREY = np.array([77, 150, 29], dtype=np.uint16)  # ITU-R 601 luma weights, out of 256
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
+    parser.add_argument("--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS,
+                        help="codebooks written by discretize.py (they hold the learned thresholds)")
+    parser.add_argument("--out", type=str, default="artifacts/digstone.pt", help="where to write the agent")
+    parser.add_argument("--seed", type=int, default=1, help="seed of numpy, torch, the split and the envs")
+    parser.add_argument("--run-name", type=str, default=None,
+                        help="metrics go to runs/<run_name>/ (default: digstone__<seed>__<time>)")
+    parser.add_argument("--margin", type=float, default=0.8, help="LarMI margin T")
+    parser.add_argument("--margin-by-distance", action=argparse.BooleanOptionalAction, default=True,
+                        help="scale the margin by the distance between the two actions' vectors (near-duplicate "
+                             "centroids are not pushed apart); --no-margin-by-distance is the paper's flat margin")
+    parser.add_argument("--temperature", type=float, default=0.2,
+                        help="the agent samples softmax(Q / temperature); 0 acts greedily (argmax), as the paper")
+    parser.add_argument("--frame-stack", type=int, default=1, help="grey frames stacked as the network's channels")
+    parser.add_argument("--channels", type=int, nargs=3, default=[32, 64, 64], help="widths of the three conv layers")
+    parser.add_argument("--hidden", type=int, default=256, help="width of the first fully connected layer")
+    parser.add_argument("--epochs", type=int, default=8, help="passes over the training set")
+    parser.add_argument("--batch-size", type=int, default=64, help="minibatch size")
+    parser.add_argument("--learning-rate", type=float, default=2.5e-4, help="Adam learning rate")
+    parser.add_argument("--validation-fraction", type=float, default=0.1,
+                        help="share of demos held out whole for validation accuracy")
+    parser.add_argument("--eval-episodes", type=int, default=32, help="online evaluation episodes (0: skip)")
+    parser.add_argument("--eval-max-steps", type=int, default=1000, help="step budget of each evaluation episode")
+    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    parser.add_argument("--device", type=str, default="cpu", help="torch device")
+    args = parser.parse_args(argv)
+    args.run_name = args.run_name or f"digstone__{args.seed}__{int(time.time())}"
+    return args
+
+
+def grey(pov: np.ndarray) -> np.ndarray:
+    """(..., 64, 64, 3) uint8 RGB -> (..., 64, 64) uint8 luma."""
+    return ((pov.astype(np.uint16) * GREY).sum(-1) >> 8).astype(np.uint8)
+
+
+def nearest_action(actions: np.ndarray, codebook: np.ndarray) -> np.ndarray:
+    """(N,) index of each action vector's nearest codebook action (Euclidean)."""
+    dist = (actions ** 2).sum(1, keepdims=True) - 2 * actions @ codebook.T + (codebook ** 2).sum(1)
+    return dist.argmin(axis=1)
+
+
+class FrameStack:
+    """The last ``k`` grey frames of each of B envs; rows flagged in ``reset_mask`` (new episodes) are filled
+    with their first frame, as at the start."""
+
+    def __init__(self, k: int):
+        self.k, self.frames = k, None
+
+    def push(self, pov: np.ndarray, reset_mask: np.ndarray | None = None) -> np.ndarray:
+        frame = grey(np.asarray(pov))
+        if self.frames is None or len(self.frames) != len(frame):
+            self.frames = np.repeat(frame[:, None], self.k, axis=1)
+            return self.frames.copy()
+        self.frames = np.concatenate([self.frames[:, 1:], frame[:, None]], axis=1)
+        if reset_mask is not None and reset_mask.any():
+            self.frames[reset_mask] = frame[reset_mask, None]
+        return self.frames.copy()
+
+
+class QNetwork(nn.Module):
+    """(B, k, 64, 64) uint8 frames -> relative values over the codebook: ChopTree's three convs and two fully
+    connected layers with a dueling last layer."""
+
+    def __init__(self, frame_stack: int, n_actions: int, channels: list[int], hidden: int):
+        super().__init__()
+        c1, c2, c3 = channels
+        self.encoder = nn.Sequential(nn.Conv2d(frame_stack, c1, 8, stride=4), nn.ReLU(),  # 64 -> 15
+                                     nn.Conv2d(c1, c2, 4, stride=2), nn.ReLU(),  # -> 6
+                                     nn.Conv2d(c2, c3, 3, stride=1), nn.ReLU(), nn.Flatten())  # -> 4
+        self.fc = nn.Sequential(nn.Linear(c3 * 4 * 4, hidden), nn.ReLU())
+        self.value, self.advantage = nn.Linear(hidden, 1), nn.Linear(hidden, n_actions)
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        hidden = self.fc(self.encoder(frames.float() / 255.0))
+        advantage = self.advantage(hidden)
+        return self.value(hidden) + advantage - advantage.mean(dim=1, keepdim=True)
+
+
+def margin_matrix(codebook: np.ndarray, margin: float, by_distance: bool) -> torch.Tensor:
+    """(A, A) margins l(a_D, a): the paper's ``margin * (a != a_D)``, or (``by_distance``) that margin scaled by how
+    far apart the two actions' vectors are, capped at 1 at the codebook's median distance. K-means splits one
+    behaviour (attack, say) into many centroids that differ only in camera jitter; with a flat margin no single
+    one of them is the demonstrator's action most of the time in a state, so the margin loss is minimised by
+    leaving their values tied, and the argmax is arbitrary. Near-duplicates get a near-zero margin instead."""
+    if not by_distance:
+        return torch.full((len(codebook),) * 2, margin).fill_diagonal_(0.0)
+    distance = np.sqrt(((codebook[:, None, :] - codebook[None, :, :]) ** 2).sum(-1))
+    reference = np.median(distance[~np.eye(len(codebook), dtype=bool)])
+    return torch.as_tensor(margin * np.minimum(1.0, distance / reference), dtype=torch.float32)
+
+
+def larmi_loss(q: torch.Tensor, demo_action: torch.Tensor, margins: torch.Tensor) -> torch.Tensor:
+    """Mean over the batch of max_a [Q(s, a) + l(a_D, a)] - Q(s, a_D) with l = ``margins[a_D]`` (zero on the
+    diagonal, so never negative: a = a_D is in the max)."""
+    return ((q + margins[demo_action]).max(dim=1).values - q.gather(1, demo_action[:, None])[:, 0]).mean()
+
+
+def dig_stone_demos(data_dir: str, codebooks: seihai.Codebooks, frame_stack: int) -> dict[str, np.ndarray]:
+    """The DigStone phase of every ObtainDiamond demo: ``frames`` (N, k, 64, 64) uint8, ``action`` (N,)
+    codebook indices and ``trajectory`` (N,) demo indices."""
+    demos = seihai.load_demos(data_dir)
+    data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold)
+    pipe = mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=data_dir)
+    frames, actions, trajectory = [], [], []
+    for i, name in enumerate(data.names):
+        rows = np.flatnonzero((data.trajectory == i) & (data.phase == seihai.DIG_STONE))
+        if rows.size == 0:
+            continue
+        steps = data.step[rows]
+        pov = grey(pipe.load_trajectory(name).pov)
+        frames.append(pov[np.clip(steps[:, None] + np.arange(1 - frame_stack, 1), 0, None)])
+        actions.append(nearest_action(data.action_vector[rows], codebooks.discrete_actions))
+        trajectory.append(np.full(rows.size, i))
+    if not frames:
+        raise ValueError(f"no demo under {data_dir} reaches the DigStone phase; make a larger dataset")
+    return {"frames": np.concatenate(frames), "action": np.concatenate(actions),
+            "trajectory": np.concatenate(trajectory), "n_trajectories": len(data.names)}
+
+
+class DigStonePolicy:
+    """Acts through the codebook on the relative values: samples softmax(Q / temperature), or argmax_a Q(s, a)
+    at temperature 0 (the paper's greedy policy, which in this partially observed world walks into the same
+    wall forever). Stateful when frames are stacked: ``act(obs, reset_mask)`` takes the (B,) rows that start a
+    new episode; None treats none as new, except that the first call (or a new batch size) starts every row.
+    ``values(obs, reset_mask)`` gives the (B, 60) relative values."""
+
+    def __init__(self, model: QNetwork, codebook: np.ndarray, frame_stack: int, device: str, temperature: float,
+                 seed: int):
+        self.model, self.codebook, self.device, self.temperature = model.eval(), codebook, device, temperature
+        self.stack = FrameStack(frame_stack)
+        self.rng = np.random.default_rng(seed)
+
+    @torch.no_grad()
+    def values(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None) -> np.ndarray:
+        frames = torch.as_tensor(self.stack.push(obs["pov"], reset_mask), device=self.device)
+        return self.model(frames).cpu().numpy()
+
+    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None) -> np.ndarray:
+        q = self.values(obs, reset_mask)
+        if self.temperature == 0:
+            return self.codebook[q.argmax(axis=1)]
+        logits = (q - q.max(axis=1, keepdims=True)) / self.temperature
+        probs = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
+        choice = (probs.cumsum(axis=1) < self.rng.random((len(q), 1))).sum(axis=1)  # inverse-CDF sampling
+        return self.codebook[np.minimum(choice, len(self.codebook) - 1)]
+
+
+def load_policy(path: str = "artifacts/digstone.pt", device: str = "cpu",
+                expect: dict[str, Any] | None = None) -> DigStonePolicy:
+    """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
+    payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
+    flags = meta["flags"]
+    model = QNetwork(flags["frame_stack"], len(payload["codebook"]), flags["channels"], flags["hidden"]).to(device)
+    model.load_state_dict(payload["model"])
+    return DigStonePolicy(model, payload["codebook"], flags["frame_stack"], device, flags["temperature"], meta["seed"])
+
+
+class RandomCodebookPolicy:
+    """The untrained baseline: uniformly random codebook actions."""
+
+    def __init__(self, codebook: np.ndarray, seed: int):
+        self.codebook, self.rng = codebook, np.random.default_rng(seed)
+
+    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None) -> np.ndarray:
+        return self.codebook[self.rng.integers(len(self.codebook), size=len(obs["pov"]))]
+
+
+def evaluate(policy: Any, env_kwargs: dict[str, Any], log_threshold: int, stone_threshold: int, episodes: int,
+             max_steps: int, seed: int) -> dict[str, Any]:
+    """Conditional success rate: from the DigStone start (wooden pickaxe equipped), the share of episodes of
+    ObtainDiamondDense whose rewards count ``stone_threshold`` cobblestones (+16 each) within ``max_steps``."""
+    start_inventory, equipped = seihai.phase_starts(log_threshold, stone_threshold)[seihai.DIG_STONE]
+    envs = gymnasium.make_vec(OBTAIN_DIAMOND_DENSE_ENV, num_envs=episodes, obf_key=env_kwargs["obf_key"],
+                              texture_key=env_kwargs["texture_key"], start_inventory=start_inventory,
+                              start_equipped=equipped, max_episode_steps=max_steps)
+    obs, _ = envs.reset(seed=seed)
+    cobblestones = np.zeros(episodes, dtype=np.int64)
+    steps_to_goal = np.full(episodes, np.nan)
+    running, frames = np.ones(episodes, dtype=bool), 0
+    reset = np.ones(episodes, dtype=bool)
+    for t in range(max_steps):
+        obs, reward, terminated, truncated, _ = envs.step({"vector": policy.act(obs, reset)})
+        reset = terminated | truncated
+        frames += int(running.sum())
+        cobblestones += running & ((np.rint(reward).astype(np.int64) & seihai.COBBLESTONE) > 0)
+        steps_to_goal[running & (cobblestones >= stone_threshold)] = t + 1
+        running &= ~reset & np.isnan(steps_to_goal)
+        if not running.any():
+            break
+    envs.close()
+    success = ~np.isnan(steps_to_goal)
+    return {"success_rate": float(success.mean()), "mean_cobblestones": float(cobblestones.mean()),
+            "mean_steps_to_success": float(np.nanmean(steps_to_goal)) if success.any() else float("nan"),
+            "episodes": episodes, "max_steps": max_steps, "env_frames": frames, "start_inventory": start_inventory}
+
+
+def train(args: argparse.Namespace) -> dict[str, Any]:
+    """LarMI on the DigStone demos, save the agent and evaluate it online; returns the metrics."""
+    start = time.time()
+    seihai.seed_everything(args.seed)
+    torch.set_num_threads(args.threads)
+    codebooks = seihai.load_codebooks(args.codebooks, expect={"data_fingerprint": seihai.demos_fingerprint(
+        args.data_dir)})
+    env_kwargs = dict(mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=args.data_dir).env_kwargs)
+    demos = dig_stone_demos(args.data_dir, codebooks, args.frame_stack)
+    is_val = seihai.split_trajectories(demos["n_trajectories"], args.validation_fraction, args.seed)[demos["trajectory"]]
+    train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    print(f"{len(demos['action'])} DigStone demo steps ({len(train_idx)} train / {len(val_idx)} validation), "
+          f"{len(codebooks.discrete_actions)} actions, stone threshold {codebooks.stone_threshold}")
+
+    device = torch.device(args.device)
+    model = QNetwork(args.frame_stack, len(codebooks.discrete_actions), args.channels, args.hidden).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
+    margins = margin_matrix(codebooks.discrete_actions, args.margin, args.margin_by_distance).to(device)
+    frames, actions = torch.as_tensor(demos["frames"]), torch.as_tensor(demos["action"])
+    rng = np.random.default_rng(args.seed)
+
+    @torch.no_grad()
+    def score(index: np.ndarray) -> tuple[float, float]:
+        """(LarMI loss, argmax accuracy) over ``index``."""
+        if len(index) == 0:
+            return float("nan"), float("nan")
+        loss, hits = 0.0, 0
+        for chunk in np.array_split(index, max(1, len(index) // 1024)):
+            q = model(frames[chunk].to(device))
+            loss += larmi_loss(q, actions[chunk].to(device), margins).item() * len(chunk)
+            hits += int((q.argmax(1).cpu() == actions[chunk]).sum())
+        return loss / len(index), hits / len(index)
+
+    history = []
+    for epoch in range(args.epochs):
+        model.train()
+        for batch in np.array_split(rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)):
+            loss = larmi_loss(model(frames[batch].to(device)), actions[batch].to(device), margins)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        model.eval()
+        (train_loss, train_acc), (val_loss, val_acc) = score(train_idx), score(val_idx)
+        history.append({"epoch": epoch, "train_loss": train_loss, "train_accuracy": train_acc,
+                        "validation_loss": val_loss, "validation_accuracy": val_acc})
+        print(f"epoch {epoch:3d} larmi train {train_loss:.4f} val {val_loss:.4f}, acc train {train_acc:.3f} "
+              f"val {val_acc:.3f}")
+    meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=env_kwargs, env_frames=0)
+    seihai.save_artifact(args.out, {"model": model.state_dict(), "codebook": codebooks.discrete_actions}, meta)
+    metrics: dict[str, Any] = {"env_frames": 0, "history": history, "n_train": len(train_idx),
+                               "n_validation": len(val_idx), "train_seconds": time.time() - start}
+
+    if args.eval_episodes > 0:
+        policy = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
+        baseline = RandomCodebookPolicy(codebooks.discrete_actions, args.seed)
+        metrics["eval"] = {label: evaluate(acting, env_kwargs, codebooks.log_threshold, codebooks.stone_threshold,
+                                           args.eval_episodes, args.eval_max_steps, args.seed + 100_000)
+                           for label, acting in (("digstone", policy), ("random_codebook", baseline))}
+        metrics["eval_env_frames"] = sum(r["env_frames"] for r in metrics["eval"].values())
+        for label, result in metrics["eval"].items():
+            print(f"online {label}: {codebooks.stone_threshold} cobblestones from {result['start_inventory']} within "
+                  f"{args.eval_max_steps} steps in {result['success_rate']:.1%} of {args.eval_episodes} episodes "
+                  f"(mean {result['mean_cobblestones']:.1f} cobblestones)")
+    metrics["wall_seconds"] = time.time() - start
+    seihai.write_json(Path("runs") / args.run_name / "digstone.json", metrics)
+    print(f"env_frames=0 (eval {metrics.get('eval_env_frames', 0)}) -> {args.out} ({metrics['wall_seconds']:.1f}s)")
+    return metrics
+
+
+if __name__ == "__main__":
+    train(parse_args())

@@ -1,0 +1,147 @@
+"""RandomSearch agent (SEIHAI paper, Method: "The RandomSearch Agent"): DigStone mixed with random actions.
+
+At every step each env takes a uniformly random action of the 60-action codebook with probability equal to
+its exploration threshold, and otherwise the DigStone agent's action. The threshold rises linearly over the
+episode from ``--start-threshold`` to 1, reached after ``--steps-to-one`` steps, so the agent first digs like
+DigStone and then searches ever more randomly for iron ore, wherever it is. Nothing is trained (0 env frames):
+the artifact records the exploration flags and the DigStone checkpoint it builds on (loaded with
+``digstone.load_policy``; its bytes' hash is kept, so a retrained DigStone is refused until this is re-run).
+
+At the end it plays from a reset holding the RandomSearch start (a stone pickaxe equipped, seihai.phase_starts)
+and reports the conditional success rate: the share of episodes whose sparse ObtainDiamond reward pays for the
+first iron ore (64) within the budget, beside pure DigStone (threshold 0) and pure random actions (threshold 1).
+
+    python random_search.py --data-dir data       # -> artifacts/random_search.pt, runs/<run_name>/random_search.json
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import digstone
+import mineworld.data
+import seihai
+
+SCRIPT = "random_search.py"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
+    parser.add_argument("--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS,
+                        help="codebooks written by discretize.py")
+    parser.add_argument("--digstone", type=str, default="artifacts/digstone.pt", help="checkpoint of digstone.py")
+    parser.add_argument("--out", type=str, default="artifacts/random_search.pt", help="where to write the agent")
+    parser.add_argument("--seed", type=int, default=1, help="seed of the random actions and the envs")
+    parser.add_argument("--run-name", type=str, default=None,
+                        help="metrics go to runs/<run_name>/ (default: random_search__<seed>__<time>)")
+    parser.add_argument("--start-threshold", type=float, default=0.0,
+                        help="exploration threshold (probability of a random action) when the agent takes over")
+    parser.add_argument("--steps-to-one", type=int, default=6000,
+                        help="steps over which the threshold rises linearly from the start value to 1 (default: "
+                             "ObtainDiamond's episode limit, so it is fully random only at the very end)")
+    parser.add_argument("--eval-episodes", type=int, default=64, help="online evaluation episodes (0: skip)")
+    parser.add_argument("--eval-max-steps", type=int, default=3000, help="step budget of each evaluation episode")
+    parser.add_argument("--device", type=str, default="cpu", help="torch device")
+    args = parser.parse_args(argv)
+    args.run_name = args.run_name or f"random_search__{args.seed}__{int(time.time())}"
+    return args
+
+
+def exploration_threshold(step: np.ndarray, start: float, steps_to_one: int) -> np.ndarray:
+    """Probability of a random action at each env's episode step: linear from ``start`` to 1 at ``steps_to_one``."""
+    return np.minimum(1.0, start + (1.0 - start) * np.asarray(step) / max(1, steps_to_one))
+
+
+class RandomSearchPolicy:
+    """DigStone's argmax action, replaced by a uniformly random codebook action with the exploration threshold's
+    probability. Stateful (each env's episode step, DigStone's frame stack): ``act(obs, reset_mask)`` takes the
+    (B,) rows that start a new episode; None treats none as new, except that the first call (or a new batch
+    size) starts every row."""
+
+    def __init__(self, dig_stone: digstone.DigStonePolicy, start: float, steps_to_one: int, seed: int):
+        self.dig_stone, self.start, self.steps_to_one = dig_stone, start, steps_to_one
+        self.codebook = dig_stone.codebook
+        self.rng = np.random.default_rng(seed)
+        self.step: np.ndarray | None = None
+
+    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None) -> np.ndarray:
+        batch = len(obs["pov"])
+        if self.step is None or len(self.step) != batch:
+            self.step, reset_mask = np.zeros(batch, dtype=np.int64), np.ones(batch, dtype=bool)
+        elif reset_mask is not None:
+            self.step[reset_mask] = 0
+        action = self.dig_stone.act(obs, reset_mask)  # every step, so DigStone's frame stack stays current
+        explore = self.rng.random(batch) < exploration_threshold(self.step, self.start, self.steps_to_one)
+        action[explore] = self.codebook[self.rng.integers(len(self.codebook), size=int(explore.sum()))]
+        self.step += 1
+        return action
+
+
+def file_hash(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def load_policy(path: str = "artifacts/random_search.pt", device: str = "cpu",
+                expect: dict[str, Any] | None = None) -> RandomSearchPolicy:
+    """Load the agent and the DigStone checkpoint it names, refusing either if ``expect`` disagrees or if the
+    DigStone file changed since this agent was made."""
+    _, meta = seihai.load_artifact(path, expect, script=SCRIPT)
+    if file_hash(meta["digstone_path"]) != meta["digstone_hash"]:
+        raise seihai.ArtifactMismatchError(f"{path} was made with another {meta['digstone_path']} (its hash "
+                                           f"changed); rerun random_search.py")
+    dig_stone = digstone.load_policy(meta["digstone_path"], device,
+                                     expect={"codebook_fingerprint": meta["codebook_fingerprint"]})
+    flags = meta["flags"]
+    return RandomSearchPolicy(dig_stone, flags["start_threshold"], flags["steps_to_one"], meta["seed"])
+
+
+def evaluate(policy: Any, env_kwargs: dict[str, Any], log_threshold: int, stone_threshold: int, episodes: int,
+             max_steps: int, seed: int) -> dict[str, Any]:
+    """Conditional success rate: from the RandomSearch start (stone pickaxe equipped), the share of episodes
+    whose sparse reward pays for the first iron ore within ``max_steps``."""
+    start_inventory, equipped = seihai.phase_starts(log_threshold, stone_threshold)[seihai.RANDOM_SEARCH]
+    result = seihai.crafting_success_rate(policy, env_kwargs, start_inventory, equipped, episodes, max_steps, seed,
+                                          goal_reward=seihai.IRON_ORE)
+    return {**result, "start_inventory": start_inventory}
+
+
+def train(args: argparse.Namespace) -> dict[str, Any]:
+    """Build the agent on the DigStone checkpoint, save it and evaluate it online; returns the metrics."""
+    start = time.time()
+    seihai.seed_everything(args.seed)
+    codebooks = seihai.load_codebooks(args.codebooks)
+    env_kwargs = dict(mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=args.data_dir).env_kwargs)
+    seihai.check_provenance(codebooks.meta, {"obf_key": env_kwargs["obf_key"]}, args.codebooks)
+    expect = {"codebook_fingerprint": codebooks.fingerprint, "obf_key": env_kwargs["obf_key"]}
+    digstone.load_policy(args.digstone, args.device, expect=expect)  # refuse a mismatched one before saving
+    meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=env_kwargs, env_frames=0,
+                             digstone_path=str(args.digstone), digstone_hash=file_hash(args.digstone))
+    seihai.save_artifact(args.out, {}, meta)
+    metrics: dict[str, Any] = {"env_frames": 0}
+    if args.eval_episodes > 0:
+        policy = load_policy(args.out, args.device, expect=expect)
+        variants = {"random_search": policy,
+                    "digstone_only": RandomSearchPolicy(policy.dig_stone, 0.0, 10 ** 9, args.seed),
+                    "random_codebook": RandomSearchPolicy(policy.dig_stone, 1.0, 1, args.seed)}
+        metrics["eval"] = {label: evaluate(acting, env_kwargs, codebooks.log_threshold, codebooks.stone_threshold,
+                                           args.eval_episodes, args.eval_max_steps, args.seed + 100_000)
+                           for label, acting in variants.items()}
+        metrics["eval_env_frames"] = sum(r["episodes"] * r["max_steps"] for r in metrics["eval"].values())
+        for label, result in metrics["eval"].items():
+            print(f"online {label}: iron ore from {result['start_inventory']} within {args.eval_max_steps} steps "
+                  f"in {result['success_rate']:.1%} of {args.eval_episodes} episodes")
+    metrics["wall_seconds"] = time.time() - start
+    seihai.write_json(Path("runs") / args.run_name / "random_search.json", metrics)
+    print(f"env_frames=0 (eval at most {metrics.get('eval_env_frames', 0)}) -> {args.out} "
+          f"({metrics['wall_seconds']:.1f}s)")
+    return metrics
+
+
+if __name__ == "__main__":
+    train(parse_args())
