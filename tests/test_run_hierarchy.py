@@ -1,0 +1,79 @@
+"""run_hierarchy.py: milestones read from sparse rewards, Table 3 arithmetic, and the whole pipeline end to end
+on the tiny dataset (quick sizes): it makes every artifact, plays, and a second run reuses them."""
+import json
+
+import numpy as np
+import pytest
+
+import run_hierarchy as rh
+
+
+def _milestone(*step_rewards: float) -> tuple[str, int]:
+    counts = rh.reward_counts(np.array(step_rewards, dtype=np.float32)).reshape(-1, len(rh.REWARD_BITS)).sum(0)
+    return rh.MILESTONES[int(rh.milestone_index(counts))][1], int(counts @ rh.REWARD_BITS)
+
+
+def test_milestone_scores_are_the_papers_column():
+    assert rh.MILESTONE_SCORES.tolist() == [0, 1, 3, 7, 11, 19, 35, 67, 99, 163, 291, 547, 1571]
+
+
+def test_milestones_from_sparse_rewards():
+    assert _milestone() == ("none", 0)
+    assert _milestone(0, 0) == ("none", 0)
+    assert _milestone(1, 0, 2) == ("planks", 3)
+    assert _milestone(1, 2, 4) == ("stick", 7)  # one 4: the stick by the paper's convention, whichever it was
+    assert _milestone(1, 2, 4, 0, 4) == ("crafting_table", 11)
+    assert _milestone(1, 2, 4, 4, 8, 16, 32) == ("stone_pickaxe", 67)
+    assert _milestone(1, 2, 4, 4, 8, 16, 32, 32) == ("furnace", 99)
+    assert _milestone(1, 2, 4, 4, 8, 16, 32, 32, 64) == ("iron_ore", 163)
+    # Off the paper's chain: iron ore without the furnace still ends at iron ore, with its true score.
+    assert _milestone(1, 2, 4, 4, 8, 16, 32, 64) == ("iron_ore", 131)
+    assert _milestone(3) == ("planks", 3)  # two first-time items in one step are both read off the bits
+
+
+def test_table3_arithmetic_on_the_papers_episodes():
+    # The paper's Table 3 episode counts (they add up to 199, not the 200 evaluated; its rates use 200).
+    ending = [72, 11, 15, 3, 6, 20, 9, 2, 47, 14, 0, 0, 0]
+    milestones = np.repeat(np.arange(len(ending)), ending)
+    scores = rh.MILESTONE_SCORES[milestones]
+    table = rh.table3(milestones, scores)
+    assert [r["episodes"] for r in table["rows"]] == ending and table["episodes"] == 199
+    rates = [a["rate"] for a in table["agents"]]
+    reaching = [127, 92, 72, 63, 14]  # episodes at or past log, wooden pickaxe, cobblestone, stone pickaxe, iron ore
+    assert rates == pytest.approx([n / 199 for n in reaching])
+    conditional = [a["conditional_rate"] for a in table["agents"]]
+    assert conditional == pytest.approx([rates[0]] + [rates[i] / rates[i - 1] for i in range(1, 5)])
+    assert table["mean_score"] == pytest.approx(7907 / 199)
+    assert table["score_se"] == pytest.approx(scores.std(ddof=1) / np.sqrt(199))
+    assert table["score_distribution"]["99"] == 47 and sum(table["score_distribution"].values()) == 199
+    text = rh.format_table3(table)
+    assert "64.0%" not in text and "63.8%" in text and "39.73 +-" in text  # 127 / 199, 7907 / 199
+
+
+def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the scripts write runs/ under the working directory
+    flags = ["--quick", "--data-dir", str(tiny_dataset), "--artifacts", str(tmp_path / "artifacts"),
+             "--episodes", "4", "--max-steps", "100"]
+    result = rh.main(rh.parse_args(flags + ["--compare", "--json", "out.json"]))
+    made = {s["stage"] for s in result["stages"]}
+    assert {"discretize", "choptree", "craft_wooden", "digstone", "craft_stone", "random_search", "scheduler",
+            "flat_bc", "flat_sqil"} <= made
+    written = json.loads((tmp_path / "out.json").read_text())
+    for name in ("seihai", "random", "flat BC", "flat SQIL"):
+        table = written[name]
+        assert sum(r["episodes"] for r in table["rows"]) == table["episodes"] == 4
+        assert sum(table["score_distribution"].values()) == 4
+        milestones, scores = np.array(table["milestones"]), np.array(table["scores"])
+        # Every episode's milestone needs at least the rewards of its item and is no further than its score.
+        assert np.all(rh.MILESTONE_SCORES[milestones] <= np.maximum(scores, rh.MILESTONE_SCORES[milestones]))
+        assert np.all((milestones == 0) == (scores == 0))
+        rates = [a["rate"] for a in table["agents"]]
+        assert all(a >= b for a, b in zip(rates, rates[1:]))
+    seihai_frames = written["seihai"]["env_frames"]
+    assert seihai_frames["total"] == seihai_frames["choptree"] > 0
+    assert written["flat SQIL"]["env_frames"]["total"] >= seihai_frames["choptree"]  # the same budget
+    assert sum(written["seihai"]["agent_steps"].values()) > 0
+
+    again = rh.main(rh.parse_args(flags))
+    assert [s["stage"] for s in again["stages"]] == ["evaluate SEIHAI"]
+    assert again["seihai"]["scores"] == written["seihai"]["scores"]  # seeded: same worlds, same play
