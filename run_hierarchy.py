@@ -38,6 +38,7 @@ import mineworld.data
 import seihai
 from mineworld.demos import write_dataset
 from mineworld.items import REWARD_VALUES
+from mineworld.rules import TASKS
 
 # ------------------------------------------------------------------------------------------------ milestones
 # Table 3's rows in the paper's order: (agent whose phase the item belongs to, item).
@@ -328,7 +329,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.data_dir = args.data_dir or ("data_quick" if args.quick else "data")
     args.artifacts = args.artifacts or ("artifacts_quick" if args.quick else "artifacts")
     args.episodes = args.episodes or (8 if args.quick else 200)
-    args.max_steps = args.max_steps or (1000 if args.quick else gymnasium.spec(seihai.ENV_ID).max_episode_steps)
+    args.max_steps = args.max_steps or (1000 if args.quick else TASKS["ObtainDiamond"].max_episode_steps)
     return args
 
 
