@@ -4,8 +4,8 @@ Soft Q Imitation Learning over the 60-action codebook of discretize.py: every de
 nearest codebook action; demo transitions get reward 1 and the agent's own transitions reward 0, each batch is
 half demo, half agent, and the target is the soft (log-sum-exp) value of a target network. The Q-network is
 the paper's: three conv layers and two fully connected layers with a dueling head, on the grey pov (frame
-stack and frame skip are flags). A small deconv decoder from the conv features reconstructs the newest frame
-at 32x32 (the auxiliary task that helps the features find trees under the obfuscated textures).
+stack and frame skip are flags). A small transposed-conv head on the conv features reconstructs the newest frame
+at 32x32 (the auxiliary task that helps the features find trees under unfamiliar textures).
 
 Two stages, splitting ``--total-steps`` env frames by ``--treechop-fraction`` (default half and half):
 1. the Treechop env with the Treechop demos;
@@ -115,7 +115,7 @@ class FrameStack:
 
 class QNetwork(nn.Module):
     """(B, k, 64, 64) uint8 frames -> Q-values over the codebook; three convs, two fully connected layers with a
-    dueling last layer, and a deconv decoder that reconstructs the newest frame at 32x32 from the conv features."""
+    dueling last layer, and a transposed-conv head that rebuilds the newest frame at 32x32 from the conv features."""
 
     def __init__(self, frame_stack: int, n_actions: int, channels: list[int], hidden: int):
         super().__init__()
@@ -125,7 +125,7 @@ class QNetwork(nn.Module):
                                      nn.Conv2d(c2, c3, 3, stride=1), nn.ReLU())  # -> 4
         self.fc = nn.Sequential(nn.Flatten(), nn.Linear(c3 * 4 * 4, hidden), nn.ReLU())
         self.value, self.advantage = nn.Linear(hidden, 1), nn.Linear(hidden, n_actions)
-        self.decoder = nn.Sequential(nn.ConvTranspose2d(c3, c2, 4, stride=2, padding=1), nn.ReLU(),  # 4 -> 8
+        self.reconstruction_head = nn.Sequential(nn.ConvTranspose2d(c3, c2, 4, stride=2, padding=1), nn.ReLU(),  # 4 -> 8
                                      nn.ConvTranspose2d(c2, c1, 4, stride=2, padding=1), nn.ReLU(),  # -> 16
                                      nn.ConvTranspose2d(c1, 1, 4, stride=2, padding=1))  # -> 32
 
@@ -134,7 +134,7 @@ class QNetwork(nn.Module):
         hidden = self.fc(features)
         advantage = self.advantage(hidden)
         q = self.value(hidden) + advantage - advantage.mean(dim=1, keepdim=True)
-        return (q, self.decoder(features)[:, 0]) if reconstruct else q
+        return (q, self.reconstruction_head(features)[:, 0]) if reconstruct else q
 
 
 def soft_value(q: torch.Tensor, alpha: float) -> torch.Tensor:

@@ -3,7 +3,7 @@
 The DigStone phase of each ObtainDiamond demo (from the wooden pickaxe to the learned stone threshold of
 cobblestones, seihai.division_points) is labelled with each step's nearest action of discretize.py's 60-action
 codebook, and the ChopTree agent's network shape (three convs, two fully connected layers with a dueling last
-layer, on the grey pov; no reconstruction decoder) learns "relative values" Q(s, a) with the paper's loss
+layer, on the grey pov; no reconstruction head) learns "relative values" Q(s, a) with the paper's loss
 
     J(Q) = max_a [Q(s, a) + T * (a != a_D)] - Q(s, a_D),
 
