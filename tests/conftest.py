@@ -1,6 +1,7 @@
-"""Shared fixtures: a tiny real demonstration dataset, written once per test session."""
+"""Shared fixtures, made once per test session: a tiny real demonstration dataset and its codebooks."""
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -17,3 +18,24 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("tiny_dataset")
     write_dataset(root, workers=2, log=lambda line: None, **TINY)
     return root
+
+
+@pytest.fixture(scope="session")
+def tiny_codebooks(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """codebooks.npz of ``tiny_dataset`` (discretize.py with small K-means settings). Read-only: tests copy it
+    into their working directory with ``codebooks_in``."""
+    import discretize
+
+    out = tmp_path_factory.mktemp("tiny_codebooks")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(out)  # discretize writes runs/ under the working directory
+        discretize.train(discretize.parse_args(["--data-dir", str(tiny_dataset), "--out", "codebooks.npz",
+                                                "--kmeans-n-init", "1", "--dp-n-init", "1",
+                                                "--max-kmeans-samples", "2000"]))
+    return out / "codebooks.npz"
+
+
+def codebooks_in(directory: Path, tiny_codebooks: Path) -> Path:
+    """Copy the session's codebooks to ``directory``/codebooks.npz, where the scripts under test look."""
+    shutil.copy(tiny_codebooks, directory / "codebooks.npz")
+    return directory

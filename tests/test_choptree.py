@@ -8,9 +8,9 @@ import torch
 
 import choptree
 import digstone
-import discretize
 import mineworld.data
 import seihai
+from conftest import codebooks_in
 
 TINY_FLAGS = ["--total-steps", "192", "--num-envs", "4", "--max-episode-steps", "16", "--learning-starts", "32",
               "--train-frequency", "16", "--target-network-frequency", "64", "--channels", "4", "8", "8",
@@ -19,15 +19,9 @@ TINY_FLAGS = ["--total-steps", "192", "--num-envs", "4", "--max-episode-steps", 
 
 
 @pytest.fixture(scope="module")
-def workdir(tiny_dataset, tmp_path_factory):
+def workdir(tiny_codebooks, tmp_path_factory):
     """A directory with codebooks of the tiny dataset; scripts run with it as the working directory."""
-    out = tmp_path_factory.mktemp("choptree")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.chdir(out)
-        discretize.train(discretize.parse_args(["--data-dir", str(tiny_dataset), "--out", "codebooks.npz",
-                                                "--kmeans-n-init", "1", "--dp-n-init", "1",
-                                                "--max-kmeans-samples", "2000"]))
-    return out
+    return codebooks_in(tmp_path_factory.mktemp("choptree"), tiny_codebooks)
 
 
 def _train(tiny_dataset, out: str, *extra: str) -> dict:

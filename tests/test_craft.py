@@ -7,20 +7,14 @@ import pytest
 
 import craft_stone
 import craft_wooden
-import discretize
 import seihai
+from conftest import codebooks_in
 
 
 @pytest.fixture(scope="module")
-def workdir(tiny_dataset, tmp_path_factory):
+def workdir(tiny_codebooks, tmp_path_factory):
     """A directory with codebooks of the tiny dataset; scripts run with it as the working directory."""
-    out = tmp_path_factory.mktemp("craft")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.chdir(out)
-        discretize.train(discretize.parse_args(["--data-dir", str(tiny_dataset), "--out", "codebooks.npz",
-                                                "--kmeans-n-init", "1", "--dp-n-init", "1",
-                                                "--max-kmeans-samples", "2000"]))
-    return out
+    return codebooks_in(tmp_path_factory.mktemp("craft"), tiny_codebooks)
 
 
 def _obs(batch: int) -> dict:

@@ -2,16 +2,14 @@
 import numpy as np
 import pytest
 
-import discretize
 import flat_bc
 import seihai
+from conftest import codebooks_in
 
 
-def test_flat_bc_trains_loads_and_acts(tiny_dataset, tmp_path, monkeypatch):
+def test_flat_bc_trains_loads_and_acts(tiny_dataset, tiny_codebooks, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    discretize.train(discretize.parse_args(["--data-dir", str(tiny_dataset), "--out", "codebooks.npz",
-                                            "--kmeans-n-init", "1", "--dp-n-init", "1",
-                                            "--max-kmeans-samples", "2000"]))
+    codebooks_in(tmp_path, tiny_codebooks)
     metrics = flat_bc.train(flat_bc.parse_args(["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz",
                                                 "--out", "bc.pt", "--run-name", "smoke", "--epochs", "1",
                                                 "--channels", "8", "16", "16", "--hidden", "32",

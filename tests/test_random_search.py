@@ -4,20 +4,17 @@ import numpy as np
 import pytest
 
 import digstone
-import discretize
 import random_search
 import seihai
+from conftest import codebooks_in
 
 
 @pytest.fixture(scope="module")
-def workdir(tiny_dataset, tmp_path_factory):
+def workdir(tiny_dataset, tiny_codebooks, tmp_path_factory):
     """Codebooks of the tiny dataset and a tiny DigStone checkpoint ds.pt."""
-    out = tmp_path_factory.mktemp("random_search")
+    out = codebooks_in(tmp_path_factory.mktemp("random_search"), tiny_codebooks)
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(out)
-        discretize.train(discretize.parse_args(["--data-dir", str(tiny_dataset), "--out", "codebooks.npz",
-                                                "--kmeans-n-init", "1", "--dp-n-init", "1",
-                                                "--max-kmeans-samples", "2000"]))
         digstone.train(digstone.parse_args(["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz",
                                             "--out", "ds.pt", "--epochs", "1", "--channels", "4", "8", "8",
                                             "--hidden", "16", "--threads", "1", "--eval-episodes", "0"]))

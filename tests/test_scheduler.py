@@ -2,16 +2,14 @@
 import numpy as np
 import pytest
 
-import discretize
 import scheduler
 import seihai
+from conftest import codebooks_in
 
 
-def test_scheduler_trains_loads_and_predicts(tiny_dataset, tmp_path, monkeypatch):
+def test_scheduler_trains_loads_and_predicts(tiny_dataset, tiny_codebooks, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    discretize.train(discretize.parse_args(["--data-dir", str(tiny_dataset), "--out", "codebooks.npz",
-                                            "--kmeans-n-init", "1", "--dp-n-init", "1",
-                                            "--max-kmeans-samples", "2000"]))
+    codebooks_in(tmp_path, tiny_codebooks)
     metrics = scheduler.train(scheduler.parse_args(["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz",
                                                     "--out", "scheduler.pt", "--run-name", "smoke", "--epochs", "2",
                                                     "--eval-episodes", "2"]))
