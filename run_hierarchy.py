@@ -54,6 +54,7 @@ MILESTONES = (
 # The item whose first reward counts as the agent's success (the paper's "Rate" column).
 AGENT_GOALS = {"ChopTree": "log", "CraftWoodenPickaxe": "wooden_pickaxe", "DigStone": "cobblestone",
                "CraftStonePickaxe": "stone_pickaxe", "RandomSearch": "iron_ore"}
+PROGRESS_EVERY = 500  # evaluation steps between progress lines
 REWARD_BITS = np.array(sorted(set(REWARD_VALUES.values())), dtype=np.int64)  # 1, 2, 4, ..., 1024: distinct bits
 
 
@@ -165,11 +166,16 @@ def play_obtain_diamond(policy: Any, env_kwargs: dict[str, Any], episodes: int, 
     obs, _ = envs.reset(seed=seed)
     counts = np.zeros((episodes, len(REWARD_BITS)), dtype=np.int64)
     running, reset_mask = np.ones(episodes, dtype=bool), np.ones(episodes, dtype=bool)
+    step, start = 0, time.time()
     while running.any():
         obs, reward, terminated, truncated, _ = envs.step({"vector": policy.act(obs, reset_mask)})
         counts[running] += reward_counts(reward[running])
         reset_mask = terminated | truncated
         running &= ~reset_mask
+        step += 1
+        if step % PROGRESS_EVERY == 0:
+            print(f"  step {step}/{max_steps}: {int(running.sum())} of {episodes} episodes running, mean score so far "
+                  f"{(counts @ REWARD_BITS).mean():.2f}, SPS={int(step * episodes / (time.time() - start))}", flush=True)
     envs.close()
     return counts
 
