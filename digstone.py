@@ -33,7 +33,6 @@ import gymnasium
 import numpy as np
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 import mineworld.data
 import seihai

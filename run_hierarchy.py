@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
