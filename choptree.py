@@ -89,12 +89,6 @@ def grey(pov: np.ndarray) -> np.ndarray:
     return ((pov.astype(np.uint16) * GREY).sum(-1) >> 8).astype(np.uint8)
 
 
-def nearest_action(actions: np.ndarray, codebook: np.ndarray) -> np.ndarray:
-    """(N,) index of each action vector's nearest codebook action (Euclidean)."""
-    dist = (actions ** 2).sum(1, keepdims=True) - 2 * actions @ codebook.T + (codebook ** 2).sum(1)
-    return dist.argmin(axis=1)
-
-
 class FrameStack:
     """The last ``k`` grey frames of each of B envs; rows flagged in ``reset_mask`` (new episodes) are filled
     with their first frame, as at the start."""
@@ -191,7 +185,7 @@ def demo_transitions(pipe: Any, codebook: np.ndarray, frame_stack: int, frame_sk
             continue
         frames = grey(traj.pov)
         history = np.clip(steps[:, None] + frame_skip * np.arange(1 - frame_stack, 1), 0, None)  # (n, k)
-        pieces.append((frames[history], nearest_action(traj.action_vector[steps], codebook),
+        pieces.append((frames[history], seihai.nearest_codebook_action(traj.action_vector[steps], codebook),
                        frames[history + frame_skip], np.zeros(len(steps))))
     total = sum(len(p[1]) for p in pieces)
     demos = Transitions(total, frame_stack)
@@ -286,16 +280,6 @@ def evaluate(policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int
     return {"mean_logs": float(logs.mean()), "share_with_a_log": float((logs >= 1).mean()),
             "share_at_threshold": float((logs >= log_threshold).mean()), "log_threshold": log_threshold,
             "episodes": episodes, "max_steps": max_steps, "env_frames": frames}
-
-
-class RandomCodebookPolicy:
-    """The untrained baseline: uniformly random codebook actions."""
-
-    def __init__(self, codebook: np.ndarray, seed: int):
-        self.codebook, self.rng = codebook, np.random.default_rng(seed)
-
-    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None) -> np.ndarray:
-        return self.codebook[self.rng.integers(len(self.codebook), size=len(obs["pov"]))]
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
@@ -405,7 +389,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         trained = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
         metrics["eval"] = {}
         for name, env_id in (("treechop", TREECHOP_ENV), ("obtain_diamond", OBTAIN_DIAMOND_DENSE_ENV)):
-            for label, acting in (("choptree", trained), ("random_codebook", RandomCodebookPolicy(codebook, args.seed))):
+            baseline = seihai.RandomCodebookPolicy(codebook, args.seed)
+            for label, acting in (("choptree", trained), ("random_codebook", baseline)):
                 result = evaluate(acting, env_id, env_kwargs, args.eval_episodes, args.eval_max_steps,
                                   args.seed + 100_000, codebooks.log_threshold)  # worlds training never saw
                 metrics["eval"][f"{name}/{label}"] = result

@@ -73,12 +73,6 @@ def bc_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     return F.cross_entropy(logits, labels)
 
 
-def nearest_centroid(actions: np.ndarray, centroids: np.ndarray) -> np.ndarray:
-    """(N,) index of each action's nearest centroid (Euclidean), i.e. its discrete action."""
-    dist = (actions ** 2).sum(1, keepdims=True) - 2 * actions @ centroids.T + (centroids ** 2).sum(1)
-    return dist.argmin(axis=1)
-
-
 class CraftWoodenPolicy:
     """The trained classifier acting through the crafting centroids: ``act(obs)`` -> (B, 64) action vectors."""
 
@@ -124,7 +118,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     centroids = codebooks.craft_wooden_actions
     data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold)
     critical = (data.phase == seihai.CRAFT_WOODEN) & data.changed
-    obs, labels = data.obs_vector[critical], nearest_centroid(data.action_vector[critical], centroids)
+    obs, labels = data.obs_vector[critical], seihai.nearest_codebook_action(data.action_vector[critical], centroids)
     is_val = seihai.split_trajectories(len(data.names), args.validation_fraction, args.seed)[data.trajectory[critical]]
     label_counts = np.bincount(labels, minlength=len(centroids)).tolist()
     print(f"{critical.sum()} critical CraftWoodenPickaxe actions ({(~is_val).sum()} train / {is_val.sum()} "

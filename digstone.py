@@ -79,12 +79,6 @@ def grey(pov: np.ndarray) -> np.ndarray:
     return ((pov.astype(np.uint16) * GREY).sum(-1) >> 8).astype(np.uint8)
 
 
-def nearest_action(actions: np.ndarray, codebook: np.ndarray) -> np.ndarray:
-    """(N,) index of each action vector's nearest codebook action (Euclidean)."""
-    dist = (actions ** 2).sum(1, keepdims=True) - 2 * actions @ codebook.T + (codebook ** 2).sum(1)
-    return dist.argmin(axis=1)
-
-
 class FrameStack:
     """The last ``k`` grey frames of each of B envs; rows flagged in ``reset_mask`` (new episodes) are filled
     with their first frame, as at the start."""
@@ -155,7 +149,7 @@ def dig_stone_demos(data_dir: str, codebooks: seihai.Codebooks, frame_stack: int
         steps = data.step[rows]
         pov = grey(pipe.load_trajectory(name).pov)
         frames.append(pov[np.clip(steps[:, None] + np.arange(1 - frame_stack, 1), 0, None)])
-        actions.append(nearest_action(data.action_vector[rows], codebooks.discrete_actions))
+        actions.append(seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions))
         trajectory.append(np.full(rows.size, i))
     if not frames:
         raise ValueError(f"no demo under {data_dir} reaches the DigStone phase; make a larger dataset")
@@ -199,16 +193,6 @@ def load_policy(path: str = "artifacts/digstone.pt", device: str = "cpu",
     model = QNetwork(flags["frame_stack"], len(payload["codebook"]), flags["channels"], flags["hidden"]).to(device)
     model.load_state_dict(payload["model"])
     return DigStonePolicy(model, payload["codebook"], flags["frame_stack"], device, flags["temperature"], meta["seed"])
-
-
-class RandomCodebookPolicy:
-    """The untrained baseline: uniformly random codebook actions."""
-
-    def __init__(self, codebook: np.ndarray, seed: int):
-        self.codebook, self.rng = codebook, np.random.default_rng(seed)
-
-    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None) -> np.ndarray:
-        return self.codebook[self.rng.integers(len(self.codebook), size=len(obs["pov"]))]
 
 
 def evaluate(policy: Any, env_kwargs: dict[str, Any], log_threshold: int, stone_threshold: int, episodes: int,
@@ -294,7 +278,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
 
     if args.eval_episodes > 0:
         policy = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
-        baseline = RandomCodebookPolicy(codebooks.discrete_actions, args.seed)
+        baseline = seihai.RandomCodebookPolicy(codebooks.discrete_actions, args.seed)
         metrics["eval"] = {label: evaluate(acting, env_kwargs, codebooks.log_threshold, codebooks.stone_threshold,
                                            args.eval_episodes, args.eval_max_steps, args.seed + 100_000)
                            for label, acting in (("digstone", policy), ("random_codebook", baseline))}

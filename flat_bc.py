@@ -62,7 +62,7 @@ def demo_frames(pipe: mineworld.data.DataPipeline, codebook: np.ndarray) -> tupl
     for i, name in enumerate(pipe.get_trajectory_names()):
         traj = pipe.load_trajectory(name)
         frames.append(choptree.grey(traj.pov[:-1])[:, None])
-        actions.append(choptree.nearest_action(traj.action_vector, codebook))
+        actions.append(seihai.nearest_codebook_action(traj.action_vector, codebook))
         demo.append(np.full(len(traj), i))
     return np.concatenate(frames), np.concatenate(actions), np.concatenate(demo)
 

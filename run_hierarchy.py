@@ -32,7 +32,6 @@ import gymnasium
 import numpy as np
 import torch
 
-import choptree
 import mineworld.data
 import seihai
 from mineworld.demos import write_dataset
@@ -371,7 +370,7 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
           f"; total {sum(frames.values())}")
 
     if args.compare:
-        baselines = {"random": choptree.RandomCodebookPolicy(codebooks.discrete_actions, args.seed),
+        baselines = {"random": seihai.RandomCodebookPolicy(codebooks.discrete_actions, args.seed),
                      "flat BC": pipeline.load(FLAT_BC), "flat SQIL": pipeline.load(FLAT_SQIL)}
         for name, policy in baselines.items():
             result[name] = pipeline.stage(f"evaluate {name}", lambda: evaluate(

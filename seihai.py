@@ -14,18 +14,17 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import random
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import gymnasium
 import numpy as np
 import torch
 
 import mineworld.data  # also registers the mineworld envs
+from mineworld.data import atomic_write
 
 from mineworld.items import REWARD_VALUES
 
@@ -356,21 +355,6 @@ def check_provenance(meta: dict[str, Any], expect: dict[str, Any] | None, path: 
                                     f"the script that made it ({meta.get('script', 'unknown')})")
 
 
-def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
-    """Write through ``write(temp_path)`` into a temp file beside ``path``, then rename it into place, so a
-    reader never sees a half-written file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_json(path: str | Path, value: Any) -> None:
     atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(value, indent=2, sort_keys=True) + "\n"))
 
@@ -435,6 +419,22 @@ def load_codebooks(path: str | Path = DEFAULT_CODEBOOKS, expect: dict[str, Any] 
         raise ArtifactMismatchError(f"{path}: centroids do not match the recorded fingerprint (file damaged?)")
     check_provenance(meta, expect, path)
     return Codebooks(**arrays, meta=meta)
+
+
+def nearest_codebook_action(actions: np.ndarray, codebook: np.ndarray) -> np.ndarray:
+    """(N,) index of each action vector's nearest codebook entry (Euclidean): its discrete action."""
+    dist = (actions ** 2).sum(1, keepdims=True) - 2 * actions @ codebook.T + (codebook ** 2).sum(1)
+    return dist.argmin(axis=1)
+
+
+class RandomCodebookPolicy:
+    """The untrained baseline of every codebook agent: uniformly random codebook actions."""
+
+    def __init__(self, codebook: np.ndarray, seed: int):
+        self.codebook, self.rng = codebook, np.random.default_rng(seed)
+
+    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None) -> np.ndarray:
+        return self.codebook[self.rng.integers(len(self.codebook), size=len(obs["pov"]))]
 
 
 # --------------------------------------------------------------------------------------------- artifacts

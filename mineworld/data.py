@@ -15,10 +15,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import tempfile
 import zipfile
 import zlib
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,6 +32,7 @@ MINERL_NAMES = {f"mineworld/{task}VectorObf-v0": f"MineRL{task}VectorObf-v0" for
 NPZ_FILE, METADATA_FILE, VIDEO_FILE, DATASET_FILE = "rendered.npz", "metadata.json", "recording.mp4", "dataset.json"
 REWARD_KEY, ACTION_KEY, VECTOR_KEY, POV_KEY = "reward", "action$vector", "observation$vector", "observation$pov"
 TEMP_PREFIX = "."  # writers build trajectories in hidden dirs and rename them into place; readers skip these
+TEMP_WRITE_PREFIX = ".tmp-"  # atomic_write's temp files, cleaned up by writers that find them stale
 VIDEO_EXTRA = "pip install -r requirements-minerl.txt"
 
 StepRange = tuple[int | None, int | None]
@@ -343,3 +346,19 @@ def _checked(npz, key: str, shape: tuple[int, ...], steps: int, path: str) -> np
         raise DatasetError(f"{path}: {key!r} has shape {array.shape}, expected {shape} for "
                            f"len({REWARD_KEY!r}) = {steps} steps")
     return array
+
+
+def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
+    """Write through ``write(temp_path)`` into a temp file beside ``path``, then rename it into place, so a
+    reader never sees a half-written file. The temp's name is hidden (a dot-name), so dataset readers skip it.
+    The one atomic file write of the project: datasets, codebooks, checkpoints, metrics, pictures."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f"{TEMP_WRITE_PREFIX}{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

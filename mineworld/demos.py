@@ -23,17 +23,18 @@ import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing import Pool
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mineworld.data import (ACTION_KEY, DATASET_FILE, METADATA_FILE, NPZ_FILE, POV_KEY, REWARD_KEY, VECTOR_KEY,
-                            DatasetError)
+from mineworld.data import (ACTION_KEY, DATASET_FILE, METADATA_FILE, NPZ_FILE, POV_KEY, REWARD_KEY,
+                            TEMP_WRITE_PREFIX, VECTOR_KEY, DatasetError, atomic_write)
 from mineworld.demonstrator import Episode, play_episode
 
 # Demonstrated task -> the env datasets its episodes go to (Episode.rewards keys).
 DATASETS = {"Treechop": ("Treechop",), "ObtainDiamond": ("ObtainDiamond", "ObtainDiamondDense")}
-TEMP = ".tmp-"  # prefix of unfinished writes; hidden from mineworld.data (it skips dot-names)
+TEMP = TEMP_WRITE_PREFIX  # prefix of unfinished writes; hidden from mineworld.data (it skips dot-names)
 # zlib level, np.savez_compressed's. On the default dataset's pov: 284 B/frame at 69 us/frame; level 1 is 754 B/frame
 # at 28 us/frame. Both fit the budgets; 6 keeps the dataset under 0.4 GB.
 LEVEL = 6
@@ -112,7 +113,7 @@ def _prepare_env_dir(out: str, reward_env: str, seed: int, obf_key: int, texture
             raise DatasetError(f"{path}: this dataset was made with {existing}, not {info}; resume it with the "
                                f"same --seed/--obf-key/--texture-key or write to another --out")
         return
-    _atomic_write(path, json.dumps(info, indent=1).encode())
+    atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(info, indent=1)))
 
 
 def _missing(out: str, task: str, index: int, seed: int) -> list[str]:
@@ -160,13 +161,6 @@ def _write_trajectory(env_dir: str, name: str, members: list[_Member], metadata:
     with open(os.path.join(temp, METADATA_FILE), "w") as f:
         json.dump(metadata, f, indent=1, default=_json_default)
     os.rename(temp, os.path.join(env_dir, name))
-
-
-def _atomic_write(path: str, data: bytes) -> None:
-    temp = os.path.join(os.path.dirname(path), f"{TEMP}{os.path.basename(path)}-{os.getpid()}")
-    with open(temp, "wb") as f:
-        f.write(data)
-    os.rename(temp, path)
 
 
 def _json_default(value: Any) -> Any:

@@ -10,7 +10,6 @@ moves the world's true state. PNGs are written by a small zlib + struct encoder,
 from __future__ import annotations
 
 import argparse
-import os
 import struct
 import zlib
 from pathlib import Path
@@ -18,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mineworld import items as T
+from mineworld.data import atomic_write
 from mineworld.envs import MineEnv
 from mineworld.render import TILE, VIEW, render_map
 
@@ -39,9 +39,7 @@ def write_png(path: Path, image: np.ndarray) -> None:
 
     png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
            + chunk(b"IDAT", zlib.compress(rows.tobytes(), 9)) + chunk(b"IEND", b""))
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_bytes(png)
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(png))
 
 
 def scenic_spot(tiles: np.ndarray, blocks: tuple[str, ...]) -> tuple[int, int]:
