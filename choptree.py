@@ -32,12 +32,13 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+import mineworld
 import mineworld.data
 import seihai
 
 SCRIPT = "choptree.py"
-TREECHOP_ENV = "mineworld/TreechopVectorObf-v0"
-OBTAIN_DIAMOND_DENSE_ENV = "mineworld/ObtainDiamondDenseVectorObf-v0"
+TREECHOP_ENV = "mineworld/TreechopVectorObf-v0"  # on real MineRL: MineRLTreechopVectorObf-v0
+OBTAIN_DIAMOND_DENSE_ENV = "mineworld/ObtainDiamondDenseVectorObf-v0"  # MineRLObtainDiamondDenseVectorObf-v0
 PLANKS = 2  # ObtainDiamond sparse reward of the first planks
 GREY = np.array([77, 150, 29], dtype=np.uint16)  # ITU-R 601 luma weights, out of 256
 
@@ -51,6 +52,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=1, help="seed of numpy, torch and the envs")
     parser.add_argument("--run-name", type=str, default=None,
                         help="metrics go to runs/<run_name>/ (default: choptree__<seed>__<time>)")
+    parser.add_argument("--treechop-env-id", type=str, default=TREECHOP_ENV,
+                        help="env of stage 1 (a mineworld id, or MineRLTreechopVectorObf-v0 with real MineRL data)")
+    parser.add_argument("--env-id", type=str, default=OBTAIN_DIAMOND_DENSE_ENV,
+                        help="env of stage 2 (a mineworld id, or MineRLObtainDiamondDenseVectorObf-v0)")
     parser.add_argument("--total-steps", type=int, default=100_000, help="env frames of both stages together")
     parser.add_argument("--treechop-fraction", type=float, default=0.5,
                         help="share of --total-steps spent in stage 1 (Treechop); the rest fine-tunes on ObtainDiamond")
@@ -229,7 +234,7 @@ def load_policy(path: str = "artifacts/choptree.pt", device: str = "cpu",
 
 def logs_in(env_id: str, reward: np.ndarray) -> np.ndarray:
     """Logs a step collected: Treechop pays +1 per log; in ObtainDiamondDense a log is the only odd reward."""
-    if env_id == TREECHOP_ENV:
+    if "Treechop" in env_id:
         return np.rint(reward).astype(np.int64)
     return np.rint(reward).astype(np.int64) & seihai.LOG
 
@@ -265,8 +270,7 @@ def evaluate(policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int
     """Mean logs per episode over ``episodes`` vectorized episodes of ``max_steps`` steps (each env's first
     episode only) in ``env_id``, and the shares of episodes with a log and with ``log_threshold`` logs (where the
     scheduler hands over to CraftWoodenPickaxe); the policy acts on every ``frame_skip``-th frame."""
-    envs = gymnasium.make_vec(env_id, num_envs=episodes, obf_key=env_kwargs["obf_key"],
-                              texture_key=env_kwargs["texture_key"], max_episode_steps=max_steps)
+    envs = mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps)
     obs, _ = envs.reset(seed=seed)
     frame_skip = getattr(policy, "frame_skip", 1)
     logs, running, frames, reset = np.zeros(episodes), np.ones(episodes, dtype=bool), 0, np.ones(episodes, bool)
@@ -293,7 +297,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     codebooks = seihai.load_codebooks(args.codebooks, expect={"data_fingerprint": seihai.demos_fingerprint(
         args.data_dir), "treechop_fingerprint": treechop_pipe.fingerprint()})
     env_kwargs = dict(diamond_pipe.env_kwargs)
-    treechop_pipe.check_env_kwargs(obf_key=env_kwargs["obf_key"], texture_key=env_kwargs["texture_key"])
+    treechop_pipe.check_env_kwargs(args.treechop_env_id, env_kwargs.get("obf_key"), env_kwargs.get("texture_key"))
+    diamond_pipe.check_env_kwargs(args.env_id)
     codebook = codebooks.discrete_actions
     device = torch.device(args.device)
     q_network = QNetwork(args.frame_stack, len(codebook), args.channels, args.hidden).to(device)
@@ -303,8 +308,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     policy = ChopTreePolicy(q_network, codebook, args.frame_stack, args.frame_skip, args.alpha, args.seed, args.device)
     half = args.batch_size // 2
     stage_frames = int(args.total_steps * args.treechop_fraction)
-    stages = [("treechop", TREECHOP_ENV, treechop_pipe, False, stage_frames),
-              ("obtain_diamond", OBTAIN_DIAMOND_DENSE_ENV, diamond_pipe, args.truncate_demos,
+    stages = [("treechop", args.treechop_env_id, treechop_pipe, False, stage_frames),
+              ("obtain_diamond", args.env_id, diamond_pipe, args.truncate_demos,
                args.total_steps - stage_frames)]
     episodes: list[dict[str, Any]] = []
     losses: list[dict[str, float]] = []
@@ -315,8 +320,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         demos = demo_transitions(pipe, codebook, args.frame_stack, args.frame_skip, truncate)
         agent = Transitions(args.buffer_size, args.frame_stack)  # each stage's agent data is its own env's
         print(f"stage {stage}: {demos.size} demo transitions, {frames_budget} env frames in {env_id}")
-        envs = gymnasium.make_vec(env_id, num_envs=args.num_envs, obf_key=env_kwargs["obf_key"],
-                                  texture_key=env_kwargs["texture_key"], max_episode_steps=args.max_episode_steps)
+        envs = mineworld.make_data_vec_env(env_id, args.num_envs, env_kwargs, max_episode_steps=args.max_episode_steps)
         obs, _ = envs.reset(seed=args.seed + 1_000 * stage_index)  # env i plays worlds of seed + i
         frames = policy.stack.push(obs["pov"], np.ones(args.num_envs, dtype=bool))
         episode_logs = np.zeros(args.num_envs, dtype=np.int64)
@@ -388,7 +392,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     if args.eval_episodes > 0:
         trained = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
         metrics["eval"] = {}
-        for name, env_id in (("treechop", TREECHOP_ENV), ("obtain_diamond", OBTAIN_DIAMOND_DENSE_ENV)):
+        for name, env_id in (("treechop", args.treechop_env_id), ("obtain_diamond", args.env_id)):
             baseline = seihai.RandomCodebookPolicy(codebook, args.seed)
             for label, acting in (("choptree", trained), ("random_codebook", baseline)):
                 result = evaluate(acting, env_id, env_kwargs, args.eval_episodes, args.eval_max_steps,

@@ -12,7 +12,9 @@ By default the margin of each other action is scaled by its vector's distance fr
 K-means splits one behaviour into centroids that differ only in camera jitter, and a flat margin then leaves
 their values tied (no single one is the demonstrator's most of the time), so argmax picks among them and every
 other action at random. ``--no-margin-by-distance`` gives the paper's flat margin.
-The agent samples softmax(Q / ``--temperature``) (0: the paper's argmax, which gets stuck against walls here).
+The agent samples softmax(Q / ``--temperature``) (0: the paper's argmax, which gets stuck against walls here)
+among the actions the demonstrators took in at least ``--min-action-share`` of the phase's steps: sampling over
+all 60 now and then picks a crafting action, which spends the planks the next phase needs.
 No environment frames are used for training.
 
 At the end it plays from a reset holding the DigStone start (a wooden pickaxe equipped, seihai.phase_starts)
@@ -29,11 +31,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-import gymnasium
 import numpy as np
 import torch
 import torch.nn as nn
 
+import mineworld
 import mineworld.data
 import seihai
 
@@ -57,6 +59,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                              "centroids are not pushed apart); --no-margin-by-distance is the paper's flat margin")
     parser.add_argument("--temperature", type=float, default=0.2,
                         help="the agent samples softmax(Q / temperature); 0 acts greedily (argmax), as the paper")
+    parser.add_argument("--min-action-share", type=float, default=0.001,
+                        help="act only among codebook actions that are at least this share of the DigStone demo "
+                             "steps (0: all 60)")
     parser.add_argument("--frame-stack", type=int, default=1, help="grey frames stacked as the network's channels")
     parser.add_argument("--channels", type=int, nargs=3, default=[32, 64, 64], help="widths of the three conv layers")
     parser.add_argument("--hidden", type=int, default=256, help="width of the first fully connected layer")
@@ -158,15 +163,16 @@ def dig_stone_demos(data_dir: str, codebooks: seihai.Codebooks, frame_stack: int
 
 
 class DigStonePolicy:
-    """Acts through the codebook on the relative values: samples softmax(Q / temperature), or argmax_a Q(s, a)
-    at temperature 0 (the paper's greedy policy, which in this partially observed world walks into the same
-    wall forever). Stateful when frames are stacked: ``act(obs, reset_mask)`` takes the (B,) rows that start a
+    """Acts through the codebook on the relative values of the ``allowed`` actions: samples softmax(Q /
+    temperature), or argmax_a Q(s, a) at temperature 0 (the paper's greedy policy, which in this partially
+    observed world walks into the same wall forever). Stateful when frames are stacked: ``act(obs, reset_mask)`` takes the (B,) rows that start a
     new episode; None treats none as new, except that the first call (or a new batch size) starts every row.
     ``values(obs, reset_mask)`` gives the (B, 60) relative values."""
 
-    def __init__(self, model: QNetwork, codebook: np.ndarray, frame_stack: int, device: str, temperature: float,
-                 seed: int):
+    def __init__(self, model: QNetwork, codebook: np.ndarray, allowed: np.ndarray, frame_stack: int, device: str,
+                 temperature: float, seed: int):
         self.model, self.codebook, self.device, self.temperature = model.eval(), codebook, device, temperature
+        self.allowed = allowed
         self.stack = FrameStack(frame_stack)
         self.rng = np.random.default_rng(seed)
 
@@ -175,8 +181,10 @@ class DigStonePolicy:
         frames = torch.as_tensor(self.stack.push(obs["pov"], reset_mask), device=self.device)
         return self.model(frames).cpu().numpy()
 
-    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None) -> np.ndarray:
-        q = self.values(obs, reset_mask)
+    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None,
+            allowed: np.ndarray | None = None) -> np.ndarray:
+        """(B, 64) action vectors; ``allowed`` replaces the agent's own action mask (RandomSearch's phase)."""
+        q = np.where(self.allowed if allowed is None else allowed, self.values(obs, reset_mask), -np.inf)
         if self.temperature == 0:
             return self.codebook[q.argmax(axis=1)]
         logits = (q - q.max(axis=1, keepdims=True)) / self.temperature
@@ -189,10 +197,13 @@ def load_policy(path: str = "artifacts/digstone.pt", device: str = "cpu",
                 expect: dict[str, Any] | None = None) -> DigStonePolicy:
     """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
+    if "allowed" not in payload:  # made before agents had an action set
+        raise seihai.ArtifactMismatchError(f"{path} was made by an older digstone.py; rerun it")
     flags = meta["flags"]
     model = QNetwork(flags["frame_stack"], len(payload["codebook"]), flags["channels"], flags["hidden"]).to(device)
     model.load_state_dict(payload["model"])
-    return DigStonePolicy(model, payload["codebook"], flags["frame_stack"], device, flags["temperature"], meta["seed"])
+    return DigStonePolicy(model, payload["codebook"], payload["allowed"], flags["frame_stack"], device,
+                          flags["temperature"], meta["seed"])
 
 
 def evaluate(policy: Any, env_kwargs: dict[str, Any], log_threshold: int, stone_threshold: int, episodes: int,
@@ -200,9 +211,8 @@ def evaluate(policy: Any, env_kwargs: dict[str, Any], log_threshold: int, stone_
     """Conditional success rate: from the DigStone start (wooden pickaxe equipped), the share of episodes of
     ObtainDiamondDense whose rewards count ``stone_threshold`` cobblestones (+16 each) within ``max_steps``."""
     start_inventory, equipped = seihai.phase_starts(log_threshold, stone_threshold)[seihai.DIG_STONE]
-    envs = gymnasium.make_vec(OBTAIN_DIAMOND_DENSE_ENV, num_envs=episodes, obf_key=env_kwargs["obf_key"],
-                              texture_key=env_kwargs["texture_key"], start_inventory=start_inventory,
-                              start_equipped=equipped, max_episode_steps=max_steps)
+    envs = mineworld.make_data_vec_env(OBTAIN_DIAMOND_DENSE_ENV, episodes, env_kwargs, max_episode_steps=max_steps,
+                                       start_inventory=start_inventory, start_equipped=equipped)
     obs, _ = envs.reset(seed=seed)
     cobblestones = np.zeros(episodes, dtype=np.int64)
     steps_to_goal = np.full(episodes, np.nan)
@@ -235,8 +245,11 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     demos = dig_stone_demos(args.data_dir, codebooks, args.frame_stack)
     is_val = seihai.split_trajectories(demos["n_trajectories"], args.validation_fraction, args.seed)[demos["trajectory"]]
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    allowed = seihai.action_support(demos["action"][train_idx], len(codebooks.discrete_actions),
+                                    args.min_action_share)
     print(f"{len(demos['action'])} DigStone demo steps ({len(train_idx)} train / {len(val_idx)} validation), "
-          f"{len(codebooks.discrete_actions)} actions, stone threshold {codebooks.stone_threshold}")
+          f"acting among {allowed.sum()} of {len(codebooks.discrete_actions)} actions, stone threshold "
+          f"{codebooks.stone_threshold}")
 
     device = torch.device(args.device)
     model = QNetwork(args.frame_stack, len(codebooks.discrete_actions), args.channels, args.hidden).to(device)
@@ -272,7 +285,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         print(f"epoch {epoch:3d} larmi train {train_loss:.4f} val {val_loss:.4f}, acc train {train_acc:.3f} "
               f"val {val_acc:.3f}")
     meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=env_kwargs, env_frames=0)
-    seihai.save_artifact(args.out, {"model": model.state_dict(), "codebook": codebooks.discrete_actions}, meta)
+    seihai.save_artifact(args.out, {"model": model.state_dict(), "codebook": codebooks.discrete_actions,
+                                    "allowed": allowed}, meta)
     metrics: dict[str, Any] = {"env_frames": 0, "history": history, "n_train": len(train_idx),
                                "n_validation": len(val_idx), "train_seconds": time.time() - start}
 

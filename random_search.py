@@ -1,15 +1,20 @@
 """RandomSearch agent (SEIHAI paper, Method: "The RandomSearch Agent"): DigStone mixed with random actions.
 
-At every step each env takes a uniformly random action of the 60-action codebook with probability equal to
-its exploration threshold, and otherwise the DigStone agent's action. The threshold rises linearly over the
-episode from ``--start-threshold`` to 1, reached after ``--steps-to-one`` steps, so the agent first digs like
-DigStone and then searches ever more randomly for iron ore, wherever it is. Nothing is trained (0 env frames):
-the artifact records the exploration flags and the DigStone checkpoint it builds on (loaded with
-``digstone.load_policy``; its bytes' hash is kept, so a retrained DigStone is refused until this is re-run).
+At every step each env takes a uniformly random action of the phase's action set with probability equal to
+its exploration threshold, and otherwise the DigStone agent's action within that set. The threshold rises
+linearly over the episode from ``--start-threshold`` to 1, reached after ``--steps-to-one`` steps, so the agent
+first digs like DigStone and then searches ever more randomly for iron ore, wherever it is. The action set is
+the codebook actions the demonstrators took in at least ``--min-action-share`` of the RandomSearch phase's
+steps: it holds equipping the stone pickaxe, which the agent must do first (it takes over with the wooden
+pickaxe in hand, and iron ore needs stone), and not equipping the wooden one, which DigStone learned. Nothing
+is trained (0 env frames): the artifact holds the action set, the exploration flags and the DigStone
+checkpoint it builds on (loaded with ``digstone.load_policy``; its bytes' hash is kept, so a retrained DigStone
+is refused until this is re-run).
 
-At the end it plays from a reset holding the RandomSearch start (a stone pickaxe equipped, seihai.phase_starts)
-and reports the conditional success rate: the share of episodes whose sparse ObtainDiamond reward pays for the
-first iron ore (64) within the budget, beside pure DigStone (threshold 0) and pure random actions (threshold 1).
+At the end it plays from a reset holding the RandomSearch start (the stone pickaxe just crafted, the wooden
+one in hand: seihai.phase_starts) and reports the conditional success rate: the share of episodes whose sparse
+ObtainDiamond reward pays for the first iron ore (64) within the budget, beside pure DigStone (threshold 0) and
+pure random actions (threshold 1).
 
     python random_search.py --data-dir data       # -> artifacts/random_search.pt, runs/<run_name>/random_search.json
 """
@@ -40,6 +45,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=1, help="seed of the random actions and the envs")
     parser.add_argument("--run-name", type=str, default=None,
                         help="metrics go to runs/<run_name>/ (default: random_search__<seed>__<time>)")
+    parser.add_argument("--min-action-share", type=float, default=0.001,
+                        help="the phase's action set: codebook actions that are at least this share of the "
+                             "RandomSearch demo steps (0: all 60)")
     parser.add_argument("--start-threshold", type=float, default=0.0,
                         help="exploration threshold (probability of a random action) when the agent takes over")
     parser.add_argument("--steps-to-one", type=int, default=6000,
@@ -59,14 +67,18 @@ def exploration_threshold(step: np.ndarray, start: float, steps_to_one: int) -> 
 
 
 class RandomSearchPolicy:
-    """DigStone's argmax action, replaced by a uniformly random codebook action with the exploration threshold's
-    probability. Stateful (each env's episode step, DigStone's frame stack): ``act(obs, reset_mask)`` takes the
+    """DigStone's action within the ``allowed`` set, replaced by a uniformly random one of the set with the
+    exploration threshold's probability. Stateful (each env's episode step, DigStone's frame stack): ``act(obs, reset_mask)`` takes the
     (B,) rows that start a new episode; None treats none as new, except that the first call (or a new batch
     size) starts every row."""
 
-    def __init__(self, dig_stone: digstone.DigStonePolicy, start: float, steps_to_one: int, seed: int):
+    def __init__(self, dig_stone: digstone.DigStonePolicy, allowed: np.ndarray, start: float, steps_to_one: int,
+                 seed: int):
         self.dig_stone, self.start, self.steps_to_one = dig_stone, start, steps_to_one
-        self.codebook = dig_stone.codebook
+        self.random_actions = dig_stone.codebook[allowed]
+        # DigStone's own actions that are also this phase's; all of the phase's if the two sets do not meet.
+        both = allowed & dig_stone.allowed
+        self.dig_stone_allowed = both if both.any() else allowed
         self.rng = np.random.default_rng(seed)
         self.step: np.ndarray | None = None
 
@@ -76,9 +88,10 @@ class RandomSearchPolicy:
             self.step, reset_mask = np.zeros(batch, dtype=np.int64), np.ones(batch, dtype=bool)
         elif reset_mask is not None:
             self.step[reset_mask] = 0
-        action = self.dig_stone.act(obs, reset_mask)  # every step, so DigStone's frame stack stays current
+        # DigStone acts every step, so its frame stack stays current.
+        action = self.dig_stone.act(obs, reset_mask, allowed=self.dig_stone_allowed)
         explore = self.rng.random(batch) < exploration_threshold(self.step, self.start, self.steps_to_one)
-        action[explore] = self.codebook[self.rng.integers(len(self.codebook), size=int(explore.sum()))]
+        action[explore] = self.random_actions[self.rng.integers(len(self.random_actions), size=int(explore.sum()))]
         self.step += 1
         return action
 
@@ -91,19 +104,33 @@ def load_policy(path: str = "artifacts/random_search.pt", device: str = "cpu",
                 expect: dict[str, Any] | None = None) -> RandomSearchPolicy:
     """Load the agent and the DigStone checkpoint it names, refusing either if ``expect`` disagrees or if the
     DigStone file changed since this agent was made."""
-    _, meta = seihai.load_artifact(path, expect, script=SCRIPT)
+    payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
+    if "allowed" not in payload:  # made before agents had an action set
+        raise seihai.ArtifactMismatchError(f"{path} was made by an older random_search.py; rerun it")
     if file_hash(meta["digstone_path"]) != meta["digstone_hash"]:
         raise seihai.ArtifactMismatchError(f"{path} was made with another {meta['digstone_path']} (its hash "
                                            f"changed); rerun random_search.py")
     dig_stone = digstone.load_policy(meta["digstone_path"], device,
                                      expect={"codebook_fingerprint": meta["codebook_fingerprint"]})
     flags = meta["flags"]
-    return RandomSearchPolicy(dig_stone, flags["start_threshold"], flags["steps_to_one"], meta["seed"])
+    return RandomSearchPolicy(dig_stone, payload["allowed"], flags["start_threshold"], flags["steps_to_one"],
+                              meta["seed"])
+
+
+def phase_action_support(data_dir: str, codebooks: seihai.Codebooks, min_share: float) -> np.ndarray:
+    """(60,) bool: the codebook actions that are at least ``min_share`` of the RandomSearch phase's demo steps."""
+    demos = seihai.load_demos(data_dir)
+    data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold)
+    rows = data.phase == seihai.RANDOM_SEARCH
+    if not rows.any():
+        raise ValueError(f"no demo under {data_dir} reaches the RandomSearch phase; make a larger dataset")
+    actions = seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions)
+    return seihai.action_support(actions, len(codebooks.discrete_actions), min_share)
 
 
 def evaluate(policy: Any, env_kwargs: dict[str, Any], log_threshold: int, stone_threshold: int, episodes: int,
              max_steps: int, seed: int) -> dict[str, Any]:
-    """Conditional success rate: from the RandomSearch start (stone pickaxe equipped), the share of episodes
+    """Conditional success rate: from the RandomSearch start (wooden pickaxe in hand), the share of episodes
     whose sparse reward pays for the first iron ore within ``max_steps``."""
     start_inventory, equipped = seihai.phase_starts(log_threshold, stone_threshold)[seihai.RANDOM_SEARCH]
     result = seihai.crafting_success_rate(policy, env_kwargs, start_inventory, equipped, episodes, max_steps, seed,
@@ -115,20 +142,22 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     """Build the agent on the DigStone checkpoint, save it and evaluate it online; returns the metrics."""
     start = time.time()
     seihai.seed_everything(args.seed)
-    codebooks = seihai.load_codebooks(args.codebooks)
+    codebooks = seihai.load_codebooks(args.codebooks, expect={"data_fingerprint": seihai.demos_fingerprint(
+        args.data_dir)})
     env_kwargs = dict(mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=args.data_dir).env_kwargs)
-    seihai.check_provenance(codebooks.meta, {"obf_key": env_kwargs["obf_key"]}, args.codebooks)
-    expect = {"codebook_fingerprint": codebooks.fingerprint, "obf_key": env_kwargs["obf_key"]}
+    expect = {"codebook_fingerprint": codebooks.fingerprint}  # which pins the data, so its obfuscation too
     digstone.load_policy(args.digstone, args.device, expect=expect)  # refuse a mismatched one before saving
+    allowed = phase_action_support(args.data_dir, codebooks, args.min_action_share)
+    print(f"RandomSearch acts among {allowed.sum()} of {len(allowed)} codebook actions")
     meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=env_kwargs, env_frames=0,
                              digstone_path=str(args.digstone), digstone_hash=file_hash(args.digstone))
-    seihai.save_artifact(args.out, {}, meta)
+    seihai.save_artifact(args.out, {"allowed": allowed}, meta)
     metrics: dict[str, Any] = {"env_frames": 0}
     if args.eval_episodes > 0:
         policy = load_policy(args.out, args.device, expect=expect)
         variants = {"random_search": policy,
-                    "digstone_only": RandomSearchPolicy(policy.dig_stone, 0.0, 10 ** 9, args.seed),
-                    "random_codebook": RandomSearchPolicy(policy.dig_stone, 1.0, 1, args.seed)}
+                    "digstone_only": RandomSearchPolicy(policy.dig_stone, allowed, 0.0, 10 ** 9, args.seed),
+                    "random_actions": RandomSearchPolicy(policy.dig_stone, allowed, 1.0, 1, args.seed)}
         metrics["eval"] = {label: evaluate(acting, env_kwargs, codebooks.log_threshold, codebooks.stone_threshold,
                                            args.eval_episodes, args.eval_max_steps, args.seed + 100_000)
                            for label, acting in variants.items()}

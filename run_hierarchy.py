@@ -28,10 +28,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import gymnasium
 import numpy as np
 import torch
 
+import mineworld
 import mineworld.data
 import seihai
 from mineworld.demos import write_dataset
@@ -155,12 +155,12 @@ class Hierarchy:
         return action
 
 
-def play_obtain_diamond(policy: Any, env_kwargs: dict[str, Any], episodes: int, max_steps: int,
+def play_obtain_diamond(policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, max_steps: int,
                         seed: int) -> np.ndarray:
-    """(episodes, len(REWARD_BITS)) reward values each env's first ObtainDiamond episode was paid (sparse env,
-    ``max_steps`` steps at most; env i plays the world of ``seed + i``). ``policy.act(obs, reset_mask)``."""
-    envs = gymnasium.make_vec(seihai.ENV_ID, num_envs=episodes, obf_key=env_kwargs["obf_key"],
-                              texture_key=env_kwargs["texture_key"], max_episode_steps=max_steps)
+    """(episodes, len(REWARD_BITS)) reward values each env's first ObtainDiamond episode was paid (sparse env
+    ``env_id``, ``max_steps`` steps at most; env i plays the world of ``seed + i``). ``policy.act(obs,
+    reset_mask)``."""
+    envs = mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps)
     obs, _ = envs.reset(seed=seed)
     counts = np.zeros((episodes, len(REWARD_BITS)), dtype=np.int64)
     running, reset_mask = np.ones(episodes, dtype=bool), np.ones(episodes, dtype=bool)
@@ -178,10 +178,11 @@ def play_obtain_diamond(policy: Any, env_kwargs: dict[str, Any], episodes: int, 
     return counts
 
 
-def evaluate(policy: Any, env_kwargs: dict[str, Any], episodes: int, max_steps: int, seed: int) -> dict[str, Any]:
+def evaluate(policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, max_steps: int,
+             seed: int) -> dict[str, Any]:
     """Play, then Table 3 of the episodes (plus their raw per-episode scores and milestones)."""
     start = time.time()
-    counts = play_obtain_diamond(policy, env_kwargs, episodes, max_steps, seed)
+    counts = play_obtain_diamond(policy, env_id, env_kwargs, episodes, max_steps, seed)
     scores, milestones = counts @ REWARD_BITS, milestone_index(counts)
     return {**table3(milestones, scores), "scores": scores.tolist(), "milestones": milestones.tolist(),
             "max_steps": max_steps, "seed": seed, "wall_seconds": time.time() - start}
@@ -192,7 +193,8 @@ def evaluate(policy: Any, env_kwargs: dict[str, Any], episodes: int, max_steps: 
 class Component:
     """One component script: its module, artifact file, whether its policy keeps per-env state
     (``act(obs, reset_mask)``), the flags ``--quick`` adds to its defaults, (flag, artifact) pairs naming
-    the other artifacts it builds on, and flags it always runs with (a baseline made by another script)."""
+    the other artifacts it builds on, flags it always runs with (a baseline made by another script), and the
+    flags it needs on real MineRL (its env ids; no phase-start evaluation, which needs mineworld)."""
 
     module: str
     artifact: str
@@ -201,6 +203,7 @@ class Component:
     needs_codebooks: bool = True
     inputs: tuple[tuple[str, str], ...] = ()
     flags: tuple[str, ...] = ()
+    minerl_flags: tuple[str, ...] = ("--eval-episodes", "0")
 
     @property
     def name(self) -> str:
@@ -209,12 +212,14 @@ class Component:
 
 
 CODEBOOKS = Component("discretize", "codebooks.npz", False,
-                      ("--kmeans-n-init", "1", "--dp-n-init", "1", "--max-kmeans-samples", "5000"), False)
+                      ("--kmeans-n-init", "1", "--dp-n-init", "1", "--max-kmeans-samples", "5000"), False,
+                      minerl_flags=())
+CHOPTREE_MINERL_FLAGS = ("--treechop-env-id", seihai.TREECHOP, "--env-id", seihai.OBTAIN_DIAMOND_DENSE)
 # The hierarchy in PHASES order, then the scheduler.
 AGENTS = (
     Component("choptree", "choptree.pt", True,
               ("--total-steps", "1000", "--num-envs", "8", "--learning-starts", "200", "--buffer-size", "1000",
-               "--max-episode-steps", "200", "--eval-episodes", "0")),
+               "--max-episode-steps", "200", "--eval-episodes", "0"), minerl_flags=CHOPTREE_MINERL_FLAGS),
     Component("craft_wooden", "craft_wooden.pt", False, ("--eval-episodes", "0",)),
     Component("digstone", "digstone.pt", True, ("--epochs", "1", "--eval-episodes", "0")),
     Component("craft_stone", "craft_stone.pt", False, ("--eval-episodes", "0",)),
@@ -227,7 +232,7 @@ FLAT_BC = Component("flat_bc", "flat_bc.pt", True, ("--epochs", "1", "--eval-epi
 FLAT_SQIL = Component("choptree", "flat_sqil.pt", True,
                       ("--num-envs", "8", "--learning-starts", "200", "--buffer-size", "1000",
                        "--max-episode-steps", "200", "--eval-episodes", "0"),
-                      flags=("--treechop-fraction", "0", "--no-truncate-demos"))
+                      flags=("--treechop-fraction", "0", "--no-truncate-demos"), minerl_flags=CHOPTREE_MINERL_FLAGS)
 PIXEL_AGENTS = ("choptree", "digstone", "random_search")  # the agents that learn from env frames or pixels
 QUICK_DATASET = {"treechop": 6, "obtain_diamond": 8}
 
@@ -240,6 +245,7 @@ class Pipeline:
     artifacts: Path
     quick: bool
     device: str
+    minerl: bool = False  # real MineRL data and envs: never write a dataset, pass the components MineRL flags
     stages: list[dict[str, Any]] = field(default_factory=list)
 
     def path(self, component: Component) -> Path:
@@ -264,6 +270,9 @@ class Pipeline:
         if min(have.values()) > 0:
             print(f"dataset {self.data_dir}: {have} trajectories")
             return
+        if self.minerl:
+            raise FileNotFoundError(f"{self.data_dir}: no MineRL dataset ({have} trajectories); download it there "
+                                    f"(minerl.data.download) or pass --data-dir")
         sizes = QUICK_DATASET if self.quick else {}  # {}: mineworld.demos' defaults
         self.stage("dataset", lambda: write_dataset(self.data_dir, **sizes))
 
@@ -286,6 +295,8 @@ class Pipeline:
             flags += [flag, str(self.artifacts / artifact)]
         if self.quick:
             flags += list(component.quick_flags)
+        if self.minerl:
+            flags += list(component.minerl_flags)
         args = module.parse_args(flags + list(extra))
         self.stage(component.name, lambda: module.train(args))
 
@@ -320,6 +331,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="tiny sizes everywhere (dataset, training, episodes) in separate default directories")
     parser.add_argument("--compare", action="store_true",
                         help="also evaluate random, flat BC and flat SQIL (made if missing) and print one table")
+    parser.add_argument("--env-id", type=str, default=seihai.ENV_ID,
+                        help="the env played (sparse ObtainDiamond): a mineworld id, or MineRLObtainDiamondVectorObf-v0 "
+                             "with real MineRL data and minerl installed")
     parser.add_argument("--episodes", type=int, default=None,
                         help="ObtainDiamond evaluation episodes, one per env (default: 200, or 8 with --quick)")
     parser.add_argument("--max-steps", type=int, default=None,
@@ -343,7 +357,8 @@ EVAL_SEED = 1_000_000  # evaluation worlds far from the training envs' seeds
 def main(args: argparse.Namespace) -> dict[str, Any]:
     """Make what is missing, evaluate SEIHAI (and with --compare the baselines), print and return the tables."""
     start = time.time()
-    pipeline = Pipeline(Path(args.data_dir), Path(args.artifacts), args.quick, args.device)
+    pipeline = Pipeline(Path(args.data_dir), Path(args.artifacts), args.quick, args.device,
+                        mineworld.minerl_compat.is_minerl_id(args.env_id))
     pipeline.ensure_dataset()
     codebooks = pipeline.codebooks()
     metas = {c.module: pipeline.ensure(c, codebooks) for c in (*AGENTS, SCHEDULER)}
@@ -359,7 +374,7 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     eval_seed = EVAL_SEED + args.seed
     hierarchy = Hierarchy(pipeline.load(SCHEDULER), [pipeline.load(c) for c in AGENTS], [c.stateful for c in AGENTS])
     result: dict[str, Any] = {"seihai": pipeline.stage("evaluate SEIHAI", lambda: evaluate(
-        hierarchy, env_kwargs, args.episodes, args.max_steps, eval_seed))}
+        hierarchy, args.env_id, env_kwargs, args.episodes, args.max_steps, eval_seed))}
     result["seihai"]["agent_steps"] = dict(zip(seihai.PHASES, hierarchy.phase_steps.tolist()))
     frames = {c.module: env_frames(metas[c.module]) for c in (*AGENTS, SCHEDULER)}
     result["seihai"]["env_frames"] = {**frames, "total": sum(frames.values())}
@@ -374,7 +389,7 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
                      "flat BC": pipeline.load(FLAT_BC), "flat SQIL": pipeline.load(FLAT_SQIL)}
         for name, policy in baselines.items():
             result[name] = pipeline.stage(f"evaluate {name}", lambda: evaluate(
-                policy, env_kwargs, args.episodes, args.max_steps, eval_seed))
+                policy, args.env_id, env_kwargs, args.episodes, args.max_steps, eval_seed))
         result["random"]["env_frames"] = {"total": 0}
         result["flat BC"]["env_frames"] = {"total": env_frames(metas["flat_bc"])}
         result["flat SQIL"]["env_frames"] = {"total": env_frames(metas["flat_sqil"])}

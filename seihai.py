@@ -274,7 +274,8 @@ def phase_starts(log_threshold: int, stone_threshold: int) -> dict[int, tuple[di
     game's recipes, never shown to an agent: ``log_threshold`` logs make 4 planks each; the crafting table (4
     planks, left placed behind), sticks (2 planks make 4) and the wooden pickaxe (3 planks, 2 sticks) leave
     4 x logs - 9 planks and 2 sticks; the stone pickaxe (3 cobblestones, 2 sticks) and the furnace (8) leave
-    ``stone_threshold`` - 11 cobblestones."""
+    ``stone_threshold`` - 11 cobblestones. RandomSearch starts with the wooden pickaxe still in hand: the
+    stone pickaxe has just been crafted, and equipping it is the new phase's first step."""
     planks = 4 * log_threshold - 9
     return {
         CHOP_TREE: ({}, "none"),
@@ -283,16 +284,15 @@ def phase_starts(log_threshold: int, stone_threshold: int) -> dict[int, tuple[di
         CRAFT_STONE: ({"planks": planks, "stick": 2, "wooden_pickaxe": 1, "cobblestone": stone_threshold},
                       "wooden_pickaxe"),
         RANDOM_SEARCH: ({"planks": planks, "wooden_pickaxe": 1, "stone_pickaxe": 1, "furnace": 1,
-                         "cobblestone": max(0, stone_threshold - 11)}, "stone_pickaxe"),
+                         "cobblestone": max(0, stone_threshold - 11)}, "wooden_pickaxe"),
     }
 
 
 def make_eval_envs(env_kwargs: dict[str, Any], num_envs: int, start_inventory: dict[str, int],
                    start_equipped: str | None, max_steps: int) -> gymnasium.vector.VectorEnv:
     """The batched ObtainDiamond env (sparse rewards) matching the demos' obfuscation, from a phase's start."""
-    return gymnasium.make_vec(ENV_ID, num_envs=num_envs, obf_key=env_kwargs["obf_key"],
-                              texture_key=env_kwargs["texture_key"], start_inventory=start_inventory,
-                              start_equipped=start_equipped, max_episode_steps=max_steps)
+    return mineworld.make_data_vec_env(ENV_ID, num_envs, env_kwargs, max_episode_steps=max_steps,
+                                       start_inventory=start_inventory, start_equipped=start_equipped)
 
 
 def crafting_success_rate(policy: Any, env_kwargs: dict[str, Any], start_inventory: dict[str, int],
@@ -425,6 +425,17 @@ def nearest_codebook_action(actions: np.ndarray, codebook: np.ndarray) -> np.nda
     """(N,) index of each action vector's nearest codebook entry (Euclidean): its discrete action."""
     dist = (actions ** 2).sum(1, keepdims=True) - 2 * actions @ codebook.T + (codebook ** 2).sum(1)
     return dist.argmin(axis=1)
+
+
+def action_support(actions: np.ndarray, n_actions: int, min_share: float) -> np.ndarray:
+    """(n_actions,) bool: the codebook actions that are at least ``min_share`` of the demo ``actions`` (codebook
+    indices of one phase's steps). An agent acting only among them never takes a phase's foreign actions
+    (crafting while digging, say) however its values rank them; 0 allows every action."""
+    share = np.bincount(actions, minlength=n_actions) / max(1, len(actions))
+    support = share >= min_share
+    if not support.any():
+        raise ValueError(f"no codebook action is {min_share} of the {len(actions)} demo steps; lower the share")
+    return support
 
 
 class RandomCodebookPolicy:

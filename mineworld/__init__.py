@@ -3,12 +3,12 @@
 ``import mineworld`` registers the gymnasium ids ``mineworld/{Treechop,ObtainDiamond,ObtainDiamondDense}-v0``
 (raw MineRL dicts) and ``mineworld/{...}VectorObf-v0`` (MineRL 2020's obfuscated vectors), each with a native
 batched ``vector_entry_point``. ``make_env`` / ``make_vec_env`` take those ids or real ``MineRL*-v0`` ids (the
-latter need ``minerl`` installed); ``mineworld.data`` reads demonstrations like ``minerl.data``.
+latter need ``minerl`` installed), ``make_data_vec_env`` one matching a dataset; ``mineworld.data`` reads demonstrations like ``minerl.data``.
 """
 from mineworld.registration import ENV_IDS, register_envs
 
 register_envs()
 
-from mineworld.minerl_compat import make_env, make_vec_env  # noqa: E402 - needs the ids registered
+from mineworld.minerl_compat import make_data_vec_env, make_env, make_vec_env  # noqa: E402 - needs the ids
 
-__all__ = ["ENV_IDS", "make_env", "make_vec_env", "register_envs"]
+__all__ = ["ENV_IDS", "make_data_vec_env", "make_env", "make_vec_env", "register_envs"]

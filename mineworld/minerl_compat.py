@@ -4,6 +4,7 @@ mineworld ids (``mineworld/ObtainDiamondVectorObf-v0``) build the native envs. M
 (``MineRLObtainDiamondVectorObf-v0``) build the real ``minerl`` env, which speaks the old gym API (``reset() ->
 obs``; ``step -> obs, reward, done, info`` with ``info["TimeLimit.truncated"]``), through ``OldGymAdapter``.
 ``minerl`` is not a dependency (it needs Java and Minecraft); MineRL ids without it raise a clear error.
+``make_data_vec_env`` is what the agent scripts call: a vector env of either world that matches a dataset.
 """
 from __future__ import annotations
 
@@ -40,6 +41,30 @@ def make_vec_env(env_id: str, num_envs: int, **kwargs: Any) -> VectorEnv:
     if not is_minerl_id(env_id):
         return gymnasium.make_vec(env_id, num_envs, vectorization_mode="vector_entry_point", **kwargs)
     make_one = functools.partial(make_env, env_id, **kwargs)
+    return BatchedFinalObs(AsyncVectorEnv([make_one] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP))
+
+
+def make_data_vec_env(env_id: str, num_envs: int, env_kwargs: Mapping[str, Any],
+                      max_episode_steps: int | None = None, start_inventory: Mapping[str, int] | None = None,
+                      start_equipped: str | None = None) -> VectorEnv:
+    """``make_vec_env`` for an env that must match a dataset: ``env_kwargs`` is the data's
+    (``pipeline.env_kwargs``). A mineworld id gets the data's obfuscation and texture keys; a MineRL id needs
+    MineRL data (which records no keys: MineRL's env fixes its own) and gets a ``TimeLimit`` for
+    ``max_episode_steps``. Starting an episode holding items is mineworld's alone."""
+    from_minerl = "obf_key" not in env_kwargs  # mineworld data records its keys, MineRL data does not
+    if (start_inventory or start_equipped) and (from_minerl or is_minerl_id(env_id)):
+        raise ValueError(f"{env_id} with data of {env_kwargs.get('env_id')}: a MineRL episode cannot start holding "
+                         f"items, so phase-start evaluations need mineworld data (pass --eval-episodes 0 on MineRL)")
+    if is_minerl_id(env_id) != from_minerl:
+        raise ValueError(f"env {env_id} does not match the data, which was made by {env_kwargs.get('env_id')}: "
+                         f"use a {'MineRL' if from_minerl else 'mineworld'} env id")
+    if not is_minerl_id(env_id):
+        return make_vec_env(env_id, num_envs, obf_key=env_kwargs["obf_key"], texture_key=env_kwargs["texture_key"],
+                            max_episode_steps=max_episode_steps, start_inventory=start_inventory,
+                            start_equipped=start_equipped)
+    def make_one() -> gymnasium.Env:
+        env = make_env(env_id)
+        return gymnasium.wrappers.TimeLimit(env, max_episode_steps) if max_episode_steps else env
     return BatchedFinalObs(AsyncVectorEnv([make_one] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP))
 
 

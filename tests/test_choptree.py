@@ -103,3 +103,12 @@ def test_choptree_same_seed_same_run(workdir, tiny_dataset, monkeypatch):
         runs[1]["losses"][-1]["td_loss"]
     weights = [choptree.load_policy(f"ct{i}.pt").model.state_dict() for i in range(2)]
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+
+
+def test_minerl_env_ids_with_mineworld_data_are_refused_by_name(tiny_dataset, workdir, monkeypatch):
+    monkeypatch.chdir(workdir)
+    with pytest.raises(mineworld.data.DatasetError, match="MineRLObtainDiamondDenseVectorObf-v0"):
+        _train(tiny_dataset, "never.pt", "--env-id", seihai.OBTAIN_DIAMOND_DENSE)
+    with pytest.raises(mineworld.data.DatasetError, match="MineRLTreechopVectorObf-v0"):
+        _train(tiny_dataset, "never.pt", "--treechop-env-id", seihai.TREECHOP)
+    assert not (workdir / "never.pt").exists()

@@ -98,11 +98,37 @@ def test_policy_samples_softmax_of_values_and_is_greedy_at_zero_temperature():
     torch.manual_seed(0)
     net = digstone.QNetwork(frame_stack=1, n_actions=4, channels=[4, 8, 8], hidden=16)
     codebook = np.eye(4, 64, dtype=np.float32)
+    every = np.ones(4, dtype=bool)
     obs = {"pov": np.random.default_rng(0).integers(0, 256, (256, 64, 64, 3), dtype=np.uint8)}
-    greedy = digstone.DigStonePolicy(net, codebook, 1, "cpu", temperature=0.0, seed=0)
+    greedy = digstone.DigStonePolicy(net, codebook, every, 1, "cpu", temperature=0.0, seed=0)
     best = greedy.values(obs).argmax(axis=1)
     assert (greedy.act(obs).argmax(axis=1) == best).all()
-    cold = digstone.DigStonePolicy(net, codebook, 1, "cpu", temperature=1e-6, seed=0)
+    cold = digstone.DigStonePolicy(net, codebook, every, 1, "cpu", temperature=1e-6, seed=0)
     assert (cold.act(obs).argmax(axis=1) == best).all()
-    hot = digstone.DigStonePolicy(net, codebook, 1, "cpu", temperature=1e6, seed=0)
+    hot = digstone.DigStonePolicy(net, codebook, every, 1, "cpu", temperature=1e6, seed=0)
     assert len(np.unique(hot.act(obs).argmax(axis=1))) == 4  # near-uniform over the 4 actions
+
+
+def test_policy_acts_only_among_allowed_actions():
+    torch.manual_seed(0)
+    net = digstone.QNetwork(frame_stack=1, n_actions=4, channels=[4, 8, 8], hidden=16)
+    codebook = np.eye(4, 64, dtype=np.float32)
+    obs = {"pov": np.random.default_rng(0).integers(0, 256, (256, 64, 64, 3), dtype=np.uint8)}
+    allowed = np.array([True, False, True, False])
+    for temperature in (0.0, 1e6):
+        policy = digstone.DigStonePolicy(net, codebook, allowed, 1, "cpu", temperature=temperature, seed=0)
+        chosen = policy.act(obs).argmax(axis=1)
+        assert set(chosen.tolist()) <= {0, 2}
+        if temperature == 0:  # the best allowed action, not the best of all
+            q = policy.values(obs)
+            assert (chosen == np.where(q[:, 0] >= q[:, 2], 0, 2)).all()
+        only_three = policy.act(obs, allowed=np.array([False, False, False, True])).argmax(axis=1)
+        assert (only_three == 3).all()
+
+
+def test_action_support_keeps_actions_of_at_least_the_share():
+    actions = np.array([0] * 90 + [1] * 9 + [2])
+    assert seihai.action_support(actions, 4, 0.05).tolist() == [True, True, False, False]
+    assert seihai.action_support(actions, 4, 0.0).all()
+    with pytest.raises(ValueError, match="lower the share"):
+        seihai.action_support(actions, 4, 0.95)

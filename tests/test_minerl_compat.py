@@ -144,3 +144,27 @@ def test_minerl_ids_go_through_the_adapter(monkeypatch):
         np.testing.assert_array_equal(obs["vector"][:, 1], 0)
     finally:
         vec.close()
+
+
+def test_make_data_vec_env_matches_the_data(monkeypatch):
+    mineworld_data = {"env_id": "mineworld/ObtainDiamondVectorObf-v0", "obf_key": 3, "texture_key": 1}
+    minerl_data = {"env_id": MINERL_ID}  # real MineRL data records no keys
+    env = minerl_compat.make_data_vec_env("mineworld/ObtainDiamondVectorObf-v0", 2, mineworld_data,
+                                          max_episode_steps=7, start_inventory={"log": 2})
+    assert isinstance(env, MineVectorEnv) and env.core.obfuscator.obf_key == 3
+    with pytest.raises(ValueError, match="does not match the data.*use a mineworld env id"):
+        minerl_compat.make_data_vec_env(MINERL_ID, 2, mineworld_data)
+    with pytest.raises(ValueError, match="does not match the data.*use a MineRL env id"):
+        minerl_compat.make_data_vec_env("mineworld/ObtainDiamondVectorObf-v0", 2, minerl_data)
+    with pytest.raises(ValueError, match="cannot start holding items.*--eval-episodes 0"):
+        minerl_compat.make_data_vec_env("mineworld/ObtainDiamondVectorObf-v0", 2, minerl_data,
+                                        start_inventory={"log": 2})
+    monkeypatch.setattr(minerl_compat, "_make_minerl", lambda env_id: OldGymVectorObf(limit=100))
+    vec = minerl_compat.make_data_vec_env(MINERL_ID, 2, minerl_data, max_episode_steps=2)
+    try:
+        vec.reset(seed=0)
+        noop = {"vector": np.zeros((2, 64), np.float32)}
+        assert not vec.step(noop)[3].any()
+        assert vec.step(noop)[3].all()  # our TimeLimit, long before the stand-in's own 100
+    finally:
+        vec.close()

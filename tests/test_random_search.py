@@ -34,19 +34,34 @@ def test_exploration_threshold_rises_linearly_to_one():
 def test_mixing_at_the_two_ends(workdir, monkeypatch):
     monkeypatch.chdir(workdir)
     dig = digstone.load_policy("ds.pt")
+    every = np.ones(60, dtype=bool)
     greedy = dig.act(_obs(64))
-    never = random_search.RandomSearchPolicy(digstone.load_policy("ds.pt"), 0.0, 10 ** 9, seed=0)
+    never = random_search.RandomSearchPolicy(digstone.load_policy("ds.pt"), every, 0.0, 10 ** 9, seed=0)
     assert np.array_equal(never.act(_obs(64)), greedy)
-    always = random_search.RandomSearchPolicy(digstone.load_policy("ds.pt"), 1.0, 1, seed=0)
+    always = random_search.RandomSearchPolicy(digstone.load_policy("ds.pt"), every, 1.0, 1, seed=0)
     random_actions = always.act(_obs(64))
     assert not np.array_equal(random_actions, greedy)
     assert len({a.tobytes() for a in random_actions}) > 10  # uniform over 60 actions, not one repeated
-    rising = random_search.RandomSearchPolicy(digstone.load_policy("ds.pt"), 0.0, 4, seed=0)
+    rising = random_search.RandomSearchPolicy(digstone.load_policy("ds.pt"), every, 0.0, 4, seed=0)
     for _ in range(5):
         rising.act(_obs(8))
     assert rising.step.tolist() == [5] * 8
     rising.act(_obs(8), reset_mask=np.array([True] + [False] * 7))
     assert rising.step.tolist() == [1] + [6] * 7
+
+
+def test_both_halves_act_within_the_phase_action_set(workdir, monkeypatch):
+    monkeypatch.chdir(workdir)
+    dig = digstone.load_policy("ds.pt")
+    codebook = dig.codebook
+    phase = np.zeros(60, dtype=bool)
+    phase[np.flatnonzero(dig.allowed)[:2]] = True  # two of DigStone's actions ...
+    phase[np.flatnonzero(~dig.allowed)[:3]] = True  # ... and three it never takes
+    index = lambda actions: {int(np.flatnonzero((codebook == a).all(1))[0]) for a in actions}  # noqa: E731
+    random_half = random_search.RandomSearchPolicy(dig, phase, 1.0, 1, seed=0)
+    assert index(random_half.act(_obs(256))) == set(np.flatnonzero(phase).tolist())
+    dig_half = random_search.RandomSearchPolicy(dig, phase, 0.0, 10 ** 9, seed=0)
+    assert index(dig_half.act(_obs(256))) <= set(np.flatnonzero(phase & dig.allowed).tolist())
 
 
 def test_random_search_saves_loads_acts_and_refuses_mismatch(workdir, tiny_dataset, monkeypatch):
@@ -55,7 +70,7 @@ def test_random_search_saves_loads_acts_and_refuses_mismatch(workdir, tiny_datas
         "--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz", "--digstone", "ds.pt", "--out", "rs.pt",
         "--run-name", "smoke", "--eval-episodes", "2", "--eval-max-steps", "10"]))
     assert metrics["env_frames"] == 0 and set(metrics["eval"]) == {"random_search", "digstone_only",
-                                                                  "random_codebook"}
+                                                                  "random_actions"}
     codebooks = seihai.load_codebooks("codebooks.npz")
     policy = random_search.load_policy("rs.pt", expect={"codebook_fingerprint": codebooks.fingerprint})
     actions = policy.act(_obs(4))

@@ -77,3 +77,15 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     again = rh.main(rh.parse_args(flags))
     assert [s["stage"] for s in again["stages"]] == ["evaluate SEIHAI"]
     assert again["seihai"]["scores"] == written["seihai"]["scores"]  # seeded: same worlds, same play
+
+
+def test_minerl_env_id_never_writes_a_dataset(tmp_path):
+    args = rh.parse_args(["--env-id", "MineRLObtainDiamondVectorObf-v0", "--data-dir", str(tmp_path / "minerl"),
+                          "--artifacts", str(tmp_path / "artifacts")])
+    with pytest.raises(FileNotFoundError, match="no MineRL dataset"):
+        rh.main(args)
+    assert not (tmp_path / "minerl").exists()
+    choptree_flags = dict(zip(rh.AGENTS[0].minerl_flags[::2], rh.AGENTS[0].minerl_flags[1::2]))
+    assert choptree_flags == {"--treechop-env-id": "MineRLTreechopVectorObf-v0",
+                              "--env-id": "MineRLObtainDiamondDenseVectorObf-v0"}
+    assert all(c.minerl_flags == ("--eval-episodes", "0") for c in (*rh.AGENTS[1:], rh.SCHEDULER))
