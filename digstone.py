@@ -165,9 +165,9 @@ def dig_stone_demos(data_dir: str, codebooks: seihai.Codebooks, frame_stack: int
 class DigStonePolicy:
     """Acts through the codebook on the relative values of the ``allowed`` actions: samples softmax(Q /
     temperature), or argmax_a Q(s, a) at temperature 0 (the paper's greedy policy, which in this partially
-    observed world walks into the same wall forever). Stateful when frames are stacked: ``act(obs, reset_mask)`` takes the (B,) rows that start a
-    new episode; None treats none as new, except that the first call (or a new batch size) starts every row.
-    ``values(obs, reset_mask)`` gives the (B, 60) relative values."""
+    observed world walks into the same wall forever). Stateful when frames are stacked: ``act(obs,
+    reset_mask)`` takes the (B,) rows that start a new episode; None treats none as new, except that the first
+    call (or a new batch size) starts every row. ``values(obs, reset_mask)`` gives the (B, 60) relative values."""
 
     def __init__(self, model: QNetwork, codebook: np.ndarray, allowed: np.ndarray, frame_stack: int, device: str,
                  temperature: float, seed: int):

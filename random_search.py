@@ -68,9 +68,9 @@ def exploration_threshold(step: np.ndarray, start: float, steps_to_one: int) -> 
 
 class RandomSearchPolicy:
     """DigStone's action within the ``allowed`` set, replaced by a uniformly random one of the set with the
-    exploration threshold's probability. Stateful (each env's episode step, DigStone's frame stack): ``act(obs, reset_mask)`` takes the
-    (B,) rows that start a new episode; None treats none as new, except that the first call (or a new batch
-    size) starts every row."""
+    exploration threshold's probability. Stateful (each env's episode step, DigStone's frame stack):
+    ``act(obs, reset_mask)`` takes the (B,) rows that start a new episode; None treats none as new, except that
+    the first call (or a new batch size) starts every row."""
 
     def __init__(self, dig_stone: digstone.DigStonePolicy, allowed: np.ndarray, start: float, steps_to_one: int,
                  seed: int):

@@ -3,7 +3,8 @@
 ``import mineworld`` registers the gymnasium ids ``mineworld/{Treechop,ObtainDiamond,ObtainDiamondDense}-v0``
 (raw MineRL dicts) and ``mineworld/{...}VectorObf-v0`` (MineRL 2020's obfuscated vectors), each with a native
 batched ``vector_entry_point``. ``make_env`` / ``make_vec_env`` take those ids or real ``MineRL*-v0`` ids (the
-latter need ``minerl`` installed), ``make_data_vec_env`` one matching a dataset; ``mineworld.data`` reads demonstrations like ``minerl.data``.
+latter need ``minerl`` installed) and ``make_data_vec_env`` builds either to match a dataset; ``mineworld.data``
+reads demonstrations like ``minerl.data``.
 """
 from mineworld.registration import ENV_IDS, register_envs
 
