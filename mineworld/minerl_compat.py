@@ -23,15 +23,17 @@ def is_minerl_id(env_id: str) -> bool:
     return env_id.startswith("MineRL")
 
 
-def make_env(env_id: str, **kwargs: Any) -> gymnasium.Env:
-    """A single gymnasium env. mineworld ids take mineworld's kwargs (``obf_key``, ``texture_key``, ...);
-    MineRL ids take none (MineRL fixes its own obfuscation, textures and time limits)."""
+def make_env(env_id: str, max_episode_steps: int | None = None, **kwargs: Any) -> gymnasium.Env:
+    """A single gymnasium env, cut at ``max_episode_steps`` in both worlds. mineworld ids take mineworld's
+    kwargs (``obf_key``, ``texture_key``, ...); MineRL ids take no others (MineRL fixes its own obfuscation and
+    textures) and get a ``TimeLimit`` within MineRL's own."""
     if not is_minerl_id(env_id):
-        return gymnasium.make(env_id, **kwargs)
+        return gymnasium.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
     if kwargs:
-        raise TypeError(f"{env_id} takes no kwargs, got {sorted(kwargs)}: MineRL's env fixes its obfuscation, "
-                        f"textures and time limit itself")
-    return OldGymAdapter(_make_minerl(env_id))
+        raise TypeError(f"{env_id} takes no kwargs but max_episode_steps, got {sorted(kwargs)}: MineRL's env "
+                        f"fixes its obfuscation and textures itself")
+    env = OldGymAdapter(_make_minerl(env_id))
+    return gymnasium.wrappers.TimeLimit(env, max_episode_steps) if max_episode_steps else env
 
 
 def make_vec_env(env_id: str, num_envs: int, **kwargs: Any) -> VectorEnv:
@@ -49,8 +51,8 @@ def make_data_vec_env(env_id: str, num_envs: int, env_kwargs: Mapping[str, Any],
                       start_equipped: str | None = None) -> VectorEnv:
     """``make_vec_env`` for an env that must match a dataset: ``env_kwargs`` is the data's
     (``pipeline.env_kwargs``). A mineworld id gets the data's obfuscation and texture keys; a MineRL id needs
-    MineRL data (which records no keys: MineRL's env fixes its own) and gets a ``TimeLimit`` for
-    ``max_episode_steps``. Starting an episode holding items is mineworld's alone."""
+    MineRL data (which records no keys: MineRL's env fixes its own). Starting an episode holding items is
+    mineworld's alone."""
     from_minerl = "obf_key" not in env_kwargs  # mineworld data records its keys, MineRL data does not
     if (start_inventory or start_equipped) and (from_minerl or is_minerl_id(env_id)):
         raise ValueError(f"{env_id} with data of {env_kwargs.get('env_id')}: a MineRL episode cannot start holding "
@@ -58,14 +60,11 @@ def make_data_vec_env(env_id: str, num_envs: int, env_kwargs: Mapping[str, Any],
     if is_minerl_id(env_id) != from_minerl:
         raise ValueError(f"env {env_id} does not match the data, which was made by {env_kwargs.get('env_id')}: "
                          f"use a {'MineRL' if from_minerl else 'mineworld'} env id")
-    if not is_minerl_id(env_id):
-        return make_vec_env(env_id, num_envs, obf_key=env_kwargs["obf_key"], texture_key=env_kwargs["texture_key"],
-                            max_episode_steps=max_episode_steps, start_inventory=start_inventory,
-                            start_equipped=start_equipped)
-    def make_one() -> gymnasium.Env:
-        env = make_env(env_id)
-        return gymnasium.wrappers.TimeLimit(env, max_episode_steps) if max_episode_steps else env
-    return BatchedFinalObs(AsyncVectorEnv([make_one] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP))
+    if is_minerl_id(env_id):
+        return make_vec_env(env_id, num_envs, max_episode_steps=max_episode_steps)
+    return make_vec_env(env_id, num_envs, obf_key=env_kwargs["obf_key"], texture_key=env_kwargs["texture_key"],
+                        max_episode_steps=max_episode_steps, start_inventory=start_inventory,
+                        start_equipped=start_equipped)
 
 
 class BatchedFinalObs(VectorWrapper):
