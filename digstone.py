@@ -196,9 +196,7 @@ class DigStonePolicy:
 def load_policy(path: str = "artifacts/digstone.pt", device: str = "cpu",
                 expect: dict[str, Any] | None = None) -> DigStonePolicy:
     """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
-    payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
-    if "allowed" not in payload:  # made before agents had an action set
-        raise seihai.ArtifactMismatchError(f"{path} was made by an older digstone.py; rerun it")
+    payload, meta = seihai.load_artifact(path, expect, script=SCRIPT, payload_keys=("model", "codebook", "allowed"))
     flags = meta["flags"]
     model = QNetwork(flags["frame_stack"], len(payload["codebook"]), flags["channels"], flags["hidden"]).to(device)
     model.load_state_dict(payload["model"])

@@ -104,9 +104,7 @@ def load_policy(path: str = "artifacts/random_search.pt", device: str = "cpu",
                 expect: dict[str, Any] | None = None) -> RandomSearchPolicy:
     """Load the agent and the DigStone checkpoint it names, refusing either if ``expect`` disagrees or if the
     DigStone file changed since this agent was made."""
-    payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
-    if "allowed" not in payload:  # made before agents had an action set
-        raise seihai.ArtifactMismatchError(f"{path} was made by an older random_search.py; rerun it")
+    payload, meta = seihai.load_artifact(path, expect, script=SCRIPT, payload_keys=("allowed",))
     if file_hash(meta["digstone_path"]) != meta["digstone_hash"]:
         raise seihai.ArtifactMismatchError(f"{path} was made with another {meta['digstone_path']} (its hash "
                                            f"changed); rerun random_search.py")

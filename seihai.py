@@ -454,10 +454,10 @@ def save_artifact(path: str | Path, payload: dict[str, Any], meta: dict[str, Any
     atomic_write(path, lambda tmp: torch.save({"meta": meta, "payload": payload}, tmp))
 
 
-def load_artifact(path: str | Path, expect: dict[str, Any] | None = None,
-                  script: str | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Load (payload, meta) of an artifact, refusing it if ``script`` did not make it or ``expect`` disagrees
-    with its provenance."""
+def load_artifact(path: str | Path, expect: dict[str, Any] | None = None, script: str | None = None,
+                  payload_keys: tuple[str, ...] = ()) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Load (payload, meta) of an artifact, refusing it if ``script`` did not make it, ``expect`` disagrees
+    with its provenance or its payload lacks one of ``payload_keys`` (made by an older version of the script)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path} not found: run `python {script or 'the component script'}` first")
@@ -466,6 +466,9 @@ def load_artifact(path: str | Path, expect: dict[str, Any] | None = None,
     if script is not None:
         check_provenance(meta, {"script": script}, path)
     check_provenance(meta, expect, path)
+    missing = [key for key in payload_keys if key not in blob["payload"]]
+    if missing:
+        raise ArtifactMismatchError(f"{path} lacks {missing}: an older {meta.get('script')} made it; rerun it")
     return blob["payload"], meta
 
 

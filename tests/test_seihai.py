@@ -103,6 +103,9 @@ def test_artifact_roundtrip_and_refusal(tmp_path):
         seihai.load_artifact(path, expect={"codebook_fingerprint": "y"})
     with pytest.raises(seihai.ArtifactMismatchError, match="script"):
         seihai.load_artifact(path, script="scheduler.py")
+    assert seihai.load_artifact(path, payload_keys=("weights",))[0]["weights"].tolist() == [0, 1, 2]
+    with pytest.raises(seihai.ArtifactMismatchError, match=r"lacks \['allowed'\].*older craft_wooden.py"):
+        seihai.load_artifact(path, payload_keys=("weights", "allowed"))
 
 
 def test_atomic_write_leaves_old_file_on_failure(tmp_path):
