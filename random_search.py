@@ -29,7 +29,6 @@ from typing import Any
 import numpy as np
 
 import digstone
-import mineworld.data
 import seihai
 
 SCRIPT = "random_search.py"
@@ -115,13 +114,13 @@ def load_policy(path: str = "artifacts/random_search.pt", device: str = "cpu",
                               meta["seed"])
 
 
-def phase_action_support(data_dir: str, codebooks: seihai.Codebooks, min_share: float) -> np.ndarray:
+def phase_action_support(demos: seihai.Demos, codebooks: seihai.Codebooks, min_share: float) -> np.ndarray:
     """(60,) bool: the codebook actions that are at least ``min_share`` of the RandomSearch phase's demo steps."""
-    demos = seihai.load_demos(data_dir)
     data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold)
     rows = data.phase == seihai.RANDOM_SEARCH
     if not rows.any():
-        raise ValueError(f"no demo under {data_dir} reaches the RandomSearch phase; make a larger dataset")
+        raise ValueError(f"none of the {len(demos.names)} demos reaches the RandomSearch phase; make a larger "
+                         f"dataset")
     actions = seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions)
     return seihai.action_support(actions, len(codebooks.discrete_actions), min_share)
 
@@ -140,12 +139,12 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     """Build the agent on the DigStone checkpoint, save it and evaluate it online; returns the metrics."""
     start = time.time()
     seihai.seed_everything(args.seed)
-    codebooks = seihai.load_codebooks(args.codebooks, expect={"data_fingerprint": seihai.demos_fingerprint(
-        args.data_dir)})
-    env_kwargs = dict(mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=args.data_dir).env_kwargs)
+    demos = seihai.load_demos(args.data_dir)
+    codebooks = seihai.load_codebooks(args.codebooks, expect={"data_fingerprint": demos.fingerprint})
+    env_kwargs = demos.env_kwargs
     expect = {"codebook_fingerprint": codebooks.fingerprint}  # which pins the data, so its obfuscation too
     digstone.load_policy(args.digstone, args.device, expect=expect)  # refuse a mismatched one before saving
-    allowed = phase_action_support(args.data_dir, codebooks, args.min_action_share)
+    allowed = phase_action_support(demos, codebooks, args.min_action_share)
     print(f"RandomSearch acts among {allowed.sum()} of {len(allowed)} codebook actions")
     meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=env_kwargs, env_frames=0,
                              digstone_path=str(args.digstone), digstone_hash=file_hash(args.digstone))
