@@ -163,8 +163,9 @@ def larmi_step_seconds(flags: dict[str, Any], codebook: np.ndarray, calls: int) 
 
 def bc_sequences(flags: dict[str, Any]) -> tuple[int, int]:
     """(sequences, steps per sequence) of one flat_bc.py minibatch: single steps, or --seq-len windows (GRU)."""
-    seq_len = flags["seq_len"] if flags["memory"] == "gru" else 1
-    return max(1, flags["batch_size"] // seq_len), seq_len
+    if flags["memory"] == "gru":
+        return flags["streams"], flags["seq_len"]
+    return flags["batch_size"], 1
 
 
 def bc_step_seconds(flags: dict[str, Any], n_actions: int, calls: int) -> float:
@@ -173,14 +174,16 @@ def bc_step_seconds(flags: dict[str, Any], n_actions: int, calls: int) -> float:
     torch.set_num_threads(flags["threads"])
     (sequences, seq_len), k = bc_sequences(flags), flags["frame_stack"]
     model = flat_bc.PolicyNetwork(k, n_actions, flags["channels"], flags["hidden"],
-                                  flags["vector_hidden"] if flags["obs_vector"] else 0, flags["memory"])
+                                  flags["vector_hidden"] if flags["obs_vector"] else 0, flags["memory"],
+                                  flags["prev_action_dim"] if flags["prev_action"] else 0)
     optimizer = torch.optim.Adam(model.parameters(), lr=flags["learning_rate"])
     frames = random_frames(sequences * seq_len, k).view(sequences, seq_len, k, 64, 64)
     vectors, mask = random_vectors(sequences * seq_len).view(sequences, seq_len, 64), torch.ones(sequences, seq_len)
     labels = torch.randint(n_actions, (sequences, seq_len))
+    prev_actions = torch.randint(n_actions + 1, (sequences, seq_len))
 
     def step() -> None:
-        loss = flat_bc.bc_loss(model(frames, vectors)[0], labels, mask)
+        loss = flat_bc.bc_loss(model(frames, vectors, prev_actions)[0], labels, mask)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
@@ -305,7 +308,8 @@ def acting_network(name: str, artifacts: Path) -> tuple[torch.nn.Module, Callabl
     if module == "flat_bc":  # (B, 1, ...): sequences of one step
         policy = flat_bc.load_policy(path)
         return policy.model, lambda batch: (random_frames(batch, policy.stack.k)[:, None],
-                                            random_vectors(batch)[:, None])
+                                            random_vectors(batch)[:, None],
+                                            torch.randint(len(policy.actions) + 1, (batch, 1)))
     if module == "choptree":
         policy = choptree.load_policy(path)
         vector = policy.model.vector_branch is not None  # --obs-vector: the network also takes the vector

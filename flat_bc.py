@@ -4,10 +4,15 @@ The baselines SEIHAI is measured against in ``run_hierarchy.py --compare`` (issu
 flat baseline must be able to play the whole task, so it acts over every phase's actions in one set (the 60
 move/mine centroids of discretize.py plus both crafting phases' Dirichlet-process actions: ``--action-set flat``)
 and sees what SEIHAI's agents see together: the grey pov (``--frame-stack`` frames) and the 64-d observation
-vector (where the inventory lives). The network is the pixel agents' (three conv layers, two fully connected
-layers) with a small MLP branch for the vector joined before the fully connected layers; ``--memory gru`` adds a
-recurrent core (a GRU over the demo, trained by truncated backpropagation over ``--seq-len`` steps from a zero
-state; at evaluation the state runs through the whole episode), as the strongest 2020 BC entries had memory.
+vector (where the inventory lives), and the set action it took at the previous step (``--prev-action``: the
+demos hold attack for the consecutive steps a block needs and pause for runs of steps, so a policy of the frame
+alone puts the same ~40% on attack at every step facing a tree and almost never lands the 6 hits in a row; with
+its last action it can go on doing what it was doing). The network is the pixel agents' (three conv layers, two
+fully connected layers) with a small MLP branch for the vector and an embedding of the previous action joined
+before the fully connected layers; ``--memory gru`` adds a recurrent core, as the strongest 2020 BC entries had
+memory: a GRU trained by truncated backpropagation through time over ``--seq-len`` windows of whole demos laid
+end to end on parallel streams, its state carried from window to window and zeroed where a demo starts, so that
+in training as at evaluation the state runs through a whole episode.
 
 Training is cross-entropy on the nearest set action of each demo step, on the demos that are not held out; the
 epoch count is chosen by the held-out demos' loss (early stopping: the best epoch's weights are kept, training
@@ -25,7 +30,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 import torch
@@ -58,6 +63,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="also feed the observation vector (--no-obs-vector: pov only, the old baseline)")
     parser.add_argument("--memory", choices=("none", "gru"), default="none",
                         help="none: a feed-forward policy; gru: a recurrent core carried through the episode")
+    parser.add_argument("--prev-action", action=argparse.BooleanOptionalAction, default=True,
+                        help="also feed the previous step's set action (an embedding; a start token at the first "
+                             "step): the demos hold attack for runs of steps, which a policy of the frame alone "
+                             "cannot repeat")
+    parser.add_argument("--prev-action-dim", type=cli.positive_int, default=32,
+                        help="--prev-action: width of the previous action's embedding")
     parser.add_argument("--frame-stack", type=cli.positive_int, default=1,
                         help="grey frames stacked as the network's channels")
     parser.add_argument("--channels", type=cli.positive_int, nargs=3, default=[32, 64, 64],
@@ -66,13 +77,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="width of the fully connected layer (and the GRU)")
     parser.add_argument("--vector-hidden", type=cli.positive_int, default=64,
                         help="width of the observation vector's branch")
-    parser.add_argument("--seq-len", type=cli.positive_int, default=64,
-                        help="--memory gru: steps per training sequence")
-    parser.add_argument("--max-epochs", type=cli.positive_int, default=20, help="most passes over the training demos")
+    parser.add_argument("--seq-len", type=cli.positive_int, default=32,
+                        help="--memory gru: steps of each window backpropagated through (the state is carried on)")
+    parser.add_argument("--streams", type=cli.positive_int, default=16,
+                        help="--memory gru: demos played in parallel; a minibatch is one window of each")
+    parser.add_argument("--max-epochs", type=cli.positive_int, default=10,
+                        help="most passes over the training demos (early stopping usually ends sooner)")
     parser.add_argument("--patience", type=cli.nonnegative_int, default=2,
                         help="stop after this many epochs without a lower validation loss (the best is kept)")
     parser.add_argument("--batch-size", type=cli.positive_int, default=128,
-                        help="demo steps per minibatch (--memory gru: batch-size / seq-len sequences)")
+                        help="demo steps per minibatch (feed-forward; the GRU's is --streams x --seq-len)")
     parser.add_argument("--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate")
     parser.add_argument("--validation-fraction", type=cli.fraction, default=0.1,
                         help="share of demos held out whole for the validation loss (early stopping)")
@@ -100,23 +114,29 @@ class PolicyNetwork(nn.Module):
     agents' three convs and fully connected layer, a vector branch joined before it, and an optional GRU core."""
 
     def __init__(self, frame_stack: int, n_actions: int, channels: list[int], hidden: int, vector_hidden: int,
-                 memory: str):
+                 memory: str, prev_action_dim: int = 0):
         super().__init__()
         c1, c2, c3 = channels
         self.encoder = nn.Sequential(nn.Conv2d(frame_stack, c1, 8, stride=4), nn.ReLU(),  # 64 -> 15
                                      nn.Conv2d(c1, c2, 4, stride=2), nn.ReLU(),  # -> 6
                                      nn.Conv2d(c2, c3, 3, stride=1), nn.ReLU(), nn.Flatten())  # -> 4
         self.vector = nn.Sequential(nn.Linear(64, vector_hidden), nn.ReLU()) if vector_hidden else None
-        self.fc = nn.Sequential(nn.Linear(c3 * 4 * 4 + vector_hidden, hidden), nn.ReLU())
+        # index n_actions is the start token: no action before an episode's first step
+        self.prev_action = nn.Embedding(n_actions + 1, prev_action_dim) if prev_action_dim else None
+        self.fc = nn.Sequential(nn.Linear(c3 * 4 * 4 + vector_hidden + prev_action_dim, hidden), nn.ReLU())
         self.core = nn.GRU(hidden, hidden, batch_first=True) if memory == "gru" else None
         self.logits = nn.Linear(hidden, n_actions)
 
-    def forward(self, frames: torch.Tensor, vector: torch.Tensor,
+    def forward(self, frames: torch.Tensor, vector: torch.Tensor, prev_action: torch.Tensor,
                 state: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``prev_action`` (B, T) int64: the set action taken before each step (n_actions at an episode's start)."""
         batch, steps = frames.shape[:2]
-        features = self.encoder(frames.flatten(0, 1).float() / 255.0)
+        features = [self.encoder(frames.flatten(0, 1).float() / 255.0)]
         if self.vector is not None:
-            features = torch.cat([features, self.vector(vector.flatten(0, 1))], dim=1)
+            features.append(self.vector(vector.flatten(0, 1)))
+        if self.prev_action is not None:
+            features.append(self.prev_action(prev_action.flatten()))
+        features = torch.cat(features, dim=1)
         hidden = self.fc(features).view(batch, steps, -1)
         if self.core is not None:
             hidden, state = self.core(hidden, state)
@@ -130,8 +150,9 @@ def bc_loss(logits: torch.Tensor, labels: torch.Tensor, mask: torch.Tensor) -> t
 
 
 class DemoSteps:
-    """Every ObtainDiamond demo step, read once: grey frames, observation vectors, nearest set actions, and where
-    each demo starts, so that frame stacks and sequences are cut on the fly without copying the data k times."""
+    """Every ObtainDiamond demo step, read once: grey frames, observation vectors, nearest set actions (and the
+    one before each step, ``len(actions)`` at a demo's start), and where each demo starts, so that frame stacks and
+    sequences are cut on the fly without copying the data k times."""
 
     def __init__(self, pipe: mineworld.data.DataPipeline, actions: np.ndarray):
         frames, vectors, labels, lengths = [], [], [], []
@@ -145,6 +166,8 @@ class DemoSteps:
         self.labels = np.concatenate(labels)
         self.lengths = np.array(lengths)
         self.starts = np.concatenate([[0], np.cumsum(self.lengths)[:-1]])
+        self.prev_labels = np.concatenate([[len(actions)], self.labels[:-1]])
+        self.prev_labels[self.starts] = len(actions)
         self.demo = np.repeat(np.arange(len(lengths)), self.lengths)
 
     def stacks(self, index: np.ndarray, k: int) -> np.ndarray:
@@ -152,64 +175,86 @@ class DemoSteps:
         history = index[..., None] + np.arange(1 - k, 1)
         return self.frames[np.maximum(history, self.starts[self.demo[index]][..., None])]
 
-    def sequences(self, demos: np.ndarray, seq_len: int, rng: np.random.Generator | None) -> np.ndarray:
-        """(S, seq_len) step indices of the demos' consecutive windows (-1 pads a demo's last window); with an
-        ``rng`` each demo's windows start at a random offset, so window edges differ from epoch to epoch."""
-        windows = []
-        for d in demos:
-            offset = int(rng.integers(seq_len)) if rng is not None else 0
-            edges = np.arange(-offset, self.lengths[d], seq_len)
-            steps = edges[:, None] + np.arange(seq_len)
-            windows.append(np.where((steps >= 0) & (steps < self.lengths[d]), self.starts[d] + steps, -1))
-        return np.concatenate(windows)
+    def streams(self, demos: np.ndarray, n_streams: int, seq_len: int) -> tuple[np.ndarray, np.ndarray]:
+        """Lay ``demos`` (in the order given) end to end on ``n_streams`` parallel streams, each demo padded to whole
+        ``seq_len`` windows: (S, W, seq_len) step indices (-1 pads) and (S, W) flags of the windows that start a
+        demo. A recurrent state carried from window to window along a stream and zeroed where a demo starts sees
+        each demo from its first step on, as the policy's state runs through a whole episode."""
+        windows = -(-self.lengths // seq_len)
+        assigned: list[list[int]] = [[] for _ in range(n_streams)]
+        load = np.zeros(n_streams, dtype=np.int64)
+        for d in demos:  # each demo to the stream with the fewest windows so far
+            stream = int(load.argmin())
+            assigned[stream].append(d)
+            load[stream] += windows[d]
+        index = np.full((n_streams, int(load.max()), seq_len), -1, dtype=np.int64)
+        first = np.zeros(index.shape[:2], dtype=bool)
+        for stream, stream_demos in enumerate(assigned):
+            w = 0
+            for d in stream_demos:
+                steps = np.arange(windows[d] * seq_len)
+                index[stream, w:w + windows[d]] = np.where(steps < self.lengths[d], self.starts[d] + steps,
+                                                           -1).reshape(-1, seq_len)
+                first[stream, w] = True
+                w += windows[d]
+        return index, first
 
 
 def batch_tensors(data: DemoSteps, index: np.ndarray, k: int, device: torch.device) -> tuple[torch.Tensor, ...]:
-    """(frames, vectors, labels, mask) of an (S, T) array of step indices, -1 for padding."""
+    """(frames, vectors, previous actions, labels, mask) of an (S, T) array of step indices, -1 for padding."""
     safe = np.maximum(index, 0)
     return (torch.as_tensor(data.stacks(safe, k), device=device),
             torch.as_tensor(data.vectors[safe], device=device),
+            torch.as_tensor(data.prev_labels[safe], device=device),
             torch.as_tensor(data.labels[safe], device=device),
             torch.as_tensor(index >= 0, dtype=torch.float32, device=device))
 
 
 class FlatBCPolicy:
-    """Samples set actions from softmax(logits / temperature) (argmax at 0). Keeps per-env frame stacks and GRU
-    states: ``act(obs, reset_mask, env_ids)`` takes the rows that start a new episode and which envs of the batch
-    the rows are (None: all of them; a batch of another size starts afresh)."""
+    """Samples set actions from softmax(logits / temperature) (argmax at 0). Keeps per-env frame stacks, previous
+    actions and GRU states: ``act(obs, reset_mask, env_ids)`` takes the rows that start a new episode and which envs
+    of the batch the rows are (None: all of them; a batch of another size starts afresh)."""
 
     def __init__(self, model: PolicyNetwork, actions: np.ndarray, frame_stack: int, temperature: float, seed: int,
                  device: str):
         self.model, self.actions, self.temperature, self.device = model.eval(), actions, temperature, device
         self.stack = choptree.FrameStack(frame_stack)
-        self.state = torch.zeros(0, model.logits.in_features)  # (envs, hidden) GRU state of each env
+        hidden = model.logits.in_features if model.core is not None else 0
+        self.state = torch.zeros(0, hidden)  # (envs, hidden) GRU state of each env
+        self.prev_action = torch.zeros(0, dtype=torch.int64)  # (envs,) each env's last action, len(actions) at start
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
+
+    def _rows(self, batch: int, reset_mask: np.ndarray | None, env_ids: np.ndarray | None) -> torch.Tensor:
+        """The per-env memory rows of this call, grown for envs never seen and cleared for new episodes."""
+        if env_ids is None and len(self.prev_action) != batch:
+            self.state, self.prev_action = self.state[:0], self.prev_action[:0]
+        rows = torch.as_tensor(seihai.env_rows(env_ids, batch))
+        if rows.numel() and int(rows.max()) >= len(self.prev_action):
+            grow = int(rows.max()) + 1 - len(self.prev_action)
+            self.state = torch.cat([self.state, torch.zeros(grow, self.state.shape[1])])
+            self.prev_action = torch.cat([self.prev_action, torch.full((grow,), len(self.actions))])
+        if reset_mask is not None:
+            fresh = rows[torch.as_tensor(np.asarray(reset_mask, dtype=bool))]
+            self.state[fresh], self.prev_action[fresh] = 0.0, len(self.actions)
+        return rows
 
     @torch.inference_mode()
     def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None,
             env_ids: np.ndarray | None = None) -> np.ndarray:
-        batch = len(obs["pov"])
+        rows = self._rows(len(obs["pov"]), reset_mask, env_ids)
         frames = torch.as_tensor(self.stack.push(obs["pov"], reset_mask, env_ids), device=self.device)[:, None]
         vector = torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device)[:, None]
-        state = None
-        if self.model.core is not None:
-            if env_ids is None and len(self.state) != batch:
-                self.state = self.state[:0]
-            rows = torch.as_tensor(seihai.env_rows(env_ids, batch))
-            if rows.numel() and int(rows.max()) >= len(self.state):
-                grow = int(rows.max()) + 1 - len(self.state)
-                self.state = torch.cat([self.state, torch.zeros(grow, self.state.shape[1])])
-            if reset_mask is not None:
-                self.state[rows[torch.as_tensor(reset_mask)]] = 0.0
-            state = self.state[rows][None].to(self.device)
-        logits, state = self.model(frames, vector, state)
+        state = self.state[rows][None].to(self.device) if self.model.core is not None else None
+        logits, state = self.model(frames, vector, self.prev_action[rows][:, None].to(self.device), state)
         if state is not None:
             self.state[rows] = state[0].cpu()
         logits = logits[:, 0].cpu()
         if self.temperature == 0:
-            return self.actions[logits.argmax(dim=1).numpy()]
-        probs = F.softmax(logits / self.temperature, dim=1)
-        return self.actions[torch.multinomial(probs, 1, generator=self.generator)[:, 0].numpy()]
+            chosen = logits.argmax(dim=1)
+        else:
+            chosen = torch.multinomial(F.softmax(logits / self.temperature, dim=1), 1, generator=self.generator)[:, 0]
+        self.prev_action[rows] = chosen
+        return self.actions[chosen.numpy()]
 
 
 def load_policy(path: str = "artifacts/flat_bc.pt", device: str = "cpu",
@@ -218,7 +263,8 @@ def load_policy(path: str = "artifacts/flat_bc.pt", device: str = "cpu",
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT, payload_keys=("model", "actions"))
     flags = meta["flags"]
     model = PolicyNetwork(flags["frame_stack"], len(payload["actions"]), flags["channels"], flags["hidden"],
-                          flags["vector_hidden"] if flags["obs_vector"] else 0, flags["memory"]).to(device)
+                          flags["vector_hidden"] if flags["obs_vector"] else 0, flags["memory"],
+                          flags["prev_action_dim"] if flags.get("prev_action") else 0).to(device)
     model.load_state_dict(payload["model"])
     return FlatBCPolicy(model, payload["actions"], flags["frame_stack"], flags["temperature"], meta["seed"], device)
 
@@ -251,29 +297,49 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
 
     device = torch.device(args.device)
     model = PolicyNetwork(args.frame_stack, len(actions), args.channels, args.hidden,
-                          args.vector_hidden if args.obs_vector else 0, args.memory).to(device)
+                          args.vector_hidden if args.obs_vector else 0, args.memory,
+                          args.prev_action_dim if args.prev_action else 0).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
     rng = np.random.default_rng(args.seed)
     seq_len = args.seq_len if args.memory == "gru" else 1
-    per_batch = max(1, args.batch_size // seq_len)  # sequences per minibatch
+    per_batch = args.batch_size if seq_len == 1 else args.streams  # rows (single steps, or streams) per minibatch
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
 
-    def windows(demos: np.ndarray, shuffle: bool) -> np.ndarray:
+    def minibatches(demos: np.ndarray, shuffle: bool, n_streams: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """(step indices (S, T), windows starting a demo (S,)): shuffled single steps for a feed-forward policy;
+        for the GRU, consecutive windows of ``n_streams`` streams of whole demos (see DemoSteps.streams)."""
         if seq_len == 1:
             steps = np.concatenate([data.starts[d] + np.arange(data.lengths[d]) for d in demos])
-            return (rng.permutation(steps) if shuffle else steps)[:, None]
-        index = data.sequences(demos, seq_len, rng if shuffle else None)
-        return rng.permutation(index) if shuffle else index
+            steps = rng.permutation(steps) if shuffle else steps
+            for batch in np.array_split(steps, max(1, len(steps) // per_batch)):
+                yield batch[:, None], np.ones(len(batch), dtype=bool)
+            return
+        index, first = data.streams(rng.permutation(demos) if shuffle else demos, n_streams, seq_len)
+        for w in range(index.shape[1]):
+            if (index[:, w] >= 0).any():  # streams that ran out of demos pad with empty windows
+                yield index[:, w], first[:, w]
+
+    def step_through(batch: np.ndarray, first: np.ndarray,
+                     state: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Logits, labels and mask of a minibatch; the GRU's state carried from the stream's last window (zeroed
+        where a demo starts; no gradient flows back across windows)."""
+        frames, vectors, prev_actions, labels, mask = batch_tensors(data, batch, args.frame_stack, device)
+        if state is not None:
+            state = state.detach() * torch.as_tensor(~first, dtype=torch.float32, device=device)[None, :, None]
+        logits, state = model(frames, vectors, prev_actions, state)
+        return logits, labels, mask, state
+
+    def zero_state(n_streams: int) -> torch.Tensor | None:
+        return torch.zeros(1, n_streams, args.hidden, device=device) if args.memory == "gru" else None
 
     def validation() -> tuple[float, float]:
-        """Held-out demos' mean loss and accuracy, each demo's sequences started from a zero state."""
-        index = windows(val_demos, shuffle=False)
+        """Held-out demos' mean loss and accuracy (the GRU runs through each demo from a zero state)."""
         loss_sum, hits, count = 0.0, 0.0, 0.0
         model.eval()
         with torch.inference_mode():
-            for chunk in np.array_split(index, max(1, len(index) // max(1, 1024 // seq_len))):
-                frames, vectors, labels, mask = batch_tensors(data, chunk, args.frame_stack, device)
-                logits, _ = model(frames, vectors)
+            state = zero_state(len(val_demos))
+            for batch, first in minibatches(val_demos, shuffle=False, n_streams=len(val_demos)):
+                logits, labels, mask, state = step_through(batch, first, state)
                 n = mask.sum().item()
                 loss_sum += bc_loss(logits, labels, mask).item() * n
                 hits += ((logits.argmax(-1) == labels).float() * mask).sum().item()
@@ -283,10 +349,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     best_loss, best_state, best_epoch, history, updates = float("inf"), None, -1, [], 0
     for epoch in range(args.max_epochs):
         model.train()
-        index = windows(train_demos, shuffle=True)
-        for batch in np.array_split(index, max(1, len(index) // per_batch)):
-            frames, vectors, labels, mask = batch_tensors(data, batch, args.frame_stack, device)
-            logits, _ = model(frames, vectors)
+        state = zero_state(per_batch)
+        for batch, first in minibatches(train_demos, shuffle=True, n_streams=per_batch):
+            logits, labels, mask, state = step_through(batch, first, state)
             loss = bc_loss(logits, labels, mask)
             optimizer.zero_grad()
             loss.backward()

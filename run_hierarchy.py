@@ -245,7 +245,7 @@ PIXEL_AGENTS = ("choptree", "digstone", "random_search")  # the agents that lear
 # pov and the observation vector (flat_bc.py; choptree.py's SQIL without the hierarchy).
 FLAT_BC_QUICK_FLAGS = ("--max-epochs", "1", "--eval-episodes", "0")
 FLAT_BC = Component("flat_bc", "flat_bc.pt", FLAT_BC_QUICK_FLAGS)
-FLAT_BC_GRU = Component("flat_bc", "flat_bc_gru.pt", FLAT_BC_QUICK_FLAGS + ("--seq-len", "8"),
+FLAT_BC_GRU = Component("flat_bc", "flat_bc_gru.pt", FLAT_BC_QUICK_FLAGS + ("--seq-len", "8", "--streams", "4"),
                         flags=("--memory", "gru"))
 # Flat SQIL gets the env frames the hierarchy's ChopTree uses, all in ObtainDiamond, with the whole demos.
 FLAT_SQIL = Component("choptree", "flat_sqil.pt", CHOPTREE_QUICK_FLAGS,

@@ -7,6 +7,7 @@ import torch
 
 import flat_bc
 import seihai
+from choptree import grey
 from conftest import codebooks_in
 
 TINY = ["--channels", "8", "16", "16", "--hidden", "32", "--vector-hidden", "8", "--batch-size", "64",
@@ -46,6 +47,43 @@ def test_flat_bc_trains_stops_early_loads_and_acts(memory, tiny_dataset, tiny_co
         flat_bc.load_policy("bc.pt", expect={"codebook_fingerprint": "other"})
 
 
+def test_demo_steps_previous_action_is_the_last_label_and_a_start_token_at_each_demo(tiny_dataset, tiny_codebooks):
+    import mineworld.data
+
+    actions = seihai.load_codebooks(tiny_codebooks).flat_actions
+    data = flat_bc.DemoSteps(mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=str(tiny_dataset)), actions)
+    start = len(actions)
+    assert (data.prev_labels[data.starts] == start).all() and len(data.starts) == 3
+    inside = np.setdiff1d(np.arange(len(data.labels)), data.starts)
+    assert (data.prev_labels[inside] == data.labels[inside - 1]).all()
+
+
+def test_the_previous_action_is_an_input_kept_per_env_and_reset_by_the_mask():
+    torch.manual_seed(0)
+    model = flat_bc.PolicyNetwork(1, 5, [8, 16, 16], 16, 8, "none", prev_action_dim=4)
+    obs = _obs(3)
+    frames = torch.as_tensor(grey(obs["pov"]))[:, None, None]
+    vectors = torch.as_tensor(obs["vector"])[:, None]
+    with torch.no_grad():  # the same frame after different actions gets different logits
+        after_0 = model(frames, vectors, torch.zeros(3, 1, dtype=torch.int64))[0]
+        after_start = model(frames, vectors, torch.full((3, 1), 5))[0]
+    assert not torch.allclose(after_0, after_start)
+    policy = flat_bc.FlatBCPolicy(model, np.eye(5, 64, dtype=np.float32), 1, 1.0, seed=0, device="cpu")
+    chosen = policy.act(obs, np.ones(3, dtype=bool))
+    assert policy.prev_action.tolist() == chosen.argmax(axis=1).tolist()  # np.eye: the action's index
+    before = policy.prev_action.clone()
+    policy.act(seihai.take_rows(obs, np.array([2])), np.array([True]), env_ids=np.array([2]))
+    assert policy.prev_action[:2].tolist() == before[:2].tolist()
+    fresh = flat_bc.FlatBCPolicy(model, np.eye(5, 64, dtype=np.float32), 1, 0.0, seed=0, device="cpu")
+    fresh.act(obs, np.ones(3, dtype=bool))
+    with torch.inference_mode():  # the policy's memory is made under inference mode
+        fresh.prev_action[:] = 0
+    fresh.act(obs, np.array([False, True, False]))  # greedy: the reset row acts from the start token, the others
+    with torch.no_grad():                           # from action 0
+        greedy = [model(frames, vectors, torch.full((3, 1), prev))[0][:, 0].argmax(1) for prev in (0, 5)]
+    assert fresh.prev_action.tolist() == [int(greedy[0][0]), int(greedy[1][1]), int(greedy[0][2])]
+
+
 def test_gru_state_is_kept_per_env_and_reset_by_the_mask():
     model = flat_bc.PolicyNetwork(1, 5, [8, 16, 16], 16, 8, "gru")
     policy = flat_bc.FlatBCPolicy(model, np.eye(5, 64, dtype=np.float32), 1, 1.0, seed=0, device="cpu")
@@ -67,5 +105,8 @@ def test_frame_stacks_never_cross_a_demo_boundary():
     data.lengths, data.starts, data.demo = np.array([2, 3]), np.array([0, 2]), np.array([0, 0, 1, 1, 1])
     stacks = data.stacks(np.array([0, 2, 4]), 3)[..., 0, 0]
     assert stacks.tolist() == [[0, 0, 0], [2, 2, 2], [2, 3, 4]]
-    windows = data.sequences(np.array([1]), 2, rng=None)
-    assert windows.tolist() == [[2, 3], [4, -1]]
+    index, first = data.streams(np.array([0, 1]), 1, 2)  # one stream: the demos end to end, whole windows each
+    assert index.tolist() == [[[0, 1], [2, 3], [4, -1]]] and first.tolist() == [[True, True, False]]
+    index, first = data.streams(np.array([1, 0]), 2, 2)  # two streams, padded with empty windows
+    assert index.tolist() == [[[2, 3], [4, -1]], [[0, 1], [-1, -1]]] and first.tolist() == [[True, False],
+                                                                                              [True, False]]
