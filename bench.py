@@ -26,6 +26,7 @@ meet different loads, which moves the ratio (even past 100%); compare ratios fro
     python bench.py --quick             # run_hierarchy's --quick sizes: every row, at tiny sizes
     python bench.py --json bench.json   # also write the rows, the machine and the raw limits
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,23 +40,23 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 import choptree
 import craft_wooden
 import digstone
 import flat_bc
 import mineworld
+import mineworld.data
 import random_search
 import run_hierarchy
 import scheduler
 import seihai
-import mineworld.data
 from mineworld import cli
 from mineworld.data import DATASET_FILE, METADATA_FILE
 from mineworld.demonstrator import play_episode
@@ -63,39 +64,78 @@ from mineworld.demos import episode_seeds
 from mineworld.obfuscation import ACTION_HIGH, ACTION_LOW
 
 DEMONSTRATIONS = {"Treechop": seihai.TREECHOP, "ObtainDiamond": seihai.OBTAIN_DIAMOND}  # task -> its dataset
-COMPONENTS = {c.name: c for c in (run_hierarchy.CODEBOOKS, *run_hierarchy.AGENTS, run_hierarchy.SCHEDULER,
-                                  *run_hierarchy.BASELINES.values())}
+COMPONENTS = {
+    c.name: c
+    for c in (
+        run_hierarchy.CODEBOOKS,
+        *run_hierarchy.AGENTS,
+        run_hierarchy.SCHEDULER,
+        *run_hierarchy.BASELINES.values(),
+    )
+}
 # Stages given their wall time only, and why they have no limit.
-NO_LIMIT = {"discretize": "no limit: K-means and a Dirichlet-process mixture, no network",
-            "craft_wooden": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its check",
-            "craft_stone": "no limit: nothing trained (uniform over its action set); the wall is its online check",
-            "scheduler": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its check"}
+NO_LIMIT = {
+    "discretize": "no limit: K-means and a Dirichlet-process mixture, no network",
+    "craft_wooden": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its check",
+    "craft_stone": "no limit: nothing trained (uniform over its action set); the wall is its online check",
+    "scheduler": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its check",
+}
 TIMED_BLOCKS = 5
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true",
-                        help="run_hierarchy's --quick sizes (tiny dataset, training and evaluations)")
-    parser.add_argument("--data-dir", type=cli.output_dir, default=None,
-                        help="dataset root, written if missing (default: data/ inside --artifacts, so the dataset "
-                             "stage is measured too); an existing dataset is used as it is and not timed")
-    parser.add_argument("--artifacts", type=cli.output_dir, default=None,
-                        help="directory of codebooks and checkpoints (default: a fresh temp dir, removed at the end, "
-                             "so every stage runs from nothing); the scripts' metrics go to runs/<its name>/")
-    parser.add_argument("--episodes", type=cli.positive_int, default=None,
-                        help="evaluation episodes, one per env (default: run_hierarchy's, 200 or 8 with --quick)")
-    parser.add_argument("--threads", type=cli.positive_int, default=2,
-                        help="torch CPU threads of the evaluations and of their limits (a training stage and its "
-                             "limit use its script's --threads)")
-    parser.add_argument("--limit-calls", type=cli.positive_int, default=50,
-                        help="timed calls of each network microbenchmark, split into five blocks (the fastest counts)")
-    parser.add_argument("--world-steps", type=cli.positive_int, default=100,
-                        help="timed batched world steps at each evaluation's batch size, split into five blocks")
-    parser.add_argument("--demo-episodes", type=cli.positive_int, default=2,
-                        help="episodes of each task the demonstrator plays for the dataset's limit")
-    parser.add_argument("--json", type=cli.output_file, default=None,
-                        help="also write the rows, the machine and the limits here")
+    parser.add_argument(
+        "--quick", action="store_true", help="run_hierarchy's --quick sizes (tiny dataset, training and evaluations)"
+    )
+    parser.add_argument(
+        "--data-dir",
+        type=cli.output_dir,
+        default=None,
+        help="dataset root, written if missing (default: data/ inside --artifacts, so the dataset "
+        "stage is measured too); an existing dataset is used as it is and not timed",
+    )
+    parser.add_argument(
+        "--artifacts",
+        type=cli.output_dir,
+        default=None,
+        help="directory of codebooks and checkpoints (default: a fresh temp dir, removed at the end, "
+        "so every stage runs from nothing); the scripts' metrics go to runs/<its name>/",
+    )
+    parser.add_argument(
+        "--episodes",
+        type=cli.positive_int,
+        default=None,
+        help="evaluation episodes, one per env (default: run_hierarchy's, 200 or 8 with --quick)",
+    )
+    parser.add_argument(
+        "--threads",
+        type=cli.positive_int,
+        default=2,
+        help="torch CPU threads of the evaluations and of their limits (a training stage and its "
+        "limit use its script's --threads)",
+    )
+    parser.add_argument(
+        "--limit-calls",
+        type=cli.positive_int,
+        default=50,
+        help="timed calls of each network microbenchmark, split into five blocks (the fastest counts)",
+    )
+    parser.add_argument(
+        "--world-steps",
+        type=cli.positive_int,
+        default=100,
+        help="timed batched world steps at each evaluation's batch size, split into five blocks",
+    )
+    parser.add_argument(
+        "--demo-episodes",
+        type=cli.positive_int,
+        default=2,
+        help="episodes of each task the demonstrator plays for the dataset's limit",
+    )
+    parser.add_argument(
+        "--json", type=cli.output_file, default=None, help="also write the rows, the machine and the limits here"
+    )
     cli.add_debug_flag(parser)
     return parser.parse_args(argv)
 
@@ -158,6 +198,7 @@ def larmi_step_seconds(flags: dict[str, Any], codebook: np.ndarray, calls: int) 
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+
     return seconds_per_call(step, calls)
 
 
@@ -173,9 +214,15 @@ def bc_step_seconds(flags: dict[str, Any], n_actions: int, calls: int) -> float:
     cross-entropy, Adam) at its flags' batch shape."""
     torch.set_num_threads(flags["threads"])
     (sequences, seq_len), k = bc_sequences(flags), flags["frame_stack"]
-    model = flat_bc.PolicyNetwork(k, n_actions, flags["channels"], flags["hidden"],
-                                  flags["vector_hidden"] if flags["obs_vector"] else 0, flags["memory"],
-                                  flags["prev_action_dim"] if flags["prev_action"] else 0)
+    model = flat_bc.PolicyNetwork(
+        k,
+        n_actions,
+        flags["channels"],
+        flags["hidden"],
+        flags["vector_hidden"] if flags["obs_vector"] else 0,
+        flags["memory"],
+        flags["prev_action_dim"] if flags["prev_action"] else 0,
+    )
     optimizer = torch.optim.Adam(model.parameters(), lr=flags["learning_rate"])
     frames = random_frames(sequences * seq_len, k).view(sequences, seq_len, k, 64, 64)
     vectors, mask = random_vectors(sequences * seq_len).view(sequences, seq_len, 64), torch.ones(sequences, seq_len)
@@ -187,11 +234,13 @@ def bc_step_seconds(flags: dict[str, Any], n_actions: int, calls: int) -> float:
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+
     return seconds_per_call(step, calls)
 
 
-def forward_seconds_per_row(model: torch.nn.Module, inputs: tuple[torch.Tensor, ...], threads: int,
-                            calls: int) -> float:
+def forward_seconds_per_row(
+    model: torch.nn.Module, inputs: tuple[torch.Tensor, ...], threads: int, calls: int
+) -> float:
     """Seconds per row of one forward pass of ``model`` on the batch ``inputs``, under inference_mode."""
     torch.set_num_threads(threads)
     model.eval()
@@ -213,12 +262,16 @@ def world_seconds(env_id: str, env_kwargs: dict[str, Any], batch: int, steps: in
     return {"reset_seconds": reset, "step_seconds": step}
 
 
-def evaluation_limit_seconds(network_steps: list[tuple[int, float]], batched_steps: int, resets: int,
-                             world: dict[str, float]) -> float:
+def evaluation_limit_seconds(
+    network_steps: list[tuple[int, float]], batched_steps: int, resets: int, world: dict[str, float]
+) -> float:
     """Seconds an evaluation cannot beat: each (env steps, seconds per row) network's forward passes, plus the
     world's ``resets`` batched resets and ``batched_steps`` batched steps."""
-    return (sum(steps * per_row for steps, per_row in network_steps) + resets * world["reset_seconds"]
-            + batched_steps * world["step_seconds"])
+    return (
+        sum(steps * per_row for steps, per_row in network_steps)
+        + resets * world["reset_seconds"]
+        + batched_steps * world["step_seconds"]
+    )
 
 
 def dataset_steps(data_dir: str | Path) -> tuple[int, int]:
@@ -246,15 +299,30 @@ def demonstrator_steps_per_second(data_dir: str | Path, episodes_per_task: int) 
 
 
 # ------------------------------------------------------------------------------------------------ the table
-def stage_row(stage: str, wall_seconds: float, work: float | None = None, unit: str = "",
-              measured_seconds: float | None = None, limit_seconds: float | None = None,
-              note: str = "") -> dict[str, Any]:
+def stage_row(
+    stage: str,
+    wall_seconds: float,
+    work: float | None = None,
+    unit: str = "",
+    measured_seconds: float | None = None,
+    limit_seconds: float | None = None,
+    note: str = "",
+) -> dict[str, Any]:
     """One row: ``work`` (frames, samples, env steps) done in ``measured_seconds`` (the part of the stage's wall it
     was done in) against ``limit_seconds``, the least time the same work takes; throughput = work / measured,
     limit = work / limit_seconds, ratio = throughput / limit."""
-    row = {"stage": stage, "wall_seconds": wall_seconds, "work": work, "unit": unit,
-           "measured_seconds": measured_seconds, "limit_seconds": limit_seconds,
-           "throughput": None, "limit": None, "ratio": None, "note": note}
+    row = {
+        "stage": stage,
+        "wall_seconds": wall_seconds,
+        "work": work,
+        "unit": unit,
+        "measured_seconds": measured_seconds,
+        "limit_seconds": limit_seconds,
+        "throughput": None,
+        "limit": None,
+        "ratio": None,
+        "note": note,
+    }
     if work and measured_seconds:
         row["throughput"] = work / measured_seconds
         if limit_seconds:
@@ -268,11 +336,17 @@ def total_row(rows: list[dict[str, Any]], wall_seconds: float) -> dict[str, Any]
     limited = [r for r in rows if r["ratio"] is not None]
     measured = sum(r["measured_seconds"] for r in limited)
     limit = sum(r["limit_seconds"] for r in limited)
-    return {"stage": "total", "wall_seconds": wall_seconds, "measured_seconds": measured, "limit_seconds": limit,
-            "ratio": limit / measured if measured else None,
-            "note": f"ratio over the {len(limited)} stages with a limit: {limit:.0f} s of limit in the "
-                    f"{measured:.0f} s they were measured in ({measured / wall_seconds:.0%} of the wall)"
-                    if wall_seconds else ""}
+    return {
+        "stage": "total",
+        "wall_seconds": wall_seconds,
+        "measured_seconds": measured,
+        "limit_seconds": limit,
+        "ratio": limit / measured if measured else None,
+        "note": f"ratio over the {len(limited)} stages with a limit: {limit:.0f} s of limit in the "
+        f"{measured:.0f} s they were measured in ({measured / wall_seconds:.0%} of the wall)"
+        if wall_seconds
+        else "",
+    }
 
 
 def _number(x: float | None, unit: str = "") -> str:
@@ -290,10 +364,13 @@ def format_table(rows: list[dict[str, Any]], total: dict[str, Any]) -> str:
         work = "" if r["work"] is None else f"{r['work']:,.0f} {r['unit']}"
         if work and r["measured_seconds"] is not None:
             work += f" in {r['measured_seconds']:.1f} s"
-        lines.append(f"| {r['stage']} | {r['wall_seconds']:.1f} s | {work} | {_number(r['throughput'], '/s')} | "
-                     f"{_number(r['limit'], '/s')} | {_percent(r['ratio'])} | {r['note']} |")
-    lines.append(f"| **total** | **{total['wall_seconds']:.1f} s** | | | | **{_percent(total['ratio'])}** | "
-                 f"{total['note']} |")
+        lines.append(
+            f"| {r['stage']} | {r['wall_seconds']:.1f} s | {work} | {_number(r['throughput'], '/s')} | "
+            f"{_number(r['limit'], '/s')} | {_percent(r['ratio'])} | {r['note']} |"
+        )
+    lines.append(
+        f"| **total** | **{total['wall_seconds']:.1f} s** | | | | **{_percent(total['ratio'])}** | {total['note']} |"
+    )
     return "\n".join(lines)
 
 
@@ -307,14 +384,22 @@ def acting_network(name: str, artifacts: Path) -> tuple[torch.nn.Module, Callabl
         return mlp, lambda batch: (random_vectors(batch),)
     if module == "flat_bc":  # (B, 1, ...): sequences of one step
         policy = flat_bc.load_policy(path)
-        return policy.model, lambda batch: (random_frames(batch, policy.stack.k)[:, None],
-                                            random_vectors(batch)[:, None],
-                                            torch.randint(len(policy.actions) + 1, (batch, 1)))
+        return policy.model, lambda batch: (
+            random_frames(batch, policy.stack.k)[:, None],
+            random_vectors(batch)[:, None],
+            torch.randint(len(policy.actions) + 1, (batch, 1)),
+        )
     if module == "choptree":
         policy = choptree.load_policy(path)
         vector = policy.model.vector_branch is not None  # --obs-vector: the network also takes the vector
-        return policy.model, lambda batch: ((random_frames(batch, policy.stack.k), random_vectors(batch)) if vector
-                                            else (random_frames(batch, policy.stack.k),))
+        return (
+            policy.model,
+            lambda batch: (
+                (random_frames(batch, policy.stack.k), random_vectors(batch))
+                if vector
+                else (random_frames(batch, policy.stack.k),)
+            ),
+        )
     policy = random_search.load_policy(path).dig_stone if module == "random_search" else digstone.load_policy(path)
     return policy.model, lambda batch: (random_frames(batch, policy.stack.k),)
 
@@ -344,8 +429,12 @@ class Limits:
 
     def evaluation(self, networks: list[tuple[str, int]], batch: int, batched_steps: int) -> float:
         """Limit seconds of one evaluation: ``networks`` (component, env steps it acted) at ``batch`` rows."""
-        return evaluation_limit_seconds([(steps, self.per_row(name, batch)) for name, steps in networks if steps],
-                                        batched_steps, 1, self.world(batch))
+        return evaluation_limit_seconds(
+            [(steps, self.per_row(name, batch)) for name, steps in networks if steps],
+            batched_steps,
+            1,
+            self.world(batch),
+        )
 
     def artifact(self, name: str) -> tuple[dict[str, Any], dict[str, Any]]:
         return seihai.load_artifact(self.artifacts / COMPONENTS[name].artifact)
@@ -362,42 +451,62 @@ def dataset_row(wall: float, data_dir: Path, limits: Limits) -> dict[str, Any]:
     rate = demonstrator_steps_per_second(data_dir, limits.args.demo_episodes)
     processes = min(cores(), demonstrations)  # mineworld.demos runs one worker process per core
     limits.raw["demonstrator steps per second (one process)"] = rate
-    return stage_row("dataset", wall, steps, "demo steps", wall, steps / (rate * processes),
-                     f"limit: the demonstrator in the world, {rate:,.0f} steps/s in one process "
-                     f"({len(DEMONSTRATIONS)} x {limits.args.demo_episodes} of its episodes), x {processes} "
-                     f"processes; no compression or writing")
+    return stage_row(
+        "dataset",
+        wall,
+        steps,
+        "demo steps",
+        wall,
+        steps / (rate * processes),
+        f"limit: the demonstrator in the world, {rate:,.0f} steps/s in one process "
+        f"({len(DEMONSTRATIONS)} x {limits.args.demo_episodes} of its episodes), x {processes} "
+        f"processes; no compression or writing",
+    )
 
 
 def training_row(name: str, wall: float, limits: Limits) -> dict[str, Any]:
     """A pixel agent's training against its gradient-step limit (its script's own flags and action count)."""
     payload, meta = limits.artifact(name)
     flags, metrics, calls = meta["flags"], limits.metrics(name), limits.args.limit_calls
-    evaluation = (f"; the wall adds its own evaluation ({metrics['wall_seconds'] - metrics['train_seconds']:.0f} s)"
-                  if "eval" in metrics else "")
+    evaluation = (
+        f"; the wall adds its own evaluation ({metrics['wall_seconds'] - metrics['train_seconds']:.0f} s)"
+        if "eval" in metrics
+        else ""
+    )
     module = COMPONENTS[name].module
     if module == "choptree":
         n_actions = len(payload["codebook"])
         frames_per_second = choptree.gradient_step_limit(argparse.Namespace(**flags), n_actions, calls)
         limits.raw[f"gradient steps, frames per second: {name}"] = frames_per_second
         frames = metrics["env_frames"]
-        return stage_row(name, wall, frames, "env frames", metrics["train_seconds"], frames / frames_per_second,
-                         f"SQIL, batch {flags['batch_size']}, a gradient step per {flags['train_frequency']} frames"
-                         + evaluation)
+        return stage_row(
+            name,
+            wall,
+            frames,
+            "env frames",
+            metrics["train_seconds"],
+            frames / frames_per_second,
+            f"SQIL, batch {flags['batch_size']}, a gradient step per {flags['train_frequency']} frames" + evaluation,
+        )
     if module == "digstone":
         step = larmi_step_seconds(flags, payload["codebook"], calls)
         # digstone.py splits each epoch's permutation into n_train // batch_size batches of about batch_size.
         epochs, samples = flags["epochs"], flags["epochs"] * metrics["n_train"]
         updates = epochs * max(1, metrics["n_train"] // flags["batch_size"])
-        what = (f"LarMI, batch {flags['batch_size']}, {epochs} epoch{'s' * (epochs != 1)} of {metrics['n_train']:,} "
-                f"demo frames; its time includes reading the demos and scoring every epoch")
+        what = (
+            f"LarMI, batch {flags['batch_size']}, {epochs} epoch{'s' * (epochs != 1)} of {metrics['n_train']:,} "
+            f"demo frames; its time includes reading the demos and scoring every epoch"
+        )
     else:
         step = bc_step_seconds(flags, len(payload["actions"]), calls)
         (sequences, seq_len), updates = bc_sequences(flags), metrics["updates"]
         samples = updates * sequences * seq_len
         epochs = len(metrics["history"])
         batch = f"{sequences} x {seq_len} steps" if seq_len > 1 else f"{sequences}"
-        what = (f"BC{' (GRU)' * (flags['memory'] == 'gru')}, batch {batch}, {updates:,} updates in {epochs} "
-                f"epoch{'s' * (epochs != 1)}; its time includes reading the demos and validating every epoch")
+        what = (
+            f"BC{' (GRU)' * (flags['memory'] == 'gru')}, batch {batch}, {updates:,} updates in {epochs} "
+            f"epoch{'s' * (epochs != 1)}; its time includes reading the demos and validating every epoch"
+        )
     limits.raw[f"gradient step seconds: {name}"] = step
     return stage_row(name, wall, samples, "samples", metrics["train_seconds"], updates * step, what + evaluation)
 
@@ -409,33 +518,49 @@ def random_search_row(wall: float, limits: Limits) -> dict[str, Any]:
         return stage_row("random_search", wall, note="no limit: nothing trained, and no evaluation (--eval-episodes 0)")
     results = metrics["eval"]
     batch = next(iter(results.values()))["episodes"]
-    limit = sum(limits.evaluation([("random_search", r["env_steps"])], batch, r["batched_steps"])
-                for r in results.values())
+    limit = sum(
+        limits.evaluation([("random_search", r["env_steps"])], batch, r["batched_steps"]) for r in results.values()
+    )
     acted = sum(r["episodes"] * r["batched_steps"] for r in results.values())
-    return stage_row("random_search", wall, sum(r["env_steps"] for r in results.values()), "env steps",
-                     sum(r["wall_seconds"] for r in results.values()), limit,
-                     f"its {len(results)} evaluations ({', '.join(results)}) of {batch} episodes, DigStone's network "
-                     f"on every step; {acted:,} rows acted (finished episodes go on acting); the wall adds reading "
-                     f"the demos")
+    return stage_row(
+        "random_search",
+        wall,
+        sum(r["env_steps"] for r in results.values()),
+        "env steps",
+        sum(r["wall_seconds"] for r in results.values()),
+        limit,
+        f"its {len(results)} evaluations ({', '.join(results)}) of {batch} episodes, DigStone's network "
+        f"on every step; {acted:,} rows acted (finished episodes go on acting); the wall adds reading "
+        f"the demos",
+    )
 
 
 def evaluation_row(stage: str, wall: float, method: str, result: dict[str, Any], limits: Limits) -> dict[str, Any]:
     """An evaluation of run_hierarchy against one forward pass per env step of its acting networks plus the world."""
     if method == "SEIHAI":
         agents = zip(seihai.PHASES, run_hierarchy.AGENTS)
-        networks = [("scheduler", result["env_steps"])] + [(component.name, result["agent_steps"][phase])
-                                                           for phase, component in agents
-                                                           if component.name != "craft_stone"]  # it has no network
-        note = ("the scheduler on every step, each agent on its own: " +
-                ", ".join(f"{phase} {steps:,}" for phase, steps in result["agent_steps"].items()))
+        networks = [("scheduler", result["env_steps"])] + [
+            (component.name, result["agent_steps"][phase])
+            for phase, component in agents
+            if component.name != "craft_stone"
+        ]  # it has no network
+        note = "the scheduler on every step, each agent on its own: " + ", ".join(
+            f"{phase} {steps:,}" for phase, steps in result["agent_steps"].items()
+        )
     elif method == "random":
         networks, note = [], "no network (uniform actions): the limit is the world alone"
     else:
         component = run_hierarchy.BASELINES[method]
         networks, note = [(component.name, result["env_steps"])], f"{component.module}.py's network on every step"
-    return stage_row(stage, wall, result["env_steps"], "env steps", result["wall_seconds"],
-                     limits.evaluation(networks, result["episodes"], result["batched_steps"]),
-                     f"{result['episodes']} episodes, {result['batched_steps']:,} batched steps; {note}")
+    return stage_row(
+        stage,
+        wall,
+        result["env_steps"],
+        "env steps",
+        result["wall_seconds"],
+        limits.evaluation(networks, result["episodes"], result["batched_steps"]),
+        f"{result['episodes']} episodes, {result['batched_steps']:,} batched steps; {note}",
+    )
 
 
 def stage_rows(result: dict[str, Any], data_dir: Path, limits: Limits) -> list[dict[str, Any]]:
@@ -462,16 +587,30 @@ def stage_rows(result: dict[str, Any], data_dir: Path, limits: Limits) -> list[d
 
 def main(args: argparse.Namespace) -> dict[str, Any]:
     """Run the pipeline (from nothing by default), measure every stage's limit, print and return the table."""
-    machine = {"cpu_model": cpu_model(), "nproc": cores(), "torch": torch.__version__,
-               "python": platform.python_version(), "load_average_start": load_average()}
-    print(f"CPU: {machine['cpu_model']}, nproc {machine['nproc']}; load average at start "
-          f"{machine['load_average_start']}", flush=True)
+    machine = {
+        "cpu_model": cpu_model(),
+        "nproc": cores(),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "load_average_start": load_average(),
+    }
+    print(
+        f"CPU: {machine['cpu_model']}, nproc {machine['nproc']}; load average at start {machine['load_average_start']}",
+        flush=True,
+    )
     own_artifacts = args.artifacts is None
     artifacts = Path(args.artifacts or tempfile.mkdtemp(prefix="bench_"))
     data_dir = Path(args.data_dir) if args.data_dir else artifacts / "data"
     try:
-        flags = ["--compare", "--data-dir", str(data_dir), "--artifacts", str(artifacts),
-                 "--threads", str(args.threads)]
+        flags = [
+            "--compare",
+            "--data-dir",
+            str(data_dir),
+            "--artifacts",
+            str(artifacts),
+            "--threads",
+            str(args.threads),
+        ]
         flags += ["--quick"] if args.quick else []
         flags += ["--episodes", str(args.episodes)] if args.episodes else []
         pipeline_args = run_hierarchy.parse_args(flags)
@@ -486,14 +625,23 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     total = total_row(rows, result["wall_seconds"])
     machine["load_average_end"] = load_average()
     command = ["python", "bench.py", *sys.argv[1:]]
-    print(f"\n{' '.join(command)}: CPU {machine['cpu_model']}, nproc {machine['nproc']}, torch {machine['torch']}; "
-          f"load average at start {machine['load_average_start']}, at end "
-          f"{machine['load_average_end']} (1, 5, 15 min); limits measured in {limits_seconds:.0f} s after the run")
+    print(
+        f"\n{' '.join(command)}: CPU {machine['cpu_model']}, nproc {machine['nproc']}, torch {machine['torch']}; "
+        f"load average at start {machine['load_average_start']}, at end "
+        f"{machine['load_average_end']} (1, 5, 15 min); limits measured in {limits_seconds:.0f} s after the run"
+    )
     print(format_table(rows, total))
     seed = str(result["seeds"][0])
-    report = {"command": command, "machine": machine, "rows": rows, "total": total,
-              "limits": limits.raw, "limits_seconds": limits_seconds, "pipeline_flags": flags,
-              "mean_scores": {method: r["mean_score"] for method, r in result["per_seed"][seed].items()}}
+    report = {
+        "command": command,
+        "machine": machine,
+        "rows": rows,
+        "total": total,
+        "limits": limits.raw,
+        "limits_seconds": limits_seconds,
+        "pipeline_flags": flags,
+        "mean_scores": {method: r["mean_score"] for method, r in result["per_seed"][seed].items()},
+    }
     if args.json:
         seihai.write_json(args.json, report)
     return report

@@ -23,6 +23,7 @@ with uniformly random codebook actions in the same worlds.
 
     python choptree.py --data-dir data            # -> artifacts/choptree.pt, runs/<run_name>/choptree.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,72 +49,140 @@ OBTAIN_DIAMOND_DENSE_ENV = "mineworld/ObtainDiamondDenseVectorObf-v0"  # MineRLO
 PLANKS = 2  # ObtainDiamond sparse reward of the first planks
 OBS_VECTOR_SIZE = 64  # the VectorObf observation vector
 VECTOR_FEATURES = 64  # width of the Q-network's observation-vector branch
-GREY = np.array([77, 150, 29], dtype=np.uint16)  # ITU-R 601 luma weights, out of 256
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
-    parser.add_argument("--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS,
-                        help="codebooks written by discretize.py")
+    parser.add_argument(
+        "--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS, help="codebooks written by discretize.py"
+    )
     parser.add_argument("--out", type=cli.output_file, default="artifacts/choptree.pt", help="where to write the agent")
     parser.add_argument("--seed", type=cli.seed, default=1, help="seed of numpy, torch and the envs")
-    parser.add_argument("--run-name", type=cli.run_name, default=None,
-                        help="metrics go to runs/<run_name>/ (default: choptree__<seed>__<time>__<pid>-<n>)")
-    parser.add_argument("--treechop-env-id", type=cli.env_id, default=TREECHOP_ENV,
-                        help="env of stage 1 (a mineworld id, or MineRLTreechopVectorObf-v0 with real MineRL data)")
-    parser.add_argument("--env-id", type=cli.env_id, default=OBTAIN_DIAMOND_DENSE_ENV,
-                        help="env of stage 2 (a mineworld id, or MineRLObtainDiamondDenseVectorObf-v0)")
-    parser.add_argument("--total-steps", type=cli.positive_int, default=100_000,
-                        help="env frames of both stages together")
-    parser.add_argument("--treechop-fraction", type=cli.fraction, default=0.5,
-                        help="share of --total-steps spent in stage 1 (Treechop); the rest fine-tunes on ObtainDiamond")
-    parser.add_argument("--truncate-demos", action=argparse.BooleanOptionalAction, default=True,
-                        help="cut the ObtainDiamond demos before their first planks reward (the ChopTree phase); "
-                             "--no-truncate-demos keeps them whole (with --treechop-fraction 0: flat SQIL)")
-    parser.add_argument("--action-set", type=str, choices=("codebook", "flat"), default="codebook",
-                        help="actions the agent chooses among: codebook, the 60 of discretize.py (ChopTree); flat, "
-                             "those plus both crafting phases' actions (seihai.Codebooks.flat_actions: flat SQIL)")
-    parser.add_argument("--obs-vector", action=argparse.BooleanOptionalAction, default=False,
-                        help="also feed the 64-d observation vector to the Q-network (flat SQIL); off: the paper's "
-                             "pov-only ChopTree agent")
+    parser.add_argument(
+        "--run-name",
+        type=cli.run_name,
+        default=None,
+        help="metrics go to runs/<run_name>/ (default: choptree__<seed>__<time>__<pid>-<n>)",
+    )
+    parser.add_argument(
+        "--treechop-env-id",
+        type=cli.env_id,
+        default=TREECHOP_ENV,
+        help="env of stage 1 (a mineworld id, or MineRLTreechopVectorObf-v0 with real MineRL data)",
+    )
+    parser.add_argument(
+        "--env-id",
+        type=cli.env_id,
+        default=OBTAIN_DIAMOND_DENSE_ENV,
+        help="env of stage 2 (a mineworld id, or MineRLObtainDiamondDenseVectorObf-v0)",
+    )
+    parser.add_argument(
+        "--total-steps", type=cli.positive_int, default=100_000, help="env frames of both stages together"
+    )
+    parser.add_argument(
+        "--treechop-fraction",
+        type=cli.fraction,
+        default=0.5,
+        help="share of --total-steps spent in stage 1 (Treechop); the rest fine-tunes on ObtainDiamond",
+    )
+    parser.add_argument(
+        "--truncate-demos",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="cut the ObtainDiamond demos before their first planks reward (the ChopTree phase); "
+        "--no-truncate-demos keeps them whole (with --treechop-fraction 0: flat SQIL)",
+    )
+    parser.add_argument(
+        "--action-set",
+        type=str,
+        choices=("codebook", "flat"),
+        default="codebook",
+        help="actions the agent chooses among: codebook, the 60 of discretize.py (ChopTree); flat, "
+        "those plus both crafting phases' actions (seihai.Codebooks.flat_actions: flat SQIL)",
+    )
+    parser.add_argument(
+        "--obs-vector",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="also feed the 64-d observation vector to the Q-network (flat SQIL); off: the paper's "
+        "pov-only ChopTree agent",
+    )
+    parser.add_argument(
+        "--prev-action",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="also feed the action taken at the previous step (an embedding; a start token at an episode's first "
+        "step), as flat_bc.py's does; off: the paper's agent",
+    )
+    parser.add_argument(
+        "--prev-action-dim", type=cli.positive_int, default=32, help="--prev-action: width of its embedding"
+    )
     parser.add_argument("--num-envs", type=cli.positive_int, default=16, help="parallel envs of the batched env")
-    parser.add_argument("--max-episode-steps", type=cli.positive_int, default=500,
-                        help="step limit of each training episode")
-    parser.add_argument("--frame-stack", type=cli.positive_int, default=1,
-                        help="grey frames stacked as the network's channels")
-    parser.add_argument("--frame-skip", type=cli.positive_int, default=1,
-                        help="env frames each chosen action is repeated for (demos are subsampled to match)")
-    parser.add_argument("--channels", type=cli.positive_int, nargs=3, default=[32, 64, 64],
-                        help="widths of the three conv layers")
+    parser.add_argument(
+        "--max-episode-steps", type=cli.positive_int, default=500, help="step limit of each training episode"
+    )
+    parser.add_argument(
+        "--frame-stack", type=cli.positive_int, default=1, help="grey frames stacked as the network's channels"
+    )
+    parser.add_argument(
+        "--frame-skip",
+        type=cli.positive_int,
+        default=1,
+        help="env frames each chosen action is repeated for (demos are subsampled to match)",
+    )
+    parser.add_argument(
+        "--channels", type=cli.positive_int, nargs=3, default=[32, 64, 64], help="widths of the three conv layers"
+    )
     parser.add_argument("--hidden", type=cli.positive_int, default=256, help="width of the first fully connected layer")
-    parser.add_argument("--buffer-size", type=cli.positive_int, default=100_000,
-                        help="agent replay buffer capacity (transitions)")
-    parser.add_argument("--batch-size", type=cli.positive_int, default=64,
-                        help="minibatch size, half demo and half agent")
+    parser.add_argument(
+        "--buffer-size", type=cli.positive_int, default=100_000, help="agent replay buffer capacity (transitions)"
+    )
+    parser.add_argument(
+        "--batch-size", type=cli.positive_int, default=64, help="minibatch size, half demo and half agent"
+    )
     parser.add_argument("--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate")
     parser.add_argument("--gamma", type=cli.fraction, default=0.99, help="discount factor")
-    parser.add_argument("--alpha", type=cli.positive_float, default=0.2,
-                        help="soft Q temperature (target and acting policy)")
-    parser.add_argument("--recon-weight", type=cli.nonnegative_float, default=1.0,
-                        help="weight of the pixel-reconstruction loss")
-    parser.add_argument("--learning-starts", type=cli.nonnegative_int, default=1_000,
-                        help="env frames of agent experience collected before the first gradient step")
+    parser.add_argument(
+        "--alpha", type=cli.positive_float, default=0.2, help="soft Q temperature (target and acting policy)"
+    )
+    parser.add_argument(
+        "--recon-weight", type=cli.nonnegative_float, default=1.0, help="weight of the pixel-reconstruction loss"
+    )
+    parser.add_argument(
+        "--learning-starts",
+        type=cli.nonnegative_int,
+        default=1_000,
+        help="env frames of agent experience collected before the first gradient step",
+    )
     parser.add_argument("--train-frequency", type=cli.positive_int, default=4, help="env frames per gradient step")
-    parser.add_argument("--target-network-frequency", type=cli.positive_int, default=4_000,
-                        help="env frames between target network copies")
-    parser.add_argument("--eval-episodes", type=cli.nonnegative_int, default=16,
-                        help="evaluation episodes per env and policy (0: skip)")
-    parser.add_argument("--eval-max-steps", type=cli.positive_int, default=500,
-                        help="step budget of each evaluation episode")
-    parser.add_argument("--capture-video", action="store_true",
-                        help=f"also film {video.EPISODES} evaluation episodes per env into videos/<run_name>/ "
-                             "(needs requirements-viz.txt)")
+    parser.add_argument(
+        "--target-network-frequency",
+        type=cli.positive_int,
+        default=4_000,
+        help="env frames between target network copies",
+    )
+    parser.add_argument(
+        "--eval-episodes", type=cli.nonnegative_int, default=16, help="evaluation episodes per env and policy (0: skip)"
+    )
+    parser.add_argument(
+        "--eval-max-steps", type=cli.positive_int, default=500, help="step budget of each evaluation episode"
+    )
+    parser.add_argument(
+        "--capture-video",
+        action="store_true",
+        help=f"also film {video.EPISODES} evaluation episodes per env into videos/<run_name>/ "
+        "(needs requirements-viz.txt)",
+    )
     parser.add_argument("--threads", type=cli.positive_int, default=2, help="torch CPU threads")
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
-    parser.add_argument("--eval-seed", type=seihai.eval_seed, default="tuning",
-                        help="evaluation worlds: tuning, reporting (seihai.EVAL_WORLDS) or a world seed; env i "
-                             "plays world EVAL_SEED + i")
+    parser.add_argument(
+        "--eval-seed",
+        type=seihai.eval_seed,
+        default="tuning",
+        help="evaluation worlds: tuning, reporting (seihai.EVAL_WORLDS) or a world seed; env i "
+        "plays world EVAL_SEED + i",
+    )
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     if args.batch_size < 2:
@@ -122,68 +191,61 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def grey(pov: np.ndarray) -> np.ndarray:
-    """(..., 64, 64, 3) uint8 RGB -> (..., 64, 64) uint8 luma."""
-    luma = pov[..., 0] * GREY[0]  # uint16 (at most 255 * 256), channel by channel: 10x a sum over the last axis
-    luma += pov[..., 1] * GREY[1]
-    luma += pov[..., 2] * GREY[2]
-    return (luma >> 8).astype(np.uint8)
-
-
-class FrameStack:
-    """The last ``k`` grey frames of each env of a batch. ``push`` takes the frames of the envs ``env_ids`` (all
-    rows when None: a batch of another size starts afresh); rows flagged in ``reset_mask`` (new episodes), and
-    envs never pushed before, are filled with their first frame, as at the start."""
-
-    def __init__(self, k: int):
-        self.k = k
-        self.frames = np.zeros((0, k, 64, 64), dtype=np.uint8)
-        self.started = np.zeros(0, dtype=bool)
-
-    def push(self, pov: np.ndarray, reset_mask: np.ndarray | None = None,
-             env_ids: np.ndarray | None = None) -> np.ndarray:
-        frame = grey(np.asarray(pov))
-        if self.k == 1:  # nothing to remember
-            return frame[:, None]
-        if env_ids is None and len(frame) != len(self.frames):
-            self.frames, self.started = self.frames[:0], self.started[:0]
-        rows = seihai.env_rows(env_ids, len(frame))
-        if rows.size and rows.max() >= len(self.frames):
-            grow = rows.max() + 1 - len(self.frames)
-            self.frames = np.concatenate([self.frames, np.zeros((grow, self.k, 64, 64), dtype=np.uint8)])
-            self.started = np.concatenate([self.started, np.zeros(grow, dtype=bool)])
-        fresh = ~self.started[rows] if reset_mask is None else ~self.started[rows] | reset_mask
-        stack = np.concatenate([self.frames[rows, 1:], frame[:, None]], axis=1)
-        stack[fresh] = frame[fresh, None]
-        self.frames[rows], self.started[rows] = stack, True
-        return stack
-
-
 class QNetwork(nn.Module):
     """(B, k, 64, 64) uint8 frames (and, with ``vector_size``, (B, vector_size) observation vectors through a small
     ReLU layer joined to the conv features) -> Q-values over the action set; three convs, two fully connected layers
     with a dueling last layer, and a transposed-conv head that rebuilds the newest frame at 32x32 from the conv
     features."""
 
-    def __init__(self, frame_stack: int, n_actions: int, channels: list[int], hidden: int, vector_size: int = 0):
+    def __init__(
+        self,
+        frame_stack: int,
+        n_actions: int,
+        channels: list[int],
+        hidden: int,
+        vector_size: int = 0,
+        prev_action_dim: int = 0,
+    ):
         super().__init__()
         c1, c2, c3 = channels
-        self.encoder = nn.Sequential(nn.Conv2d(frame_stack, c1, 8, stride=4), nn.ReLU(),  # 64 -> 15
-                                     nn.Conv2d(c1, c2, 4, stride=2), nn.ReLU(),  # -> 6
-                                     nn.Conv2d(c2, c3, 3, stride=1), nn.ReLU())  # -> 4
-        joined = c3 * 4 * 4 + (VECTOR_FEATURES if vector_size else 0)
+        self.encoder = nn.Sequential(
+            nn.Conv2d(frame_stack, c1, 8, stride=4),
+            nn.ReLU(),  # 64 -> 15
+            nn.Conv2d(c1, c2, 4, stride=2),
+            nn.ReLU(),  # -> 6
+            nn.Conv2d(c2, c3, 3, stride=1),
+            nn.ReLU(),
+        )  # -> 4
+        joined = c3 * 4 * 4 + (VECTOR_FEATURES if vector_size else 0) + prev_action_dim
         self.fc = nn.Sequential(nn.Flatten(), nn.Linear(joined, hidden), nn.ReLU())
         self.value, self.advantage = nn.Linear(hidden, 1), nn.Linear(hidden, n_actions)
-        self.reconstruction_head = nn.Sequential(nn.ConvTranspose2d(c3, c2, 4, stride=2, padding=1), nn.ReLU(),  # 4 -> 8
-                                     nn.ConvTranspose2d(c2, c1, 4, stride=2, padding=1), nn.ReLU(),  # -> 16
-                                     nn.ConvTranspose2d(c1, 1, 4, stride=2, padding=1))  # -> 32
+        self.reconstruction_head = nn.Sequential(
+            nn.ConvTranspose2d(c3, c2, 4, stride=2, padding=1),
+            nn.ReLU(),  # 4 -> 8
+            nn.ConvTranspose2d(c2, c1, 4, stride=2, padding=1),
+            nn.ReLU(),  # -> 16
+            nn.ConvTranspose2d(c1, 1, 4, stride=2, padding=1),
+        )  # -> 32
         # Made last, so that a pov-only network draws the same initial weights as before the branch existed.
         self.vector_branch = nn.Sequential(nn.Linear(vector_size, VECTOR_FEATURES), nn.ReLU()) if vector_size else None
+        # Index n_actions is the start token (no action before an episode's first step).
+        self.prev_action = nn.Embedding(n_actions + 1, prev_action_dim) if prev_action_dim else None
 
-    def forward(self, frames: torch.Tensor, vector: torch.Tensor | None = None, reconstruct: bool = False):
+    def forward(
+        self,
+        frames: torch.Tensor,
+        vector: torch.Tensor | None = None,
+        prev_action: torch.Tensor | None = None,
+        reconstruct: bool = False,
+    ):
+        """``prev_action`` (B,) int64, with --prev-action: the action before each step (n_actions at a start)."""
         features = self.encoder(frames.float() / 255.0)
-        joined = features if self.vector_branch is None else torch.cat(
-            [features.flatten(1), self.vector_branch(vector)], dim=1)
+        joined = [features.flatten(1)]
+        if self.vector_branch is not None:
+            joined.append(self.vector_branch(vector))
+        if self.prev_action is not None:
+            joined.append(self.prev_action(prev_action))
+        joined = torch.cat(joined, dim=1) if len(joined) > 1 else joined[0]
         hidden = self.fc(joined)
         advantage = self.advantage(hidden)
         q = self.value(hidden) + advantage - advantage.mean(dim=1, keepdim=True)
@@ -196,8 +258,16 @@ def action_set(codebooks: seihai.Codebooks, name: str) -> np.ndarray:
 
 
 def make_network(args: argparse.Namespace, n_actions: int) -> QNetwork:
-    """The Q-network ``args`` describe (frame stack, widths, the vector input) over ``n_actions`` actions."""
-    return QNetwork(args.frame_stack, n_actions, args.channels, args.hidden, OBS_VECTOR_SIZE if args.obs_vector else 0)
+    """The Q-network ``args`` describe (frame stack, widths, the vector and previous-action inputs) over
+    ``n_actions`` actions."""
+    return QNetwork(
+        args.frame_stack,
+        n_actions,
+        args.channels,
+        args.hidden,
+        OBS_VECTOR_SIZE if args.obs_vector else 0,
+        args.prev_action_dim if args.prev_action else 0,
+    )
 
 
 def soft_value(q: torch.Tensor, alpha: float) -> torch.Tensor:
@@ -205,8 +275,9 @@ def soft_value(q: torch.Tensor, alpha: float) -> torch.Tensor:
     return alpha * torch.logsumexp(q / alpha, dim=1)
 
 
-def sqil_target(next_q: torch.Tensor, reward: torch.Tensor, done: torch.Tensor, gamma: float,
-                alpha: float) -> torch.Tensor:
+def sqil_target(
+    next_q: torch.Tensor, reward: torch.Tensor, done: torch.Tensor, gamma: float, alpha: float
+) -> torch.Tensor:
     """SQIL's soft Bellman target r + gamma (1 - done) V(s'), with r = 1 for demo and 0 for agent transitions."""
     return reward + gamma * (1.0 - done) * soft_value(next_q, alpha)
 
@@ -226,15 +297,26 @@ class Batch(NamedTuple):
     next_obs: torch.Tensor
     next_vector: torch.Tensor
     done: torch.Tensor
+    prev_action: torch.Tensor  # the action before each step (--prev-action); the next step's is ``action``
 
 
-def gradient_step(q_network: QNetwork, target_network: QNetwork, optimizer: torch.optim.Optimizer, batch: Batch,
-                  args: argparse.Namespace) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def gradient_step(
+    q_network: QNetwork,
+    target_network: QNetwork,
+    optimizer: torch.optim.Optimizer,
+    batch: Batch,
+    args: argparse.Namespace,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One SQIL update (soft TD loss plus the weighted reconstruction loss); returns (td_loss, recon_loss, q)."""
     with torch.no_grad():
-        target = sqil_target(target_network(batch.next_obs, batch.next_vector), batch.reward, batch.done, args.gamma,
-                             args.alpha)
-    q, reconstruction = q_network(batch.obs, batch.vector, reconstruct=True)
+        target = sqil_target(
+            target_network(batch.next_obs, batch.next_vector, batch.action),
+            batch.reward,
+            batch.done,
+            args.gamma,
+            args.alpha,
+        )
+    q, reconstruction = q_network(batch.obs, batch.vector, batch.prev_action, reconstruct=True)
     td_loss = F.mse_loss(q.gather(1, batch.action[:, None])[:, 0], target)
     recon_loss = F.mse_loss(reconstruction, reconstruction_target(batch.obs))
     loss = td_loss + args.recon_weight * recon_loss
@@ -256,6 +338,7 @@ class Transitions:
         self.obs = np.zeros((capacity, frame_stack), dtype=np.int64)
         self.next_obs = np.zeros_like(self.obs)
         self.action = np.zeros(capacity, dtype=np.int64)
+        self.prev_action = np.zeros(capacity, dtype=np.int64)  # the action before each transition's
         self.done = np.zeros(capacity, dtype=np.float32)
         self.capacity, self.size, self.cursor, self.observation_cursor = capacity, 0, 0, 0
 
@@ -266,26 +349,40 @@ class Transitions:
         self.observation_cursor = (self.observation_cursor + len(frames)) % len(self.frames)
         return index
 
-    def add(self, obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, done: np.ndarray) -> None:
+    def add(
+        self, obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, done: np.ndarray, prev_action: np.ndarray
+    ) -> None:
         """Append n transitions in row order; ``obs`` and ``next_obs`` are (n, frame_stack) observation indices."""
         index = (self.cursor + np.arange(len(action))) % self.capacity
         self.obs[index], self.action[index], self.next_obs[index], self.done[index] = obs, action, next_obs, done
-        self.cursor, self.size = (self.cursor + len(action)) % self.capacity, min(self.size + len(action),
-                                                                                  self.capacity)
+        self.prev_action[index] = prev_action
+        self.cursor, self.size = (
+            (self.cursor + len(action)) % self.capacity,
+            min(self.size + len(action), self.capacity),
+        )
 
     def first_stacks(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Store the observations of envs starting an episode; returns their stacks: the first one, repeated."""
-        first = self.add_observations(grey(obs["pov"]), obs["vector"])
+        first = self.add_observations(seihai.grey(obs["pov"]), obs["vector"])
         return np.repeat(first[:, None], self.obs.shape[1], axis=1)
 
-    def add_step(self, stack: np.ndarray, action: np.ndarray, next_obs: dict[str, np.ndarray], done: np.ndarray,
-                 obs: dict[str, np.ndarray], ended: np.ndarray) -> np.ndarray:
-        """Add one batched env step, each env's (stack, action, next stack, done), and return the stacks to act on
+    def add_step(
+        self,
+        stack: np.ndarray,
+        action: np.ndarray,
+        next_obs: dict[str, np.ndarray],
+        done: np.ndarray,
+        obs: dict[str, np.ndarray],
+        ended: np.ndarray,
+        prev_action: np.ndarray,
+    ) -> np.ndarray:
+        """Add one batched env step, each env's (stack, action, next stack, done, the action before), and return
+        the stacks to act on
         next: a next stack ends with its own episode's last observation (``next_obs``), never the new episode's;
         rows that ``ended`` start afresh at ``obs``."""
-        newest = self.add_observations(grey(next_obs["pov"]), next_obs["vector"])
+        newest = self.add_observations(seihai.grey(next_obs["pov"]), next_obs["vector"])
         next_stack = np.concatenate([stack[:, 1:], newest[:, None]], axis=1)
-        self.add(stack, action, next_stack, done)
+        self.add(stack, action, next_stack, done, prev_action)
         if ended.any():
             next_stack[ended] = self.first_stacks(seihai.take_rows(obs, np.flatnonzero(ended)))
         return next_stack
@@ -295,10 +392,15 @@ class Transitions:
         return self.frames[index], self.vectors[index[:, -1]]
 
     def sample(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
-        """n uniform transitions: (frames, vector, action, next frames, next vector, done)."""
+        """n uniform transitions: (frames, vector, action, next frames, next vector, done, previous action)."""
         index = rng.integers(self.size, size=n)
-        return (*self.stacks(self.obs[index]), self.action[index], *self.stacks(self.next_obs[index]),
-                self.done[index])
+        return (
+            *self.stacks(self.obs[index]),
+            self.action[index],
+            *self.stacks(self.next_obs[index]),
+            self.done[index],
+            self.prev_action[index],
+        )
 
 
 def agent_observation_capacity(buffer_size: int, num_envs: int, frame_stack: int) -> int:
@@ -308,8 +410,9 @@ def agent_observation_capacity(buffer_size: int, num_envs: int, frame_stack: int
     return 2 * num_envs * steps
 
 
-def demo_transitions(pipe: Any, actions: np.ndarray, frame_stack: int, frame_skip: int,
-                     truncate_before_planks: bool) -> Transitions:
+def demo_transitions(
+    pipe: Any, actions: np.ndarray, frame_stack: int, frame_skip: int, truncate_before_planks: bool
+) -> Transitions:
     """Every demo step t (every ``frame_skip``-th) as (stack at t, nearest action of ``actions`` at t, stack at
     t + skip), never done (a demo's end is bootstrapped like any state); ObtainDiamond demos are cut before
     their first planks reward, where the ChopTree phase is certainly over. Only every skip-th observation is kept."""
@@ -328,50 +431,82 @@ def demo_transitions(pipe: Any, actions: np.ndarray, frame_stack: int, frame_ski
             continue
         traj = pipe.load_trajectory(name)
         kept = frame_skip * np.arange(count + 1)  # the observations at the steps and the last step's next
-        first = demos.add_observations(grey(traj.pov[kept]), traj.obs_vector[kept])[0]
+        first = demos.add_observations(seihai.grey(traj.pov[kept]), traj.obs_vector[kept])[0]
         history = first + np.clip(np.arange(count)[:, None] + np.arange(1 - frame_stack, 1), 0, None)  # (n, k)
-        demos.add(history, seihai.nearest_codebook_action(traj.action_vector[kept[:-1]], actions), history + 1,
-                  np.zeros(count))
+        labels = seihai.nearest_codebook_action(traj.action_vector[kept[:-1]], actions)
+        demos.add(history, labels, history + 1, np.zeros(count), np.concatenate([[len(actions)], labels[:-1]]))
     return demos
 
 
 def to_batch(demo: tuple[np.ndarray, ...], agent: tuple[np.ndarray, ...], device: torch.device) -> Batch:
     """A minibatch of demo samples (reward 1) followed by agent samples (reward 0)."""
-    obs, vector, action, next_obs, next_vector, done = (torch.as_tensor(np.concatenate([d, a]), device=device)
-                                                        for d, a in zip(demo, agent))
+    obs, vector, action, next_obs, next_vector, done, prev_action = (
+        torch.as_tensor(np.concatenate([d, a]), device=device) for d, a in zip(demo, agent)
+    )
     reward = torch.cat([torch.ones(len(demo[2])), torch.zeros(len(agent[2]))]).to(device)
-    return Batch(obs, vector, action, reward, next_obs, next_vector, done)
+    return Batch(obs, vector, action, reward, next_obs, next_vector, done, prev_action)
 
 
 class ChopTreePolicy:
     """Samples actions of its action set from softmax(Q / alpha) (``greedy``: argmax). Stateful when frames are
-    stacked: ``act(obs, reset_mask, env_ids)`` takes the rows that start a new episode and which envs of the batch
-    the rows are (None: all of them; see FrameStack)."""
+    stacked or the previous action is an input: ``act(obs, reset_mask, env_ids)`` takes the rows that start a new
+    episode and which envs of the batch the rows are (None: all of them; see seihai.FrameStack)."""
 
-    def __init__(self, model: QNetwork, actions: np.ndarray, frame_stack: int, frame_skip: int, alpha: float,
-                 seed: int, device: str, greedy: bool = False):
+    def __init__(
+        self,
+        model: QNetwork,
+        actions: np.ndarray,
+        frame_stack: int,
+        frame_skip: int,
+        alpha: float,
+        seed: int,
+        device: str,
+        greedy: bool = False,
+    ):
         self.model, self.actions, self.alpha, self.device, self.greedy = model.eval(), actions, alpha, device, greedy
-        self.stack, self.frame_skip = FrameStack(frame_stack), frame_skip
+        self.stack, self.frame_skip = seihai.FrameStack(frame_stack), frame_skip
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
+        self.prev_action = np.zeros(0, dtype=np.int64)  # (envs,) each env's last action, len(actions) at a start
 
     @torch.inference_mode()
-    def choose(self, frames: np.ndarray, vector: np.ndarray) -> np.ndarray:
-        """Action indices for (B, k, 64, 64) frame stacks and their (B, 64) observation vectors."""
-        q = self.model(torch.as_tensor(frames, device=self.device), torch.as_tensor(vector, device=self.device)).cpu()
+    def choose(self, frames: np.ndarray, vector: np.ndarray, prev_action: np.ndarray | None = None) -> np.ndarray:
+        """Action indices for (B, k, 64, 64) frame stacks, their (B, 64) observation vectors and (--prev-action)
+        the (B,) actions taken before them."""
+        prev = None if self.model.prev_action is None else torch.as_tensor(prev_action, device=self.device)
+        q = self.model(
+            torch.as_tensor(frames, device=self.device), torch.as_tensor(vector, device=self.device), prev
+        ).cpu()
         if self.greedy:
             return q.argmax(dim=1).numpy()
         return torch.multinomial(F.softmax(q / self.alpha, dim=1), 1, generator=self.generator)[:, 0].numpy()
 
-    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None,
-            env_ids: np.ndarray | None = None) -> np.ndarray:
-        return self.actions[self.choose(self.stack.push(obs["pov"], reset_mask, env_ids), obs["vector"])]
+    def act(
+        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+    ) -> np.ndarray:
+        frames = self.stack.push(obs["pov"], reset_mask, env_ids)
+        if self.model.prev_action is None:
+            return self.actions[self.choose(frames, obs["vector"])]
+        batch = len(frames)
+        if env_ids is None and len(self.prev_action) != batch:  # a batch of another size starts afresh
+            self.prev_action = self.prev_action[:0]
+        rows = seihai.env_rows(env_ids, batch)
+        if rows.size and rows.max() >= len(self.prev_action):
+            grow = rows.max() + 1 - len(self.prev_action)
+            self.prev_action = np.concatenate([self.prev_action, np.full(grow, len(self.actions), dtype=np.int64)])
+        if reset_mask is not None:
+            self.prev_action[rows[np.asarray(reset_mask, dtype=bool)]] = len(self.actions)
+        chosen = self.choose(frames, obs["vector"], self.prev_action[rows])
+        self.prev_action[rows] = chosen
+        return self.actions[chosen]
 
 
-def load_policy(path: str = "artifacts/choptree.pt", device: str = "cpu",
-                expect: dict[str, Any] | None = None) -> ChopTreePolicy:
+def load_policy(
+    path: str = "artifacts/choptree.pt", device: str = "cpu", expect: dict[str, Any] | None = None
+) -> ChopTreePolicy:
     """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
-    flags = argparse.Namespace(**{"obs_vector": False, **meta["flags"]})  # made before --obs-vector: pov only
+    # Made before --obs-vector or --prev-action: without those inputs.
+    flags = argparse.Namespace(**{"obs_vector": False, "prev_action": False, **meta["flags"]})
     actions = payload["codebook"]  # the action set, whichever --action-set chose
     model = make_network(flags, len(actions)).to(device)
     model.load_state_dict(payload["model"])
@@ -391,11 +526,16 @@ def gradient_step_limit(args: argparse.Namespace, n_actions: int | None = None, 
         q_network, target_network = make_network(args, n_actions).to(device), make_network(args, n_actions).to(device)
         optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate)
         b, k = args.batch_size, args.frame_stack
-        batch = Batch(torch.randint(0, 256, (b, k, 64, 64), dtype=torch.uint8, device=device),
-                      torch.randn(b, OBS_VECTOR_SIZE, device=device), torch.randint(0, n_actions, (b,), device=device),
-                      (torch.arange(b, device=device) < b // 2).float(),
-                      torch.randint(0, 256, (b, k, 64, 64), dtype=torch.uint8, device=device),
-                      torch.randn(b, OBS_VECTOR_SIZE, device=device), torch.zeros(b, device=device))
+        batch = Batch(
+            torch.randint(0, 256, (b, k, 64, 64), dtype=torch.uint8, device=device),
+            torch.randn(b, OBS_VECTOR_SIZE, device=device),
+            torch.randint(0, n_actions, (b,), device=device),
+            (torch.arange(b, device=device) < b // 2).float(),
+            torch.randint(0, 256, (b, k, 64, 64), dtype=torch.uint8, device=device),
+            torch.randn(b, OBS_VECTOR_SIZE, device=device),
+            torch.zeros(b, device=device),
+            torch.randint(0, n_actions + 1, (b,), device=device),
+        )
         for _ in range(3):
             gradient_step(q_network, target_network, optimizer, batch, args)
         start = time.perf_counter()
@@ -443,8 +583,9 @@ def step_skipped(envs: gymnasium.vector.VectorEnv, action: np.ndarray, frame_ski
     return obs, logs, new_logs, next_obs, terminated, ended
 
 
-def evaluate(policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, max_steps: int,
-             seed: int, log_threshold: int) -> dict[str, float]:
+def evaluate(
+    policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, max_steps: int, seed: int, log_threshold: int
+) -> dict[str, float]:
     """Mean logs per episode over ``episodes`` vectorized episodes of ``max_steps`` steps (each env's first
     episode only) in ``env_id``, and the shares of episodes with a log and with ``log_threshold`` logs (where the
     scheduler hands over to CraftWoodenPickaxe); the policy acts on every ``frame_skip``-th frame."""
@@ -459,9 +600,15 @@ def evaluate(policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int
         running &= ~ended
         reset = ended
     envs.close()
-    return {"mean_logs": float(logs.mean()), "share_with_a_log": float((logs >= 1).mean()),
-            "share_at_threshold": float((logs >= log_threshold).mean()), "log_threshold": log_threshold,
-            "episodes": episodes, "max_steps": max_steps, "env_frames": frames}
+    return {
+        "mean_logs": float(logs.mean()),
+        "share_with_a_log": float((logs >= 1).mean()),
+        "share_at_threshold": float((logs >= log_threshold).mean()),
+        "log_threshold": log_threshold,
+        "episodes": episodes,
+        "max_steps": max_steps,
+        "env_frames": frames,
+    }
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
@@ -472,8 +619,13 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     rng = np.random.default_rng(args.seed)
     treechop_pipe = mineworld.data.make(seihai.TREECHOP, data_dir=args.data_dir)
     diamond_pipe = mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=args.data_dir)
-    codebooks = seihai.load_codebooks(args.codebooks, expect={"data_fingerprint": seihai.demos_fingerprint(
-        args.data_dir), "treechop_fingerprint": treechop_pipe.fingerprint()})
+    codebooks = seihai.load_codebooks(
+        args.codebooks,
+        expect={
+            "data_fingerprint": seihai.demos_fingerprint(args.data_dir),
+            "treechop_fingerprint": treechop_pipe.fingerprint(),
+        },
+    )
     env_kwargs = dict(diamond_pipe.env_kwargs)
     treechop_pipe.check_env_kwargs(args.treechop_env_id, env_kwargs.get("obf_key"), env_kwargs.get("texture_key"))
     diamond_pipe.check_env_kwargs(args.env_id)
@@ -487,9 +639,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
     half = args.batch_size // 2
     stage_frames = int(args.total_steps * args.treechop_fraction)
-    stages = [("treechop", args.treechop_env_id, treechop_pipe, False, stage_frames),
-              ("obtain_diamond", args.env_id, diamond_pipe, args.truncate_demos,
-               args.total_steps - stage_frames)]
+    stages = [
+        ("treechop", args.treechop_env_id, treechop_pipe, False, stage_frames),
+        ("obtain_diamond", args.env_id, diamond_pipe, args.truncate_demos, args.total_steps - stage_frames),
+    ]
     episodes: list[dict[str, Any]] = []
     losses: list[dict[str, float]] = []
     global_step, last_target = 0, 0
@@ -498,21 +651,27 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             continue
         demos = demo_transitions(pipe, actions, args.frame_stack, args.frame_skip, truncate)
         # Each stage's agent data is its own env's.
-        agent = Transitions(args.buffer_size, agent_observation_capacity(args.buffer_size, args.num_envs,
-                                                                         args.frame_stack), args.frame_stack)
+        agent = Transitions(
+            args.buffer_size,
+            agent_observation_capacity(args.buffer_size, args.num_envs, args.frame_stack),
+            args.frame_stack,
+        )
         print(f"stage {stage}: {demos.size} demo transitions, {frames_budget} env frames in {env_id}")
         envs = mineworld.make_data_vec_env(env_id, args.num_envs, env_kwargs, max_episode_steps=args.max_episode_steps)
         obs, _ = envs.reset(seed=args.seed + 1_000 * stage_index)  # env i plays worlds of seed + i
         stack = agent.first_stacks(obs)  # each env's current stack, as indices into the agent's observations
+        prev_action = np.full(args.num_envs, len(actions), dtype=np.int64)  # the start token
         episode_logs = np.zeros(args.num_envs, dtype=np.int64)
         stage_start, last_train = global_step, global_step
         q_network.train()
         while global_step - stage_start < frames_budget:
-            action = policy.choose(*agent.stacks(stack))
-            obs, logs, new_logs, next_obs, terminated, ended = step_skipped(envs, actions[action], args.frame_skip,
-                                                                            env_id)
+            action = policy.choose(*agent.stacks(stack), prev_action)
+            obs, logs, new_logs, next_obs, terminated, ended = step_skipped(
+                envs, actions[action], args.frame_skip, env_id
+            )
             global_step += args.num_envs * args.frame_skip
-            stack = agent.add_step(stack, action, next_obs, terminated.astype(np.float32), obs, ended)
+            stack = agent.add_step(stack, action, next_obs, terminated.astype(np.float32), obs, ended, prev_action)
+            prev_action = np.where(ended, len(actions), action)
             episode_logs += logs
             for i in np.flatnonzero(ended):
                 episodes.append({"global_step": global_step, "stage": stage, "logs": int(episode_logs[i])})
@@ -529,11 +688,21 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 td_loss, recon_loss, q = gradient_step(q_network, target_network, optimizer, batch, args)
                 if not losses or last_train - losses[-1]["global_step"] >= 2_000:
                     sps = int(global_step / (time.time() - start))
-                    losses.append({"global_step": last_train, "td_loss": td_loss.item(), "recon_loss": recon_loss.item(),
-                                   "q_demo": q[:half].mean().item(), "q_agent": q[half:].mean().item(), "sps": sps})
-                    print(f"global_step={global_step}, td_loss={td_loss.item():.4f}, "
-                          f"recon_loss={recon_loss.item():.4f}, q_demo={losses[-1]['q_demo']:.2f}, "
-                          f"q_agent={losses[-1]['q_agent']:.2f}, SPS={sps}")
+                    losses.append(
+                        {
+                            "global_step": last_train,
+                            "td_loss": td_loss.item(),
+                            "recon_loss": recon_loss.item(),
+                            "q_demo": q[:half].mean().item(),
+                            "q_agent": q[half:].mean().item(),
+                            "sps": sps,
+                        }
+                    )
+                    print(
+                        f"global_step={global_step}, td_loss={td_loss.item():.4f}, "
+                        f"recon_loss={recon_loss.item():.4f}, q_demo={losses[-1]['q_demo']:.2f}, "
+                        f"q_agent={losses[-1]['q_agent']:.2f}, SPS={sps}"
+                    )
                     for key in ("td_loss", "recon_loss", "q_demo", "q_agent"):
                         writer.add_scalar(f"losses/{key}", losses[-1][key], last_train)
                     writer.add_scalar("charts/SPS", sps, last_train)
@@ -553,41 +722,71 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         for e in episodes:
             if e["stage"] == stage:
                 logs_by_bucket.setdefault((e["global_step"] - 1) // bucket, []).append(e["logs"])
-        curve[stage] = [{"frames_up_to": (b + 1) * bucket, "episodes": len(v), "mean_logs": float(np.mean(v))}
-                        for b, v in sorted(logs_by_bucket.items())]
+        curve[stage] = [
+            {"frames_up_to": (b + 1) * bucket, "episodes": len(v), "mean_logs": float(np.mean(v))}
+            for b, v in sorted(logs_by_bucket.items())
+        ]
     limit = gradient_step_limit(args, len(actions))  # measured now, beside the run, on the same machine
-    metrics: dict[str, Any] = {"env_frames": global_step, "train_seconds": train_seconds,
-                               "sps": global_step / train_seconds, "limit_sps": limit,
-                               "share_of_limit": global_step / train_seconds / limit, "curve": curve,
-                               "losses": losses, "episodes": episodes}
-    print(f"SPS={int(metrics['sps'])}, {metrics['share_of_limit']:.0%} of the network's limit ({int(limit)} SPS: "
-          f"{args.train_frequency} frames per gradient step)")
+    metrics: dict[str, Any] = {
+        "env_frames": global_step,
+        "train_seconds": train_seconds,
+        "sps": global_step / train_seconds,
+        "limit_sps": limit,
+        "share_of_limit": global_step / train_seconds / limit,
+        "curve": curve,
+        "losses": losses,
+        "episodes": episodes,
+    }
+    print(
+        f"SPS={int(metrics['sps'])}, {metrics['share_of_limit']:.0%} of the network's limit ({int(limit)} SPS: "
+        f"{args.train_frequency} frames per gradient step)"
+    )
     if args.eval_episodes > 0:
         trained = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
         metrics["eval"] = {}
         for name, env_id in (("treechop", args.treechop_env_id), ("obtain_diamond", args.env_id)):
             baseline = seihai.RandomCodebookPolicy(actions, args.seed)
             for label, acting in (("choptree", trained), ("random_codebook", baseline)):
-                result = evaluate(acting, env_id, env_kwargs, args.eval_episodes, args.eval_max_steps,
-                                  args.eval_seed, codebooks.log_threshold)  # worlds training never saw
+                result = evaluate(
+                    acting,
+                    env_id,
+                    env_kwargs,
+                    args.eval_episodes,
+                    args.eval_max_steps,
+                    args.eval_seed,
+                    codebooks.log_threshold,
+                )  # worlds training never saw
                 metrics["eval"][f"{name}/{label}"] = result
-                print(f"eval {name} {label}: {result['mean_logs']:.2f} logs per episode of {args.eval_max_steps} "
-                      f"steps; a log in {result['share_with_a_log']:.1%}, {codebooks.log_threshold} logs in "
-                      f"{result['share_at_threshold']:.1%} of {args.eval_episodes} episodes")
+                print(
+                    f"eval {name} {label}: {result['mean_logs']:.2f} logs per episode of {args.eval_max_steps} "
+                    f"steps; a log in {result['share_with_a_log']:.1%}, {codebooks.log_threshold} logs in "
+                    f"{result['share_at_threshold']:.1%} of {args.eval_episodes} episodes"
+                )
                 writer.add_scalar(f"eval/{name}/{label}/mean_logs", result["mean_logs"], global_step)
         metrics["eval_env_frames"] = sum(r["env_frames"] for r in metrics["eval"].values())
     if args.capture_video:
         trained = load_policy(args.out, args.device)
-        metrics["videos"] = {name: video.record_episodes(trained, env_id, env_kwargs, video.EPISODES,
-                                                         args.eval_max_steps, args.seed + 100_000,
-                                                         Path("videos") / args.run_name / name, title="ChopTree")
-                             for name, env_id in (("treechop", args.treechop_env_id), ("obtain_diamond", args.env_id))}
+        metrics["videos"] = {
+            name: video.record_episodes(
+                trained,
+                env_id,
+                env_kwargs,
+                video.EPISODES,
+                args.eval_max_steps,
+                args.eval_seed,
+                Path("videos") / args.run_name / name,
+                title="ChopTree",
+            )
+            for name, env_id in (("treechop", args.treechop_env_id), ("obtain_diamond", args.env_id))
+        }
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "choptree.json", metrics)
     writer.close()
     for stage, points in curve.items():
-        print(f"{stage} mean logs per episode per {bucket} frames: " +
-              ", ".join(f"{p['mean_logs']:.2f} (n={p['episodes']})" for p in points))
+        print(
+            f"{stage} mean logs per episode per {bucket} frames: "
+            + ", ".join(f"{p['mean_logs']:.2f} (n={p['episodes']})" for p in points)
+        )
     print(f"env_frames={global_step} SPS={int(metrics['sps'])} -> {args.out} ({metrics['wall_seconds']:.1f}s)")
     return metrics
 

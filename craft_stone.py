@@ -11,6 +11,7 @@ within the budget.
 
     python craft_stone.py --data-dir data         # -> artifacts/craft_stone.pt, runs/<run_name>/craft_stone.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,28 +31,47 @@ SCRIPT = "craft_stone.py"
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data-dir", type=str, default="data",
-                        help="dataset root; checked against the codebooks' data fingerprint")
-    parser.add_argument("--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS,
-                        help="codebooks written by discretize.py")
-    parser.add_argument("--out", type=cli.output_file, default="artifacts/craft_stone.pt",
-                        help="where to write the agent")
+    parser.add_argument(
+        "--data-dir", type=str, default="data", help="dataset root; checked against the codebooks' data fingerprint"
+    )
+    parser.add_argument(
+        "--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS, help="codebooks written by discretize.py"
+    )
+    parser.add_argument(
+        "--out", type=cli.output_file, default="artifacts/craft_stone.pt", help="where to write the agent"
+    )
     parser.add_argument("--seed", type=cli.seed, default=1, help="seed of the action sampling and the envs")
-    parser.add_argument("--run-name", type=cli.run_name, default=None,
-                        help="metrics go to runs/<run_name>/ (default: craft_stone__<seed>__<time>__<pid>-<n>)")
-    parser.add_argument("--eval-episodes", type=cli.nonnegative_int, default=32,
-                        help="online evaluation episodes (0: skip)")
-    parser.add_argument("--eval-seed", type=seihai.eval_seed, default="tuning",
-                        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
-                             "world seed (env i plays eval-seed + i)")
-    parser.add_argument("--eval-max-steps", type=cli.positive_int, default=300,
-                        help="step budget of each evaluation episode")
-    parser.add_argument("--eval-start", type=str, default=None,
-                        help="evaluation start inventory as item=count,...; default: seihai.phase_starts() of "
-                             "the learned thresholds (what the fewest-resources route holds at the phase's start)")
-    parser.add_argument("--capture-video", action="store_true",
-                        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ "
-                             "(needs requirements-viz.txt)")
+    parser.add_argument(
+        "--run-name",
+        type=cli.run_name,
+        default=None,
+        help="metrics go to runs/<run_name>/ (default: craft_stone__<seed>__<time>__<pid>-<n>)",
+    )
+    parser.add_argument(
+        "--eval-episodes", type=cli.nonnegative_int, default=32, help="online evaluation episodes (0: skip)"
+    )
+    parser.add_argument(
+        "--eval-seed",
+        type=seihai.eval_seed,
+        default="tuning",
+        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
+        "world seed (env i plays eval-seed + i)",
+    )
+    parser.add_argument(
+        "--eval-max-steps", type=cli.positive_int, default=300, help="step budget of each evaluation episode"
+    )
+    parser.add_argument(
+        "--eval-start",
+        type=str,
+        default=None,
+        help="evaluation start inventory as item=count,...; default: seihai.phase_starts() of "
+        "the learned thresholds (what the fewest-resources route holds at the phase's start)",
+    )
+    parser.add_argument(
+        "--capture-video",
+        action="store_true",
+        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs requirements-viz.txt)",
+    )
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     if args.eval_start:
@@ -71,14 +91,16 @@ class UniformCraftPolicy:
         self.centroids = centroids
         self.rng = np.random.default_rng(seed)
 
-    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None,
-            env_ids: np.ndarray | None = None) -> np.ndarray:
+    def act(
+        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+    ) -> np.ndarray:
         batch = len(obs["vector"])
         return self.centroids[self.rng.integers(len(self.centroids), size=batch)]
 
 
-def load_policy(path: str = "artifacts/craft_stone.pt", device: str = "cpu",
-                expect: dict[str, Any] | None = None) -> UniformCraftPolicy:
+def load_policy(
+    path: str = "artifacts/craft_stone.pt", device: str = "cpu", expect: dict[str, Any] | None = None
+) -> UniformCraftPolicy:
     """Load the agent (``device`` is accepted for the common interface; nothing runs on it)."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
     return UniformCraftPolicy(payload["centroids"], meta["seed"])
@@ -92,18 +114,35 @@ def parse_inventory(text: str) -> dict[str, int]:
         name, _, count = part.partition("=")
         name = name.strip()
         if name not in INVENTORY_ITEMS or not count.strip().isdigit() or int(count) > MAX_COUNT:
-            raise ValueError(f"{part!r} is not item=count with an item of {', '.join(INVENTORY_ITEMS)} and a count "
-                             f"in [0, {MAX_COUNT}]")
+            raise ValueError(
+                f"{part!r} is not item=count with an item of {', '.join(INVENTORY_ITEMS)} and a count "
+                f"in [0, {MAX_COUNT}]"
+            )
         inventory[name] = int(count)
     return inventory
 
 
-def evaluate(policy: UniformCraftPolicy, env_kwargs: dict[str, Any], start_inventory: dict[str, int],
-             episodes: int, max_steps: int, seed: int) -> dict[str, Any]:
+def evaluate(
+    policy: UniformCraftPolicy,
+    env_kwargs: dict[str, Any],
+    start_inventory: dict[str, int],
+    episodes: int,
+    max_steps: int,
+    seed: int,
+) -> dict[str, Any]:
     """Conditional success rate: from ``start_inventory`` with the wooden pickaxe in hand, the share of episodes
     whose sparse reward pays the 32 of both the stone pickaxe and the furnace within ``max_steps``."""
-    result = seihai.crafting_success_rate(policy, env_kwargs, start_inventory, "wooden_pickaxe", episodes,
-                                          max_steps, seed, goal_reward=seihai.STONE_TOOL, goal_count=2)
+    result = seihai.crafting_success_rate(
+        policy,
+        env_kwargs,
+        start_inventory,
+        "wooden_pickaxe",
+        episodes,
+        max_steps,
+        seed,
+        goal_reward=seihai.STONE_TOOL,
+        goal_count=2,
+    )
     return {**result, "start_inventory": start_inventory}
 
 
@@ -111,28 +150,48 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     """Take the CraftStonePickaxe action set from the codebooks, save the agent and evaluate it online."""
     start = time.time()
     seihai.seed_everything(args.seed)
-    codebooks = seihai.load_codebooks(args.codebooks,
-                                      expect={"data_fingerprint": seihai.demos_fingerprint(args.data_dir)})
+    codebooks = seihai.load_codebooks(
+        args.codebooks, expect={"data_fingerprint": seihai.demos_fingerprint(args.data_dir)}
+    )
     centroids = codebooks.craft_stone_actions
     meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=codebooks.meta["env_kwargs"])
     seihai.save_artifact(args.out, {"centroids": centroids}, meta)
     print(f"CraftStonePickaxe: uniform over {len(centroids)} crafting actions -> {args.out}")
     metrics: dict[str, Any] = {"n_actions": len(centroids)}
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
-    start_inventory = parse_inventory(args.eval_start) if args.eval_start else seihai.phase_starts(
-        codebooks.log_threshold, codebooks.stone_threshold)[seihai.CRAFT_STONE][0]
+    start_inventory = (
+        parse_inventory(args.eval_start)
+        if args.eval_start
+        else seihai.phase_starts(codebooks.log_threshold, codebooks.stone_threshold)[seihai.CRAFT_STONE][0]
+    )
     if args.eval_episodes > 0:
         policy = load_policy(args.out, expect={"codebook_fingerprint": codebooks.fingerprint})
-        metrics["eval"] = evaluate(policy, codebooks.meta["env_kwargs"], start_inventory, args.eval_episodes,
-                                   args.eval_max_steps, args.eval_seed)
-        print(f"online: stone pickaxe and furnace from {start_inventory} within {args.eval_max_steps} steps in "
-              f"{metrics['eval']['success_rate']:.1%} of {args.eval_episodes} episodes")
+        metrics["eval"] = evaluate(
+            policy,
+            codebooks.meta["env_kwargs"],
+            start_inventory,
+            args.eval_episodes,
+            args.eval_max_steps,
+            args.eval_seed,
+        )
+        print(
+            f"online: stone pickaxe and furnace from {start_inventory} within {args.eval_max_steps} steps in "
+            f"{metrics['eval']['success_rate']:.1%} of {args.eval_episodes} episodes"
+        )
         writer.add_scalar("eval/success_rate", metrics["eval"]["success_rate"], 0)
     if args.capture_video:
         metrics["videos"] = video.record_episodes(
-            load_policy(args.out), seihai.ENV_ID, codebooks.meta["env_kwargs"], video.EPISODES, args.eval_max_steps,
-            args.eval_seed, Path("videos") / args.run_name, title="CraftStonePickaxe", start_inventory=start_inventory,
-            start_equipped="wooden_pickaxe")
+            load_policy(args.out),
+            seihai.ENV_ID,
+            codebooks.meta["env_kwargs"],
+            video.EPISODES,
+            args.eval_max_steps,
+            args.eval_seed,
+            Path("videos") / args.run_name,
+            title="CraftStonePickaxe",
+            start_inventory=start_inventory,
+            start_equipped="wooden_pickaxe",
+        )
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "craft_stone.json", metrics)
     writer.close()

@@ -10,6 +10,7 @@ reports the conditional success rate: the share of episodes that make the wooden
 
     python craft_wooden.py --data-dir data        # -> artifacts/craft_wooden.pt, runs/<run_name>/craft_wooden.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,36 +33,63 @@ SCRIPT = "craft_wooden.py"
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
-    parser.add_argument("--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS,
-                        help="codebooks written by discretize.py")
-    parser.add_argument("--out", type=cli.output_file, default="artifacts/craft_wooden.pt",
-                        help="where to write the agent")
+    parser.add_argument(
+        "--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS, help="codebooks written by discretize.py"
+    )
+    parser.add_argument(
+        "--out", type=cli.output_file, default="artifacts/craft_wooden.pt", help="where to write the agent"
+    )
     parser.add_argument("--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs")
-    parser.add_argument("--run-name", type=cli.run_name, default=None,
-                        help="metrics go to runs/<run_name>/ (default: craft_wooden__<seed>__<time>__<pid>-<n>)")
-    parser.add_argument("--hidden", type=cli.positive_int, default=64,
-                        help="width of each of the two hidden layers (paper: 64)")
+    parser.add_argument(
+        "--run-name",
+        type=cli.run_name,
+        default=None,
+        help="metrics go to runs/<run_name>/ (default: craft_wooden__<seed>__<time>__<pid>-<n>)",
+    )
+    parser.add_argument(
+        "--hidden", type=cli.positive_int, default=64, help="width of each of the two hidden layers (paper: 64)"
+    )
     parser.add_argument("--epochs", type=cli.positive_int, default=100, help="passes over the training set")
     parser.add_argument("--batch-size", type=cli.positive_int, default=128, help="minibatch size")
     parser.add_argument("--learning-rate", type=cli.positive_float, default=1e-3, help="Adam learning rate")
-    parser.add_argument("--validation-fraction", type=cli.fraction, default=0.2,
-                        help="share of demos held out whole for validation accuracy")
-    parser.add_argument("--greedy", action=argparse.BooleanOptionalAction, default=False,
-                        help="act by argmax; by default the action is sampled from the classifier, so an action "
-                             "that did not work (e.g. no room to place the table) is not repeated forever")
-    parser.add_argument("--eval-episodes", type=cli.nonnegative_int, default=32,
-                        help="online evaluation episodes (0: skip)")
-    parser.add_argument("--eval-seed", type=seihai.eval_seed, default="tuning",
-                        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
-                             "world seed (env i plays eval-seed + i)")
-    parser.add_argument("--eval-logs", type=cli.nonnegative_int, default=None,
-                        help="logs held at the evaluation's start (default: the learned log threshold, where the "
-                             "phase starts; 3 is the recipes' minimum)")
-    parser.add_argument("--eval-max-steps", type=cli.positive_int, default=200,
-                        help="step budget of each evaluation episode")
-    parser.add_argument("--capture-video", action="store_true",
-                        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ "
-                             "(needs requirements-viz.txt)")
+    parser.add_argument(
+        "--validation-fraction",
+        type=cli.fraction,
+        default=0.2,
+        help="share of demos held out whole for validation accuracy",
+    )
+    parser.add_argument(
+        "--greedy",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="act by argmax; by default the action is sampled from the classifier, so an action "
+        "that did not work (e.g. no room to place the table) is not repeated forever",
+    )
+    parser.add_argument(
+        "--eval-episodes", type=cli.nonnegative_int, default=32, help="online evaluation episodes (0: skip)"
+    )
+    parser.add_argument(
+        "--eval-seed",
+        type=seihai.eval_seed,
+        default="tuning",
+        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
+        "world seed (env i plays eval-seed + i)",
+    )
+    parser.add_argument(
+        "--eval-logs",
+        type=cli.nonnegative_int,
+        default=None,
+        help="logs held at the evaluation's start (default: the learned log threshold, where the "
+        "phase starts; 3 is the recipes' minimum)",
+    )
+    parser.add_argument(
+        "--eval-max-steps", type=cli.positive_int, default=200, help="step budget of each evaluation episode"
+    )
+    parser.add_argument(
+        "--capture-video",
+        action="store_true",
+        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs requirements-viz.txt)",
+    )
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
@@ -74,8 +102,9 @@ class CraftClassifier(nn.Module):
 
     def __init__(self, n_actions: int, hidden: int = 64):
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(64, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
-                                 nn.Linear(hidden, n_actions))
+        self.net = nn.Sequential(
+            nn.Linear(64, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_actions)
+        )
 
     def forward(self, obs_vector: torch.Tensor) -> torch.Tensor:
         return self.net(obs_vector)
@@ -95,8 +124,9 @@ class CraftWoodenPolicy:
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
 
     @torch.inference_mode()
-    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None,
-            env_ids: np.ndarray | None = None) -> np.ndarray:
+    def act(
+        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+    ) -> np.ndarray:
         logits = self.model(torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device))
         if self.greedy:
             index = logits.argmax(dim=1).cpu()
@@ -105,8 +135,9 @@ class CraftWoodenPolicy:
         return self.centroids[index.numpy()]
 
 
-def load_policy(path: str = "artifacts/craft_wooden.pt", device: str = "cpu",
-                expect: dict[str, Any] | None = None) -> CraftWoodenPolicy:
+def load_policy(
+    path: str = "artifacts/craft_wooden.pt", device: str = "cpu", expect: dict[str, Any] | None = None
+) -> CraftWoodenPolicy:
     """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
     model = CraftClassifier(len(payload["centroids"]), meta["flags"]["hidden"]).to(device)
@@ -114,13 +145,15 @@ def load_policy(path: str = "artifacts/craft_wooden.pt", device: str = "cpu",
     return CraftWoodenPolicy(model, payload["centroids"], meta["flags"]["greedy"], meta["seed"], device)
 
 
-def evaluate(policy: CraftWoodenPolicy, env_kwargs: dict[str, Any], logs: int, episodes: int,
-             max_steps: int, seed: int) -> dict[str, Any]:
+def evaluate(
+    policy: CraftWoodenPolicy, env_kwargs: dict[str, Any], logs: int, episodes: int, max_steps: int, seed: int
+) -> dict[str, Any]:
     """Conditional success rate: from a reset holding ``logs`` logs (the learned threshold is where the phase
     starts), the share of episodes whose sparse reward pays for the wooden pickaxe within ``max_steps``."""
     start_inventory, equipped = seihai.phase_starts(logs, 0)[seihai.CRAFT_WOODEN]
-    result = seihai.crafting_success_rate(policy, env_kwargs, start_inventory, equipped, episodes, max_steps,
-                                          seed, goal_reward=seihai.WOODEN_PICKAXE)
+    result = seihai.crafting_success_rate(
+        policy, env_kwargs, start_inventory, equipped, episodes, max_steps, seed, goal_reward=seihai.WOODEN_PICKAXE
+    )
     return {**result, "start_inventory": start_inventory}
 
 
@@ -136,8 +169,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     obs, labels = data.obs_vector[critical], seihai.nearest_codebook_action(data.action_vector[critical], centroids)
     is_val = seihai.split_trajectories(len(data.names), args.validation_fraction, args.seed)[data.trajectory[critical]]
     label_counts = np.bincount(labels, minlength=len(centroids)).tolist()
-    print(f"{critical.sum()} critical CraftWoodenPickaxe actions ({(~is_val).sum()} train / {is_val.sum()} "
-          f"validation), {len(centroids)} crafting actions; label counts {label_counts}")
+    print(
+        f"{critical.sum()} critical CraftWoodenPickaxe actions ({(~is_val).sum()} train / {is_val.sum()} "
+        f"validation), {len(centroids)} crafting actions; label counts {label_counts}"
+    )
 
     device = torch.device(args.device)
     model = CraftClassifier(len(centroids), args.hidden).to(device)
@@ -163,17 +198,26 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             loss.backward()
             optimizer.step()
             updates += 1
-        for tag, value in (("losses/bc_loss", loss.item()), ("charts/train_accuracy", accuracy(train_idx)),
-                           ("charts/validation_accuracy", accuracy(val_idx))):
+        for tag, value in (
+            ("losses/bc_loss", loss.item()),
+            ("charts/train_accuracy", accuracy(train_idx)),
+            ("charts/validation_accuracy", accuracy(val_idx)),
+        ):
             writer.add_scalar(tag, value, updates)  # global_step: gradient updates (no env frames offline)
         if epoch % max(1, args.epochs // 5) == 0 or epoch == args.epochs - 1:
             model.eval()
-            print(f"epoch {epoch:4d} loss {loss.item():.4f} train acc {accuracy(train_idx):.3f} "
-                  f"val acc {accuracy(val_idx):.3f}")
+            print(
+                f"epoch {epoch:4d} loss {loss.item():.4f} train acc {accuracy(train_idx):.3f} "
+                f"val acc {accuracy(val_idx):.3f}"
+            )
     model.eval()
-    metrics: dict[str, Any] = {"train_accuracy": accuracy(train_idx), "validation_accuracy": accuracy(val_idx),
-                               "n_train": len(train_idx), "n_validation": len(val_idx),
-                               "n_actions": len(centroids)}
+    metrics: dict[str, Any] = {
+        "train_accuracy": accuracy(train_idx),
+        "validation_accuracy": accuracy(val_idx),
+        "n_train": len(train_idx),
+        "n_validation": len(val_idx),
+        "n_actions": len(centroids),
+    }
     meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=demos.env_kwargs)
     seihai.save_artifact(args.out, {"model": model.state_dict(), "centroids": centroids}, meta)
     metrics["train_seconds"] = time.time() - start
@@ -181,24 +225,37 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     if args.eval_episodes > 0:
         policy = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
         eval_logs = codebooks.log_threshold if args.eval_logs is None else args.eval_logs
-        metrics["eval"] = evaluate(policy, demos.env_kwargs, eval_logs, args.eval_episodes,
-                                   args.eval_max_steps, args.eval_seed)
-        print(f"online: wooden pickaxe from {metrics['eval']['start_inventory']} within {args.eval_max_steps} "
-              f"steps in "
-              f"{metrics['eval']['success_rate']:.1%} of {args.eval_episodes} episodes")
+        metrics["eval"] = evaluate(
+            policy, demos.env_kwargs, eval_logs, args.eval_episodes, args.eval_max_steps, args.eval_seed
+        )
+        print(
+            f"online: wooden pickaxe from {metrics['eval']['start_inventory']} within {args.eval_max_steps} "
+            f"steps in "
+            f"{metrics['eval']['success_rate']:.1%} of {args.eval_episodes} episodes"
+        )
         writer.add_scalar("eval/success_rate", metrics["eval"]["success_rate"], updates)
     if args.capture_video:
         eval_logs = codebooks.log_threshold if args.eval_logs is None else args.eval_logs
         start_inventory, equipped = seihai.phase_starts(eval_logs, 0)[seihai.CRAFT_WOODEN]
         metrics["videos"] = video.record_episodes(
-            load_policy(args.out, args.device), seihai.ENV_ID, demos.env_kwargs, video.EPISODES, args.eval_max_steps,
-            args.eval_seed, Path("videos") / args.run_name, title="CraftWoodenPickaxe", start_inventory=start_inventory,
-            start_equipped=equipped)
+            load_policy(args.out, args.device),
+            seihai.ENV_ID,
+            demos.env_kwargs,
+            video.EPISODES,
+            args.eval_max_steps,
+            args.eval_seed,
+            Path("videos") / args.run_name,
+            title="CraftWoodenPickaxe",
+            start_inventory=start_inventory,
+            start_equipped=equipped,
+        )
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "craft_wooden.json", metrics)
     writer.close()
-    print(f"train acc {metrics['train_accuracy']:.3f}, val acc {metrics['validation_accuracy']:.3f} -> {args.out} "
-          f"({metrics['wall_seconds']:.1f}s)")
+    print(
+        f"train acc {metrics['train_accuracy']:.3f}, val acc {metrics['validation_accuracy']:.3f} -> {args.out} "
+        f"({metrics['wall_seconds']:.1f}s)"
+    )
     return metrics
 
 

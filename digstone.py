@@ -24,6 +24,7 @@ rate of uniformly random codebook actions.
 
     python digstone.py --data-dir data            # -> artifacts/digstone.pt, runs/<run_name>/digstone.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,87 +44,85 @@ from mineworld import cli
 
 SCRIPT = "digstone.py"
 OBTAIN_DIAMOND_DENSE_ENV = "mineworld/ObtainDiamondDenseVectorObf-v0"
-GREY = np.array([77, 150, 29], dtype=np.uint16)  # ITU-R 601 luma weights, out of 256
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
-    parser.add_argument("--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS,
-                        help="codebooks written by discretize.py (they hold the learned thresholds)")
+    parser.add_argument(
+        "--codebooks",
+        type=str,
+        default=seihai.DEFAULT_CODEBOOKS,
+        help="codebooks written by discretize.py (they hold the learned thresholds)",
+    )
     parser.add_argument("--out", type=cli.output_file, default="artifacts/digstone.pt", help="where to write the agent")
     parser.add_argument("--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs")
-    parser.add_argument("--run-name", type=cli.run_name, default=None,
-                        help="metrics go to runs/<run_name>/ (default: digstone__<seed>__<time>__<pid>-<n>)")
+    parser.add_argument(
+        "--run-name",
+        type=cli.run_name,
+        default=None,
+        help="metrics go to runs/<run_name>/ (default: digstone__<seed>__<time>__<pid>-<n>)",
+    )
     parser.add_argument("--margin", type=cli.positive_float, default=0.8, help="LarMI margin T")
-    parser.add_argument("--margin-by-distance", action=argparse.BooleanOptionalAction, default=True,
-                        help="scale the margin by the distance between the two actions' vectors (near-duplicate "
-                             "centroids are not pushed apart); --no-margin-by-distance is the paper's flat margin")
-    parser.add_argument("--temperature", type=cli.nonnegative_float, default=0.2,
-                        help="the agent samples softmax(Q / temperature); 0 acts greedily (argmax), as the paper")
-    parser.add_argument("--min-action-share", type=cli.fraction, default=0.001,
-                        help="act only among codebook actions that are at least this share of the DigStone demo "
-                             "steps (0: all 60)")
-    parser.add_argument("--frame-stack", type=cli.positive_int, default=1,
-                        help="grey frames stacked as the network's channels")
-    parser.add_argument("--channels", type=cli.positive_int, nargs=3, default=[32, 64, 64],
-                        help="widths of the three conv layers")
+    parser.add_argument(
+        "--margin-by-distance",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="scale the margin by the distance between the two actions' vectors (near-duplicate "
+        "centroids are not pushed apart); --no-margin-by-distance is the paper's flat margin",
+    )
+    parser.add_argument(
+        "--temperature",
+        type=cli.nonnegative_float,
+        default=0.2,
+        help="the agent samples softmax(Q / temperature); 0 acts greedily (argmax), as the paper",
+    )
+    parser.add_argument(
+        "--min-action-share",
+        type=cli.fraction,
+        default=0.001,
+        help="act only among codebook actions that are at least this share of the DigStone demo steps (0: all 60)",
+    )
+    parser.add_argument(
+        "--frame-stack", type=cli.positive_int, default=1, help="grey frames stacked as the network's channels"
+    )
+    parser.add_argument(
+        "--channels", type=cli.positive_int, nargs=3, default=[32, 64, 64], help="widths of the three conv layers"
+    )
     parser.add_argument("--hidden", type=cli.positive_int, default=256, help="width of the first fully connected layer")
     parser.add_argument("--epochs", type=cli.positive_int, default=8, help="passes over the training set")
     parser.add_argument("--batch-size", type=cli.positive_int, default=64, help="minibatch size")
     parser.add_argument("--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate")
-    parser.add_argument("--validation-fraction", type=cli.fraction, default=0.1,
-                        help="share of demos held out whole for validation accuracy")
-    parser.add_argument("--eval-episodes", type=cli.nonnegative_int, default=32,
-                        help="online evaluation episodes (0: skip)")
-    parser.add_argument("--eval-seed", type=seihai.eval_seed, default="tuning",
-                        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
-                             "world seed (env i plays eval-seed + i)")
-    parser.add_argument("--eval-max-steps", type=cli.positive_int, default=1000,
-                        help="step budget of each evaluation episode")
-    parser.add_argument("--capture-video", action="store_true",
-                        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ "
-                             "(needs requirements-viz.txt)")
+    parser.add_argument(
+        "--validation-fraction",
+        type=cli.fraction,
+        default=0.1,
+        help="share of demos held out whole for validation accuracy",
+    )
+    parser.add_argument(
+        "--eval-episodes", type=cli.nonnegative_int, default=32, help="online evaluation episodes (0: skip)"
+    )
+    parser.add_argument(
+        "--eval-seed",
+        type=seihai.eval_seed,
+        default="tuning",
+        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
+        "world seed (env i plays eval-seed + i)",
+    )
+    parser.add_argument(
+        "--eval-max-steps", type=cli.positive_int, default=1000, help="step budget of each evaluation episode"
+    )
+    parser.add_argument(
+        "--capture-video",
+        action="store_true",
+        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs requirements-viz.txt)",
+    )
     parser.add_argument("--threads", type=cli.positive_int, default=2, help="torch CPU threads")
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     args.run_name = args.run_name or seihai.default_run_name("digstone", args.seed)
     return args
-
-
-def grey(pov: np.ndarray) -> np.ndarray:
-    """(..., 64, 64, 3) uint8 RGB -> (..., 64, 64) uint8 luma."""
-    return ((pov.astype(np.uint16) * GREY).sum(-1) >> 8).astype(np.uint8)
-
-
-class FrameStack:
-    """The last ``k`` grey frames of each env of a batch. ``push`` takes the frames of the envs ``env_ids`` (all
-    rows when None: a batch of another size starts afresh); rows flagged in ``reset_mask`` (new episodes), and
-    envs never pushed before, are filled with their first frame, as at the start."""
-
-    def __init__(self, k: int):
-        self.k = k
-        self.frames = np.zeros((0, k, 64, 64), dtype=np.uint8)
-        self.started = np.zeros(0, dtype=bool)
-
-    def push(self, pov: np.ndarray, reset_mask: np.ndarray | None = None,
-             env_ids: np.ndarray | None = None) -> np.ndarray:
-        frame = grey(np.asarray(pov))
-        if self.k == 1:  # nothing to remember
-            return frame[:, None]
-        if env_ids is None and len(frame) != len(self.frames):
-            self.frames, self.started = self.frames[:0], self.started[:0]
-        rows = seihai.env_rows(env_ids, len(frame))
-        if rows.size and rows.max() >= len(self.frames):
-            grow = rows.max() + 1 - len(self.frames)
-            self.frames = np.concatenate([self.frames, np.zeros((grow, self.k, 64, 64), dtype=np.uint8)])
-            self.started = np.concatenate([self.started, np.zeros(grow, dtype=bool)])
-        fresh = ~self.started[rows] if reset_mask is None else ~self.started[rows] | reset_mask
-        stack = np.concatenate([self.frames[rows, 1:], frame[:, None]], axis=1)
-        stack[fresh] = frame[fresh, None]
-        self.frames[rows], self.started[rows] = stack, True
-        return stack
 
 
 class QNetwork(nn.Module):
@@ -133,9 +132,15 @@ class QNetwork(nn.Module):
     def __init__(self, frame_stack: int, n_actions: int, channels: list[int], hidden: int):
         super().__init__()
         c1, c2, c3 = channels
-        self.encoder = nn.Sequential(nn.Conv2d(frame_stack, c1, 8, stride=4), nn.ReLU(),  # 64 -> 15
-                                     nn.Conv2d(c1, c2, 4, stride=2), nn.ReLU(),  # -> 6
-                                     nn.Conv2d(c2, c3, 3, stride=1), nn.ReLU(), nn.Flatten())  # -> 4
+        self.encoder = nn.Sequential(
+            nn.Conv2d(frame_stack, c1, 8, stride=4),
+            nn.ReLU(),  # 64 -> 15
+            nn.Conv2d(c1, c2, 4, stride=2),
+            nn.ReLU(),  # -> 6
+            nn.Conv2d(c2, c3, 3, stride=1),
+            nn.ReLU(),
+            nn.Flatten(),
+        )  # -> 4
         self.fc = nn.Sequential(nn.Linear(c3 * 4 * 4, hidden), nn.ReLU())
         self.value, self.advantage = nn.Linear(hidden, 1), nn.Linear(hidden, n_actions)
 
@@ -176,14 +181,18 @@ def dig_stone_demos(data_dir: str, codebooks: seihai.Codebooks, frame_stack: int
         if rows.size == 0:
             continue
         steps = data.step[rows]
-        pov = grey(pipe.load_trajectory(name).pov)
+        pov = seihai.grey(pipe.load_trajectory(name).pov)
         frames.append(pov[np.clip(steps[:, None] + np.arange(1 - frame_stack, 1), 0, None)])
         actions.append(seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions))
         trajectory.append(np.full(rows.size, i))
     if not frames:
         raise ValueError(f"no demo under {data_dir} reaches the DigStone phase; make a larger dataset")
-    return {"frames": np.concatenate(frames), "action": np.concatenate(actions),
-            "trajectory": np.concatenate(trajectory), "n_trajectories": len(data.names)}
+    return {
+        "frames": np.concatenate(frames),
+        "action": np.concatenate(actions),
+        "trajectory": np.concatenate(trajectory),
+        "n_trajectories": len(data.names),
+    }
 
 
 class DigStonePolicy:
@@ -191,23 +200,38 @@ class DigStonePolicy:
     temperature), or argmax_a Q(s, a) at temperature 0 (the paper's greedy policy, which in this partially
     observed world walks into the same wall forever). Stateful when frames are stacked: ``act(obs,
     reset_mask, env_ids)`` takes the rows that start a new episode and which envs of the batch the rows are
-    (None: all of them; see FrameStack). ``values(obs, reset_mask, env_ids)`` gives the (B, 60) relative values."""
+    (None: all of them; see seihai.FrameStack). ``values(obs, reset_mask, env_ids)`` gives the (B, 60) relative
+    values."""
 
-    def __init__(self, model: QNetwork, codebook: np.ndarray, allowed: np.ndarray, frame_stack: int, device: str,
-                 temperature: float, seed: int):
+    def __init__(
+        self,
+        model: QNetwork,
+        codebook: np.ndarray,
+        allowed: np.ndarray,
+        frame_stack: int,
+        device: str,
+        temperature: float,
+        seed: int,
+    ):
         self.model, self.codebook, self.device, self.temperature = model.eval(), codebook, device, temperature
         self.allowed = allowed
-        self.stack = FrameStack(frame_stack)
+        self.stack = seihai.FrameStack(frame_stack)
         self.rng = np.random.default_rng(seed)
 
     @torch.inference_mode()
-    def values(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None,
-               env_ids: np.ndarray | None = None) -> np.ndarray:
+    def values(
+        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+    ) -> np.ndarray:
         frames = torch.as_tensor(self.stack.push(obs["pov"], reset_mask, env_ids), device=self.device)
         return self.model(frames).cpu().numpy()
 
-    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None,
-            env_ids: np.ndarray | None = None, allowed: np.ndarray | None = None) -> np.ndarray:
+    def act(
+        self,
+        obs: dict[str, np.ndarray],
+        reset_mask: np.ndarray | None = None,
+        env_ids: np.ndarray | None = None,
+        allowed: np.ndarray | None = None,
+    ) -> np.ndarray:
         """(B, 64) action vectors; ``allowed`` replaces the agent's own action mask (RandomSearch's phase)."""
         q = np.where(self.allowed if allowed is None else allowed, self.values(obs, reset_mask, env_ids), -np.inf)
         if self.temperature == 0:
@@ -218,24 +242,39 @@ class DigStonePolicy:
         return self.codebook[np.minimum(choice, len(self.codebook) - 1)]
 
 
-def load_policy(path: str = "artifacts/digstone.pt", device: str = "cpu",
-                expect: dict[str, Any] | None = None) -> DigStonePolicy:
+def load_policy(
+    path: str = "artifacts/digstone.pt", device: str = "cpu", expect: dict[str, Any] | None = None
+) -> DigStonePolicy:
     """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT, payload_keys=("model", "codebook", "allowed"))
     flags = meta["flags"]
     model = QNetwork(flags["frame_stack"], len(payload["codebook"]), flags["channels"], flags["hidden"]).to(device)
     model.load_state_dict(payload["model"])
-    return DigStonePolicy(model, payload["codebook"], payload["allowed"], flags["frame_stack"], device,
-                          flags["temperature"], meta["seed"])
+    return DigStonePolicy(
+        model, payload["codebook"], payload["allowed"], flags["frame_stack"], device, flags["temperature"], meta["seed"]
+    )
 
 
-def evaluate(policy: Any, env_kwargs: dict[str, Any], log_threshold: int, stone_threshold: int, episodes: int,
-             max_steps: int, seed: int) -> dict[str, Any]:
+def evaluate(
+    policy: Any,
+    env_kwargs: dict[str, Any],
+    log_threshold: int,
+    stone_threshold: int,
+    episodes: int,
+    max_steps: int,
+    seed: int,
+) -> dict[str, Any]:
     """Conditional success rate: from the DigStone start (wooden pickaxe equipped), the share of episodes of
     ObtainDiamondDense whose rewards count ``stone_threshold`` cobblestones (+16 each) within ``max_steps``."""
     start_inventory, equipped = seihai.phase_starts(log_threshold, stone_threshold)[seihai.DIG_STONE]
-    envs = mineworld.make_data_vec_env(OBTAIN_DIAMOND_DENSE_ENV, episodes, env_kwargs, max_episode_steps=max_steps,
-                                       start_inventory=start_inventory, start_equipped=equipped)
+    envs = mineworld.make_data_vec_env(
+        OBTAIN_DIAMOND_DENSE_ENV,
+        episodes,
+        env_kwargs,
+        max_episode_steps=max_steps,
+        start_inventory=start_inventory,
+        start_equipped=equipped,
+    )
     obs, _ = envs.reset(seed=seed)
     cobblestones = np.zeros(episodes, dtype=np.int64)
     steps_to_goal = np.full(episodes, np.nan)
@@ -252,9 +291,15 @@ def evaluate(policy: Any, env_kwargs: dict[str, Any], log_threshold: int, stone_
             break
     envs.close()
     success = ~np.isnan(steps_to_goal)
-    return {"success_rate": float(success.mean()), "mean_cobblestones": float(cobblestones.mean()),
-            "mean_steps_to_success": float(np.nanmean(steps_to_goal)) if success.any() else float("nan"),
-            "episodes": episodes, "max_steps": max_steps, "env_frames": frames, "start_inventory": start_inventory}
+    return {
+        "success_rate": float(success.mean()),
+        "mean_cobblestones": float(cobblestones.mean()),
+        "mean_steps_to_success": float(np.nanmean(steps_to_goal)) if success.any() else float("nan"),
+        "episodes": episodes,
+        "max_steps": max_steps,
+        "env_frames": frames,
+        "start_inventory": start_inventory,
+    }
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
@@ -262,17 +307,21 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     start = time.time()
     seihai.seed_everything(args.seed)
     torch.set_num_threads(args.threads)
-    codebooks = seihai.load_codebooks(args.codebooks, expect={"data_fingerprint": seihai.demos_fingerprint(
-        args.data_dir)})
+    codebooks = seihai.load_codebooks(
+        args.codebooks, expect={"data_fingerprint": seihai.demos_fingerprint(args.data_dir)}
+    )
     env_kwargs = dict(mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=args.data_dir).env_kwargs)
     demos = dig_stone_demos(args.data_dir, codebooks, args.frame_stack)
-    is_val = seihai.split_trajectories(demos["n_trajectories"], args.validation_fraction, args.seed)[demos["trajectory"]]
+    is_val = seihai.split_trajectories(demos["n_trajectories"], args.validation_fraction, args.seed)[
+        demos["trajectory"]
+    ]
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
-    allowed = seihai.action_support(demos["action"][train_idx], len(codebooks.discrete_actions),
-                                    args.min_action_share)
-    print(f"{len(demos['action'])} DigStone demo steps ({len(train_idx)} train / {len(val_idx)} validation), "
-          f"acting among {allowed.sum()} of {len(codebooks.discrete_actions)} actions, stone threshold "
-          f"{codebooks.stone_threshold}")
+    allowed = seihai.action_support(demos["action"][train_idx], len(codebooks.discrete_actions), args.min_action_share)
+    print(
+        f"{len(demos['action'])} DigStone demo steps ({len(train_idx)} train / {len(val_idx)} validation), "
+        f"acting among {allowed.sum()} of {len(codebooks.discrete_actions)} actions, stone threshold "
+        f"{codebooks.stone_threshold}"
+    )
 
     device = torch.device(args.device)
     model = QNetwork(args.frame_stack, len(codebooks.discrete_actions), args.channels, args.hidden).to(device)
@@ -305,39 +354,78 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             updates += 1
         model.eval()
         (train_loss, train_acc), (val_loss, val_acc) = score(train_idx), score(val_idx)
-        history.append({"epoch": epoch, "train_loss": train_loss, "train_accuracy": train_acc,
-                        "validation_loss": val_loss, "validation_accuracy": val_acc})
-        print(f"epoch {epoch:3d} larmi train {train_loss:.4f} val {val_loss:.4f}, acc train {train_acc:.3f} "
-              f"val {val_acc:.3f}")
-        for tag, value in (("losses/larmi_loss", train_loss), ("losses/validation_larmi_loss", val_loss),
-                           ("charts/train_accuracy", train_acc), ("charts/validation_accuracy", val_acc)):
+        history.append(
+            {
+                "epoch": epoch,
+                "train_loss": train_loss,
+                "train_accuracy": train_acc,
+                "validation_loss": val_loss,
+                "validation_accuracy": val_acc,
+            }
+        )
+        print(
+            f"epoch {epoch:3d} larmi train {train_loss:.4f} val {val_loss:.4f}, acc train {train_acc:.3f} "
+            f"val {val_acc:.3f}"
+        )
+        for tag, value in (
+            ("losses/larmi_loss", train_loss),
+            ("losses/validation_larmi_loss", val_loss),
+            ("charts/train_accuracy", train_acc),
+            ("charts/validation_accuracy", val_acc),
+        ):
             writer.add_scalar(tag, value, updates)  # global_step: gradient updates (no env frames offline)
     meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=env_kwargs, env_frames=0)
-    seihai.save_artifact(args.out, {"model": model.state_dict(), "codebook": codebooks.discrete_actions,
-                                    "allowed": allowed}, meta)
-    metrics: dict[str, Any] = {"env_frames": 0, "history": history, "n_train": len(train_idx),
-                               "n_validation": len(val_idx), "train_seconds": time.time() - start}
+    seihai.save_artifact(
+        args.out, {"model": model.state_dict(), "codebook": codebooks.discrete_actions, "allowed": allowed}, meta
+    )
+    metrics: dict[str, Any] = {
+        "env_frames": 0,
+        "history": history,
+        "n_train": len(train_idx),
+        "n_validation": len(val_idx),
+        "train_seconds": time.time() - start,
+    }
 
     if args.eval_episodes > 0:
         policy = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
         baseline = seihai.RandomCodebookPolicy(codebooks.discrete_actions, args.seed)
-        metrics["eval"] = {label: evaluate(acting, env_kwargs, codebooks.log_threshold, codebooks.stone_threshold,
-                                           args.eval_episodes, args.eval_max_steps, args.eval_seed)
-                           for label, acting in (("digstone", policy), ("random_codebook", baseline))}
+        metrics["eval"] = {
+            label: evaluate(
+                acting,
+                env_kwargs,
+                codebooks.log_threshold,
+                codebooks.stone_threshold,
+                args.eval_episodes,
+                args.eval_max_steps,
+                args.eval_seed,
+            )
+            for label, acting in (("digstone", policy), ("random_codebook", baseline))
+        }
         metrics["eval_env_frames"] = sum(r["env_frames"] for r in metrics["eval"].values())
         for label, result in metrics["eval"].items():
-            print(f"online {label}: {codebooks.stone_threshold} cobblestones from {result['start_inventory']} within "
-                  f"{args.eval_max_steps} steps in {result['success_rate']:.1%} of {args.eval_episodes} episodes "
-                  f"(mean {result['mean_cobblestones']:.1f} cobblestones)")
+            print(
+                f"online {label}: {codebooks.stone_threshold} cobblestones from {result['start_inventory']} within "
+                f"{args.eval_max_steps} steps in {result['success_rate']:.1%} of {args.eval_episodes} episodes "
+                f"(mean {result['mean_cobblestones']:.1f} cobblestones)"
+            )
             writer.add_scalar(f"eval/{label}/success_rate", result["success_rate"], updates)
             writer.add_scalar(f"eval/{label}/mean_cobblestones", result["mean_cobblestones"], updates)
     if args.capture_video:
-        start_inventory, equipped = seihai.phase_starts(codebooks.log_threshold,
-                                                        codebooks.stone_threshold)[seihai.DIG_STONE]
+        start_inventory, equipped = seihai.phase_starts(codebooks.log_threshold, codebooks.stone_threshold)[
+            seihai.DIG_STONE
+        ]
         metrics["videos"] = video.record_episodes(
-            load_policy(args.out, args.device), OBTAIN_DIAMOND_DENSE_ENV, env_kwargs, video.EPISODES,
-            args.eval_max_steps, args.eval_seed, Path("videos") / args.run_name, title="DigStone",
-            start_inventory=start_inventory, start_equipped=equipped)
+            load_policy(args.out, args.device),
+            OBTAIN_DIAMOND_DENSE_ENV,
+            env_kwargs,
+            video.EPISODES,
+            args.eval_max_steps,
+            args.eval_seed,
+            Path("videos") / args.run_name,
+            title="DigStone",
+            start_inventory=start_inventory,
+            start_equipped=equipped,
+        )
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "digstone.json", metrics)
     writer.close()

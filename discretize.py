@@ -13,6 +13,7 @@ here as the demos' minimums and saved with the codebooks, so every other script 
 
     python discretize.py --data-dir data          # -> artifacts/codebooks.npz, runs/<run_name>/discretize.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,35 +32,73 @@ from mineworld import cli
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data-dir", type=str, default="data",
-                        help="dataset root holding MineRL{ObtainDiamond,ObtainDiamondDense,Treechop}VectorObf-v0")
-    parser.add_argument("--out", type=cli.output_file, default=seihai.DEFAULT_CODEBOOKS,
-                        help="where to write the codebooks")
+    parser.add_argument(
+        "--data-dir",
+        type=str,
+        default="data",
+        help="dataset root holding MineRL{ObtainDiamond,ObtainDiamondDense,Treechop}VectorObf-v0",
+    )
+    parser.add_argument(
+        "--out", type=cli.output_file, default=seihai.DEFAULT_CODEBOOKS, help="where to write the codebooks"
+    )
     parser.add_argument("--seed", type=cli.seed, default=1, help="seed of K-means, the mixtures and subsampling")
-    parser.add_argument("--run-name", type=cli.run_name, default=None,
-                        help="metrics go to runs/<run_name>/ (default: discretize__<seed>__<time>__<pid>-<n>)")
-    parser.add_argument("--n-clusters", type=cli.positive_int, default=30,
-                        help="K-means clusters per set (moving / inventory-changing): the paper's 30, 60 in all")
-    parser.add_argument("--kmeans-n-init", type=cli.positive_int, default=4,
-                        help="K-means restarts (best inertia kept)")
-    parser.add_argument("--max-kmeans-samples", type=cli.nonnegative_int, default=100_000,
-                        help="subsample each K-means set to at most this many actions (speed; 0 = all)")
-    parser.add_argument("--treechop", action=argparse.BooleanOptionalAction, default=True,
-                        help="add the Treechop demos' actions to the ChopTree/DigStone/RandomSearch sets (the "
-                             "ChopTree agent is first trained on Treechop, so its actions must be covered)")
-    parser.add_argument("--dp-max-components", type=cli.positive_int, default=20,
-                        help="truncation level of the Dirichlet-process mixture (an upper bound, not the count)")
-    parser.add_argument("--dp-concentration", type=cli.positive_float, default=0.01,
-                        help="Dirichlet-process concentration: smaller prefers fewer crafting actions")
-    parser.add_argument("--dp-min-share", type=cli.fraction, default=0.03,
-                        help="a mixture component counts as a crafting action if it holds at least this share "
-                             "of the phase's inventory-changing actions (rarer ones are demonstrators' misclicks, "
-                             "e.g. a stone axe, which a uniform CraftStonePickaxe policy would waste stone on)")
-    parser.add_argument("--dp-n-init", type=cli.positive_int, default=3,
-                        help="mixture restarts (best lower bound kept)")
-    parser.add_argument("--decode-diagnostic", action="store_true",
-                        help="DIAGNOSTIC ONLY: decode the crafting centroids with the world's decoder to show what "
-                             "they mean (nothing else in SEIHAI may decode the obfuscation)")
+    parser.add_argument(
+        "--run-name",
+        type=cli.run_name,
+        default=None,
+        help="metrics go to runs/<run_name>/ (default: discretize__<seed>__<time>__<pid>-<n>)",
+    )
+    parser.add_argument(
+        "--n-clusters",
+        type=cli.positive_int,
+        default=30,
+        help="K-means clusters per set (moving / inventory-changing): the paper's 30, 60 in all",
+    )
+    parser.add_argument(
+        "--kmeans-n-init", type=cli.positive_int, default=4, help="K-means restarts (best inertia kept)"
+    )
+    parser.add_argument(
+        "--max-kmeans-samples",
+        type=cli.nonnegative_int,
+        default=100_000,
+        help="subsample each K-means set to at most this many actions (speed; 0 = all)",
+    )
+    parser.add_argument(
+        "--treechop",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="add the Treechop demos' actions to the ChopTree/DigStone/RandomSearch sets (the "
+        "ChopTree agent is first trained on Treechop, so its actions must be covered)",
+    )
+    parser.add_argument(
+        "--dp-max-components",
+        type=cli.positive_int,
+        default=20,
+        help="truncation level of the Dirichlet-process mixture (an upper bound, not the count)",
+    )
+    parser.add_argument(
+        "--dp-concentration",
+        type=cli.positive_float,
+        default=0.01,
+        help="Dirichlet-process concentration: smaller prefers fewer crafting actions",
+    )
+    parser.add_argument(
+        "--dp-min-share",
+        type=cli.fraction,
+        default=0.03,
+        help="a mixture component counts as a crafting action if it holds at least this share "
+        "of the phase's inventory-changing actions (rarer ones are demonstrators' misclicks, "
+        "e.g. a stone axe, which a uniform CraftStonePickaxe policy would waste stone on)",
+    )
+    parser.add_argument(
+        "--dp-n-init", type=cli.positive_int, default=3, help="mixture restarts (best lower bound kept)"
+    )
+    parser.add_argument(
+        "--decode-diagnostic",
+        action="store_true",
+        help="DIAGNOSTIC ONLY: decode the crafting centroids with the world's decoder to show what "
+        "they mean (nothing else in SEIHAI may decode the obfuscation)",
+    )
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     args.run_name = args.run_name or seihai.default_run_name("discretize", args.seed)
@@ -75,8 +114,9 @@ def subsample(actions: np.ndarray, limit: int, rng: np.random.Generator) -> np.n
 def kmeans_centroids(actions: np.ndarray, n_clusters: int, n_init: int, seed: int) -> np.ndarray:
     """(n_clusters, 64) K-means centroids, ordered by cluster size (largest first) so indices are stable."""
     if len(actions) < n_clusters:
-        raise ValueError(f"{len(actions)} actions are too few for {n_clusters} clusters; use more demos or a "
-                         "smaller --n-clusters")
+        raise ValueError(
+            f"{len(actions)} actions are too few for {n_clusters} clusters; use more demos or a smaller --n-clusters"
+        )
     model = KMeans(n_clusters=n_clusters, n_init=n_init, random_state=seed).fit(actions)
     order = np.argsort(-np.bincount(model.labels_, minlength=n_clusters), kind="stable")
     return model.cluster_centers_[order].astype(np.float32)
@@ -88,9 +128,14 @@ def dirichlet_process_centroids(actions: np.ndarray, args: argparse.Namespace) -
     if len(actions) < 2:
         raise ValueError(f"{len(actions)} inventory-changing crafting actions are too few to cluster")
     mixture = BayesianGaussianMixture(
-        n_components=min(args.dp_max_components, len(actions)), covariance_type="diag",
-        weight_concentration_prior_type="dirichlet_process", weight_concentration_prior=args.dp_concentration,
-        n_init=args.dp_n_init, max_iter=500, random_state=args.seed).fit(actions)
+        n_components=min(args.dp_max_components, len(actions)),
+        covariance_type="diag",
+        weight_concentration_prior_type="dirichlet_process",
+        weight_concentration_prior=args.dp_concentration,
+        n_init=args.dp_n_init,
+        max_iter=500,
+        random_state=args.seed,
+    ).fit(actions)
     sizes = np.bincount(mixture.predict(actions), minlength=mixture.n_components)
     keep = np.flatnonzero(sizes >= max(1, args.dp_min_share * len(actions)))
     keep = keep[np.argsort(-sizes[keep], kind="stable")]
@@ -101,8 +146,12 @@ def quantization_error(actions: np.ndarray, centroids: np.ndarray) -> float:
     """Mean distance from each action to its nearest centroid: how much the discretization loses."""
     if len(actions) == 0:
         return float("nan")
-    nearest = np.concatenate([((chunk[:, None, :] - centroids[None]) ** 2).sum(-1).min(axis=1)
-                              for chunk in np.array_split(actions, max(1, len(actions) // 4096))])
+    nearest = np.concatenate(
+        [
+            ((chunk[:, None, :] - centroids[None]) ** 2).sum(-1).min(axis=1)
+            for chunk in np.array_split(actions, max(1, len(actions) // 4096))
+        ]
+    )
     return float(np.sqrt(nearest).mean())
 
 
@@ -126,9 +175,11 @@ def train(args: argparse.Namespace) -> seihai.Codebooks:
     demos = seihai.load_demos(args.data_dir)
     obf_key = demos.env_kwargs.get("obf_key")
     thresholds = seihai.learn_thresholds(list(zip(demos.dense_rewards, demos.sparse_rewards)))
-    print(f"{len(demos.names)} ObtainDiamond demos; learned log threshold {thresholds.log_threshold} "
-          f"(from {thresholds.log_support} demos), stone threshold {thresholds.stone_threshold} "
-          f"(from {thresholds.stone_support}); source: {thresholds.source}")
+    print(
+        f"{len(demos.names)} ObtainDiamond demos; learned log threshold {thresholds.log_threshold} "
+        f"(from {thresholds.log_support} demos), stone threshold {thresholds.stone_threshold} "
+        f"(from {thresholds.stone_support}); source: {thresholds.source}"
+    )
     data = seihai.phased_transitions(demos, thresholds.log_threshold, thresholds.stone_threshold)
     counts = np.bincount(data.phase, minlength=len(seihai.PHASES))
     print("transitions per phase: " + ", ".join(f"{p} {n}" for p, n in zip(seihai.PHASES, counts)))
@@ -144,8 +195,11 @@ def train(args: argparse.Namespace) -> seihai.Codebooks:
     centroids = []
     for name, set_actions in sets.items():
         print(f"K-means on {len(set_actions)} {name} actions into {args.n_clusters} clusters ...")
-        centroids.append(kmeans_centroids(subsample(set_actions, args.max_kmeans_samples, rng), args.n_clusters,
-                                          args.kmeans_n_init, args.seed))
+        centroids.append(
+            kmeans_centroids(
+                subsample(set_actions, args.max_kmeans_samples, rng), args.n_clusters, args.kmeans_n_init, args.seed
+            )
+        )
     discrete = np.concatenate(centroids)
 
     # Crafting phases: inventory-changing actions only, Dirichlet-process mixture.
@@ -153,27 +207,50 @@ def train(args: argparse.Namespace) -> seihai.Codebooks:
     for key, phase in (("craft_wooden_actions", seihai.CRAFT_WOODEN), ("craft_stone_actions", seihai.CRAFT_STONE)):
         phase_actions = data.action_vector[(data.phase == phase) & data.changed]
         crafting[key], sizes[key] = dirichlet_process_centroids(phase_actions, args)
-        print(f"{seihai.PHASES[phase]}: {len(phase_actions)} inventory-changing actions -> "
-              f"{len(crafting[key])} crafting actions found (sizes {sizes[key].tolist()})")
+        print(
+            f"{seihai.PHASES[phase]}: {len(phase_actions)} inventory-changing actions -> "
+            f"{len(crafting[key])} crafting actions found (sizes {sizes[key].tolist()})"
+        )
 
     errors = {name: quantization_error(subsample(a, 20_000, rng), c) for (name, a), c in zip(sets.items(), centroids)}
     meta = {
-        "script": "discretize.py", "flags": vars(args), "seed": args.seed, "obf_key": obf_key,
-        "texture_key": demos.env_kwargs.get("texture_key"), "env_kwargs": demos.env_kwargs,
-        "data_fingerprint": demos.fingerprint, "treechop_fingerprint": treechop[2] if treechop else None,
-        "log_threshold": thresholds.log_threshold, "stone_threshold": thresholds.stone_threshold,
+        "script": "discretize.py",
+        "flags": vars(args),
+        "seed": args.seed,
+        "obf_key": obf_key,
+        "texture_key": demos.env_kwargs.get("texture_key"),
+        "env_kwargs": demos.env_kwargs,
+        "data_fingerprint": demos.fingerprint,
+        "treechop_fingerprint": treechop[2] if treechop else None,
+        "log_threshold": thresholds.log_threshold,
+        "stone_threshold": thresholds.stone_threshold,
         "threshold_support": [thresholds.log_support, thresholds.stone_support],
-        "threshold_source": thresholds.source, "n_moving": args.n_clusters,
+        "threshold_source": thresholds.source,
+        "n_moving": args.n_clusters,
         "sizes": {"discrete_actions": len(discrete), **{k: len(v) for k, v in crafting.items()}},
         "set_sizes": {name: len(a) for name, a in sets.items()},
         "crafting_cluster_sizes": {k: v.tolist() for k, v in sizes.items()},
         "phase_transitions": dict(zip(seihai.PHASES, counts.tolist())),
     }
     codebooks = seihai.save_codebooks(args.out, {"discrete_actions": discrete, **crafting}, meta)
-    metrics = {**{k: meta[k] for k in ("log_threshold", "stone_threshold", "threshold_support", "threshold_source",
-                                       "sizes", "set_sizes", "crafting_cluster_sizes", "phase_transitions")},
-               "quantization_error": errors, "codebook_fingerprint": codebooks.fingerprint,
-               "wall_seconds": time.time() - start}
+    metrics = {
+        **{
+            k: meta[k]
+            for k in (
+                "log_threshold",
+                "stone_threshold",
+                "threshold_support",
+                "threshold_source",
+                "sizes",
+                "set_sizes",
+                "crafting_cluster_sizes",
+                "phase_transitions",
+            )
+        },
+        "quantization_error": errors,
+        "codebook_fingerprint": codebooks.fingerprint,
+        "wall_seconds": time.time() - start,
+    }
     seihai.write_json(Path("runs") / args.run_name / "discretize.json", metrics)
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
     for name, error in errors.items():
@@ -183,9 +260,11 @@ def train(args: argparse.Namespace) -> seihai.Codebooks:
     for key, size in meta["sizes"].items():
         writer.add_scalar(f"codebooks/n_{key}", size, 0)
     writer.close()
-    print(f"codebooks: {len(discrete)} discrete actions, {len(crafting['craft_wooden_actions'])} CraftWoodenPickaxe "
-          f"and {len(crafting['craft_stone_actions'])} CraftStonePickaxe actions -> {args.out} "
-          f"(fingerprint {codebooks.fingerprint}); {metrics['wall_seconds']:.1f}s")
+    print(
+        f"codebooks: {len(discrete)} discrete actions, {len(crafting['craft_wooden_actions'])} CraftWoodenPickaxe "
+        f"and {len(crafting['craft_stone_actions'])} CraftStonePickaxe actions -> {args.out} "
+        f"(fingerprint {codebooks.fingerprint}); {metrics['wall_seconds']:.1f}s"
+    )
     if args.decode_diagnostic:
         decode_diagnostic(codebooks)
     return codebooks
@@ -202,8 +281,9 @@ def decode_diagnostic(codebooks: seihai.Codebooks) -> None:
         print(f"[diagnostic] {key}:")
         for i in range(len(raw.keys)):
             keys = [k for k, on in zip(items.KEYS, raw.keys[i]) if on]
-            enums = {name: values[getattr(raw, name)[i]] for name, values in items.ENUMS.items()
-                     if getattr(raw, name)[i] > 0}
+            enums = {
+                name: values[getattr(raw, name)[i]] for name, values in items.ENUMS.items() if getattr(raw, name)[i] > 0
+            }
             print(f"  {i:2d}: keys={keys} camera={raw.camera[i].round(1).tolist()} {enums}")
 
 

@@ -25,19 +25,20 @@ The old, handicapped baseline (pov only, the 60 move/mine actions, one epoch) is
     python flat_bc.py --data-dir data                 # -> artifacts/flat_bc.pt, runs/<run_name>/flat_bc.json
     python flat_bc.py --data-dir data --memory gru --out artifacts/flat_bc_gru.pt
 """
+
 from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-import choptree
 import mineworld.data
 import seihai
 import video
@@ -50,57 +51,122 @@ ENV_ID = "mineworld/ObtainDiamondVectorObf-v0"  # sparse rewards: the score is t
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
-    parser.add_argument("--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS,
-                        help="codebooks written by discretize.py")
+    parser.add_argument(
+        "--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS, help="codebooks written by discretize.py"
+    )
     parser.add_argument("--out", type=cli.output_file, default="artifacts/flat_bc.pt", help="where to write the agent")
     parser.add_argument("--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the sampling")
-    parser.add_argument("--run-name", type=cli.run_name, default=None,
-                        help="metrics go to runs/<run_name>/ (default: flat_bc__<seed>__<time>__<pid>-<n>)")
-    parser.add_argument("--action-set", choices=("flat", "codebook"), default="flat",
-                        help="flat: every phase's actions, crafting included; codebook: the 60 move/mine actions "
-                             "only (the old handicapped baseline, which cannot craft a pickaxe)")
-    parser.add_argument("--obs-vector", action=argparse.BooleanOptionalAction, default=True,
-                        help="also feed the observation vector (--no-obs-vector: pov only, the old baseline)")
-    parser.add_argument("--memory", choices=("none", "gru"), default="none",
-                        help="none: a feed-forward policy; gru: a recurrent core carried through the episode")
-    parser.add_argument("--prev-action", action=argparse.BooleanOptionalAction, default=True,
-                        help="also feed the previous step's set action (an embedding; a start token at the first "
-                             "step): the demos hold attack for runs of steps, which a policy of the frame alone "
-                             "cannot repeat")
-    parser.add_argument("--prev-action-dim", type=cli.positive_int, default=32,
-                        help="--prev-action: width of the previous action's embedding")
-    parser.add_argument("--frame-stack", type=cli.positive_int, default=1,
-                        help="grey frames stacked as the network's channels")
-    parser.add_argument("--channels", type=cli.positive_int, nargs=3, default=[32, 64, 64],
-                        help="widths of the three conv layers")
-    parser.add_argument("--hidden", type=cli.positive_int, default=256,
-                        help="width of the fully connected layer (and the GRU)")
-    parser.add_argument("--vector-hidden", type=cli.positive_int, default=64,
-                        help="width of the observation vector's branch")
-    parser.add_argument("--seq-len", type=cli.positive_int, default=32,
-                        help="--memory gru: steps of each window backpropagated through (the state is carried on)")
-    parser.add_argument("--streams", type=cli.positive_int, default=16,
-                        help="--memory gru: demos played in parallel; a minibatch is one window of each")
-    parser.add_argument("--max-epochs", type=cli.positive_int, default=10,
-                        help="most passes over the training demos (early stopping usually ends sooner)")
-    parser.add_argument("--patience", type=cli.nonnegative_int, default=2,
-                        help="stop after this many epochs without a lower validation loss (the best is kept)")
-    parser.add_argument("--batch-size", type=cli.positive_int, default=128,
-                        help="demo steps per minibatch (feed-forward; the GRU's is --streams x --seq-len)")
+    parser.add_argument(
+        "--run-name",
+        type=cli.run_name,
+        default=None,
+        help="metrics go to runs/<run_name>/ (default: flat_bc__<seed>__<time>__<pid>-<n>)",
+    )
+    parser.add_argument(
+        "--action-set",
+        choices=("flat", "codebook"),
+        default="flat",
+        help="flat: every phase's actions, crafting included; codebook: the 60 move/mine actions "
+        "only (the old handicapped baseline, which cannot craft a pickaxe)",
+    )
+    parser.add_argument(
+        "--obs-vector",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also feed the observation vector (--no-obs-vector: pov only, the old baseline)",
+    )
+    parser.add_argument(
+        "--memory",
+        choices=("none", "gru"),
+        default="none",
+        help="none: a feed-forward policy; gru: a recurrent core carried through the episode",
+    )
+    parser.add_argument(
+        "--prev-action",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also feed the previous step's set action (an embedding; a start token at the first "
+        "step): the demos hold attack for runs of steps, which a policy of the frame alone "
+        "cannot repeat",
+    )
+    parser.add_argument(
+        "--prev-action-dim",
+        type=cli.positive_int,
+        default=32,
+        help="--prev-action: width of the previous action's embedding",
+    )
+    parser.add_argument(
+        "--frame-stack", type=cli.positive_int, default=1, help="grey frames stacked as the network's channels"
+    )
+    parser.add_argument(
+        "--channels", type=cli.positive_int, nargs=3, default=[32, 64, 64], help="widths of the three conv layers"
+    )
+    parser.add_argument(
+        "--hidden", type=cli.positive_int, default=256, help="width of the fully connected layer (and the GRU)"
+    )
+    parser.add_argument(
+        "--vector-hidden", type=cli.positive_int, default=64, help="width of the observation vector's branch"
+    )
+    parser.add_argument(
+        "--seq-len",
+        type=cli.positive_int,
+        default=32,
+        help="--memory gru: steps of each window backpropagated through (the state is carried on)",
+    )
+    parser.add_argument(
+        "--streams",
+        type=cli.positive_int,
+        default=16,
+        help="--memory gru: demos played in parallel; a minibatch is one window of each",
+    )
+    parser.add_argument(
+        "--max-epochs",
+        type=cli.positive_int,
+        default=10,
+        help="most passes over the training demos (early stopping usually ends sooner)",
+    )
+    parser.add_argument(
+        "--patience",
+        type=cli.nonnegative_int,
+        default=2,
+        help="stop after this many epochs without a lower validation loss (the best is kept)",
+    )
+    parser.add_argument(
+        "--batch-size",
+        type=cli.positive_int,
+        default=128,
+        help="demo steps per minibatch (feed-forward; the GRU's is --streams x --seq-len)",
+    )
     parser.add_argument("--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate")
-    parser.add_argument("--validation-fraction", type=cli.fraction, default=0.1,
-                        help="share of demos held out whole for the validation loss (early stopping)")
-    parser.add_argument("--temperature", type=cli.nonnegative_float, default=1.0,
-                        help="the policy samples softmax(logits / temperature); 0 takes the argmax")
-    parser.add_argument("--eval-episodes", type=cli.nonnegative_int, default=16,
-                        help="online ObtainDiamond episodes (0: skip)")
-    parser.add_argument("--eval-max-steps", type=cli.positive_int, default=2000,
-                        help="step budget of each evaluation episode")
-    parser.add_argument("--eval-seed", type=seihai.eval_seed, default="tuning",
-                        help="evaluation worlds: tuning, reporting or a world seed (env i plays seed + i)")
-    parser.add_argument("--capture-video", action="store_true",
-                        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ "
-                             "(needs requirements-viz.txt)")
+    parser.add_argument(
+        "--validation-fraction",
+        type=cli.fraction,
+        default=0.1,
+        help="share of demos held out whole for the validation loss (early stopping)",
+    )
+    parser.add_argument(
+        "--temperature",
+        type=cli.nonnegative_float,
+        default=1.0,
+        help="the policy samples softmax(logits / temperature); 0 takes the argmax",
+    )
+    parser.add_argument(
+        "--eval-episodes", type=cli.nonnegative_int, default=16, help="online ObtainDiamond episodes (0: skip)"
+    )
+    parser.add_argument(
+        "--eval-max-steps", type=cli.positive_int, default=2000, help="step budget of each evaluation episode"
+    )
+    parser.add_argument(
+        "--eval-seed",
+        type=seihai.eval_seed,
+        default="tuning",
+        help="evaluation worlds: tuning, reporting or a world seed (env i plays seed + i)",
+    )
+    parser.add_argument(
+        "--capture-video",
+        action="store_true",
+        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs requirements-viz.txt)",
+    )
     parser.add_argument("--threads", type=cli.positive_int, default=2, help="torch CPU threads")
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
     cli.add_debug_flag(parser)
@@ -113,13 +179,27 @@ class PolicyNetwork(nn.Module):
     """(B, T, k, 64, 64) uint8 frames and (B, T, 64) observation vectors -> (B, T, A) action logits. The pixel
     agents' three convs and fully connected layer, a vector branch joined before it, and an optional GRU core."""
 
-    def __init__(self, frame_stack: int, n_actions: int, channels: list[int], hidden: int, vector_hidden: int,
-                 memory: str, prev_action_dim: int = 0):
+    def __init__(
+        self,
+        frame_stack: int,
+        n_actions: int,
+        channels: list[int],
+        hidden: int,
+        vector_hidden: int,
+        memory: str,
+        prev_action_dim: int = 0,
+    ):
         super().__init__()
         c1, c2, c3 = channels
-        self.encoder = nn.Sequential(nn.Conv2d(frame_stack, c1, 8, stride=4), nn.ReLU(),  # 64 -> 15
-                                     nn.Conv2d(c1, c2, 4, stride=2), nn.ReLU(),  # -> 6
-                                     nn.Conv2d(c2, c3, 3, stride=1), nn.ReLU(), nn.Flatten())  # -> 4
+        self.encoder = nn.Sequential(
+            nn.Conv2d(frame_stack, c1, 8, stride=4),
+            nn.ReLU(),  # 64 -> 15
+            nn.Conv2d(c1, c2, 4, stride=2),
+            nn.ReLU(),  # -> 6
+            nn.Conv2d(c2, c3, 3, stride=1),
+            nn.ReLU(),
+            nn.Flatten(),
+        )  # -> 4
         self.vector = nn.Sequential(nn.Linear(64, vector_hidden), nn.ReLU()) if vector_hidden else None
         # index n_actions is the start token: no action before an episode's first step
         self.prev_action = nn.Embedding(n_actions + 1, prev_action_dim) if prev_action_dim else None
@@ -127,8 +207,9 @@ class PolicyNetwork(nn.Module):
         self.core = nn.GRU(hidden, hidden, batch_first=True) if memory == "gru" else None
         self.logits = nn.Linear(hidden, n_actions)
 
-    def forward(self, frames: torch.Tensor, vector: torch.Tensor, prev_action: torch.Tensor,
-                state: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def forward(
+        self, frames: torch.Tensor, vector: torch.Tensor, prev_action: torch.Tensor, state: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``prev_action`` (B, T) int64: the set action taken before each step (n_actions at an episode's start)."""
         batch, steps = frames.shape[:2]
         features = [self.encoder(frames.flatten(0, 1).float() / 255.0)]
@@ -158,7 +239,7 @@ class DemoSteps:
         frames, vectors, labels, lengths = [], [], [], []
         for name in pipe.get_trajectory_names():
             traj = pipe.load_trajectory(name)
-            frames.append(choptree.grey(traj.pov[:-1]))
+            frames.append(seihai.grey(traj.pov[:-1]))
             vectors.append(np.asarray(traj.obs_vector[:-1], dtype=np.float32))
             labels.append(seihai.nearest_codebook_action(traj.action_vector, actions))
             lengths.append(len(traj))
@@ -193,8 +274,9 @@ class DemoSteps:
             w = 0
             for d in stream_demos:
                 steps = np.arange(windows[d] * seq_len)
-                index[stream, w:w + windows[d]] = np.where(steps < self.lengths[d], self.starts[d] + steps,
-                                                           -1).reshape(-1, seq_len)
+                index[stream, w : w + windows[d]] = np.where(
+                    steps < self.lengths[d], self.starts[d] + steps, -1
+                ).reshape(-1, seq_len)
                 first[stream, w] = True
                 w += windows[d]
         return index, first
@@ -203,11 +285,13 @@ class DemoSteps:
 def batch_tensors(data: DemoSteps, index: np.ndarray, k: int, device: torch.device) -> tuple[torch.Tensor, ...]:
     """(frames, vectors, previous actions, labels, mask) of an (S, T) array of step indices, -1 for padding."""
     safe = np.maximum(index, 0)
-    return (torch.as_tensor(data.stacks(safe, k), device=device),
-            torch.as_tensor(data.vectors[safe], device=device),
-            torch.as_tensor(data.prev_labels[safe], device=device),
-            torch.as_tensor(data.labels[safe], device=device),
-            torch.as_tensor(index >= 0, dtype=torch.float32, device=device))
+    return (
+        torch.as_tensor(data.stacks(safe, k), device=device),
+        torch.as_tensor(data.vectors[safe], device=device),
+        torch.as_tensor(data.prev_labels[safe], device=device),
+        torch.as_tensor(data.labels[safe], device=device),
+        torch.as_tensor(index >= 0, dtype=torch.float32, device=device),
+    )
 
 
 class FlatBCPolicy:
@@ -215,10 +299,11 @@ class FlatBCPolicy:
     actions and GRU states: ``act(obs, reset_mask, env_ids)`` takes the rows that start a new episode and which envs
     of the batch the rows are (None: all of them; a batch of another size starts afresh)."""
 
-    def __init__(self, model: PolicyNetwork, actions: np.ndarray, frame_stack: int, temperature: float, seed: int,
-                 device: str):
+    def __init__(
+        self, model: PolicyNetwork, actions: np.ndarray, frame_stack: int, temperature: float, seed: int, device: str
+    ):
         self.model, self.actions, self.temperature, self.device = model.eval(), actions, temperature, device
-        self.stack = choptree.FrameStack(frame_stack)
+        self.stack = seihai.FrameStack(frame_stack)
         hidden = model.logits.in_features if model.core is not None else 0
         self.state = torch.zeros(0, hidden)  # (envs, hidden) GRU state of each env
         self.prev_action = torch.zeros(0, dtype=torch.int64)  # (envs,) each env's last action, len(actions) at start
@@ -239,8 +324,9 @@ class FlatBCPolicy:
         return rows
 
     @torch.inference_mode()
-    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None,
-            env_ids: np.ndarray | None = None) -> np.ndarray:
+    def act(
+        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+    ) -> np.ndarray:
         rows = self._rows(len(obs["pov"]), reset_mask, env_ids)
         frames = torch.as_tensor(self.stack.push(obs["pov"], reset_mask, env_ids), device=self.device)[:, None]
         vector = torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device)[:, None]
@@ -257,14 +343,21 @@ class FlatBCPolicy:
         return self.actions[chosen.numpy()]
 
 
-def load_policy(path: str = "artifacts/flat_bc.pt", device: str = "cpu",
-                expect: dict[str, Any] | None = None) -> FlatBCPolicy:
+def load_policy(
+    path: str = "artifacts/flat_bc.pt", device: str = "cpu", expect: dict[str, Any] | None = None
+) -> FlatBCPolicy:
     """The trained network acting through its action set: ``act(obs, reset_mask, env_ids)``."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT, payload_keys=("model", "actions"))
     flags = meta["flags"]
-    model = PolicyNetwork(flags["frame_stack"], len(payload["actions"]), flags["channels"], flags["hidden"],
-                          flags["vector_hidden"] if flags["obs_vector"] else 0, flags["memory"],
-                          flags["prev_action_dim"] if flags.get("prev_action") else 0).to(device)
+    model = PolicyNetwork(
+        flags["frame_stack"],
+        len(payload["actions"]),
+        flags["channels"],
+        flags["hidden"],
+        flags["vector_hidden"] if flags["obs_vector"] else 0,
+        flags["memory"],
+        flags["prev_action_dim"] if flags.get("prev_action") else 0,
+    ).to(device)
     model.load_state_dict(payload["model"])
     return FlatBCPolicy(model, payload["actions"], flags["frame_stack"], flags["temperature"], meta["seed"], device)
 
@@ -276,8 +369,13 @@ def evaluate(policy: Any, env_kwargs: dict[str, Any], episodes: int, max_steps: 
     for reward, _, live in seihai.play_first_episodes(policy, envs, seed, max_steps):
         scores[live] += reward[live]
     envs.close()
-    return {"mean_score": float(scores.mean()), "scores": scores.tolist(), "episodes": episodes,
-            "max_steps": max_steps, "seed": seed}
+    return {
+        "mean_score": float(scores.mean()),
+        "scores": scores.tolist(),
+        "episodes": episodes,
+        "max_steps": max_steps,
+        "seed": seed,
+    }
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
@@ -286,19 +384,28 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     seihai.seed_everything(args.seed)
     torch.set_num_threads(args.threads)
     pipe = mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=args.data_dir)
-    codebooks = seihai.load_codebooks(args.codebooks,
-                                      expect={"data_fingerprint": seihai.demos_fingerprint(args.data_dir)})
+    codebooks = seihai.load_codebooks(
+        args.codebooks, expect={"data_fingerprint": seihai.demos_fingerprint(args.data_dir)}
+    )
     actions = codebooks.flat_actions if args.action_set == "flat" else codebooks.discrete_actions
     data = DemoSteps(pipe, actions)
     is_val = seihai.split_trajectories(len(data.lengths), args.validation_fraction, args.seed)
     train_demos, val_demos = np.flatnonzero(~is_val), np.flatnonzero(is_val)
-    print(f"{len(data.labels)} demo steps of {len(data.lengths)} demos ({len(train_demos)} train / "
-          f"{len(val_demos)} validation), {len(actions)} actions ({args.action_set})")
+    print(
+        f"{len(data.labels)} demo steps of {len(data.lengths)} demos ({len(train_demos)} train / "
+        f"{len(val_demos)} validation), {len(actions)} actions ({args.action_set})"
+    )
 
     device = torch.device(args.device)
-    model = PolicyNetwork(args.frame_stack, len(actions), args.channels, args.hidden,
-                          args.vector_hidden if args.obs_vector else 0, args.memory,
-                          args.prev_action_dim if args.prev_action else 0).to(device)
+    model = PolicyNetwork(
+        args.frame_stack,
+        len(actions),
+        args.channels,
+        args.hidden,
+        args.vector_hidden if args.obs_vector else 0,
+        args.memory,
+        args.prev_action_dim if args.prev_action else 0,
+    ).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
     rng = np.random.default_rng(args.seed)
     seq_len = args.seq_len if args.memory == "gru" else 1
@@ -319,8 +426,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             if (index[:, w] >= 0).any():  # streams that ran out of demos pad with empty windows
                 yield index[:, w], first[:, w]
 
-    def step_through(batch: np.ndarray, first: np.ndarray,
-                     state: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    def step_through(
+        batch: np.ndarray, first: np.ndarray, state: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Logits, labels and mask of a minibatch; the GRU's state carried from the stream's last window (zeroed
         where a demo starts; no gradient flows back across windows)."""
         frames, vectors, prev_actions, labels, mask = batch_tensors(data, batch, args.frame_stack, device)
@@ -358,13 +466,25 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             optimizer.step()
             updates += 1
         val_loss, val_accuracy = validation()
-        history.append({"epoch": epoch, "train_loss": loss.item(), "validation_loss": val_loss,
-                        "validation_accuracy": val_accuracy, "updates": updates,
-                        "seconds": time.time() - start})
-        print(f"epoch={epoch} updates={updates} train_loss={loss.item():.4f} validation_loss={val_loss:.4f} "
-              f"validation_accuracy={val_accuracy:.3f} SPS={int(updates * per_batch * seq_len / (time.time() - start))}")
-        for tag, value in (("losses/bc_loss", loss.item()), ("losses/validation_loss", val_loss),
-                           ("charts/validation_accuracy", val_accuracy)):
+        history.append(
+            {
+                "epoch": epoch,
+                "train_loss": loss.item(),
+                "validation_loss": val_loss,
+                "validation_accuracy": val_accuracy,
+                "updates": updates,
+                "seconds": time.time() - start,
+            }
+        )
+        print(
+            f"epoch={epoch} updates={updates} train_loss={loss.item():.4f} validation_loss={val_loss:.4f} "
+            f"validation_accuracy={val_accuracy:.3f} SPS={int(updates * per_batch * seq_len / (time.time() - start))}"
+        )
+        for tag, value in (
+            ("losses/bc_loss", loss.item()),
+            ("losses/validation_loss", val_loss),
+            ("charts/validation_accuracy", val_accuracy),
+        ):
             writer.add_scalar(tag, value, updates)  # global_step: gradient updates (no env frames offline)
         if val_loss < best_loss:
             best_loss, best_epoch = val_loss, epoch
@@ -372,26 +492,43 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         elif epoch - best_epoch >= args.patience:
             break
     model.load_state_dict(best_state)
-    metrics: dict[str, Any] = {"best_epoch": best_epoch, "validation_loss": best_loss,
-                               "validation_accuracy": history[best_epoch]["validation_accuracy"],
-                               "history": history, "n_train_demos": len(train_demos), "updates": updates,
-                               "n_actions": len(actions)}
+    metrics: dict[str, Any] = {
+        "best_epoch": best_epoch,
+        "validation_loss": best_loss,
+        "validation_accuracy": history[best_epoch]["validation_accuracy"],
+        "history": history,
+        "n_train_demos": len(train_demos),
+        "updates": updates,
+        "n_actions": len(actions),
+    }
     meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=dict(pipe.env_kwargs), env_frames=0)
     seihai.save_artifact(args.out, {"model": model.state_dict(), "actions": actions}, meta)
     metrics["train_seconds"] = time.time() - start
-    print(f"best epoch {best_epoch}: validation loss {best_loss:.4f}, accuracy "
-          f"{metrics['validation_accuracy']:.3f} -> {args.out}")
+    print(
+        f"best epoch {best_epoch}: validation loss {best_loss:.4f}, accuracy "
+        f"{metrics['validation_accuracy']:.3f} -> {args.out}"
+    )
     if args.eval_episodes > 0:
         policy = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
-        metrics["eval"] = evaluate(policy, dict(pipe.env_kwargs), args.eval_episodes, args.eval_max_steps,
-                                   args.eval_seed)
-        print(f"online: mean score {metrics['eval']['mean_score']:.2f} over {args.eval_episodes} ObtainDiamond "
-              f"episodes of {args.eval_max_steps} steps")
+        metrics["eval"] = evaluate(
+            policy, dict(pipe.env_kwargs), args.eval_episodes, args.eval_max_steps, args.eval_seed
+        )
+        print(
+            f"online: mean score {metrics['eval']['mean_score']:.2f} over {args.eval_episodes} ObtainDiamond "
+            f"episodes of {args.eval_max_steps} steps"
+        )
         writer.add_scalar("eval/mean_score", metrics["eval"]["mean_score"], updates)
     if args.capture_video:
-        metrics["videos"] = video.record_episodes(load_policy(args.out, args.device), ENV_ID, dict(pipe.env_kwargs),
-                                                  video.EPISODES, args.eval_max_steps, args.eval_seed,
-                                                  Path("videos") / args.run_name, title="flat BC")
+        metrics["videos"] = video.record_episodes(
+            load_policy(args.out, args.device),
+            ENV_ID,
+            dict(pipe.env_kwargs),
+            video.EPISODES,
+            args.eval_max_steps,
+            args.eval_seed,
+            Path("videos") / args.run_name,
+            title="flat BC",
+        )
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "flat_bc.json", metrics)
     writer.close()

@@ -10,6 +10,7 @@ score with their 95% intervals and the seeds' means.
     python plots.py runs/artifacts_quick --out plots          # learning curves of every component
     python plots.py seeds.json --out plots                    # table3_funnel, score_distribution, seed_comparison
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,8 +25,13 @@ from mineworld import cli
 
 # The paper's Table 3 (seihai.tex, tab:AgentEvaluation; 200 episodes): each agent's conditional rate and rate,
 # and the episodes ending at each milestone (scores 0, 1, 3, 7, 11, 19, 35, 67, 99, 163, 291, 547, 1571).
-PAPER_RATES = {"ChopTree": (0.640, 0.640), "CraftWoodenPickaxe": (0.786, 0.460), "DigStone": (0.783, 0.360),
-               "CraftStonePickaxe": (0.847, 0.315), "RandomSearch": (0.230, 0.070)}
+PAPER_RATES = {
+    "ChopTree": (0.640, 0.640),
+    "CraftWoodenPickaxe": (0.786, 0.460),
+    "DigStone": (0.783, 0.360),
+    "CraftStonePickaxe": (0.847, 0.315),
+    "RandomSearch": (0.230, 0.070),
+}
 PAPER_EPISODES = {0: 72, 1: 11, 3: 15, 7: 3, 11: 6, 19: 20, 35: 9, 67: 2, 99: 47, 163: 14}
 PAPER_MEAN_SCORE = 39.55
 CURVE_COLUMNS = 3
@@ -34,11 +40,19 @@ SMOOTH_ABOVE = 60  # curves with more points get a running mean over the raw poi
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("paths", nargs="+", type=Path,
-                        help="run directories (searched for metrics.jsonl) and run_hierarchy.py --json files")
+    parser.add_argument(
+        "paths",
+        nargs="+",
+        type=Path,
+        help="run directories (searched for metrics.jsonl) and run_hierarchy.py --json files",
+    )
     parser.add_argument("--out", type=cli.output_dir, default="plots", help="directory the PNGs are written to")
-    parser.add_argument("--method", type=str, default="SEIHAI",
-                        help="the method whose Table 3 the funnel shows (a key of the run_hierarchy.py JSON)")
+    parser.add_argument(
+        "--method",
+        type=str,
+        default="SEIHAI",
+        help="the method whose Table 3 the funnel shows (a key of the run_hierarchy.py JSON)",
+    )
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     args.out = Path(args.out)
@@ -52,6 +66,7 @@ def _pyplot() -> Any:
         raise ModuleNotFoundError("plots need matplotlib: pip install -r requirements-viz.txt") from None
     matplotlib.use("Agg")  # files only, no display
     import matplotlib.pyplot as plt
+
     return plt
 
 
@@ -91,7 +106,7 @@ def plot_learning_curves(metrics_path: Path, name: str, out: Path) -> Path | Non
         ax.set_xlabel("global_step", fontsize=8)
         ax.tick_params(labelsize=8)
         ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(curves):]:
+    for ax in list(axes.flat)[len(curves) :]:
         ax.set_visible(False)
     fig.suptitle(name, fontsize=11)
     fig.tight_layout()
@@ -128,21 +143,42 @@ def plot_funnel(evaluations: list[dict[str, Any]], method: str, out: Path) -> Pa
     fig, ax = plt.subplots(figsize=(8.5, 3.6))
     ax.barh(y, mean, left=(1 - mean) / 2, height=0.6, color="tab:green", alpha=0.8, label=f"{method} (this run)")
     paper = np.array([PAPER_RATES[a][1] for a in agents])
-    ax.barh(y, paper, left=(1 - paper) / 2, height=0.6, fill=False, edgecolor="black", linestyle="--",
-            label="paper (Table 3)")
+    ax.barh(
+        y,
+        paper,
+        left=(1 - paper) / 2,
+        height=0.6,
+        fill=False,
+        edgecolor="black",
+        linestyle="--",
+        label="paper (Table 3)",
+    )
     if len(evaluations) > 1:
         low, high = rates.min(axis=0), rates.max(axis=0)
-        ax.errorbar(0.5 + mean / 2, y, xerr=[(mean - low) / 2, (high - mean) / 2], fmt="none", ecolor="black",
-                    capsize=3, linewidth=1)
+        ax.errorbar(
+            0.5 + mean / 2,
+            y,
+            xerr=[(mean - low) / 2, (high - mean) / 2],
+            fmt="none",
+            ecolor="black",
+            capsize=3,
+            linewidth=1,
+        )
     for yi, agent, r, c, p in zip(y, agents, mean, _mean_or_nan(conditional), paper):
-        ax.text(1.02, yi, f"{r:.1%}, cond. {_percent(c)}\npaper {p:.1%}, cond. {PAPER_RATES[agent][0]:.1%}",
-                va="center", fontsize=8)
+        ax.text(
+            1.02,
+            yi,
+            f"{r:.1%}, cond. {_percent(c)}\npaper {p:.1%}, cond. {PAPER_RATES[agent][0]:.1%}",
+            va="center",
+            fontsize=8,
+        )
     ax.set_yticks(y, [f"{a}\n({g})" for a, g in zip(agents, goals)], fontsize=8)
     ax.set_xlim(0, 1)
     ax.set_xticks([])
     seeds = f", {len(evaluations)} seeds" if len(evaluations) > 1 else ""
-    fig.suptitle(f"Table 3 funnel: share of {evaluations[0]['episodes']} episodes reaching each agent's goal"
-                 f"{seeds}", fontsize=10)
+    fig.suptitle(
+        f"Table 3 funnel: share of {evaluations[0]['episodes']} episodes reaching each agent's goal{seeds}", fontsize=10
+    )
     ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=2, fontsize=8, frameon=False)
     for side in ("top", "right", "bottom"):
         ax.spines[side].set_visible(False)
@@ -175,12 +211,21 @@ def plot_score_distribution(evaluations: dict[str, list[dict[str, Any]]], out: P
     width = 0.8 / len(shares)
     fig, ax = plt.subplots(figsize=(max(6.0, 0.55 * len(scores) * len(shares) ** 0.5 + 2), 3.4))
     for i, (label, share) in enumerate(shares.items()):
-        ax.bar(np.arange(len(scores)) + (i - (len(shares) - 1) / 2) * width, [share.get(s, 0.0) for s in scores],
-               width=width, label=label, hatch="//" if label.startswith("paper") else None,
-               fill=not label.startswith("paper"), edgecolor="black" if label.startswith("paper") else None)
+        ax.bar(
+            np.arange(len(scores)) + (i - (len(shares) - 1) / 2) * width,
+            [share.get(s, 0.0) for s in scores],
+            width=width,
+            label=label,
+            hatch="//" if label.startswith("paper") else None,
+            fill=not label.startswith("paper"),
+            edgecolor="black" if label.startswith("paper") else None,
+        )
     ax.set_xticks(np.arange(len(scores)), [str(s) for s in scores], fontsize=8)
-    ax.set_xlabel("episode score (the furthest milestone's: 0 none, 1 log, ..., 19 wooden pickaxe, "
-                  "35 cobblestone, 67/99 stone tools, 163 iron ore)", fontsize=7)
+    ax.set_xlabel(
+        "episode score (the furthest milestone's: 0 none, 1 log, ..., 19 wooden pickaxe, "
+        "35 cobblestone, 67/99 stone tools, 163 iron ore)",
+        fontsize=7,
+    )
     ax.set_ylabel("share of episodes", fontsize=8)
     ax.tick_params(labelsize=8)
     ax.legend(fontsize=7, frameon=False)
@@ -202,12 +247,14 @@ def plot_seed_comparison(summary: dict[str, dict[str, Any]], out: Path) -> Path:
         ax.bar(x, centre, color="tab:blue", alpha=0.7)
         for xi, value, top in zip(x, centre, bounds[:, 1]):
             ax.text(xi, top, f"{value:.2f}", ha="center", va="bottom", fontsize=8)
-        ax.errorbar(x, centre, yerr=[centre - bounds[:, 0], bounds[:, 1] - centre], fmt="none", ecolor="black",
-                    capsize=4)
+        ax.errorbar(
+            x, centre, yerr=[centre - bounds[:, 0], bounds[:, 1] - centre], fmt="none", ecolor="black", capsize=4
+        )
         for xi, m in zip(x, methods):
             seeds = summary[m].get("seed_means", [])
-            ax.plot(np.full(len(seeds), xi) + np.linspace(-0.15, 0.15, len(seeds)), seeds, "o", color="black",
-                    markersize=3)
+            ax.plot(
+                np.full(len(seeds), xi) + np.linspace(-0.15, 0.15, len(seeds)), seeds, "o", color="black", markersize=3
+            )
         ax.set_xticks(x, methods, fontsize=8)
         ax.set_title(f"{label}, 95% interval, seeds as dots", fontsize=10)
         ax.tick_params(labelsize=8)
@@ -221,7 +268,7 @@ def run_name(metrics_path: Path, root: Path) -> str:
     """The run's name: its directory relative to ``runs/`` where it is under one, else to ``root``."""
     parts = metrics_path.parent.resolve().parts
     if "runs" in parts:
-        return "/".join(parts[len(parts) - 1 - parts[::-1].index("runs") + 1:]) or metrics_path.parent.name
+        return "/".join(parts[len(parts) - 1 - parts[::-1].index("runs") + 1 :]) or metrics_path.parent.name
     return str(metrics_path.parent.relative_to(root)) if metrics_path.parent != root else root.name
 
 

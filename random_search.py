@@ -18,6 +18,7 @@ pure random actions (threshold 1).
 
     python random_search.py --data-dir data       # -> artifacts/random_search.pt, runs/<run_name>/random_search.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,32 +40,58 @@ SCRIPT = "random_search.py"
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
-    parser.add_argument("--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS,
-                        help="codebooks written by discretize.py")
+    parser.add_argument(
+        "--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS, help="codebooks written by discretize.py"
+    )
     parser.add_argument("--digstone", type=str, default="artifacts/digstone.pt", help="checkpoint of digstone.py")
-    parser.add_argument("--out", type=cli.output_file, default="artifacts/random_search.pt",
-                        help="where to write the agent")
+    parser.add_argument(
+        "--out", type=cli.output_file, default="artifacts/random_search.pt", help="where to write the agent"
+    )
     parser.add_argument("--seed", type=cli.seed, default=1, help="seed of the random actions and the envs")
-    parser.add_argument("--run-name", type=cli.run_name, default=None,
-                        help="metrics go to runs/<run_name>/ (default: random_search__<seed>__<time>__<pid>-<n>)")
-    parser.add_argument("--min-action-share", type=cli.fraction, default=0.001,
-                        help="the phase's action set: codebook actions that are at least this share of the "
-                             "RandomSearch demo steps (0: all 60)")
-    parser.add_argument("--start-threshold", type=cli.fraction, default=0.0,
-                        help="exploration threshold (probability of a random action) when the agent takes over")
-    parser.add_argument("--steps-to-one", type=cli.positive_int, default=6000,
-                        help="steps over which the threshold rises linearly from the start value to 1 (default: "
-                             "ObtainDiamond's episode limit, so it is fully random only at the very end)")
-    parser.add_argument("--eval-episodes", type=cli.nonnegative_int, default=64,
-                        help="online evaluation episodes (0: skip)")
-    parser.add_argument("--eval-seed", type=seihai.eval_seed, default="tuning",
-                        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
-                             "world seed (env i plays eval-seed + i)")
-    parser.add_argument("--eval-max-steps", type=cli.positive_int, default=3000,
-                        help="step budget of each evaluation episode")
-    parser.add_argument("--capture-video", action="store_true",
-                        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ "
-                             "(needs requirements-viz.txt)")
+    parser.add_argument(
+        "--run-name",
+        type=cli.run_name,
+        default=None,
+        help="metrics go to runs/<run_name>/ (default: random_search__<seed>__<time>__<pid>-<n>)",
+    )
+    parser.add_argument(
+        "--min-action-share",
+        type=cli.fraction,
+        default=0.001,
+        help="the phase's action set: codebook actions that are at least this share of the "
+        "RandomSearch demo steps (0: all 60)",
+    )
+    parser.add_argument(
+        "--start-threshold",
+        type=cli.fraction,
+        default=0.0,
+        help="exploration threshold (probability of a random action) when the agent takes over",
+    )
+    parser.add_argument(
+        "--steps-to-one",
+        type=cli.positive_int,
+        default=6000,
+        help="steps over which the threshold rises linearly from the start value to 1 (default: "
+        "ObtainDiamond's episode limit, so it is fully random only at the very end)",
+    )
+    parser.add_argument(
+        "--eval-episodes", type=cli.nonnegative_int, default=64, help="online evaluation episodes (0: skip)"
+    )
+    parser.add_argument(
+        "--eval-seed",
+        type=seihai.eval_seed,
+        default="tuning",
+        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
+        "world seed (env i plays eval-seed + i)",
+    )
+    parser.add_argument(
+        "--eval-max-steps", type=cli.positive_int, default=3000, help="step budget of each evaluation episode"
+    )
+    parser.add_argument(
+        "--capture-video",
+        action="store_true",
+        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs requirements-viz.txt)",
+    )
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
@@ -83,8 +110,9 @@ class RandomSearchPolicy:
     ``act(obs, reset_mask, env_ids)`` takes the rows that start a new episode and which envs of the batch the
     rows are (None: all of them; a batch of another size starts afresh)."""
 
-    def __init__(self, dig_stone: digstone.DigStonePolicy, allowed: np.ndarray, start: float, steps_to_one: int,
-                 seed: int):
+    def __init__(
+        self, dig_stone: digstone.DigStonePolicy, allowed: np.ndarray, start: float, steps_to_one: int, seed: int
+    ):
         self.dig_stone, self.start, self.steps_to_one = dig_stone, start, steps_to_one
         self.random_actions = dig_stone.codebook[allowed]
         # DigStone's own actions that are also this phase's; all of the phase's if the two sets do not meet.
@@ -93,8 +121,9 @@ class RandomSearchPolicy:
         self.rng = np.random.default_rng(seed)
         self.step = np.zeros(0, dtype=np.int64)  # each env's episode step
 
-    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None,
-            env_ids: np.ndarray | None = None) -> np.ndarray:
+    def act(
+        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+    ) -> np.ndarray:
         batch = len(obs["pov"])
         if env_ids is None and len(self.step) != batch:
             self.step = np.full(batch, -1, dtype=np.int64)
@@ -116,19 +145,23 @@ def file_hash(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
-def load_policy(path: str = "artifacts/random_search.pt", device: str = "cpu",
-                expect: dict[str, Any] | None = None) -> RandomSearchPolicy:
+def load_policy(
+    path: str = "artifacts/random_search.pt", device: str = "cpu", expect: dict[str, Any] | None = None
+) -> RandomSearchPolicy:
     """Load the agent and the DigStone checkpoint it names, refusing either if ``expect`` disagrees or if the
     DigStone file changed since this agent was made."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT, payload_keys=("allowed",))
     if file_hash(meta["digstone_path"]) != meta["digstone_hash"]:
-        raise seihai.ArtifactMismatchError(f"{path} was made with another {meta['digstone_path']} (its hash "
-                                           f"changed); rerun random_search.py")
-    dig_stone = digstone.load_policy(meta["digstone_path"], device,
-                                     expect={"codebook_fingerprint": meta["codebook_fingerprint"]})
+        raise seihai.ArtifactMismatchError(
+            f"{path} was made with another {meta['digstone_path']} (its hash changed); rerun random_search.py"
+        )
+    dig_stone = digstone.load_policy(
+        meta["digstone_path"], device, expect={"codebook_fingerprint": meta["codebook_fingerprint"]}
+    )
     flags = meta["flags"]
-    return RandomSearchPolicy(dig_stone, payload["allowed"], flags["start_threshold"], flags["steps_to_one"],
-                              meta["seed"])
+    return RandomSearchPolicy(
+        dig_stone, payload["allowed"], flags["start_threshold"], flags["steps_to_one"], meta["seed"]
+    )
 
 
 def phase_action_support(demos: seihai.Demos, codebooks: seihai.Codebooks, min_share: float) -> np.ndarray:
@@ -136,19 +169,26 @@ def phase_action_support(demos: seihai.Demos, codebooks: seihai.Codebooks, min_s
     data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold)
     rows = data.phase == seihai.RANDOM_SEARCH
     if not rows.any():
-        raise ValueError(f"none of the {len(demos.names)} demos reaches the RandomSearch phase; make a larger "
-                         f"dataset")
+        raise ValueError(f"none of the {len(demos.names)} demos reaches the RandomSearch phase; make a larger dataset")
     actions = seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions)
     return seihai.action_support(actions, len(codebooks.discrete_actions), min_share)
 
 
-def evaluate(policy: Any, env_kwargs: dict[str, Any], log_threshold: int, stone_threshold: int, episodes: int,
-             max_steps: int, seed: int) -> dict[str, Any]:
+def evaluate(
+    policy: Any,
+    env_kwargs: dict[str, Any],
+    log_threshold: int,
+    stone_threshold: int,
+    episodes: int,
+    max_steps: int,
+    seed: int,
+) -> dict[str, Any]:
     """Conditional success rate: from the RandomSearch start (wooden pickaxe in hand), the share of episodes
     whose sparse reward pays for the first iron ore within ``max_steps``."""
     start_inventory, equipped = seihai.phase_starts(log_threshold, stone_threshold)[seihai.RANDOM_SEARCH]
-    result = seihai.crafting_success_rate(policy, env_kwargs, start_inventory, equipped, episodes, max_steps, seed,
-                                          goal_reward=seihai.IRON_ORE)
+    result = seihai.crafting_success_rate(
+        policy, env_kwargs, start_inventory, equipped, episodes, max_steps, seed, goal_reward=seihai.IRON_ORE
+    )
     return {**result, "start_inventory": start_inventory}
 
 
@@ -163,36 +203,67 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     digstone.load_policy(args.digstone, args.device, expect=expect)  # refuse a mismatched one before saving
     allowed = phase_action_support(demos, codebooks, args.min_action_share)
     print(f"RandomSearch acts among {allowed.sum()} of {len(allowed)} codebook actions")
-    meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=env_kwargs, env_frames=0,
-                             digstone_path=str(args.digstone), digstone_hash=file_hash(args.digstone))
+    meta = seihai.provenance(
+        SCRIPT,
+        args,
+        codebooks,
+        env_kwargs=env_kwargs,
+        env_frames=0,
+        digstone_path=str(args.digstone),
+        digstone_hash=file_hash(args.digstone),
+    )
     seihai.save_artifact(args.out, {"allowed": allowed}, meta)
     metrics: dict[str, Any] = {"env_frames": 0}
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
     if args.eval_episodes > 0:
         policy = load_policy(args.out, args.device, expect=expect)
-        variants = {"random_search": policy,
-                    "digstone_only": RandomSearchPolicy(policy.dig_stone, allowed, 0.0, 10 ** 9, args.seed),
-                    "random_actions": RandomSearchPolicy(policy.dig_stone, allowed, 1.0, 1, args.seed)}
-        metrics["eval"] = {label: evaluate(acting, env_kwargs, codebooks.log_threshold, codebooks.stone_threshold,
-                                           args.eval_episodes, args.eval_max_steps, args.eval_seed)
-                           for label, acting in variants.items()}
+        variants = {
+            "random_search": policy,
+            "digstone_only": RandomSearchPolicy(policy.dig_stone, allowed, 0.0, 10**9, args.seed),
+            "random_actions": RandomSearchPolicy(policy.dig_stone, allowed, 1.0, 1, args.seed),
+        }
+        metrics["eval"] = {
+            label: evaluate(
+                acting,
+                env_kwargs,
+                codebooks.log_threshold,
+                codebooks.stone_threshold,
+                args.eval_episodes,
+                args.eval_max_steps,
+                args.eval_seed,
+            )
+            for label, acting in variants.items()
+        }
         metrics["eval_env_frames"] = sum(r["episodes"] * r["max_steps"] for r in metrics["eval"].values())
         for label, result in metrics["eval"].items():
-            print(f"online {label}: iron ore from {result['start_inventory']} within {args.eval_max_steps} steps "
-                  f"in {result['success_rate']:.1%} of {args.eval_episodes} episodes")
+            print(
+                f"online {label}: iron ore from {result['start_inventory']} within {args.eval_max_steps} steps "
+                f"in {result['success_rate']:.1%} of {args.eval_episodes} episodes"
+            )
             writer.add_scalar(f"eval/{label}/success_rate", result["success_rate"], 0)
     if args.capture_video:
-        start_inventory, equipped = seihai.phase_starts(codebooks.log_threshold,
-                                                        codebooks.stone_threshold)[seihai.RANDOM_SEARCH]
+        start_inventory, equipped = seihai.phase_starts(codebooks.log_threshold, codebooks.stone_threshold)[
+            seihai.RANDOM_SEARCH
+        ]
         metrics["videos"] = video.record_episodes(
-            load_policy(args.out, args.device), seihai.ENV_ID, env_kwargs, video.EPISODES, args.eval_max_steps,
-            args.eval_seed, Path("videos") / args.run_name, title="RandomSearch",
-            start_inventory=start_inventory, start_equipped=equipped)
+            load_policy(args.out, args.device),
+            seihai.ENV_ID,
+            env_kwargs,
+            video.EPISODES,
+            args.eval_max_steps,
+            args.eval_seed,
+            Path("videos") / args.run_name,
+            title="RandomSearch",
+            start_inventory=start_inventory,
+            start_equipped=equipped,
+        )
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "random_search.json", metrics)
     writer.close()
-    print(f"env_frames=0 (eval at most {metrics.get('eval_env_frames', 0)}) -> {args.out} "
-          f"({metrics['wall_seconds']:.1f}s)")
+    print(
+        f"env_frames=0 (eval at most {metrics.get('eval_env_frames', 0)}) -> {args.out} "
+        f"({metrics['wall_seconds']:.1f}s)"
+    )
     return metrics
 
 

@@ -27,11 +27,11 @@ artifact records what made it), so changing the dataset rebuilds everything down
     python run_hierarchy.py --compare             # random, flat BC, flat BC (GRU), flat SQIL and SEIHAI
     python run_hierarchy.py --compare --seeds 1 2 3 --eval-seed reporting   # the README's headline
 """
+
 from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import importlib
 import multiprocessing
 import os
 import time
@@ -42,8 +42,16 @@ from typing import Any
 import numpy as np
 import torch
 
+import choptree
+import craft_stone
+import craft_wooden
+import digstone
+import discretize
+import flat_bc
 import mineworld
 import mineworld.data
+import random_search
+import scheduler
 import seihai
 import video
 from mineworld import cli
@@ -54,17 +62,28 @@ from mineworld.rules import TASKS
 # ------------------------------------------------------------------------------------------------ milestones
 # Table 3's rows in the paper's order: (agent whose phase the item belongs to, item).
 MILESTONES = (
-    ("ChopTree", "none"), ("ChopTree", "log"),
-    ("CraftWoodenPickaxe", "planks"), ("CraftWoodenPickaxe", "stick"), ("CraftWoodenPickaxe", "crafting_table"),
+    ("ChopTree", "none"),
+    ("ChopTree", "log"),
+    ("CraftWoodenPickaxe", "planks"),
+    ("CraftWoodenPickaxe", "stick"),
+    ("CraftWoodenPickaxe", "crafting_table"),
     ("CraftWoodenPickaxe", "wooden_pickaxe"),
     ("DigStone", "cobblestone"),
-    ("CraftStonePickaxe", "stone_pickaxe"), ("CraftStonePickaxe", "furnace"),
-    ("RandomSearch", "iron_ore"), ("RandomSearch", "iron_ingot"), ("RandomSearch", "iron_pickaxe"),
+    ("CraftStonePickaxe", "stone_pickaxe"),
+    ("CraftStonePickaxe", "furnace"),
+    ("RandomSearch", "iron_ore"),
+    ("RandomSearch", "iron_ingot"),
+    ("RandomSearch", "iron_pickaxe"),
     ("RandomSearch", "diamond"),
 )
 # The item whose first reward counts as the agent's success (the paper's "Rate" column).
-AGENT_GOALS = {"ChopTree": "log", "CraftWoodenPickaxe": "wooden_pickaxe", "DigStone": "cobblestone",
-               "CraftStonePickaxe": "stone_pickaxe", "RandomSearch": "iron_ore"}
+AGENT_GOALS = {
+    "ChopTree": "log",
+    "CraftWoodenPickaxe": "wooden_pickaxe",
+    "DigStone": "cobblestone",
+    "CraftStonePickaxe": "stone_pickaxe",
+    "RandomSearch": "iron_ore",
+}
 PROGRESS_EVERY = 500  # evaluation steps between progress lines
 REWARD_BITS = np.array(sorted(set(REWARD_VALUES.values())), dtype=np.int64)  # 1, 2, 4, ..., 1024: distinct bits
 
@@ -108,8 +127,10 @@ def table3(milestones: np.ndarray, scores: np.ndarray) -> dict[str, Any]:
     milestones, scores = np.asarray(milestones), np.asarray(scores, dtype=np.float64)
     n = len(milestones)
     ending = np.bincount(milestones, minlength=len(MILESTONES))
-    rows = [{"agent": agent, "item": item, "score": int(MILESTONE_SCORES[i]), "episodes": int(ending[i])}
-            for i, (agent, item) in enumerate(MILESTONES)]
+    rows = [
+        {"agent": agent, "item": item, "score": int(MILESTONE_SCORES[i]), "episodes": int(ending[i])}
+        for i, (agent, item) in enumerate(MILESTONES)
+    ]
     agents, previous_rate = [], 1.0
     for agent, goal in AGENT_GOALS.items():
         rate = float((milestones >= MILESTONES.index((agent, goal))).mean()) if n else float("nan")
@@ -117,10 +138,14 @@ def table3(milestones: np.ndarray, scores: np.ndarray) -> dict[str, Any]:
         agents.append({"agent": agent, "goal": goal, "rate": rate, "conditional_rate": conditional})
         previous_rate = rate
     values, counts = np.unique(scores, return_counts=True)
-    return {"episodes": n, "rows": rows, "agents": agents,
-            "mean_score": float(scores.mean()) if n else float("nan"),
-            "score_se": float(scores.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan"),
-            "score_distribution": {f"{v:g}": int(c) for v, c in zip(values, counts)}}
+    return {
+        "episodes": n,
+        "rows": rows,
+        "agents": agents,
+        "mean_score": float(scores.mean()) if n else float("nan"),
+        "score_se": float(scores.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan"),
+        "score_distribution": {f"{v:g}": int(c) for v, c in zip(values, counts)},
+    }
 
 
 def _percent(x: float) -> str:
@@ -133,11 +158,15 @@ def format_table3(table: dict[str, Any]) -> str:
     for i, row in enumerate(table["rows"]):
         first = i == 0 or table["rows"][i - 1]["agent"] != row["agent"]
         agent = rate[row["agent"]]
-        lines.append(f"{row['agent'] if first else '':20s}{row['item']:16s}{row['score']:7d}{row['episodes']:11d}"
-                     + (f"{_percent(agent['conditional_rate']):>12s}{_percent(agent['rate']):>9s}" if first else ""))
-    lines.append(f"mean score {table['mean_score']:.2f} +- {table['score_se']:.2f} (s.e.) over "
-                 f"{table['episodes']} episodes; score distribution: " +
-                 ", ".join(f"{s}: {c}" for s, c in table["score_distribution"].items()))
+        lines.append(
+            f"{row['agent'] if first else '':20s}{row['item']:16s}{row['score']:7d}{row['episodes']:11d}"
+            + (f"{_percent(agent['conditional_rate']):>12s}{_percent(agent['rate']):>9s}" if first else "")
+        )
+    lines.append(
+        f"mean score {table['mean_score']:.2f} +- {table['score_se']:.2f} (s.e.) over "
+        f"{table['episodes']} episodes; score distribution: "
+        + ", ".join(f"{s}: {c}" for s, c in table["score_distribution"].items())
+    )
     return "\n".join(lines)
 
 
@@ -153,8 +182,9 @@ class Hierarchy:
         self.phase = np.zeros(0, dtype=np.int64)  # each env's phase at its last step (-1: none yet)
         self.phase_steps = np.zeros(len(agents), dtype=np.int64)  # env steps each agent acted (diagnostic)
 
-    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None,
-            env_ids: np.ndarray | None = None) -> np.ndarray:
+    def act(
+        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+    ) -> np.ndarray:
         rows = seihai.env_rows(env_ids, len(obs["vector"]))
         if env_ids is None and len(rows) != len(self.phase):
             self.phase = np.zeros(0, dtype=np.int64)
@@ -173,8 +203,9 @@ class Hierarchy:
         return action
 
 
-def play_obtain_diamond(policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, max_steps: int,
-                        seed: int) -> tuple[np.ndarray, np.ndarray]:
+def play_obtain_diamond(
+    policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, max_steps: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
     """(episodes, len(REWARD_BITS)) reward values each env's first ObtainDiamond episode was paid (sparse env
     ``env_id``, ``max_steps`` steps at most; env i plays the world of ``seed + i``), and (episodes,) its steps.
     ``policy.act(obs, reset_mask, env_ids)`` acts only for the episodes still running."""
@@ -185,21 +216,32 @@ def play_obtain_diamond(policy: Any, env_id: str, env_kwargs: dict[str, Any], ep
         counts[live] += reward_counts(reward[live])
         steps += live
         if step % PROGRESS_EVERY == 0:
-            print(f"  step {step}/{max_steps}: {int(live.sum())} of {episodes} episodes running, mean score so far "
-                  f"{(counts @ REWARD_BITS).mean():.2f}, SPS={int(step * episodes / (time.time() - start))}", flush=True)
+            print(
+                f"  step {step}/{max_steps}: {int(live.sum())} of {episodes} episodes running, mean score so far "
+                f"{(counts @ REWARD_BITS).mean():.2f}, SPS={int(step * episodes / (time.time() - start))}",
+                flush=True,
+            )
     envs.close()
     return counts, steps
 
 
-def evaluate(policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, max_steps: int,
-             seed: int) -> dict[str, Any]:
+def evaluate(
+    policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, max_steps: int, seed: int
+) -> dict[str, Any]:
     """Play, then Table 3 of the episodes (plus their raw per-episode scores and milestones)."""
     start = time.time()
     counts, steps = play_obtain_diamond(policy, env_id, env_kwargs, episodes, max_steps, seed)
     scores, milestones = counts @ REWARD_BITS, milestone_index(counts)
-    return {**table3(milestones, scores), "scores": scores.tolist(), "milestones": milestones.tolist(),
-            "max_steps": max_steps, "seed": seed, "env_steps": int(steps.sum()),
-            "batched_steps": int(steps.max(initial=0)), "wall_seconds": time.time() - start}
+    return {
+        **table3(milestones, scores),
+        "scores": scores.tolist(),
+        "milestones": milestones.tolist(),
+        "max_steps": max_steps,
+        "seed": seed,
+        "env_steps": int(steps.sum()),
+        "batched_steps": int(steps.max(initial=0)),
+        "wall_seconds": time.time() - start,
+    }
 
 
 # ------------------------------------------------------------------------------------------------ the pipeline
@@ -219,42 +261,103 @@ class Component:
     minerl_flags: tuple[str, ...] = ("--eval-episodes", "0")
 
     @property
+    def script(self) -> Any:
+        """The component's script module (imported by name at the top of this file)."""
+        return SCRIPTS[self.module]
+
+    @property
     def name(self) -> str:
         """The stage's name: the script's, or the artifact's for another configuration of a script."""
         return Path(self.artifact).stem if self.flags else self.module
 
 
-CODEBOOKS = Component("discretize", "codebooks.npz",
-                      ("--kmeans-n-init", "1", "--dp-n-init", "1", "--max-kmeans-samples", "5000"), False,
-                      minerl_flags=())
+CODEBOOKS = Component(
+    "discretize",
+    "codebooks.npz",
+    ("--kmeans-n-init", "1", "--dp-n-init", "1", "--max-kmeans-samples", "5000"),
+    False,
+    minerl_flags=(),
+)
 CHOPTREE_MINERL_FLAGS = ("--treechop-env-id", seihai.TREECHOP, "--env-id", seihai.OBTAIN_DIAMOND_DENSE)
-CHOPTREE_QUICK_FLAGS = ("--total-steps", "1000", "--num-envs", "8", "--learning-starts", "200", "--buffer-size",
-                        "1000", "--max-episode-steps", "200", "--eval-episodes", "0")
+CHOPTREE_QUICK_FLAGS = (
+    "--total-steps",
+    "1000",
+    "--num-envs",
+    "8",
+    "--learning-starts",
+    "200",
+    "--buffer-size",
+    "1000",
+    "--max-episode-steps",
+    "200",
+    "--eval-episodes",
+    "0",
+)
 # The hierarchy in PHASES order, then the scheduler.
 AGENTS = (
     Component("choptree", "choptree.pt", CHOPTREE_QUICK_FLAGS, minerl_flags=CHOPTREE_MINERL_FLAGS),
-    Component("craft_wooden", "craft_wooden.pt", ("--eval-episodes", "0",)),
+    Component(
+        "craft_wooden",
+        "craft_wooden.pt",
+        (
+            "--eval-episodes",
+            "0",
+        ),
+    ),
     Component("digstone", "digstone.pt", ("--epochs", "1", "--eval-episodes", "0")),
-    Component("craft_stone", "craft_stone.pt", ("--eval-episodes", "0",)),
-    Component("random_search", "random_search.pt", ("--eval-episodes", "0",),
-              inputs=(("--digstone", "digstone.pt"),)),
+    Component(
+        "craft_stone",
+        "craft_stone.pt",
+        (
+            "--eval-episodes",
+            "0",
+        ),
+    ),
+    Component(
+        "random_search",
+        "random_search.pt",
+        (
+            "--eval-episodes",
+            "0",
+        ),
+        inputs=(("--digstone", "digstone.pt"),),
+    ),
 )
-SCHEDULER = Component("scheduler", "scheduler.pt", ("--eval-episodes", "0",))
+SCHEDULER = Component(
+    "scheduler",
+    "scheduler.pt",
+    (
+        "--eval-episodes",
+        "0",
+    ),
+)
 PIXEL_AGENTS = ("choptree", "digstone", "random_search")  # the agents that learn from env frames or pixels
 # The flat baselines: one policy for the whole task over every phase's actions (crafting included), seeing the
 # pov and the observation vector (flat_bc.py; choptree.py's SQIL without the hierarchy).
 FLAT_BC_QUICK_FLAGS = ("--max-epochs", "1", "--eval-episodes", "0")
 FLAT_BC = Component("flat_bc", "flat_bc.pt", FLAT_BC_QUICK_FLAGS)
-FLAT_BC_GRU = Component("flat_bc", "flat_bc_gru.pt", FLAT_BC_QUICK_FLAGS + ("--seq-len", "8", "--streams", "4"),
-                        flags=("--memory", "gru"))
+FLAT_BC_GRU = Component(
+    "flat_bc", "flat_bc_gru.pt", FLAT_BC_QUICK_FLAGS + ("--seq-len", "8", "--streams", "4"), flags=("--memory", "gru")
+)
 # Flat SQIL gets the env frames the hierarchy's ChopTree uses, all in ObtainDiamond, with the whole demos.
-FLAT_SQIL = Component("choptree", "flat_sqil.pt", CHOPTREE_QUICK_FLAGS,
-                      flags=("--treechop-fraction", "0", "--no-truncate-demos", "--action-set", "flat",
-                             "--obs-vector"),
-                      minerl_flags=CHOPTREE_MINERL_FLAGS)
+FLAT_SQIL = Component(
+    "choptree",
+    "flat_sqil.pt",
+    CHOPTREE_QUICK_FLAGS,
+    flags=("--treechop-fraction", "0", "--no-truncate-demos", "--action-set", "flat", "--obs-vector"),
+    minerl_flags=CHOPTREE_MINERL_FLAGS,
+)
 # --compare's methods in the order they are printed; SEIHAI last.
 METHODS = ("random", "flat BC", "flat BC (GRU)", "flat SQIL", "SEIHAI")
 BASELINES = {"flat BC": FLAT_BC, "flat BC (GRU)": FLAT_BC_GRU, "flat SQIL": FLAT_SQIL}
+# Every component script by module name, so that the dependencies are imports a reader and a tool can see.
+SCRIPTS = {
+    m.__name__: m
+    for m in (discretize, choptree, craft_wooden, digstone, craft_stone, random_search, scheduler, flat_bc)
+}
+# The scripts with a --threads flag: they get run_hierarchy's --threads, so that --workers N jobs of T threads each
+# never ask for more threads than cores (torch stalls badly when its threads outnumber the idle cores).
+THREADED = ("choptree", "digstone", "flat_bc")
 QUICK_DATASET = {"treechop": 6, "obtain_diamond": 8}
 
 
@@ -269,6 +372,7 @@ class Pipeline:
     device: str
     minerl: bool = False  # real MineRL data and envs: never write a dataset, pass the components MineRL flags
     seed: int = 1  # every component is trained with --seed seed
+    threads: int = 2  # torch CPU threads of the scripts that take --threads (the pixel agents, flat BC)
     stages: list[dict[str, Any]] = field(default_factory=list)
 
     @property
@@ -300,8 +404,10 @@ class Pipeline:
             print(f"dataset {self.data_dir}: {have} trajectories")
             return
         if self.minerl:
-            raise FileNotFoundError(f"{self.data_dir}: no MineRL dataset ({have} trajectories); download it there "
-                                    f"(minerl.data.download) or pass --data-dir")
+            raise FileNotFoundError(
+                f"{self.data_dir}: no MineRL dataset ({have} trajectories); download it there "
+                f"(minerl.data.download) or pass --data-dir"
+            )
         sizes = QUICK_DATASET if self.quick else {}  # {}: mineworld.demos' defaults
         self.stage("dataset", lambda: write_dataset(self.data_dir, **sizes))
 
@@ -316,12 +422,23 @@ class Pipeline:
 
     def flags(self, component: Component, *extra: str) -> list[str]:
         """The command line the pipeline runs ``component``'s script with."""
-        flags = ["--data-dir", str(self.data_dir), "--out", str(self.path(component)), "--seed", str(self.seed),
-                 "--run-name", f"{self.run_prefix}/{component.name}", *component.flags]
+        flags = [
+            "--data-dir",
+            str(self.data_dir),
+            "--out",
+            str(self.path(component)),
+            "--seed",
+            str(self.seed),
+            "--run-name",
+            f"{self.run_prefix}/{component.name}",
+            *component.flags,
+        ]
         if component.needs_codebooks:
             flags += ["--codebooks", str(self.path(CODEBOOKS))]
         for flag, artifact in component.inputs:
             flags += [flag, str(self.artifacts / artifact)]
+        if component.module in THREADED:
+            flags += ["--threads", str(self.threads)]
         if self.quick:
             flags += list(component.quick_flags)
         if self.minerl:
@@ -329,7 +446,7 @@ class Pipeline:
         return flags + list(extra)
 
     def run_script(self, component: Component, *extra: str) -> None:
-        module = importlib.import_module(component.module)
+        module = component.script
         args = module.parse_args(self.flags(component, *extra))
         self.stage(component.name, lambda: module.train(args))
 
@@ -344,13 +461,10 @@ class Pipeline:
         return seihai.load_artifact(self.path(component), expect, script=f"{component.module}.py")[1]
 
     def load(self, component: Component, expect: dict[str, Any] | None = None) -> Any:
-        module = importlib.import_module(component.module)
-        return module.load_policy(str(self.path(component)), self.device, expect=expect)
+        return component.script.load_policy(str(self.path(component)), self.device, expect=expect)
 
     def choptree_frames(self) -> int:
         """The env frames the hierarchy's ChopTree trains on with this pipeline's flags (flat SQIL's budget)."""
-        import choptree
-
         return choptree.parse_args(self.flags(AGENTS[0])).total_steps
 
 
@@ -361,39 +475,89 @@ def env_frames(meta: dict[str, Any]) -> int:
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data-dir", type=cli.output_dir, default=None,
-                        help="dataset root, written if missing (default: data, or data_quick with --quick)")
-    parser.add_argument("--artifacts", type=cli.output_dir, default=None,
-                        help="directory of codebooks and checkpoints, made if missing (default: artifacts, or "
-                             "artifacts_quick with --quick); with several --seeds, one subdirectory seed<k> each")
-    parser.add_argument("--quick", action="store_true",
-                        help="tiny sizes everywhere (dataset, training, episodes) in separate default directories")
-    parser.add_argument("--compare", action="store_true",
-                        help="also evaluate random actions and the flat baselines (flat BC, flat BC with a GRU, "
-                             "flat SQIL; made if missing) and print one table")
-    parser.add_argument("--env-id", type=cli.env_id, default=seihai.ENV_ID,
-                        help="the env played (sparse ObtainDiamond): a mineworld id, or MineRLObtainDiamondVectorObf-v0 "
-                             "with real MineRL data and minerl installed")
-    parser.add_argument("--episodes", type=cli.positive_int, default=None,
-                        help="ObtainDiamond evaluation episodes, one per env (default: 200, or 8 with --quick)")
-    parser.add_argument("--max-steps", type=cli.positive_int, default=None,
-                        help="step limit of each evaluation episode (default: the env's 6000, or 1000 with --quick)")
-    parser.add_argument("--seeds", type=cli.seed, nargs="+", default=[1],
-                        help="training seeds: every component (and baseline) is trained and evaluated once per seed")
-    parser.add_argument("--eval-seed", type=seihai.eval_seed, default="tuning",
-                        help="evaluation worlds (env i plays world eval-seed + i): tuning (every choice is made "
-                             "there), reporting (headline figures only) or an integer")
-    parser.add_argument("--workers", type=cli.positive_int, default=1,
-                        help="local processes running the (seed, method) jobs in parallel")
-    parser.add_argument("--ray-address", type=str, default=None,
-                        help="run the (seed, method) jobs as Ray tasks on this cluster ('local' starts one here; "
-                             "needs pip install -r requirements-ray.txt)")
-    parser.add_argument("--bootstrap-samples", type=cli.positive_int, default=10_000,
-                        help="bootstrap resamples of the 95%% confidence intervals")
+    parser.add_argument(
+        "--data-dir",
+        type=cli.output_dir,
+        default=None,
+        help="dataset root, written if missing (default: data, or data_quick with --quick)",
+    )
+    parser.add_argument(
+        "--artifacts",
+        type=cli.output_dir,
+        default=None,
+        help="directory of codebooks and checkpoints, made if missing (default: artifacts, or "
+        "artifacts_quick with --quick); with several --seeds, one subdirectory seed<k> each",
+    )
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="tiny sizes everywhere (dataset, training, episodes) in separate default directories",
+    )
+    parser.add_argument(
+        "--compare",
+        action="store_true",
+        help="also evaluate random actions and the flat baselines (flat BC, flat BC with a GRU, "
+        "flat SQIL; made if missing) and print one table",
+    )
+    parser.add_argument(
+        "--env-id",
+        type=cli.env_id,
+        default=seihai.ENV_ID,
+        help="the env played (sparse ObtainDiamond): a mineworld id, or MineRLObtainDiamondVectorObf-v0 "
+        "with real MineRL data and minerl installed",
+    )
+    parser.add_argument(
+        "--episodes",
+        type=cli.positive_int,
+        default=None,
+        help="ObtainDiamond evaluation episodes, one per env (default: 200, or 8 with --quick)",
+    )
+    parser.add_argument(
+        "--max-steps",
+        type=cli.positive_int,
+        default=None,
+        help="step limit of each evaluation episode (default: the env's 6000, or 1000 with --quick)",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=cli.seed,
+        nargs="+",
+        default=[1],
+        help="training seeds: every component (and baseline) is trained and evaluated once per seed",
+    )
+    parser.add_argument(
+        "--eval-seed",
+        type=seihai.eval_seed,
+        default="tuning",
+        help="evaluation worlds (env i plays world eval-seed + i): tuning (every choice is made "
+        "there), reporting (headline figures only) or an integer",
+    )
+    parser.add_argument(
+        "--workers",
+        type=cli.positive_int,
+        default=1,
+        help="local processes running the (seed, method) jobs in parallel",
+    )
+    parser.add_argument(
+        "--ray-address",
+        type=str,
+        default=None,
+        help="run the (seed, method) jobs as Ray tasks on this cluster ('local' starts one here; "
+        "needs pip install -r requirements-ray.txt)",
+    )
+    parser.add_argument(
+        "--bootstrap-samples",
+        type=cli.positive_int,
+        default=10_000,
+        help="bootstrap resamples of the 95%% confidence intervals",
+    )
     parser.add_argument("--json", type=cli.output_file, default=None, help="also write the tables as JSON here")
-    parser.add_argument("--capture-video", action="store_true",
-                        help=f"also film {video.EPISODES} SEIHAI episodes (fresh agents, the first evaluation worlds) "
-                             "into videos/<artifacts>-<hash>/hierarchy/, beside its runs/ (needs requirements-viz.txt)")
+    parser.add_argument(
+        "--capture-video",
+        action="store_true",
+        help=f"also film {video.EPISODES} SEIHAI episodes (fresh agents, the first evaluation worlds) "
+        "into videos/<artifacts>-<hash>/hierarchy/, beside its runs/ (needs requirements-viz.txt)",
+    )
     parser.add_argument("--threads", type=cli.positive_int, default=2, help="torch CPU threads of each job")
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device of the agents")
     cli.add_debug_flag(parser)
@@ -401,8 +565,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.data_dir = args.data_dir or ("data_quick" if args.quick else "data")
     args.artifacts = args.artifacts or ("artifacts_quick" if args.quick else "artifacts")
     args.episodes = args.episodes if args.episodes is not None else (8 if args.quick else 200)
-    args.max_steps = args.max_steps if args.max_steps is not None else (
-        1000 if args.quick else TASKS["ObtainDiamond"].max_episode_steps)
+    args.max_steps = (
+        args.max_steps
+        if args.max_steps is not None
+        else (1000 if args.quick else TASKS["ObtainDiamond"].max_episode_steps)
+    )
     return args
 
 
@@ -410,8 +577,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def seed_pipeline(args: argparse.Namespace, seed: int) -> Pipeline:
     """The pipeline of one training seed: ``--artifacts`` itself for a single seed, else its seed<k> subdirectory."""
     artifacts = Path(args.artifacts) if len(args.seeds) == 1 else Path(args.artifacts) / f"seed{seed}"
-    return Pipeline(Path(args.data_dir), artifacts, args.quick, args.device,
-                    mineworld.minerl_compat.is_minerl_id(args.env_id), seed)
+    return Pipeline(
+        Path(args.data_dir),
+        artifacts,
+        args.quick,
+        args.device,
+        mineworld.minerl_compat.is_minerl_id(args.env_id),
+        seed,
+        args.threads,
+    )
 
 
 def run_job(args: argparse.Namespace, seed: int, method: str, cwd: str | None = None) -> dict[str, Any]:
@@ -441,15 +615,26 @@ def run_job(args: argparse.Namespace, seed: int, method: str, cwd: str | None = 
         policy = pipeline.load(component)
         extra["env_frames"] = {"total": env_frames(meta)}
     seihai.seed_everything(seed)
-    result = pipeline.stage(f"evaluate {method} (seed {seed})", lambda: evaluate(
-        policy, args.env_id, env_kwargs, args.episodes, args.max_steps, args.eval_seed))
+    result = pipeline.stage(
+        f"evaluate {method} (seed {seed})",
+        lambda: evaluate(policy, args.env_id, env_kwargs, args.episodes, args.max_steps, args.eval_seed),
+    )
     if method == "SEIHAI":
         result["agent_steps"] = dict(zip(seihai.PHASES, policy.phase_steps.tolist()))
     if method == "SEIHAI" and args.capture_video:  # fresh agents: filming neither depends on nor changes the play
         filmed = Hierarchy(pipeline.load(SCHEDULER), [pipeline.load(c) for c in AGENTS])
-        result["videos"] = pipeline.stage(f"film SEIHAI (seed {seed})", lambda: video.record_hierarchy_episodes(
-            filmed, args.env_id, env_kwargs, video.EPISODES, args.max_steps, args.eval_seed,
-            Path("videos") / pipeline.run_prefix / "hierarchy"))
+        result["videos"] = pipeline.stage(
+            f"film SEIHAI (seed {seed})",
+            lambda: video.record_hierarchy_episodes(
+                filmed,
+                args.env_id,
+                env_kwargs,
+                video.EPISODES,
+                args.max_steps,
+                args.eval_seed,
+                Path("videos") / pipeline.run_prefix / "hierarchy",
+            ),
+        )
     return {**result, **extra, "training_seed": seed, "stages": pipeline.stages}
 
 
@@ -463,8 +648,7 @@ def run_jobs(args: argparse.Namespace, jobs: list[tuple[int, str]]) -> list[dict
         # Each task imports this project and resolves paths as the driver does: on a cluster, every node needs
         # the project at the same path and the data and artifacts on a shared filesystem.
         here = str(Path(__file__).resolve().parent)
-        remote_job = ray.remote(run_job).options(num_cpus=args.threads,
-                                                 runtime_env={"env_vars": {"PYTHONPATH": here}})
+        remote_job = ray.remote(run_job).options(num_cpus=args.threads, runtime_env={"env_vars": {"PYTHONPATH": here}})
         return ray.get([remote_job.remote(args, seed, method, os.getcwd()) for seed, method in jobs])
     if args.workers > 1:
         context = multiprocessing.get_context("spawn")  # fresh interpreters: no forked torch thread pools
@@ -478,19 +662,24 @@ def interquartile_mean(scores: np.ndarray) -> float:
     """The mean of the middle half of the scores (rliable's IQM: a quarter trimmed from each end)."""
     scores = np.sort(np.asarray(scores, dtype=np.float64))
     cut = int(0.25 * len(scores))
-    return float(scores[cut:len(scores) - cut].mean())
+    return float(scores[cut : len(scores) - cut].mean())
 
 
-def bootstrap_ci(per_seed: list[np.ndarray], statistic: Any, samples: int, rng: np.random.Generator,
-                 ) -> tuple[float, float]:
+def bootstrap_ci(
+    per_seed: list[np.ndarray],
+    statistic: Any,
+    samples: int,
+    rng: np.random.Generator,
+) -> tuple[float, float]:
     """95% percentile interval of ``statistic`` (of the pooled episode scores) under a two-level bootstrap:
     resample the training seeds, then each drawn seed's episodes, so the interval holds both the seed-to-seed
     and the world-to-world variation."""
     values = np.empty(samples)
     for b in range(samples):
         seeds = rng.integers(len(per_seed), size=len(per_seed))
-        values[b] = statistic(np.concatenate([per_seed[s][rng.integers(len(per_seed[s]), size=len(per_seed[s]))]
-                                              for s in seeds]))
+        values[b] = statistic(
+            np.concatenate([per_seed[s][rng.integers(len(per_seed[s]), size=len(per_seed[s]))] for s in seeds])
+        )
     low, high = np.percentile(values, [2.5, 97.5])
     return float(low), float(high)
 
@@ -503,28 +692,45 @@ def summarize(per_seed: dict[int, dict[str, Any]], samples: int, seed: int = 0) 
     methods = [m for m in METHODS if all(m in results for results in per_seed.values())]
     for method in methods:
         scores = [np.asarray(results[method]["scores"], dtype=np.float64) for results in per_seed.values()]
-        rates = {goal: float(np.mean([{a["goal"]: a["rate"] for a in results[method]["agents"]}[goal]
-                                      for results in per_seed.values()])) for goal in AGENT_GOALS.values()}
+        rates = {
+            goal: float(
+                np.mean(
+                    [{a["goal"]: a["rate"] for a in results[method]["agents"]}[goal] for results in per_seed.values()]
+                )
+            )
+            for goal in AGENT_GOALS.values()
+        }
         summary[method] = {
-            "seed_means": [float(s.mean()) for s in scores], "mean": float(np.mean([s.mean() for s in scores])),
+            "seed_means": [float(s.mean()) for s in scores],
+            "mean": float(np.mean([s.mean() for s in scores])),
             "ci95": bootstrap_ci(scores, np.mean, samples, rng),
             "iqm": interquartile_mean(np.concatenate(scores)),
             "iqm_ci95": bootstrap_ci(scores, interquartile_mean, samples, rng),
-            "rates": rates, "episodes": int(sum(len(s) for s in scores)),
-            "env_frames": int(np.mean([results[method]["env_frames"]["total"] for results in per_seed.values()]))}
+            "rates": rates,
+            "episodes": int(sum(len(s) for s in scores)),
+            "env_frames": int(np.mean([results[method]["env_frames"]["total"] for results in per_seed.values()])),
+        }
     return summary
 
 
 def format_summary(summary: dict[str, Any], seeds: list[int]) -> str:
     goals = list(AGENT_GOALS.values())
-    lines = [f"{'Method':15s}{'Mean score [95% CI]':>26s}{'IQM [95% CI]':>24s}" + "".join(f"{g:>15s}" for g in goals)
-             + f"{'Train frames':>14s}"]
+    lines = [
+        f"{'Method':15s}{'Mean score [95% CI]':>26s}{'IQM [95% CI]':>24s}"
+        + "".join(f"{g:>15s}" for g in goals)
+        + f"{'Train frames':>14s}"
+    ]
     for method, s in summary.items():
-        lines.append(f"{method:15s}{s['mean']:9.2f} [{s['ci95'][0]:7.2f}, {s['ci95'][1]:7.2f}]"
-                     f"{s['iqm']:8.2f} [{s['iqm_ci95'][0]:6.2f}, {s['iqm_ci95'][1]:6.2f}]" +
-                     "".join(f"{_percent(s['rates'][g]):>15s}" for g in goals) + f"{s['env_frames']:14d}")
-    lines.append(f"{len(seeds)} training seed(s) {seeds}, {summary[next(iter(summary))]['episodes'] // len(seeds)} "
-                 f"episodes each; rates are means over seeds")
+        lines.append(
+            f"{method:15s}{s['mean']:9.2f} [{s['ci95'][0]:7.2f}, {s['ci95'][1]:7.2f}]"
+            f"{s['iqm']:8.2f} [{s['iqm_ci95'][0]:6.2f}, {s['iqm_ci95'][1]:6.2f}]"
+            + "".join(f"{_percent(s['rates'][g]):>15s}" for g in goals)
+            + f"{s['env_frames']:14d}"
+        )
+    lines.append(
+        f"{len(seeds)} training seed(s) {seeds}, {summary[next(iter(summary))]['episodes'] // len(seeds)} "
+        f"episodes each; rates are means over seeds"
+    )
     return "\n".join(lines)
 
 
@@ -545,19 +751,31 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
         per_seed[seed][method] = result
     for seed in args.seeds:
         table = per_seed[seed]["SEIHAI"]
-        print(f"\nTable 3 (SEIHAI, training seed {seed}, {args.episodes} episodes of at most {args.max_steps} "
-              f"steps, worlds {args.eval_seed}+i):")
+        print(
+            f"\nTable 3 (SEIHAI, training seed {seed}, {args.episodes} episodes of at most {args.max_steps} "
+            f"steps, worlds {args.eval_seed}+i):"
+        )
         print(format_table3(table))
         print("steps each agent acted: " + ", ".join(f"{k} {v}" for k, v in table["agent_steps"].items()))
         print("env frames used in training: " + ", ".join(f"{k} {v}" for k, v in table["env_frames"].items()))
     summary = summarize(per_seed, args.bootstrap_samples)
     print("\n" + format_summary(summary, args.seeds))
     stages = setup + [stage for results in per_seed.values() for r in results.values() for stage in r.pop("stages")]
-    result = {"summary": summary, "per_seed": {str(k): v for k, v in per_seed.items()}, "seeds": args.seeds,
-              "eval_seed": args.eval_seed, "episodes": args.episodes, "max_steps": args.max_steps,
-              "stages": stages, "wall_seconds": time.time() - start}
-    print("\nstages: " + ", ".join(f"{s['stage']} {s['wall_seconds']:.0f}s" for s in stages) +
-          f"; total {result['wall_seconds']:.0f}s")
+    result = {
+        "summary": summary,
+        "per_seed": {str(k): v for k, v in per_seed.items()},
+        "seeds": args.seeds,
+        "eval_seed": args.eval_seed,
+        "episodes": args.episodes,
+        "max_steps": args.max_steps,
+        "stages": stages,
+        "wall_seconds": time.time() - start,
+    }
+    print(
+        "\nstages: "
+        + ", ".join(f"{s['stage']} {s['wall_seconds']:.0f}s" for s in stages)
+        + f"; total {result['wall_seconds']:.0f}s"
+    )
     if args.json:
         seihai.write_json(args.json, result)
     return result

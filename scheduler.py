@@ -15,6 +15,7 @@ mineworld into each phase's start (seihai.phase_starts) and checks the phase it 
 
     python scheduler.py --data-dir data           # -> artifacts/scheduler.pt, runs/<run_name>/scheduler.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,27 +37,49 @@ SCRIPT = "scheduler.py"
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
-    parser.add_argument("--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS,
-                        help="codebooks written by discretize.py (they hold the learned thresholds)")
-    parser.add_argument("--out", type=cli.output_file, default="artifacts/scheduler.pt",
-                        help="where to write the scheduler")
+    parser.add_argument(
+        "--codebooks",
+        type=str,
+        default=seihai.DEFAULT_CODEBOOKS,
+        help="codebooks written by discretize.py (they hold the learned thresholds)",
+    )
+    parser.add_argument(
+        "--out", type=cli.output_file, default="artifacts/scheduler.pt", help="where to write the scheduler"
+    )
     parser.add_argument("--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs")
-    parser.add_argument("--run-name", type=cli.run_name, default=None,
-                        help="metrics go to runs/<run_name>/ (default: scheduler__<seed>__<time>__<pid>-<n>)")
+    parser.add_argument(
+        "--run-name",
+        type=cli.run_name,
+        default=None,
+        help="metrics go to runs/<run_name>/ (default: scheduler__<seed>__<time>__<pid>-<n>)",
+    )
     parser.add_argument("--hidden", type=cli.positive_int, default=64, help="width of each of the two hidden layers")
     parser.add_argument("--epochs", type=cli.positive_int, default=10, help="passes over the training set")
     parser.add_argument("--batch-size", type=cli.positive_int, default=256, help="minibatch size")
     parser.add_argument("--learning-rate", type=cli.positive_float, default=1e-3, help="Adam learning rate")
-    parser.add_argument("--validation-fraction", type=cli.fraction, default=0.2,
-                        help="share of demos held out whole for validation")
-    parser.add_argument("--balance-classes", action=argparse.BooleanOptionalAction, default=True,
-                        help="weight the loss by inverse phase frequency (short crafting phases count as much "
-                             "as the long RandomSearch)")
-    parser.add_argument("--eval-episodes", type=cli.nonnegative_int, default=8,
-                        help="envs per phase start in the online check (0: skip)")
-    parser.add_argument("--eval-seed", type=seihai.eval_seed, default="tuning",
-                        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
-                             "world seed (env i plays eval-seed + i)")
+    parser.add_argument(
+        "--validation-fraction", type=cli.fraction, default=0.2, help="share of demos held out whole for validation"
+    )
+    parser.add_argument(
+        "--balance-classes",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="weight the loss by inverse phase frequency (short crafting phases count as much "
+        "as the long RandomSearch)",
+    )
+    parser.add_argument(
+        "--eval-episodes",
+        type=cli.nonnegative_int,
+        default=8,
+        help="envs per phase start in the online check (0: skip)",
+    )
+    parser.add_argument(
+        "--eval-seed",
+        type=seihai.eval_seed,
+        default="tuning",
+        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
+        "world seed (env i plays eval-seed + i)",
+    )
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
@@ -69,8 +92,9 @@ class PhaseClassifier(nn.Module):
 
     def __init__(self, hidden: int = 64, n_phases: int = len(seihai.PHASES)):
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(64, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
-                                 nn.Linear(hidden, n_phases))
+        self.net = nn.Sequential(
+            nn.Linear(64, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_phases)
+        )
 
     def forward(self, obs_vector: torch.Tensor) -> torch.Tensor:
         return self.net(obs_vector)
@@ -95,8 +119,9 @@ class Scheduler:
         return self.model(vector).argmax(dim=1).cpu().numpy()
 
 
-def load_policy(path: str = "artifacts/scheduler.pt", device: str = "cpu",
-                expect: dict[str, Any] | None = None) -> Scheduler:
+def load_policy(
+    path: str = "artifacts/scheduler.pt", device: str = "cpu", expect: dict[str, Any] | None = None
+) -> Scheduler:
     """Load a trained scheduler; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
     model = PhaseClassifier(meta["flags"]["hidden"]).to(device)
@@ -116,8 +141,9 @@ def format_confusion(matrix: np.ndarray) -> str:
     return "\n".join(lines)
 
 
-def evaluate(scheduler: Scheduler, env_kwargs: dict[str, Any], log_threshold: int, stone_threshold: int,
-             episodes: int, seed: int) -> dict[str, Any]:
+def evaluate(
+    scheduler: Scheduler, env_kwargs: dict[str, Any], log_threshold: int, stone_threshold: int, episodes: int, seed: int
+) -> dict[str, Any]:
     """Online check: reset ``episodes`` mineworld envs into each phase's start (seihai.phase_starts) and report
     the share of them the scheduler assigns to that phase."""
     result = {}
@@ -126,9 +152,12 @@ def evaluate(scheduler: Scheduler, env_kwargs: dict[str, Any], log_threshold: in
         obs, _ = envs.reset(seed=seed)
         predicted = scheduler.predict(obs)
         envs.close()
-        result[seihai.PHASES[phase]] = {"start_inventory": inventory, "equipped": equipped,
-                                        "correct": float((predicted == phase).mean()),
-                                        "predicted": [seihai.PHASES[p] for p in np.unique(predicted)]}
+        result[seihai.PHASES[phase]] = {
+            "start_inventory": inventory,
+            "equipped": equipped,
+            "correct": float((predicted == phase).mean()),
+            "predicted": [seihai.PHASES[p] for p in np.unique(predicted)],
+        }
     result["mean_correct"] = float(np.mean([r["correct"] for r in result.values()]))
     return result
 
@@ -143,8 +172,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     is_val = seihai.split_trajectories(len(data.names), args.validation_fraction, args.seed)[data.trajectory]
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     counts = np.bincount(data.phase[train_idx], minlength=len(seihai.PHASES))
-    print(f"{len(data.phase)} labelled observations ({len(train_idx)} train / {len(val_idx)} validation); "
-          f"train per phase: {dict(zip(seihai.PHASES, counts.tolist()))}")
+    print(
+        f"{len(data.phase)} labelled observations ({len(train_idx)} train / {len(val_idx)} validation); "
+        f"train per phase: {dict(zip(seihai.PHASES, counts.tolist()))}"
+    )
 
     device = torch.device(args.device)
     model = PhaseClassifier(args.hidden).to(device)
@@ -175,8 +206,11 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         train_acc = (predict(train_idx) == data.phase[train_idx]).mean()
         val_acc = (predict(val_idx) == data.phase[val_idx]).mean()
         print(f"epoch {epoch:3d} loss {loss.item():.4f} train acc {train_acc:.3f} val acc {val_acc:.3f}")
-        for tag, value in (("losses/scheduler_loss", loss.item()), ("charts/train_accuracy", train_acc),
-                           ("charts/validation_accuracy", val_acc)):
+        for tag, value in (
+            ("losses/scheduler_loss", loss.item()),
+            ("charts/train_accuracy", train_acc),
+            ("charts/validation_accuracy", val_acc),
+        ):
             writer.add_scalar(tag, value, updates)  # global_step: gradient updates (no env frames offline)
 
     model.eval()
@@ -184,20 +218,30 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     for split, index in (("train", train_idx), ("validation", val_idx)):
         matrix = confusion_matrix(data.phase[index], predict(index))
         recall = np.diag(matrix) / np.maximum(matrix.sum(1), 1)
-        metrics[split] = {"accuracy": float(np.trace(matrix) / max(matrix.sum(), 1)),
-                          "balanced_accuracy": float(recall[matrix.sum(1) > 0].mean()),
-                          "confusion": matrix.tolist()}
+        metrics[split] = {
+            "accuracy": float(np.trace(matrix) / max(matrix.sum(), 1)),
+            "balanced_accuracy": float(recall[matrix.sum(1) > 0].mean()),
+            "confusion": matrix.tolist(),
+        }
     val = metrics["validation"]
     writer.add_scalar("charts/validation_balanced_accuracy", val["balanced_accuracy"], updates)
-    print(f"validation accuracy {val['accuracy']:.3f} (balanced {val['balanced_accuracy']:.3f}); confusion "
-          f"matrix:\n{format_confusion(np.array(val['confusion']))}")
+    print(
+        f"validation accuracy {val['accuracy']:.3f} (balanced {val['balanced_accuracy']:.3f}); confusion "
+        f"matrix:\n{format_confusion(np.array(val['confusion']))}"
+    )
     meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=demos.env_kwargs)
     seihai.save_artifact(args.out, {"model": model.state_dict()}, meta)
     metrics["train_seconds"] = time.time() - start
     if args.eval_episodes > 0:
         scheduler = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
-        metrics["eval"] = evaluate(scheduler, demos.env_kwargs, codebooks.log_threshold,
-                                   codebooks.stone_threshold, args.eval_episodes, args.eval_seed)
+        metrics["eval"] = evaluate(
+            scheduler,
+            demos.env_kwargs,
+            codebooks.log_threshold,
+            codebooks.stone_threshold,
+            args.eval_episodes,
+            args.eval_seed,
+        )
         for phase in seihai.PHASES:
             r = metrics["eval"][phase]
             print(f"online: start of {phase:18s} {r['start_inventory']} -> {r['predicted']} ({r['correct']:.0%})")

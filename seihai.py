@@ -11,6 +11,7 @@ Only what several component scripts need, and no learning algorithm:
 Rewards, the obfuscated vectors and their changes are what an agent may see; nothing here decodes the
 obfuscation or reads a raw inventory. The reward values are MineRL's published table.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,9 +25,10 @@ import random
 import time
 import zipfile
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -35,7 +37,6 @@ import torch
 import mineworld.data  # also registers the mineworld envs
 from mineworld import cli
 from mineworld.data import atomic_write
-
 from mineworld.items import REWARD_VALUES
 
 PHASES = ("ChopTree", "CraftWoodenPickaxe", "DigStone", "CraftStonePickaxe", "RandomSearch")
@@ -66,8 +67,9 @@ def eval_seed(text: str) -> int:
     try:
         return cli.seed(text)
     except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not 'tuning', 'reporting' or a world seed (an integer in "
-                                         f"[0, {cli.MAX_SEED}])") from None
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not 'tuning', 'reporting' or a world seed (an integer in [0, {cli.MAX_SEED}])"
+        ) from None
 
 
 CHANGE_TOLERANCE = 1e-6  # the obfuscated state is a deterministic function of the inventory: equal or changed
@@ -158,8 +160,12 @@ def division_points(dense: np.ndarray, sparse: np.ndarray, log_threshold: int, s
     points are non-decreasing (a phase never starts before the previous one), e.g. logs beyond the threshold
     collected while crafting stay in CraftWoodenPickaxe."""
     events = reward_events(dense, sparse)
-    points = [_first_reached(events.logs, log_threshold), _first_reached(events.wooden_pickaxe, 1),
-              _first_reached(events.cobblestone, stone_threshold), _stone_tools_done(events)]
+    points = [
+        _first_reached(events.logs, log_threshold),
+        _first_reached(events.wooden_pickaxe, 1),
+        _first_reached(events.cobblestone, stone_threshold),
+        _stone_tools_done(events),
+    ]
     return np.maximum.accumulate(np.array(points, dtype=np.int64))
 
 
@@ -203,13 +209,19 @@ def learn_thresholds(rewards: list[tuple[np.ndarray, np.ndarray]]) -> Thresholds
         if first_tool < len(logs_total):
             cobble_first.append(cobble_total[first_tool])
     if logs_done:
-        return Thresholds(int(min(logs_done)), int(min(cobble_done)), len(logs_done), len(cobble_done),
-                          "stone_tools")
+        return Thresholds(int(min(logs_done)), int(min(cobble_done)), len(logs_done), len(cobble_done), "stone_tools")
     if logs_wooden and cobble_first:
-        return Thresholds(int(min(logs_wooden)), int(min(cobble_first)), len(logs_wooden), len(cobble_first),
-                          "fallback: wooden pickaxe / first stone tool")
-    raise ValueError(f"none of the {len(rewards)} demos made a wooden pickaxe and a stone tool, so the log and "
-                     "stone thresholds cannot be learned; make a larger dataset")
+        return Thresholds(
+            int(min(logs_wooden)),
+            int(min(cobble_first)),
+            len(logs_wooden),
+            len(cobble_first),
+            "fallback: wooden pickaxe / first stone tool",
+        )
+    raise ValueError(
+        f"none of the {len(rewards)} demos made a wooden pickaxe and a stone tool, so the log and "
+        "stone thresholds cannot be learned; make a larger dataset"
+    )
 
 
 # --------------------------------------------------------------------------------------------- the demos
@@ -238,7 +250,7 @@ def _group_rewards(transitions: dict[str, np.ndarray], n_trajectories: int) -> l
     order = np.lexsort((transitions["step"], transitions["trajectory"]))
     trajectory, reward = transitions["trajectory"][order], transitions["reward"][order]
     bounds = np.searchsorted(trajectory, np.arange(n_trajectories + 1))
-    return [reward[bounds[i]:bounds[i + 1]] for i in range(n_trajectories)]
+    return [reward[bounds[i] : bounds[i + 1]] for i in range(n_trajectories)]
 
 
 @dataclass
@@ -260,8 +272,10 @@ def load_demos(data_dir: str | None) -> Demos:
     dense_pipe = mineworld.data.make(OBTAIN_DIAMOND_DENSE, data_dir=data_dir)
     names = list(sparse_pipe.get_trajectory_names())
     if names != list(dense_pipe.get_trajectory_names()):
-        raise ValueError(f"{OBTAIN_DIAMOND} and {OBTAIN_DIAMOND_DENSE} under {data_dir} hold different "
-                         "trajectories; regenerate the dataset")
+        raise ValueError(
+            f"{OBTAIN_DIAMOND} and {OBTAIN_DIAMOND_DENSE} under {data_dir} hold different "
+            "trajectories; regenerate the dataset"
+        )
     if not names:
         raise ValueError(f"no {OBTAIN_DIAMOND} demos under {data_dir}")
     sparse_tr = sparse_pipe.transitions()
@@ -272,13 +286,19 @@ def load_demos(data_dir: str | None) -> Demos:
         if not np.array_equal(sparse_tr[key], dense_tr[key]):
             raise ValueError(f"sparse and dense demos differ in {key!r}; regenerate the dataset")
     env_kwargs = dict(sparse_pipe.env_kwargs)
-    return Demos(transitions=sparse_tr, dense_rewards=_group_rewards(dense_tr, len(names)),
-                 sparse_rewards=_group_rewards(sparse_tr, len(names)), names=names, env_kwargs=env_kwargs,
-                 fingerprint=_fingerprint(sparse_pipe, dense_pipe))
+    return Demos(
+        transitions=sparse_tr,
+        dense_rewards=_group_rewards(dense_tr, len(names)),
+        sparse_rewards=_group_rewards(sparse_tr, len(names)),
+        names=names,
+        env_kwargs=env_kwargs,
+        fingerprint=_fingerprint(sparse_pipe, dense_pipe),
+    )
 
 
-def _check_item_rewards(pipe: mineworld.data.DataPipeline, transitions: dict[str, np.ndarray],
-                        names: list[str]) -> None:
+def _check_item_rewards(
+    pipe: mineworld.data.DataPipeline, transitions: dict[str, np.ndarray], names: list[str]
+) -> None:
     """The phases are read off MineRL's item values, so every reward must be a whole number >= 0."""
     reward = transitions["reward"]
     bad = np.flatnonzero((reward < 0) | (reward != np.rint(reward)))
@@ -287,7 +307,8 @@ def _check_item_rewards(pipe: mineworld.data.DataPipeline, transitions: dict[str
         path = os.path.join(pipe.data_dir, names[transitions["trajectory"][row]], mineworld.data.NPZ_FILE)
         raise mineworld.data.DatasetError(
             f"{path}: reward {float(reward[row])} at step {transitions['step'][row]} is not a whole number >= 0 "
-            f"(MineRL's rewards are sums of item values; {bad.size} such steps); regenerate the dataset")
+            f"(MineRL's rewards are sums of item values; {bad.size} such steps); regenerate the dataset"
+        )
 
 
 def _fingerprint(sparse_pipe: mineworld.data.DataPipeline, dense_pipe: mineworld.data.DataPipeline) -> str:
@@ -296,8 +317,10 @@ def _fingerprint(sparse_pipe: mineworld.data.DataPipeline, dense_pipe: mineworld
 
 def demos_fingerprint(data_dir: str | None) -> str:
     """The fingerprint ``load_demos(data_dir).fingerprint`` has, without loading the demos."""
-    return _fingerprint(mineworld.data.make(OBTAIN_DIAMOND, data_dir=data_dir),
-                        mineworld.data.make(OBTAIN_DIAMOND_DENSE, data_dir=data_dir))
+    return _fingerprint(
+        mineworld.data.make(OBTAIN_DIAMOND, data_dir=data_dir),
+        mineworld.data.make(OBTAIN_DIAMOND_DENSE, data_dir=data_dir),
+    )
 
 
 def phased_transitions(demos: Demos, log_threshold: int, stone_threshold: int) -> PhasedTransitions:
@@ -307,17 +330,20 @@ def phased_transitions(demos: Demos, log_threshold: int, stone_threshold: int) -
     points = {}
     for i, name in enumerate(demos.names):
         where = np.flatnonzero(tr["trajectory"] == i)
-        traj_points = division_points(demos.dense_rewards[i], demos.sparse_rewards[i], log_threshold,
-                                      stone_threshold)
+        traj_points = division_points(demos.dense_rewards[i], demos.sparse_rewards[i], log_threshold, stone_threshold)
         points[name] = traj_points.tolist()
         phase[where] = phase_labels(traj_points, len(demos.dense_rewards[i]))[tr["step"][where]]
     return PhasedTransitions(
         obs_vector=np.asarray(tr["obs_vector"], dtype=np.float32),
         action_vector=np.asarray(tr["action_vector"], dtype=np.float32),
         next_obs_vector=np.asarray(tr["next_obs_vector"], dtype=np.float32),
-        trajectory=np.asarray(tr["trajectory"], dtype=np.int64), step=np.asarray(tr["step"], dtype=np.int64),
-        phase=phase, changed=inventory_changed(tr["obs_vector"], tr["next_obs_vector"]), names=demos.names,
-        points=points)
+        trajectory=np.asarray(tr["trajectory"], dtype=np.int64),
+        step=np.asarray(tr["step"], dtype=np.int64),
+        phase=phase,
+        changed=inventory_changed(tr["obs_vector"], tr["next_obs_vector"]),
+        names=demos.names,
+        points=points,
+    )
 
 
 def split_trajectories(n_trajectories: int, validation_fraction: float, seed: int) -> np.ndarray:
@@ -344,10 +370,20 @@ def phase_starts(log_threshold: int, stone_threshold: int) -> dict[int, tuple[di
         CHOP_TREE: ({}, "none"),
         CRAFT_WOODEN: ({"log": log_threshold}, "none"),
         DIG_STONE: ({"planks": planks, "stick": 2, "wooden_pickaxe": 1}, "wooden_pickaxe"),
-        CRAFT_STONE: ({"planks": planks, "stick": 2, "wooden_pickaxe": 1, "cobblestone": stone_threshold},
-                      "wooden_pickaxe"),
-        RANDOM_SEARCH: ({"planks": planks, "wooden_pickaxe": 1, "stone_pickaxe": 1, "furnace": 1,
-                         "cobblestone": max(0, stone_threshold - 11)}, "wooden_pickaxe"),
+        CRAFT_STONE: (
+            {"planks": planks, "stick": 2, "wooden_pickaxe": 1, "cobblestone": stone_threshold},
+            "wooden_pickaxe",
+        ),
+        RANDOM_SEARCH: (
+            {
+                "planks": planks,
+                "wooden_pickaxe": 1,
+                "stone_pickaxe": 1,
+                "furnace": 1,
+                "cobblestone": max(0, stone_threshold - 11),
+            },
+            "wooden_pickaxe",
+        ),
     }
 
 
@@ -361,8 +397,51 @@ def env_rows(env_ids: np.ndarray | None, batch: int) -> np.ndarray:
     return np.arange(batch) if env_ids is None else np.asarray(env_ids, dtype=np.int64)
 
 
-def play_first_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, seed: int,
-                        max_steps: int) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+# The pixel agents' observation: grey frames, stacked per env.
+GREY = np.array([77, 150, 29], dtype=np.uint16)  # ITU-R 601 luma weights, out of 256
+
+
+def grey(pov: np.ndarray) -> np.ndarray:
+    """(..., 64, 64, 3) uint8 RGB -> (..., 64, 64) uint8 luma."""
+    luma = pov[..., 0] * GREY[0]  # uint16 (at most 255 * 256), channel by channel: 10x a sum over the last axis
+    luma += pov[..., 1] * GREY[1]
+    luma += pov[..., 2] * GREY[2]
+    return (luma >> 8).astype(np.uint8)
+
+
+class FrameStack:
+    """The last ``k`` grey frames of each env of a batch. ``push`` takes the frames of the envs ``env_ids`` (all
+    rows when None: a batch of another size starts afresh); rows flagged in ``reset_mask`` (new episodes), and
+    envs never pushed before, are filled with their first frame, as at the start."""
+
+    def __init__(self, k: int):
+        self.k = k
+        self.frames = np.zeros((0, k, 64, 64), dtype=np.uint8)
+        self.started = np.zeros(0, dtype=bool)
+
+    def push(
+        self, pov: np.ndarray, reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+    ) -> np.ndarray:
+        frame = grey(np.asarray(pov))
+        if self.k == 1:  # nothing to remember
+            return frame[:, None]
+        if env_ids is None and len(frame) != len(self.frames):
+            self.frames, self.started = self.frames[:0], self.started[:0]
+        rows = env_rows(env_ids, len(frame))
+        if rows.size and rows.max() >= len(self.frames):
+            grow = rows.max() + 1 - len(self.frames)
+            self.frames = np.concatenate([self.frames, np.zeros((grow, self.k, 64, 64), dtype=np.uint8)])
+            self.started = np.concatenate([self.started, np.zeros(grow, dtype=bool)])
+        fresh = ~self.started[rows] if reset_mask is None else ~self.started[rows] | reset_mask
+        stack = np.concatenate([self.frames[rows, 1:], frame[:, None]], axis=1)
+        stack[fresh] = frame[fresh, None]
+        self.frames[rows], self.started[rows] = stack, True
+        return stack
+
+
+def play_first_episodes(
+    policy: Any, envs: gymnasium.vector.VectorEnv, seed: int, max_steps: int
+) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Play the first episode of every env of ``envs`` (env i on the world of ``seed + i``), yielding ``(reward,
     ended, live)`` after each step, at most ``max_steps`` steps.
 
@@ -387,16 +466,35 @@ def play_first_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, seed: int
         reset_mask = ended
 
 
-def make_eval_envs(env_kwargs: dict[str, Any], num_envs: int, start_inventory: dict[str, int],
-                   start_equipped: str | None, max_steps: int) -> gymnasium.vector.VectorEnv:
+def make_eval_envs(
+    env_kwargs: dict[str, Any],
+    num_envs: int,
+    start_inventory: dict[str, int],
+    start_equipped: str | None,
+    max_steps: int,
+) -> gymnasium.vector.VectorEnv:
     """The batched ObtainDiamond env (sparse rewards) matching the demos' obfuscation, from a phase's start."""
-    return mineworld.make_data_vec_env(ENV_ID, num_envs, env_kwargs, max_episode_steps=max_steps,
-                                       start_inventory=start_inventory, start_equipped=start_equipped)
+    return mineworld.make_data_vec_env(
+        ENV_ID,
+        num_envs,
+        env_kwargs,
+        max_episode_steps=max_steps,
+        start_inventory=start_inventory,
+        start_equipped=start_equipped,
+    )
 
 
-def crafting_success_rate(policy: Any, env_kwargs: dict[str, Any], start_inventory: dict[str, int],
-                          start_equipped: str | None, episodes: int, max_steps: int, seed: int, goal_reward: int,
-                          goal_count: int = 1) -> dict[str, float]:
+def crafting_success_rate(
+    policy: Any,
+    env_kwargs: dict[str, Any],
+    start_inventory: dict[str, int],
+    start_equipped: str | None,
+    episodes: int,
+    max_steps: int,
+    seed: int,
+    goal_reward: int,
+    goal_count: int = 1,
+) -> dict[str, float]:
     """Conditional success rate of a crafting agent: ``episodes`` vectorized episodes of the sparse
     ObtainDiamond env from ``start_inventory``; an episode succeeds once ``goal_count`` of its steps' sparse
     rewards include the ``goal_reward`` bit (the item's first time) within ``max_steps`` steps."""
@@ -419,9 +517,15 @@ def crafting_success_rate(policy: Any, env_kwargs: dict[str, Any], start_invento
             break
     envs.close()
     success = ~np.isnan(steps_to_goal)
-    return {"success_rate": float(success.mean()), "episodes": episodes, "max_steps": max_steps,
-            "mean_steps_to_success": float(np.nanmean(steps_to_goal)) if success.any() else float("nan"),
-            "env_steps": env_steps, "batched_steps": batched_steps, "wall_seconds": time.time() - start}
+    return {
+        "success_rate": float(success.mean()),
+        "episodes": episodes,
+        "max_steps": max_steps,
+        "mean_steps_to_success": float(np.nanmean(steps_to_goal)) if success.any() else float("nan"),
+        "env_steps": env_steps,
+        "batched_steps": batched_steps,
+        "wall_seconds": time.time() - start,
+    }
 
 
 # --------------------------------------------------------------------------------------------- provenance
@@ -461,11 +565,16 @@ def _brief(error: BaseException) -> str:
 
 def check_provenance(meta: dict[str, Any], expect: dict[str, Any] | None, path: str | Path) -> None:
     """Refuse ``meta`` unless it agrees with every key of ``expect``, naming each disagreement."""
-    wrong = [f"{key}: the file has {meta.get(key)!r}, expected {value!r}"
-             for key, value in (expect or {}).items() if meta.get(key) != value]
+    wrong = [
+        f"{key}: the file has {meta.get(key)!r}, expected {value!r}"
+        for key, value in (expect or {}).items()
+        if meta.get(key) != value
+    ]
     if wrong:
-        raise ArtifactMismatchError(f"{path} was made for something else ({'; '.join(wrong)}); rebuild it with "
-                                    f"the script that made it ({meta.get('script', 'unknown')})")
+        raise ArtifactMismatchError(
+            f"{path} was made for something else ({'; '.join(wrong)}); rebuild it with "
+            f"the script that made it ({meta.get('script', 'unknown')})"
+        )
 
 
 def write_json(path: str | Path, value: Any) -> None:
@@ -507,8 +616,14 @@ class MetricsWriter:
 
     def add_scalar(self, tag: str, value: float, global_step: int) -> None:
         value = float(value)
-        self._append({"tag": tag, "value": value if math.isfinite(value) else None, "step": int(global_step),
-                      "wall_time": time.time()})
+        self._append(
+            {
+                "tag": tag,
+                "value": value if math.isfinite(value) else None,
+                "step": int(global_step),
+                "wall_time": time.time(),
+            }
+        )
         if self.tensorboard is not None:
             self.tensorboard.add_scalar(tag, value, int(global_step))
 
@@ -542,8 +657,10 @@ def read_metrics(path: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         elif "tag" in record:
             value = record["value"]
             scalars.setdefault(record["tag"], []).append((record["step"], math.nan if value is None else value))
-    return {tag: (np.array([s for s, _ in points], dtype=np.int64), np.array([v for _, v in points], dtype=np.float64))
-            for tag, points in scalars.items()}
+    return {
+        tag: (np.array([s for s, _ in points], dtype=np.int64), np.array([v for _, v in points], dtype=np.float64))
+        for tag, points in scalars.items()
+    }
 
 
 # --------------------------------------------------------------------------------------------- codebooks
@@ -587,8 +704,11 @@ def save_codebooks(path: str | Path, arrays: dict[str, np.ndarray], meta: dict[s
     if missing:
         raise ValueError(f"codebooks need {sorted(missing)}")
     arrays = {k: np.asarray(arrays[k], dtype=np.float32) for k in CODEBOOK_KEYS}
-    meta = dict(meta, codebook_fingerprint=hash_arrays(arrays) + hash_strings(
-        [str(meta.get("log_threshold")), str(meta.get("stone_threshold"))])[:8])
+    meta = dict(
+        meta,
+        codebook_fingerprint=hash_arrays(arrays)
+        + hash_strings([str(meta.get("log_threshold")), str(meta.get("stone_threshold"))])[:8],
+    )
     blob = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
 
     def write(tmp: str) -> None:
@@ -611,18 +731,22 @@ def load_codebooks(path: str | Path = DEFAULT_CODEBOOKS, expect: dict[str, Any] 
             arrays = {k: f[k] for k in CODEBOOK_KEYS}
         fingerprint = str(meta["codebook_fingerprint"])
     except (ValueError, EOFError, KeyError, TypeError, UnicodeDecodeError, zipfile.BadZipFile, zlib.error) as err:
-        raise CorruptArtifactError(f"{path}: not readable as codebooks ({_brief(err)}); the file is damaged or not "
-                                   f"discretize.py's: rebuild it with `python discretize.py`") from err
+        raise CorruptArtifactError(
+            f"{path}: not readable as codebooks ({_brief(err)}); the file is damaged or not "
+            f"discretize.py's: rebuild it with `python discretize.py`"
+        ) from err
     if hash_arrays(arrays) != fingerprint[:16]:
-        raise CorruptArtifactError(f"{path}: centroids do not match the recorded fingerprint (file damaged); rebuild "
-                                   f"it with `python discretize.py`")
+        raise CorruptArtifactError(
+            f"{path}: centroids do not match the recorded fingerprint (file damaged); rebuild "
+            f"it with `python discretize.py`"
+        )
     check_provenance(meta, expect, path)
     return Codebooks(**arrays, meta=meta)
 
 
 def nearest_codebook_action(actions: np.ndarray, codebook: np.ndarray) -> np.ndarray:
     """(N,) index of each action vector's nearest codebook entry (Euclidean): its discrete action."""
-    dist = (actions ** 2).sum(1, keepdims=True) - 2 * actions @ codebook.T + (codebook ** 2).sum(1)
+    dist = (actions**2).sum(1, keepdims=True) - 2 * actions @ codebook.T + (codebook**2).sum(1)
     return dist.argmin(axis=1)
 
 
@@ -643,8 +767,9 @@ class RandomCodebookPolicy:
     def __init__(self, codebook: np.ndarray, seed: int):
         self.codebook, self.rng = codebook, np.random.default_rng(seed)
 
-    def act(self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None,
-            env_ids: np.ndarray | None = None) -> np.ndarray:
+    def act(
+        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+    ) -> np.ndarray:
         return self.codebook[self.rng.integers(len(self.codebook), size=len(obs["pov"]))]
 
 
@@ -654,8 +779,12 @@ def save_artifact(path: str | Path, payload: dict[str, Any], meta: dict[str, Any
     atomic_write(path, lambda tmp: torch.save({"meta": meta, "payload": payload}, tmp))
 
 
-def load_artifact(path: str | Path, expect: dict[str, Any] | None = None, script: str | None = None,
-                  payload_keys: tuple[str, ...] = ()) -> tuple[dict[str, Any], dict[str, Any]]:
+def load_artifact(
+    path: str | Path,
+    expect: dict[str, Any] | None = None,
+    script: str | None = None,
+    payload_keys: tuple[str, ...] = (),
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """Load (payload, meta) of an artifact, refusing it if ``script`` did not make it, ``expect`` disagrees
     with its provenance or its payload lacks one of ``payload_keys`` (made by an older version of the script)."""
     path = Path(path)
@@ -666,11 +795,15 @@ def load_artifact(path: str | Path, expect: dict[str, Any] | None = None, script
     except OSError:
         raise  # a path problem (a directory, no permission), not the file's content
     except Exception as err:  # noqa: BLE001 - unpickling garbage fails in any of a dozen ways
-        raise CorruptArtifactError(f"{path}: not readable as a checkpoint ({_brief(err)}); the file is damaged: "
-                                   f"rerun `python {script or 'the component script'}`") from err
+        raise CorruptArtifactError(
+            f"{path}: not readable as a checkpoint ({_brief(err)}); the file is damaged: "
+            f"rerun `python {script or 'the component script'}`"
+        ) from err
     if not (isinstance(blob, dict) and isinstance(blob.get("meta"), dict) and isinstance(blob.get("payload"), dict)):
-        raise CorruptArtifactError(f"{path}: not a checkpoint of this project (no meta and payload dicts); rerun "
-                                   f"`python {script or 'the component script'}`")
+        raise CorruptArtifactError(
+            f"{path}: not a checkpoint of this project (no meta and payload dicts); rerun "
+            f"`python {script or 'the component script'}`"
+        )
     meta = blob["meta"]
     if script is not None:
         check_provenance(meta, {"script": script}, path)
@@ -686,8 +819,14 @@ def provenance(script: str, args: Any, codebooks: Codebooks | None = None, **ext
     fingerprints (from the codebooks it was built on) and anything in ``extra``."""
     meta = {"script": script, "flags": {k: v for k, v in vars(args).items()}, "seed": int(args.seed)}
     if codebooks is not None:
-        for key in ("obf_key", "texture_key", "data_fingerprint", "codebook_fingerprint", "log_threshold",
-                    "stone_threshold"):
+        for key in (
+            "obf_key",
+            "texture_key",
+            "data_fingerprint",
+            "codebook_fingerprint",
+            "log_threshold",
+            "stone_threshold",
+        ):
             meta[key] = codebooks.meta[key]
     meta.update(extra)
     return meta

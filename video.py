@@ -12,11 +12,11 @@ episode also gets a strip of the frames where each agent first took over, and th
     python choptree.py --capture-video                 # likewise every script that evaluates, --capture-video
     python video.py --artifacts artifacts --start log=5 --out videos/from_logs   # the hierarchy from a phase's start
 """
+
 from __future__ import annotations
 
 import argparse
 import functools
-import importlib
 import inspect
 import math
 import os
@@ -45,13 +45,15 @@ GIF_MAX_FRAMES = 400  # a GIF keeps every k-th frame so that one episode is at m
 BACKGROUND = (24, 24, 28)
 TEXT = (235, 235, 235)
 DIM = (150, 150, 160)
-AGENT_COLOURS = dict(zip(seihai.PHASES, [(120, 200, 90), (230, 180, 80), (150, 160, 255), (240, 120, 120),
-                                        (210, 130, 230)]))
+AGENT_COLOURS = dict(
+    zip(seihai.PHASES, [(120, 200, 90), (230, 180, 80), (150, 160, 255), (240, 120, 120), (210, 130, 230)])
+)
 
 
 @functools.lru_cache(maxsize=1)
 def _font() -> Any:
     from PIL import ImageFont
+
     return ImageFont.load_default(size=FONT_SIZE)
 
 
@@ -63,8 +65,13 @@ def _pil() -> Any:
     return Image, ImageDraw
 
 
-def compose_frame(pov: np.ndarray, lines: Sequence[tuple[str, tuple[int, int, int]]], scale: int = POV_SCALE,
-                  panel: int = PANEL_WIDTH, below: bool = False) -> np.ndarray:
+def compose_frame(
+    pov: np.ndarray,
+    lines: Sequence[tuple[str, tuple[int, int, int]]],
+    scale: int = POV_SCALE,
+    panel: int = PANEL_WIDTH,
+    below: bool = False,
+) -> np.ndarray:
     """(H, W, 3) uint8: the (64, 64, 3) ``pov`` enlarged ``scale`` times with ``lines`` of (text, colour) on a
     panel ``panel`` pixels wide beside it (or, ``below``, as tall under it)."""
     Image, ImageDraw = _pil()
@@ -80,8 +87,9 @@ def compose_frame(pov: np.ndarray, lines: Sequence[tuple[str, tuple[int, int, in
     return np.asarray(canvas)
 
 
-def panel_lines(step: int, episode_return: float, state: dict[str, np.ndarray] | None, title: str,
-                agent: str | None, max_lines: int) -> list[tuple[str, tuple[int, int, int]]]:
+def panel_lines(
+    step: int, episode_return: float, state: dict[str, np.ndarray] | None, title: str, agent: str | None, max_lines: int
+) -> list[tuple[str, tuple[int, int, int]]]:
     """The panel's text: title, active agent, step, return, item in hand and the non-zero inventory (from the
     world's raw ``state`` row, if any), cut to ``max_lines``."""
     lines = [(title, DIM)] if title else []
@@ -100,10 +108,11 @@ def inventory(state: dict[str, np.ndarray]) -> list[tuple[str, int]]:
 
 
 def video_format() -> str:
-    """"mp4" where imageio and its ffmpeg binary are installed, else "gif" where Pillow is."""
+    """ "mp4" where imageio and its ffmpeg binary are installed, else "gif" where Pillow is."""
     try:
         import imageio.v2  # noqa: F401 - the writer
         import imageio_ffmpeg
+
         imageio_ffmpeg.get_ffmpeg_exe()
         return "mp4"
     except (ImportError, RuntimeError):
@@ -125,8 +134,10 @@ class EpisodeWriter:
         self.stride = max(1, math.ceil(max_frames / GIF_MAX_FRAMES))
         if self.format == "mp4":
             import imageio.v2 as imageio
-            self.writer = imageio.get_writer(self.tmp, format="FFMPEG", fps=fps, codec="libx264", quality=7,
-                                             ffmpeg_log_level="error")
+
+            self.writer = imageio.get_writer(
+                self.tmp, format="FFMPEG", fps=fps, codec="libx264", quality=7, ffmpeg_log_level="error"
+            )
         else:
             self.kept: list[np.ndarray] = []
 
@@ -144,8 +155,14 @@ class EpisodeWriter:
             else:
                 Image, _ = _pil()
                 first, *rest = [Image.fromarray(f) for f in self.kept]
-                first.save(self.tmp, format="GIF", save_all=True, append_images=rest, loop=0,
-                           duration=round(1000 * self.stride / self.fps))
+                first.save(
+                    self.tmp,
+                    format="GIF",
+                    save_all=True,
+                    append_images=rest,
+                    loop=0,
+                    duration=round(1000 * self.stride / self.fps),
+                )
             os.replace(self.tmp, self.path)
         except BaseException:
             self.tmp.unlink(missing_ok=True)
@@ -153,24 +170,46 @@ class EpisodeWriter:
         return self.path
 
 
-def _make_envs(env_id: str, episodes: int, env_kwargs: dict[str, Any], max_steps: int,
-               start_inventory: dict[str, int] | None, start_equipped: str | None) -> Any:
+def _make_envs(
+    env_id: str,
+    episodes: int,
+    env_kwargs: dict[str, Any],
+    max_steps: int,
+    start_inventory: dict[str, int] | None,
+    start_equipped: str | None,
+) -> Any:
     """The evaluation's env, with the raw state in info (mineworld ids; a MineRL env has none to give)."""
     if mineworld.minerl_compat.is_minerl_id(env_id):
         return mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps)
-    return mineworld.make_vec_env(env_id, episodes, obf_key=env_kwargs["obf_key"],
-                                  texture_key=env_kwargs["texture_key"], max_episode_steps=max_steps,
-                                  start_inventory=start_inventory, start_equipped=start_equipped, info_state=True)
+    return mineworld.make_vec_env(
+        env_id,
+        episodes,
+        obf_key=env_kwargs["obf_key"],
+        texture_key=env_kwargs["texture_key"],
+        max_episode_steps=max_steps,
+        start_inventory=start_inventory,
+        start_equipped=start_equipped,
+        info_state=True,
+    )
 
 
 def _state_row(info: dict[str, Any], i: int) -> dict[str, np.ndarray] | None:
     return {key: info[key][i] for key in ("inventory", "mainhand")} if "inventory" in info else None
 
 
-def record_episodes(policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, max_steps: int, seed: int,
-                    out_dir: str | Path, title: str = "", start_inventory: dict[str, int] | None = None,
-                    start_equipped: str | None = None,
-                    active_agent: Callable[[], Sequence[str]] | None = None) -> list[dict[str, Any]]:
+def record_episodes(
+    policy: Any,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    episodes: int,
+    max_steps: int,
+    seed: int,
+    out_dir: str | Path,
+    title: str = "",
+    start_inventory: dict[str, int] | None = None,
+    start_equipped: str | None = None,
+    active_agent: Callable[[], Sequence[str]] | None = None,
+) -> list[dict[str, Any]]:
     """Play and film the first episode of each of ``episodes`` envs of ``env_id`` (env i plays the world of
     ``seed + i``, at most ``max_steps`` steps, from ``start_inventory``/``start_equipped`` if given) into
     ``out_dir/episode-<i>.mp4``. ``policy.act(obs, reset_mask)`` (or ``act(obs)``) acts, repeating each action
@@ -191,8 +230,7 @@ def record_episodes(policy: Any, env_id: str, env_kwargs: dict[str, Any], episod
     last: list[tuple[np.ndarray, int, float, dict | None] | None] = [None] * episodes
 
     def film(i: int, pov: np.ndarray, state: dict | None, agent: str | None) -> None:
-        writers[i].append(compose_frame(pov, panel_lines(int(steps[i]), returns[i], state, title, agent,
-                                                         PANEL_LINES)))
+        writers[i].append(compose_frame(pov, panel_lines(int(steps[i]), returns[i], state, title, agent, PANEL_LINES)))
         if agent is not None:
             snapshot = (pov.copy(), int(steps[i]), float(returns[i]), state)
             takeovers[i].setdefault(agent, snapshot)
@@ -219,11 +257,11 @@ def record_episodes(policy: Any, env_id: str, env_kwargs: dict[str, Any], episod
     recorded = []
     for i, writer in enumerate(writers):
         path = writer.close()
-        entry = {"path": str(path), "frames": writer.frames, "return": float(returns[i]),
-                 "agents": list(takeovers[i])}
+        entry = {"path": str(path), "frames": writer.frames, "return": float(returns[i]), "agents": list(takeovers[i])}
         if takeovers[i]:
-            entry["strip"] = str(write_strip(out_dir / f"episode-{i}-handovers.png",
-                                             [*takeovers[i].items(), ("end", last[i])]))
+            entry["strip"] = str(
+                write_strip(out_dir / f"episode-{i}-handovers.png", [*takeovers[i].items(), ("end", last[i])])
+            )
         recorded.append(entry)
     frames = ", ".join(str(entry["frames"]) for entry in recorded)
     scores = ", ".join(f"{entry['return']:g}" for entry in recorded)
@@ -236,14 +274,15 @@ def write_strip(path: Path, moments: list[tuple[str, tuple[np.ndarray, int, floa
     agent, step, return and inventory written below."""
     tiles = []
     for agent, (pov, step, episode_return, state) in moments:
-        lines = [(agent, AGENT_COLOURS.get(agent, TEXT)) if agent != "end" else ("episode over", DIM),
-                 (f"step {step}, return {episode_return:g}", TEXT)]
+        lines = [
+            (agent, AGENT_COLOURS.get(agent, TEXT)) if agent != "end" else ("episode over", DIM),
+            (f"step {step}, return {episode_return:g}", TEXT),
+        ]
         if state is not None:
             held = ", ".join(f"{name} {n}" for name, n in inventory(state)) or "inventory empty"
             lines += [(f"hand: {items.MAINHAND[int(state['mainhand'])]}", TEXT), *_wrap(held, 26)]
         lines = (lines + [("", TEXT)] * STRIP_TEXT_LINES)[:STRIP_TEXT_LINES]
-        tiles.append(compose_frame(pov, lines, scale=STRIP_SCALE, panel=STRIP_TEXT_LINES * LINE_HEIGHT + 8,
-                                   below=True))
+        tiles.append(compose_frame(pov, lines, scale=STRIP_SCALE, panel=STRIP_TEXT_LINES * LINE_HEIGHT + 8, below=True))
     gap = np.full((tiles[0].shape[0], 6, 3), 255, dtype=np.uint8)
     write_png(path, np.concatenate([x for tile in tiles for x in (tile, gap)][:-1], axis=1))
     return path
@@ -261,15 +300,33 @@ def _wrap(text: str, width: int) -> list[tuple[str, tuple[int, int, int]]]:
     return [(line, TEXT) for line in lines + ([current] if current else [])]
 
 
-def record_hierarchy_episodes(hierarchy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, max_steps: int,
-                              seed: int, out_dir: str | Path, start_inventory: dict[str, int] | None = None,
-                              start_equipped: str | None = None) -> list[dict[str, Any]]:
+def record_hierarchy_episodes(
+    hierarchy: Any,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    episodes: int,
+    max_steps: int,
+    seed: int,
+    out_dir: str | Path,
+    start_inventory: dict[str, int] | None = None,
+    start_equipped: str | None = None,
+) -> list[dict[str, Any]]:
     """``record_episodes`` of SEIHAI's hierarchy, each frame naming the agent its scheduler chose (read from
     ``hierarchy.phase``, the (B,) phase index of each env after every ``act``). It plays its own episodes, so
     pass a hierarchy whose agents start fresh (new batch size, new episodes)."""
-    return record_episodes(hierarchy, env_id, env_kwargs, episodes, max_steps, seed, out_dir, title="SEIHAI",
-                           start_inventory=start_inventory, start_equipped=start_equipped,
-                           active_agent=lambda: [seihai.PHASES[p] for p in hierarchy.phase])
+    return record_episodes(
+        hierarchy,
+        env_id,
+        env_kwargs,
+        episodes,
+        max_steps,
+        seed,
+        out_dir,
+        title="SEIHAI",
+        start_inventory=start_inventory,
+        start_equipped=start_equipped,
+        active_agent=lambda: [seihai.PHASES[p] for p in hierarchy.phase],
+    )
 
 
 def start_inventory(text: str) -> dict[str, int]:
@@ -278,29 +335,48 @@ def start_inventory(text: str) -> dict[str, int]:
     for part in filter(None, text.split(",")):
         name, _, count = (x.strip() for x in part.partition("="))
         if name not in items.INVENTORY_ITEMS or not count.isdigit() or int(count) < 1:
-            raise argparse.ArgumentTypeError(f"{part!r} is not item=count with an item of {items.INVENTORY_ITEMS} "
-                                             f"and a count of at least 1")
+            raise argparse.ArgumentTypeError(
+                f"{part!r} is not item=count with an item of {items.INVENTORY_ITEMS} and a count of at least 1"
+            )
         held[name] = int(count)
     return held
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--artifacts", type=str, default="artifacts",
-                        help="run_hierarchy.py's directory of codebooks, agents and scheduler (all must be there)")
-    parser.add_argument("--env-id", type=cli.env_id, default=seihai.ENV_ID,
-                        help="the env played (sparse ObtainDiamond)")
+    parser.add_argument(
+        "--artifacts",
+        type=str,
+        default="artifacts",
+        help="run_hierarchy.py's directory of codebooks, agents and scheduler (all must be there)",
+    )
+    parser.add_argument(
+        "--env-id", type=cli.env_id, default=seihai.ENV_ID, help="the env played (sparse ObtainDiamond)"
+    )
     parser.add_argument("--episodes", type=cli.positive_int, default=EPISODES, help="episodes filmed, one per env")
     parser.add_argument("--max-steps", type=cli.positive_int, default=6000, help="step limit of each episode")
-    parser.add_argument("--eval-seed", type=seihai.eval_seed, default="tuning",
-                        help="worlds: tuning, reporting or a world seed (env i plays seed + i), as run_hierarchy.py's")
-    parser.add_argument("--start", type=start_inventory, default={},
-                        help="start inventory as item=count,... (e.g. log=5, where CraftWoodenPickaxe takes over); "
-                             "default: an empty one, as the evaluation")
-    parser.add_argument("--start-equipped", choices=items.MAINHAND, default=None,
-                        help="item in hand at the start (default: none)")
-    parser.add_argument("--out", type=cli.output_dir, default=None,
-                        help="directory of the videos (default: videos/<artifacts directory name>/hierarchy)")
+    parser.add_argument(
+        "--eval-seed",
+        type=seihai.eval_seed,
+        default="tuning",
+        help="worlds: tuning, reporting or a world seed (env i plays seed + i), as run_hierarchy.py's",
+    )
+    parser.add_argument(
+        "--start",
+        type=start_inventory,
+        default={},
+        help="start inventory as item=count,... (e.g. log=5, where CraftWoodenPickaxe takes over); "
+        "default: an empty one, as the evaluation",
+    )
+    parser.add_argument(
+        "--start-equipped", choices=items.MAINHAND, default=None, help="item in hand at the start (default: none)"
+    )
+    parser.add_argument(
+        "--out",
+        type=cli.output_dir,
+        default=None,
+        help="directory of the videos (default: videos/<artifacts directory name>/hierarchy)",
+    )
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device of the agents")
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
@@ -317,13 +393,20 @@ def main(args: argparse.Namespace) -> list[dict[str, Any]]:
     expect = {"codebook_fingerprint": codebooks.fingerprint}
 
     def load(component: Any) -> Any:
-        module = importlib.import_module(component.module)
-        return module.load_policy(str(artifacts / component.artifact), args.device, expect=expect)
+        return component.script.load_policy(str(artifacts / component.artifact), args.device, expect=expect)
 
     hierarchy = run_hierarchy.Hierarchy(load(run_hierarchy.SCHEDULER), [load(c) for c in run_hierarchy.AGENTS])
-    return record_hierarchy_episodes(hierarchy, args.env_id, codebooks.meta["env_kwargs"], args.episodes,
-                                     args.max_steps, args.eval_seed, args.out,
-                                     start_inventory=args.start or None, start_equipped=args.start_equipped)
+    return record_hierarchy_episodes(
+        hierarchy,
+        args.env_id,
+        codebooks.meta["env_kwargs"],
+        args.episodes,
+        args.max_steps,
+        args.eval_seed,
+        args.out,
+        start_inventory=args.start or None,
+        start_equipped=args.start_equipped,
+    )
 
 
 if __name__ == "__main__":

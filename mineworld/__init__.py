@@ -7,6 +7,7 @@ take those ids or real ``MineRL*-v0`` ids (the latter need ``minerl`` installed)
 builds either to match a dataset; ``mineworld.data`` reads demonstrations like ``minerl.data`` (so
 ``import mineworld as minerl`` gives ``minerl.data.make``).
 """
+
 from mineworld.registration import ENV_IDS, register_envs
 
 register_envs()

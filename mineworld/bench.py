@@ -7,6 +7,7 @@ Times a single ``ObtainDiamondVectorObf`` env (``gymnasium.make``, with gymnasiu
 reset, pov rendering, obfuscation both ways, and episode resets (explicit for the single env, same-step
 autoreset for the vector env). The policy is not: action vectors are drawn uniformly from the box beforehand.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -65,12 +66,19 @@ PROG = "python -m mineworld.bench"
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    parser.add_argument("--steps", type=cli.positive_int, default=6000,
-                        help="steps per env for each measurement; the default is one full ObtainDiamond "
-                             "episode, so every env resets at least once (default: %(default)s)")
+    parser.add_argument(
+        "--steps",
+        type=cli.positive_int,
+        default=6000,
+        help="steps per env for each measurement; the default is one full ObtainDiamond "
+        "episode, so every env resets at least once (default: %(default)s)",
+    )
     parser.add_argument("--seed", type=cli.seed, default=0, help="env and action seed (default: %(default)s)")
-    parser.add_argument("--json", action="store_true",
-                        help='print one JSON object {"sps_single": ..., "sps_vec64": ...} instead of text')
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help='print one JSON object {"sps_single": ..., "sps_vec64": ...} instead of text',
+    )
     cli.add_debug_flag(parser)
     cli.run(report, parser.parse_args(argv), PROG)
 

@@ -8,6 +8,7 @@ per item, the share of episodes in which it was ever held. The contract, which a
 mean score is at most 5 and no episode makes a wooden pickaxe (so everything past the first crafts needs a
 purposeful agent). Exits with status 1 if the contract fails.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -74,11 +75,20 @@ def summarize(scores: np.ndarray, held: np.ndarray) -> dict:
     mean = float(scores.mean())
     stderr = float(scores.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
     rates = {name: float(held[:, T.ITEM[name]].mean()) for name in REPORTED_ITEMS}
-    contract = {f"mean score <= {MAX_MEAN_SCORE:g}": mean <= MAX_MEAN_SCORE,
-                "no wooden pickaxe": rates["wooden_pickaxe"] == 0.0}
-    return {"env_id": ENV_ID, "episodes": n, "mean_score": mean, "stderr": stderr,
-            "max_score": float(scores.max()), "item_rates": rates, "contract": contract,
-            "contract_holds": all(contract.values())}
+    contract = {
+        f"mean score <= {MAX_MEAN_SCORE:g}": mean <= MAX_MEAN_SCORE,
+        "no wooden pickaxe": rates["wooden_pickaxe"] == 0.0,
+    }
+    return {
+        "env_id": ENV_ID,
+        "episodes": n,
+        "mean_score": mean,
+        "stderr": stderr,
+        "max_score": float(scores.max()),
+        "item_rates": rates,
+        "contract": contract,
+        "contract_holds": all(contract.values()),
+    }
 
 
 PROG = "python -m mineworld.calibrate"
@@ -86,11 +96,13 @@ PROG = "python -m mineworld.calibrate"
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    parser.add_argument("--episodes", type=cli.positive_int, default=200,
-                        help="episodes to play (default: %(default)s)")
+    parser.add_argument(
+        "--episodes", type=cli.positive_int, default=200, help="episodes to play (default: %(default)s)"
+    )
     parser.add_argument("--seed", type=cli.seed, default=0, help="env and policy seed (default: %(default)s)")
-    parser.add_argument("--num-envs", type=cli.positive_int, default=64,
-                        help="worlds stepped at once (default: %(default)s)")
+    parser.add_argument(
+        "--num-envs", type=cli.positive_int, default=64, help="worlds stepped at once (default: %(default)s)"
+    )
     parser.add_argument("--json", action="store_true", help="print the report as one JSON object")
     cli.add_debug_flag(parser)
     return cli.run(calibrate, parser.parse_args(argv), PROG)
@@ -102,10 +114,11 @@ def calibrate(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report))
     else:
-        print(f"{report['env_id']}: uniformly random action vectors, {report['episodes']} episodes, "
-              f"seed {args.seed}")
-        print(f"mean score {report['mean_score']:.3f} +- {report['stderr']:.3f} (standard error), "
-              f"max {report['max_score']:g} of {T.MAX_SCORE:g}")
+        print(f"{report['env_id']}: uniformly random action vectors, {report['episodes']} episodes, seed {args.seed}")
+        print(
+            f"mean score {report['mean_score']:.3f} +- {report['stderr']:.3f} (standard error), "
+            f"max {report['max_score']:g} of {T.MAX_SCORE:g}"
+        )
         print("share of episodes that ever held each item:")
         for name, rate in report["item_rates"].items():
             print(f"  {name:<16}{rate:7.3f}")

@@ -15,6 +15,7 @@ so ``mineworld.data.DatasetError``, the artifact loaders' mismatch errors, JSON 
 (missing files, a full disk, a path through a file), gymnasium's errors and a missing optional package.
 Anything else is a bug and keeps its traceback.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -76,8 +77,12 @@ def fraction(text: str) -> float:
 def run_name(text: str) -> str:
     """A relative path inside ``runs/``: not empty, not absolute, no ``..``."""
     parts = PurePath(text).parts
-    return _parsed(text, str, lambda v: bool(parts) and not PurePath(v).is_absolute() and ".." not in parts,
-                   "a relative path inside runs/ (no '..')")
+    return _parsed(
+        text,
+        str,
+        lambda v: bool(parts) and not PurePath(v).is_absolute() and ".." not in parts,
+        "a relative path inside runs/ (no '..')",
+    )
 
 
 def _writable_place(path: Path) -> str | None:
@@ -116,13 +121,18 @@ def env_id(text: str) -> str:
     if text.startswith("MineRL") or text in gymnasium.registry:
         return text
     known = sorted(i for i in gymnasium.registry if i.startswith("mineworld/"))
-    raise argparse.ArgumentTypeError(f"{text!r} is not a registered env id (mineworld's: {', '.join(known)}; "
-                                     f"or a MineRL...-v0 id with minerl installed)")
+    raise argparse.ArgumentTypeError(
+        f"{text!r} is not a registered env id (mineworld's: {', '.join(known)}; "
+        f"or a MineRL...-v0 id with minerl installed)"
+    )
 
 
 def add_debug_flag(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--debug", action="store_true",
-                        help=f"show the traceback of a failure instead of one line (or set {DEBUG_ENV}=1)")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help=f"show the traceback of a failure instead of one line (or set {DEBUG_ENV}=1)",
+    )
 
 
 # ---------------------------------------------------------------------------------------------- the handler

@@ -19,6 +19,7 @@ Every problem with the files raises ``DatasetError`` naming the file. Content is
 existence: the arrays' shapes and dtypes (pov uint8), finite values, and, where the writer recorded them in
 metadata.json (``mineworld.demos`` does; real MineRL data does not), rendered.npz's byte count and sha256.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -42,8 +43,9 @@ from mineworld.minerl_compat import is_minerl_id
 from mineworld.rules import TASKS
 
 # mineworld id -> MineRL dataset name, VectorObf and raw, for every task.
-MINERL_NAMES = {f"mineworld/{task}{suffix}-v0": f"MineRL{task}{suffix}-v0"
-                for suffix in ("VectorObf", "") for task in TASKS}
+MINERL_NAMES = {
+    f"mineworld/{task}{suffix}-v0": f"MineRL{task}{suffix}-v0" for suffix in ("VectorObf", "") for task in TASKS
+}
 DATA_VERSION, FILE_PREFIX, VERSION_FILE = 3, "v3_", "VERSION"  # minerl.data.version's scheme
 NPZ_FILE, METADATA_FILE, VIDEO_FILE, DATASET_FILE = "rendered.npz", "metadata.json", "recording.mp4", "dataset.json"
 REWARD_KEY, ACTION_KEY, VECTOR_KEY, POV_KEY = "reward", "action$vector", "observation$vector", "observation$pov"
@@ -88,13 +90,22 @@ def minerl_name(environment: str) -> str:
         return environment
     if environment in MINERL_NAMES:
         return MINERL_NAMES[environment]
-    raise ValueError(f"unknown dataset environment {environment!r}; use one of {sorted(MINERL_NAMES.values())} "
-                     f"or {sorted(MINERL_NAMES)}")
+    raise ValueError(
+        f"unknown dataset environment {environment!r}; use one of {sorted(MINERL_NAMES.values())} "
+        f"or {sorted(MINERL_NAMES)}"
+    )
 
 
-def make(environment: str | None = None, data_dir: str | os.PathLike | None = None, num_workers: int = 4,
-         worker_batch_size: int = 32, minimum_size_to_dequeue: int = 32, force_download: bool = False, *,
-         video_reader: Callable[[str], np.ndarray] | None = None) -> DataPipeline:
+def make(
+    environment: str | None = None,
+    data_dir: str | os.PathLike | None = None,
+    num_workers: int = 4,
+    worker_batch_size: int = 32,
+    minimum_size_to_dequeue: int = 32,
+    force_download: bool = False,
+    *,
+    video_reader: Callable[[str], np.ndarray] | None = None,
+) -> DataPipeline:
     """``minerl.data.make``, same arguments in the same order: the dataset of ``environment`` under
     ``data_dir``, else ``$MINERL_DATA_ROOT``. ``num_workers``, ``worker_batch_size`` and
     ``minimum_size_to_dequeue`` are checked and kept (loading is synchronous here); ``force_download`` with
@@ -107,30 +118,43 @@ def make(environment: str | None = None, data_dir: str | os.PathLike | None = No
     if force_download and (root is None or not os.path.isdir(root)):
         download(root)
     if root is None:
-        raise DatasetError("no data_dir given and $MINERL_DATA_ROOT is not set; pass data_dir or export "
-                           "MINERL_DATA_ROOT=DIR (write a dataset with: python -m mineworld.demos --out DIR)")
+        raise DatasetError(
+            "no data_dir given and $MINERL_DATA_ROOT is not set; pass data_dir or export "
+            "MINERL_DATA_ROOT=DIR (write a dataset with: python -m mineworld.demos --out DIR)"
+        )
     root = os.fspath(root)
     if not os.path.isdir(root):
-        raise DatasetNotFoundError(f"{root}: no such data directory (write a dataset there with: "
-                                   f"python -m mineworld.demos --out {root})")
+        raise DatasetNotFoundError(
+            f"{root}: no such data directory (write a dataset there with: python -m mineworld.demos --out {root})"
+        )
     check_version(root)
     env_dir = os.path.join(root, name)
     if not os.path.isdir(env_dir):
-        raise DatasetNotFoundError(f"{env_dir}: no dataset directory for {environment} (data root holds: "
-                                   f"{sorted(os.listdir(root))})")
-    return DataPipeline(env_dir, name, num_workers, worker_batch_size, minimum_size_to_dequeue,
-                        video_reader=video_reader)
+        raise DatasetNotFoundError(
+            f"{env_dir}: no dataset directory for {environment} (data root holds: {sorted(os.listdir(root))})"
+        )
+    return DataPipeline(
+        env_dir, name, num_workers, worker_batch_size, minimum_size_to_dequeue, video_reader=video_reader
+    )
 
 
-def download(directory: str | os.PathLike | None = None, resolution: str = "low", texture_pack: int = 0,
-             update_environment_variables: bool = True, disable_cache: bool = False, experiment: str | None = None,
-             minimal: bool = False) -> NoReturn:
+def download(
+    directory: str | os.PathLike | None = None,
+    resolution: str = "low",
+    texture_pack: int = 0,
+    update_environment_variables: bool = True,
+    disable_cache: bool = False,
+    experiment: str | None = None,
+    minimal: bool = False,
+) -> NoReturn:
     """``minerl.data.download``'s signature. There is nothing to download for mineworld, whose demonstrations
     are made locally, so this always raises ``DatasetError`` saying how to write them."""
     where = directory or os.environ.get("MINERL_DATA_ROOT") or "DIR"
-    raise DatasetError(f"mineworld.data.download({where!r}): mineworld's dataset is not downloaded but written "
-                       f"by its demonstrator: python -m mineworld.demos --out {where} (real MineRL data is "
-                       f"downloaded with minerl itself: python -m minerl.data.download)")
+    raise DatasetError(
+        f"mineworld.data.download({where!r}): mineworld's dataset is not downloaded but written "
+        f"by its demonstrator: python -m mineworld.demos --out {where} (real MineRL data is "
+        f"downloaded with minerl itself: python -m minerl.data.download)"
+    )
 
 
 def check_version(root: str) -> None:
@@ -141,8 +165,10 @@ def check_version(root: str) -> None:
         return
     text = Path(path).read_text().strip()
     if text != str(DATA_VERSION):
-        raise DatasetVersionError(f"{path}: data version {text!r}, but this reader reads version {DATA_VERSION} "
-                                  f"(rewrite it with python -m mineworld.demos --out DIR)")
+        raise DatasetVersionError(
+            f"{path}: data version {text!r}, but this reader reads version {DATA_VERSION} "
+            f"(rewrite it with python -m mineworld.demos --out DIR)"
+        )
 
 
 class DataPipeline:
@@ -152,16 +178,30 @@ class DataPipeline:
     (``load_trajectory``, ``transitions``) and provenance (``env_kwargs``, ``check_env_kwargs``,
     ``fingerprint``). The spaces and spec are those of the mineworld env of the dataset's task."""
 
-    def __init__(self, data_directory: str | os.PathLike, environment: str, num_workers: int = 4,
-                 worker_batch_size: int = 32, min_size_to_dequeue: int = 32, random_seed: int = 42, *,
-                 video_reader: Callable[[str], np.ndarray] | None = None):
-        for argument, value in (("num_workers", num_workers), ("worker_batch_size", worker_batch_size),
-                                ("minimum_size_to_dequeue", min_size_to_dequeue)):
+    def __init__(
+        self,
+        data_directory: str | os.PathLike,
+        environment: str,
+        num_workers: int = 4,
+        worker_batch_size: int = 32,
+        min_size_to_dequeue: int = 32,
+        random_seed: int = 42,
+        *,
+        video_reader: Callable[[str], np.ndarray] | None = None,
+    ):
+        for argument, value in (
+            ("num_workers", num_workers),
+            ("worker_batch_size", worker_batch_size),
+            ("minimum_size_to_dequeue", min_size_to_dequeue),
+        ):
             _check_positive(argument, value)
         self.data_dir = os.fspath(data_directory)
         self.environment = minerl_name(environment)
-        self.number_of_workers, self.worker_batch_size, self.size_to_dequeue = (num_workers, worker_batch_size,
-                                                                               min_size_to_dequeue)
+        self.number_of_workers, self.worker_batch_size, self.size_to_dequeue = (
+            num_workers,
+            worker_batch_size,
+            min_size_to_dequeue,
+        )
         self.seed = random_seed
         self.video_reader = video_reader or read_video
         self.env_kwargs = _read_env_kwargs(self.data_dir, self.environment)
@@ -200,8 +240,7 @@ class DataPipeline:
                 found.append(directory)
         return sorted(found)
 
-    def load_data(self, stream_name: str, skip_interval: int = 0,
-                  include_metadata: bool = False) -> Iterator[list]:
+    def load_data(self, stream_name: str, skip_interval: int = 0, include_metadata: bool = False) -> Iterator[list]:
         """Yield ``[obs, act, reward, next_obs, done]`` (+ ``[metadata]``) per step, as minerl does: obs and act
         are the npz's ``observation$`` / ``action$`` keys unflattened at ``$`` (``{"pov", "vector"}`` and
         ``{"vector"}`` in the VectorObf datasets), ``done`` is True on the last step. ``stream_name`` is a name
@@ -212,8 +251,15 @@ class DataPipeline:
             step = [_tree_row(obs, t), _tree_row(act, t), reward[t], _tree_row(obs, t + 1), t == len(reward) - 1]
             yield (step + [metadata]) if include_metadata else step
 
-    def batch_iter(self, batch_size: int, seq_len: int, num_epochs: int = -1, preload_buffer_size: int = 2,
-                   seed: int | None = None, include_metadata: bool = False) -> Iterator[list]:
+    def batch_iter(
+        self,
+        batch_size: int,
+        seq_len: int,
+        num_epochs: int = -1,
+        preload_buffer_size: int = 2,
+        seed: int | None = None,
+        include_metadata: bool = False,
+    ) -> Iterator[list]:
         """minerl's ``batch_iter``, same arguments in the same order: ``[obs, act, reward, next_obs, done]``
         with leading dims (batch_size, seq_len). As minerl's ``minibatch_gen``, each batch row runs through whole
         trajectories in order, the next one (in a per-epoch shuffle) joining where one ends (``done`` marks the
@@ -223,33 +269,53 @@ class DataPipeline:
         ``include_metadata`` says (a warning says so: ``load_data`` yields it)."""
         _check_positive("preload_buffer_size", preload_buffer_size)
         if include_metadata:
-            warnings.warn("batch_iter yields no metadata, as minerl's; use load_data(name, include_metadata=True)",
-                          stacklevel=2)
+            warnings.warn(
+                "batch_iter yields no metadata, as minerl's; use load_data(name, include_metadata=True)", stacklevel=2
+            )
         names = self.get_trajectory_names()
         rng = np.random.default_rng(seed)
         epoch = 0
         while num_epochs <= 0 or epoch < num_epochs:
-            batches = _minibatches(self._step_arrays([names[i] for i in rng.permutation(len(names))]),
-                                   batch_size, seq_len)
+            batches = _minibatches(
+                self._step_arrays([names[i] for i in rng.permutation(len(names))]), batch_size, seq_len
+            )
             first = next(batches, None)
             if first is None:  # minerl would loop forever yielding nothing
-                raise DatasetError(f"{self.data_dir}: {len(names)} trajectories are too few to fill one batch of "
-                                   f"{batch_size} rows x {seq_len} steps (each row starts a trajectory)")
+                raise DatasetError(
+                    f"{self.data_dir}: {len(names)} trajectories are too few to fill one batch of "
+                    f"{batch_size} rows x {seq_len} steps (each row starts a trajectory)"
+                )
             yield first
             yield from batches
             epoch += 1
 
-    def sarsd_iter(self, num_epochs: int = -1, max_sequence_len: int = 32, queue_size: int | None = None,
-                   seed: int | None = None, include_metadata: bool = False) -> NoReturn:
+    def sarsd_iter(
+        self,
+        num_epochs: int = -1,
+        max_sequence_len: int = 32,
+        queue_size: int | None = None,
+        seed: int | None = None,
+        include_metadata: bool = False,
+    ) -> NoReturn:
         """Deprecated in minerl 0.3.7, which raises this: use ``batch_iter`` or ``load_data``."""
-        raise DeprecationWarning("DataPipeline.sarsd_iter is deprecated (as in minerl 0.3.7): use "
-                                 "DataPipeline.batch_iter(batch_size, seq_len) or load_data(name)")
+        raise DeprecationWarning(
+            "DataPipeline.sarsd_iter is deprecated (as in minerl 0.3.7): use "
+            "DataPipeline.batch_iter(batch_size, seq_len) or load_data(name)"
+        )
 
-    def seq_iter(self, num_epochs: int = -1, max_sequence_len: int = 32, queue_size: int | None = None,
-                 seed: int | None = None, include_metadata: bool = False) -> NoReturn:
+    def seq_iter(
+        self,
+        num_epochs: int = -1,
+        max_sequence_len: int = 32,
+        queue_size: int | None = None,
+        seed: int | None = None,
+        include_metadata: bool = False,
+    ) -> NoReturn:
         """Deprecated in minerl 0.3.7, which raises this: use ``batch_iter`` (another return signature)."""
-        raise DeprecationWarning("DataPipeline.seq_iter is deprecated (as in minerl 0.3.7): use "
-                                 "DataPipeline.batch_iter(batch_size, seq_len), whose return signature differs")
+        raise DeprecationWarning(
+            "DataPipeline.seq_iter is deprecated (as in minerl 0.3.7): use "
+            "DataPipeline.batch_iter(batch_size, seq_len), whose return signature differs"
+        )
 
     # ------------------------------------------------------------------ fast paths for training code
     def load_trajectory(self, stream_name: str, include_pov: bool = True) -> Trajectory:
@@ -268,13 +334,19 @@ class DataPipeline:
         vectors = _checked(arrays, VECTOR_KEY, (steps + 1, 64), steps, npz_path).astype(np.float32)
         pov = None
         if include_pov:
-            pov = (_checked(arrays, POV_KEY, (steps + 1, 64, 64, 3), steps, npz_path) if POV_KEY in arrays
-                   else self._video_pov(directory, steps + 1, metadata))
+            pov = (
+                _checked(arrays, POV_KEY, (steps + 1, 64, 64, 3), steps, npz_path)
+                if POV_KEY in arrays
+                else self._video_pov(directory, steps + 1, metadata)
+            )
         return Trajectory(pov, vectors, actions, reward, metadata)
 
-    def transitions(self, stream_names: Sequence[str] | None = None,
-                    step_range: StepRange | Callable[[Trajectory], StepRange] | None = None,
-                    include_pov: bool = False) -> dict[str, np.ndarray]:
+    def transitions(
+        self,
+        stream_names: Sequence[str] | None = None,
+        step_range: StepRange | Callable[[Trajectory], StepRange] | None = None,
+        include_pov: bool = False,
+    ) -> dict[str, np.ndarray]:
         """Concatenated transitions of ``stream_names`` (default: all, in ``get_trajectory_names`` order):
         ``obs_vector``, ``action_vector``, ``reward``, ``next_obs_vector``, ``done`` (the trajectory's last
         step), ``trajectory`` (index into ``stream_names``), ``step``, and ``pov``/``next_pov`` if asked.
@@ -289,40 +361,55 @@ class DataPipeline:
             start, stop, _ = slice(*bounds).indices(len(traj))
             if stop <= start:
                 continue
-            rows = {"obs_vector": traj.obs_vector[start:stop], "action_vector": traj.action_vector[start:stop],
-                    "reward": traj.reward[start:stop], "next_obs_vector": traj.obs_vector[start + 1:stop + 1],
-                    "done": np.arange(start, stop) == len(traj) - 1,
-                    "trajectory": np.full(stop - start, index, dtype=np.int64),
-                    "step": np.arange(start, stop, dtype=np.int64)}
+            rows = {
+                "obs_vector": traj.obs_vector[start:stop],
+                "action_vector": traj.action_vector[start:stop],
+                "reward": traj.reward[start:stop],
+                "next_obs_vector": traj.obs_vector[start + 1 : stop + 1],
+                "done": np.arange(start, stop) == len(traj) - 1,
+                "trajectory": np.full(stop - start, index, dtype=np.int64),
+                "step": np.arange(start, stop, dtype=np.int64),
+            }
             if include_pov:
-                rows.update(pov=traj.pov[start:stop], next_pov=traj.pov[start + 1:stop + 1])
+                rows.update(pov=traj.pov[start:stop], next_pov=traj.pov[start + 1 : stop + 1])
             for key, value in rows.items():
                 parts[key].append(value.copy())  # a copy, so the trajectory itself can be freed
         keys = [k for k in _TRANSITION_SHAPES if include_pov or "pov" not in k]
-        return {k: np.concatenate(parts[k]) if parts[k] else np.zeros((0, *_TRANSITION_SHAPES[k][0]),
-                                                                      _TRANSITION_SHAPES[k][1]) for k in keys}
+        return {
+            k: np.concatenate(parts[k])
+            if parts[k]
+            else np.zeros((0, *_TRANSITION_SHAPES[k][0]), _TRANSITION_SHAPES[k][1])
+            for k in keys
+        }
 
     # ------------------------------------------------------------------ provenance
-    def check_env_kwargs(self, env_id: str | None = None, obf_key: int | None = None,
-                         texture_key: int | None = None) -> None:
+    def check_env_kwargs(
+        self, env_id: str | None = None, obf_key: int | None = None, texture_key: int | None = None
+    ) -> None:
         """Raise ``DatasetError`` (naming dataset.json) if an env built with these arguments would not match
         the data: real MineRL data against a mineworld env or the reverse, or another obf_key or texture_key.
         Arguments left None are not checked."""
         source = os.path.join(self.data_dir, DATASET_FILE)
         recorded = self.env_kwargs
         if env_id is not None and is_minerl_id(env_id) != is_minerl_id(recorded["env_id"]):
-            raise DatasetError(f"{source}: the data is from {recorded['env_id']}, whose observations and actions "
-                               f"do not match {env_id}'s; build the env from pipeline.env_kwargs")
+            raise DatasetError(
+                f"{source}: the data is from {recorded['env_id']}, whose observations and actions "
+                f"do not match {env_id}'s; build the env from pipeline.env_kwargs"
+            )
         for key, value in (("obf_key", obf_key), ("texture_key", texture_key)):
             if value is None:
                 continue
             if key not in recorded:
-                raise DatasetError(f"{source} is absent: real MineRL data records no {key} and matches only "
-                                   f"MineRL's own envs, not {key}={value}")
+                raise DatasetError(
+                    f"{source} is absent: real MineRL data records no {key} and matches only "
+                    f"MineRL's own envs, not {key}={value}"
+                )
             if recorded[key] != value:
-                raise DatasetError(f"{source}: the data was made with {key}={recorded[key]}, but the env asks "
-                                   f"for {key}={value}; build the env from pipeline.env_kwargs, or write data "
-                                   f"with python -m mineworld.demos --{key.replace('_', '-')} {value}")
+                raise DatasetError(
+                    f"{source}: the data was made with {key}={recorded[key]}, but the env asks "
+                    f"for {key}={value}; build the env from pipeline.env_kwargs, or write data "
+                    f"with python -m mineworld.demos --{key.replace('_', '-')} {value}"
+                )
 
     def fingerprint(self) -> str:
         """A stable sha256 of the dataset: environment, made-with env kwargs, trajectory names and file sizes
@@ -353,16 +440,19 @@ class DataPipeline:
         ``observation$`` (N+1 rows) and ``action$`` (N rows) keys unflattened at ``$``, the pov from the npz
         (mineworld's fast path) or else from recording.mp4 (real MineRL data)."""
         directory, npz_path, metadata = self._locate(stream_name)
-        _, arrays = _read_npz(npz_path, lambda key: key == REWARD_KEY or key.startswith(("action$", "observation$")),
-                              metadata)
+        _, arrays = _read_npz(
+            npz_path, lambda key: key == REWARD_KEY or key.startswith(("action$", "observation$")), metadata
+        )
         reward = _reward(arrays, npz_path)
         del arrays[REWARD_KEY]
         steps = len(reward)
         for key, value in arrays.items():
             rows = steps if key.startswith("action$") else steps + 1
             if value.shape[:1] != (rows,):
-                raise DatasetError(f"{npz_path}: {key!r} has shape {value.shape}, expected {rows} rows for "
-                                   f"len({REWARD_KEY!r}) = {steps} steps")
+                raise DatasetError(
+                    f"{npz_path}: {key!r} has shape {value.shape}, expected {rows} rows for "
+                    f"len({REWARD_KEY!r}) = {steps} steps"
+                )
         if POV_KEY in arrays:
             _checked(arrays, POV_KEY, (steps + 1, 64, 64, 3), steps, npz_path)
         else:
@@ -375,10 +465,13 @@ class DataPipeline:
         if not os.path.isfile(video_path):
             raise DatasetError(f"{directory}: no pov: {NPZ_FILE} has no {POV_KEY!r} and there is no {VIDEO_FILE}")
         if "true_video_frame_count" not in metadata:
-            raise DatasetError(f"{os.path.join(directory, METADATA_FILE)}: no 'true_video_frame_count', needed to "
-                               f"align {VIDEO_FILE} with the states")
-        return align_frames(self.video_reader(video_path), num_states, int(metadata["true_video_frame_count"]),
-                            video_path)
+            raise DatasetError(
+                f"{os.path.join(directory, METADATA_FILE)}: no 'true_video_frame_count', needed to "
+                f"align {VIDEO_FILE} with the states"
+            )
+        return align_frames(
+            self.video_reader(video_path), num_states, int(metadata["true_video_frame_count"]), video_path
+        )
 
     def _step_arrays(self, names: Sequence[str]) -> Iterator[dict[str, np.ndarray]]:
         """Each trajectory's steps as one flat dict: ``obs$...``, ``act$...``, ``next_obs$...``, reward, done."""
@@ -391,14 +484,20 @@ class DataPipeline:
             yield steps
 
 
-_TRANSITION_SHAPES = {"obs_vector": ((64,), np.float32), "action_vector": ((64,), np.float32),
-                      "reward": ((), np.float32), "next_obs_vector": ((64,), np.float32), "done": ((), bool),
-                      "trajectory": ((), np.int64), "step": ((), np.int64),
-                      "pov": ((64, 64, 3), np.uint8), "next_pov": ((64, 64, 3), np.uint8)}
+_TRANSITION_SHAPES = {
+    "obs_vector": ((64,), np.float32),
+    "action_vector": ((64,), np.float32),
+    "reward": ((), np.float32),
+    "next_obs_vector": ((64,), np.float32),
+    "done": ((), bool),
+    "trajectory": ((), np.int64),
+    "step": ((), np.int64),
+    "pov": ((64, 64, 3), np.uint8),
+    "next_pov": ((64, 64, 3), np.uint8),
+}
 
 
-def _minibatches(trajectories: Iterator[dict[str, np.ndarray]], batch_size: int,
-                 seq_len: int) -> Iterator[list]:
+def _minibatches(trajectories: Iterator[dict[str, np.ndarray]], batch_size: int, seq_len: int) -> Iterator[list]:
     """minerl's ``minibatch_gen`` over flat step-array dicts: each row a queue of trajectory pieces."""
     rows: list[list[dict[str, np.ndarray]]] = []
     for _ in range(batch_size):
@@ -460,8 +559,10 @@ def align_frames(frames: np.ndarray, num_states: int, true_video_frame_count: in
     replaced by the one before it."""
     start = true_video_frame_count - num_states
     if start < 0 or len(frames) < true_video_frame_count:
-        raise DatasetError(f"{path}: {len(frames)} frames, true_video_frame_count={true_video_frame_count}, but "
-                           f"{num_states} states need at least {num_states} frames and all of the counted ones")
+        raise DatasetError(
+            f"{path}: {len(frames)} frames, true_video_frame_count={true_video_frame_count}, but "
+            f"{num_states} states need at least {num_states} frames and all of the counted ones"
+        )
     pov = np.array(frames[start:true_video_frame_count], dtype=np.uint8)
     if num_states > 1:
         pov[-1] = pov[-2]
@@ -517,8 +618,9 @@ def _read_json(path: str) -> dict[str, Any]:
     return value
 
 
-def _read_npz(path: str, wanted: Callable[[str], bool],
-              metadata: dict[str, Any]) -> tuple[list[str], dict[str, np.ndarray]]:
+def _read_npz(
+    path: str, wanted: Callable[[str], bool], metadata: dict[str, Any]
+) -> tuple[list[str], dict[str, np.ndarray]]:
     """The npz's key names and its arrays whose key is ``wanted``, checked: the file against the sha256 its
     metadata records (if any), every float array finite, the pov uint8. Problems raise naming the file."""
     source = _verified_npz(path, metadata)
@@ -551,9 +653,11 @@ def _verified_npz(npz_path: str, metadata: dict[str, Any]) -> str | io.BytesIO:
     with open(npz_path, "rb") as f:
         blob = f.read()
     if hashlib.sha256(blob).hexdigest() != metadata[NPZ_SHA256_KEY]:
-        raise DatasetError(f"{npz_path}: damaged ({len(blob)} bytes whose sha256 is not the one metadata.json "
-                           f"records); rewrite it: python -m mineworld.demos --out <data root> rewrites damaged "
-                           f"trajectories")
+        raise DatasetError(
+            f"{npz_path}: damaged ({len(blob)} bytes whose sha256 is not the one metadata.json "
+            f"records); rewrite it: python -m mineworld.demos --out <data root> rewrites damaged "
+            f"trajectories"
+        )
     return io.BytesIO(blob)
 
 
@@ -565,9 +669,11 @@ def _check_recorded_size(directory: str, size: int | None) -> None:
         return
     recorded = _read_json(meta_path).get(NPZ_BYTES_KEY)
     if recorded is not None and recorded != size:
-        raise DatasetError(f"{os.path.join(directory, NPZ_FILE)}: damaged ({size} bytes, metadata.json records "
-                           f"{recorded}); rewrite it: python -m mineworld.demos --out <data root> rewrites damaged "
-                           f"trajectories")
+        raise DatasetError(
+            f"{os.path.join(directory, NPZ_FILE)}: damaged ({size} bytes, metadata.json records "
+            f"{recorded}); rewrite it: python -m mineworld.demos --out <data root> rewrites damaged "
+            f"trajectories"
+        )
 
 
 def _check_finite(values: np.ndarray, key: str, path: str) -> None:
@@ -594,8 +700,9 @@ def _check_positive(argument: str, value: Any) -> None:
 def _checked(arrays: dict[str, np.ndarray], key: str, shape: tuple[int, ...], steps: int, path: str) -> np.ndarray:
     array = arrays[key]
     if array.shape != shape:
-        raise DatasetError(f"{path}: {key!r} has shape {array.shape}, expected {shape} for "
-                           f"len({REWARD_KEY!r}) = {steps} steps")
+        raise DatasetError(
+            f"{path}: {key!r} has shape {array.shape}, expected {shape} for len({REWARD_KEY!r}) = {steps} steps"
+        )
     return array
 
 

@@ -12,6 +12,7 @@ per subgoal and followed greedily, so slips and detours need no replanning; it i
 vanished or the way got blocked. Human imperfection (slips, idling, detours, camera jitter, wasted crafts,
 impatient mining, giving up) comes from a per-trajectory ``Skill`` drawn from ``skill_seed``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,8 +43,12 @@ IRON_OR_COAL = frozenset({_B["iron_ore"], _B["coal_ore"]})
 IRON = frozenset({_B["iron_ore"]})
 FUEL = frozenset({_B["coal_ore"], _B["tree"]})
 # Table recipes the player makes: their material and how much of it.
-_RECIPE = {"wooden_pickaxe": ("planks", 3), "stone_pickaxe": ("cobblestone", 3), "iron_pickaxe": ("iron_ingot", 3),
-           "furnace": ("cobblestone", 8)}
+_RECIPE = {
+    "wooden_pickaxe": ("planks", 3),
+    "stone_pickaxe": ("cobblestone", 3),
+    "iron_pickaxe": ("iron_ingot", 3),
+    "furnace": ("cobblestone", 8),
+}
 
 
 @dataclass
@@ -137,8 +142,7 @@ def draw_skill(rng: random.Random, task: str) -> Skill:
     )
 
 
-def distance_field(cost: list[float], sources: np.ndarray, start: int, side: int,
-                   slack: float = 8.0) -> list[float]:
+def distance_field(cost: list[float], sources: np.ndarray, start: int, side: int, slack: float = 8.0) -> list[float]:
     """Cost-to-go from every tile to the nearest goal tile of ``sources`` (flat indices into the side x side
     grid), where ``cost[i]`` is the cost of stepping onto tile i (inf: a wall).
 
@@ -179,7 +183,7 @@ def distance_field(cost: list[float], sources: np.ndarray, start: int, side: int
 
 def _neighbours(mask: np.ndarray) -> np.ndarray:
     """Tiles with a 4-neighbour in ``mask`` (the map's bedrock border keeps the roll's wrap-around harmless)."""
-    return (np.roll(mask, 1, 0) | np.roll(mask, -1, 0) | np.roll(mask, 1, 1) | np.roll(mask, -1, 1))
+    return np.roll(mask, 1, 0) | np.roll(mask, -1, 0) | np.roll(mask, 1, 1) | np.roll(mask, -1, 1)
 
 
 class Player:
@@ -208,12 +212,12 @@ class Player:
         r, c = (int(v) for v in w.pos[0])
         self.row, self.col, self.here = r, c, r * self.side + c
         rad = VIEW // 2
-        self.seen[r - rad:r + rad + 1, c - rad:c + rad + 1] = True
+        self.seen[r - rad : r + rad + 1, c - rad : c + rad + 1] = True
 
     def _near(self, block: int) -> bool:
         """The block within crafting reach (what nearbyCraft / nearbySmelt check)."""
         rad, grid = T.NEARBY_RADIUS, self.world.tiles[0]
-        return bool((grid[self.row - rad:self.row + rad + 1, self.col - rad:self.col + rad + 1] == block).any())
+        return bool((grid[self.row - rad : self.row + rad + 1, self.col - rad : self.col + rad + 1] == block).any())
 
     def _closest(self, block: int) -> int:
         """Manhattan distance to the nearest such block (a large number when there is none)."""
@@ -340,8 +344,7 @@ class Player:
         if kind == "nearbyCraft" and T.NEARBY_CRAFT[arg].endswith("pickaxe") and rng.random() < skill.wrong_tool:
             arg -= 1  # the axe of the same material sits next to the pickaxe, and takes the same materials
         if kind == "craft" and rng.random() < skill.wasted_craft:  # an extra click on the wrong recipe
-            arg = T.CRAFT.index("stick" if arg == T.CRAFT.index("planks") and self.inv[_I["planks"]] >= 2
-                                else "planks")
+            arg = T.CRAFT.index("stick" if arg == T.CRAFT.index("planks") and self.inv[_I["planks"]] >= 2 else "planks")
         return self._finish((), self._yaw_jitter(), kind, arg)
 
     def _reach(self, targets, face: bool) -> tuple:
@@ -374,7 +377,7 @@ class Player:
     def _window(self) -> np.ndarray:
         """The tiles on screen (the view is a VIEW x VIEW square around the agent, whatever the facing)."""
         rad = VIEW // 2
-        return self.world.tiles[0, self.row - rad:self.row + rad + 1, self.col - rad:self.col + rad + 1]
+        return self.world.tiles[0, self.row - rad : self.row + rad + 1, self.col - rad : self.col + rad + 1]
 
     def _plan(self, key: tuple, targets, face: bool, cost: list[float]) -> None:
         """A fresh cost-to-go field to the goal: the standable tiles next to a seen target block (face), or
@@ -387,7 +390,7 @@ class Player:
         else:
             rad, goal_tiles = T.NEARBY_RADIUS, np.zeros((side, side), dtype=bool)
             for r, c in np.argwhere(tiles == targets):
-                goal_tiles[r - rad:r + rad + 1, c - rad:c + rad + 1] = True
+                goal_tiles[r - rad : r + rad + 1, c - rad : c + rad + 1] = True
             goal_tiles &= standable
         self.exploring = not goal_tiles.any()
         if self.exploring:  # go and look: the unseen tiles at the edge of the seen ones
@@ -409,8 +412,11 @@ class Player:
             return self._finish((FORWARD,), self._yaw_jitter())
         rng = self.rng
         if turn == 2:
-            return self._finish((BACK,), self._yaw_jitter()) if rng.random() < 0.5 * self.skill.strafe \
+            return (
+                self._finish((BACK,), self._yaw_jitter())
+                if rng.random() < 0.5 * self.skill.strafe
                 else self._finish((), self._turn_yaw(rng.choice((1, 3))))
+            )
         if rng.random() < self.skill.strafe:
             return self._finish((RIGHT if turn == 1 else LEFT,), self._yaw_jitter())
         return self._finish((FORWARD,), self._turn_yaw(turn))  # turn, then walk the new way, in one step
@@ -461,10 +467,14 @@ class Player:
             d = f if along > 0 else (f + 2) % 4 if along < 0 else (f + 1) % 4 if side > 0 else (f + 3) % 4
             moves = along != 0 or side != 0
             lava = _B["lava"]
-            if moves and SNEAK not in pressed and (
+            if (
+                moves
+                and SNEAK not in pressed
+                and (
                     self.tiles[self.here + self.offsets[d]] == lava
-                    or (self.skill.sneak_near_lava and any(self.tiles[self.here + o] == lava
-                                                           for o in self.offsets))):
+                    or (self.skill.sneak_near_lava and any(self.tiles[self.here + o] == lava for o in self.offsets))
+                )
+            ):
                 pressed = pressed + (SNEAK,)
         pitch = max(-90.0, min(90.0, self.rng.gauss(0.0, self.skill.pitch_std)))
         return pressed, pitch, yaw, enum, value
@@ -510,7 +520,7 @@ def play_episode(task: str, world_seed: int, skill_seed: int, obf_key: int = 0, 
         camera[n] = pitch, yaw
         if enum is not None:
             enums[enum][n] = value
-        raw = RawActions(keys[n:n + 1], camera[n:n + 1], **{k: v[n:n + 1] for k, v in enums.items()})
+        raw = RawActions(keys[n : n + 1], camera[n : n + 1], **{k: v[n : n + 1] for k, v in enums.items()})
         r, terminated, truncated = world.step(raw)
         reward[n] = r[0]
         inventory[n + 1] = world.inventory[0]
@@ -528,26 +538,46 @@ def play_episode(task: str, world_seed: int, skill_seed: int, obf_key: int = 0, 
             break
 
     actions = RawActions(keys[:n], camera[:n], **{k: v[:n] for k, v in enums.items()})
-    gained = np.maximum(np.diff(inventory[:n + 1], axis=0), 0)
+    gained = np.maximum(np.diff(inventory[: n + 1], axis=0), 0)
     if task == "Treechop":
         rewards = {"Treechop": reward[:n].copy()}
         success = bool(inventory[n, _I["log"]] >= world.task.logs_to_finish)
     else:  # the dense env pays value x increase: the same sum rules._reward makes
-        rewards = {"ObtainDiamond": reward[:n].copy(),
-                   "ObtainDiamondDense": (gained * T.REWARD).sum(axis=1).astype(np.float32)}
+        rewards = {
+            "ObtainDiamond": reward[:n].copy(),
+            "ObtainDiamondDense": (gained * T.REWARD).sum(axis=1).astype(np.float32),
+        }
         success = bool(inventory[n, _I["diamond"]] > 0)
     items = {}
     for name in REWARD_ITEMS:
         rose = np.flatnonzero(gained[:, _I[name]] > 0)
         items[name] = int(rose[0]) if rose.size else -1
-    meta = {"task": task, "world_seed": int(world_seed), "skill_seed": int(skill_seed), "obf_key": int(obf_key),
-            "texture_key": int(texture_key), "skill": asdict(skill), "items": items, "steps": n,
-            "quit_early": quit_early}
-    raw_state = {"inventory": inventory[:n + 1, :T.N_INVENTORY], "mainhand": mainhand[:n + 1],
-                 "damage": damage[:n + 1]}
-    return Episode(pov=np.concatenate(povs), obs_vector=np.concatenate(vectors),
-                   action_vector=batch.obfuscator.encode_action(actions), rewards=rewards, success=success,
-                   meta=meta, raw_actions=actions, raw_state=raw_state)
+    meta = {
+        "task": task,
+        "world_seed": int(world_seed),
+        "skill_seed": int(skill_seed),
+        "obf_key": int(obf_key),
+        "texture_key": int(texture_key),
+        "skill": asdict(skill),
+        "items": items,
+        "steps": n,
+        "quit_early": quit_early,
+    }
+    raw_state = {
+        "inventory": inventory[: n + 1, : T.N_INVENTORY],
+        "mainhand": mainhand[: n + 1],
+        "damage": damage[: n + 1],
+    }
+    return Episode(
+        pov=np.concatenate(povs),
+        obs_vector=np.concatenate(vectors),
+        action_vector=batch.obfuscator.encode_action(actions),
+        rewards=rewards,
+        success=success,
+        meta=meta,
+        raw_actions=actions,
+        raw_state=raw_state,
+    )
 
 
 def _summary(args: tuple[str, int, int]) -> dict:
@@ -562,12 +592,12 @@ PROG = "python -m mineworld.demonstrator"
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog=PROG, description="Play scripted demonstrations and print how they went.")
-    parser.add_argument("--task", default="ObtainDiamond", choices=("ObtainDiamond", "Treechop"),
-                        help="the demonstrated task")
+    parser.add_argument(
+        "--task", default="ObtainDiamond", choices=("ObtainDiamond", "Treechop"), help="the demonstrated task"
+    )
     parser.add_argument("--episodes", type=cli.positive_int, default=100, help="demonstrations to play")
     parser.add_argument("--workers", type=cli.positive_int, default=2, help="worker processes (1: in this one)")
-    parser.add_argument("--seed", type=cli.seed, default=0,
-                        help="episode i plays world seed+i with skill seed+i+10**6")
+    parser.add_argument("--seed", type=cli.seed, default=0, help="episode i plays world seed+i with skill seed+i+10**6")
     cli.add_debug_flag(parser)
     cli.run(report, parser.parse_args(argv), PROG)
 
@@ -592,9 +622,13 @@ def report(args: argparse.Namespace) -> None:
         print(f"  {name:15s} {got.mean():6.1%}  {when}")
     success = np.array([r["success"] for r in results])
     print(f"success {success.mean():.1%}  quit early {np.mean([r['quit_early'] for r in results]):.1%}")
-    print(f"median length {int(np.median(steps))} (successes {int(np.median(steps[success])) if success.any() else '-'})")
-    print(f"steps/s per process (CPU time) {steps.sum() / sum(r['seconds'] for r in results):.0f}, "
-          f"overall (wall) {steps.sum() / wall:.0f}")
+    print(
+        f"median length {int(np.median(steps))} (successes {int(np.median(steps[success])) if success.any() else '-'})"
+    )
+    print(
+        f"steps/s per process (CPU time) {steps.sum() / sum(r['seconds'] for r in results):.0f}, "
+        f"overall (wall) {steps.sum() / wall:.0f}"
+    )
 
 
 if __name__ == "__main__":

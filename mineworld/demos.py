@@ -19,6 +19,7 @@ raw ones in their action and state keys), so each array is deflated once and the
 file that holds it (``_write_npz``, a minimal zip writer: the standard ``zipfile`` cannot take
 already-compressed data); the files are ordinary npz files for ``np.load``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,18 +44,39 @@ import numpy as np
 
 from mineworld import cli
 from mineworld import items as T
-from mineworld.data import (ACTION_KEY, DATA_VERSION, DATASET_FILE, FILE_PREFIX, METADATA_FILE, MINERL_NAMES,
-                            NPZ_BYTES_KEY, NPZ_FILE, NPZ_SHA256_KEY, POV_KEY, REWARD_KEY, TEMP_WRITE_PREFIX,
-                            VECTOR_KEY, VERSION_FILE, VIDEO_FILE, DatasetError, atomic_write, check_version,
-                            file_sha256, import_opencv)
+from mineworld.data import (
+    ACTION_KEY,
+    DATA_VERSION,
+    DATASET_FILE,
+    FILE_PREFIX,
+    METADATA_FILE,
+    MINERL_NAMES,
+    NPZ_BYTES_KEY,
+    NPZ_FILE,
+    NPZ_SHA256_KEY,
+    POV_KEY,
+    REWARD_KEY,
+    TEMP_WRITE_PREFIX,
+    VECTOR_KEY,
+    VERSION_FILE,
+    VIDEO_FILE,
+    DatasetError,
+    atomic_write,
+    check_version,
+    file_sha256,
+    import_opencv,
+)
 from mineworld.demonstrator import Episode, play_episode
 from mineworld.registration import ENV_IDS
 from mineworld.rules import TASKS
 
 # Demonstrated task -> the reward streams its episodes carry (Episode.rewards keys).
 DATASETS = {"Treechop": ("Treechop",), "ObtainDiamond": ("ObtainDiamond", "ObtainDiamondDense")}
-DEFAULT_DATASETS = ("MineRLTreechopVectorObf-v0", "MineRLObtainDiamondVectorObf-v0",
-                    "MineRLObtainDiamondDenseVectorObf-v0")
+DEFAULT_DATASETS = (
+    "MineRLTreechopVectorObf-v0",
+    "MineRLObtainDiamondVectorObf-v0",
+    "MineRLObtainDiamondDenseVectorObf-v0",
+)
 ALL_DATASETS = tuple(MINERL_NAMES.values())
 TEMP = TEMP_WRITE_PREFIX  # prefix of unfinished writes; hidden from mineworld.data (it skips dot-names)
 FPS = 20  # MineRL's recording.mp4 frame rate
@@ -103,10 +125,19 @@ class _Job:
     play: Callable[..., Episode]
 
 
-def write_dataset(out: str | os.PathLike, treechop: int = 200, obtain_diamond: int = 200, seed: int = 0,
-                  obf_key: int = 0, texture_key: int = 0, workers: int | None = None,
-                  datasets: Sequence[str] = DEFAULT_DATASETS, video: bool = False,
-                  play: Callable[..., Episode] = play_episode, log: Callable[[str], None] = print) -> dict:
+def write_dataset(
+    out: str | os.PathLike,
+    treechop: int = 200,
+    obtain_diamond: int = 200,
+    seed: int = 0,
+    obf_key: int = 0,
+    texture_key: int = 0,
+    workers: int | None = None,
+    datasets: Sequence[str] = DEFAULT_DATASETS,
+    video: bool = False,
+    play: Callable[..., Episode] = play_episode,
+    log: Callable[[str], None] = print,
+) -> dict:
     """Write (or complete) the ``datasets`` under ``out`` and return their summary (see ``summarize``);
     ``video`` adds recording.mp4 (needs OpenCV). ``play`` has ``demonstrator.play_episode``'s signature (tests
     pass stand-ins); ``workers`` defaults to the cores."""
@@ -124,18 +155,25 @@ def write_dataset(out: str | os.PathLike, treechop: int = 200, obtain_diamond: i
         _prepare_root(out)
         for dataset in datasets:
             _prepare_env_dir(out, dataset, seed, obf_key, texture_key, video)
-        todo = [_Job(out, task, i, seed, obf_key, texture_key, datasets, video, play)
-                for task in ("ObtainDiamond", "Treechop")  # the long episodes first, for load balance
-                for i in range(counts[task]) if _missing(out, task, i, seed, datasets)]
+        todo = [
+            _Job(out, task, i, seed, obf_key, texture_key, datasets, video, play)
+            for task in ("ObtainDiamond", "Treechop")  # the long episodes first, for load balance
+            for i in range(counts[task])
+            if _missing(out, task, i, seed, datasets)
+        ]
         for job in todo:
             for path in _damaged(out, job.task, job.index, seed, datasets):
                 log(f"{path}: damaged or incomplete (its rendered.npz does not match metadata.json), rewriting it")
-        log(f"writing {len(todo)} of {treechop} Treechop + {obtain_diamond} ObtainDiamond demonstrations to {out} "
-            f"with {workers or os.cpu_count()} workers (obf_key={obf_key}, texture_key={texture_key}, seed={seed})")
+        log(
+            f"writing {len(todo)} of {treechop} Treechop + {obtain_diamond} ObtainDiamond demonstrations to {out} "
+            f"with {workers or os.cpu_count()} workers (obf_key={obf_key}, texture_key={texture_key}, seed={seed})"
+        )
         with Pool(workers) as pool:
             for done, row in enumerate(pool.imap_unordered(_run_job, todo), 1):
-                log(f"[{done}/{len(todo)}] {row['task']} {row['name']}: {row['steps']} steps, "
-                    f"success={row['success']}, {row['seconds']:.1f}s ({time.perf_counter() - start:.0f}s elapsed)")
+                log(
+                    f"[{done}/{len(todo)}] {row['task']} {row['name']}: {row['steps']} steps, "
+                    f"success={row['success']}, {row['seconds']:.1f}s ({time.perf_counter() - start:.0f}s elapsed)"
+                )
         summary = summarize(out, counts, seed, datasets)
     summary["wall_seconds"] = time.perf_counter() - start
     log(format_summary(summary))
@@ -157,8 +195,10 @@ def dataset_lock(out: str) -> Iterator[None]:
         except BlockingIOError:
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
             os.close(fd)
-            raise DatasetError(f"{out}: another writer (pid {holder}) is writing this dataset; wait for it to "
-                               f"finish, or write to another --out") from None
+            raise DatasetError(
+                f"{out}: another writer (pid {holder}) is writing this dataset; wait for it to "
+                f"finish, or write to another --out"
+            ) from None
         try:
             if os.stat(path).st_ino == os.fstat(fd).st_ino:
                 break
@@ -183,10 +223,15 @@ def _prepare_root(out: str) -> None:
         return
     for entry in sorted(os.listdir(out)):
         env_dir = os.path.join(out, entry)
-        if entry.startswith("MineRL") and os.path.isdir(env_dir) and any(
-                not name.startswith(TEMP) and name != DATASET_FILE for name in os.listdir(env_dir)):
-            raise DatasetError(f"{env_dir}: data of mineworld's earlier layout (no {VERSION_FILE} file in {out}, no "
-                               f"{FILE_PREFIX} names); it still reads as it is, but write new data to another --out")
+        if (
+            entry.startswith("MineRL")
+            and os.path.isdir(env_dir)
+            and any(not name.startswith(TEMP) and name != DATASET_FILE for name in os.listdir(env_dir))
+        ):
+            raise DatasetError(
+                f"{env_dir}: data of mineworld's earlier layout (no {VERSION_FILE} file in {out}, no "
+                f"{FILE_PREFIX} names); it still reads as it is, but write new data to another --out"
+            )
     atomic_write(os.path.join(out, VERSION_FILE), lambda tmp: Path(tmp).write_text(str(DATA_VERSION)))
 
 
@@ -199,10 +244,17 @@ def _prepare_env_dir(out: str, dataset: str, seed: int, obf_key: int, texture_ke
             path = os.path.join(env_dir, name)
             shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)
     env, obfuscated = dataset_env(dataset)
-    info = {"env_id": f"mineworld/{env}{'VectorObf' if obfuscated else ''}-v0", "obf_key": obf_key,
-            "texture_key": texture_key,
-            "made_with": {"writer": "mineworld.demos", "demonstrator": "mineworld.demonstrator.play_episode",
-                          "seed": seed, "video": video}}
+    info = {
+        "env_id": f"mineworld/{env}{'VectorObf' if obfuscated else ''}-v0",
+        "obf_key": obf_key,
+        "texture_key": texture_key,
+        "made_with": {
+            "writer": "mineworld.demos",
+            "demonstrator": "mineworld.demonstrator.play_episode",
+            "seed": seed,
+            "video": video,
+        },
+    }
     path = os.path.join(env_dir, DATASET_FILE)
     if os.path.exists(path):
         try:
@@ -211,8 +263,10 @@ def _prepare_env_dir(out: str, dataset: str, seed: int, obf_key: int, texture_ke
         except (OSError, ValueError) as err:
             raise DatasetError(f"{path}: cannot read ({err}); delete it (or the whole {out}) to write afresh") from err
         if existing != info:
-            raise DatasetError(f"{path}: this dataset was made with {existing}, not {info}; resume it with the "
-                               f"same --seed/--obf-key/--texture-key or write to another --out")
+            raise DatasetError(
+                f"{path}: this dataset was made with {existing}, not {info}; resume it with the "
+                f"same --seed/--obf-key/--texture-key or write to another --out"
+            )
         return
     atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(info, indent=1)))
 
@@ -220,8 +274,11 @@ def _prepare_env_dir(out: str, dataset: str, seed: int, obf_key: int, texture_ke
 def _missing(out: str, task: str, index: int, seed: int, datasets: Sequence[str]) -> list[str]:
     """The ``datasets`` of ``task``'s demonstrations whose copy of demonstration ``index`` is absent or damaged."""
     name = trajectory_name(index, episode_seeds(seed, task, index)[0])
-    return [d for d in datasets if demonstrated_task(dataset_env(d)[0]) == task
-            and not _complete(os.path.join(out, d, name))]
+    return [
+        d
+        for d in datasets
+        if demonstrated_task(dataset_env(d)[0]) == task and not _complete(os.path.join(out, d, name))
+    ]
 
 
 def _damaged(out: str, task: str, index: int, seed: int, datasets: Sequence[str]) -> list[str]:
@@ -265,27 +322,46 @@ def _run_job(job: _Job) -> dict:
         env, obfuscated = dataset_env(dataset)
         steps, success = _kept_steps(episode, env)
         reward = episode.rewards[env.replace("IronPickaxe", "Diamond")][:steps].astype(np.float32)
-        pov = member(POV_KEY, steps, lambda: episode.pov[:steps + 1])
+        pov = member(POV_KEY, steps, lambda steps=steps: episode.pov[: steps + 1])
         if obfuscated:
-            npz = [pov, member(VECTOR_KEY, steps, lambda: episode.obs_vector[:steps + 1]),
-                   member(ACTION_KEY, steps, lambda: episode.action_vector[:steps])]
+            npz = [
+                pov,
+                member(VECTOR_KEY, steps, lambda steps=steps: episode.obs_vector[: steps + 1]),
+                member(ACTION_KEY, steps, lambda steps=steps: episode.action_vector[:steps]),
+            ]
         else:
-            npz = [pov] + [member(key, steps, lambda v=value: v) for key, value in
-                           _raw_streams(episode, steps, f"demonstration {job.task} {name}").items()]
-        metadata = {"success": str(success), "duration_ms": STEP_MS * steps, "duration_steps": steps,
-                    "total_reward": float(reward.sum(dtype=np.float64)), "stream_name": name,
-                    "true_video_frame_count": steps + 1,
-                    "env_id": f"mineworld/{env}{'VectorObf' if obfuscated else ''}-v0", "world_seed": world_seed,
-                    "skill_seed": skill_seed, "obf_key": job.obf_key, "texture_key": job.texture_key,
-                    "demonstrator": episode.meta}
+            npz = [pov] + [
+                member(key, steps, lambda v=value: v)
+                for key, value in _raw_streams(episode, steps, f"demonstration {job.task} {name}").items()
+            ]
+        metadata = {
+            "success": str(success),
+            "duration_ms": STEP_MS * steps,
+            "duration_steps": steps,
+            "total_reward": float(reward.sum(dtype=np.float64)),
+            "stream_name": name,
+            "true_video_frame_count": steps + 1,
+            "env_id": f"mineworld/{env}{'VectorObf' if obfuscated else ''}-v0",
+            "world_seed": world_seed,
+            "skill_seed": skill_seed,
+            "obf_key": job.obf_key,
+            "texture_key": job.texture_key,
+            "demonstrator": episode.meta,
+        }
         video = None
         if job.video:
-            video = functools.partial(_video, videos.get(steps), episode.pov[:steps + 1])
-        written = _write_trajectory(os.path.join(job.out, dataset), name, npz + [_deflate(REWARD_KEY, reward)],
-                                    metadata, video)
+            video = functools.partial(_video, videos.get(steps), episode.pov[: steps + 1])
+        written = _write_trajectory(
+            os.path.join(job.out, dataset), name, npz + [_deflate(REWARD_KEY, reward)], metadata, video
+        )
         videos.setdefault(steps, os.path.join(written, VIDEO_FILE))
-    return {"task": job.task, "name": name, "steps": len(episode.action_vector), "success": bool(episode.success),
-            "seconds": time.perf_counter() - begin}
+    return {
+        "task": job.task,
+        "name": name,
+        "steps": len(episode.action_vector),
+        "success": bool(episode.success),
+        "seconds": time.perf_counter() - begin,
+    }
 
 
 def _kept_steps(episode: Episode, env: str) -> tuple[int, bool]:
@@ -347,16 +423,21 @@ def write_video(path: str, frames: np.ndarray) -> None:
 
 def _check_episode(episode: Episode, task: str, name: str) -> None:
     n = len(episode.action_vector)
-    shapes = {"pov": (episode.pov.shape, (n + 1, 64, 64, 3)), "obs_vector": (episode.obs_vector.shape, (n + 1, 64)),
-              **{f"rewards[{r!r}]": (episode.rewards[r].shape, (n,)) for r in DATASETS[task]}}
+    shapes = {
+        "pov": (episode.pov.shape, (n + 1, 64, 64, 3)),
+        "obs_vector": (episode.obs_vector.shape, (n + 1, 64)),
+        **{f"rewards[{r!r}]": (episode.rewards[r].shape, (n,)) for r in DATASETS[task]},
+    }
     bad = {k: v for k, v in shapes.items() if v[0] != v[1]}
     if bad or episode.pov.dtype != np.uint8:
-        raise ValueError(f"demonstration {task} {name}: bad Episode arrays (shape, expected): {bad}, "
-                         f"pov dtype {episode.pov.dtype}")
+        raise ValueError(
+            f"demonstration {task} {name}: bad Episode arrays (shape, expected): {bad}, pov dtype {episode.pov.dtype}"
+        )
 
 
-def _write_trajectory(env_dir: str, name: str, members: list[_Member], metadata: dict,
-                      video: Callable[[str], None] | None = None) -> str:
+def _write_trajectory(
+    env_dir: str, name: str, members: list[_Member], metadata: dict, video: Callable[[str], None] | None = None
+) -> str:
     """Write ``env_dir/name/{rendered.npz, metadata.json[, recording.mp4]}`` atomically: into a temp dir, then
     one rename. Returns the trajectory's directory."""
     temp = os.path.join(env_dir, f"{TEMP}{name}-{os.getpid()}")
@@ -414,27 +495,53 @@ def _write_npz(path: str, members: list[_Member]) -> None:
             offset, name = f.tell(), m.name.encode()
             if max(m.size, offset + len(m.data)) >= 2**32:
                 raise ValueError(f"{path}: {m.name} is too large for a zip without zip64")
-            f.write(struct.pack("<IHHHHHIIIHH", 0x04034B50, 20, 0, 8, 0, dos_date, m.crc, len(m.data), m.size,
-                                len(name), 0) + name)
+            f.write(
+                struct.pack("<IHHHHHIIIHH", 0x04034B50, 20, 0, 8, 0, dos_date, m.crc, len(m.data), m.size, len(name), 0)
+                + name
+            )
             f.write(m.data)
-            central.append(struct.pack("<IHHHHHHIIIHHHHHII", 0x02014B50, 0x0314, 20, 0, 8, 0, dos_date, m.crc,
-                                       len(m.data), m.size, len(name), 0, 0, 0, 0, attributes, offset) + name)
+            central.append(
+                struct.pack(
+                    "<IHHHHHHIIIHHHHHII",
+                    0x02014B50,
+                    0x0314,
+                    20,
+                    0,
+                    8,
+                    0,
+                    dos_date,
+                    m.crc,
+                    len(m.data),
+                    m.size,
+                    len(name),
+                    0,
+                    0,
+                    0,
+                    0,
+                    attributes,
+                    offset,
+                )
+                + name
+            )
         start = f.tell()
         f.write(b"".join(central))
         f.write(struct.pack("<IHHHHIIH", 0x06054B50, 0, 0, len(members), len(members), f.tell() - start, start, 0))
 
 
 # ---------------------------------------------------------------------- summary
-def summarize(out: str | os.PathLike, counts: dict[str, int], seed: int,
-              datasets: Sequence[str] = DEFAULT_DATASETS) -> dict:
+def summarize(
+    out: str | os.PathLike, counts: dict[str, int], seed: int, datasets: Sequence[str] = DEFAULT_DATASETS
+) -> dict:
     """Per demonstrated task (from the metadata of demonstrations 0..count-1 in one of ``datasets`` made of
     them, one holding them whole where there is one): number, success rate, median length, and the fraction
     of demonstrations that obtained each item; plus the dataset's disk usage."""
     out = os.fspath(out)
     tasks = {}
     for task, count in counts.items():
-        made_of = sorted((d for d in datasets if demonstrated_task(dataset_env(d)[0]) == task),
-                         key=lambda d: _kept_steps_differ(dataset_env(d)[0]))
+        made_of = sorted(
+            (d for d in datasets if demonstrated_task(dataset_env(d)[0]) == task),
+            key=lambda d: _kept_steps_differ(dataset_env(d)[0]),
+        )
         if not made_of:
             continue
         metas = []
@@ -443,19 +550,24 @@ def summarize(out: str | os.PathLike, counts: dict[str, int], seed: int,
             with open(path) as f:
                 metas.append(json.load(f))
         items = list(dict.fromkeys(item for m in metas for item in m["demonstrator"].get("items", {})))  # tree order
-        tasks[task] = {"demonstrations": count,
-                       "success_rate": float(np.mean([m["success"] == "True" for m in metas])) if metas else 0.0,
-                       "median_steps": float(np.median([m["duration_steps"] for m in metas])) if metas else 0.0,
-                       "item_rates": {item: float(np.mean([m["demonstrator"]["items"].get(item, -1) >= 0
-                                                           for m in metas])) for item in items}}
+        tasks[task] = {
+            "demonstrations": count,
+            "success_rate": float(np.mean([m["success"] == "True" for m in metas])) if metas else 0.0,
+            "median_steps": float(np.median([m["duration_steps"] for m in metas])) if metas else 0.0,
+            "item_rates": {
+                item: float(np.mean([m["demonstrator"]["items"].get(item, -1) >= 0 for m in metas])) for item in items
+            },
+        }
     return {"tasks": tasks, "disk_bytes": _disk_usage(out)}
 
 
 def format_summary(summary: dict) -> str:
     lines = []
     for task, s in summary["tasks"].items():
-        lines.append(f"{task}: {s['demonstrations']} demonstrations, success {s['success_rate']:.1%}, "
-                     f"median length {s['median_steps']:.0f} steps")
+        lines.append(
+            f"{task}: {s['demonstrations']} demonstrations, success {s['success_rate']:.1%}, "
+            f"median length {s['median_steps']:.0f} steps"
+        )
         lines += [f"  {item:<16} {rate:6.1%}" for item, rate in s["item_rates"].items() if rate > 0]
         never = [item for item, rate in s["item_rates"].items() if rate == 0]
         if never:
@@ -475,32 +587,49 @@ PROG = "python -m mineworld.demos"
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=cli.output_dir, required=True,
-                        help="data root (MINERL_DATA_ROOT) to write or complete")
+    parser.add_argument(
+        "--out", type=cli.output_dir, required=True, help="data root (MINERL_DATA_ROOT) to write or complete"
+    )
     parser.add_argument("--treechop", type=cli.nonnegative_int, default=200, help="Treechop demonstrations")
-    parser.add_argument("--obtain-diamond", type=cli.nonnegative_int, default=200,
-                        help="ObtainDiamond demonstrations")
-    parser.add_argument("--seed", type=cli.seed, default=0,
-                        help="dataset seed: world and skill seeds derive from it")
+    parser.add_argument("--obtain-diamond", type=cli.nonnegative_int, default=200, help="ObtainDiamond demonstrations")
+    parser.add_argument("--seed", type=cli.seed, default=0, help="dataset seed: world and skill seeds derive from it")
     parser.add_argument("--obf-key", type=cli.seed, default=0, help="VectorObf key of observations and actions")
     parser.add_argument("--texture-key", type=cli.seed, default=0, help="texture atlas key of the pov")
-    parser.add_argument("--workers", type=cli.positive_int, default=None,
-                        help="worker processes (default: all cores)")
-    parser.add_argument("--datasets", nargs="+", default=list(DEFAULT_DATASETS), choices=ALL_DATASETS + ("all",),
-                        metavar="NAME", help=f"MineRL datasets to write, or 'all' (default: %(default)s; known: "
-                                             f"{', '.join(ALL_DATASETS)})")
-    parser.add_argument("--video", action="store_true",
-                        help="also write MineRL's recording.mp4 per trajectory, so that minerl's own reader loads "
-                             "the data (needs OpenCV: pip install -r requirements-minerl.txt)")
+    parser.add_argument("--workers", type=cli.positive_int, default=None, help="worker processes (default: all cores)")
+    parser.add_argument(
+        "--datasets",
+        nargs="+",
+        default=list(DEFAULT_DATASETS),
+        choices=ALL_DATASETS + ("all",),
+        metavar="NAME",
+        help=f"MineRL datasets to write, or 'all' (default: %(default)s; known: {', '.join(ALL_DATASETS)})",
+    )
+    parser.add_argument(
+        "--video",
+        action="store_true",
+        help="also write MineRL's recording.mp4 per trajectory, so that minerl's own reader loads "
+        "the data (needs OpenCV: pip install -r requirements-minerl.txt)",
+    )
     cli.add_debug_flag(parser)
     return parser.parse_args(argv)
 
 
 def main(argv: list[str] | None = None) -> None:
-    cli.run(lambda args: write_dataset(args.out, args.treechop, args.obtain_diamond, args.seed, args.obf_key,
-                                       args.texture_key, args.workers,
-                                       ALL_DATASETS if "all" in args.datasets else args.datasets, args.video),
-            parse_args(argv), PROG)
+    cli.run(
+        lambda args: write_dataset(
+            args.out,
+            args.treechop,
+            args.obtain_diamond,
+            args.seed,
+            args.obf_key,
+            args.texture_key,
+            args.workers,
+            ALL_DATASETS if "all" in args.datasets else args.datasets,
+            args.video,
+        ),
+        parse_args(argv),
+        PROG,
+    )
 
 
 if __name__ == "__main__":

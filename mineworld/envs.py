@@ -12,6 +12,7 @@ range or MineRL's item names. Finite values outside a Box are clipped, as MineRL
 decoder accepts any vector and clips what it decodes, and its camera takes any angle (here |yaw| >= 15 turns
 90 degrees either way).
 """
+
 from __future__ import annotations
 
 import math
@@ -60,10 +61,20 @@ def raw_action_space() -> MineRLDict:
 
 def raw_observation_space() -> MineRLDict:
     count = spaces.Box(0, T.MAX_COUNT, (), np.int64)
-    mainhand = MineRLDict({"type": spaces.Discrete(len(T.MAINHAND)), "damage": spaces.Box(0, 250, (), np.int64),
-                           "maxDamage": spaces.Box(0, 250, (), np.int64)})
-    return MineRLDict({"pov": POV_SPACE, "inventory": MineRLDict({k: count for k in T.INVENTORY_ITEMS}),
-                       "equipped_items": MineRLDict({"mainhand": mainhand})})
+    mainhand = MineRLDict(
+        {
+            "type": spaces.Discrete(len(T.MAINHAND)),
+            "damage": spaces.Box(0, 250, (), np.int64),
+            "maxDamage": spaces.Box(0, 250, (), np.int64),
+        }
+    )
+    return MineRLDict(
+        {
+            "pov": POV_SPACE,
+            "inventory": MineRLDict({k: count for k in T.INVENTORY_ITEMS}),
+            "equipped_items": MineRLDict({"mainhand": mainhand}),
+        }
+    )
 
 
 def obf_action_space() -> MineRLDict:
@@ -77,17 +88,27 @@ def obf_observation_space() -> MineRLDict:
 class MineBatch:
     """B worlds with MineRL's observation and action formats; no autoreset (the env classes decide that)."""
 
-    def __init__(self, num_envs: int, task: str, obfuscated: bool, obf_key: int, texture_key: int,
-                 max_episode_steps: int | None, start_inventory: dict[str, int] | None,
-                 start_equipped: str | None):
+    def __init__(
+        self,
+        num_envs: int,
+        task: str,
+        obfuscated: bool,
+        obf_key: int,
+        texture_key: int,
+        max_episode_steps: int | None,
+        start_inventory: dict[str, int] | None,
+        start_equipped: str | None,
+    ):
         if task not in TASKS:
             raise ValueError(f"task={task!r} is not one of {sorted(TASKS)}")
         spec = TASKS[task]
         if not _is_count(num_envs):
             raise ValueError(f"num_envs={num_envs!r}: an env batch needs a whole number of envs >= 1")
         if max_episode_steps is not None and not _is_count(max_episode_steps):
-            raise ValueError(f"max_episode_steps={max_episode_steps!r}: must be a whole number >= 1, or None for "
-                             f"the task's own {spec.max_episode_steps}")
+            raise ValueError(
+                f"max_episode_steps={max_episode_steps!r}: must be a whole number >= 1, or None for "
+                f"the task's own {spec.max_episode_steps}"
+            )
         if max_episode_steps is not None:
             spec = type(spec)(**{**spec.__dict__, "max_episode_steps": int(max_episode_steps)})
         self.world = WorldBatch(num_envs, spec)
@@ -113,8 +134,9 @@ class MineBatch:
         if unknown:
             raise ValueError(f"reset options {sorted(unknown)} are not supported; use 'inventory' and 'equipped'")
         seeds = np.array([self.seed_rngs[i].integers(2**31) for i in index], dtype=np.int64)
-        self.world.reset_worlds(index, seeds, options.get("inventory", self.start_inventory),
-                                options.get("equipped", self.start_equipped))
+        self.world.reset_worlds(
+            index, seeds, options.get("inventory", self.start_inventory), options.get("equipped", self.start_equipped)
+        )
 
     def observe(self, index: np.ndarray | slice = slice(None)) -> dict[str, Any]:
         w = self.world
@@ -126,9 +148,11 @@ class MineBatch:
         if self.obfuscated:
             return {"pov": pov, "vector": self.obfuscator.encode_state(w.inventory[index], mainhand, damage)}
         inventory = w.inventory[index].copy()
-        return {"pov": pov, "inventory": {k: inventory[:, i] for i, k in enumerate(T.INVENTORY_ITEMS)},
-                "equipped_items": {"mainhand": {"type": mainhand, "damage": damage,
-                                                "maxDamage": T.MAX_DAMAGE[mainhand]}}}
+        return {
+            "pov": pov,
+            "inventory": {k: inventory[:, i] for i, k in enumerate(T.INVENTORY_ITEMS)},
+            "equipped_items": {"mainhand": {"type": mainhand, "damage": damage, "maxDamage": T.MAX_DAMAGE[mainhand]}},
+        }
 
     def raw_actions(self, action: dict[str, Any]) -> RawActions:
         if self.obfuscated:
@@ -143,8 +167,12 @@ class MineBatch:
     def state_info(self) -> dict[str, np.ndarray]:
         """The raw state for logging (never for agents)."""
         w = self.world
-        return {"inventory": w.inventory[:, :T.N_INVENTORY].copy(), "mainhand": w.mainhand.copy(),
-                "diamond": w.inventory[:, T.ITEM["diamond"]].copy(), "dead": w.dead.copy()}
+        return {
+            "inventory": w.inventory[:, : T.N_INVENTORY].copy(),
+            "mainhand": w.mainhand.copy(),
+            "diamond": w.inventory[:, T.ITEM["diamond"]].copy(),
+            "dead": w.dead.copy(),
+        }
 
 
 def _enum_values(key: str, value: Any, batch: int) -> np.ndarray:
@@ -165,12 +193,22 @@ class MineVectorEnv(VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"]}
 
-    def __init__(self, num_envs: int = 1, task: str = "ObtainDiamond", obfuscated: bool = True, obf_key: int = 0,
-                 texture_key: int = 0, max_episode_steps: int | None = None,
-                 start_inventory: dict[str, int] | None = None, start_equipped: str | None = None,
-                 info_state: bool = False, render_mode: str | None = None):
-        self.core = MineBatch(num_envs, task, obfuscated, obf_key, texture_key, max_episode_steps,
-                              start_inventory, start_equipped)
+    def __init__(
+        self,
+        num_envs: int = 1,
+        task: str = "ObtainDiamond",
+        obfuscated: bool = True,
+        obf_key: int = 0,
+        texture_key: int = 0,
+        max_episode_steps: int | None = None,
+        start_inventory: dict[str, int] | None = None,
+        start_equipped: str | None = None,
+        info_state: bool = False,
+        render_mode: str | None = None,
+    ):
+        self.core = MineBatch(
+            num_envs, task, obfuscated, obf_key, texture_key, max_episode_steps, start_inventory, start_equipped
+        )
         self.num_envs = num_envs
         self.info_state = info_state
         self.render_mode = render_mode
@@ -229,12 +267,21 @@ class MineEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
-    def __init__(self, task: str = "ObtainDiamond", obfuscated: bool = True, obf_key: int = 0,
-                 texture_key: int = 0, max_episode_steps: int | None = None,
-                 start_inventory: dict[str, int] | None = None, start_equipped: str | None = None,
-                 info_state: bool = False, render_mode: str | None = None):
-        self.core = MineBatch(1, task, obfuscated, obf_key, texture_key, max_episode_steps,
-                              start_inventory, start_equipped)
+    def __init__(
+        self,
+        task: str = "ObtainDiamond",
+        obfuscated: bool = True,
+        obf_key: int = 0,
+        texture_key: int = 0,
+        max_episode_steps: int | None = None,
+        start_inventory: dict[str, int] | None = None,
+        start_equipped: str | None = None,
+        info_state: bool = False,
+        render_mode: str | None = None,
+    ):
+        self.core = MineBatch(
+            1, task, obfuscated, obf_key, texture_key, max_episode_steps, start_inventory, start_equipped
+        )
         self.info_state = info_state
         self.render_mode = render_mode
         self.observation_space = obf_observation_space() if obfuscated else raw_observation_space()
@@ -294,8 +341,9 @@ def _real(value: Any, key: str, shape: tuple[int, ...]) -> np.ndarray:
     # A finite sum means every value is finite (NaN and infinity propagate); only then is the cheap test enough.
     if kind == "f" and not math.isfinite(array.sum()) and not np.isfinite(array).all():
         where = np.argwhere(~np.isfinite(array))[0].tolist()
-        raise ValueError(f"action[{key!r}] holds NaN or infinity (first at index {where}: "
-                         f"{array[tuple(where)].item()})")
+        raise ValueError(
+            f"action[{key!r}] holds NaN or infinity (first at index {where}: {array[tuple(where)].item()})"
+        )
     return array
 
 
@@ -311,8 +359,10 @@ def _choice(value: Any, key: str, n: int, shape: tuple[int, ...]) -> None:
         array = _real(array, key, shape)
         bad = (array < 0) | (array >= n) | (array != np.round(array))
         if bad.any():
-            raise ValueError(f"action[{key!r}] = {array[bad].ravel()[0].item()!r} is not one of 0..{n - 1}"
-                             + (f" ({', '.join(T.ENUMS[key])})" if key in T.ENUMS else ""))
+            raise ValueError(
+                f"action[{key!r}] = {array[bad].ravel()[0].item()!r} is not one of 0..{n - 1}"
+                + (f" ({', '.join(T.ENUMS[key])})" if key in T.ENUMS else "")
+            )
     if array.shape != shape:
         raise ValueError(f"action[{key!r}] has shape {array.shape}, expected {shape}")
 

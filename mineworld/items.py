@@ -3,15 +3,33 @@
 Everything the step logic needs is a numpy table indexed by item, block or action-enum id, so a rule change
 is a table edit, not a code edit. Names and enum orders follow MineRL's ObtainDiamond spaces.
 """
+
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 import numpy as np
 
 # MineRL's 18 ObtainDiamond inventory items (alphabetical, as MineRL lists them). Diamond is not observable in
 # MineRL's inventory (the episode ends when it is mined), so it is an internal 19th column.
 INVENTORY_ITEMS = (
-    "coal", "cobblestone", "crafting_table", "dirt", "furnace", "iron_axe", "iron_ingot", "iron_ore",
-    "iron_pickaxe", "log", "planks", "stick", "stone", "stone_axe", "stone_pickaxe", "torch", "wooden_axe",
+    "coal",
+    "cobblestone",
+    "crafting_table",
+    "dirt",
+    "furnace",
+    "iron_axe",
+    "iron_ingot",
+    "iron_ore",
+    "iron_pickaxe",
+    "log",
+    "planks",
+    "stick",
+    "stone",
+    "stone_axe",
+    "stone_pickaxe",
+    "torch",
+    "wooden_axe",
     "wooden_pickaxe",
 )
 ITEMS = INVENTORY_ITEMS + ("diamond",)
@@ -25,16 +43,33 @@ KEYS = ("forward", "back", "left", "right", "jump", "sneak", "sprint", "attack")
 KEY = {name: i for i, name in enumerate(KEYS)}
 CRAFT = ("none", "torch", "stick", "planks", "crafting_table")
 EQUIP = ("none", "air", "wooden_axe", "wooden_pickaxe", "stone_axe", "stone_pickaxe", "iron_axe", "iron_pickaxe")
-NEARBY_CRAFT = ("none", "wooden_axe", "wooden_pickaxe", "stone_axe", "stone_pickaxe", "iron_axe", "iron_pickaxe",
-                "furnace")
+NEARBY_CRAFT = (
+    "none",
+    "wooden_axe",
+    "wooden_pickaxe",
+    "stone_axe",
+    "stone_pickaxe",
+    "iron_axe",
+    "iron_pickaxe",
+    "furnace",
+)
 NEARBY_SMELT = ("none", "iron_ingot", "coal")
 PLACE = ("none", "dirt", "stone", "cobblestone", "crafting_table", "furnace", "torch")
 ENUMS = {"craft": CRAFT, "equip": EQUIP, "nearbyCraft": NEARBY_CRAFT, "nearbySmelt": NEARBY_SMELT, "place": PLACE}
 CAMERA_TURN_DEGREES = 15.0  # |yaw| at or above this turns the agent 90 degrees
 
 # equipped_items.mainhand.type, MineRL's values.
-MAINHAND = ("none", "air", "wooden_axe", "wooden_pickaxe", "stone_axe", "stone_pickaxe", "iron_axe",
-            "iron_pickaxe", "other")
+MAINHAND = (
+    "none",
+    "air",
+    "wooden_axe",
+    "wooden_pickaxe",
+    "stone_axe",
+    "stone_pickaxe",
+    "iron_axe",
+    "iron_pickaxe",
+    "other",
+)
 HAND = {name: i for i, name in enumerate(MAINHAND)}
 TOOLS = MAINHAND[2:8]
 # Per mainhand type: the inventory item it is, its durability (Minecraft's), pickaxe tier and axe tier.
@@ -44,47 +79,82 @@ PICK_TIER = np.array([0, 0, 0, 1, 0, 2, 0, 3, 0], dtype=np.int64)
 AXE_TIER = np.array([0, 0, 1, 0, 2, 0, 3, 0, 0], dtype=np.int64)
 
 # Rewards: ObtainDiamond's item values (max 1571 sparse).
-REWARD_VALUES = {"log": 1, "planks": 2, "stick": 4, "crafting_table": 4, "wooden_pickaxe": 8, "cobblestone": 16,
-                 "furnace": 32, "stone_pickaxe": 32, "iron_ore": 64, "iron_ingot": 128, "iron_pickaxe": 256,
-                 "diamond": 1024}
+REWARD_VALUES = {
+    "log": 1,
+    "planks": 2,
+    "stick": 4,
+    "crafting_table": 4,
+    "wooden_pickaxe": 8,
+    "cobblestone": 16,
+    "furnace": 32,
+    "stone_pickaxe": 32,
+    "iron_ore": 64,
+    "iron_ingot": 128,
+    "iron_pickaxe": 256,
+    "diamond": 1024,
+}
 REWARD = np.zeros(N_ITEMS, dtype=np.float32)
 for _name, _value in REWARD_VALUES.items():
     REWARD[ITEM[_name]] = _value
 MAX_SCORE = float(REWARD.sum())
 
-# Blocks. The world is a 2D tile map; the agent stands on walkable tiles and faces one neighbour.
-BLOCKS = ("grass", "sand", "water", "tree", "stone", "coal_ore", "iron_ore", "diamond_ore", "lava", "path",
-          "crafting_table", "furnace", "dirt", "cobblestone", "torch", "bedrock")
+
+# Blocks. The world is a 2D tile map; the agent stands on walkable tiles and faces one neighbour. Each block's rules
+# are one named record; the tables the step logic indexes by block id are compiled from them below.
+@dataclass(frozen=True)
+class Block:
+    name: str
+    walkable: bool = False  # the agent can stand on it
+    placeable_on: bool = False  # open ground a block can be placed on (not water, lava or an existing torch)
+    hits: dict[str, int] = field(default_factory=dict)  # attack steps to break it per mainhand type ("any": the rest)
+    drop: str | None = None  # the item breaking it gives
+    leaves: str | None = None  # what is left once it is broken (a tree: only when its last log is taken)
+
+
+_PICKAXE_HITS = {"wooden_pickaxe": 4, "stone_pickaxe": 3, "iron_pickaxe": 2}  # stone-like blocks
+BLOCK_RULES = (
+    Block("grass", walkable=True, placeable_on=True),
+    Block("sand", walkable=True, placeable_on=True),
+    Block("water", walkable=True),
+    Block("tree", hits={"any": 6, "wooden_axe": 4, "stone_axe": 3, "iron_axe": 2}, drop="log", leaves="grass"),
+    Block("stone", hits=_PICKAXE_HITS, drop="cobblestone", leaves="path"),
+    Block("coal_ore", hits=_PICKAXE_HITS, drop="coal", leaves="path"),
+    Block("iron_ore", hits={"stone_pickaxe": 5, "iron_pickaxe": 3}, drop="iron_ore", leaves="path"),
+    Block("diamond_ore", hits={"iron_pickaxe": 5}, drop="diamond", leaves="path"),
+    Block("lava", walkable=True),
+    Block("path", walkable=True, placeable_on=True),
+    Block("crafting_table", hits={"any": 3}, drop="crafting_table", leaves="path"),
+    Block("furnace", hits=_PICKAXE_HITS, drop="furnace", leaves="path"),
+    Block("dirt", hits={"any": 2}, drop="dirt", leaves="path"),
+    Block("cobblestone", hits=_PICKAXE_HITS, drop="cobblestone", leaves="path"),
+    Block("torch", walkable=True, hits={"any": 1}, drop="torch", leaves="path"),
+    Block("bedrock"),
+)
+BLOCKS = tuple(b.name for b in BLOCK_RULES)
 BLOCK = {name: i for i, name in enumerate(BLOCKS)}
 N_BLOCKS = len(BLOCKS)
-WALKABLE = np.isin(np.arange(N_BLOCKS), [BLOCK[b] for b in ("grass", "sand", "water", "lava", "path", "torch")])
-# Tiles a block can be placed on: open ground only (not water, lava or an existing torch).
-PLACEABLE_ON = np.isin(np.arange(N_BLOCKS), [BLOCK[b] for b in ("grass", "sand", "path")])
-
+WALKABLE = np.array([b.walkable for b in BLOCK_RULES])
+PLACEABLE_ON = np.array([b.placeable_on for b in BLOCK_RULES])
 # Attack steps needed to break a block, per block x mainhand type (0 = cannot be broken with that hand).
-BREAK_HITS = np.zeros((N_BLOCKS, len(MAINHAND)), dtype=np.int64)
-BREAK_HITS[BLOCK["tree"]] = [6, 6, 4, 6, 3, 6, 2, 6, 6]
-for _b in ("stone", "coal_ore", "cobblestone", "furnace"):
-    BREAK_HITS[BLOCK[_b]] = [0, 0, 0, 4, 0, 3, 0, 2, 0]
-BREAK_HITS[BLOCK["iron_ore"]] = [0, 0, 0, 0, 0, 5, 0, 3, 0]
-BREAK_HITS[BLOCK["diamond_ore"]] = [0, 0, 0, 0, 0, 0, 0, 5, 0]
-BREAK_HITS[BLOCK["crafting_table"]] = 3
-BREAK_HITS[BLOCK["dirt"]] = 2
-BREAK_HITS[BLOCK["torch"]] = 1
-# What breaking a block drops and what it leaves behind. Trees leave grass only when their last log is taken.
-DROP = np.full(N_BLOCKS, -1, dtype=np.int64)
-for _b, _item in (("tree", "log"), ("stone", "cobblestone"), ("coal_ore", "coal"), ("iron_ore", "iron_ore"),
-                  ("diamond_ore", "diamond"), ("crafting_table", "crafting_table"), ("furnace", "furnace"),
-                  ("dirt", "dirt"), ("cobblestone", "cobblestone"), ("torch", "torch")):
-    DROP[BLOCK[_b]] = ITEM[_item]
-LEAVES = np.arange(N_BLOCKS)
-LEAVES[[BLOCK[b] for b in ("stone", "coal_ore", "iron_ore", "diamond_ore", "crafting_table", "furnace", "dirt",
-                            "cobblestone", "torch")]] = BLOCK["path"]
-LEAVES[BLOCK["tree"]] = BLOCK["grass"]
+BREAK_HITS = np.array(
+    [[b.hits.get(hand, b.hits.get("any", 0)) for hand in MAINHAND] for b in BLOCK_RULES], dtype=np.int64
+)
+DROP = np.array([ITEM[b.drop] if b.drop else -1 for b in BLOCK_RULES], dtype=np.int64)
+LEAVES = np.array([BLOCK[b.leaves] if b.leaves else i for i, b in enumerate(BLOCK_RULES)], dtype=np.int64)
 # place enum -> (item consumed, block made); row 0 ("none") does nothing.
 PLACE_ITEM = np.array([-1] + [ITEM[p] for p in PLACE[1:]], dtype=np.int64)
-PLACE_BLOCK = np.array([-1, BLOCK["dirt"], BLOCK["stone"], BLOCK["cobblestone"], BLOCK["crafting_table"],
-                        BLOCK["furnace"], BLOCK["torch"]], dtype=np.int64)
+PLACE_BLOCK = np.array(
+    [
+        -1,
+        BLOCK["dirt"],
+        BLOCK["stone"],
+        BLOCK["cobblestone"],
+        BLOCK["crafting_table"],
+        BLOCK["furnace"],
+        BLOCK["torch"],
+    ],
+    dtype=np.int64,
+)
 NEARBY_RADIUS = 2  # nearbyCraft / nearbySmelt need the table / furnace within this Chebyshev distance
 
 
@@ -111,20 +181,24 @@ def _table(recipes: list[list[tuple[dict[str, int], dict[str, int]]]]) -> np.nda
 
 
 _TOOL_MATERIAL = {"wooden": "planks", "stone": "cobblestone", "iron": "iron_ingot"}
-CRAFT_RECIPES = _table([
-    [],
-    [({"stick": 1, "coal": 1}, {"torch": 4})],
-    [({"planks": 2}, {"stick": 4})],
-    [({"log": 1}, {"planks": 4})],
-    [({"planks": 4}, {"crafting_table": 1})],
-])
-NEARBY_CRAFT_RECIPES = _table([[]] + [
-    [({_TOOL_MATERIAL[tool.split("_")[0]]: 3, "stick": 2},
-      {tool: 1})]
-    for tool in NEARBY_CRAFT[1:7]
-] + [[({"cobblestone": 8}, {"furnace": 1})]])
-NEARBY_SMELT_RECIPES = _table([
-    [],
-    [({"iron_ore": 1, "coal": 1}, {"iron_ingot": 1}), ({"iron_ore": 1, "planks": 1}, {"iron_ingot": 1})],
-    [({"log": 1, "planks": 1}, {"coal": 1}), ({"log": 2}, {"coal": 1})],
-])
+CRAFT_RECIPES = _table(
+    [
+        [],
+        [({"stick": 1, "coal": 1}, {"torch": 4})],
+        [({"planks": 2}, {"stick": 4})],
+        [({"log": 1}, {"planks": 4})],
+        [({"planks": 4}, {"crafting_table": 1})],
+    ]
+)
+NEARBY_CRAFT_RECIPES = _table(
+    [[]]
+    + [[({_TOOL_MATERIAL[tool.split("_")[0]]: 3, "stick": 2}, {tool: 1})] for tool in NEARBY_CRAFT[1:7]]
+    + [[({"cobblestone": 8}, {"furnace": 1})]]
+)
+NEARBY_SMELT_RECIPES = _table(
+    [
+        [],
+        [({"iron_ore": 1, "coal": 1}, {"iron_ingot": 1}), ({"iron_ore": 1, "planks": 1}, {"iron_ingot": 1})],
+        [({"log": 1, "planks": 1}, {"coal": 1}), ({"log": 2}, {"coal": 1})],
+    ]
+)

@@ -6,6 +6,7 @@ obs``; ``step -> obs, reward, done, info`` with ``info["TimeLimit.truncated"]``)
 ``minerl`` is not a dependency (it needs Java and Minecraft); MineRL ids without it raise a clear error.
 ``make_data_vec_env`` is what the agent scripts call: a vector env of either world that matches a dataset.
 """
+
 from __future__ import annotations
 
 import functools
@@ -32,8 +33,10 @@ def make_env(env_id: str, max_episode_steps: int | None = None, **kwargs: Any) -
     if not is_minerl_id(env_id):
         return gymnasium.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
     if kwargs:
-        raise TypeError(f"{env_id} takes no kwargs but max_episode_steps, got {sorted(kwargs)}: MineRL's env "
-                        f"fixes its obfuscation and textures itself")
+        raise TypeError(
+            f"{env_id} takes no kwargs but max_episode_steps, got {sorted(kwargs)}: MineRL's env "
+            f"fixes its obfuscation and textures itself"
+        )
     env = OldGymAdapter(_make_minerl(env_id))
     return gymnasium.wrappers.TimeLimit(env, max_episode_steps) if max_episode_steps else env
 
@@ -50,25 +53,40 @@ def make_vec_env(env_id: str, num_envs: int, **kwargs: Any) -> VectorEnv:
     return AsyncVectorEnv([make_one] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP)
 
 
-def make_data_vec_env(env_id: str, num_envs: int, env_kwargs: Mapping[str, Any],
-                      max_episode_steps: int | None = None, start_inventory: Mapping[str, int] | None = None,
-                      start_equipped: str | None = None) -> VectorEnv:
+def make_data_vec_env(
+    env_id: str,
+    num_envs: int,
+    env_kwargs: Mapping[str, Any],
+    max_episode_steps: int | None = None,
+    start_inventory: Mapping[str, int] | None = None,
+    start_equipped: str | None = None,
+) -> VectorEnv:
     """``make_vec_env`` for an env that must match a dataset: ``env_kwargs`` is the data's
     (``pipeline.env_kwargs``). A mineworld id gets the data's obfuscation and texture keys; a MineRL id needs
     MineRL data (which records no keys: MineRL's env fixes its own). Starting an episode holding items is
     mineworld's alone."""
     from_minerl = "obf_key" not in env_kwargs  # mineworld data records its keys, MineRL data does not
     if (start_inventory or start_equipped) and (from_minerl or is_minerl_id(env_id)):
-        raise ValueError(f"{env_id} with data of {env_kwargs.get('env_id')}: a MineRL episode cannot start holding "
-                         f"items, so phase-start evaluations need mineworld data (pass --eval-episodes 0 on MineRL)")
+        raise ValueError(
+            f"{env_id} with data of {env_kwargs.get('env_id')}: a MineRL episode cannot start holding "
+            f"items, so phase-start evaluations need mineworld data (pass --eval-episodes 0 on MineRL)"
+        )
     if is_minerl_id(env_id) != from_minerl:
-        raise ValueError(f"env {env_id} does not match the data, which was made by {env_kwargs.get('env_id')}: "
-                         f"use a {'MineRL' if from_minerl else 'mineworld'} env id")
+        raise ValueError(
+            f"env {env_id} does not match the data, which was made by {env_kwargs.get('env_id')}: "
+            f"use a {'MineRL' if from_minerl else 'mineworld'} env id"
+        )
     if is_minerl_id(env_id):
         return make_vec_env(env_id, num_envs, max_episode_steps=max_episode_steps)
-    return make_vec_env(env_id, num_envs, obf_key=env_kwargs["obf_key"], texture_key=env_kwargs["texture_key"],
-                        max_episode_steps=max_episode_steps, start_inventory=start_inventory,
-                        start_equipped=start_equipped)
+    return make_vec_env(
+        env_id,
+        num_envs,
+        obf_key=env_kwargs["obf_key"],
+        texture_key=env_kwargs["texture_key"],
+        max_episode_steps=max_episode_steps,
+        start_inventory=start_inventory,
+        start_equipped=start_equipped,
+    )
 
 
 class OldGymAdapter(gymnasium.Env):
@@ -125,11 +143,14 @@ def _make_minerl(env_id: str) -> Any:
     try:
         import gym  # noqa: F401 - minerl's envs are old-gym envs
         import minerl  # noqa: F401 - importing registers the MineRL ids with gym
+
         if minerl.__name__ != "minerl":  # sys.modules["minerl"] is mineworld itself (README's shim)
             raise ImportError
     except ImportError:
-        raise ModuleNotFoundError(f"{env_id} is a real MineRL env and needs the minerl package (with Java 8), "
-                                  f"which is not installed; {mineworld_counterpart(env_id)}") from None
+        raise ModuleNotFoundError(
+            f"{env_id} is a real MineRL env and needs the minerl package (with Java 8), "
+            f"which is not installed; {mineworld_counterpart(env_id)}"
+        ) from None
     return gym.make(env_id)
 
 

@@ -6,6 +6,7 @@ remaining durability). A seeded orthonormal 64 x F matrix mixes every feature in
 squashes the result into the box: continuous, entangled, and exactly invertible. Decoding is total: any vector
 in the action box decodes (projection, then argmax per one-hot group) to a valid raw action.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -46,7 +47,7 @@ class Obfuscator:
         cols = 2 * np.arange(len(T.KEYS))[None, :] + keys
         f[np.arange(b)[:, None], cols] = 1.0
         start = 2 * len(T.KEYS)
-        f[:, start:start + 2] = np.clip(act.camera, -180, 180) / 180.0
+        f[:, start : start + 2] = np.clip(act.camera, -180, 180) / 180.0
         start += 2
         for name, values in T.ENUMS.items():
             f[np.arange(b), start + getattr(act, name)] = 1.0
@@ -63,11 +64,11 @@ class Obfuscator:
         v = np.clip(np.asarray(vector, dtype=np.float64), ACTION_LOW, ACTION_HIGH) / ACTION_HIGH
         f = (np.arctanh(np.clip(v, -1 + 1e-7, 1 - 1e-7)) / _SQUASH) @ self.action_matrix
         n = len(T.KEYS)
-        keys = f[:, 1:2 * n:2] > f[:, 0:2 * n:2]
-        camera = np.clip(f[:, 2 * n:2 * n + 2] * 180.0, -180, 180).astype(np.float32)
+        keys = f[:, 1 : 2 * n : 2] > f[:, 0 : 2 * n : 2]
+        camera = np.clip(f[:, 2 * n : 2 * n + 2] * 180.0, -180, 180).astype(np.float32)
         enums, start = {}, 2 * n + 2
         for name, values in T.ENUMS.items():
-            enums[name] = f[:, start:start + len(values)].argmax(axis=1)
+            enums[name] = f[:, start : start + len(values)].argmax(axis=1)
             start += len(values)
         return RawActions(keys=keys, camera=camera, **enums)
 
@@ -75,7 +76,7 @@ class Obfuscator:
     def state_features(self, inventory: np.ndarray, mainhand: np.ndarray, damage: np.ndarray) -> np.ndarray:
         b = inventory.shape[0]
         f = np.zeros((b, STATE_FEATURES), dtype=np.float64)
-        f[:, :T.N_INVENTORY] = np.log1p(inventory[:, :T.N_INVENTORY]) / _COUNT_SCALE
+        f[:, : T.N_INVENTORY] = np.log1p(inventory[:, : T.N_INVENTORY]) / _COUNT_SCALE
         f[np.arange(b), T.N_INVENTORY + mainhand] = 1.0
         max_damage = T.MAX_DAMAGE[mainhand]
         f[:, -3] = damage / _DAMAGE_SCALE
@@ -92,8 +93,11 @@ class Obfuscator:
         """Inverse of ``encode_state`` (diagnostics and tests): inventory (B, 18), mainhand, damage, maxDamage."""
         v = np.clip(np.asarray(vector, dtype=np.float64) / OBS_HIGH, -1 + 1e-7, 1 - 1e-7)
         f = (np.arctanh(v) / _SQUASH) @ self.state_matrix
-        inventory = np.rint(np.expm1(np.maximum(f[:, :T.N_INVENTORY], 0) * _COUNT_SCALE)).astype(np.int64)
-        mainhand = f[:, T.N_INVENTORY:T.N_INVENTORY + len(T.MAINHAND)].argmax(axis=1)
-        return {"inventory": inventory, "mainhand": mainhand,
-                "damage": np.rint(f[:, -3] * _DAMAGE_SCALE).astype(np.int64),
-                "maxDamage": np.rint(f[:, -2] * _DAMAGE_SCALE).astype(np.int64)}
+        inventory = np.rint(np.expm1(np.maximum(f[:, : T.N_INVENTORY], 0) * _COUNT_SCALE)).astype(np.int64)
+        mainhand = f[:, T.N_INVENTORY : T.N_INVENTORY + len(T.MAINHAND)].argmax(axis=1)
+        return {
+            "inventory": inventory,
+            "mainhand": mainhand,
+            "damage": np.rint(f[:, -3] * _DAMAGE_SCALE).astype(np.int64),
+            "maxDamage": np.rint(f[:, -2] * _DAMAGE_SCALE).astype(np.int64),
+        }

@@ -7,6 +7,7 @@ their scenery: forest, lake, desert, mountain ores; then the first spot again un
 ``map.png`` (the whole world, the agent's spawn outlined by its view). A diagnostic: it reads and
 moves the world's true state. PNGs are written with Pillow (requirements-viz.txt).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,8 +23,12 @@ from mineworld.render import TILE, VIEW, render_map
 
 SCALE = 4
 GAP = 8  # pixels between frames
-SCENERY = {"forest": ("tree",), "lake": ("water",), "desert": ("sand",),
-           "ores": ("coal_ore", "iron_ore", "diamond_ore")}
+SCENERY = {
+    "forest": ("tree",),
+    "lake": ("water",),
+    "desert": ("sand",),
+    "ores": ("coal_ore", "iron_ore", "diamond_ore"),
+}
 OUTLINE = np.array([230, 30, 30], dtype=np.uint8)
 
 
@@ -43,7 +48,7 @@ def scenic_spot(tiles: np.ndarray, blocks: tuple[str, ...]) -> tuple[int, int]:
     r = VIEW // 2
     h, w = tiles.shape
     window = np.zeros((h, w), dtype=np.int64)  # the border (bedrock) keeps 0: it can never be the best spot
-    window[r:h - r, r:w - r] = (c[VIEW:, VIEW:] - c[:-VIEW, VIEW:] - c[VIEW:, :-VIEW] + c[:-VIEW, :-VIEW])
+    window[r : h - r, r : w - r] = c[VIEW:, VIEW:] - c[:-VIEW, VIEW:] - c[VIEW:, :-VIEW] + c[:-VIEW, :-VIEW]
     standable = np.isin(tiles, [T.BLOCK[b] for b in ("grass", "sand", "path")])
     best = np.argmax(np.where(standable, window, -1))
     return int(best // w), int(best % w)
@@ -77,8 +82,8 @@ def world_map(seed: int) -> np.ndarray:
     r = VIEW // 2
     top, left, bottom, right = (y - r) * TILE, (x - r) * TILE, (y + r + 1) * TILE - 1, (x + r + 1) * TILE - 1
     for t in (0, 1):  # a 2-pixel outline
-        image[top + t, left:right + 1] = image[bottom - t, left:right + 1] = OUTLINE
-        image[top:bottom + 1, left + t] = image[top:bottom + 1, right - t] = OUTLINE
+        image[top + t, left : right + 1] = image[bottom - t, left : right + 1] = OUTLINE
+        image[top : bottom + 1, left + t] = image[top : bottom + 1, right - t] = OUTLINE
     return image
 
 
@@ -88,8 +93,9 @@ PROG = "python -m mineworld.pictures"
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=cli.output_dir, default="docs", help="output folder (default: %(default)s)")
-    parser.add_argument("--seed", type=cli.seed, default=0,
-                        help="env seed of the pictured world (default: %(default)s)")
+    parser.add_argument(
+        "--seed", type=cli.seed, default=0, help="env seed of the pictured world (default: %(default)s)"
+    )
     cli.add_debug_flag(parser)
     cli.run(write_pictures, parser.parse_args(argv), PROG)
 

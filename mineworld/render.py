@@ -5,6 +5,7 @@ each way is enough to spot trees and mountains from a distance, as a first-perso
 Rendering is two gathers: the view's tile ids from the map, then each tile's texture rows from an atlas laid
 out so that the gathered rows are already the frame's memory layout.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -19,21 +20,42 @@ AGENT = N_BLOCKS  # texture id of the agent sprite
 
 # Base colours (RGB) and a second "detail" colour per texture; patterns make blocks distinct beyond hue.
 _COLOURS = {
-    "grass": ((86, 160, 62), (70, 140, 50)), "sand": ((219, 205, 140), (200, 185, 120)),
-    "water": ((50, 90, 200), (90, 130, 230)), "tree": ((40, 110, 35), (105, 72, 40)),
-    "stone": ((125, 125, 125), (100, 100, 100)), "coal_ore": ((125, 125, 125), (25, 25, 25)),
-    "iron_ore": ((125, 125, 125), (216, 175, 147)), "diamond_ore": ((125, 125, 125), (90, 235, 225)),
-    "lava": ((230, 90, 20), (250, 200, 40)), "path": ((70, 60, 55), (60, 50, 45)),
-    "crafting_table": ((150, 100, 55), (90, 60, 30)), "furnace": ((80, 80, 80), (240, 140, 40)),
-    "dirt": ((134, 96, 67), (110, 78, 52)), "cobblestone": ((110, 110, 110), (80, 80, 80)),
-    "torch": ((70, 60, 55), (255, 230, 90)), "bedrock": ((20, 20, 20), (45, 45, 45)),
+    "grass": ((86, 160, 62), (70, 140, 50)),
+    "sand": ((219, 205, 140), (200, 185, 120)),
+    "water": ((50, 90, 200), (90, 130, 230)),
+    "tree": ((40, 110, 35), (105, 72, 40)),
+    "stone": ((125, 125, 125), (100, 100, 100)),
+    "coal_ore": ((125, 125, 125), (25, 25, 25)),
+    "iron_ore": ((125, 125, 125), (216, 175, 147)),
+    "diamond_ore": ((125, 125, 125), (90, 235, 225)),
+    "lava": ((230, 90, 20), (250, 200, 40)),
+    "path": ((70, 60, 55), (60, 50, 45)),
+    "crafting_table": ((150, 100, 55), (90, 60, 30)),
+    "furnace": ((80, 80, 80), (240, 140, 40)),
+    "dirt": ((134, 96, 67), (110, 78, 52)),
+    "cobblestone": ((110, 110, 110), (80, 80, 80)),
+    "torch": ((70, 60, 55), (255, 230, 90)),
+    "bedrock": ((20, 20, 20), (45, 45, 45)),
     "agent": ((235, 235, 235), (200, 30, 30)),
 }
 _PATTERNS = {  # which pixels take the detail colour
-    "grass": "speckle", "sand": "speckle", "water": "waves", "tree": "trunk", "stone": "speckle",
-    "coal_ore": "spots", "iron_ore": "spots", "diamond_ore": "spots", "lava": "waves", "path": "speckle",
-    "crafting_table": "grid", "furnace": "centre", "dirt": "speckle", "cobblestone": "grid", "torch": "centre",
-    "bedrock": "speckle", "agent": "nose",
+    "grass": "speckle",
+    "sand": "speckle",
+    "water": "waves",
+    "tree": "trunk",
+    "stone": "speckle",
+    "coal_ore": "spots",
+    "iron_ore": "spots",
+    "diamond_ore": "spots",
+    "lava": "waves",
+    "path": "speckle",
+    "crafting_table": "grid",
+    "furnace": "centre",
+    "dirt": "speckle",
+    "cobblestone": "grid",
+    "torch": "centre",
+    "bedrock": "speckle",
+    "agent": "nose",
 }
 
 
@@ -94,7 +116,9 @@ def render(tiles: np.ndarray, pos: np.ndarray, facing: np.ndarray, atlas: np.nda
     # np.take copies whole rows; the equivalent fancy index atlas[rows] is ~5x slower here (numpy 2.4).
     view = np.take(atlas.reshape(-1, TILE * 3), rows, axis=0)  # (B, VIEW, TILE, VIEW, TILE*3)
     frame = np.zeros((b, POV, POV, 3), dtype=np.uint8)
-    frame[:, BORDER:BORDER + VIEW * TILE, BORDER:BORDER + VIEW * TILE] = view.reshape(b, VIEW * TILE, VIEW * TILE, 3)
+    frame[:, BORDER : BORDER + VIEW * TILE, BORDER : BORDER + VIEW * TILE] = view.reshape(
+        b, VIEW * TILE, VIEW * TILE, 3
+    )
     return frame
 
 

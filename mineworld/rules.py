@@ -4,6 +4,7 @@
 and ``step`` applies one raw MineRL action per world: turn, move, equip, craft, smelt, place, attack, in that
 order. No Python loop runs over worlds or tiles here; only ``reset_worlds`` loops, once per finished episode.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -31,9 +32,15 @@ class Task:
 
 
 TASKS = {
-    "Treechop": Task("Treechop", "logs", 2000, WorldParams(forest_fraction=0.6, tree_density=0.35,
-                                                            mountain_fraction=0.15, lake_fraction=0.06),
-                     start_equipped="iron_axe", start_inventory=(("iron_axe", 1),), logs_to_finish=64),
+    "Treechop": Task(
+        "Treechop",
+        "logs",
+        2000,
+        WorldParams(forest_fraction=0.6, tree_density=0.35, mountain_fraction=0.15, lake_fraction=0.06),
+        start_equipped="iron_axe",
+        start_inventory=(("iron_axe", 1),),
+        logs_to_finish=64,
+    ),
     "ObtainDiamond": Task("ObtainDiamond", "sparse", 6000),
     "ObtainDiamondDense": Task("ObtainDiamondDense", "dense", 6000),
     # MineRL's ObtainIronPickaxe: ObtainDiamond's world and rewards, over once an iron pickaxe is made.
@@ -56,10 +63,17 @@ class RawActions:
     place: np.ndarray
 
     @classmethod
-    def noop(cls, batch: int) -> "RawActions":
+    def noop(cls, batch: int) -> RawActions:
         zeros = np.zeros(batch, dtype=np.int64)
-        return cls(np.zeros((batch, len(T.KEYS)), dtype=bool), np.zeros((batch, 2), dtype=np.float32),
-                   zeros, zeros.copy(), zeros.copy(), zeros.copy(), zeros.copy())
+        return cls(
+            np.zeros((batch, len(T.KEYS)), dtype=bool),
+            np.zeros((batch, 2), dtype=np.float32),
+            zeros,
+            zeros.copy(),
+            zeros.copy(),
+            zeros.copy(),
+            zeros.copy(),
+        )
 
 
 def _offsets(radius: int) -> np.ndarray:
@@ -94,8 +108,9 @@ class WorldBatch:
         self._goal = T.ITEM[task.goal_item]
 
     # ------------------------------------------------------------------ reset
-    def reset_worlds(self, index: np.ndarray, seeds: np.ndarray,
-                     inventory: dict[str, int] | None = None, equipped: str | None = None) -> None:
+    def reset_worlds(
+        self, index: np.ndarray, seeds: np.ndarray, inventory: dict[str, int] | None = None, equipped: str | None = None
+    ) -> None:
         """Generate fresh worlds for the worlds in ``index``; ``inventory``/``equipped`` override the task's
         start (for evaluating one sub-task at a time)."""
         start_inventory = dict(self.task.start_inventory) if inventory is None else dict(inventory)
@@ -104,8 +119,10 @@ class WorldBatch:
             raise ValueError(f"equipped={equipped!r} is not one of {T.MAINHAND}")
         for name, count in start_inventory.items():
             if name not in T.INVENTORY_ITEMS or not 0 <= count <= T.MAX_COUNT:
-                raise ValueError(f"start inventory {name!r}: {count} is not an item of {T.INVENTORY_ITEMS} "
-                                 f"with a count in [0, {T.MAX_COUNT}]")
+                raise ValueError(
+                    f"start inventory {name!r}: {count} is not an item of {T.INVENTORY_ITEMS} "
+                    f"with a count in [0, {T.MAX_COUNT}]"
+                )
         for i, seed in zip(index, seeds):
             self.tiles[i], self.tree_logs[i], self.pos[i] = generate(int(seed), self.task.world)
             self.facing[i] = int(seed) % 4
@@ -161,8 +178,9 @@ class WorldBatch:
         # Move one tile, forward/back along the facing, else strafe; water moves only on even steps.
         along = keys[:, T.KEY["forward"]].astype(np.int64) - keys[:, T.KEY["back"]]
         side = keys[:, T.KEY["right"]].astype(np.int64) - keys[:, T.KEY["left"]]
-        direction = np.where(along[:, None] != 0, FACING[self.facing] * along[:, None],
-                             FACING[(self.facing + 1) % 4] * side[:, None])
+        direction = np.where(
+            along[:, None] != 0, FACING[self.facing] * along[:, None], FACING[(self.facing + 1) % 4] * side[:, None]
+        )
         dest = self.pos + direction
         dest_tile = self._tile(dest)
         in_water = self._tile(self.pos) == T.BLOCK["water"]

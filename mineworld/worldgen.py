@@ -5,6 +5,7 @@ stone mountains where it is high (with caves, ores by depth and lava deep inside
 grassland with tree clusters elsewhere. Depth is the distance into a mountain, so iron sits deeper than coal
 and diamonds deepest.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -61,7 +62,7 @@ def _depth(mask: np.ndarray, max_depth: int = 12) -> np.ndarray:
         eroded = np.ones_like(inside)
         for dy in (0, 1, 2):
             for dx in (0, 1, 2):
-                eroded &= padded[dy:dy + mask.shape[0], dx:dx + mask.shape[1]]
+                eroded &= padded[dy : dy + mask.shape[0], dx : dx + mask.shape[1]]
         inside = eroded
         if not inside.any():
             break

@@ -1,4 +1,5 @@
 """Shared fixtures, made once per test session: a tiny real demonstration dataset and its codebooks."""
+
 from __future__ import annotations
 
 import shutil
@@ -40,9 +41,22 @@ def tiny_codebooks(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory)
     out = tmp_path_factory.mktemp("tiny_codebooks")
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(out)  # discretize writes runs/ under the working directory
-        discretize.train(discretize.parse_args(["--data-dir", str(tiny_dataset), "--out", "codebooks.npz",
-                                                "--kmeans-n-init", "1", "--dp-n-init", "1",
-                                                "--max-kmeans-samples", "2000"]))
+        discretize.train(
+            discretize.parse_args(
+                [
+                    "--data-dir",
+                    str(tiny_dataset),
+                    "--out",
+                    "codebooks.npz",
+                    "--kmeans-n-init",
+                    "1",
+                    "--dp-n-init",
+                    "1",
+                    "--max-kmeans-samples",
+                    "2000",
+                ]
+            )
+        )
     return out / "codebooks.npz"
 
 

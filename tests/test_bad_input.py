@@ -2,6 +2,7 @@
 naming the file or value (the traceback with --debug or SEIHAI_DEBUG=1), corrupt or mismatched artifacts are
 rebuilt by run_hierarchy.py with a line saying why, a damaged demo is blamed on itself, nothing good is
 overwritten by a refused run, and runs never share a metrics directory."""
+
 from __future__ import annotations
 
 import argparse
@@ -16,15 +17,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import codebooks_in
 
 import run_hierarchy as rh
 import seihai
-from conftest import codebooks_in
 from mineworld import cli, data, demos
 
 ROOT = Path(__file__).resolve().parent.parent
-SCRIPTS = ("discretize", "craft_wooden", "craft_stone", "scheduler", "choptree", "digstone", "random_search",
-           "flat_bc", "run_hierarchy")
+SCRIPTS = (
+    "discretize",
+    "craft_wooden",
+    "craft_stone",
+    "scheduler",
+    "choptree",
+    "digstone",
+    "random_search",
+    "flat_bc",
+    "run_hierarchy",
+)
 TOOLS = ("mineworld.demos", "mineworld.bench", "mineworld.calibrate", "mineworld.pictures", "mineworld.demonstrator")
 
 
@@ -64,28 +74,49 @@ def test_every_numeric_flag_is_range_checked_and_every_flag_has_help(module):
 
 
 BAD_FLAGS = [  # (module, flag, value, what the error shows): each the issue's or one of its kind
-    ("choptree", "--num-envs", "0"), ("choptree", "--train-frequency", "0"), ("choptree", "--frame-skip", "0"),
-    ("choptree", "--total-steps", "0"), ("choptree", "--total-steps", "-5"), ("choptree", "--batch-size", "1"),
-    ("choptree", "--gamma", "1.5"), ("choptree", "--alpha", "0"), ("choptree", "--env-id", "mineworld/Nope-v0"),
-    ("choptree", "--device", "gpu9"), ("choptree", "--run-name", "../elsewhere"), ("choptree", "--seed", "-1"),
-    ("digstone", "--epochs", "0"), ("digstone", "--epochs", "-3"), ("digstone", "--temperature", "-1"),
-    ("digstone", "--channels", "32 0 64", "'0'"), ("scheduler", "--validation-fraction", "-0.5"),
-    ("craft_wooden", "--validation-fraction", "nan"), ("craft_wooden", "--learning-rate", "inf"),
-    ("craft_wooden", "--eval-episodes", "-1"), ("craft_wooden", "--batch-size", "0"),
-    ("random_search", "--steps-to-one", "0"), ("random_search", "--start-threshold", "1.5"),
-    ("discretize", "--n-clusters", "0"), ("discretize", "--dp-min-share", "2"), ("flat_bc", "--max-epochs", "0"), ("flat_bc", "--seq-len", "0"),
-    ("craft_stone", "--eval-start", "log=3,foo=2", "'foo=2'"), ("craft_stone", "--eval-start", "log=-3"),
-    ("run_hierarchy", "--episodes", "0"), ("run_hierarchy", "--max-steps", "0"),
-    ("run_hierarchy", "--max-steps", "-5"), ("run_hierarchy", "--episodes", "2.5"),
-    ("mineworld.demos", "--treechop", "-1"), ("mineworld.demos", "--workers", "0"),
-    ("mineworld.bench", "--steps", "0"), ("mineworld.calibrate", "--num-envs", "0"),
+    ("choptree", "--num-envs", "0"),
+    ("choptree", "--train-frequency", "0"),
+    ("choptree", "--frame-skip", "0"),
+    ("choptree", "--total-steps", "0"),
+    ("choptree", "--total-steps", "-5"),
+    ("choptree", "--batch-size", "1"),
+    ("choptree", "--gamma", "1.5"),
+    ("choptree", "--alpha", "0"),
+    ("choptree", "--env-id", "mineworld/Nope-v0"),
+    ("choptree", "--device", "gpu9"),
+    ("choptree", "--run-name", "../elsewhere"),
+    ("choptree", "--seed", "-1"),
+    ("digstone", "--epochs", "0"),
+    ("digstone", "--epochs", "-3"),
+    ("digstone", "--temperature", "-1"),
+    ("digstone", "--channels", "32 0 64", "'0'"),
+    ("scheduler", "--validation-fraction", "-0.5"),
+    ("craft_wooden", "--validation-fraction", "nan"),
+    ("craft_wooden", "--learning-rate", "inf"),
+    ("craft_wooden", "--eval-episodes", "-1"),
+    ("craft_wooden", "--batch-size", "0"),
+    ("random_search", "--steps-to-one", "0"),
+    ("random_search", "--start-threshold", "1.5"),
+    ("discretize", "--n-clusters", "0"),
+    ("discretize", "--dp-min-share", "2"),
+    ("flat_bc", "--max-epochs", "0"),
+    ("flat_bc", "--seq-len", "0"),
+    ("craft_stone", "--eval-start", "log=3,foo=2", "'foo=2'"),
+    ("craft_stone", "--eval-start", "log=-3"),
+    ("run_hierarchy", "--episodes", "0"),
+    ("run_hierarchy", "--max-steps", "0"),
+    ("run_hierarchy", "--max-steps", "-5"),
+    ("run_hierarchy", "--episodes", "2.5"),
+    ("mineworld.demos", "--treechop", "-1"),
+    ("mineworld.demos", "--workers", "0"),
+    ("mineworld.bench", "--steps", "0"),
+    ("mineworld.calibrate", "--num-envs", "0"),
     ("mineworld.demonstrator", "--episodes", "0"),
 ]
 
 
 @pytest.mark.parametrize("module,flag,value,shown", [(*case, f"'{case[2]}'")[:4] for case in BAD_FLAGS])
-def test_out_of_range_flags_are_refused_at_parsing_naming_flag_and_value(module, flag, value, shown, capsys,
-                                                                          tmp_path):
+def test_out_of_range_flags_are_refused_at_parsing_naming_flag_and_value(module, flag, value, shown, capsys, tmp_path):
     argv = ["--out", str(tmp_path / "out")] if module == "mineworld.demos" else []
     with pytest.raises(SystemExit) as stop:
         _parse(module, argv + [flag, *value.split()])
@@ -96,10 +127,12 @@ def test_out_of_range_flags_are_refused_at_parsing_naming_flag_and_value(module,
 
 def test_outputs_that_cannot_be_written_are_refused_at_parsing(tmp_path, capsys):
     (tmp_path / "afile").write_text("x")
-    for module, argv in (("craft_stone", ["--out", str(tmp_path / "afile" / "cs.pt")]),
-                         ("craft_stone", ["--out", str(tmp_path)]),
-                         ("run_hierarchy", ["--artifacts", str(tmp_path / "afile")]),
-                         ("mineworld.demos", ["--out", str(tmp_path / "afile")])):
+    for module, argv in (
+        ("craft_stone", ["--out", str(tmp_path / "afile" / "cs.pt")]),
+        ("craft_stone", ["--out", str(tmp_path)]),
+        ("run_hierarchy", ["--artifacts", str(tmp_path / "afile")]),
+        ("mineworld.demos", ["--out", str(tmp_path / "afile")]),
+    ):
         with pytest.raises(SystemExit):
             _parse(module, argv)
         assert "cannot write there" in capsys.readouterr().err
@@ -117,13 +150,41 @@ def test_refused_flags_never_overwrite_a_good_artifact(workdir, tiny_dataset, mo
 
     monkeypatch.chdir(workdir)
     good = workdir / "good.pt"
-    craft_stone.train(craft_stone.parse_args(["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz",
-                                              "--out", str(good), "--eval-episodes", "0"]))
+    craft_stone.train(
+        craft_stone.parse_args(
+            [
+                "--data-dir",
+                str(tiny_dataset),
+                "--codebooks",
+                "codebooks.npz",
+                "--out",
+                str(good),
+                "--eval-episodes",
+                "0",
+            ]
+        )
+    )
     before = good.read_bytes()
-    for script, argv in (("craft_stone", ["--eval-episodes", "-1"]), ("choptree", ["--total-steps", "0"]),
-                         ("digstone", ["--epochs", "-3"]), ("random_search", ["--steps-to-one", "0"])):
-        monkeypatch.setattr(sys, "argv", [str(ROOT / f"{script}.py"), "--data-dir", str(tiny_dataset),
-                                          "--codebooks", "codebooks.npz", "--out", str(good), *argv])
+    for script, argv in (
+        ("craft_stone", ["--eval-episodes", "-1"]),
+        ("choptree", ["--total-steps", "0"]),
+        ("digstone", ["--epochs", "-3"]),
+        ("random_search", ["--steps-to-one", "0"]),
+    ):
+        monkeypatch.setattr(
+            sys,
+            "argv",
+            [
+                str(ROOT / f"{script}.py"),
+                "--data-dir",
+                str(tiny_dataset),
+                "--codebooks",
+                "codebooks.npz",
+                "--out",
+                str(good),
+                *argv,
+            ],
+        )
         with pytest.raises(SystemExit) as stop:
             runpy.run_path(str(ROOT / f"{script}.py"), run_name="__main__")
         assert stop.value.code == 2
@@ -134,15 +195,18 @@ def test_refused_flags_never_overwrite_a_good_artifact(workdir, tiny_dataset, mo
 def _fails(error: BaseException):
     def main(args):
         raise error
+
     return main
 
 
 def test_a_known_failure_is_one_line_naming_the_file(capsys, monkeypatch):
     monkeypatch.delenv(cli.DEBUG_ENV, raising=False)
-    cases = [(data.DatasetError("data/x/rendered.npz: damaged"), "data/x/rendered.npz: damaged"),
-             (NotADirectoryError(errno.ENOTDIR, "Not a directory", "a/b.pt"), "a/b.pt: Not a directory"),
-             (OSError(errno.ENOSPC, "No space left on device", "runs/x.json"), "runs/x.json: No space left on device"),
-             (seihai.ArtifactMismatchError("art/c.npz was made for something else"), "art/c.npz was made for")]
+    cases = [
+        (data.DatasetError("data/x/rendered.npz: damaged"), "data/x/rendered.npz: damaged"),
+        (NotADirectoryError(errno.ENOTDIR, "Not a directory", "a/b.pt"), "a/b.pt: Not a directory"),
+        (OSError(errno.ENOSPC, "No space left on device", "runs/x.json"), "runs/x.json: No space left on device"),
+        (seihai.ArtifactMismatchError("art/c.npz was made for something else"), "art/c.npz was made for"),
+    ]
     for error, text in cases:
         with pytest.raises(SystemExit) as stop:
             cli.run(_fails(error), argparse.Namespace(debug=False), prog="tool.py")
@@ -167,7 +231,10 @@ def test_every_script_main_prints_one_line_and_exits_1(script, tmp_path, capsys,
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv(cli.DEBUG_ENV, raising=False)
     missing = str(tmp_path / "no_data")
-    argv = (["--env-id", "MineRLObtainDiamondVectorObf-v0"] if script == "run_hierarchy" else []) + ["--data-dir", missing]
+    argv = (["--env-id", "MineRLObtainDiamondVectorObf-v0"] if script == "run_hierarchy" else []) + [
+        "--data-dir",
+        missing,
+    ]
     monkeypatch.setattr(sys, "argv", [f"{script}.py", *argv])
     with pytest.raises(SystemExit) as stop:
         runpy.run_path(str(ROOT / f"{script}.py"), run_name="__main__")
@@ -181,14 +248,17 @@ def test_every_script_main_prints_one_line_and_exits_1(script, tmp_path, capsys,
 def test_mineworld_tools_use_the_handler_too(tmp_path, capsys, monkeypatch):
     monkeypatch.delenv(cli.DEBUG_ENV, raising=False)
     with demos.dataset_lock(str(tmp_path)):  # another writer holds the dataset
-        monkeypatch.setattr(sys, "argv", ["demos.py", "--out", str(tmp_path), "--treechop", "0",
-                                          "--obtain-diamond", "0"])
+        monkeypatch.setattr(
+            sys, "argv", ["demos.py", "--out", str(tmp_path), "--treechop", "0", "--obtain-diamond", "0"]
+        )
         with pytest.raises(SystemExit) as stop:
             runpy.run_module("mineworld.demos", run_name="__main__")
     err = capsys.readouterr().err
     assert stop.value.code == 1
-    assert err == f"python -m mineworld.demos: error: {tmp_path}: another writer (pid {os.getpid()}) is writing " \
-                  f"this dataset; wait for it to finish, or write to another --out\n"
+    assert (
+        err == f"python -m mineworld.demos: error: {tmp_path}: another writer (pid {os.getpid()}) is writing "
+        f"this dataset; wait for it to finish, or write to another --out\n"
+    )
 
     from mineworld import pictures
 
@@ -198,8 +268,9 @@ def test_mineworld_tools_use_the_handler_too(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(pictures, "write_png", lambda path, image: data.atomic_write(path, no_space))
     with pytest.raises(SystemExit):
         pictures.main(["--out", str(tmp_path / "docs")])
-    assert capsys.readouterr().err == (f"python -m mineworld.pictures: error: {tmp_path / 'docs' / 'pov.png'}: "
-                                       f"No space left on device\n")
+    assert capsys.readouterr().err == (
+        f"python -m mineworld.pictures: error: {tmp_path / 'docs' / 'pov.png'}: No space left on device\n"
+    )
 
 
 # ---------------------------------------------------------------------------------------------- artifacts
@@ -210,8 +281,13 @@ def workdir(tiny_codebooks, tmp_path):
 
 def _damage(path: Path, how: str) -> None:
     blob = path.read_bytes()
-    path.write_bytes({"truncated": blob[:len(blob) // 2], "empty": b"",
-                      "garbage": bytes(np.random.default_rng(0).integers(0, 256, 4000, dtype=np.uint8))}[how])
+    path.write_bytes(
+        {
+            "truncated": blob[: len(blob) // 2],
+            "empty": b"",
+            "garbage": bytes(np.random.default_rng(0).integers(0, 256, 4000, dtype=np.uint8)),
+        }[how]
+    )
 
 
 @pytest.mark.parametrize("how", ["truncated", "empty", "garbage"])
@@ -261,8 +337,16 @@ def test_a_damaged_demo_is_blamed_on_the_demo_not_the_codebooks(workdir, tiny_da
     shutil.copytree(tiny_dataset, copy)
     name = data.make(seihai.OBTAIN_DIAMOND, copy).get_trajectory_names()[0]
     npz = copy / seihai.OBTAIN_DIAMOND / name / data.NPZ_FILE
-    flags = ["--data-dir", str(copy), "--codebooks", str(workdir / "codebooks.npz"), "--eval-episodes", "0",
-             "--out", str(workdir / "x.pt")]
+    flags = [
+        "--data-dir",
+        str(copy),
+        "--codebooks",
+        str(workdir / "codebooks.npz"),
+        "--eval-episodes",
+        "0",
+        "--out",
+        str(workdir / "x.pt"),
+    ]
     blob = npz.read_bytes()
     npz.write_bytes(blob[:-100])  # truncated: the dataset's fingerprint changes too
     for script in (craft_stone, craft_wooden):  # the first checks the codebooks' fingerprint before any demo

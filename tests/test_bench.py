@@ -1,5 +1,6 @@
 """bench.py: the limit microbenchmarks on tiny shapes, the evaluations' step counters they are multiplied by, and
 the table arithmetic on synthetic stages (the whole benchmark is the pipeline itself: too long for a test)."""
+
 import math
 
 import numpy as np
@@ -22,12 +23,15 @@ def _positive_finite(x: float) -> bool:
 
 def test_gradient_step_limits_on_tiny_networks():
     codebook = np.random.default_rng(0).uniform(-1, 1, (5, 64)).astype(np.float32)
-    steps = [choptree.parse_args(TINY_NETWORK).train_frequency / choptree.gradient_step_limit(
-                 choptree.parse_args(TINY_NETWORK), 5, steps=3),
-             bench.larmi_step_seconds(vars(digstone.parse_args(TINY_NETWORK)), codebook, calls=3),
-             bench.bc_step_seconds(vars(flat_bc.parse_args(TINY_NETWORK)), 5, calls=3),
-             bench.bc_step_seconds(vars(flat_bc.parse_args(TINY_NETWORK + ["--memory", "gru", "--seq-len", "2"])), 5,
-                                   calls=3)]
+    steps = [
+        choptree.parse_args(TINY_NETWORK).train_frequency
+        / choptree.gradient_step_limit(choptree.parse_args(TINY_NETWORK), 5, steps=3),
+        bench.larmi_step_seconds(vars(digstone.parse_args(TINY_NETWORK)), codebook, calls=3),
+        bench.bc_step_seconds(vars(flat_bc.parse_args(TINY_NETWORK)), 5, calls=3),
+        bench.bc_step_seconds(
+            vars(flat_bc.parse_args(TINY_NETWORK + ["--memory", "gru", "--seq-len", "2"])), 5, calls=3
+        ),
+    ]
     assert all(_positive_finite(s) for s in steps), steps
 
 
@@ -62,8 +66,9 @@ def test_evaluations_count_the_steps_they_acted():
     result = run_hierarchy.evaluate(policy, seihai.ENV_ID, ENV_KWARGS, episodes=3, max_steps=6, seed=0)
     assert result["env_steps"] == policy.rows and result["batched_steps"] == 6
     policy = _CountingPolicy()
-    crafted = seihai.crafting_success_rate(policy, ENV_KWARGS, {}, None, episodes=3, max_steps=4, seed=0,
-                                           goal_reward=seihai.IRON_ORE)
+    crafted = seihai.crafting_success_rate(
+        policy, ENV_KWARGS, {}, None, episodes=3, max_steps=4, seed=0, goal_reward=seihai.IRON_ORE
+    )
     # Every row of the batch acts each step, finished or not; only the running episodes' steps count.
     assert policy.rows == 3 * crafted["batched_steps"] == 12 and 0 < crafted["env_steps"] <= 12
     assert _positive_finite(crafted["wall_seconds"])
@@ -71,17 +76,22 @@ def test_evaluations_count_the_steps_they_acted():
 
 def test_dataset_counts_and_demonstrator_rate(tiny_dataset):
     import mineworld.data
-    expected = sum(len(mineworld.data.make(env, data_dir=tiny_dataset).load_trajectory(name))
-                   for env in (seihai.TREECHOP, seihai.OBTAIN_DIAMOND)
-                   for name in mineworld.data.make(env, data_dir=tiny_dataset).get_trajectory_names())
+
+    expected = sum(
+        len(mineworld.data.make(env, data_dir=tiny_dataset).load_trajectory(name))
+        for env in (seihai.TREECHOP, seihai.OBTAIN_DIAMOND)
+        for name in mineworld.data.make(env, data_dir=tiny_dataset).get_trajectory_names()
+    )
     assert bench.dataset_steps(tiny_dataset) == (6, expected) and expected > 0
     assert _positive_finite(bench.demonstrator_steps_per_second(tiny_dataset, episodes_per_task=1))
 
 
 def test_table_of_synthetic_stages():
-    rows = [bench.stage_row("choptree", 12.0, 1000, "env frames", 10.0, 5.0, "SQIL"),
-            bench.stage_row("discretize", 3.0, note="no limit: K-means"),
-            bench.stage_row("evaluate SEIHAI", 4.0, 400, "env steps", 4.0, 3.0, "8 episodes")]
+    rows = [
+        bench.stage_row("choptree", 12.0, 1000, "env frames", 10.0, 5.0, "SQIL"),
+        bench.stage_row("discretize", 3.0, note="no limit: K-means"),
+        bench.stage_row("evaluate SEIHAI", 4.0, 400, "env steps", 4.0, 3.0, "8 episodes"),
+    ]
     assert rows[0]["throughput"] == 100 and rows[0]["limit"] == 200 and rows[0]["ratio"] == 0.5
     assert rows[1]["ratio"] is None and rows[2]["ratio"] == pytest.approx(0.75)
     total = bench.total_row(rows, 20.0)
@@ -91,4 +101,3 @@ def test_table_of_synthetic_stages():
     assert "| choptree | 12.0 s | 1,000 env frames in 10.0 s | 100/s | 200/s | 50% | SQIL |" == table[2]
     assert "| n/a | n/a | no limit: K-means |" in table[3] and "75%" in table[4]
     assert table[-1].startswith("| **total** | **20.0 s** |") and "**57%**" in table[-1]
-

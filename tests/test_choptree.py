@@ -1,22 +1,49 @@
 """choptree.py: the SQIL target, the frame stack, demo truncation, and a CleanRL-like smoke run on the tiny
 real dataset (train with tiny flags, load the checkpoint, act in the box, refuse mismatches, same seed same run)."""
+
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import codebooks_in
 
 import choptree
 import digstone
 import mineworld.data
 import seihai
-from conftest import codebooks_in
 
-TINY_FLAGS = ["--total-steps", "192", "--num-envs", "4", "--max-episode-steps", "16", "--learning-starts", "32",
-              "--train-frequency", "16", "--target-network-frequency", "64", "--channels", "4", "8", "8",
-              "--hidden", "16", "--buffer-size", "256", "--batch-size", "8", "--frame-stack", "2",
-              "--frame-skip", "2", "--threads", "1"]
+TINY_FLAGS = [
+    "--total-steps",
+    "192",
+    "--num-envs",
+    "4",
+    "--max-episode-steps",
+    "16",
+    "--learning-starts",
+    "32",
+    "--train-frequency",
+    "16",
+    "--target-network-frequency",
+    "64",
+    "--channels",
+    "4",
+    "8",
+    "8",
+    "--hidden",
+    "16",
+    "--buffer-size",
+    "256",
+    "--batch-size",
+    "8",
+    "--frame-stack",
+    "2",
+    "--frame-skip",
+    "2",
+    "--threads",
+    "1",
+]
 
 
 @pytest.fixture(scope="module")
@@ -26,15 +53,30 @@ def workdir(tiny_codebooks, tmp_path_factory):
 
 
 def _train(tiny_dataset, out: str, *extra: str) -> dict:
-    return choptree.train(choptree.parse_args(["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz",
-                                               "--out", out, "--run-name", "smoke", *TINY_FLAGS, *extra]))
+    return choptree.train(
+        choptree.parse_args(
+            [
+                "--data-dir",
+                str(tiny_dataset),
+                "--codebooks",
+                "codebooks.npz",
+                "--out",
+                out,
+                "--run-name",
+                "smoke",
+                *TINY_FLAGS,
+                *extra,
+            ]
+        )
+    )
 
 
 def test_sqil_target_is_reward_plus_discounted_soft_value():
     next_q = torch.tensor([[1.0, 2.0], [0.0, 0.0], [0.0, 0.0]])
-    target = choptree.sqil_target(next_q, reward=torch.tensor([1.0, 0.0, 1.0]), done=torch.tensor([0.0, 0.0, 1.0]),
-                                  gamma=0.5, alpha=1.0)
-    expected = [1 + 0.5 * math.log(math.e + math.e ** 2), 0.5 * math.log(2.0), 1.0]  # done: no bootstrap
+    target = choptree.sqil_target(
+        next_q, reward=torch.tensor([1.0, 0.0, 1.0]), done=torch.tensor([0.0, 0.0, 1.0]), gamma=0.5, alpha=1.0
+    )
+    expected = [1 + 0.5 * math.log(math.e + math.e**2), 0.5 * math.log(2.0), 1.0]  # done: no bootstrap
     assert torch.allclose(target, torch.tensor(expected))
     # A cold temperature makes the soft value the hard max (Q-learning); a hot one adds alpha * log |A|.
     assert torch.allclose(choptree.soft_value(next_q[:1], alpha=1e-3), torch.tensor([2.0]), atol=1e-2)
@@ -54,12 +96,12 @@ def test_network_shapes_and_reconstruction_target():
 def test_grey_is_the_luma_formula():
     pov = np.random.default_rng(0).integers(0, 256, (2, 64, 64, 3), dtype=np.uint8)
     pov[0, 0, 0] = 255  # the largest sum must not overflow
-    expected = (pov.astype(np.int64) @ choptree.GREY.astype(np.int64)) // 256
-    assert np.array_equal(choptree.grey(pov), expected) and choptree.grey(pov).dtype == np.uint8
+    expected = (pov.astype(np.int64) @ seihai.GREY.astype(np.int64)) // 256
+    assert np.array_equal(seihai.grey(pov), expected) and seihai.grey(pov).dtype == np.uint8
 
 
 def test_frame_stack_shifts_and_restarts_rows():
-    stack = choptree.FrameStack(3)
+    stack = seihai.FrameStack(3)
     pov = lambda value: np.full((2, 64, 64, 3), value, np.uint8)  # noqa: E731 - the luma weights sum to 1: grey == value
     first = stack.push(pov(10))
     assert first.shape == (2, 3, 64, 64) and (first[:, :, 0, 0] == 10).all()
@@ -89,10 +131,13 @@ def test_choptree_trains_loads_acts_and_refuses_mismatch(workdir, tiny_dataset, 
     assert metrics["eval_env_frames"] == 8 * 2 * 4  # 2 episodes x 8 steps x 4 variants
     assert (workdir / "runs" / "smoke" / "choptree.json").exists()
     codebooks = seihai.load_codebooks("codebooks.npz")
-    policy = choptree.load_policy("ct.pt", expect={"codebook_fingerprint": codebooks.fingerprint,
-                                                   "obf_key": codebooks.meta["obf_key"]})
-    obs = {"pov": np.random.default_rng(0).integers(0, 256, (5, 64, 64, 3), dtype=np.uint8),
-           "vector": np.zeros((5, 64), np.float32)}
+    policy = choptree.load_policy(
+        "ct.pt", expect={"codebook_fingerprint": codebooks.fingerprint, "obf_key": codebooks.meta["obf_key"]}
+    )
+    obs = {
+        "pov": np.random.default_rng(0).integers(0, 256, (5, 64, 64, 3), dtype=np.uint8),
+        "vector": np.zeros((5, 64), np.float32),
+    }
     actions = policy.act(obs, np.ones(5, bool))
     assert actions.shape == (5, 64) and np.abs(actions).max() <= 1.05
     assert all(any(np.array_equal(a, c) for c in codebooks.discrete_actions) for a in actions)
@@ -107,8 +152,10 @@ def test_choptree_trains_loads_acts_and_refuses_mismatch(workdir, tiny_dataset, 
 def test_choptree_same_seed_same_run(workdir, tiny_dataset, monkeypatch):
     monkeypatch.chdir(workdir)
     runs = [_train(tiny_dataset, f"ct{i}.pt", "--eval-episodes", "0") for i in range(2)]
-    assert runs[0]["episodes"] == runs[1]["episodes"] and runs[0]["losses"][-1]["td_loss"] == \
-        runs[1]["losses"][-1]["td_loss"]
+    assert (
+        runs[0]["episodes"] == runs[1]["episodes"]
+        and runs[0]["losses"][-1]["td_loss"] == runs[1]["losses"][-1]["td_loss"]
+    )
     weights = [choptree.load_policy(f"ct{i}.pt").model.state_dict() for i in range(2)]
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
 
@@ -125,11 +172,26 @@ def test_minerl_env_ids_with_mineworld_data_are_refused_by_name(tiny_dataset, wo
 def test_choptree_streams_metrics_and_films_its_evaluation(workdir, tiny_dataset, monkeypatch):
     pytest.importorskip("PIL", reason="Pillow is in requirements-viz.txt")
     monkeypatch.chdir(workdir)
-    metrics = _train(tiny_dataset, "ct_video.pt", "--eval-episodes", "0", "--eval-max-steps", "8", "--run-name",
-                     "smoke_video", "--capture-video")
+    metrics = _train(
+        tiny_dataset,
+        "ct_video.pt",
+        "--eval-episodes",
+        "0",
+        "--eval-max-steps",
+        "8",
+        "--run-name",
+        "smoke_video",
+        "--capture-video",
+    )
     curves = seihai.read_metrics(workdir / "runs" / "smoke_video")
-    assert {"charts/episodic_return", "charts/SPS", "losses/td_loss", "losses/recon_loss", "losses/q_demo",
-            "losses/q_agent"} <= set(curves)
+    assert {
+        "charts/episodic_return",
+        "charts/SPS",
+        "losses/td_loss",
+        "losses/recon_loss",
+        "losses/q_demo",
+        "losses/q_agent",
+    } <= set(curves)
     assert curves["charts/episodic_return"][1].tolist() == [e["logs"] for e in metrics["episodes"]]
     for stage in ("treechop", "obtain_diamond"):  # 8 steps, actions repeated in pairs, the start frame included
         assert [v["frames"] for v in metrics["videos"][stage]] == [9] * 3
@@ -143,12 +205,16 @@ def test_demo_stacks_are_every_skipth_observation_with_its_vector(tiny_dataset):
     demos = choptree.demo_transitions(pipe, actions, frame_stack=3, frame_skip=2, truncate_before_planks=False)
     traj = pipe.load_trajectory(pipe.get_trajectory_names()[0])
     frames, vector, action, next_frames, next_vector, done = (
-        *demos.stacks(demos.obs[:10]), demos.action[:10], *demos.stacks(demos.next_obs[:10]), demos.done[:10])
+        *demos.stacks(demos.obs[:10]),
+        demos.action[:10],
+        *demos.stacks(demos.next_obs[:10]),
+        demos.done[:10],
+    )
     for i in range(10):
         t = 2 * i
         history = np.clip(t + 2 * np.arange(-2, 1), 0, None)
-        assert np.array_equal(frames[i], choptree.grey(traj.pov[history]))
-        assert np.array_equal(next_frames[i], choptree.grey(traj.pov[history + 2]))
+        assert np.array_equal(frames[i], seihai.grey(traj.pov[history]))
+        assert np.array_equal(next_frames[i], seihai.grey(traj.pov[history + 2]))
         assert np.array_equal(vector[i], traj.obs_vector[t]) and np.array_equal(next_vector[i], traj.obs_vector[t + 2])
     assert np.array_equal(action, seihai.nearest_codebook_action(traj.action_vector[0:20:2], actions))
     assert not done.any()
@@ -160,7 +226,7 @@ def test_agent_replay_stacks_match_the_frame_stack_through_resets_and_wraparound
     rng = np.random.default_rng(0)
     n, k, capacity = 3, 3, 10
     agent = choptree.Transitions(capacity, choptree.agent_observation_capacity(capacity, n, k), k)
-    reference = choptree.FrameStack(k)
+    reference = seihai.FrameStack(k)
 
     def observe():
         pov = rng.integers(0, 256, (n, 64, 64, 3), dtype=np.uint8)
@@ -169,40 +235,78 @@ def test_agent_replay_stacks_match_the_frame_stack_through_resets_and_wraparound
     obs = observe()
     stack, expected_stack = agent.first_stacks(obs), reference.push(obs["pov"])
     expected_vector, kept = obs["vector"], {}
-    for step in range(40):
+    for _step in range(40):
         frames, vector = agent.stacks(stack)
         assert np.array_equal(frames, expected_stack) and np.array_equal(vector, expected_vector)
         next_obs, ended = observe(), rng.random(n) < 0.3  # ended rows: next_obs is the episode's last observation
         obs = {key: np.where(ended.reshape(-1, *[1] * (v.ndim - 1)), observe()[key], v) for key, v in next_obs.items()}
-        expected_next = np.concatenate([expected_stack[:, 1:], choptree.grey(next_obs["pov"])[:, None]], axis=1)
+        expected_next = np.concatenate([expected_stack[:, 1:], seihai.grey(next_obs["pov"])[:, None]], axis=1)
         for row in range(n):
             kept[(agent.cursor + row) % capacity] = (expected_stack[row], expected_next[row], next_obs["vector"][row])
-        stack = agent.add_step(stack, np.arange(n), next_obs, ended.astype(np.float32), obs, ended)
+        stack = agent.add_step(stack, np.arange(n), next_obs, ended.astype(np.float32), obs, ended, np.arange(n) + 5)
         expected_stack, expected_vector = reference.push(obs["pov"], ended), obs["vector"]
         for j, (obs_frames, next_frames, next_vector) in kept.items():
-            assert np.array_equal(agent.stacks(agent.obs[j:j + 1])[0][0], obs_frames)
-            stored_next, stored_vector = agent.stacks(agent.next_obs[j:j + 1])
+            assert np.array_equal(agent.stacks(agent.obs[j : j + 1])[0][0], obs_frames)
+            stored_next, stored_vector = agent.stacks(agent.next_obs[j : j + 1])
             assert np.array_equal(stored_next[0], next_frames) and np.array_equal(stored_vector[0], next_vector)
-    assert agent.size == capacity
+    assert agent.size == capacity and (agent.prev_action == agent.action + 5).all()
 
 
-def test_flat_sqil_with_obs_vector_trains_loads_and_acts_on_row_subsets(workdir, tiny_dataset, monkeypatch):
+def test_demo_transitions_previous_action_is_the_last_label_and_a_start_token_at_each_demo(workdir, tiny_dataset):
+    import mineworld.data
+
+    actions = seihai.load_codebooks(workdir / "codebooks.npz").flat_actions
+    pipe = mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=str(tiny_dataset))
+    demos = choptree.demo_transitions(pipe, actions, frame_stack=2, frame_skip=1, truncate_before_planks=False)
+    starts = np.flatnonzero(demos.prev_action[: demos.size] == len(actions))
+    assert starts.tolist()[0] == 0 and len(starts) == len(pipe.get_trajectory_names())
+    inside = np.setdiff1d(np.arange(demos.size), starts)
+    assert (demos.prev_action[inside] == demos.action[inside - 1]).all()
+
+
+@pytest.mark.parametrize("prev_action", [False, True])
+def test_flat_sqil_with_obs_vector_trains_loads_and_acts_on_row_subsets(
+    prev_action, workdir, tiny_dataset, monkeypatch
+):
     monkeypatch.chdir(workdir)
-    metrics = _train(tiny_dataset, "flat.pt", "--treechop-fraction", "0", "--no-truncate-demos", "--action-set",
-                     "flat", "--obs-vector", "--eval-episodes", "0")
+    metrics = _train(
+        tiny_dataset,
+        "flat.pt",
+        "--treechop-fraction",
+        "0",
+        "--no-truncate-demos",
+        "--action-set",
+        "flat",
+        "--obs-vector",
+        "--prev-action" if prev_action else "--no-prev-action",
+        "--eval-episodes",
+        "0",
+    )
     assert {e["stage"] for e in metrics["episodes"]} == {"obtain_diamond"} and metrics["losses"]
     assert metrics["limit_sps"] > 0 and metrics["share_of_limit"] > 0
     codebooks = seihai.load_codebooks("codebooks.npz")
     policy = choptree.load_policy("flat.pt", expect={"codebook_fingerprint": codebooks.fingerprint})
     assert np.array_equal(policy.actions, codebooks.flat_actions) and len(policy.actions) > 60
-    assert policy.model.vector_branch is not None
+    assert policy.model.vector_branch is not None and (policy.model.prev_action is not None) == prev_action
     rng = np.random.default_rng(0)
-    steps = [{"pov": rng.integers(0, 256, (5, 64, 64, 3), dtype=np.uint8),
-              "vector": rng.normal(size=(5, 64)).astype(np.float32)} for _ in range(2)]
+    steps = [
+        {
+            "pov": rng.integers(0, 256, (5, 64, 64, 3), dtype=np.uint8),
+            "vector": rng.normal(size=(5, 64)).astype(np.float32),
+        }
+        for _ in range(2)
+    ]
     # The vector is an input: other vectors, other values.
     frames = policy.stack.push(steps[0]["pov"])
-    q = [policy.model(torch.as_tensor(frames), torch.as_tensor(v)) for v in (steps[0]["vector"], -steps[0]["vector"])]
+    start = torch.full((5,), len(policy.actions)) if prev_action else None
+    q = [
+        policy.model(torch.as_tensor(frames), torch.as_tensor(v), start)
+        for v in (steps[0]["vector"], -steps[0]["vector"])
+    ]
     assert not torch.allclose(q[0], q[1])
+    if prev_action:  # the previous action is an input too
+        other = policy.model(torch.as_tensor(frames), torch.as_tensor(steps[0]["vector"]), torch.zeros(5, dtype=int))
+        assert not torch.allclose(q[0], other)
     # Acting for rows 1 and 3 alone (env_ids) gives what acting for all five gives them: per-env frame stacks.
     whole, subset = (choptree.load_policy("flat.pt") for _ in range(2))
     whole.greedy = subset.greedy = True

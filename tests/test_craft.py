@@ -1,14 +1,15 @@
 """Smoke tests of craft_wooden.py and craft_stone.py on the tiny real dataset: train with tiny flags, load the
 artifact, act in the box, refuse mismatches."""
+
 import shutil
 
 import numpy as np
 import pytest
+from conftest import codebooks_in
 
 import craft_stone
 import craft_wooden
 import seihai
-from conftest import codebooks_in
 
 
 @pytest.fixture(scope="module")
@@ -19,13 +20,28 @@ def workdir(tiny_codebooks, tmp_path_factory):
 
 def _obs(batch: int) -> dict:
     rng = np.random.default_rng(0)
-    return {"vector": rng.uniform(-1.2, 1.2, (batch, 64)).astype(np.float32),
-            "pov": np.zeros((batch, 64, 64, 3), np.uint8)}
+    return {
+        "vector": rng.uniform(-1.2, 1.2, (batch, 64)).astype(np.float32),
+        "pov": np.zeros((batch, 64, 64, 3), np.uint8),
+    }
 
 
 def _flags(tiny_dataset, out: str, *extra: str) -> list[str]:
-    return ["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz", "--out", out, "--run-name", "smoke",
-            "--eval-episodes", "4", "--eval-max-steps", "30", *extra]
+    return [
+        "--data-dir",
+        str(tiny_dataset),
+        "--codebooks",
+        "codebooks.npz",
+        "--out",
+        out,
+        "--run-name",
+        "smoke",
+        "--eval-episodes",
+        "4",
+        "--eval-max-steps",
+        "30",
+        *extra,
+    ]
 
 
 def test_craft_wooden_trains_loads_and_acts(workdir, tiny_dataset, monkeypatch):
@@ -46,8 +62,12 @@ def test_craft_wooden_trains_loads_and_acts(workdir, tiny_dataset, monkeypatch):
 
 def test_craft_wooden_same_seed_same_result(workdir, tiny_dataset, monkeypatch):
     monkeypatch.chdir(workdir)
-    runs = [craft_wooden.train(craft_wooden.parse_args(_flags(tiny_dataset, f"cw{i}.pt", "--epochs", "3",
-                                                              "--eval-episodes", "0"))) for i in range(2)]
+    runs = [
+        craft_wooden.train(
+            craft_wooden.parse_args(_flags(tiny_dataset, f"cw{i}.pt", "--epochs", "3", "--eval-episodes", "0"))
+        )
+        for i in range(2)
+    ]
     assert runs[0]["train_accuracy"] == runs[1]["train_accuracy"]
     weights = [craft_wooden.load_policy(f"cw{i}.pt").model.state_dict() for i in range(2)]
     assert all(np.array_equal(weights[0][k], weights[1][k]) for k in weights[0])

@@ -1,5 +1,6 @@
 """mineworld.data: minerl.data's API and semantics, the fast paths, provenance checks, errors that name the
 file, and real MineRL data (recording.mp4 with minerl's frame alignment)."""
+
 from __future__ import annotations
 
 import json
@@ -27,14 +28,23 @@ def write_trajectory(env_dir: Path, name: str, n: int, tag: int, pov: bool = Tru
     vector[:, 0], vector[:, 1] = steps, tag
     action = np.zeros((n, 64), np.float32)
     action[:, 0], action[:, 1] = steps[:-1] + 0.5, tag
-    arrays = {"reward": (100 * tag + steps[:-1]).astype(np.float32), "action$vector": action,
-              "observation$vector": vector}
+    arrays = {
+        "reward": (100 * tag + steps[:-1]).astype(np.float32),
+        "action$vector": action,
+        "observation$vector": vector,
+    }
     if pov:
-        arrays["observation$pov"] = np.broadcast_to((np.arange(n + 1) % 256).astype(np.uint8)[:, None, None, None],
-                                                    (n + 1, 64, 64, 3))
+        arrays["observation$pov"] = np.broadcast_to(
+            (np.arange(n + 1) % 256).astype(np.uint8)[:, None, None, None], (n + 1, 64, 64, 3)
+        )
     np.savez_compressed(directory / "rendered.npz", **arrays)
-    meta = {"success": False, "duration_steps": n, "total_reward": float(arrays["reward"].sum()),
-            "stream_name": name, **metadata}
+    meta = {
+        "success": False,
+        "duration_steps": n,
+        "total_reward": float(arrays["reward"].sum()),
+        "stream_name": name,
+        **metadata,
+    }
     (directory / "metadata.json").write_text(json.dumps(meta))
 
 
@@ -44,8 +54,9 @@ def root(tmp_path: Path) -> Path:
     env_dir = tmp_path / OD
     for i, n in enumerate(LENGTHS):
         write_trajectory(env_dir, f"t{i}", n, tag=i)
-    (env_dir / "dataset.json").write_text(json.dumps(
-        {"env_id": "mineworld/ObtainDiamondVectorObf-v0", "obf_key": 4, "texture_key": 1, "made_with": {}}))
+    (env_dir / "dataset.json").write_text(
+        json.dumps({"env_id": "mineworld/ObtainDiamondVectorObf-v0", "obf_key": 4, "texture_key": 1, "made_with": {}})
+    )
     return tmp_path
 
 
@@ -100,8 +111,12 @@ def test_batch_iter_runs_rows_through_whole_trajectories_as_minerl(root):
                 assert step[t] == step[t - 1] + 1 and tag[t] == tag[t - 1]
         assert all(done[t] == (step[t] == LENGTHS[int(tag[t])] - 1) for t in range(len(step)))
     # An epoch visits each trajectory at most once; the leftover is dropped as minerl does.
-    seen = {(int(b[0]["vector"][r, t, 1]), int(b[0]["vector"][r, t, 0])) for b in batches for r in range(2)
-            for t in range(4)}
+    seen = {
+        (int(b[0]["vector"][r, t, 1]), int(b[0]["vector"][r, t, 0]))
+        for b in batches
+        for r in range(2)
+        for t in range(4)
+    }
     assert len(seen) == 4 * 2 * len(batches) <= sum(LENGTHS)
     again = list(pipe.batch_iter(batch_size=2, seq_len=4, num_epochs=1, seed=3))
     assert all(np.array_equal(a[0]["vector"], b[0]["vector"]) for a, b in zip(batches, again))
@@ -253,7 +268,7 @@ def test_real_minerl_video_alignment(minerl_root):
 
 
 def test_align_frames_refuses_a_short_video():
-    frames = indexed_frames("x")[:COUNT - 1]
+    frames = indexed_frames("x")[: COUNT - 1]
     with pytest.raises(data.DatasetError, match="recording.mp4: 19 frames, true_video_frame_count=20"):
         data.align_frames(frames, 10, COUNT, "recording.mp4")
     with pytest.raises(data.DatasetError, match="30 states"):
@@ -317,8 +332,11 @@ def test_nan_values_and_a_float_pov_are_refused_on_load(root, record):
     _rewrite(root / OD / "t2", record, reward=traj.reward, **{"observation$vector": vectors})
     with pytest.raises(data.DatasetError, match=r"'observation\$vector' has 1 NaN or infinite values \(first in row 2"):
         pipe.transitions(["t2"])
-    _rewrite(root / OD / "t2", record, **{"observation$vector": traj.obs_vector,
-                                          "observation$pov": traj.pov.astype(np.float32)})
+    _rewrite(
+        root / OD / "t2",
+        record,
+        **{"observation$vector": traj.obs_vector, "observation$pov": traj.pov.astype(np.float32)},
+    )
     with pytest.raises(data.DatasetError, match=r"'observation\$pov' is float32, expected uint8"):
         pipe.load_trajectory("t2")
     assert pipe.load_trajectory("t2", include_pov=False).reward.tolist() == traj.reward.tolist()
@@ -339,8 +357,11 @@ def test_a_checksum_in_metadata_catches_a_flipped_bit_and_a_recorded_size_a_trun
             load()
     pipe.fingerprint()  # the size is right: only the content check can tell
     npz.write_bytes(bytes(blob[:-10]))
-    with pytest.raises(data.DatasetError, match=rf"^{npz}: damaged \({len(blob) - 10} bytes, metadata.json records "
-                                                rf"{len(blob)}\)"):
+    with pytest.raises(
+        data.DatasetError,
+        match=rf"^{npz}: damaged \({len(blob) - 10} bytes, metadata.json records "
+        rf"{len(blob)}\)",
+    ):
         pipe.fingerprint()
 
 

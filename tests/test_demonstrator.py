@@ -1,4 +1,5 @@
 """The scripted demonstrator: its episodes are legal, replayable in the registered envs, and reproducible."""
+
 from __future__ import annotations
 
 import gymnasium
@@ -126,9 +127,13 @@ def test_obtain_diamond_players_make_tools_and_differ():
     assert len({ep.meta["steps"] for ep in episodes}) == len(episodes)
     for ep in episodes:  # milestones come in tech-tree order
         items = ep.meta["items"]
-        for later, earlier in (("planks", "log"), ("wooden_pickaxe", "crafting_table"),
-                               ("stone_pickaxe", "cobblestone"), ("iron_ingot", "iron_ore"),
-                               ("diamond", "iron_pickaxe")):
+        for later, earlier in (
+            ("planks", "log"),
+            ("wooden_pickaxe", "crafting_table"),
+            ("stone_pickaxe", "cobblestone"),
+            ("iron_ingot", "iron_ore"),
+            ("diamond", "iron_pickaxe"),
+        ):
             if items[later] >= 0:
                 assert 0 <= items[earlier] < items[later]
 

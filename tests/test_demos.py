@@ -1,5 +1,6 @@
 """The dataset writer: MineRL's layout, the data against the env it claims, the shared compressed bytes, atomic
 writes and resuming, and the summary."""
+
 from __future__ import annotations
 
 import json
@@ -25,11 +26,14 @@ def fake_play(task, world_seed, skill_seed, obf_key=0, texture_key=0) -> Episode
     rng = np.random.default_rng([world_seed, skill_seed])
     n = int(rng.integers(5, 20))
     names = demos.DATASETS[task]
-    return Episode(pov=rng.integers(0, 256, (n + 1, 64, 64, 3), dtype=np.uint8),
-                   obs_vector=rng.uniform(-1, 1, (n + 1, 64)).astype(np.float32),
-                   action_vector=rng.uniform(-1, 1, (n, 64)).astype(np.float32),
-                   rewards={r: rng.random(n).astype(np.float32) for r in names}, success=n % 2 == 0,
-                   meta={"items": {"log": 0, "diamond": n - 1 if n % 2 == 0 else -1}, "skill": {"slip": 0.1}})
+    return Episode(
+        pov=rng.integers(0, 256, (n + 1, 64, 64, 3), dtype=np.uint8),
+        obs_vector=rng.uniform(-1, 1, (n + 1, 64)).astype(np.float32),
+        action_vector=rng.uniform(-1, 1, (n, 64)).astype(np.float32),
+        rewards={r: rng.random(n).astype(np.float32) for r in names},
+        success=n % 2 == 0,
+        meta={"items": {"log": 0, "diamond": n - 1 if n % 2 == 0 else -1}, "skill": {"slip": 0.1}},
+    )
 
 
 def failing_play(task, world_seed, skill_seed, obf_key=0, texture_key=0) -> Episode:
@@ -46,7 +50,7 @@ def test_layout_keys_shapes_and_metadata(tiny_dataset):
         names = sorted(n for n in os.listdir(tiny_dataset / env_dir) if n != "dataset.json")
         assert len(names) == 3 and all(n.startswith("v3_") for n in names)
         info = json.loads((tiny_dataset / env_dir / "dataset.json").read_text())
-        assert info["env_id"] == "mineworld/" + env_dir[len("MineRL"):]
+        assert info["env_id"] == "mineworld/" + env_dir[len("MineRL") :]
         assert (info["obf_key"], info["texture_key"], info["made_with"]["seed"]) == (0, 0, 0)
         for name in names:
             traj = tiny_dataset / env_dir / name
@@ -161,8 +165,24 @@ def test_summary_rates_from_metadata(tmp_path):
 
 
 def test_cli_writes_with_the_real_demonstrator(tmp_path, capsys):
-    demos.main(["--out", str(tmp_path), "--treechop", "1", "--obtain-diamond", "1", "--seed", "7",
-                "--obf-key", "3", "--texture-key", "2", "--workers", "1"])
+    demos.main(
+        [
+            "--out",
+            str(tmp_path),
+            "--treechop",
+            "1",
+            "--obtain-diamond",
+            "1",
+            "--seed",
+            "7",
+            "--obf-key",
+            "3",
+            "--texture-key",
+            "2",
+            "--workers",
+            "1",
+        ]
+    )
     printed = capsys.readouterr().out
     assert "[2/2]" in printed and "success" in printed and "median length" in printed and "wall time" in printed
     pipe = data.make("mineworld/TreechopVectorObf-v0", tmp_path)
@@ -181,7 +201,7 @@ def test_raw_datasets_replay_through_load_data_with_item_names(every_dataset):
         steps = list(pipe.load_data(name, include_metadata=True))
         env = make_env(pipe.env_kwargs["env_id"], texture_key=pipe.env_kwargs["texture_key"])
         obs, _ = env.reset(seed=steps[0][5]["world_seed"])
-        for t, (state, action, reward, next_state, done, _) in enumerate(steps):
+        for t, (state, action, reward, _next_state, _done, _) in enumerate(steps):
             for item in ("log", "planks", "iron_pickaxe"):
                 assert obs["inventory"][item] == state["inventory"][item], (env_dir, t, item)
             assert T.MAINHAND[obs["equipped_items"]["mainhand"]["type"]] == state["equipped_items.mainhand.type"]
@@ -215,13 +235,14 @@ def test_iron_pickaxe_datasets_end_on_the_iron_pickaxe(every_dataset):
             made = whole.metadata["demonstrator"]["items"]["iron_pickaxe"]
             assert len(cut) == (made + 1 if made >= 0 else len(whole))
             assert cut.metadata["success"] == str(made >= 0)
-            np.testing.assert_array_equal(cut.obs_vector, whole.obs_vector[:len(cut) + 1])
+            np.testing.assert_array_equal(cut.obs_vector, whole.obs_vector[: len(cut) + 1])
             if "Dense" not in env_dir:
-                np.testing.assert_array_equal(cut.reward, whole.reward[:len(cut)])
+                np.testing.assert_array_equal(cut.reward, whole.reward[: len(cut)])
         # The IronPickaxe env ends exactly where its data does.
         traj = pipe.load_trajectory(name)
-        env = make_env(pipe.env_kwargs["env_id"], obf_key=pipe.env_kwargs["obf_key"],
-                       texture_key=pipe.env_kwargs["texture_key"])
+        env = make_env(
+            pipe.env_kwargs["env_id"], obf_key=pipe.env_kwargs["obf_key"], texture_key=pipe.env_kwargs["texture_key"]
+        )
         env.reset(seed=traj.metadata["world_seed"])
         ends = [any(env.step({"vector": a})[2:4]) for a in traj.action_vector]
         assert ends[-1] == (traj.metadata["success"] == "True") and not any(ends[:-1])
@@ -229,8 +250,9 @@ def test_iron_pickaxe_datasets_end_on_the_iron_pickaxe(every_dataset):
 
 def test_old_layout_roots_are_read_but_not_extended(tmp_path):
     old = tmp_path / ENV_DIRS[0] / "0000-world1"
-    demos.write_dataset(tmp_path, treechop=1, obtain_diamond=0, workers=1, play=fake_play,
-                        datasets=[ENV_DIRS[0]], **QUIET)
+    demos.write_dataset(
+        tmp_path, treechop=1, obtain_diamond=0, workers=1, play=fake_play, datasets=[ENV_DIRS[0]], **QUIET
+    )
     (name,) = data.make(ENV_DIRS[0], tmp_path).get_trajectory_names()
     os.rename(tmp_path / ENV_DIRS[0] / name, old)  # what mineworld wrote before the v3 layout
     os.remove(tmp_path / "VERSION")
@@ -240,8 +262,15 @@ def test_old_layout_roots_are_read_but_not_extended(tmp_path):
     with pytest.raises(ValueError, match="unknown dataset 'MineRLNavigate-v0'"):
         demos.write_dataset(tmp_path / "new", treechop=1, obtain_diamond=0, datasets=["MineRLNavigate-v0"], **QUIET)
     with pytest.raises(ValueError, match="no raw_actions"):
-        demos.write_dataset(tmp_path / "raw", treechop=1, obtain_diamond=0, workers=1, play=fake_play,
-                            datasets=["MineRLTreechop-v0"], **QUIET)
+        demos.write_dataset(
+            tmp_path / "raw",
+            treechop=1,
+            obtain_diamond=0,
+            workers=1,
+            play=fake_play,
+            datasets=["MineRLTreechop-v0"],
+            **QUIET,
+        )
 
 
 def test_resuming_rewrites_damaged_trajectories_byte_for_byte(tmp_path):

@@ -1,13 +1,14 @@
 """digstone.py: the LarMI loss by hand and its margin, that it can be driven to zero, and a CleanRL-like smoke
 run on the tiny real dataset (train offline, load the checkpoint, act in the box, refuse mismatches)."""
+
 import numpy as np
 import pytest
 import torch
+from conftest import codebooks_in
 
 import choptree
 import digstone
 import seihai
-from conftest import codebooks_in
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +33,9 @@ def test_larmi_margin_behaviour():
     q = torch.tensor([[2.0, 1.0, 0.0]])
     assert digstone.larmi_loss(q, torch.tensor([0]), flat(0.8, 3)).item() == 0.0  # a_D leads by more than the margin
     assert torch.isclose(digstone.larmi_loss(q, torch.tensor([0]), flat(1.5, 3)), torch.tensor(0.5))  # but not by 1.5
-    assert torch.isclose(digstone.larmi_loss(q, torch.tensor([2]), flat(0.0, 3)), torch.tensor(2.0))  # T=0: max - Q(a_D)
+    assert torch.isclose(
+        digstone.larmi_loss(q, torch.tensor([2]), flat(0.0, 3)), torch.tensor(2.0)
+    )  # T=0: max - Q(a_D)
     equal = torch.zeros(1, 60)
     assert torch.isclose(digstone.larmi_loss(equal, torch.tensor([7]), flat(0.8, 60)), torch.tensor(0.8))  # all tied: T
     q = torch.tensor([[1.0, 1.2, 0.0]], requires_grad=True)
@@ -72,17 +75,45 @@ def test_larmi_training_separates_demo_actions():
 
 def test_digstone_trains_loads_acts_and_refuses_mismatch(workdir, tiny_dataset, monkeypatch):
     monkeypatch.chdir(workdir)
-    metrics = digstone.train(digstone.parse_args([
-        "--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz", "--out", "ds.pt", "--run-name", "smoke",
-        "--epochs", "2", "--channels", "4", "8", "8", "--hidden", "16", "--frame-stack", "2", "--threads", "1",
-        "--eval-episodes", "2", "--eval-max-steps", "10"]))
+    metrics = digstone.train(
+        digstone.parse_args(
+            [
+                "--data-dir",
+                str(tiny_dataset),
+                "--codebooks",
+                "codebooks.npz",
+                "--out",
+                "ds.pt",
+                "--run-name",
+                "smoke",
+                "--epochs",
+                "2",
+                "--channels",
+                "4",
+                "8",
+                "8",
+                "--hidden",
+                "16",
+                "--frame-stack",
+                "2",
+                "--threads",
+                "1",
+                "--eval-episodes",
+                "2",
+                "--eval-max-steps",
+                "10",
+            ]
+        )
+    )
     assert metrics["env_frames"] == 0 and metrics["n_train"] > 0 and len(metrics["history"]) == 2
     assert metrics["eval_env_frames"] == 2 * 2 * 10 and 0 <= metrics["eval"]["digstone"]["success_rate"] <= 1
     assert (workdir / "runs" / "smoke" / "digstone.json").exists()
     codebooks = seihai.load_codebooks("codebooks.npz")
     policy = digstone.load_policy("ds.pt", expect={"codebook_fingerprint": codebooks.fingerprint})
-    obs = {"pov": np.random.default_rng(0).integers(0, 256, (3, 64, 64, 3), dtype=np.uint8),
-           "vector": np.zeros((3, 64), np.float32)}
+    obs = {
+        "pov": np.random.default_rng(0).integers(0, 256, (3, 64, 64, 3), dtype=np.uint8),
+        "vector": np.zeros((3, 64), np.float32),
+    }
     actions = policy.act(obs)
     assert actions.shape == (3, 64) and np.abs(actions).max() <= 1.05
     assert all(any(np.array_equal(a, c) for c in codebooks.discrete_actions) for a in actions)

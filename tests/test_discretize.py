@@ -1,4 +1,5 @@
 """Smoke tests of discretize.py on the tiny real dataset."""
+
 import json
 
 import numpy as np
@@ -15,16 +16,18 @@ def codebook_run(tiny_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("discretize")
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(out)
-        args = discretize.parse_args(["--data-dir", str(tiny_dataset), "--out", str(out / "codebooks.npz"),
-                                      "--run-name", "smoke", *TINY_FLAGS])
+        args = discretize.parse_args(
+            ["--data-dir", str(tiny_dataset), "--out", str(out / "codebooks.npz"), "--run-name", "smoke", *TINY_FLAGS]
+        )
         codebooks = discretize.train(args)
     return out, codebooks
 
 
 def test_codebooks_shapes_and_provenance(codebook_run, tiny_dataset):
     out, codebooks = codebook_run
-    loaded = seihai.load_codebooks(out / "codebooks.npz",
-                                   expect={"obf_key": 0, "data_fingerprint": seihai.demos_fingerprint(tiny_dataset)})
+    loaded = seihai.load_codebooks(
+        out / "codebooks.npz", expect={"obf_key": 0, "data_fingerprint": seihai.demos_fingerprint(tiny_dataset)}
+    )
     assert loaded.discrete_actions.shape == (60, 64) and loaded.meta["n_moving"] == 30
     for key in ("craft_wooden_actions", "craft_stone_actions"):
         centroids = getattr(loaded, key)
@@ -39,8 +42,11 @@ def test_codebooks_shapes_and_provenance(codebook_run, tiny_dataset):
 def test_same_seed_same_codebooks(codebook_run, tiny_dataset, tmp_path, monkeypatch):
     _, codebooks = codebook_run
     monkeypatch.chdir(tmp_path)
-    again = discretize.train(discretize.parse_args(["--data-dir", str(tiny_dataset), "--out",
-                                                    str(tmp_path / "cb.npz"), "--run-name", "again", *TINY_FLAGS]))
+    again = discretize.train(
+        discretize.parse_args(
+            ["--data-dir", str(tiny_dataset), "--out", str(tmp_path / "cb.npz"), "--run-name", "again", *TINY_FLAGS]
+        )
+    )
     assert again.fingerprint == codebooks.fingerprint
 
 

@@ -1,5 +1,6 @@
 """The gymnasium surface: registration, check_env, the native vector env against single envs, autoreset with
 RecordEpisodeStatistics, reset options, seeding and fuzzing."""
+
 from __future__ import annotations
 
 import re
@@ -24,10 +25,11 @@ RAW = "mineworld/ObtainDiamond-v0"
 
 
 def test_all_ids_registered_with_both_entry_points():
-    assert set(mineworld.ENV_IDS) == {f"mineworld/{t}{s}-v0" for t in ("Treechop", "ObtainDiamond",
-                                                                      "ObtainDiamondDense", "ObtainIronPickaxe",
-                                                                      "ObtainIronPickaxeDense")
-                                      for s in ("", "VectorObf")}
+    assert set(mineworld.ENV_IDS) == {
+        f"mineworld/{t}{s}-v0"
+        for t in ("Treechop", "ObtainDiamond", "ObtainDiamondDense", "ObtainIronPickaxe", "ObtainIronPickaxeDense")
+        for s in ("", "VectorObf")
+    }
     for env_id in mineworld.ENV_IDS:
         spec = gymnasium.spec(env_id)
         assert spec.entry_point == "mineworld.envs:MineEnv"
@@ -114,9 +116,15 @@ def _craft_vectors(envs, rng: np.random.Generator) -> np.ndarray:
 
 def test_record_episode_statistics_and_final_obs_under_same_step_autoreset():
     n, limit = 4, 6
-    envs = RecordEpisodeStatistics(gymnasium.make_vec(
-        "mineworld/ObtainDiamondDenseVectorObf-v0", num_envs=n, max_episode_steps=limit,
-        start_inventory={"log": 40}, info_state=True))
+    envs = RecordEpisodeStatistics(
+        gymnasium.make_vec(
+            "mineworld/ObtainDiamondDenseVectorObf-v0",
+            num_envs=n,
+            max_episode_steps=limit,
+            start_inventory={"log": 40},
+            info_state=True,
+        )
+    )
     obs, info = envs.reset(seed=3)
     world = envs.unwrapped.core.world
     world.steps[:] = np.arange(n)  # stagger the first episodes: env i's first episode lasts limit - i steps
@@ -124,7 +132,7 @@ def test_record_episode_statistics_and_final_obs_under_same_step_autoreset():
     rng = np.random.default_rng(0)
     returns, lengths, crafts = np.zeros(n), np.zeros(n, dtype=int), np.zeros(n, dtype=int)
     seen = []
-    for t in range(3 * limit):
+    for _t in range(3 * limit):
         vectors = _craft_vectors(envs, rng)
         crafted = envs.unwrapped.core.obfuscator.decode_action(vectors).craft > 0
         obs, reward, terminated, truncated, info = envs.step({"vector": vectors})
@@ -203,19 +211,31 @@ def test_fuzzed_action_vectors_never_crash_and_keep_the_worlds_invariants():
     integers, and finite values far outside it (clipped); observations stay in their space and the world's
     state stays legal."""
     n, steps = 32, 625
-    start = {"log": 5, "planks": 6, "stick": 4, "cobblestone": 9, "coal": 2, "iron_ore": 2, "crafting_table": 1,
-             "furnace": 1, "wooden_pickaxe": 1}  # so that random crafts and placements change something
-    envs = gymnasium.make_vec(OBF, num_envs=n, max_episode_steps=100, info_state=True, start_inventory=start,
-                              start_equipped="wooden_pickaxe")
+    start = {
+        "log": 5,
+        "planks": 6,
+        "stick": 4,
+        "cobblestone": 9,
+        "coal": 2,
+        "iron_ore": 2,
+        "crafting_table": 1,
+        "furnace": 1,
+        "wooden_pickaxe": 1,
+    }  # so that random crafts and placements change something
+    envs = gymnasium.make_vec(
+        OBF, num_envs=n, max_episode_steps=100, info_state=True, start_inventory=start, start_equipped="wooden_pickaxe"
+    )
     envs.reset(seed=2)
     world = envs.unwrapped.core.world
     at_start, changed = world.inventory.copy(), 0
     rng = np.random.default_rng(2)
-    kinds = (lambda: rng.uniform(ACTION_LOW, ACTION_HIGH, (n, 64)).astype(np.float32),
-             lambda: rng.choice([ACTION_LOW, ACTION_HIGH], (n, 64)).astype(np.float32),
-             lambda: np.zeros((n, 64), np.float32),
-             lambda: rng.integers(-1, 2, (n, 64)),
-             lambda: rng.uniform(-5, 5, (n, 64)) * rng.choice([1, 1e30], (n, 1)))
+    kinds = (
+        lambda: rng.uniform(ACTION_LOW, ACTION_HIGH, (n, 64)).astype(np.float32),
+        lambda: rng.choice([ACTION_LOW, ACTION_HIGH], (n, 64)).astype(np.float32),
+        lambda: np.zeros((n, 64), np.float32),
+        lambda: rng.integers(-1, 2, (n, 64)),
+        lambda: rng.uniform(-5, 5, (n, 64)) * rng.choice([1, 1e30], (n, 1)),
+    )
     for t in range(steps):
         obs, reward, terminated, truncated, info = envs.step({"vector": kinds[t % len(kinds)]()})
         assert envs.observation_space.contains(obs)
@@ -250,8 +270,10 @@ def test_out_of_box_values_are_clipped_as_minerl_takes_them():
 BAD_VECTORS = [  # (vector env batch of 4, what the one-line refusal names)
     (lambda z: np.where(np.arange(64) == 5, np.nan, z), r"NaN or infinity \(first at index \[0, 5\]: nan\)"),
     (lambda z: np.where(np.arange(64) == 7, -np.inf, z), r"NaN or infinity .*-inf"),
-    (lambda z: z.astype(np.complex64), "dtype complex64"), (lambda z: z.astype(bool), "dtype bool"),
-    (lambda z: z.astype(np.float16), "dtype float16"), (lambda z: z.astype(object), "dtype object"),
+    (lambda z: z.astype(np.complex64), "dtype complex64"),
+    (lambda z: z.astype(bool), "dtype bool"),
+    (lambda z: z.astype(np.float16), "dtype float16"),
+    (lambda z: z.astype(object), "dtype object"),
     (lambda z: z.reshape(2, 128), r"shape \(2, 128\), expected \(4, 64\) \(one row per env; nothing is reshaped\)"),
     (lambda z: z.reshape(256), r"shape \(256,\), expected \(4, 64\)"),
     (lambda z: z[:, :63], r"shape \(4, 63\), expected \(4, 64\)"),
@@ -286,14 +308,16 @@ def test_raw_actions_out_of_their_spaces_are_refused():
     envs = gymnasium.make_vec(RAW, num_envs=2)
     envs.reset(seed=0)
     good = envs.action_space.sample()
-    cases = [({"forward": np.array([0, 2])}, r"action\['forward'\] = 2 is not one of 0..1"),
-             ({"craft": np.array([1.7, 0])}, r"action\['craft'\] = 1.7 is not one of 0..4 \(none, torch"),
-             ({"equip": np.array([-1, 0])}, r"action\['equip'\] = -1 is not one of 0..7"),
-             ({"camera": np.array([[0, np.nan], [0, 0]])}, r"action\['camera'\] holds NaN"),
-             ({"camera": np.zeros(2)}, r"action\['camera'\] has shape \(2,\), expected \(2, 2\)"),
-             ({"attack": np.ones(3, int)}, r"action\['attack'\] has shape \(3,\), expected \(2,\)"),
-             ({"craft": np.array(["planks", "plank"])}, r"action\['craft'\] = 'plank' is not one of \('none'"),
-             ({"craft": np.array(["planks"])}, r"action\['craft'\] has shape \(1,\), expected \(2,\)")]
+    cases = [
+        ({"forward": np.array([0, 2])}, r"action\['forward'\] = 2 is not one of 0..1"),
+        ({"craft": np.array([1.7, 0])}, r"action\['craft'\] = 1.7 is not one of 0..4 \(none, torch"),
+        ({"equip": np.array([-1, 0])}, r"action\['equip'\] = -1 is not one of 0..7"),
+        ({"camera": np.array([[0, np.nan], [0, 0]])}, r"action\['camera'\] holds NaN"),
+        ({"camera": np.zeros(2)}, r"action\['camera'\] has shape \(2,\), expected \(2, 2\)"),
+        ({"attack": np.ones(3, int)}, r"action\['attack'\] has shape \(3,\), expected \(2,\)"),
+        ({"craft": np.array(["planks", "plank"])}, r"action\['craft'\] = 'plank' is not one of \('none'"),
+        ({"craft": np.array(["planks"])}, r"action\['craft'\] has shape \(1,\), expected \(2,\)"),
+    ]
     for change, message in cases:
         with pytest.raises(ValueError, match=message):
             envs.step(good | change)
@@ -301,11 +325,17 @@ def test_raw_actions_out_of_their_spaces_are_refused():
     envs.step(good | {"craft": np.array(["planks", "none"])})  # MineRL's item names
 
 
-@pytest.mark.parametrize("make", [lambda: gymnasium.make_vec(OBF, num_envs=0),
-                                  lambda: mineworld.make_vec_env(OBF, 0),
-                                  lambda: mineworld.make_vec_env("MineRLObtainDiamondVectorObf-v0", 0),
-                                  lambda: gymnasium.make_vec(OBF, num_envs=2, max_episode_steps=0),
-                                  lambda: MineEnv(max_episode_steps=-5), lambda: MineVectorEnv(num_envs=2.5)])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: gymnasium.make_vec(OBF, num_envs=0),
+        lambda: mineworld.make_vec_env(OBF, 0),
+        lambda: mineworld.make_vec_env("MineRLObtainDiamondVectorObf-v0", 0),
+        lambda: gymnasium.make_vec(OBF, num_envs=2, max_episode_steps=0),
+        lambda: MineEnv(max_episode_steps=-5),
+        lambda: MineVectorEnv(num_envs=2.5),
+    ],
+)
 def test_empty_batches_and_step_limits_below_one_are_refused(make):
     with pytest.raises(ValueError, match=r"(num_envs|max_episode_steps)=.*(>= 1|needs)"):
         make()
@@ -329,8 +359,9 @@ def test_observations_handed_out_do_not_change_with_the_world():
 def test_bench_and_calibrate_run():
     assert bench.bench_single(50)[0] > 0 and bench.bench_vector(5, num_envs=4)[0] > 0
     report = calibrate.summarize(*calibrate.random_episodes(2, seed=0, num_envs=2))
-    assert report["episodes"] == 2 and report["contract_holds"] == (report["mean_score"] <= 5
-                                                                     and report["item_rates"]["wooden_pickaxe"] == 0)
+    assert report["episodes"] == 2 and report["contract_holds"] == (
+        report["mean_score"] <= 5 and report["item_rates"]["wooden_pickaxe"] == 0
+    )
 
 
 def test_pictures_write_png_reads_back(tmp_path):

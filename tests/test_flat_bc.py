@@ -1,33 +1,70 @@
 """flat_bc.py on the tiny real dataset: the flat action set holds the crafting actions, the network sees the pov
 and the vector, training stops early on the validation loss, and both variants (feed-forward, GRU) load and act
 on row subsets of a batch with per-env state."""
+
 import numpy as np
 import pytest
 import torch
+from conftest import codebooks_in
 
 import flat_bc
 import seihai
-from choptree import grey
-from conftest import codebooks_in
 
-TINY = ["--channels", "8", "16", "16", "--hidden", "32", "--vector-hidden", "8", "--batch-size", "64",
-        "--eval-episodes", "2", "--eval-max-steps", "20"]
+TINY = [
+    "--channels",
+    "8",
+    "16",
+    "16",
+    "--hidden",
+    "32",
+    "--vector-hidden",
+    "8",
+    "--batch-size",
+    "64",
+    "--eval-episodes",
+    "2",
+    "--eval-max-steps",
+    "20",
+]
 
 
 def _obs(n: int, seed: int = 0) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
-    return {"pov": rng.integers(0, 256, (n, 64, 64, 3), dtype=np.uint8),
-            "vector": rng.uniform(-1, 1, (n, 64)).astype(np.float32)}
+    return {
+        "pov": rng.integers(0, 256, (n, 64, 64, 3), dtype=np.uint8),
+        "vector": rng.uniform(-1, 1, (n, 64)).astype(np.float32),
+    }
 
 
 @pytest.mark.parametrize("memory", ["none", "gru"])
 def test_flat_bc_trains_stops_early_loads_and_acts(memory, tiny_dataset, tiny_codebooks, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     codebooks_in(tmp_path, tiny_codebooks)
-    metrics = flat_bc.train(flat_bc.parse_args(
-        ["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz", "--out", "bc.pt", "--run-name", "smoke",
-         "--memory", memory, "--seq-len", "16", "--frame-stack", "2", "--max-epochs", "3", "--patience", "1",
-         *TINY]))
+    metrics = flat_bc.train(
+        flat_bc.parse_args(
+            [
+                "--data-dir",
+                str(tiny_dataset),
+                "--codebooks",
+                "codebooks.npz",
+                "--out",
+                "bc.pt",
+                "--run-name",
+                "smoke",
+                "--memory",
+                memory,
+                "--seq-len",
+                "16",
+                "--frame-stack",
+                "2",
+                "--max-epochs",
+                "3",
+                "--patience",
+                "1",
+                *TINY,
+            ]
+        )
+    )
     history = metrics["history"]
     assert 1 <= len(history) <= 3 and metrics["updates"] > 0
     best = min(range(len(history)), key=lambda e: history[e]["validation_loss"])
@@ -62,7 +99,7 @@ def test_the_previous_action_is_an_input_kept_per_env_and_reset_by_the_mask():
     torch.manual_seed(0)
     model = flat_bc.PolicyNetwork(1, 5, [8, 16, 16], 16, 8, "none", prev_action_dim=4)
     obs = _obs(3)
-    frames = torch.as_tensor(grey(obs["pov"]))[:, None, None]
+    frames = torch.as_tensor(seihai.grey(obs["pov"]))[:, None, None]
     vectors = torch.as_tensor(obs["vector"])[:, None]
     with torch.no_grad():  # the same frame after different actions gets different logits
         after_0 = model(frames, vectors, torch.zeros(3, 1, dtype=torch.int64))[0]
@@ -79,7 +116,7 @@ def test_the_previous_action_is_an_input_kept_per_env_and_reset_by_the_mask():
     with torch.inference_mode():  # the policy's memory is made under inference mode
         fresh.prev_action[:] = 0
     fresh.act(obs, np.array([False, True, False]))  # greedy: the reset row acts from the start token, the others
-    with torch.no_grad():                           # from action 0
+    with torch.no_grad():  # from action 0
         greedy = [model(frames, vectors, torch.full((3, 1), prev))[0][:, 0].argmax(1) for prev in (0, 5)]
     assert fresh.prev_action.tolist() == [int(greedy[0][0]), int(greedy[1][1]), int(greedy[0][2])]
 
@@ -108,5 +145,7 @@ def test_frame_stacks_never_cross_a_demo_boundary():
     index, first = data.streams(np.array([0, 1]), 1, 2)  # one stream: the demos end to end, whole windows each
     assert index.tolist() == [[[0, 1], [2, 3], [4, -1]]] and first.tolist() == [[True, True, False]]
     index, first = data.streams(np.array([1, 0]), 2, 2)  # two streams, padded with empty windows
-    assert index.tolist() == [[[2, 3], [4, -1]], [[0, 1], [-1, -1]]] and first.tolist() == [[True, False],
-                                                                                              [True, False]]
+    assert index.tolist() == [[[2, 3], [4, -1]], [[0, 1], [-1, -1]]] and first.tolist() == [
+        [True, False],
+        [True, False],
+    ]

@@ -4,6 +4,7 @@ minerl 0.3.7's docs tutorials (data sampling, k-means over VectorObf actions), t
 data loading (k-means caches, SQIL's trajectory walker and reward boundaries, DQfD's buffer filling, the data
 check every submission ran) and gymnasium's own vector-env idioms. Also real MineRL data's exact layout
 (rendered.npz without the pov + recording.mp4 + metadata.json, no dataset.json), built here."""
+
 from __future__ import annotations
 
 import json
@@ -40,8 +41,7 @@ def minerl(monkeypatch, every_dataset):
 def test_data_sampling_tutorial_on_the_raw_obtain_diamond_data(minerl):
     dataset = minerl.data.make("MineRLObtainDiamond-v0")
     seen = 0
-    for current_state, action, reward, next_state, done in dataset.batch_iter(batch_size=1, num_epochs=1,
-                                                                                seq_len=32):
+    for current_state, action, reward, next_state, done in dataset.batch_iter(batch_size=1, num_epochs=1, seq_len=32):
         assert current_state["pov"][0].shape == (32, 64, 64, 3)
         assert reward.shape == (1, 32) and done.dtype == bool and np.isfinite(reward[-1]).all()
         assert set(current_state["inventory"]) == set(T.INVENTORY_ITEMS)
@@ -123,7 +123,7 @@ def test_dqfd_fills_its_buffer_with_metadata(minerl):
     trajectories = dat.get_trajectory_names()
     for trajectory in trajectories[:2]:
         first, frames, actions = True, [], []
-        for (state, a, r, next_state, done, meta) in dat.load_data(trajectory, include_metadata=True):
+        for state, a, _r, next_state, _done, meta in dat.load_data(trajectory, include_metadata=True):
             if first:
                 first = False
                 assert meta["stream_name"] == trajectory
@@ -226,8 +226,9 @@ def test_data_version_and_layout_checks(every_dataset, tmp_path):
     (tmp_path / "MineRLTreechop-v0").mkdir()
     with pytest.raises(data.DatasetVersionError, match=rf"{tmp_path / 'VERSION'}: data version '4'"):
         data.make("MineRLTreechop-v0", tmp_path)
-    assert issubclass(data.DatasetVersionError, RuntimeError) and issubclass(data.DatasetNotFoundError,
-                                                                           FileNotFoundError)
+    assert issubclass(data.DatasetVersionError, RuntimeError) and issubclass(
+        data.DatasetNotFoundError, FileNotFoundError
+    )
 
 
 # ---------------------------------------------------------------------- real MineRL data, its exact layout
@@ -243,17 +244,30 @@ def test_real_minerl_raw_layout_with_an_mp4(tmp_path):
     directory = tmp_path / "MineRLObtainDiamond-v0" / "v3_fixture_stream-1_0-12"
     directory.mkdir(parents=True)
     crafts = np.array(["none", "planks", "stick"] * 4)
-    arrays = {"reward": np.arange(n, dtype=np.float32), "action$camera": np.zeros((n, 2), np.float32),
-              "action$craft": crafts, "observation$inventory$log": np.arange(n + 1),
-              "observation$equipped_items.mainhand.type": np.array(["none"] * (n + 1))}
+    arrays = {
+        "reward": np.arange(n, dtype=np.float32),
+        "action$camera": np.zeros((n, 2), np.float32),
+        "action$craft": crafts,
+        "observation$inventory$log": np.arange(n + 1),
+        "observation$equipped_items.mainhand.type": np.array(["none"] * (n + 1)),
+    }
     arrays.update({f"action${k}": np.ones(n, np.int64) * (k == "forward") for k in T.KEYS})
     np.savez_compressed(directory / "rendered.npz", **arrays)
     frames = np.zeros((LOADING + n + 1, 64, 64, 3), np.uint8)
     frames[:, :, :, 0] = 15 * np.arange(LOADING + n + 1)[:, None, None]  # frame i is red 15 i
     demos.write_video(str(directory / "recording.mp4"), frames)
-    (directory / "metadata.json").write_text(json.dumps({
-        "success": "True", "duration_ms": 50 * n, "duration_steps": n, "total_reward": float(arrays["reward"].sum()),
-        "stream_name": directory.name, "true_video_frame_count": LOADING + n + 1}))
+    (directory / "metadata.json").write_text(
+        json.dumps(
+            {
+                "success": "True",
+                "duration_ms": 50 * n,
+                "duration_steps": n,
+                "total_reward": float(arrays["reward"].sum()),
+                "stream_name": directory.name,
+                "true_video_frame_count": LOADING + n + 1,
+            }
+        )
+    )
 
     pipe = data.make("MineRLObtainDiamond-v0", tmp_path)
     assert pipe.get_trajectory_names() == [directory.name] and pipe.env_kwargs == {"env_id": "MineRLObtainDiamond-v0"}
@@ -267,7 +281,7 @@ def test_real_minerl_raw_layout_with_an_mp4(tmp_path):
         assert meta["success"] == "True"
     # minerl's alignment repeats the frame before the final state's.
     np.testing.assert_array_equal(steps[-1][3]["pov"], steps[-1][0]["pov"])
-    (obs, act, reward, _, done), = list(pipe.batch_iter(1, n, 1))
+    ((obs, act, reward, _, done),) = list(pipe.batch_iter(1, n, 1))
     assert obs["pov"].shape == (1, n, 64, 64, 3) and list(act["craft"][0]) == list(crafts) and done[0, -1]
 
 
@@ -276,8 +290,9 @@ def test_written_mp4_is_read_like_real_minerl_data(tmp_path):
     gone (MineRL's own layout), the reader takes the pov from the mp4 with minerl's alignment instead."""
     pytest.importorskip("cv2", reason="the optional video extra (requirements-minerl.txt) is not installed")
     datasets = ["MineRLObtainDiamondVectorObf-v0", "MineRLObtainIronPickaxe-v0"]
-    demos.write_dataset(tmp_path / "root", treechop=0, obtain_diamond=1, workers=1, datasets=datasets, video=True,
-                        log=lambda line: None)
+    demos.write_dataset(
+        tmp_path / "root", treechop=0, obtain_diamond=1, workers=1, datasets=datasets, video=True, log=lambda line: None
+    )
     for dataset in datasets:
         env_dir = tmp_path / "root" / dataset
         (name,) = data.make(dataset, tmp_path / "root").get_trajectory_names()
@@ -302,8 +317,9 @@ def test_written_mp4_is_read_like_real_minerl_data(tmp_path):
 
 # ---------------------------------------------------------------------- gymnasium's vector-env idioms
 def _sync(env_id: str, n: int) -> SyncVectorEnv:
-    return SyncVectorEnv([lambda: gymnasium.make(env_id, max_episode_steps=7)] * n,
-                         autoreset_mode=AutoresetMode.SAME_STEP)
+    return SyncVectorEnv(
+        [lambda: gymnasium.make(env_id, max_episode_steps=7)] * n, autoreset_mode=AutoresetMode.SAME_STEP
+    )
 
 
 @pytest.mark.parametrize("env_id", ["mineworld/ObtainDiamondVectorObf-v0", "mineworld/ObtainDiamond-v0"])
@@ -316,7 +332,7 @@ def test_native_vector_env_matches_sync_vector_env_final_obs_and_list_seeds(env_
     sobs, _ = sync.reset(seed=seeds)
     np.testing.assert_array_equal(obs["pov"], sobs["pov"])
     native.action_space.seed(0)
-    for t in range(16):
+    for _t in range(16):
         actions = native.action_space.sample()
         obs, rewards, terminations, truncations, infos = native.step(actions)
         sobs, srew, sterm, strunc, sinfos = sync.step(actions)

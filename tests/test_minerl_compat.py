@@ -1,5 +1,6 @@
 """make_env / make_vec_env for both worlds, and the gymnasium adapter of minerl's old gym API, tested against a
 stand-in old-gym env with MineRL's exact VectorObf spaces."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -42,8 +43,12 @@ class OldGymVectorObf:
     steps as a time-out (``TimeLimit.truncated``) unless an action's first entry is > 1 (a terminal state).
     Observations come as float64 vectors, as minerl's may. obs["vector"][0] is the seed, [1] the step."""
 
-    observation_space = OldDict({"pov": OldBox(0, 255, (64, 64, 3), np.uint8),
-                                 "vector": OldBox(-1.2000000476837158, 1.2000000476837158, (64,), np.float32)})
+    observation_space = OldDict(
+        {
+            "pov": OldBox(0, 255, (64, 64, 3), np.uint8),
+            "vector": OldBox(-1.2000000476837158, 1.2000000476837158, (64,), np.float32),
+        }
+    )
     action_space = OldDict({"vector": OldBox(-1.0499999523162842, 1.0499999523162842, (64,), np.float32)})
 
     def __init__(self, limit=3):
@@ -75,8 +80,10 @@ class OldGymVectorObf:
 def test_spaces_convert_to_mineworlds_vectorobf_spaces():
     adapter = OldGymAdapter(OldGymVectorObf())
     native = gymnasium.make("mineworld/ObtainDiamondVectorObf-v0")
-    for ours, theirs in ((adapter.observation_space, native.observation_space),
-                         (adapter.action_space, native.action_space)):
+    for ours, theirs in (
+        (adapter.observation_space, native.observation_space),
+        (adapter.action_space, native.action_space),
+    ):
         assert isinstance(ours, gymnasium.spaces.Dict) and ours.keys() == theirs.keys()
         for key in ours:
             assert ours[key].shape == theirs[key].shape and ours[key].dtype == theirs[key].dtype
@@ -123,8 +130,9 @@ def test_make_env_and_make_vec_env_build_mineworld_envs():
 def test_minerl_ids_without_minerl_say_so():
     with pytest.raises(ModuleNotFoundError, match="needs the minerl package.*mineworld/ObtainDiamondVectorObf-v0"):
         make_env(MINERL_ID)
-    with pytest.raises(ModuleNotFoundError, match="mineworld has no counterpart of it; its envs are .*"
-                                                  "mineworld/TreechopVectorObf-v0"):
+    with pytest.raises(
+        ModuleNotFoundError, match="mineworld has no counterpart of it; its envs are .*mineworld/TreechopVectorObf-v0"
+    ):
         make_env("MineRLNavigateDense-v0")
     with pytest.raises(TypeError, match="takes no kwargs"):
         make_env(MINERL_ID, obf_key=0)
@@ -152,16 +160,18 @@ def test_minerl_ids_go_through_the_adapter(monkeypatch):
 def test_make_data_vec_env_matches_the_data(monkeypatch):
     mineworld_data = {"env_id": "mineworld/ObtainDiamondVectorObf-v0", "obf_key": 3, "texture_key": 1}
     minerl_data = {"env_id": MINERL_ID}  # real MineRL data records no keys
-    env = minerl_compat.make_data_vec_env("mineworld/ObtainDiamondVectorObf-v0", 2, mineworld_data,
-                                          max_episode_steps=7, start_inventory={"log": 2})
+    env = minerl_compat.make_data_vec_env(
+        "mineworld/ObtainDiamondVectorObf-v0", 2, mineworld_data, max_episode_steps=7, start_inventory={"log": 2}
+    )
     assert isinstance(env, MineVectorEnv) and env.core.obfuscator.obf_key == 3
     with pytest.raises(ValueError, match="does not match the data.*use a mineworld env id"):
         minerl_compat.make_data_vec_env(MINERL_ID, 2, mineworld_data)
     with pytest.raises(ValueError, match="does not match the data.*use a MineRL env id"):
         minerl_compat.make_data_vec_env("mineworld/ObtainDiamondVectorObf-v0", 2, minerl_data)
     with pytest.raises(ValueError, match="cannot start holding items.*--eval-episodes 0"):
-        minerl_compat.make_data_vec_env("mineworld/ObtainDiamondVectorObf-v0", 2, minerl_data,
-                                        start_inventory={"log": 2})
+        minerl_compat.make_data_vec_env(
+            "mineworld/ObtainDiamondVectorObf-v0", 2, minerl_data, start_inventory={"log": 2}
+        )
     monkeypatch.setattr(minerl_compat, "_make_minerl", lambda env_id: OldGymVectorObf(limit=100))
     vec = minerl_compat.make_data_vec_env(MINERL_ID, 2, minerl_data, max_episode_steps=2)
     try:

@@ -1,4 +1,5 @@
 """VectorObf: round trips, bounds, a total decoder, key dependence, and the texture key."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -10,9 +11,11 @@ from mineworld.rules import TASKS, RawActions, WorldBatch
 
 
 def random_raw(rng: np.random.Generator, n: int) -> RawActions:
-    return RawActions(keys=rng.random((n, len(T.KEYS))) < 0.5,
-                      camera=rng.uniform(-180, 180, (n, 2)).astype(np.float32),
-                      **{k: rng.integers(0, len(v), n) for k, v in T.ENUMS.items()})
+    return RawActions(
+        keys=rng.random((n, len(T.KEYS))) < 0.5,
+        camera=rng.uniform(-180, 180, (n, 2)).astype(np.float32),
+        **{k: rng.integers(0, len(v), n) for k, v in T.ENUMS.items()},
+    )
 
 
 def assert_same_action(a: RawActions, b: RawActions, camera_atol: float = 1e-3) -> None:
@@ -92,9 +95,10 @@ def test_state_round_trip_and_bounds():
     assert (vectors >= OBS_LOW).all() and (vectors <= OBS_HIGH).all()
     state = obf.decode_state(vectors)
     small = inventory <= 64
-    assert np.array_equal(state["inventory"][small[:, :T.N_INVENTORY]],
-                          inventory[:, :T.N_INVENTORY][small[:, :T.N_INVENTORY]])
-    np.testing.assert_allclose(state["inventory"], inventory[:, :T.N_INVENTORY], rtol=2e-3)  # big stacks
+    assert np.array_equal(
+        state["inventory"][small[:, : T.N_INVENTORY]], inventory[:, : T.N_INVENTORY][small[:, : T.N_INVENTORY]]
+    )
+    np.testing.assert_allclose(state["inventory"], inventory[:, : T.N_INVENTORY], rtol=2e-3)  # big stacks
     assert np.array_equal(state["mainhand"], mainhand)
     assert np.array_equal(state["damage"], damage)
     assert np.array_equal(state["maxDamage"], T.MAX_DAMAGE[mainhand])

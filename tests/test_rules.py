@@ -3,6 +3,7 @@
 Expected numbers (recipe yields, reward values, episode lengths) are written out from the spec (issue #2) rather
 than read from ``mineworld.items``, so a wrong table fails here.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -27,7 +28,7 @@ def scene(task: str = "ObtainDiamond", n: int = 1, max_episode_steps: int | None
     world = WorldBatch(n, spec)
     world.reset_worlds(np.arange(n), np.arange(n))
     c = world.tiles.shape[1] // 2
-    world.tiles[:, c - 4:c + 5, c - 4:c + 5] = B["grass"]
+    world.tiles[:, c - 4 : c + 5, c - 4 : c + 5] = B["grass"]
     world.tree_logs[:] = 0
     world.pos[:] = c
     world.facing[:] = NORTH
@@ -77,17 +78,36 @@ def attack(world: WorldBatch, steps: int) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------- movement
 def test_camera_yaw_turns_ninety_degrees_past_threshold_and_pitch_is_accepted():
     world = scene()
-    for yaw, pitch, expected in [(15.0, 0, EAST), (14.9, 0, EAST), (180.0, 0, SOUTH), (-15.0, 0, EAST),
-                                 (-180.0, 0, NORTH), (0.0, 90.0, NORTH), (0.0, -180.0, NORTH), (-40.0, 40.0, WEST)]:
+    for yaw, pitch, expected in [
+        (15.0, 0, EAST),
+        (14.9, 0, EAST),
+        (180.0, 0, SOUTH),
+        (-15.0, 0, EAST),
+        (-180.0, 0, NORTH),
+        (0.0, 90.0, NORTH),
+        (0.0, -180.0, NORTH),
+        (-40.0, 40.0, WEST),
+    ]:
         world.step(act(yaw=yaw, pitch=pitch))
         assert world.facing[0] == expected, (yaw, pitch)
 
 
-@pytest.mark.parametrize("facing,key,delta", [
-    (NORTH, "forward", (-1, 0)), (NORTH, "back", (1, 0)), (NORTH, "left", (0, -1)), (NORTH, "right", (0, 1)),
-    (EAST, "forward", (0, 1)), (EAST, "back", (0, -1)), (EAST, "left", (-1, 0)), (EAST, "right", (1, 0)),
-    (SOUTH, "forward", (1, 0)), (WEST, "forward", (0, -1)), (WEST, "right", (-1, 0)),
-])
+@pytest.mark.parametrize(
+    "facing,key,delta",
+    [
+        (NORTH, "forward", (-1, 0)),
+        (NORTH, "back", (1, 0)),
+        (NORTH, "left", (0, -1)),
+        (NORTH, "right", (0, 1)),
+        (EAST, "forward", (0, 1)),
+        (EAST, "back", (0, -1)),
+        (EAST, "left", (-1, 0)),
+        (EAST, "right", (1, 0)),
+        (SOUTH, "forward", (1, 0)),
+        (WEST, "forward", (0, -1)),
+        (WEST, "right", (-1, 0)),
+    ],
+)
 def test_movement_is_relative_to_facing(facing, key, delta):
     world = scene()
     world.facing[:] = facing
@@ -112,12 +132,12 @@ def test_solid_blocks_stop_movement_and_jump_sprint_sneak_alone_do_not_move():
 def test_water_is_slow():
     world = scene()
     y, x = world.pos[0]
-    world.tiles[0, y - 4:y + 1, x] = B["water"]  # a channel north, the agent standing in it
+    world.tiles[0, y - 4 : y + 1, x] = B["water"]  # a channel north, the agent standing in it
     world.step(act())  # the water rule keys on the step count; start the walk on an odd count
     for _ in range(4):
         world.step(act(forward=True))
     assert world.pos[0, 0] == y - 2  # half speed in water
-    world.tiles[0, y - 4:y + 1, x] = B["grass"]
+    world.tiles[0, y - 4 : y + 1, x] = B["grass"]
     world.pos[0] = (y, x)
     for _ in range(4):
         world.step(act(forward=True))
@@ -228,8 +248,13 @@ def test_mining_progress_resets_when_the_tool_or_the_block_changes():
 
 def test_tools_wear_out_with_minecraft_durability():
     assert dict(zip(T.TOOLS, T.MAX_DAMAGE[2:8])) == {
-        "wooden_axe": 59, "wooden_pickaxe": 59, "stone_axe": 131, "stone_pickaxe": 131, "iron_axe": 250,
-        "iron_pickaxe": 250}
+        "wooden_axe": 59,
+        "wooden_pickaxe": 59,
+        "stone_axe": 131,
+        "stone_pickaxe": 131,
+        "iron_axe": 250,
+        "iron_pickaxe": 250,
+    }
     world = equipped("wooden_pickaxe")
     hand, hits = T.HAND["wooden_pickaxe"], int(T.BREAK_HITS[B["stone"], T.HAND["wooden_pickaxe"]])
     world.tool_damage[0, hand] = 57
@@ -263,16 +288,19 @@ def test_equip_needs_the_tool_and_air_empties_the_hand():
 
 
 # ---------------------------------------------------------------------------------------------- recipes
-@pytest.mark.parametrize("option,before,after", [
-    ("planks", {"log": 1}, {"planks": 4}),
-    ("stick", {"planks": 2}, {"stick": 4}),
-    ("crafting_table", {"planks": 4}, {"crafting_table": 1}),
-    ("torch", {"stick": 1, "coal": 1}, {"torch": 4}),
-    ("planks", {"log": 3, "stick": 1}, {"log": 2, "planks": 4, "stick": 1}),
-    ("stick", {"planks": 1}, {"planks": 1}),  # not enough: nothing happens
-    ("crafting_table", {"planks": 3}, {"planks": 3}),
-    ("torch", {"stick": 1}, {"stick": 1}),
-])
+@pytest.mark.parametrize(
+    "option,before,after",
+    [
+        ("planks", {"log": 1}, {"planks": 4}),
+        ("stick", {"planks": 2}, {"stick": 4}),
+        ("crafting_table", {"planks": 4}, {"crafting_table": 1}),
+        ("torch", {"stick": 1, "coal": 1}, {"torch": 4}),
+        ("planks", {"log": 3, "stick": 1}, {"log": 2, "planks": 4, "stick": 1}),
+        ("stick", {"planks": 1}, {"planks": 1}),  # not enough: nothing happens
+        ("crafting_table", {"planks": 3}, {"planks": 3}),
+        ("torch", {"stick": 1}, {"stick": 1}),
+    ],
+)
 def test_craft_anywhere(option, before, after):
     world = scene()
     give(world, **before)
@@ -280,9 +308,11 @@ def test_craft_anywhere(option, before, after):
     assert inv(world) == after
 
 
-TOOL_COSTS = {f"{tier}_{kind}": {material: 3, "stick": 2}
-              for tier, material in (("wooden", "planks"), ("stone", "cobblestone"), ("iron", "iron_ingot"))
-              for kind in ("axe", "pickaxe")}
+TOOL_COSTS = {
+    f"{tier}_{kind}": {material: 3, "stick": 2}
+    for tier, material in (("wooden", "planks"), ("stone", "cobblestone"), ("iron", "iron_ingot"))
+    for kind in ("axe", "pickaxe")
+}
 
 
 @pytest.mark.parametrize("tool", sorted(TOOL_COSTS))
@@ -314,13 +344,16 @@ def test_nearby_craft_furnace_from_eight_cobblestone():
     assert inv(world) == {"cobblestone": 1, "furnace": 1}
 
 
-@pytest.mark.parametrize("before,after", [
-    ({"iron_ore": 1, "coal": 1}, {"iron_ingot": 1}),
-    ({"iron_ore": 1, "planks": 1}, {"iron_ingot": 1}),  # planks are fuel too
-    ({"iron_ore": 1, "coal": 1, "planks": 1}, {"iron_ingot": 1, "planks": 1}),  # coal is burnt first
-    ({"iron_ore": 1}, {"iron_ore": 1}),  # no fuel
-    ({"coal": 1, "planks": 1}, {"coal": 1, "planks": 1}),  # no ore
-])
+@pytest.mark.parametrize(
+    "before,after",
+    [
+        ({"iron_ore": 1, "coal": 1}, {"iron_ingot": 1}),
+        ({"iron_ore": 1, "planks": 1}, {"iron_ingot": 1}),  # planks are fuel too
+        ({"iron_ore": 1, "coal": 1, "planks": 1}, {"iron_ingot": 1, "planks": 1}),  # coal is burnt first
+        ({"iron_ore": 1}, {"iron_ore": 1}),  # no fuel
+        ({"coal": 1, "planks": 1}, {"coal": 1, "planks": 1}),  # no ore
+    ],
+)
 def test_smelt_iron_needs_a_furnace_and_fuel(before, after):
     world = scene()
     give(world, **before)
@@ -370,9 +403,20 @@ def test_place_falls_back_to_the_first_free_neighbour():
 
 
 # ---------------------------------------------------------------------------------------------- rewards
-VALUES = {"log": 1, "planks": 2, "stick": 4, "crafting_table": 4, "wooden_pickaxe": 8, "cobblestone": 16,
-          "furnace": 32, "stone_pickaxe": 32, "iron_ore": 64, "iron_ingot": 128, "iron_pickaxe": 256,
-          "diamond": 1024}
+VALUES = {
+    "log": 1,
+    "planks": 2,
+    "stick": 4,
+    "crafting_table": 4,
+    "wooden_pickaxe": 8,
+    "cobblestone": 16,
+    "furnace": 32,
+    "stone_pickaxe": 32,
+    "iron_ore": 64,
+    "iron_ingot": 128,
+    "iron_pickaxe": 256,
+    "diamond": 1024,
+}
 
 
 def speedrun(task: str) -> list[tuple[str, float, bool]]:
@@ -414,8 +458,14 @@ def speedrun(task: str) -> list[tuple[str, float, bool]]:
     do("iron_pickaxe", nearbyCraft="iron_pickaxe")
     do("equip", equip="iron_pickaxe")
     mine("diamond_ore", 1)
-    assert inv(world) == {"planks": 1, "stick": 2, "wooden_pickaxe": 1, "stone_pickaxe": 1, "iron_pickaxe": 1,
-                          "diamond": 1}
+    assert inv(world) == {
+        "planks": 1,
+        "stick": 2,
+        "wooden_pickaxe": 1,
+        "stone_pickaxe": 1,
+        "iron_pickaxe": 1,
+        "diamond": 1,
+    }
     return steps
 
 
@@ -436,10 +486,24 @@ def test_dense_reward_pays_value_times_quantity_every_time():
     for label, reward, _ in steps:
         by_label[label] = by_label.get(label, 0.0) + reward
     assert by_label == {
-        "tree": 3 * 1, "planks": 3 * 4 * 2, "stick": 2 * 4 * 4, "crafting_table": 4, "place_table": 0,
-        "wooden_pickaxe": 8, "equip": 0, "turn": 0, "stone": 11 * 16, "stone_pickaxe": 32, "furnace": 32,
-        "place_furnace": 0, "coal_ore": 0, "iron_ore": 3 * 64, "iron_ingot": 3 * 128, "iron_pickaxe": 256,
-        "diamond_ore": 1024}
+        "tree": 3 * 1,
+        "planks": 3 * 4 * 2,
+        "stick": 2 * 4 * 4,
+        "crafting_table": 4,
+        "place_table": 0,
+        "wooden_pickaxe": 8,
+        "equip": 0,
+        "turn": 0,
+        "stone": 11 * 16,
+        "stone_pickaxe": 32,
+        "furnace": 32,
+        "place_furnace": 0,
+        "coal_ore": 0,
+        "iron_ore": 3 * 64,
+        "iron_ingot": 3 * 128,
+        "iron_pickaxe": 256,
+        "diamond_ore": 1024,
+    }
     assert steps[-1][2]
 
 
@@ -526,9 +590,11 @@ def test_same_seed_same_world_and_trajectory():
 
 
 def random_actions(rng: np.random.Generator, n: int) -> RawActions:
-    return RawActions(keys=rng.random((n, len(T.KEYS))) < 0.4,
-                      camera=rng.uniform(-180, 180, (n, 2)).astype(np.float32) * (rng.random((n, 1)) < 0.2),
-                      **{k: rng.integers(0, len(v), n) * (rng.random(n) < 0.3) for k, v in T.ENUMS.items()})
+    return RawActions(
+        keys=rng.random((n, len(T.KEYS))) < 0.4,
+        camera=rng.uniform(-180, 180, (n, 2)).astype(np.float32) * (rng.random((n, 1)) < 0.2),
+        **{k: rng.integers(0, len(v), n) * (rng.random(n) < 0.3) for k, v in T.ENUMS.items()},
+    )
 
 
 def test_fuzzed_actions_keep_invariants():
@@ -537,8 +603,20 @@ def test_fuzzed_actions_keep_invariants():
     was newly obtained)."""
     n, rng = 16, np.random.default_rng(1)
     world = WorldBatch(n, TASKS["ObtainDiamond"])
-    start = {"log": 5, "planks": 6, "stick": 4, "cobblestone": 9, "coal": 2, "iron_ore": 2, "dirt": 3,
-             "crafting_table": 1, "furnace": 1, "torch": 2, "stone": 2, "wooden_pickaxe": 1}
+    start = {
+        "log": 5,
+        "planks": 6,
+        "stick": 4,
+        "cobblestone": 9,
+        "coal": 2,
+        "iron_ore": 2,
+        "dirt": 3,
+        "crafting_table": 1,
+        "furnace": 1,
+        "torch": 2,
+        "stone": 2,
+        "wooden_pickaxe": 1,
+    }
     world.reset_worlds(np.arange(n), np.arange(n), inventory=start, equipped="wooden_pickaxe")
     at_start = world.obtained.copy()
     total = np.zeros(n)
@@ -552,3 +630,21 @@ def test_fuzzed_actions_keep_invariants():
         assert ((world.tool_damage >= 0) & (world.tool_damage < T.MAX_DAMAGE.clip(1))).all()
     assert np.array_equal(total, (world.obtained & ~at_start) @ T.REWARD)
     assert world.inventory.sum() > 0 and total.max() > 0  # the fuzz did exercise crafting
+
+
+def test_block_rules_are_named_records_compiled_into_the_tables():
+    from mineworld.items import BLOCK, BLOCK_RULES, BREAK_HITS, DROP, HAND, ITEM, LEAVES, WALKABLE
+
+    rules = {b.name: b for b in BLOCK_RULES}
+    assert BREAK_HITS[BLOCK["tree"], HAND["none"]] == rules["tree"].hits["any"] == 6  # "any": every other hand
+    assert BREAK_HITS[BLOCK["tree"], HAND["stone_axe"]] == 3
+    assert (
+        BREAK_HITS[BLOCK["iron_ore"], HAND["wooden_pickaxe"]]
+        == 0
+        < BREAK_HITS[BLOCK["iron_ore"], HAND["stone_pickaxe"]]
+    )
+    assert (BREAK_HITS[BLOCK["bedrock"]] == 0).all() and DROP[BLOCK["bedrock"]] == -1
+    assert DROP[BLOCK["stone"]] == ITEM["cobblestone"] and LEAVES[BLOCK["stone"]] == BLOCK["path"]
+    for i, block in enumerate(BLOCK_RULES):  # a block that can be broken drops something and leaves something else
+        assert bool(block.hits) == (DROP[i] >= 0) == (LEAVES[i] != i), block.name
+        assert WALKABLE[i] == block.walkable

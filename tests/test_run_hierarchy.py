@@ -1,5 +1,6 @@
 """run_hierarchy.py: milestones read from sparse rewards, Table 3 arithmetic, and the whole pipeline end to end
 on the tiny dataset (quick sizes): it makes every artifact, plays, and a second run reuses them."""
+
 import importlib.util
 import json
 from pathlib import Path
@@ -55,12 +56,33 @@ def test_table3_arithmetic_on_the_papers_episodes():
 
 def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # the scripts write runs/ under the working directory
-    flags = ["--quick", "--data-dir", str(tiny_dataset), "--artifacts", str(tmp_path / "artifacts"),
-             "--episodes", "4", "--max-steps", "100", "--bootstrap-samples", "200"]
+    flags = [
+        "--quick",
+        "--data-dir",
+        str(tiny_dataset),
+        "--artifacts",
+        str(tmp_path / "artifacts"),
+        "--episodes",
+        "4",
+        "--max-steps",
+        "100",
+        "--bootstrap-samples",
+        "200",
+    ]
     result = rh.main(rh.parse_args(flags + ["--compare", "--json", "out.json"]))
     made = {s["stage"] for s in result["stages"]}
-    assert {"discretize", "choptree", "craft_wooden", "digstone", "craft_stone", "random_search", "scheduler",
-            "flat_bc", "flat_bc_gru", "flat_sqil"} <= made
+    assert {
+        "discretize",
+        "choptree",
+        "craft_wooden",
+        "digstone",
+        "craft_stone",
+        "random_search",
+        "scheduler",
+        "flat_bc",
+        "flat_bc_gru",
+        "flat_sqil",
+    } <= made
     written = json.loads((tmp_path / "out.json").read_text())
     assert set(written["summary"]) == set(rh.METHODS) and list(written["per_seed"]) == ["1"]
     for name in rh.METHODS:
@@ -80,7 +102,9 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     seihai_frames = written["per_seed"]["1"]["SEIHAI"]["env_frames"]
     assert seihai_frames["total"] == seihai_frames["choptree"] > 0
     # The same --total-steps budget; each stage rounds it up to whole batched steps of 8 envs.
-    assert written["per_seed"]["1"]["flat SQIL"]["env_frames"]["total"] == pytest.approx(seihai_frames["choptree"], abs=8)
+    assert written["per_seed"]["1"]["flat SQIL"]["env_frames"]["total"] == pytest.approx(
+        seihai_frames["choptree"], abs=8
+    )
     seihai_steps = written["per_seed"]["1"]["SEIHAI"]
     assert sum(seihai_steps["agent_steps"].values()) == seihai_steps["env_steps"] > 0
 
@@ -92,11 +116,26 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     if filming:
         assert [v["frames"] for v in again_seihai["videos"]] == [101] * 3  # 100 steps and the start
         videos = tmp_path / "videos" / rh.seed_pipeline(rh.parse_args(flags), 1).run_prefix / "hierarchy"
-        assert all(Path(v["path"]).resolve().parent == videos and
-                   Path(v["strip"]).exists() for v in again_seihai["videos"])
+        assert all(
+            Path(v["path"]).resolve().parent == videos and Path(v["strip"]).exists() for v in again_seihai["videos"]
+        )
         # video.py films the same artifacts from a phase's start, without the pipeline.
-        filmed = video.main(video.parse_args(["--artifacts", str(tmp_path / "artifacts"), "--episodes", "1",
-                                              "--max-steps", "5", "--start", "log=5", "--out", "from_logs"]))
+        filmed = video.main(
+            video.parse_args(
+                [
+                    "--artifacts",
+                    str(tmp_path / "artifacts"),
+                    "--episodes",
+                    "1",
+                    "--max-steps",
+                    "5",
+                    "--start",
+                    "log=5",
+                    "--out",
+                    "from_logs",
+                ]
+            )
+        )
         assert filmed[0]["frames"] == 6 and Path(filmed[0]["path"]).parent == Path("from_logs")
 
 
@@ -120,8 +159,10 @@ def test_summary_of_two_seeds():
         milestones = rh.milestone_index(np.stack([rh.reward_counts(np.array([s], np.float32))[0] for s in scores]))
         return {**rh.table3(milestones, np.array(scores)), "scores": scores, "env_frames": {"total": 5}}
 
-    per_seed = {1: {"SEIHAI": result([0, 1, 3]), "random": result([0, 0, 1])},
-                2: {"SEIHAI": result([1, 1, 1]), "random": result([0, 0, 0])}}
+    per_seed = {
+        1: {"SEIHAI": result([0, 1, 3]), "random": result([0, 0, 1])},
+        2: {"SEIHAI": result([1, 1, 1]), "random": result([0, 0, 0])},
+    }
     summary = rh.summarize(per_seed, samples=500)
     assert list(summary) == ["random", "SEIHAI"]  # METHODS' order
     assert summary["SEIHAI"]["seed_means"] == [pytest.approx(4 / 3), 1.0]
@@ -132,22 +173,50 @@ def test_summary_of_two_seeds():
 
 
 def test_minerl_env_id_never_writes_a_dataset(tmp_path):
-    args = rh.parse_args(["--env-id", "MineRLObtainDiamondVectorObf-v0", "--data-dir", str(tmp_path / "minerl"),
-                          "--artifacts", str(tmp_path / "artifacts")])
+    args = rh.parse_args(
+        [
+            "--env-id",
+            "MineRLObtainDiamondVectorObf-v0",
+            "--data-dir",
+            str(tmp_path / "minerl"),
+            "--artifacts",
+            str(tmp_path / "artifacts"),
+        ]
+    )
     with pytest.raises(FileNotFoundError, match="no MineRL dataset"):
         rh.main(args)
     assert not (tmp_path / "minerl").exists()
     choptree_flags = dict(zip(rh.AGENTS[0].minerl_flags[::2], rh.AGENTS[0].minerl_flags[1::2]))
-    assert choptree_flags == {"--treechop-env-id": "MineRLTreechopVectorObf-v0",
-                              "--env-id": "MineRLObtainDiamondDenseVectorObf-v0"}
+    assert choptree_flags == {
+        "--treechop-env-id": "MineRLTreechopVectorObf-v0",
+        "--env-id": "MineRLObtainDiamondDenseVectorObf-v0",
+    }
     assert all(c.minerl_flags == ("--eval-episodes", "0") for c in (*rh.AGENTS[1:], rh.SCHEDULER))
 
 
 def test_jobs_run_as_ray_tasks(tiny_dataset, tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")
     monkeypatch.chdir(tmp_path)
-    args = rh.parse_args(["--quick", "--data-dir", str(tiny_dataset), "--artifacts", "artifacts", "--seeds", "1", "2",
-                          "--episodes", "2", "--max-steps", "20", "--ray-address", "local", "--threads", "1"])
+    args = rh.parse_args(
+        [
+            "--quick",
+            "--data-dir",
+            str(tiny_dataset),
+            "--artifacts",
+            "artifacts",
+            "--seeds",
+            "1",
+            "2",
+            "--episodes",
+            "2",
+            "--max-steps",
+            "20",
+            "--ray-address",
+            "local",
+            "--threads",
+            "1",
+        ]
+    )
     for seed in args.seeds:
         rh.seed_pipeline(args, seed).codebooks()  # what main does before it hands out the jobs
     ray.init(num_cpus=2, include_dashboard=False)
@@ -159,3 +228,15 @@ def test_jobs_run_as_ray_tasks(tiny_dataset, tmp_path, monkeypatch):
     assert all(r["episodes"] == 2 and len(r["scores"]) == 2 for r in results)
     args.ray_address = None  # the same jobs in this process: seeded, so the same episodes
     assert [r["scores"] for r in rh.run_jobs(args, [(1, "random"), (2, "random")])] == [r["scores"] for r in results]
+
+
+def test_threads_reach_every_script_that_takes_them():
+    """--workers N jobs of --threads T must not each train at the scripts' default threads (oversubscribed cores
+    stall torch); every script in THREADED has the flag, and the others do not."""
+    pipeline = rh.seed_pipeline(rh.parse_args(["--threads", "1"]), seed=1)
+    for component in (*rh.AGENTS, rh.SCHEDULER, rh.CODEBOOKS, *rh.BASELINES.values()):
+        flags = pipeline.flags(component)
+        takes = hasattr(component.script.parse_args([]), "threads")
+        assert (component.module in rh.THREADED) == takes, component.module
+        if takes:
+            assert flags[flags.index("--threads") + 1] == "1" and component.script.parse_args(flags).threads == 1

@@ -1,18 +1,34 @@
 """Smoke test of scheduler.py on the tiny real dataset."""
+
 import numpy as np
 import pytest
+from conftest import codebooks_in
 
 import scheduler
 import seihai
-from conftest import codebooks_in
 
 
 def test_scheduler_trains_loads_and_predicts(tiny_dataset, tiny_codebooks, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     codebooks_in(tmp_path, tiny_codebooks)
-    metrics = scheduler.train(scheduler.parse_args(["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz",
-                                                    "--out", "scheduler.pt", "--run-name", "smoke", "--epochs", "2",
-                                                    "--eval-episodes", "2"]))
+    metrics = scheduler.train(
+        scheduler.parse_args(
+            [
+                "--data-dir",
+                str(tiny_dataset),
+                "--codebooks",
+                "codebooks.npz",
+                "--out",
+                "scheduler.pt",
+                "--run-name",
+                "smoke",
+                "--epochs",
+                "2",
+                "--eval-episodes",
+                "2",
+            ]
+        )
+    )
     confusion = np.array(metrics["validation"]["confusion"])
     assert confusion.shape == (5, 5) and confusion.sum() > 0
     assert 0 <= metrics["validation"]["accuracy"] <= 1

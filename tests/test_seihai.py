@@ -1,4 +1,5 @@
 """Unit tests of seihai.py: phase division on synthetic rewards with known answers, codebook and artifact I/O."""
+
 import argparse
 
 import numpy as np
@@ -11,13 +12,21 @@ def synthetic_demo(logs: int, cobble: int, extra_sticks: bool = False) -> tuple[
     """(dense, sparse, expected) of a scripted demo: chop ``logs``, craft planks x3, table, sticks, wooden
     pickaxe, dig ``cobble``, stone pickaxe, furnace, iron ore, then idle."""
     events = [("log", 1, 1)] + [("log", 1, 0)] * (logs - 1)
-    events += [("planks", 8, 2), ("planks", 8, 0), ("idle", 0, 0), ("planks", 8, 0), ("table", 4, 4),
-               ("sticks", 16, 4), ("place", 0, 0), ("wooden_pickaxe", 8, 8), ("idle", 0, 0)]
+    events += [
+        ("planks", 8, 2),
+        ("planks", 8, 0),
+        ("idle", 0, 0),
+        ("planks", 8, 0),
+        ("table", 4, 4),
+        ("sticks", 16, 4),
+        ("place", 0, 0),
+        ("wooden_pickaxe", 8, 8),
+        ("idle", 0, 0),
+    ]
     events += [("cobble", 16, 16)] + [("cobble", 16, 0)] * (cobble - 1)
     if extra_sticks:
         events.insert(3, ("log_and_planks", 9, 0))
-    events += [("stone_pickaxe", 32, 32), ("idle", 0, 0), ("furnace", 32, 32), ("iron_ore", 64, 64),
-               ("idle", 0, 0)]
+    events += [("stone_pickaxe", 32, 32), ("idle", 0, 0), ("furnace", 32, 32), ("iron_ore", 64, 64), ("idle", 0, 0)]
     dense = np.array([d for _, d, _ in events], dtype=np.float32)
     sparse = np.array([s for _, _, s in events], dtype=np.float32)
     names = [n for n, _, _ in events]
@@ -37,8 +46,13 @@ def test_division_points_known_answer():
     labels = seihai.phase_labels(points, len(dense) + 1)
     assert labels[0] == seihai.CHOP_TREE and labels[-1] == seihai.RANDOM_SEARCH
     assert (np.diff(labels) >= 0).all()
-    assert np.bincount(labels, minlength=5).tolist() == [3, points[1] - 3, points[2] - points[1],
-                                                         points[3] - points[2], len(dense) + 1 - points[3]]
+    assert np.bincount(labels, minlength=5).tolist() == [
+        3,
+        points[1] - 3,
+        points[2] - points[1],
+        points[3] - points[2],
+        len(dense) + 1 - points[3],
+    ]
 
 
 def test_division_points_unreached_and_monotone():
@@ -60,8 +74,11 @@ def test_log_counted_when_it_shares_a_step_with_a_craft():
 
 
 def test_learn_thresholds_are_minimums():
-    demos = [synthetic_demo(logs=5, cobble=12)[:2], synthetic_demo(logs=3, cobble=14)[:2],
-             synthetic_demo(logs=4, cobble=11)[:2]]
+    demos = [
+        synthetic_demo(logs=5, cobble=12)[:2],
+        synthetic_demo(logs=3, cobble=14)[:2],
+        synthetic_demo(logs=4, cobble=11)[:2],
+    ]
     thresholds = seihai.learn_thresholds(demos)
     assert (thresholds.log_threshold, thresholds.stone_threshold) == (3, 11)
     assert thresholds.log_support == 3 and thresholds.source == "stone_tools"
@@ -70,8 +87,11 @@ def test_learn_thresholds_are_minimums():
 
 
 def _codebook_arrays(rng):
-    return {"discrete_actions": rng.uniform(-1, 1, (60, 64)), "craft_wooden_actions": rng.uniform(-1, 1, (5, 64)),
-            "craft_stone_actions": rng.uniform(-1, 1, (3, 64))}
+    return {
+        "discrete_actions": rng.uniform(-1, 1, (60, 64)),
+        "craft_wooden_actions": rng.uniform(-1, 1, (5, 64)),
+        "craft_stone_actions": rng.uniform(-1, 1, (3, 64)),
+    }
 
 
 def test_codebook_roundtrip_and_refusal(tmp_path):
@@ -143,9 +163,12 @@ def _true_points(inventory: np.ndarray, log_threshold: int, stone_threshold: int
 
     wooden = first(held_ever[:, col["wooden_pickaxe"]])
     cobble_since = collected[:, col["cobblestone"]] - (collected[wooden, col["cobblestone"]] if wooden < n else 0)
-    points = [first(collected[:, col["log"]] >= log_threshold), wooden,
-              first((np.arange(n) >= wooden) & (cobble_since >= stone_threshold)),
-              first(held_ever[:, col["stone_pickaxe"]] & held_ever[:, col["furnace"]])]
+    points = [
+        first(collected[:, col["log"]] >= log_threshold),
+        wooden,
+        first((np.arange(n) >= wooden) & (cobble_since >= stone_threshold)),
+        first(held_ever[:, col["stone_pickaxe"]] & held_ever[:, col["furnace"]]),
+    ]
     return np.maximum.accumulate(points).tolist()
 
 
@@ -164,17 +187,18 @@ def test_division_points_match_the_true_inventory(tiny_dataset):
         vectors = np.vstack([tr["obs_vector"][rows], tr["next_obs_vector"][rows[-1:]]])
         inventory = decoder.decode_state(vectors)["inventory"]
         expected = _true_points(inventory, thresholds.log_threshold, thresholds.stone_threshold)
-        got = seihai.division_points(demos.dense_rewards[i], demos.sparse_rewards[i], thresholds.log_threshold,
-                                     thresholds.stone_threshold)
+        got = seihai.division_points(
+            demos.dense_rewards[i], demos.sparse_rewards[i], thresholds.log_threshold, thresholds.stone_threshold
+        )
         # A batch of sticks crafted after the wooden pickaxe is also a dense 16, counted as a cobblestone (the
         # documented ambiguity): the stone points are exact only in demos without one.
         sticks = INVENTORY_ITEMS.index("stick")
-        recrafted = (np.diff(inventory[expected[1]:, sticks]) > 0).any() if expected[1] < len(inventory) else False
+        recrafted = (np.diff(inventory[expected[1] :, sticks]) > 0).any() if expected[1] < len(inventory) else False
         compared = 2 if recrafted else 4
         assert got.tolist()[:compared] == expected[:compared], name
         done = expected[3]
         if done < len(inventory):  # the threshold is learned from the demos that made both stone tools
-            true_logs.append(np.maximum(np.diff(inventory[:done + 1, INVENTORY_ITEMS.index("log")]), 0).sum())
+            true_logs.append(np.maximum(np.diff(inventory[: done + 1, INVENTORY_ITEMS.index("log")]), 0).sum())
     assert thresholds.log_threshold == min(true_logs)
 
 

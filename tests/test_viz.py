@@ -1,6 +1,7 @@
 """Watching runs: the metrics writer (JSONL always, TensorBoard event files where tensorboard is installed),
 episode videos read back frame by frame, and the plots, on tiny runs. The optional extras
 (requirements-viz.txt) are skipped cleanly where absent."""
+
 import json
 import math
 import re
@@ -8,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import codebooks_in
 
 import craft_stone
 import craft_wooden
@@ -18,16 +20,22 @@ import random_search
 import run_hierarchy as rh
 import seihai
 import video
-from conftest import codebooks_in
 
 # The paper's source, in the shared/ folder in or beside (or above) the checkout, where there is one.
-PAPER = next((d / "shared" / "paper" / "seihai.tex" for d in Path(__file__).resolve().parents
-              if (d / "shared" / "paper" / "seihai.tex").exists()), Path("shared/paper/seihai.tex"))
+PAPER = next(
+    (
+        d / "shared" / "paper" / "seihai.tex"
+        for d in Path(__file__).resolve().parents
+        if (d / "shared" / "paper" / "seihai.tex").exists()
+    ),
+    Path("shared/paper/seihai.tex"),
+)
 
 
 def _event_scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
-    accumulator_module = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator",
-                                             reason="tensorboard is in requirements-viz.txt")
+    accumulator_module = pytest.importorskip(
+        "tensorboard.backend.event_processing.event_accumulator", reason="tensorboard is in requirements-viz.txt"
+    )
     accumulator = accumulator_module.EventAccumulator(str(run_dir))
     accumulator.Reload()
     return {tag: [(e.step, e.value) for e in accumulator.Scalars(tag)] for tag in accumulator.Tags()["scalars"]}
@@ -70,9 +78,26 @@ def test_metrics_writer_tensorboard_events(tmp_path):
 def test_training_script_streams_cleanrl_tags(tiny_dataset, tiny_codebooks, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     codebooks_in(tmp_path, tiny_codebooks)
-    craft_wooden.train(craft_wooden.parse_args(["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz",
-                                                "--out", "cw.pt", "--run-name", "smoke", "--epochs", "4",
-                                                "--eval-episodes", "2", "--eval-max-steps", "10"]))
+    craft_wooden.train(
+        craft_wooden.parse_args(
+            [
+                "--data-dir",
+                str(tiny_dataset),
+                "--codebooks",
+                "codebooks.npz",
+                "--out",
+                "cw.pt",
+                "--run-name",
+                "smoke",
+                "--epochs",
+                "4",
+                "--eval-episodes",
+                "2",
+                "--eval-max-steps",
+                "10",
+            ]
+        )
+    )
     run_dir = tmp_path / "runs" / "smoke"
     curves = seihai.read_metrics(run_dir)
     assert {"losses/bc_loss", "charts/train_accuracy", "charts/validation_accuracy", "eval/success_rate"} <= set(curves)
@@ -90,13 +115,25 @@ def test_every_evaluating_script_films_its_evaluation(tiny_dataset, tiny_codeboo
     pytest.importorskip("PIL", reason="Pillow is in requirements-viz.txt")
     monkeypatch.chdir(tmp_path)
     codebooks_in(tmp_path, tiny_codebooks)
-    common = ["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz", "--eval-episodes", "0",
-              "--eval-max-steps", "5", "--capture-video"]
+    common = [
+        "--data-dir",
+        str(tiny_dataset),
+        "--codebooks",
+        "codebooks.npz",
+        "--eval-episodes",
+        "0",
+        "--eval-max-steps",
+        "5",
+        "--capture-video",
+    ]
     tiny_network = ["--channels", "4", "8", "8", "--hidden", "16", "--threads", "1"]
-    scripts = {"craft_wooden": (craft_wooden, ["--epochs", "1"]), "craft_stone": (craft_stone, []),
-               "digstone": (digstone, ["--epochs", "1", *tiny_network]),
-               "random_search": (random_search, ["--digstone", "digstone.pt"]),
-               "flat_bc": (flat_bc, ["--max-epochs", "1", *tiny_network])}  # random_search builds on digstone.pt
+    scripts = {
+        "craft_wooden": (craft_wooden, ["--epochs", "1"]),
+        "craft_stone": (craft_stone, []),
+        "digstone": (digstone, ["--epochs", "1", *tiny_network]),
+        "random_search": (random_search, ["--digstone", "digstone.pt"]),
+        "flat_bc": (flat_bc, ["--max-epochs", "1", *tiny_network]),
+    }  # random_search builds on digstone.pt
     for name, (module, flags) in scripts.items():
         metrics = module.train(module.parse_args(common + ["--out", f"{name}.pt", "--run-name", name, *flags]))
         assert [v["frames"] for v in metrics["videos"]] == [6] * video.EPISODES, name  # 5 steps and the start
@@ -130,23 +167,40 @@ class TwoPhaseHierarchy(rh.Hierarchy):
 def test_compose_frame_shows_the_pov_enlarged_beside_the_panel():
     pytest.importorskip("PIL", reason="Pillow is in requirements-viz.txt")
     pov = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
-    lines = video.panel_lines(7, 3.0, {"inventory": np.eye(18, dtype=np.int64)[9] * 5, "mainhand": 3}, "SEIHAI",
-                              "ChopTree", 20)
-    assert [t for t, _ in lines] == ["SEIHAI", "ChopTree", "step 7", "return 3", "hand: wooden_pickaxe",
-                                     "inventory:", "  log 5"]
+    lines = video.panel_lines(
+        7, 3.0, {"inventory": np.eye(18, dtype=np.int64)[9] * 5, "mainhand": 3}, "SEIHAI", "ChopTree", 20
+    )
+    assert [t for t, _ in lines] == [
+        "SEIHAI",
+        "ChopTree",
+        "step 7",
+        "return 3",
+        "hand: wooden_pickaxe",
+        "inventory:",
+        "  log 5",
+    ]
     frame = video.compose_frame(pov, lines)
     assert frame.shape == (64 * video.POV_SCALE, 64 * video.POV_SCALE + video.PANEL_WIDTH, 3)
     assert frame.shape[0] % 16 == 0 and frame.shape[1] % 16 == 0  # ffmpeg's macro blocks: no resizing
-    assert np.array_equal(frame[:, :64 * video.POV_SCALE], pov.repeat(video.POV_SCALE, 0).repeat(video.POV_SCALE, 1))
-    panel = frame[:, 64 * video.POV_SCALE:]
+    assert np.array_equal(frame[:, : 64 * video.POV_SCALE], pov.repeat(video.POV_SCALE, 0).repeat(video.POV_SCALE, 1))
+    panel = frame[:, 64 * video.POV_SCALE :]
     assert (panel != video.BACKGROUND).any(axis=-1).sum() > 200  # text was drawn
 
 
 def test_video_has_a_frame_per_step_read_back_with_imageio(tmp_path):
     imageio = pytest.importorskip("imageio.v2", reason="imageio is in requirements-viz.txt")
     pytest.importorskip("imageio_ffmpeg", reason="imageio-ffmpeg is in requirements-viz.txt")
-    recorded = video.record_episodes(RandomActions(frame_skip=2), seihai.ENV_ID, {"obf_key": 0, "texture_key": 0},
-                                     2, 7, 5, tmp_path, title="test", start_inventory={"log": 3})
+    recorded = video.record_episodes(
+        RandomActions(frame_skip=2),
+        seihai.ENV_ID,
+        {"obf_key": 0, "texture_key": 0},
+        2,
+        7,
+        5,
+        tmp_path,
+        title="test",
+        start_inventory={"log": 3},
+    )
     assert [Path(r["path"]).name for r in recorded] == ["episode-0.mp4", "episode-1.mp4"]
     for r in recorded:  # 7 steps (actions repeated in pairs, every env frame filmed), the start frame included
         assert r["frames"] == 8 and "strip" not in r
@@ -158,8 +212,9 @@ def test_video_has_a_frame_per_step_read_back_with_imageio(tmp_path):
 def test_hierarchy_video_names_the_agents_and_strips_the_handovers(tmp_path, monkeypatch):
     image_module = pytest.importorskip("PIL.Image", reason="Pillow is in requirements-viz.txt")
     monkeypatch.setattr(video, "video_format", lambda: "gif")  # the fallback where no ffmpeg is installed
-    recorded = video.record_hierarchy_episodes(TwoPhaseHierarchy(), seihai.ENV_ID, {"obf_key": 0, "texture_key": 0},
-                                               1, 6, 3, tmp_path)
+    recorded = video.record_hierarchy_episodes(
+        TwoPhaseHierarchy(), seihai.ENV_ID, {"obf_key": 0, "texture_key": 0}, 1, 6, 3, tmp_path
+    )
     assert recorded[0]["agents"] == ["ChopTree", "CraftWoodenPickaxe"] and recorded[0]["frames"] == 7
     with image_module.open(recorded[0]["path"]) as gif:
         assert gif.format == "GIF" and gif.n_frames == 7
@@ -188,8 +243,13 @@ def test_plots_of_a_multi_seed_file_and_learning_curves(tmp_path):
     summary = {}
     for method in reach:
         means = [per_seed[s][method]["mean_score"] for s in per_seed]
-        summary[method] = {"seed_means": means, "mean": float(np.mean(means)), "ci95": [min(means), max(means)],
-                           "iqm": float(np.median(means)), "iqm_ci95": [min(means), max(means)]}
+        summary[method] = {
+            "seed_means": means,
+            "mean": float(np.mean(means)),
+            "ci95": [min(means), max(means)],
+            "iqm": float(np.median(means)),
+            "iqm_ci95": [min(means), max(means)],
+        }
     (tmp_path / "seeds.json").write_text(json.dumps({"summary": summary, "per_seed": per_seed}))
     evaluations, read_summary = plots.load_evaluations(tmp_path / "seeds.json")
     assert read_summary == summary and {m: len(v) for m, v in evaluations.items()} == {m: 3 for m in reach}
@@ -199,10 +259,15 @@ def test_plots_of_a_multi_seed_file_and_learning_curves(tmp_path):
         writer.add_scalar("charts/episodic_return", step / 100, step)
     writer.add_scalar("eval/success_rate", 0.5, 500)  # one point: no curve
     writer.close()
-    written = plots.main(plots.parse_args([str(tmp_path / "runs"), str(tmp_path / "seeds.json"),
-                                           "--out", str(tmp_path / "png")]))
-    assert sorted(p.name for p in written) == ["curves_demo.png", "score_distribution.png", "seed_comparison.png",
-                                               "table3_funnel.png"]
+    written = plots.main(
+        plots.parse_args([str(tmp_path / "runs"), str(tmp_path / "seeds.json"), "--out", str(tmp_path / "png")])
+    )
+    assert sorted(p.name for p in written) == [
+        "curves_demo.png",
+        "score_distribution.png",
+        "seed_comparison.png",
+        "table3_funnel.png",
+    ]
     for path in written:
         with image_module.open(path) as png:
             assert png.format == "PNG" and png.width > 400 and png.height > 200
@@ -214,8 +279,8 @@ def test_plots_of_a_multi_seed_file_and_learning_curves(tmp_path):
 @pytest.mark.skipif(not PAPER.exists(), reason="no shared/paper/seihai.tex here")
 def test_paper_table3_constants_match_the_papers_source():
     tex = PAPER.read_text()
-    table = tex[tex.index(r"\label{tab:AgentEvaluation}"):]
-    table = table[:table.index(r"\end{tabular}")]
+    table = tex[tex.index(r"\label{tab:AgentEvaluation}") :]
+    table = table[: table.index(r"\end{tabular}")]
     for agent, (conditional, rate) in plots.PAPER_RATES.items():
         row = re.search(rf"\b{agent}\b.*?\n", table).group(0)
         assert [float(x) / 100 for x in re.findall(r"([\d.]+)\\%", row)] == pytest.approx([conditional, rate])

@@ -1,0 +1,94 @@
+"""Every agent script, copied alone into a directory with no other Python file, runs its documented command (with
+tiny sizes): what it needs beyond itself (the world, the data, the shared helpers, a sibling's checkpoint loader)
+comes from the installed project (`pip install -e .`), never from files lying beside it."""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_NETWORK = ["--channels", "4", "8", "8", "--hidden", "16", "--threads", "1"]
+EVAL = ["--eval-episodes", "1", "--eval-max-steps", "5"]
+# In pipeline order: each later script reads what the earlier ones wrote under artifacts/ (their defaults).
+SCRIPTS = {
+    "discretize": ["--kmeans-n-init", "1", "--dp-n-init", "1", "--max-kmeans-samples", "2000"],
+    "craft_wooden": ["--epochs", "1", *EVAL],
+    "craft_stone": EVAL,
+    "scheduler": ["--epochs", "1", "--eval-episodes", "0"],
+    "digstone": ["--epochs", "1", *TINY_NETWORK, *EVAL],
+    "random_search": EVAL,  # loads artifacts/digstone.pt through the installed digstone module
+    "choptree": [
+        "--total-steps",
+        "120",
+        "--num-envs",
+        "2",
+        "--learning-starts",
+        "40",
+        "--buffer-size",
+        "200",
+        "--max-episode-steps",
+        "30",
+        *TINY_NETWORK,
+        *EVAL,
+    ],
+    "flat_bc": ["--max-epochs", "1", *TINY_NETWORK, *EVAL],
+}
+
+
+def _clean_env() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "MINERL_DATA_ROOT")}
+    return {**env, "PYTHONDONTWRITEBYTECODE": "1"}
+
+
+def test_every_agent_script_copied_alone_runs(tiny_dataset, tmp_path):
+    found = subprocess.run(
+        [sys.executable, "-c", "import seihai; print(seihai.__file__)"],
+        cwd=tmp_path,
+        env=_clean_env(),
+        capture_output=True,
+        text=True,
+    )
+    assert found.returncode == 0, "the project is not installed: run `pip install -e .` (see README)"
+    for name, flags in SCRIPTS.items():
+        script = tmp_path / f"{name}.py"
+        shutil.copy(ROOT / f"{name}.py", script)
+        assert sorted(p.name for p in tmp_path.glob("*.py")) == [script.name]  # alone
+        run = subprocess.run(
+            [sys.executable, script.name, "--data-dir", str(tiny_dataset), *flags],
+            cwd=tmp_path,
+            env=_clean_env(),
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert run.returncode == 0, f"{name}.py copied alone failed:\n{run.stdout[-2000:]}\n{run.stderr[-3000:]}"
+        script.unlink()
+    made = {p.name for p in (tmp_path / "artifacts").iterdir()}
+    assert {
+        "codebooks.npz",
+        "craft_wooden.pt",
+        "craft_stone.pt",
+        "scheduler.pt",
+        "digstone.pt",
+        "random_search.pt",
+        "choptree.pt",
+        "flat_bc.pt",
+    } <= made
+
+
+@pytest.mark.parametrize("name", list(SCRIPTS))
+def test_agent_scripts_import_no_sibling_but_to_load_its_checkpoint(name):
+    """The rule of the layout: a script imports mineworld, seihai and video (shared infrastructure), and another
+    agent script only to load that sibling's checkpoint (random_search: digstone)."""
+    text = (ROOT / f"{name}.py").read_text()
+    imported = {
+        line.split()[1].split(".")[0]
+        for line in text.splitlines()
+        if line.startswith(("import ", "from ")) and not line.startswith("from __future__")
+    }
+    siblings = imported & set(SCRIPTS) - {name}
+    assert siblings == ({"digstone"} if name == "random_search" else set()), siblings
