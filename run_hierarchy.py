@@ -500,6 +500,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "flat SQIL; made if missing) and print one table",
     )
     parser.add_argument(
+        "--methods",
+        nargs="+",
+        choices=METHODS,
+        default=None,
+        help="evaluate only these methods (default: SEIHAI, or all of them with --compare)",
+    )
+    parser.add_argument(
         "--env-id",
         type=cli.env_id,
         default=seihai.ENV_ID,
@@ -744,8 +751,11 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
         pipeline.ensure_dataset()
         pipeline.codebooks()
         setup += pipeline.stages
-    methods = METHODS if args.compare else ("SEIHAI",)
-    jobs = [(seed, method) for seed in args.seeds for method in methods]
+    methods = (
+        tuple(m for m in METHODS if m in args.methods) if args.methods else METHODS if args.compare else ("SEIHAI",)
+    )
+    # SEIHAI's jobs first: they are the longest (five agents and a scheduler to train), so --workers ends sooner.
+    jobs = [(seed, method) for method in sorted(methods, key=lambda m: m != "SEIHAI") for seed in args.seeds]
     per_seed: dict[int, dict[str, Any]] = {seed: {} for seed in args.seeds}
     for (seed, method), result in zip(jobs, run_jobs(args, jobs)):
         per_seed[seed][method] = result
