@@ -759,7 +759,7 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     per_seed: dict[int, dict[str, Any]] = {seed: {} for seed in args.seeds}
     for (seed, method), result in zip(jobs, run_jobs(args, jobs)):
         per_seed[seed][method] = result
-    for seed in args.seeds:
+    for seed in args.seeds if "SEIHAI" in methods else ():
         table = per_seed[seed]["SEIHAI"]
         print(
             f"\nTable 3 (SEIHAI, training seed {seed}, {args.episodes} episodes of at most {args.max_steps} "

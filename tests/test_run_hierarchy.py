@@ -240,3 +240,12 @@ def test_threads_reach_every_script_that_takes_them():
         assert (component.module in rh.THREADED) == takes, component.module
         if takes:
             assert flags[flags.index("--threads") + 1] == "1" and component.script.parse_args(flags).threads == 1
+
+
+def test_methods_evaluates_only_those_and_needs_no_seihai(tiny_dataset, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    flags = ["--quick", "--data-dir", str(tiny_dataset), "--artifacts", str(tmp_path / "artifacts"), "--episodes", "2"]
+    result = rh.main(rh.parse_args([*flags, "--max-steps", "20", "--methods", "random", "--seeds", "1", "2"]))
+    assert set(result["summary"]) == {"random"} and set(result["per_seed"]) == {"1", "2"}
+    assert all(set(per) == {"random"} for per in result["per_seed"].values())
+    assert not (tmp_path / "artifacts" / "seed1" / "choptree.pt").exists()  # nothing else was trained
