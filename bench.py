@@ -48,6 +48,7 @@ import numpy as np
 import torch
 
 import choptree
+import craft_iron
 import craft_wooden
 import digstone
 import flat_bc
@@ -56,6 +57,7 @@ import mineworld.data
 import random_search
 import run_hierarchy
 import scheduler
+import search_ore
 import seihai
 from mineworld import cli
 from mineworld.data import DATASET_FILE, METADATA_FILE
@@ -68,8 +70,7 @@ COMPONENTS = {
     c.name: c
     for c in (
         run_hierarchy.CODEBOOKS,
-        *run_hierarchy.AGENTS,
-        run_hierarchy.SCHEDULER,
+        *(c for agents, schedule in run_hierarchy.HIERARCHIES.values() for c in (*agents, schedule)),
         *run_hierarchy.BASELINES.values(),
     )
 }
@@ -79,6 +80,11 @@ NO_LIMIT = {
     "craft_wooden": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its check",
     "craft_stone": "no limit: nothing trained (uniform over its action set); the wall is its online check",
     "scheduler": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its check",
+    "scheduler_paper": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its check",
+    "craft_iron": "no limit: a Dirichlet-process mixture and a 64-64 MLP trained for seconds; the wall is reading "
+    "the demos and its check",
+    "random_search_one": "no limit: nothing trained, and no evaluation (its actions are random_search's "
+    "random_actions variant)",
 }
 TIMED_BLOCKS = 5
 
@@ -183,18 +189,25 @@ def random_vectors(batch: int) -> torch.Tensor:
     return torch.empty(batch, 64).uniform_(-1.2, 1.2)
 
 
-def larmi_step_seconds(flags: dict[str, Any], codebook: np.ndarray, calls: int) -> float:
-    """Seconds per gradient step of digstone.py's LarMI update alone (its network, margins and loss, Adam) at its
-    flags' batch shape."""
+def larmi_step_seconds(module: str, flags: dict[str, Any], codebook: np.ndarray, calls: int) -> float:
+    """Seconds per gradient step of a LarMI script's update alone (digstone.py's or search_ore.py's own network,
+    margins and loss, Adam) at its flags' batch shape."""
     torch.set_num_threads(flags["threads"])
-    k, batch = flags["frame_stack"], flags["batch_size"]
-    model = digstone.QNetwork(k, len(codebook), flags["channels"], flags["hidden"])
+    batch = flags["batch_size"]
+    if module == "digstone":
+        k = flags["frame_stack"]
+        model = digstone.QNetwork(k, len(codebook), flags["channels"], flags["hidden"])
+        margins = digstone.margin_matrix(codebook, flags["margin"], flags["margin_by_distance"])
+        loss_of = digstone.larmi_loss
+    else:
+        k = 1
+        model = search_ore.QNetwork(len(codebook), flags["channels"], flags["hidden"])
+        margins, loss_of = search_ore.margin_matrix(codebook, flags["margin"]), search_ore.larmi_loss
     optimizer = torch.optim.Adam(model.parameters(), lr=flags["learning_rate"])
-    margins = digstone.margin_matrix(codebook, flags["margin"], flags["margin_by_distance"])
     frames, actions = random_frames(batch, k), torch.randint(len(codebook), (batch,))
 
     def step() -> None:
-        loss = digstone.larmi_loss(model(frames), actions, margins)
+        loss = loss_of(model(frames), actions, margins)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
@@ -379,9 +392,11 @@ def acting_network(name: str, artifacts: Path) -> tuple[torch.nn.Module, Callabl
     """The network the policy of component ``name`` runs on the rows it acts on, loaded from its artifact with the
     script's own loader, and a maker of its input batches."""
     path, module = str(artifacts / COMPONENTS[name].artifact), COMPONENTS[name].module
-    if module in ("craft_wooden", "scheduler"):
-        mlp = (craft_wooden if module == "craft_wooden" else scheduler).load_policy(path).model
-        return mlp, lambda batch: (random_vectors(batch),)
+    if module in ("craft_wooden", "scheduler", "craft_iron"):
+        mlp = {"craft_wooden": craft_wooden, "scheduler": scheduler, "craft_iron": craft_iron}[module]
+        return mlp.load_policy(path).model, lambda batch: (random_vectors(batch),)
+    if module == "search_ore":
+        return search_ore.load_policy(path).model, lambda batch: (random_frames(batch, 1),)
     if module == "flat_bc":  # (B, 1, ...): sequences of one step
         policy = flat_bc.load_policy(path)
         return policy.model, lambda batch: (
@@ -488,9 +503,9 @@ def training_row(name: str, wall: float, limits: Limits) -> dict[str, Any]:
             frames / frames_per_second,
             f"SQIL, batch {flags['batch_size']}, a gradient step per {flags['train_frequency']} frames" + evaluation,
         )
-    if module == "digstone":
-        step = larmi_step_seconds(flags, payload["codebook"], calls)
-        # digstone.py splits each epoch's permutation into n_train // batch_size batches of about batch_size.
+    if module in ("digstone", "search_ore"):
+        step = larmi_step_seconds(module, flags, payload["codebook"], calls)
+        # Both split each epoch's permutation into n_train // batch_size batches of about batch_size.
         epochs, samples = flags["epochs"], flags["epochs"] * metrics["n_train"]
         updates = epochs * max(1, metrics["n_train"] // flags["batch_size"])
         what = (
@@ -537,11 +552,11 @@ def random_search_row(wall: float, limits: Limits) -> dict[str, Any]:
 
 def evaluation_row(stage: str, wall: float, method: str, result: dict[str, Any], limits: Limits) -> dict[str, Any]:
     """An evaluation of run_hierarchy against one forward pass per env step of its acting networks plus the world."""
-    if method == "SEIHAI":
-        agents = zip(seihai.PHASES, run_hierarchy.AGENTS)
-        networks = [("scheduler", result["env_steps"])] + [
+    if method in run_hierarchy.HIERARCHIES:
+        agents, schedule = run_hierarchy.HIERARCHIES[method]
+        networks = [(schedule.name, result["env_steps"])] + [
             (component.name, result["agent_steps"][phase])
-            for phase, component in agents
+            for phase, component in zip(seihai.PHASES, agents)
             if component.name != "craft_stone"
         ]  # it has no network
         note = "the scheduler on every step, each agent on its own: " + ", ".join(

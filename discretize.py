@@ -178,11 +178,12 @@ def train(args: argparse.Namespace) -> seihai.Codebooks:
     print(
         f"{len(demos.names)} ObtainDiamond demos; learned log threshold {thresholds.log_threshold} "
         f"(from {thresholds.log_support} demos), stone threshold {thresholds.stone_threshold} "
-        f"(from {thresholds.stone_support}); source: {thresholds.source}"
+        f"(from {thresholds.stone_support}); source: {thresholds.source}; iron threshold "
+        f"{thresholds.iron_threshold} (from {thresholds.iron_support})"
     )
     data = seihai.phased_transitions(demos, thresholds.log_threshold, thresholds.stone_threshold)
-    counts = np.bincount(data.phase, minlength=len(seihai.PHASES))
-    print("transitions per phase: " + ", ".join(f"{p} {n}" for p, n in zip(seihai.PHASES, counts)))
+    counts = np.bincount(data.phase, minlength=len(seihai.PAPER_PHASES))
+    print("transitions per phase: " + ", ".join(f"{p} {n}" for p, n in zip(seihai.PAPER_PHASES, counts)))
 
     # ChopTree / DigStone / RandomSearch actions, split by inventory change.
     navigation = np.isin(data.phase, [seihai.CHOP_TREE, seihai.DIG_STONE, seihai.RANDOM_SEARCH])
@@ -226,11 +227,13 @@ def train(args: argparse.Namespace) -> seihai.Codebooks:
         "stone_threshold": thresholds.stone_threshold,
         "threshold_support": [thresholds.log_support, thresholds.stone_support],
         "threshold_source": thresholds.source,
+        "iron_threshold": thresholds.iron_threshold,
+        "iron_threshold_support": thresholds.iron_support,
         "n_moving": args.n_clusters,
         "sizes": {"discrete_actions": len(discrete), **{k: len(v) for k, v in crafting.items()}},
         "set_sizes": {name: len(a) for name, a in sets.items()},
         "crafting_cluster_sizes": {k: v.tolist() for k, v in sizes.items()},
-        "phase_transitions": dict(zip(seihai.PHASES, counts.tolist())),
+        "phase_transitions": dict(zip(seihai.PAPER_PHASES, counts.tolist())),
     }
     codebooks = seihai.save_codebooks(args.out, {"discrete_actions": discrete, **crafting}, meta)
     metrics = {
@@ -241,6 +244,8 @@ def train(args: argparse.Namespace) -> seihai.Codebooks:
                 "stone_threshold",
                 "threshold_support",
                 "threshold_source",
+                "iron_threshold",
+                "iron_threshold_support",
                 "sizes",
                 "set_sizes",
                 "crafting_cluster_sizes",

@@ -1,13 +1,19 @@
 """SEIHAI end to end (paper: Experiments, Table 3): make what is missing, play ObtainDiamond, print Table 3.
 
 Composition and evaluation only; every algorithm lives in its component script. With no arguments this makes
-whatever is missing under ``--data-dir`` and ``--artifacts`` (dataset, codebooks, the five agents, the
-scheduler) by running each script's ``train(parse_args([...]))`` with its defaults, printing each stage and its
-wall time, then plays ``--episodes`` vectorized, seeded ObtainDiamond episodes in which the scheduler picks the
-agent of every env at every step, and prints the paper's Table 3 for this run.
+whatever is missing under ``--data-dir`` and ``--artifacts`` (dataset, codebooks, the agents, the scheduler) by
+running each script's ``train(parse_args([...]))`` with its defaults, printing each stage and its wall time, then
+plays ``--episodes`` vectorized, seeded ObtainDiamond episodes in which the scheduler picks the agent of every env
+at every step, and prints Table 3 for this run.
 
-``--compare`` adds the baselines, each trained on the same data: uniformly random actions, flat behaviour
-cloning (feed-forward and with a GRU) and flat SQIL, each one policy for the whole task that acts over every
+Two hierarchies (``--methods``): ``SEIHAI`` (the default) has seven agents, the paper's five and two past it
+(issue #13): RandomSearch until the learned iron threshold of iron ores, then CraftIronPickaxe (craft_iron.py)
+until the iron pickaxe, then SearchDiamond (search_ore.py --phase SearchDiamond). ``SEIHAI (paper)`` is the
+paper's own: its five agents, and RandomSearch with the exploration threshold at one after the first iron ore
+(its scheduler divides the demos there, scheduler.py --iron-threshold 1); its Table 3 has the paper's rows.
+
+``--compare`` adds SEIHAI (paper) and the baselines, each trained on the same data: uniformly random actions, flat
+behaviour cloning (feed-forward and with a GRU) and flat SQIL, each one policy for the whole task that acts over every
 phase's actions and sees the pov and the observation vector. ``--seeds`` trains and evaluates every method once
 per training seed (jobs run here, in ``--workers`` processes or as Ray tasks) and prints per method the mean
 score over seeds and the interquartile mean over all episodes, each with a 95% bootstrap interval. Evaluation
@@ -23,8 +29,9 @@ An artifact is "missing" when its file is absent or refuses to load for the curr
 artifact records what made it), so changing the dataset rebuilds everything downstream of it.
 
     python run_hierarchy.py                       # default pipeline, Table 3 of 200 episodes
+    python run_hierarchy.py --methods "SEIHAI (paper)"   # the paper's five agents, threshold one after iron ore
     python run_hierarchy.py --quick               # tiny sizes into data_quick/ and artifacts_quick/, minutes
-    python run_hierarchy.py --compare             # random, flat BC, flat BC (GRU), flat SQIL and SEIHAI
+    python run_hierarchy.py --compare             # random, flat BC, flat BC (GRU), flat SQIL and both hierarchies
     python run_hierarchy.py --compare --seeds 1 2 3 --eval-seed reporting   # the README's headline
 """
 
@@ -43,6 +50,7 @@ import numpy as np
 import torch
 
 import choptree
+import craft_iron
 import craft_stone
 import craft_wooden
 import digstone
@@ -52,6 +60,7 @@ import mineworld
 import mineworld.data
 import random_search
 import scheduler
+import search_ore
 import seihai
 import video
 from mineworld import cli
@@ -60,7 +69,8 @@ from mineworld.items import REWARD_VALUES
 from mineworld.rules import TASKS
 
 # ------------------------------------------------------------------------------------------------ milestones
-# Table 3's rows in the paper's order: (agent whose phase the item belongs to, item).
+# Table 3's rows in the paper's order, extended past the paper (issue #13): (agent whose phase the item belongs to,
+# item). In the paper-faithful hierarchy RandomSearch plays everything after the stone tools (PAPER_AGENT_OF).
 MILESTONES = (
     ("ChopTree", "none"),
     ("ChopTree", "log"),
@@ -72,10 +82,11 @@ MILESTONES = (
     ("CraftStonePickaxe", "stone_pickaxe"),
     ("CraftStonePickaxe", "furnace"),
     ("RandomSearch", "iron_ore"),
-    ("RandomSearch", "iron_ingot"),
-    ("RandomSearch", "iron_pickaxe"),
-    ("RandomSearch", "diamond"),
+    ("CraftIronPickaxe", "iron_ingot"),
+    ("CraftIronPickaxe", "iron_pickaxe"),
+    ("SearchDiamond", "diamond"),
 )
+PAPER_AGENT_OF = {"CraftIronPickaxe": "RandomSearch", "SearchDiamond": "RandomSearch"}
 # The item whose first reward counts as the agent's success (the paper's "Rate" column).
 AGENT_GOALS = {
     "ChopTree": "log",
@@ -83,6 +94,8 @@ AGENT_GOALS = {
     "DigStone": "cobblestone",
     "CraftStonePickaxe": "stone_pickaxe",
     "RandomSearch": "iron_ore",
+    "CraftIronPickaxe": "iron_pickaxe",
+    "SearchDiamond": "diamond",
 }
 PROGRESS_EVERY = 500  # evaluation steps between progress lines
 REWARD_BITS = np.array(sorted(set(REWARD_VALUES.values())), dtype=np.int64)  # 1, 2, 4, ..., 1024: distinct bits
@@ -121,19 +134,28 @@ def milestone_index(counts: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------------------ Table 3
-def table3(milestones: np.ndarray, scores: np.ndarray) -> dict[str, Any]:
+def table3(milestones: np.ndarray, scores: np.ndarray, paper: bool = False) -> dict[str, Any]:
     """Table 3 of one evaluation: per milestone its episodes, per agent the rate (share of episodes reaching its
-    goal item) and the conditional rate (rate / the previous agent's rate), and the score statistics."""
+    goal item) and the conditional rate (rate / the previous agent's rate), and the score statistics. ``paper``:
+    the paper's five agents, RandomSearch's goal the iron ore and its rows every item after the stone tools."""
     milestones, scores = np.asarray(milestones), np.asarray(scores, dtype=np.float64)
     n = len(milestones)
     ending = np.bincount(milestones, minlength=len(MILESTONES))
+    agent_of = PAPER_AGENT_OF if paper else {}
     rows = [
-        {"agent": agent, "item": item, "score": int(MILESTONE_SCORES[i]), "episodes": int(ending[i])}
+        {
+            "agent": agent_of.get(agent, agent),
+            "item": item,
+            "score": int(MILESTONE_SCORES[i]),
+            "episodes": int(ending[i]),
+        }
         for i, (agent, item) in enumerate(MILESTONES)
     ]
     agents, previous_rate = [], 1.0
     for agent, goal in AGENT_GOALS.items():
-        rate = float((milestones >= MILESTONES.index((agent, goal))).mean()) if n else float("nan")
+        if agent in agent_of:
+            continue
+        rate = goal_rate(milestones, goal)
         conditional = rate / previous_rate if previous_rate > 0 else float("nan")
         agents.append({"agent": agent, "goal": goal, "rate": rate, "conditional_rate": conditional})
         previous_rate = rate
@@ -146,6 +168,12 @@ def table3(milestones: np.ndarray, scores: np.ndarray) -> dict[str, Any]:
         "score_se": float(scores.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan"),
         "score_distribution": {f"{v:g}": int(c) for v, c in zip(values, counts)},
     }
+
+
+def goal_rate(milestones: np.ndarray, goal: str) -> float:
+    """Share of episodes whose furthest milestone is ``goal``'s or beyond."""
+    index = [item for _, item in MILESTONES].index(goal)
+    return float((np.asarray(milestones) >= index).mean()) if len(milestones) else float("nan")
 
 
 def _percent(x: float) -> str:
@@ -293,45 +321,40 @@ CHOPTREE_QUICK_FLAGS = (
     "--eval-episodes",
     "0",
 )
-# The hierarchy in PHASES order, then the scheduler.
-AGENTS = (
+# The paper's five agents in PHASES order, then the scheduler.
+PAPER_AGENTS = (
     Component("choptree", "choptree.pt", CHOPTREE_QUICK_FLAGS, minerl_flags=CHOPTREE_MINERL_FLAGS),
-    Component(
-        "craft_wooden",
-        "craft_wooden.pt",
-        (
-            "--eval-episodes",
-            "0",
-        ),
-    ),
+    Component("craft_wooden", "craft_wooden.pt", ("--eval-episodes", "0")),
     Component("digstone", "digstone.pt", ("--epochs", "1", "--eval-episodes", "0")),
+    Component("craft_stone", "craft_stone.pt", ("--eval-episodes", "0")),
+    Component("random_search", "random_search.pt", ("--eval-episodes", "0"), inputs=(("--digstone", "digstone.pt"),)),
+)
+SCHEDULER = Component("scheduler", "scheduler.pt", ("--eval-episodes", "0"))
+# The paper-faithful hierarchy ("SEIHAI (paper)"): after the first iron ore, RandomSearch with its exploration
+# threshold at one ("in the hope that it can obtain any left items by luck"); its scheduler splits there.
+RANDOM_SEARCH_AT_ONE = Component(
+    "random_search",
+    "random_search_one.pt",
+    inputs=(("--digstone", "digstone.pt"),),
+    flags=("--start-threshold", "1", "--eval-episodes", "0"),  # its actions are random_search's random_actions
+)
+PAPER_SCHEDULER = Component(
+    "scheduler", "scheduler_paper.pt", ("--eval-episodes", "0"), flags=("--iron-threshold", "1")
+)
+# Past the paper (issue #13, "SEIHAI"): RandomSearch until the learned iron threshold of iron ores, then the
+# smelting and crafting agent, then the diamond search trained on its phase's demos.
+EXTENDED_AGENTS = (
+    *PAPER_AGENTS,
+    Component("craft_iron", "craft_iron.pt", ("--eval-episodes", "0")),
     Component(
-        "craft_stone",
-        "craft_stone.pt",
-        (
-            "--eval-episodes",
-            "0",
-        ),
-    ),
-    Component(
-        "random_search",
-        "random_search.pt",
-        (
-            "--eval-episodes",
-            "0",
-        ),
-        inputs=(("--digstone", "digstone.pt"),),
+        "search_ore", "search_diamond.pt", ("--epochs", "1", "--eval-episodes", "0"), flags=("--phase", "SearchDiamond")
     ),
 )
-SCHEDULER = Component(
-    "scheduler",
-    "scheduler.pt",
-    (
-        "--eval-episodes",
-        "0",
-    ),
-)
-PIXEL_AGENTS = ("choptree", "digstone", "random_search")  # the agents that learn from env frames or pixels
+HIERARCHIES = {
+    "SEIHAI (paper)": (PAPER_AGENTS + (RANDOM_SEARCH_AT_ONE, RANDOM_SEARCH_AT_ONE), PAPER_SCHEDULER),
+    "SEIHAI": (EXTENDED_AGENTS, SCHEDULER),
+}
+AGENTS = EXTENDED_AGENTS  # the default hierarchy's agents in PHASES order
 # The flat baselines: one policy for the whole task over every phase's actions (crafting included), seeing the
 # pov and the observation vector (flat_bc.py; choptree.py's SQIL without the hierarchy).
 FLAT_BC_QUICK_FLAGS = ("--max-epochs", "1", "--eval-episodes", "0")
@@ -347,18 +370,30 @@ FLAT_SQIL = Component(
     flags=("--treechop-fraction", "0", "--no-truncate-demos", "--action-set", "flat", "--obs-vector"),
     minerl_flags=CHOPTREE_MINERL_FLAGS,
 )
-# --compare's methods in the order they are printed; SEIHAI last.
-METHODS = ("random", "flat BC", "flat BC (GRU)", "flat SQIL", "SEIHAI")
+# --compare's methods in the order they are printed; the hierarchies last.
+METHODS = ("random", "flat BC", "flat BC (GRU)", "flat SQIL", "SEIHAI (paper)", "SEIHAI")
 BASELINES = {"flat BC": FLAT_BC, "flat BC (GRU)": FLAT_BC_GRU, "flat SQIL": FLAT_SQIL}
 # Every component script by module name, so that the dependencies are imports a reader and a tool can see.
 SCRIPTS = {
     m.__name__: m
-    for m in (discretize, choptree, craft_wooden, digstone, craft_stone, random_search, scheduler, flat_bc)
+    for m in (
+        discretize,
+        choptree,
+        craft_wooden,
+        digstone,
+        craft_stone,
+        random_search,
+        scheduler,
+        flat_bc,
+        craft_iron,
+        search_ore,
+    )
 }
 # The scripts with a --threads flag: they get run_hierarchy's --threads, so that --workers N jobs of T threads each
 # never ask for more threads than cores (torch stalls badly when its threads outnumber the idle cores).
-THREADED = ("choptree", "digstone", "flat_bc")
+THREADED = ("choptree", "digstone", "flat_bc", "search_ore")
 QUICK_DATASET = {"treechop": 6, "obtain_diamond": 8}
+IRON_THRESHOLD_SCRIPTS = ("scheduler", "craft_iron", "search_ore")  # their artifacts record the iron threshold
 
 
 @dataclass
@@ -414,7 +449,9 @@ class Pipeline:
     def codebooks(self) -> seihai.Codebooks:
         expect = {"data_fingerprint": seihai.demos_fingerprint(str(self.data_dir))}
         try:
-            return seihai.load_codebooks(self.path(CODEBOOKS), expect=expect)
+            codebooks = seihai.load_codebooks(self.path(CODEBOOKS), expect=expect)
+            codebooks.iron_threshold  # noqa: B018 - codebooks older than issue #13 lack it and are rebuilt
+            return codebooks
         except (FileNotFoundError, seihai.ArtifactMismatchError) as why:
             print(f"codebooks missing or unusable, rebuilding them: {why}")
         self.run_script(CODEBOOKS)
@@ -451,8 +488,13 @@ class Pipeline:
         self.stage(component.name, lambda: module.train(args))
 
     def ensure(self, component: Component, codebooks: seihai.Codebooks, *extra: str) -> dict[str, Any]:
-        """The component's artifact metadata, training it first if it is missing or made for other codebooks."""
+        """The component's artifact metadata, training it first if it is missing or made for other codebooks
+        (or, past the paper, for another iron threshold)."""
         expect = {"codebook_fingerprint": codebooks.fingerprint}
+        if component.module in IRON_THRESHOLD_SCRIPTS:
+            flags = component.flags
+            given = flags[flags.index("--iron-threshold") + 1] if "--iron-threshold" in flags else None
+            expect["iron_threshold"] = codebooks.iron_threshold if given is None else int(given)
         try:
             self.load(component, expect)  # the script's own loader: it knows every reason to refuse its file
         except (FileNotFoundError, seihai.ArtifactMismatchError) as why:
@@ -607,9 +649,10 @@ def run_job(args: argparse.Namespace, seed: int, method: str, cwd: str | None = 
     torch.set_num_threads(args.threads)
     env_kwargs = codebooks.meta["env_kwargs"]
     extra: dict[str, Any] = {}
-    if method == "SEIHAI":
-        metas = {c.module: pipeline.ensure(c, codebooks) for c in (*AGENTS, SCHEDULER)}
-        policy = Hierarchy(pipeline.load(SCHEDULER), [pipeline.load(c) for c in AGENTS])
+    if method in HIERARCHIES:
+        agents, schedule = HIERARCHIES[method]
+        metas = {c.name: pipeline.ensure(c, codebooks) for c in (*agents, schedule)}
+        policy = Hierarchy(pipeline.load(schedule), [pipeline.load(c) for c in agents])
         frames = {name: env_frames(meta) for name, meta in metas.items()}
         extra["env_frames"] = {**frames, "total": sum(frames.values())}
     elif method == "random":
@@ -626,12 +669,15 @@ def run_job(args: argparse.Namespace, seed: int, method: str, cwd: str | None = 
         f"evaluate {method} (seed {seed})",
         lambda: evaluate(policy, args.env_id, env_kwargs, args.episodes, args.max_steps, args.eval_seed),
     )
-    if method == "SEIHAI":
+    if method == "SEIHAI (paper)":  # its Table 3 has the paper's five agents
+        result.update(table3(result["milestones"], result["scores"], paper=True))
+    if method in HIERARCHIES:
         result["agent_steps"] = dict(zip(seihai.PHASES, policy.phase_steps.tolist()))
-    if method == "SEIHAI" and args.capture_video:  # fresh agents: filming neither depends on nor changes the play
-        filmed = Hierarchy(pipeline.load(SCHEDULER), [pipeline.load(c) for c in AGENTS])
+    if method in HIERARCHIES and args.capture_video:  # fresh agents: filming neither depends on nor changes the play
+        agents, schedule = HIERARCHIES[method]
+        filmed = Hierarchy(pipeline.load(schedule), [pipeline.load(c) for c in agents])
         result["videos"] = pipeline.stage(
-            f"film SEIHAI (seed {seed})",
+            f"film {method} (seed {seed})",
             lambda: video.record_hierarchy_episodes(
                 filmed,
                 args.env_id,
@@ -639,7 +685,9 @@ def run_job(args: argparse.Namespace, seed: int, method: str, cwd: str | None = 
                 video.EPISODES,
                 args.max_steps,
                 args.eval_seed,
-                Path("videos") / pipeline.run_prefix / "hierarchy",
+                Path("videos")
+                / pipeline.run_prefix
+                / ("hierarchy_paper" if method == "SEIHAI (paper)" else "hierarchy"),
             ),
         )
     return {**result, **extra, "training_seed": seed, "stages": pipeline.stages}
@@ -700,11 +748,7 @@ def summarize(per_seed: dict[int, dict[str, Any]], samples: int, seed: int = 0) 
     for method in methods:
         scores = [np.asarray(results[method]["scores"], dtype=np.float64) for results in per_seed.values()]
         rates = {
-            goal: float(
-                np.mean(
-                    [{a["goal"]: a["rate"] for a in results[method]["agents"]}[goal] for results in per_seed.values()]
-                )
-            )
+            goal: float(np.mean([goal_rate(results[method]["milestones"], goal) for results in per_seed.values()]))
             for goal in AGENT_GOALS.values()
         }
         summary[method] = {
@@ -754,15 +798,20 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     methods = (
         tuple(m for m in METHODS if m in args.methods) if args.methods else METHODS if args.compare else ("SEIHAI",)
     )
-    # SEIHAI's jobs first: they are the longest (five agents and a scheduler to train), so --workers ends sooner.
-    jobs = [(seed, method) for method in sorted(methods, key=lambda m: m != "SEIHAI") for seed in args.seeds]
+    # The hierarchies' jobs first: they are the longest (their agents and a scheduler to train), so --workers ends
+    # sooner; SEIHAI before SEIHAI (paper), which reuses its five agents.
+    jobs = [
+        (seed, method)
+        for method in sorted(methods, key=lambda m: (m not in HIERARCHIES, m != "SEIHAI"))
+        for seed in args.seeds
+    ]
     per_seed: dict[int, dict[str, Any]] = {seed: {} for seed in args.seeds}
     for (seed, method), result in zip(jobs, run_jobs(args, jobs)):
         per_seed[seed][method] = result
-    for seed in args.seeds if "SEIHAI" in methods else ():
-        table = per_seed[seed]["SEIHAI"]
+    for seed, method in [(seed, m) for m in methods if m in HIERARCHIES for seed in args.seeds]:
+        table = per_seed[seed][method]
         print(
-            f"\nTable 3 (SEIHAI, training seed {seed}, {args.episodes} episodes of at most {args.max_steps} "
+            f"\nTable 3 ({method}, training seed {seed}, {args.episodes} episodes of at most {args.max_steps} "
             f"steps, worlds {args.eval_seed}+i):"
         )
         print(format_table3(table))

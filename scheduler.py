@@ -1,8 +1,11 @@
 """The Scheduler (SEIHAI paper, Method: "The Scheduler"): a supervised classifier picking the agent to run.
 
-Each ObtainDiamond demo is split into the five phases at its division points (seihai.division_points, from the
-dense and sparse rewards, with the thresholds discretize.py learned), and every observation is labelled with
-its phase. A fully connected network (two hidden layers of 64) learns observation -> phase.
+Each ObtainDiamond demo is split into phases at its division points (seihai.division_points, from the dense and
+sparse rewards, with the thresholds discretize.py learned), and every observation is labelled with its phase. A
+fully connected network (two hidden layers of 64) learns observation -> phase. Past the paper (issue #13), the
+split has seven phases: the paper's five, then CraftIronPickaxe once the learned iron threshold of iron ores is
+held and SearchDiamond once the iron pickaxe is made. ``--iron-threshold 1`` splits at the first iron ore
+instead, where the paper's RandomSearch turns fully random (run_hierarchy.py --paper-faithful).
 
 Input: the observation vector only. Every division point is defined by the inventory (logs
 collected, wooden pickaxe made, cobblestones collected, stone pickaxe and furnace made), which the vector
@@ -53,6 +56,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=None,
         help="metrics go to runs/<run_name>/ (default: scheduler__<seed>__<time>__<pid>-<n>)",
     )
+    parser.add_argument(
+        "--iron-threshold",
+        type=cli.positive_int,
+        default=None,
+        help="iron ores that end the RandomSearch phase (default: the one the codebooks learned; 1: the "
+        "paper's division, at the first iron ore)",
+    )
     parser.add_argument("--hidden", type=cli.positive_int, default=64, help="width of each of the two hidden layers")
     parser.add_argument("--epochs", type=cli.positive_int, default=10, help="passes over the training set")
     parser.add_argument("--batch-size", type=cli.positive_int, default=256, help="minibatch size")
@@ -88,7 +98,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 class PhaseClassifier(nn.Module):
-    """Observation vector (64) -> logits over the five phases."""
+    """Observation vector (64) -> logits over the seven phases."""
 
     def __init__(self, hidden: int = 64, n_phases: int = len(seihai.PHASES)):
         super().__init__()
@@ -124,6 +134,8 @@ def load_policy(
 ) -> Scheduler:
     """Load a trained scheduler; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
+    if "iron_threshold" not in meta:
+        raise seihai.ArtifactMismatchError(f"{path} predates the seven phases (issue #13); rerun scheduler.py")
     model = PhaseClassifier(meta["flags"]["hidden"]).to(device)
     model.load_state_dict(payload["model"])
     return Scheduler(model, device)
@@ -142,12 +154,18 @@ def format_confusion(matrix: np.ndarray) -> str:
 
 
 def evaluate(
-    scheduler: Scheduler, env_kwargs: dict[str, Any], log_threshold: int, stone_threshold: int, episodes: int, seed: int
+    scheduler: Scheduler,
+    env_kwargs: dict[str, Any],
+    log_threshold: int,
+    stone_threshold: int,
+    iron_threshold: int,
+    episodes: int,
+    seed: int,
 ) -> dict[str, Any]:
     """Online check: reset ``episodes`` mineworld envs into each phase's start (seihai.phase_starts) and report
     the share of them the scheduler assigns to that phase."""
     result = {}
-    for phase, (inventory, equipped) in seihai.phase_starts(log_threshold, stone_threshold).items():
+    for phase, (inventory, equipped) in seihai.phase_starts(log_threshold, stone_threshold, iron_threshold).items():
         envs = seihai.make_eval_envs(env_kwargs, episodes, inventory, equipped, max_steps=1)
         obs, _ = envs.reset(seed=seed)
         predicted = scheduler.predict(obs)
@@ -168,13 +186,14 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     seihai.seed_everything(args.seed)
     demos = seihai.load_demos(args.data_dir)
     codebooks = seihai.load_codebooks(args.codebooks, expect={"data_fingerprint": demos.fingerprint})
-    data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold)
+    iron_threshold = codebooks.iron_threshold if args.iron_threshold is None else args.iron_threshold
+    data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold, iron_threshold)
     is_val = seihai.split_trajectories(len(data.names), args.validation_fraction, args.seed)[data.trajectory]
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     counts = np.bincount(data.phase[train_idx], minlength=len(seihai.PHASES))
     print(
         f"{len(data.phase)} labelled observations ({len(train_idx)} train / {len(val_idx)} validation); "
-        f"train per phase: {dict(zip(seihai.PHASES, counts.tolist()))}"
+        f"train per phase (iron threshold {iron_threshold}): {dict(zip(seihai.PHASES, counts.tolist()))}"
     )
 
     device = torch.device(args.device)
@@ -229,7 +248,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         f"validation accuracy {val['accuracy']:.3f} (balanced {val['balanced_accuracy']:.3f}); confusion "
         f"matrix:\n{format_confusion(np.array(val['confusion']))}"
     )
-    meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=demos.env_kwargs)
+    meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=demos.env_kwargs, iron_threshold=iron_threshold)
     seihai.save_artifact(args.out, {"model": model.state_dict()}, meta)
     metrics["train_seconds"] = time.time() - start
     if args.eval_episodes > 0:
@@ -239,6 +258,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             demos.env_kwargs,
             codebooks.log_threshold,
             codebooks.stone_threshold,
+            iron_threshold,
             args.eval_episodes,
             args.eval_seed,
         )

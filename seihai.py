@@ -39,8 +39,12 @@ from mineworld import cli
 from mineworld.data import atomic_write
 from mineworld.items import REWARD_VALUES
 
-PHASES = ("ChopTree", "CraftWoodenPickaxe", "DigStone", "CraftStonePickaxe", "RandomSearch")
-CHOP_TREE, CRAFT_WOODEN, DIG_STONE, CRAFT_STONE, RANDOM_SEARCH = range(len(PHASES))
+# The paper's five phases, then two past the paper (issue #13): smelting and crafting the iron pickaxe once the
+# learned iron threshold of iron ore is held, and the diamond search once the iron pickaxe is made. Dividing a demo
+# without an iron threshold gives the paper's five (RandomSearch to the end).
+PAPER_PHASES = ("ChopTree", "CraftWoodenPickaxe", "DigStone", "CraftStonePickaxe", "RandomSearch")
+PHASES = PAPER_PHASES + ("CraftIronPickaxe", "SearchDiamond")
+CHOP_TREE, CRAFT_WOODEN, DIG_STONE, CRAFT_STONE, RANDOM_SEARCH, CRAFT_IRON, SEARCH_DIAMOND = range(len(PHASES))
 
 OBTAIN_DIAMOND = "MineRLObtainDiamondVectorObf-v0"
 OBTAIN_DIAMOND_DENSE = "MineRLObtainDiamondDenseVectorObf-v0"
@@ -52,6 +56,9 @@ WOODEN_PICKAXE = REWARD_VALUES["wooden_pickaxe"]  # 8
 COBBLESTONE = REWARD_VALUES["cobblestone"]  # 16
 STONE_TOOL = REWARD_VALUES["stone_pickaxe"]  # 32, shared with the furnace: the phase needs both, in any order
 IRON_ORE = REWARD_VALUES["iron_ore"]  # 64
+IRON_INGOT = REWARD_VALUES["iron_ingot"]  # 128
+IRON_PICKAXE = REWARD_VALUES["iron_pickaxe"]  # 256
+DIAMOND = REWARD_VALUES["diamond"]  # 1024
 assert REWARD_VALUES["furnace"] == STONE_TOOL
 
 # Evaluation worlds: env i of an evaluation plays the world seeded ``TUNING_WORLDS + i`` or ``REPORTING_WORLDS + i``.
@@ -107,6 +114,9 @@ class RewardEvents:
     cobblestone: np.ndarray  # cobblestones collected (dense value 16, once a wooden pickaxe is held)
     stone_tools: np.ndarray  # the first stone pickaxe or the first furnace (sparse value 32)
     iron_ore: np.ndarray  # the first iron ore (sparse value 64)
+    iron_ores: np.ndarray  # iron ores collected at step t (the 64 bit of the dense reward)
+    iron_ingot: np.ndarray  # the first iron ingot (sparse value 128)
+    iron_pickaxe: np.ndarray  # the first iron pickaxe (sparse value 256)
 
 
 def reward_events(dense: np.ndarray, sparse: np.ndarray) -> RewardEvents:
@@ -116,7 +126,8 @@ def reward_events(dense: np.ndarray, sparse: np.ndarray) -> RewardEvents:
     step's sparse reward is the sum of distinct bits (the two 32s, stone pickaxe and furnace, are both
     nearby-crafts and never share a step). Dense rewards pay value x count at every increase and give the
     counts: odd means a log (every other value is even); the 16 bit after the first wooden pickaxe is a
-    cobblestone (a re-crafted batch of sticks is also 16 and would be counted as one: a known ambiguity).
+    cobblestone (a re-crafted batch of sticks is also 16 and would be counted as one: a known ambiguity), the 64
+    bit an iron ore (no other item pays 64 or a sum with that bit in one step of one action).
     """
     dense_int = np.rint(np.asarray(dense, dtype=np.float64)).astype(np.int64)
     sparse_int = np.rint(np.asarray(sparse, dtype=np.float64)).astype(np.int64)
@@ -132,6 +143,9 @@ def reward_events(dense: np.ndarray, sparse: np.ndarray) -> RewardEvents:
         cobblestone=(((dense_int & COBBLESTONE) > 0) & mining).astype(np.int64),
         stone_tools=(sparse_int & STONE_TOOL) > 0,
         iron_ore=(sparse_int & IRON_ORE) > 0,
+        iron_ores=((dense_int & IRON_ORE) > 0).astype(np.int64),
+        iron_ingot=(sparse_int & IRON_INGOT) > 0,
+        iron_pickaxe=(sparse_int & IRON_PICKAXE) > 0,
     )
 
 
@@ -151,14 +165,19 @@ def _stone_tools_done(events: RewardEvents) -> int:
     return min(both, iron)
 
 
-def division_points(dense: np.ndarray, sparse: np.ndarray, log_threshold: int, stone_threshold: int) -> np.ndarray:
-    """(4,) observation indices where CraftWoodenPickaxe, DigStone, CraftStonePickaxe and RandomSearch begin.
+def division_points(
+    dense: np.ndarray, sparse: np.ndarray, log_threshold: int, stone_threshold: int, iron_threshold: int | None = None
+) -> np.ndarray:
+    """Observation indices where the phases after the first begin: (4,) for the paper's five phases, (6,) with an
+    ``iron_threshold`` (CraftWoodenPickaxe, DigStone, CraftStonePickaxe, RandomSearch, CraftIronPickaxe,
+    SearchDiamond).
 
     ChopTree lasts until ``log_threshold`` logs have been collected, CraftWoodenPickaxe until the wooden pickaxe
     is made, DigStone until ``stone_threshold`` cobblestones have been collected, CraftStonePickaxe until the
-    stone pickaxe and the furnace are made, RandomSearch to the end. Points never reached are N+1 and the
-    points are non-decreasing (a phase never starts before the previous one), e.g. logs beyond the threshold
-    collected while crafting stay in CraftWoodenPickaxe."""
+    stone pickaxe and the furnace are made, RandomSearch to the end or, with an iron threshold, until that many
+    iron ores have been collected, CraftIronPickaxe until the iron pickaxe is made, SearchDiamond to the end.
+    Points never reached are N+1 and the points are non-decreasing (a phase never starts before the previous
+    one), e.g. logs beyond the threshold collected while crafting stay in CraftWoodenPickaxe."""
     events = reward_events(dense, sparse)
     points = [
         _first_reached(events.logs, log_threshold),
@@ -166,6 +185,8 @@ def division_points(dense: np.ndarray, sparse: np.ndarray, log_threshold: int, s
         _first_reached(events.cobblestone, stone_threshold),
         _stone_tools_done(events),
     ]
+    if iron_threshold is not None:
+        points += [_first_reached(events.iron_ores, iron_threshold), _first_reached(events.iron_pickaxe, 1)]
     return np.maximum.accumulate(np.array(points, dtype=np.int64))
 
 
@@ -183,6 +204,21 @@ class Thresholds:
     log_support: int
     stone_support: int
     source: str  # "stone_tools" (the paper's definition) or a named fallback
+    iron_threshold: int = 1  # past the paper: iron ores held when the smelting and crafting begin
+    iron_support: int = 0  # demos it was learned from (0: none made an iron pickaxe, so the paper's first ore)
+
+
+def learn_iron_threshold(rewards: list[tuple[np.ndarray, np.ndarray]]) -> tuple[int, int]:
+    """(iron threshold, demos it was learned from): the fewest iron ores any demo had collected when it made the
+    iron pickaxe, as the stone threshold is the fewest cobblestones by the stone tools. Where no demo made one,
+    (1, 0): the first iron ore, where the paper's RandomSearch turns fully random."""
+    at_pickaxe = []
+    for dense, sparse in rewards:
+        events = reward_events(dense, sparse)
+        made = _first_reached(events.iron_pickaxe, 1)
+        if made <= len(events.iron_pickaxe):
+            at_pickaxe.append(int(np.concatenate([[0], np.cumsum(events.iron_ores)])[made]))
+    return (min(at_pickaxe), len(at_pickaxe)) if at_pickaxe else (1, 0)
 
 
 def learn_thresholds(rewards: list[tuple[np.ndarray, np.ndarray]]) -> Thresholds:
@@ -192,7 +228,7 @@ def learn_thresholds(rewards: list[tuple[np.ndarray, np.ndarray]]) -> Thresholds
     furnace, the stone threshold the fewest cobblestones (collected with the wooden pickaxe) by then. Where no
     demo got that far (tiny datasets), the log threshold falls back to the fewest logs before the wooden
     pickaxe and the stone threshold to the fewest cobblestones before the first stone tool; with no demo
-    that far either, a ValueError says so."""
+    that far either, a ValueError says so. The iron threshold: ``learn_iron_threshold``."""
     logs_done, cobble_done, logs_wooden, cobble_first = [], [], [], []
     for dense, sparse in rewards:
         events = reward_events(dense, sparse)
@@ -208,8 +244,11 @@ def learn_thresholds(rewards: list[tuple[np.ndarray, np.ndarray]]) -> Thresholds
         first_tool = _first_reached(events.stone_tools, 1)
         if first_tool < len(logs_total):
             cobble_first.append(cobble_total[first_tool])
+    iron = learn_iron_threshold(rewards)
     if logs_done:
-        return Thresholds(int(min(logs_done)), int(min(cobble_done)), len(logs_done), len(cobble_done), "stone_tools")
+        return Thresholds(
+            int(min(logs_done)), int(min(cobble_done)), len(logs_done), len(cobble_done), "stone_tools", *iron
+        )
     if logs_wooden and cobble_first:
         return Thresholds(
             int(min(logs_wooden)),
@@ -217,6 +256,7 @@ def learn_thresholds(rewards: list[tuple[np.ndarray, np.ndarray]]) -> Thresholds
             len(logs_wooden),
             len(cobble_first),
             "fallback: wooden pickaxe / first stone tool",
+            *iron,
         )
     raise ValueError(
         f"none of the {len(rewards)} demos made a wooden pickaxe and a stone tool, so the log and "
@@ -323,14 +363,19 @@ def demos_fingerprint(data_dir: str | None) -> str:
     )
 
 
-def phased_transitions(demos: Demos, log_threshold: int, stone_threshold: int) -> PhasedTransitions:
-    """Label every demo transition with the phase of its observation t."""
+def phased_transitions(
+    demos: Demos, log_threshold: int, stone_threshold: int, iron_threshold: int | None = None
+) -> PhasedTransitions:
+    """Label every demo transition with the phase of its observation t: one of the paper's five, or of all
+    seven ``PHASES`` with an ``iron_threshold`` (see division_points)."""
     tr = demos.transitions
     phase = np.zeros(len(tr["step"]), dtype=np.int64)
     points = {}
     for i, name in enumerate(demos.names):
         where = np.flatnonzero(tr["trajectory"] == i)
-        traj_points = division_points(demos.dense_rewards[i], demos.sparse_rewards[i], log_threshold, stone_threshold)
+        traj_points = division_points(
+            demos.dense_rewards[i], demos.sparse_rewards[i], log_threshold, stone_threshold, iron_threshold
+        )
         points[name] = traj_points.tolist()
         phase[where] = phase_labels(traj_points, len(demos.dense_rewards[i]))[tr["step"][where]]
     return PhasedTransitions(
@@ -357,16 +402,23 @@ def split_trajectories(n_trajectories: int, validation_fraction: float, seed: in
 
 
 # --------------------------------------------------------------------------------------------- online evaluation
-def phase_starts(log_threshold: int, stone_threshold: int) -> dict[int, tuple[dict[str, int], str]]:
+def phase_starts(
+    log_threshold: int, stone_threshold: int, iron_threshold: int | None = None
+) -> dict[int, tuple[dict[str, int], str]]:
     """Phase -> (start inventory, item in hand) for evaluating one phase from a reset: the state at each division
-    point on the fewest-resources route the learned thresholds allow. An evaluation setting written from the
-    game's recipes, never shown to an agent: ``log_threshold`` logs make 4 planks each; the crafting table (4
-    planks, left placed behind), sticks (2 planks make 4) and the wooden pickaxe (3 planks, 2 sticks) leave
-    4 x logs - 9 planks and 2 sticks; the stone pickaxe (3 cobblestones, 2 sticks) and the furnace (8) leave
-    ``stone_threshold`` - 11 cobblestones. RandomSearch starts with the wooden pickaxe still in hand: the
-    stone pickaxe has just been crafted, and equipping it is the new phase's first step."""
+    point on the fewest-resources route the learned thresholds allow (the paper's five phases; all seven with an
+    ``iron_threshold``). An evaluation setting written from the game's recipes, never shown to an agent:
+    ``log_threshold`` logs make 4 planks each; the crafting table (4 planks, left placed behind), sticks (2
+    planks make 4) and the wooden pickaxe (3 planks, 2 sticks) leave 4 x logs - 9 planks and 2 sticks; the stone
+    pickaxe (3 cobblestones, 2 sticks) and the furnace (8) leave ``stone_threshold`` - 11 cobblestones.
+    RandomSearch starts with the wooden pickaxe still in hand: the stone pickaxe has just been crafted, and
+    equipping it is the new phase's first step. CraftIronPickaxe starts with ``iron_threshold`` iron ores, the
+    stone pickaxe in hand and the furnace still held (no coal: planks are the fuel); the iron pickaxe takes 3
+    ingots (3 ores, 3 planks of fuel), 2 sticks (2 planks) and a table placed near (4 planks), so SearchDiamond
+    starts with 4 x logs - 18 planks, 2 sticks and the ores beyond 3, the stone pickaxe in hand."""
     planks = 4 * log_threshold - 9
-    return {
+    cobblestone = max(0, stone_threshold - 11)
+    starts = {
         CHOP_TREE: ({}, "none"),
         CRAFT_WOODEN: ({"log": log_threshold}, "none"),
         DIG_STONE: ({"planks": planks, "stick": 2, "wooden_pickaxe": 1}, "wooden_pickaxe"),
@@ -375,16 +427,17 @@ def phase_starts(log_threshold: int, stone_threshold: int) -> dict[int, tuple[di
             "wooden_pickaxe",
         ),
         RANDOM_SEARCH: (
-            {
-                "planks": planks,
-                "wooden_pickaxe": 1,
-                "stone_pickaxe": 1,
-                "furnace": 1,
-                "cobblestone": max(0, stone_threshold - 11),
-            },
+            {"planks": planks, "wooden_pickaxe": 1, "stone_pickaxe": 1, "furnace": 1, "cobblestone": cobblestone},
             "wooden_pickaxe",
         ),
     }
+    if iron_threshold is None:
+        return starts
+    held = {"wooden_pickaxe": 1, "stone_pickaxe": 1, "cobblestone": cobblestone}
+    starts[CRAFT_IRON] = ({**held, "planks": planks, "furnace": 1, "iron_ore": iron_threshold}, "stone_pickaxe")
+    after = {**held, "planks": max(0, planks - 9), "stick": 2, "iron_ore": max(0, iron_threshold - 3)}
+    starts[SEARCH_DIAMOND] = ({**after, "iron_pickaxe": 1}, "stone_pickaxe")
+    return starts
 
 
 def take_rows(obs: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:
@@ -695,6 +748,17 @@ class Codebooks:
     @property
     def stone_threshold(self) -> int:
         return int(self.meta["stone_threshold"])
+
+    @property
+    def iron_threshold(self) -> int:
+        """Past the paper: the iron ores the smelting and crafting phase starts with (learn_iron_threshold). Not
+        part of the fingerprint, so the paper's five agents stay valid; the agents past the paper record it."""
+        if "iron_threshold" not in self.meta:
+            raise ArtifactMismatchError(
+                "these codebooks predate the iron threshold (issue #13); rerun `python discretize.py` "
+                "(the same data gives the same centroids and fingerprint, so no other artifact is rebuilt)"
+            )
+        return int(self.meta["iron_threshold"])
 
 
 def save_codebooks(path: str | Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> Codebooks:

@@ -21,6 +21,8 @@ SCRIPTS = {
     "scheduler": ["--epochs", "1", "--eval-episodes", "0"],
     "digstone": ["--epochs", "1", *TINY_NETWORK, *EVAL],
     "random_search": EVAL,  # loads artifacts/digstone.pt through the installed digstone module
+    "craft_iron": ["--epochs", "1", "--dp-n-init", "1", *EVAL],
+    "search_ore": ["--epochs", "1", *TINY_NETWORK, *EVAL, "--random-search", "artifacts/random_search.pt"],
     "choptree": [
         "--total-steps",
         "120",
@@ -77,13 +79,16 @@ def test_every_agent_script_copied_alone_runs(tiny_dataset, tmp_path):
         "random_search.pt",
         "choptree.pt",
         "flat_bc.pt",
+        "craft_iron.pt",
+        "search_iron.pt",
     } <= made
 
 
 @pytest.mark.parametrize("name", list(SCRIPTS))
 def test_agent_scripts_import_no_sibling_but_to_load_its_checkpoint(name):
     """The rule of the layout: a script imports mineworld, seihai and video (shared infrastructure), and another
-    agent script only to load that sibling's checkpoint (random_search: digstone)."""
+    agent script only to load that sibling's checkpoint (random_search: digstone; search_ore: random_search, the
+    baseline it is compared with)."""
     text = (ROOT / f"{name}.py").read_text()
     imported = {
         line.split()[1].split(".")[0]
@@ -91,4 +96,4 @@ def test_agent_scripts_import_no_sibling_but_to_load_its_checkpoint(name):
         if line.startswith(("import ", "from ")) and not line.startswith("from __future__")
     }
     siblings = imported & set(SCRIPTS) - {name}
-    assert siblings == ({"digstone"} if name == "random_search" else set()), siblings
+    assert siblings == {"random_search": {"digstone"}, "search_ore": {"random_search"}}.get(name, set()), siblings

@@ -40,7 +40,7 @@ def test_table3_arithmetic_on_the_papers_episodes():
     ending = [72, 11, 15, 3, 6, 20, 9, 2, 47, 14, 0, 0, 0]
     milestones = np.repeat(np.arange(len(ending)), ending)
     scores = rh.MILESTONE_SCORES[milestones]
-    table = rh.table3(milestones, scores)
+    table = rh.table3(milestones, scores, paper=True)  # the paper's five agents
     assert [r["episodes"] for r in table["rows"]] == ending and table["episodes"] == 199
     rates = [a["rate"] for a in table["agents"]]
     reaching = [127, 92, 72, 63, 14]  # episodes at or past log, wooden pickaxe, cobblestone, stone pickaxe, iron ore
@@ -157,7 +157,12 @@ def test_two_level_bootstrap_holds_the_seed_to_seed_spread():
 def test_summary_of_two_seeds():
     def result(scores):
         milestones = rh.milestone_index(np.stack([rh.reward_counts(np.array([s], np.float32))[0] for s in scores]))
-        return {**rh.table3(milestones, np.array(scores)), "scores": scores, "env_frames": {"total": 5}}
+        return {
+            **rh.table3(milestones, np.array(scores)),
+            "scores": scores,
+            "milestones": milestones.tolist(),
+            "env_frames": {"total": 5},
+        }
 
     per_seed = {
         1: {"SEIHAI": result([0, 1, 3]), "random": result([0, 0, 1])},

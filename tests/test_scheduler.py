@@ -30,7 +30,7 @@ def test_scheduler_trains_loads_and_predicts(tiny_dataset, tiny_codebooks, tmp_p
         )
     )
     confusion = np.array(metrics["validation"]["confusion"])
-    assert confusion.shape == (5, 5) and confusion.sum() > 0
+    assert confusion.shape == (7, 7) and confusion.sum() > 0  # the paper's five phases and two past it
     assert 0 <= metrics["validation"]["accuracy"] <= 1
     assert set(seihai.PHASES) <= set(metrics["eval"])
     assert (tmp_path / "runs" / "smoke" / "scheduler.json").exists()
@@ -40,3 +40,15 @@ def test_scheduler_trains_loads_and_predicts(tiny_dataset, tiny_codebooks, tmp_p
     assert phases.shape == (6,) and ((0 <= phases) & (phases < len(seihai.PHASES))).all()
     with pytest.raises(seihai.ArtifactMismatchError):
         scheduler.load_policy("scheduler.pt", expect={"obf_key": 99})
+    learned = seihai.load_codebooks("codebooks.npz").iron_threshold
+    assert scheduler.load_policy("scheduler.pt", expect={"iron_threshold": learned})  # the codebooks' by default
+    # The paper's division (at the first iron ore) is another artifact, refused where the learned one is expected.
+    scheduler.train(
+        scheduler.parse_args(
+            ["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz", "--out", "paper.pt", "--epochs", "1"]
+            + ["--eval-episodes", "0", "--iron-threshold", "1"]
+        )
+    )
+    if learned != 1:
+        with pytest.raises(seihai.ArtifactMismatchError):
+            scheduler.load_policy("paper.pt", expect={"iron_threshold": learned})

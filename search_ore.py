@@ -1,0 +1,430 @@
+"""SearchIronOre / SearchDiamond agents (past the paper, issue #13): LarMI on a search phase's own demos.
+
+The paper searches for iron ore (and, with the threshold at one, for everything after it) with RandomSearch:
+DigStone's network, trained on digging stone, mixed with random actions. Its future work: "well-designed agents
+for obtaining Iron_Ore and subsequent items can further improve the overall performance". This agent keeps
+RandomSearch's rising exploration threshold but replaces DigStone's network with one trained, with DigStone's
+loss (Large Margin Imitation, offline, no env frames), on the demos of the phase it plays:
+
+* ``--phase RandomSearch``: from the stone tools to the learned iron threshold of iron ores (seihai.division_points
+  with the codebooks' ``iron_threshold``): the demonstrators walking to and mining iron ore;
+* ``--phase SearchDiamond``: from the iron pickaxe to the end: equipping it, digging down to a diamond.
+
+Each step is labelled with its nearest action of discretize.py's 60-action codebook, and the network (DigStone's:
+three convs, two fully connected layers with a dueling last layer, on the grey pov) learns relative values with
+
+    J(Q) = max_a [Q(s, a) + l(a_D, a)] - Q(s, a_D),   l(a_D, a) = T * min(1, |a - a_D| / median distance).
+
+The agent samples softmax(Q / ``--temperature``) among the actions the phase's demos took in at least
+``--min-action-share`` of its steps; with the exploration threshold's probability it takes a uniformly random
+one of them instead (linear from ``--start-threshold`` to 1 over ``--steps-to-one`` steps, RandomSearch's schedule).
+
+At the end it plays from a reset holding the phase's start (seihai.phase_starts) and reports the conditional
+success rate, counted from ObtainDiamondDense rewards: the iron threshold's iron ores (+64 each) or the diamond
+(+1024), beside the agent's own network at threshold 1 (pure random actions of its set) and, with
+``--random-search``, the paper's RandomSearch from the same start.
+
+    python search_ore.py --data-dir data                          # -> artifacts/search_iron.pt
+    python search_ore.py --data-dir data --phase SearchDiamond    # -> artifacts/search_diamond.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+import mineworld
+import mineworld.data
+import random_search
+import seihai
+from mineworld import cli
+
+SCRIPT = "search_ore.py"
+OBTAIN_DIAMOND_DENSE_ENV = "mineworld/ObtainDiamondDenseVectorObf-v0"
+# The phases this agent can play, and the dense reward bit its success counts.
+GOALS = {"RandomSearch": seihai.IRON_ORE, "SearchDiamond": seihai.DIAMOND}
+DEFAULT_OUT = {"RandomSearch": "artifacts/search_iron.pt", "SearchDiamond": "artifacts/search_diamond.pt"}
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
+    parser.add_argument(
+        "--codebooks",
+        type=str,
+        default=seihai.DEFAULT_CODEBOOKS,
+        help="codebooks written by discretize.py (they hold the learned thresholds)",
+    )
+    parser.add_argument(
+        "--phase", choices=tuple(GOALS), default="RandomSearch", help="the search phase whose demos it learns and plays"
+    )
+    parser.add_argument(
+        "--out",
+        type=cli.output_file,
+        default=None,
+        help="where to write the agent (default: artifacts/search_iron.pt or artifacts/search_diamond.pt)",
+    )
+    parser.add_argument("--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs")
+    parser.add_argument(
+        "--run-name",
+        type=cli.run_name,
+        default=None,
+        help="metrics go to runs/<run_name>/ (default: search_ore__<seed>__<time>__<pid>-<n>)",
+    )
+    parser.add_argument("--margin", type=cli.positive_float, default=0.8, help="LarMI margin T (DigStone's)")
+    parser.add_argument(
+        "--temperature",
+        type=cli.nonnegative_float,
+        default=0.2,
+        help="the agent samples softmax(Q / temperature); 0 acts greedily (argmax)",
+    )
+    parser.add_argument(
+        "--min-action-share",
+        type=cli.fraction,
+        default=0.001,
+        help="act only among codebook actions that are at least this share of the phase's demo steps",
+    )
+    parser.add_argument(
+        "--start-threshold",
+        type=cli.fraction,
+        default=0.0,
+        help="exploration threshold (probability of a random action of the set) when the agent takes over",
+    )
+    parser.add_argument(
+        "--steps-to-one",
+        type=cli.positive_int,
+        default=6000,
+        help="steps over which the threshold rises linearly to 1 (RandomSearch's default schedule)",
+    )
+    parser.add_argument(
+        "--channels", type=cli.positive_int, nargs=3, default=[32, 64, 64], help="widths of the three conv layers"
+    )
+    parser.add_argument("--hidden", type=cli.positive_int, default=256, help="width of the first fully connected layer")
+    parser.add_argument("--epochs", type=cli.positive_int, default=8, help="passes over the training set")
+    parser.add_argument("--batch-size", type=cli.positive_int, default=64, help="minibatch size")
+    parser.add_argument("--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate")
+    parser.add_argument(
+        "--validation-fraction",
+        type=cli.fraction,
+        default=0.1,
+        help="share of demos held out whole for validation accuracy",
+    )
+    parser.add_argument(
+        "--eval-episodes", type=cli.nonnegative_int, default=32, help="online evaluation episodes (0: skip)"
+    )
+    parser.add_argument(
+        "--eval-seed",
+        type=seihai.eval_seed,
+        default="tuning",
+        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
+        "world seed (env i plays eval-seed + i)",
+    )
+    parser.add_argument(
+        "--eval-max-steps", type=cli.positive_int, default=3000, help="step budget of each evaluation episode"
+    )
+    parser.add_argument(
+        "--random-search",
+        type=str,
+        default=None,
+        help="also evaluate this random_search.py checkpoint from the same start (the paper's agent)",
+    )
+    parser.add_argument("--threads", type=cli.positive_int, default=2, help="torch CPU threads")
+    parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
+    cli.add_debug_flag(parser)
+    args = parser.parse_args(argv)
+    args.out = args.out or DEFAULT_OUT[args.phase]
+    args.run_name = args.run_name or seihai.default_run_name("search_ore", args.seed)
+    return args
+
+
+class QNetwork(nn.Module):
+    """(B, 1, 64, 64) uint8 frames -> relative values over the codebook: DigStone's three convs and two fully
+    connected layers with a dueling last layer."""
+
+    def __init__(self, n_actions: int, channels: list[int], hidden: int):
+        super().__init__()
+        c1, c2, c3 = channels
+        self.encoder = nn.Sequential(
+            nn.Conv2d(1, c1, 8, stride=4),
+            nn.ReLU(),  # 64 -> 15
+            nn.Conv2d(c1, c2, 4, stride=2),
+            nn.ReLU(),  # -> 6
+            nn.Conv2d(c2, c3, 3, stride=1),
+            nn.ReLU(),
+            nn.Flatten(),
+        )  # -> 4
+        self.fc = nn.Sequential(nn.Linear(c3 * 4 * 4, hidden), nn.ReLU())
+        self.value, self.advantage = nn.Linear(hidden, 1), nn.Linear(hidden, n_actions)
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        hidden = self.fc(self.encoder(frames.float() / 255.0))
+        advantage = self.advantage(hidden)
+        return self.value(hidden) + advantage - advantage.mean(dim=1, keepdim=True)
+
+
+def margin_matrix(codebook: np.ndarray, margin: float) -> torch.Tensor:
+    """(A, A) margins: ``margin`` scaled by the distance between the two actions' vectors, capped at 1 at the
+    codebook's median distance, so near-duplicate centroids (one behaviour, camera jitter apart) are not pushed
+    apart (DigStone's default; see digstone.margin_matrix)."""
+    distance = np.sqrt(((codebook[:, None, :] - codebook[None, :, :]) ** 2).sum(-1))
+    reference = np.median(distance[~np.eye(len(codebook), dtype=bool)])
+    return torch.as_tensor(margin * np.minimum(1.0, distance / reference), dtype=torch.float32)
+
+
+def larmi_loss(q: torch.Tensor, demo_action: torch.Tensor, margins: torch.Tensor) -> torch.Tensor:
+    """Mean over the batch of max_a [Q(s, a) + l(a_D, a)] - Q(s, a_D)."""
+    return ((q + margins[demo_action]).max(dim=1).values - q.gather(1, demo_action[:, None])[:, 0]).mean()
+
+
+def phase_demos(data_dir: str, codebooks: seihai.Codebooks, phase: int) -> dict[str, np.ndarray]:
+    """The ``phase`` steps of every ObtainDiamond demo (seven-phase split): ``frames`` (N, 1, 64, 64) uint8 grey
+    povs, ``action`` (N,) codebook indices and ``trajectory`` (N,) demo indices."""
+    demos = seihai.load_demos(data_dir)
+    thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
+    data = seihai.phased_transitions(demos, *thresholds)
+    pipe = mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=data_dir)
+    frames, actions, trajectory = [], [], []
+    for i in np.unique(data.trajectory[data.phase == phase]):
+        rows = np.flatnonzero((data.trajectory == i) & (data.phase == phase))
+        frames.append(seihai.grey(pipe.load_trajectory(data.names[i]).pov[data.step[rows]])[:, None])
+        actions.append(seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions))
+        trajectory.append(np.full(rows.size, i))
+    if not frames:
+        raise ValueError(f"no demo under {data_dir} reaches the {seihai.PHASES[phase]} phase; make a larger dataset")
+    return {
+        "frames": np.concatenate(frames),
+        "action": np.concatenate(actions),
+        "trajectory": np.concatenate(trajectory),
+        "n_trajectories": len(data.names),
+    }
+
+
+class SearchPolicy:
+    """Samples softmax(Q / temperature) among the ``allowed`` actions; with the exploration threshold's
+    probability (rising with each env's steps in the phase) a uniformly random allowed action instead.
+    ``act(obs, reset_mask, env_ids)``: rows flagged in ``reset_mask`` (or never seen) start the schedule afresh."""
+
+    def __init__(
+        self,
+        model: QNetwork,
+        codebook: np.ndarray,
+        allowed: np.ndarray,
+        temperature: float,
+        start: float,
+        steps_to_one: int,
+        device: str,
+        seed: int,
+    ):
+        self.model, self.codebook, self.allowed, self.device = model.eval(), codebook, allowed, device
+        self.temperature, self.start, self.steps_to_one = temperature, start, steps_to_one
+        self.rng = np.random.default_rng(seed)
+        self.step = np.zeros(0, dtype=np.int64)  # each env's step in the phase (-1: never seen)
+
+    @torch.inference_mode()
+    def act(
+        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+    ) -> np.ndarray:
+        batch = len(obs["pov"])
+        if env_ids is None and len(self.step) != batch:
+            self.step = np.full(batch, -1, dtype=np.int64)
+        rows = seihai.env_rows(env_ids, batch)
+        if rows.size and rows.max() >= len(self.step):
+            self.step = np.concatenate([self.step, np.full(rows.max() + 1 - len(self.step), -1, dtype=np.int64)])
+        step = self.step[rows]
+        step[(step < 0) if reset_mask is None else (step < 0) | reset_mask] = 0
+        frames = torch.as_tensor(seihai.grey(np.asarray(obs["pov"]))[:, None], device=self.device)
+        q = np.where(self.allowed, self.model(frames).cpu().numpy(), -np.inf)
+        if self.temperature == 0:
+            choice = q.argmax(axis=1)
+        else:
+            logits = (q - q.max(axis=1, keepdims=True)) / self.temperature
+            probs = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
+            choice = np.minimum((probs.cumsum(axis=1) < self.rng.random((batch, 1))).sum(axis=1), len(q[0]) - 1)
+        threshold = np.minimum(1.0, self.start + (1.0 - self.start) * step / max(1, self.steps_to_one))
+        explore = self.rng.random(batch) < threshold
+        choice[explore] = self.rng.choice(np.flatnonzero(self.allowed), size=int(explore.sum()))
+        self.step[rows] = step + 1
+        return self.codebook[choice]
+
+
+def load_policy(
+    path: str = "artifacts/search_iron.pt", device: str = "cpu", expect: dict[str, Any] | None = None
+) -> SearchPolicy:
+    """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
+    payload, meta = seihai.load_artifact(path, expect, script=SCRIPT, payload_keys=("model", "codebook", "allowed"))
+    flags = meta["flags"]
+    model = QNetwork(len(payload["codebook"]), flags["channels"], flags["hidden"]).to(device)
+    model.load_state_dict(payload["model"])
+    return SearchPolicy(
+        model,
+        payload["codebook"],
+        payload["allowed"],
+        flags["temperature"],
+        flags["start_threshold"],
+        flags["steps_to_one"],
+        device,
+        meta["seed"],
+    )
+
+
+def evaluate(
+    policy: Any,
+    env_kwargs: dict[str, Any],
+    thresholds: tuple[int, int, int],
+    phase: int,
+    episodes: int,
+    max_steps: int,
+    seed: int,
+) -> dict[str, Any]:
+    """Conditional success rate from ``phase``'s start (``thresholds``: log, stone and iron): the share of
+    ObtainDiamondDense episodes whose rewards count the phase's goal (the iron threshold's iron ores, or the
+    diamond) within ``max_steps``, and the share that got at least one of it."""
+    start_inventory, equipped = seihai.phase_starts(*thresholds)[phase]
+    goal_bit = GOALS[seihai.PHASES[phase]]
+    goal_count = thresholds[2] if phase == seihai.RANDOM_SEARCH else 1
+    envs = mineworld.make_data_vec_env(
+        OBTAIN_DIAMOND_DENSE_ENV,
+        episodes,
+        env_kwargs,
+        max_episode_steps=max_steps,
+        start_inventory=start_inventory,
+        start_equipped=equipped,
+    )
+    found = np.zeros(episodes, dtype=np.int64)
+    steps_to_goal = np.full(episodes, np.nan)
+    for t, (reward, _, live) in enumerate(seihai.play_first_episodes(policy, envs, seed, max_steps), start=1):
+        found += live & ((np.rint(reward).astype(np.int64) & goal_bit) > 0)
+        reached = live & (found >= goal_count)
+        steps_to_goal[reached] = t
+        live &= ~reached  # the goal is reached: the episode leaves the batch
+    envs.close()
+    success = ~np.isnan(steps_to_goal)
+    return {
+        "success_rate": float(success.mean()),
+        "first_rate": float((found > 0).mean()),
+        "goal_count": goal_count,
+        "mean_steps_to_success": float(np.nanmean(steps_to_goal)) if success.any() else float("nan"),
+        "episodes": episodes,
+        "max_steps": max_steps,
+        "start_inventory": start_inventory,
+    }
+
+
+def train(args: argparse.Namespace) -> dict[str, Any]:
+    """LarMI on the phase's demos, save the agent and evaluate it online; returns the metrics."""
+    start = time.time()
+    seihai.seed_everything(args.seed)
+    torch.set_num_threads(args.threads)
+    codebooks = seihai.load_codebooks(
+        args.codebooks, expect={"data_fingerprint": seihai.demos_fingerprint(args.data_dir)}
+    )
+    thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
+    phase = seihai.PHASES.index(args.phase)
+    env_kwargs = dict(mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=args.data_dir).env_kwargs)
+    demos = phase_demos(args.data_dir, codebooks, phase)
+    is_val = seihai.split_trajectories(demos["n_trajectories"], args.validation_fraction, args.seed)[
+        demos["trajectory"]
+    ]
+    train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    allowed = seihai.action_support(demos["action"][train_idx], len(codebooks.discrete_actions), args.min_action_share)
+    print(
+        f"{len(demos['action'])} {args.phase} demo steps ({len(train_idx)} train / {len(val_idx)} validation), "
+        f"acting among {allowed.sum()} of {len(codebooks.discrete_actions)} actions, iron threshold {thresholds[2]}"
+    )
+
+    device = torch.device(args.device)
+    model = QNetwork(len(codebooks.discrete_actions), args.channels, args.hidden).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
+    margins = margin_matrix(codebooks.discrete_actions, args.margin).to(device)
+    frames, actions = torch.as_tensor(demos["frames"]), torch.as_tensor(demos["action"])
+    rng = np.random.default_rng(args.seed)
+    writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
+
+    @torch.no_grad()
+    def score(index: np.ndarray) -> tuple[float, float]:
+        """(LarMI loss, argmax accuracy) over ``index``."""
+        if len(index) == 0:
+            return float("nan"), float("nan")
+        loss, hits = 0.0, 0
+        for chunk in np.array_split(index, max(1, len(index) // 1024)):
+            q = model(frames[chunk].to(device))
+            loss += larmi_loss(q, actions[chunk].to(device), margins).item() * len(chunk)
+            hits += int((q.argmax(1).cpu() == actions[chunk]).sum())
+        return loss / len(index), hits / len(index)
+
+    history, updates = [], 0
+    for epoch in range(args.epochs):
+        model.train()
+        for batch in np.array_split(rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)):
+            loss = larmi_loss(model(frames[batch].to(device)), actions[batch].to(device), margins)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            updates += 1
+        model.eval()
+        (train_loss, train_acc), (val_loss, val_acc) = score(train_idx), score(val_idx)
+        history.append({"epoch": epoch, "train_loss": train_loss, "validation_loss": val_loss, "val_acc": val_acc})
+        print(
+            f"epoch {epoch:3d} larmi train {train_loss:.4f} val {val_loss:.4f}, acc train {train_acc:.3f} "
+            f"val {val_acc:.3f}"
+        )
+        for tag, value in (
+            ("losses/larmi_loss", train_loss),
+            ("losses/validation_larmi_loss", val_loss),
+            ("charts/train_accuracy", train_acc),
+            ("charts/validation_accuracy", val_acc),
+        ):
+            writer.add_scalar(tag, value, updates)  # global_step: gradient updates (no env frames offline)
+    meta = seihai.provenance(
+        SCRIPT, args, codebooks, env_kwargs=env_kwargs, env_frames=0, iron_threshold=codebooks.iron_threshold
+    )
+    seihai.save_artifact(
+        args.out, {"model": model.state_dict(), "codebook": codebooks.discrete_actions, "allowed": allowed}, meta
+    )
+    metrics: dict[str, Any] = {
+        "env_frames": 0,
+        "history": history,
+        "n_train": len(train_idx),
+        "n_validation": len(val_idx),
+        "train_seconds": time.time() - start,
+    }
+
+    if args.eval_episodes > 0:
+        expect = {"codebook_fingerprint": codebooks.fingerprint}
+        policy = load_policy(args.out, args.device, expect=expect)
+        variants = {
+            "search_ore": policy,
+            "random_actions": SearchPolicy(
+                policy.model, policy.codebook, allowed, args.temperature, 1.0, 1, args.device, args.seed
+            ),
+        }
+        if args.random_search:
+            variants["random_search"] = random_search.load_policy(args.random_search, args.device, expect=expect)
+        metrics["eval"] = {
+            label: evaluate(
+                acting, env_kwargs, thresholds, phase, args.eval_episodes, args.eval_max_steps, args.eval_seed
+            )
+            for label, acting in variants.items()
+        }
+        for label, result in metrics["eval"].items():
+            print(
+                f"online {label}: {result['goal_count']} x goal from {result['start_inventory']} within "
+                f"{args.eval_max_steps} steps in {result['success_rate']:.1%} of {args.eval_episodes} episodes "
+                f"(at least one in {result['first_rate']:.1%})"
+            )
+            writer.add_scalar(f"eval/{label}/success_rate", result["success_rate"], updates)
+    metrics["wall_seconds"] = time.time() - start
+    seihai.write_json(Path("runs") / args.run_name / "search_ore.json", metrics)
+    writer.close()
+    print(f"env_frames=0 -> {args.out} ({metrics['wall_seconds']:.1f}s)")
+    return metrics
+
+
+if __name__ == "__main__":
+    cli.run(train, parse_args())
