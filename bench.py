@@ -1,26 +1,30 @@
-"""Pipeline benchmark (issue #11): each stage's wall time and throughput beside the limit of the same computation,
-measured in the same run on the same machine.
+"""Pipeline benchmark (issue #11): each stage's wall time and throughput beside the limit of the
+same computation, measured in the same run on the same machine.
 
-``python bench.py`` runs the default pipeline from nothing (``run_hierarchy.main`` with ``--compare`` into a fresh
-temp dir: dataset, codebooks, the five agents, the scheduler, the flat baselines, then the evaluations of SEIHAI
-and of each baseline) and then measures, for each stage, what it cannot beat on this machine:
+``python bench.py`` runs the default pipeline from nothing (``run_hierarchy.main`` with
+``--compare`` into a fresh temp dir: dataset, codebooks, the five agents, the scheduler, the flat
+baselines, then the evaluations of SEIHAI and of each baseline) and then measures, for each stage,
+what it cannot beat on this machine:
 
-* a pixel agent's training (choptree.py and flat SQIL, digstone.py, flat_bc.py and its GRU): gradient steps per
-  second of its network alone (the script's network class and loss, Adam, random tensors of the batch shape its
-  flags give), times the env frames (SQIL: ``--train-frequency``) or demo samples (LarMI, BC: the batch) per step;
-* an evaluation (run_hierarchy.evaluate of SEIHAI and of each baseline; random_search.py's own): one forward pass
-  of the acting network per env step played (time per row at the evaluation's batch size; in SEIHAI the scheduler
-  on every step and each phase's agent on its own steps), plus the world's own cost at that batch size (a batched
-  reset, then batched steps of random action vectors, times the batched steps the evaluation took);
-* the dataset: the scripted demonstrator playing in the world (a sample of the dataset's own episodes, without
-  compression or writing), one process per core.
+* a pixel agent's training (choptree.py and flat SQIL, digstone.py, flat_bc.py and its GRU):
+  gradient steps per second of its network alone (the script's network class and loss, Adam, random
+  tensors of the batch shape its flags give), times the env frames (SQIL: ``--train-frequency``) or
+  demo samples (LarMI, BC: the batch) per step;
+* an evaluation (run_hierarchy.evaluate of SEIHAI and of each baseline; random_search.py's own): one
+  forward pass of the acting network per env step played (time per row at the evaluation's batch
+  size; in SEIHAI the scheduler on every step and each phase's agent on its own steps), plus the
+  world's own cost at that batch size (a batched reset, then batched steps of random action vectors,
+  times the batched steps the evaluation took);
+* the dataset: the scripted demonstrator playing in the world (a sample of the dataset's own
+  episodes, without compression or writing), one process per core.
 
-discretize.py, the crafting agents and the scheduler run for seconds on tiny networks or none: their rows give the
-wall time only. The ratio (throughput / limit, which is limit time / measured time) is the figure; absolute times
-vary several-fold from machine to machine, so they are printed with the CPU model and the load average at start
-and end. A limit is the fastest of five timed blocks (the least disturbed on a shared machine), run after the
-pipeline on the torch threads the stage itself used, on the CPU: on a loaded machine a stage and its limit can
-meet different loads, which moves the ratio (even past 100%); compare ratios from idle runs.
+discretize.py, the crafting agents and the scheduler run for seconds on tiny networks or none: their
+rows give the wall time only. The ratio (throughput / limit, which is limit time / measured time) is
+the figure; absolute times vary several-fold from machine to machine, so they are printed with the
+CPU model and the load average at start and end. A limit is the fastest of five timed blocks (the
+least disturbed on a shared machine), run after the pipeline on the torch threads the stage itself
+used, on the CPU: on a loaded machine a stage and its limit can meet different loads, which moves
+the ratio (even past 100%); compare ratios from idle runs.
 
     python bench.py                     # the default pipeline from nothing, then the table
     python bench.py --quick             # run_hierarchy's --quick sizes: every row, at tiny sizes
@@ -65,34 +69,47 @@ from mineworld.demonstrator import play_episode
 from mineworld.demos import episode_seeds
 from mineworld.obfuscation import ACTION_HIGH, ACTION_LOW
 
-DEMONSTRATIONS = {"Treechop": seihai.TREECHOP, "ObtainDiamond": seihai.OBTAIN_DIAMOND}  # task -> its dataset
+# task -> its dataset
+DEMONSTRATIONS = {"Treechop": seihai.TREECHOP, "ObtainDiamond": seihai.OBTAIN_DIAMOND}
 COMPONENTS = {
     c.name: c
     for c in (
         run_hierarchy.CODEBOOKS,
-        *(c for agents, schedule in run_hierarchy.HIERARCHIES.values() for c in (*agents, schedule)),
+        *(
+            c
+            for agents, schedule in run_hierarchy.HIERARCHIES.values()
+            for c in (*agents, schedule)
+        ),
         *run_hierarchy.BASELINES.values(),
     )
 }
 # Stages given their wall time only, and why they have no limit.
 NO_LIMIT = {
     "discretize": "no limit: K-means and a Dirichlet-process mixture, no network",
-    "craft_wooden": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its check",
-    "craft_stone": "no limit: nothing trained (uniform over its action set); the wall is its online check",
-    "scheduler": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its check",
-    "scheduler_paper": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its check",
-    "craft_iron": "no limit: a Dirichlet-process mixture and a 64-64 MLP trained for seconds; the wall is reading "
-    "the demos and its check",
-    "random_search_one": "no limit: nothing trained, and no evaluation (its actions are random_search's "
-    "random_actions variant)",
+    "craft_wooden": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and "
+    "its check",
+    "craft_stone": "no limit: nothing trained (uniform over its action set); the wall is its "
+    "online check",
+    "scheduler": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its "
+    "check",
+    "scheduler_paper": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos "
+    "and its check",
+    "craft_iron": "no limit: a Dirichlet-process mixture and a 64-64 MLP trained for seconds; the "
+    "wall is reading the demos and its check",
+    "random_search_one": "no limit: nothing trained, and no evaluation (its actions are "
+    "random_search's random_actions variant)",
 }
 TIMED_BLOCKS = 5
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument(
-        "--quick", action="store_true", help="run_hierarchy's --quick sizes (tiny dataset, training and evaluations)"
+        "--quick",
+        action="store_true",
+        help="run_hierarchy's --quick sizes (tiny dataset, training and evaluations)",
     )
     parser.add_argument(
         "--data-dir",
@@ -105,8 +122,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--artifacts",
         type=cli.output_dir,
         default=None,
-        help="directory of codebooks and checkpoints (default: a fresh temp dir, removed at the end, "
-        "so every stage runs from nothing); the scripts' metrics go to runs/<its name>/",
+        help="directory of codebooks and checkpoints (default: a fresh temp dir, removed at the "
+        "end, so every stage runs from nothing); the scripts' metrics go to runs/<its name>/",
     )
     parser.add_argument(
         "--episodes",
@@ -125,7 +142,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--limit-calls",
         type=cli.positive_int,
         default=50,
-        help="timed calls of each network microbenchmark, split into five blocks (the fastest counts)",
+        help="timed calls of each network microbenchmark, split into five blocks (the fastest "
+        "counts)",
     )
     parser.add_argument(
         "--world-steps",
@@ -140,20 +158,28 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="episodes of each task the demonstrator plays for the dataset's limit",
     )
     parser.add_argument(
-        "--json", type=cli.output_file, default=None, help="also write the rows, the machine and the limits here"
+        "--json",
+        type=cli.output_file,
+        default=None,
+        help="also write the rows, the machine and the limits here",
     )
     cli.add_debug_flag(parser)
     return parser.parse_args(argv)
 
 
-# ------------------------------------------------------------------------------------------------ the machine
+# -------------------------------------------------------------------------------------- the machine
 def cpu_model() -> str:
     """lscpu's "Model name" (platform.processor() where there is no lscpu)."""
     try:
-        lines = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout.splitlines()
+        lines = subprocess.run(
+            ["lscpu"], capture_output=True, text=True, check=True
+        ).stdout.splitlines()
     except (OSError, subprocess.CalledProcessError):
         return platform.processor() or "unknown"
-    return next((line.split(":", 1)[1].strip() for line in lines if line.startswith("Model name")), "unknown")
+    return next(
+        (line.split(":", 1)[1].strip() for line in lines if line.startswith("Model name")),
+        "unknown",
+    )
 
 
 def cores() -> int:
@@ -165,10 +191,11 @@ def load_average() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-# ------------------------------------------------------------------------------------------------ limits
+# -------------------------------------------------------------------------------------- limits
 def seconds_per_call(call: Callable[[], Any], calls: int) -> float:
-    """Seconds per call of ``call``: the fastest of TIMED_BLOCKS timed blocks of ``calls / TIMED_BLOCKS`` calls, after
-    one untimed warm-up call (the limit is what the machine can do, so the least disturbed block counts)."""
+    """Seconds per call of ``call``: the fastest of TIMED_BLOCKS timed blocks of
+    ``calls / TIMED_BLOCKS`` calls, after one untimed warm-up call (the limit is what the machine
+    can do, so the least disturbed block counts)."""
     call()
     per_block, best = max(1, calls // TIMED_BLOCKS), math.inf
     for _ in range(TIMED_BLOCKS):
@@ -189,9 +216,11 @@ def random_vectors(batch: int) -> torch.Tensor:
     return torch.empty(batch, 64).uniform_(-1.2, 1.2)
 
 
-def larmi_step_seconds(module: str, flags: dict[str, Any], codebook: np.ndarray, calls: int) -> float:
-    """Seconds per gradient step of a LarMI script's update alone (digstone.py's or search_ore.py's own network,
-    margins and loss, Adam) at its flags' batch shape."""
+def larmi_step_seconds(
+    module: str, flags: dict[str, Any], codebook: np.ndarray, calls: int
+) -> float:
+    """Seconds per gradient step of a LarMI script's update alone (digstone.py's or search_ore.py's
+    own network, margins and loss, Adam) at its flags' batch shape."""
     torch.set_num_threads(flags["threads"])
     batch = flags["batch_size"]
     if module == "digstone":
@@ -202,7 +231,10 @@ def larmi_step_seconds(module: str, flags: dict[str, Any], codebook: np.ndarray,
     else:
         k = 1
         model = search_ore.QNetwork(len(codebook), flags["channels"], flags["hidden"])
-        margins, loss_of = search_ore.margin_matrix(codebook, flags["margin"]), search_ore.larmi_loss
+        margins, loss_of = (
+            search_ore.margin_matrix(codebook, flags["margin"]),
+            search_ore.larmi_loss,
+        )
     optimizer = torch.optim.Adam(model.parameters(), lr=flags["learning_rate"])
     frames, actions = random_frames(batch, k), torch.randint(len(codebook), (batch,))
 
@@ -216,15 +248,16 @@ def larmi_step_seconds(module: str, flags: dict[str, Any], codebook: np.ndarray,
 
 
 def bc_sequences(flags: dict[str, Any]) -> tuple[int, int]:
-    """(sequences, steps per sequence) of one flat_bc.py minibatch: single steps, or --seq-len windows (GRU)."""
+    """(sequences, steps per sequence) of one flat_bc.py minibatch: single steps, or --seq-len
+    windows (GRU)."""
     if flags["memory"] == "gru":
         return flags["streams"], flags["seq_len"]
     return flags["batch_size"], 1
 
 
 def bc_step_seconds(flags: dict[str, Any], n_actions: int, calls: int) -> float:
-    """Seconds per gradient step of flat_bc.py's update alone (its PolicyNetwork on frames and vectors, the masked
-    cross-entropy, Adam) at its flags' batch shape."""
+    """Seconds per gradient step of flat_bc.py's update alone (its PolicyNetwork on frames and
+    vectors, the masked cross-entropy, Adam) at its flags' batch shape."""
     torch.set_num_threads(flags["threads"])
     (sequences, seq_len), k = bc_sequences(flags), flags["frame_stack"]
     model = flat_bc.PolicyNetwork(
@@ -238,7 +271,10 @@ def bc_step_seconds(flags: dict[str, Any], n_actions: int, calls: int) -> float:
     )
     optimizer = torch.optim.Adam(model.parameters(), lr=flags["learning_rate"])
     frames = random_frames(sequences * seq_len, k).view(sequences, seq_len, k, 64, 64)
-    vectors, mask = random_vectors(sequences * seq_len).view(sequences, seq_len, 64), torch.ones(sequences, seq_len)
+    vectors, mask = (
+        random_vectors(sequences * seq_len).view(sequences, seq_len, 64),
+        torch.ones(sequences, seq_len),
+    )
     labels = torch.randint(n_actions, (sequences, seq_len))
     prev_actions = torch.randint(n_actions + 1, (sequences, seq_len))
 
@@ -254,23 +290,33 @@ def bc_step_seconds(flags: dict[str, Any], n_actions: int, calls: int) -> float:
 def forward_seconds_per_row(
     model: torch.nn.Module, inputs: tuple[torch.Tensor, ...], threads: int, calls: int
 ) -> float:
-    """Seconds per row of one forward pass of ``model`` on the batch ``inputs``, under inference_mode."""
+    """Seconds per row of one forward pass of ``model`` on the batch ``inputs``, under
+    inference_mode."""
     torch.set_num_threads(threads)
     model.eval()
     with torch.inference_mode():
         return seconds_per_call(lambda: model(*inputs), calls) / len(inputs[0])
 
 
-def world_seconds(env_id: str, env_kwargs: dict[str, Any], batch: int, steps: int, seed: int = 0) -> dict[str, float]:
-    """The world's own cost at ``batch`` envs: seconds of one batched reset and per batched step of uniformly random
-    action vectors (pov rendering, obfuscation both ways and autoresets included)."""
+def world_seconds(
+    env_id: str, env_kwargs: dict[str, Any], batch: int, steps: int, seed: int = 0
+) -> dict[str, float]:
+    """The world's own cost at ``batch`` envs: seconds of one batched reset and per batched step of
+    uniformly random action vectors (pov rendering, obfuscation both ways and autoresets
+    included)."""
     envs = mineworld.make_data_vec_env(env_id, batch, env_kwargs)
-    actions = np.random.default_rng(seed).uniform(ACTION_LOW, ACTION_HIGH, (16, batch, 64)).astype(np.float32)
+    actions = (
+        np.random.default_rng(seed)
+        .uniform(ACTION_LOW, ACTION_HIGH, (16, batch, 64))
+        .astype(np.float32)
+    )
     start = time.perf_counter()
     envs.reset(seed=seed)
     reset = time.perf_counter() - start
     turn = itertools.count()
-    step = seconds_per_call(lambda: envs.step({"vector": actions[next(turn) % len(actions)]}), steps)
+    step = seconds_per_call(
+        lambda: envs.step({"vector": actions[next(turn) % len(actions)]}), steps
+    )
     envs.close()
     return {"reset_seconds": reset, "step_seconds": step}
 
@@ -278,8 +324,8 @@ def world_seconds(env_id: str, env_kwargs: dict[str, Any], batch: int, steps: in
 def evaluation_limit_seconds(
     network_steps: list[tuple[int, float]], batched_steps: int, resets: int, world: dict[str, float]
 ) -> float:
-    """Seconds an evaluation cannot beat: each (env steps, seconds per row) network's forward passes, plus the
-    world's ``resets`` batched resets and ``batched_steps`` batched steps."""
+    """Seconds an evaluation cannot beat: each (env steps, seconds per row) network's forward
+    passes, plus the world's ``resets`` batched resets and ``batched_steps`` batched steps."""
     return (
         sum(steps * per_row for steps, per_row in network_steps)
         + resets * world["reset_seconds"]
@@ -288,30 +334,41 @@ def evaluation_limit_seconds(
 
 
 def dataset_steps(data_dir: str | Path) -> tuple[int, int]:
-    """(demonstrations, steps) of the Treechop and ObtainDiamond datasets under ``data_dir``, from each
-    trajectory's metadata (the Dense dataset holds the ObtainDiamond episodes again)."""
+    """(demonstrations, steps) of the Treechop and ObtainDiamond datasets under ``data_dir``, from
+    each trajectory's metadata (the Dense dataset holds the ObtainDiamond episodes again)."""
     demonstrations, steps = 0, 0
     for dataset in DEMONSTRATIONS.values():
         pipe = mineworld.data.make(dataset, data_dir=data_dir)
         for name in pipe.get_trajectory_names():
             demonstrations += 1
-            steps += json.loads((Path(pipe.data_dir) / name / METADATA_FILE).read_text())["duration_steps"]
+            steps += json.loads((Path(pipe.data_dir) / name / METADATA_FILE).read_text())[
+                "duration_steps"
+            ]
     return demonstrations, steps
 
 
 def demonstrator_steps_per_second(data_dir: str | Path, episodes_per_task: int) -> float:
-    """Steps/s of the scripted demonstrator playing in the world in one process (its policy, the world's step and
-    the pov), over the first episodes of each task of the dataset (its seed and keys, from dataset.json)."""
+    """Steps/s of the scripted demonstrator playing in the world in one process (its policy, the
+    world's step and the pov), over the first episodes of each task of the dataset (its seed and
+    keys, from dataset.json)."""
     steps, start = 0, time.perf_counter()
     for task, dataset in DEMONSTRATIONS.items():
-        info = json.loads((Path(mineworld.data.make(dataset, data_dir=data_dir).data_dir) / DATASET_FILE).read_text())
+        info = json.loads(
+            (
+                Path(mineworld.data.make(dataset, data_dir=data_dir).data_dir) / DATASET_FILE
+            ).read_text()
+        )
         for index in range(episodes_per_task):
             world_seed, skill_seed = episode_seeds(info["made_with"]["seed"], task, index)
-            steps += len(play_episode(task, world_seed, skill_seed, info["obf_key"], info["texture_key"]).action_vector)
+            steps += len(
+                play_episode(
+                    task, world_seed, skill_seed, info["obf_key"], info["texture_key"]
+                ).action_vector
+            )
     return steps / (time.perf_counter() - start)
 
 
-# ------------------------------------------------------------------------------------------------ the table
+# -------------------------------------------------------------------------------------- the table
 def stage_row(
     stage: str,
     wall_seconds: float,
@@ -321,9 +378,9 @@ def stage_row(
     limit_seconds: float | None = None,
     note: str = "",
 ) -> dict[str, Any]:
-    """One row: ``work`` (frames, samples, env steps) done in ``measured_seconds`` (the part of the stage's wall it
-    was done in) against ``limit_seconds``, the least time the same work takes; throughput = work / measured,
-    limit = work / limit_seconds, ratio = throughput / limit."""
+    """One row: ``work`` (frames, samples, env steps) done in ``measured_seconds`` (the part of the
+    stage's wall it was done in) against ``limit_seconds``, the least time the same work takes;
+    throughput = work / measured, limit = work / limit_seconds, ratio = throughput / limit."""
     row = {
         "stage": stage,
         "wall_seconds": wall_seconds,
@@ -344,8 +401,8 @@ def stage_row(
 
 
 def total_row(rows: list[dict[str, Any]], wall_seconds: float) -> dict[str, Any]:
-    """The pipeline: its wall, and the ratio over the stages that have a limit (their limit times over the times
-    they were measured in)."""
+    """The pipeline: its wall, and the ratio over the stages that have a limit (their limit times
+    over the times they were measured in)."""
     limited = [r for r in rows if r["ratio"] is not None]
     measured = sum(r["measured_seconds"] for r in limited)
     limit = sum(r["limit_seconds"] for r in limited)
@@ -372,28 +429,37 @@ def _percent(x: float | None) -> str:
 
 def format_table(rows: list[dict[str, Any]], total: dict[str, Any]) -> str:
     """The rows and the total as a markdown table."""
-    lines = ["| stage | wall | work | throughput | limit | ratio | note |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| stage | wall | work | throughput | limit | ratio | note |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         work = "" if r["work"] is None else f"{r['work']:,.0f} {r['unit']}"
         if work and r["measured_seconds"] is not None:
             work += f" in {r['measured_seconds']:.1f} s"
         lines.append(
-            f"| {r['stage']} | {r['wall_seconds']:.1f} s | {work} | {_number(r['throughput'], '/s')} | "
-            f"{_number(r['limit'], '/s')} | {_percent(r['ratio'])} | {r['note']} |"
+            f"| {r['stage']} | {r['wall_seconds']:.1f} s | {work} | "
+            f"{_number(r['throughput'], '/s')} | {_number(r['limit'], '/s')} | "
+            f"{_percent(r['ratio'])} | {r['note']} |"
         )
     lines.append(
-        f"| **total** | **{total['wall_seconds']:.1f} s** | | | | **{_percent(total['ratio'])}** | {total['note']} |"
+        f"| **total** | **{total['wall_seconds']:.1f} s** | | | | **{_percent(total['ratio'])}** | "
+        f"{total['note']} |"
     )
     return "\n".join(lines)
 
 
-# ------------------------------------------------------------------------------------------------ the stages
-def acting_network(name: str, artifacts: Path) -> tuple[torch.nn.Module, Callable[[int], tuple[torch.Tensor, ...]]]:
-    """The network the policy of component ``name`` runs on the rows it acts on, loaded from its artifact with the
-    script's own loader, and a maker of its input batches."""
+# -------------------------------------------------------------------------------------- the stages
+def acting_network(
+    name: str, artifacts: Path
+) -> tuple[torch.nn.Module, Callable[[int], tuple[torch.Tensor, ...]]]:
+    """The network the policy of component ``name`` runs on the rows it acts on, loaded from its
+    artifact with the script's own loader, and a maker of its input batches."""
     path, module = str(artifacts / COMPONENTS[name].artifact), COMPONENTS[name].module
     if module in ("craft_wooden", "scheduler", "craft_iron"):
-        mlp = {"craft_wooden": craft_wooden, "scheduler": scheduler, "craft_iron": craft_iron}[module]
+        mlp = {"craft_wooden": craft_wooden, "scheduler": scheduler, "craft_iron": craft_iron}[
+            module
+        ]
         return mlp.load_policy(path).model, lambda batch: (random_vectors(batch),)
     if module == "search_ore":
         return search_ore.load_policy(path).model, lambda batch: (random_frames(batch, 1),)
@@ -406,7 +472,8 @@ def acting_network(name: str, artifacts: Path) -> tuple[torch.nn.Module, Callabl
         )
     if module == "choptree":
         policy = choptree.load_policy(path)
-        vector = policy.model.vector_branch is not None  # --obs-vector: the network also takes the vector
+        # --obs-vector: the network also takes the vector
+        vector = policy.model.vector_branch is not None
         return (
             policy.model,
             lambda batch: (
@@ -415,35 +482,51 @@ def acting_network(name: str, artifacts: Path) -> tuple[torch.nn.Module, Callabl
                 else (random_frames(batch, policy.stack.k),)
             ),
         )
-    policy = random_search.load_policy(path).dig_stone if module == "random_search" else digstone.load_policy(path)
+    policy = (
+        random_search.load_policy(path).dig_stone
+        if module == "random_search"
+        else digstone.load_policy(path)
+    )
     return policy.model, lambda batch: (random_frames(batch, policy.stack.k),)
 
 
 class Limits:
-    """The microbenchmarks of one pipeline run (``pipeline``: run_hierarchy's, which knows where its artifacts and
-    metrics are), each measured once and kept (raw) for the JSON: a component's network per row at a batch size,
-    the world at a batch size."""
+    """The microbenchmarks of one pipeline run (``pipeline``: run_hierarchy's, which knows where its
+    artifacts and metrics are), each measured once and kept (raw) for the JSON: a component's
+    network per row at a batch size, the world at a batch size."""
 
     def __init__(self, pipeline: run_hierarchy.Pipeline, env_id: str, args: argparse.Namespace):
-        self.artifacts, self.run_prefix, self.env_id, self.args = pipeline.artifacts, pipeline.run_prefix, env_id, args
-        self.env_kwargs = seihai.load_codebooks(pipeline.path(run_hierarchy.CODEBOOKS)).meta["env_kwargs"]
+        self.artifacts, self.run_prefix, self.env_id, self.args = (
+            pipeline.artifacts,
+            pipeline.run_prefix,
+            env_id,
+            args,
+        )
+        self.env_kwargs = seihai.load_codebooks(pipeline.path(run_hierarchy.CODEBOOKS)).meta[
+            "env_kwargs"
+        ]
         self.raw: dict[str, Any] = {}
 
     def per_row(self, name: str, batch: int) -> float:
         key = f"forward seconds per row: {name} at batch {batch}"
         if key not in self.raw:
             model, inputs = acting_network(name, self.artifacts)
-            self.raw[key] = forward_seconds_per_row(model, inputs(batch), self.args.threads, self.args.limit_calls)
+            self.raw[key] = forward_seconds_per_row(
+                model, inputs(batch), self.args.threads, self.args.limit_calls
+            )
         return self.raw[key]
 
     def world(self, batch: int) -> dict[str, float]:
         key = f"world seconds: {self.env_id} at batch {batch}"
         if key not in self.raw:
-            self.raw[key] = world_seconds(self.env_id, self.env_kwargs, batch, self.args.world_steps)
+            self.raw[key] = world_seconds(
+                self.env_id, self.env_kwargs, batch, self.args.world_steps
+            )
         return self.raw[key]
 
     def evaluation(self, networks: list[tuple[str, int]], batch: int, batched_steps: int) -> float:
-        """Limit seconds of one evaluation: ``networks`` (component, env steps it acted) at ``batch`` rows."""
+        """Limit seconds of one evaluation: ``networks`` (component, env steps it acted) at
+        ``batch`` rows."""
         return evaluation_limit_seconds(
             [(steps, self.per_row(name, batch)) for name, steps in networks if steps],
             batched_steps,
@@ -455,7 +538,8 @@ class Limits:
         return seihai.load_artifact(self.artifacts / COMPONENTS[name].artifact)
 
     def metrics(self, name: str) -> dict[str, Any]:
-        """What the component's script wrote to runs/<run_name>/<script>.json (run_hierarchy's run names)."""
+        """What the component's script wrote to runs/<run_name>/<script>.json (run_hierarchy's run
+        names)."""
         component = COMPONENTS[name]
         path = Path("runs") / self.run_prefix / component.name / f"{component.module}.json"
         return json.loads(path.read_text())
@@ -480,18 +564,22 @@ def dataset_row(wall: float, data_dir: Path, limits: Limits) -> dict[str, Any]:
 
 
 def training_row(name: str, wall: float, limits: Limits) -> dict[str, Any]:
-    """A pixel agent's training against its gradient-step limit (its script's own flags and action count)."""
+    """A pixel agent's training against its gradient-step limit (its script's own flags and action
+    count)."""
     payload, meta = limits.artifact(name)
     flags, metrics, calls = meta["flags"], limits.metrics(name), limits.args.limit_calls
     evaluation = (
-        f"; the wall adds its own evaluation ({metrics['wall_seconds'] - metrics['train_seconds']:.0f} s)"
+        "; the wall adds its own evaluation "
+        f"({metrics['wall_seconds'] - metrics['train_seconds']:.0f} s)"
         if "eval" in metrics
         else ""
     )
     module = COMPONENTS[name].module
     if module == "choptree":
         n_actions = len(payload["codebook"])
-        frames_per_second = choptree.gradient_step_limit(argparse.Namespace(**flags), n_actions, calls)
+        frames_per_second = choptree.gradient_step_limit(
+            argparse.Namespace(**flags), n_actions, calls
+        )
         limits.raw[f"gradient steps, frames per second: {name}"] = frames_per_second
         frames = metrics["env_frames"]
         return stage_row(
@@ -501,16 +589,19 @@ def training_row(name: str, wall: float, limits: Limits) -> dict[str, Any]:
             "env frames",
             metrics["train_seconds"],
             frames / frames_per_second,
-            f"SQIL, batch {flags['batch_size']}, a gradient step per {flags['train_frequency']} frames" + evaluation,
+            f"SQIL, batch {flags['batch_size']}, a gradient step per "
+            f"{flags['train_frequency']} frames" + evaluation,
         )
     if module in ("digstone", "search_ore"):
         step = larmi_step_seconds(module, flags, payload["codebook"], calls)
-        # Both split each epoch's permutation into n_train // batch_size batches of about batch_size.
+        # Both split each epoch's permutation into n_train // batch_size batches of about
+        # batch_size.
         epochs, samples = flags["epochs"], flags["epochs"] * metrics["n_train"]
         updates = epochs * max(1, metrics["n_train"] // flags["batch_size"])
         what = (
-            f"LarMI, batch {flags['batch_size']}, {epochs} epoch{'s' * (epochs != 1)} of {metrics['n_train']:,} "
-            f"demo frames; its time includes reading the demos and scoring every epoch"
+            f"LarMI, batch {flags['batch_size']}, {epochs} epoch{'s' * (epochs != 1)} of "
+            f"{metrics['n_train']:,} demo frames; its time includes reading the demos and scoring "
+            "every epoch"
         )
     else:
         step = bc_step_seconds(flags, len(payload["actions"]), calls)
@@ -519,22 +610,31 @@ def training_row(name: str, wall: float, limits: Limits) -> dict[str, Any]:
         epochs = len(metrics["history"])
         batch = f"{sequences} x {seq_len} steps" if seq_len > 1 else f"{sequences}"
         what = (
-            f"BC{' (GRU)' * (flags['memory'] == 'gru')}, batch {batch}, {updates:,} updates in {epochs} "
-            f"epoch{'s' * (epochs != 1)}; its time includes reading the demos and validating every epoch"
+            f"BC{' (GRU)' * (flags['memory'] == 'gru')}, batch {batch}, {updates:,} updates in "
+            f"{epochs} epoch{'s' * (epochs != 1)}; its time includes reading the demos and "
+            "validating every epoch"
         )
     limits.raw[f"gradient step seconds: {name}"] = step
-    return stage_row(name, wall, samples, "samples", metrics["train_seconds"], updates * step, what + evaluation)
+    return stage_row(
+        name, wall, samples, "samples", metrics["train_seconds"], updates * step, what + evaluation
+    )
 
 
 def random_search_row(wall: float, limits: Limits) -> dict[str, Any]:
-    """random_search.py's stage: nothing is trained; its evaluations against DigStone's network and the world."""
+    """random_search.py's stage: nothing is trained; its evaluations against DigStone's network and
+    the world."""
     metrics = limits.metrics("random_search")
     if "eval" not in metrics:
-        return stage_row("random_search", wall, note="no limit: nothing trained, and no evaluation (--eval-episodes 0)")
+        return stage_row(
+            "random_search",
+            wall,
+            note="no limit: nothing trained, and no evaluation (--eval-episodes 0)",
+        )
     results = metrics["eval"]
     batch = next(iter(results.values()))["episodes"]
     limit = sum(
-        limits.evaluation([("random_search", r["env_steps"])], batch, r["batched_steps"]) for r in results.values()
+        limits.evaluation([("random_search", r["env_steps"])], batch, r["batched_steps"])
+        for r in results.values()
     )
     acted = sum(r["episodes"] * r["batched_steps"] for r in results.values())
     return stage_row(
@@ -544,14 +644,17 @@ def random_search_row(wall: float, limits: Limits) -> dict[str, Any]:
         "env steps",
         sum(r["wall_seconds"] for r in results.values()),
         limit,
-        f"its {len(results)} evaluations ({', '.join(results)}) of {batch} episodes, DigStone's network "
-        f"on every step; {acted:,} rows acted (finished episodes go on acting); the wall adds reading "
-        f"the demos",
+        f"its {len(results)} evaluations ({', '.join(results)}) of {batch} episodes, DigStone's "
+        f"network on every step; {acted:,} rows acted (finished episodes go on acting); the wall "
+        "adds reading the demos",
     )
 
 
-def evaluation_row(stage: str, wall: float, method: str, result: dict[str, Any], limits: Limits) -> dict[str, Any]:
-    """An evaluation of run_hierarchy against one forward pass per env step of its acting networks plus the world."""
+def evaluation_row(
+    stage: str, wall: float, method: str, result: dict[str, Any], limits: Limits
+) -> dict[str, Any]:
+    """An evaluation of run_hierarchy against one forward pass per env step of its acting networks
+    plus the world."""
     if method in run_hierarchy.HIERARCHIES:
         agents, schedule = run_hierarchy.HIERARCHIES[method]
         networks = [(schedule.name, result["env_steps"])] + [
@@ -566,7 +669,10 @@ def evaluation_row(stage: str, wall: float, method: str, result: dict[str, Any],
         networks, note = [], "no network (uniform actions): the limit is the world alone"
     else:
         component = run_hierarchy.BASELINES[method]
-        networks, note = [(component.name, result["env_steps"])], f"{component.module}.py's network on every step"
+        networks, note = (
+            [(component.name, result["env_steps"])],
+            f"{component.module}.py's network on every step",
+        )
     return stage_row(
         stage,
         wall,
@@ -581,7 +687,9 @@ def evaluation_row(stage: str, wall: float, method: str, result: dict[str, Any],
 def stage_rows(result: dict[str, Any], data_dir: Path, limits: Limits) -> list[dict[str, Any]]:
     """A row for every stage run_hierarchy.main ran (in its order), with the limits measured now."""
     seed = str(result["seeds"][0])
-    evaluations = {f"evaluate {method} (seed {seed})": method for method in result["per_seed"][seed]}
+    evaluations = {
+        f"evaluate {method} (seed {seed})": method for method in result["per_seed"][seed]
+    }
     rows = []
     for stage in result["stages"]:
         name, wall = stage["stage"], stage["wall_seconds"]
@@ -594,14 +702,17 @@ def stage_rows(result: dict[str, Any], data_dir: Path, limits: Limits) -> list[d
             rows.append(random_search_row(wall, limits))
         elif name in evaluations:
             method = evaluations[name]
-            rows.append(evaluation_row(name, wall, method, result["per_seed"][seed][method], limits))
+            rows.append(
+                evaluation_row(name, wall, method, result["per_seed"][seed][method], limits)
+            )
         else:
             rows.append(training_row(name, wall, limits))
     return rows
 
 
 def main(args: argparse.Namespace) -> dict[str, Any]:
-    """Run the pipeline (from nothing by default), measure every stage's limit, print and return the table."""
+    """Run the pipeline (from nothing by default), measure every stage's limit, print and return the
+    table."""
     machine = {
         "cpu_model": cpu_model(),
         "nproc": cores(),
@@ -610,7 +721,8 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
         "load_average_start": load_average(),
     }
     print(
-        f"CPU: {machine['cpu_model']}, nproc {machine['nproc']}; load average at start {machine['load_average_start']}",
+        f"CPU: {machine['cpu_model']}, nproc {machine['nproc']}; load average at start "
+        f"{machine['load_average_start']}",
         flush=True,
     )
     own_artifacts = args.artifacts is None
@@ -631,7 +743,11 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
         pipeline_args = run_hierarchy.parse_args(flags)
         result = run_hierarchy.main(pipeline_args)
         limits_start = time.time()
-        limits = Limits(run_hierarchy.seed_pipeline(pipeline_args, pipeline_args.seeds[0]), pipeline_args.env_id, args)
+        limits = Limits(
+            run_hierarchy.seed_pipeline(pipeline_args, pipeline_args.seeds[0]),
+            pipeline_args.env_id,
+            args,
+        )
         rows = stage_rows(result, data_dir, limits)
         limits_seconds = time.time() - limits_start
     finally:
@@ -641,9 +757,10 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     machine["load_average_end"] = load_average()
     command = ["python", "bench.py", *sys.argv[1:]]
     print(
-        f"\n{' '.join(command)}: CPU {machine['cpu_model']}, nproc {machine['nproc']}, torch {machine['torch']}; "
-        f"load average at start {machine['load_average_start']}, at end "
-        f"{machine['load_average_end']} (1, 5, 15 min); limits measured in {limits_seconds:.0f} s after the run"
+        f"\n{' '.join(command)}: CPU {machine['cpu_model']}, nproc {machine['nproc']}, torch "
+        f"{machine['torch']}; load average at start {machine['load_average_start']}, at end "
+        f"{machine['load_average_end']} (1, 5, 15 min); limits measured in {limits_seconds:.0f} s "
+        "after the run"
     )
     print(format_table(rows, total))
     seed = str(result["seeds"][0])

@@ -1,27 +1,32 @@
-"""ChopTree agent (SEIHAI paper, Method: "The ChopTree Agent"): SQIL with a pixel-reconstruction auxiliary loss.
+"""ChopTree agent (SEIHAI paper, Method: "The ChopTree Agent"): SQIL with a pixel-reconstruction
+auxiliary loss.
 
-Soft Q Imitation Learning over the 60-action codebook of discretize.py: every demo action is mapped to its
-nearest codebook action; demo transitions get reward 1 and the agent's own transitions reward 0, each batch is
-half demo, half agent, and the target is the soft (log-sum-exp) value of a target network. The Q-network is
-the paper's: three conv layers and two fully connected layers with a dueling head, on the grey pov (frame
-stack and frame skip are flags). A small transposed-conv head on the conv features reconstructs the newest frame
-at 32x32 (the auxiliary task that helps the features find trees under unfamiliar textures).
+Soft Q Imitation Learning over the 60-action codebook of discretize.py: every demo action is mapped
+to its nearest codebook action; demo transitions get reward 1 and the agent's own transitions reward
+0, each batch is half demo, half agent, and the target is the soft (log-sum-exp) value of a target
+network. The Q-network is the paper's: three conv layers and two fully connected layers with a
+dueling head, on the grey pov (frame stack and frame skip are flags). A small transposed-conv head
+on the conv features reconstructs the newest frame at 32x32 (the auxiliary task that helps the
+features find trees under unfamiliar textures).
 
-Flat SQIL, the baseline that plays the whole task without a hierarchy, is this script on ObtainDiamond alone with
-the whole demos (``--treechop-fraction 0 --no-truncate-demos``), over every phase's actions, crafting included
-(``--action-set flat``), with the observation vector (where the inventory is) as a second input (``--obs-vector``).
+Flat SQIL, the baseline that plays the whole task without a hierarchy, is this script on
+ObtainDiamond alone with the whole demos (``--treechop-fraction 0 --no-truncate-demos``), over every
+phase's actions, crafting included (``--action-set flat``), with the observation vector (where the
+inventory is) as a second input (``--obs-vector``).
 
-Two stages, splitting ``--total-steps`` env frames by ``--treechop-fraction`` (default half and half):
+Two stages, splitting ``--total-steps`` env frames by ``--treechop-fraction`` (default half and
+half):
 1. the Treechop env with the Treechop demos;
-2. ObtainDiamond fine-tuning with the ObtainDiamond demos truncated before their first planks reward (sparse
-   reward bit 2), so crafting and digging never enter the buffer. The agent plays the Dense variant of the
-   same world only so that logs can be counted for logging (a log is the only odd dense reward); SQIL itself
-   never sees an env reward.
-Training episodes are cut at ``--max-episode-steps`` so 100k frames hold many episodes (Treechop's own limit
-is 2000). The acting policy samples from softmax(Q / alpha); the evaluation acts the same way and is compared
-with uniformly random codebook actions in the same worlds.
+2. ObtainDiamond fine-tuning with the ObtainDiamond demos truncated before their first planks reward
+   (sparse reward bit 2), so crafting and digging never enter the buffer. The agent plays the Dense
+   variant of the same world only so that logs can be counted for logging (a log is the only odd
+   dense reward); SQIL itself never sees an env reward.
+Training episodes are cut at ``--max-episode-steps`` so 100k frames hold many episodes (Treechop's
+own limit is 2000). The acting policy samples from softmax(Q / alpha); the evaluation acts the same
+way and is compared with uniformly random codebook actions in the same worlds.
 
-    python choptree.py --data-dir data            # -> artifacts/choptree.pt, runs/<run_name>/choptree.json
+    python choptree.py --data-dir data
+        # -> artifacts/choptree.pt, runs/<run_name>/choptree.json
 """
 
 from __future__ import annotations
@@ -45,20 +50,35 @@ from mineworld import cli
 
 SCRIPT = "choptree.py"
 TREECHOP_ENV = "mineworld/TreechopVectorObf-v0"  # on real MineRL: MineRLTreechopVectorObf-v0
-OBTAIN_DIAMOND_DENSE_ENV = "mineworld/ObtainDiamondDenseVectorObf-v0"  # MineRLObtainDiamondDenseVectorObf-v0
+# MineRLObtainDiamondDenseVectorObf-v0
+OBTAIN_DIAMOND_DENSE_ENV = "mineworld/ObtainDiamondDenseVectorObf-v0"
 PLANKS = 2  # ObtainDiamond sparse reward of the first planks
 OBS_VECTOR_SIZE = 64  # the VectorObf observation vector
 VECTOR_FEATURES = 64  # width of the Q-network's observation-vector branch
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
-    parser.add_argument(
-        "--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS, help="codebooks written by discretize.py"
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--out", type=cli.output_file, default="artifacts/choptree.pt", help="where to write the agent")
-    parser.add_argument("--seed", type=cli.seed, default=1, help="seed of numpy, torch and the envs")
+    parser.add_argument(
+        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
+    )
+    parser.add_argument(
+        "--codebooks",
+        type=str,
+        default=seihai.DEFAULT_CODEBOOKS,
+        help="codebooks written by discretize.py",
+    )
+    parser.add_argument(
+        "--out",
+        type=cli.output_file,
+        default="artifacts/choptree.pt",
+        help="where to write the agent",
+    )
+    parser.add_argument(
+        "--seed", type=cli.seed, default=1, help="seed of numpy, torch and the envs"
+    )
     parser.add_argument(
         "--run-name",
         type=cli.run_name,
@@ -78,13 +98,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="env of stage 2 (a mineworld id, or MineRLObtainDiamondDenseVectorObf-v0)",
     )
     parser.add_argument(
-        "--total-steps", type=cli.positive_int, default=100_000, help="env frames of both stages together"
+        "--total-steps",
+        type=cli.positive_int,
+        default=100_000,
+        help="env frames of both stages together",
     )
     parser.add_argument(
         "--treechop-fraction",
         type=cli.fraction,
         default=0.5,
-        help="share of --total-steps spent in stage 1 (Treechop); the rest fine-tunes on ObtainDiamond",
+        help="share of --total-steps spent in stage 1 (Treechop); the rest fine-tunes on "
+        "ObtainDiamond",
     )
     parser.add_argument(
         "--truncate-demos",
@@ -112,18 +136,29 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--prev-action",
         action=argparse.BooleanOptionalAction,
         default=False,
-        help="also feed the action taken at the previous step (an embedding; a start token at an episode's first "
-        "step), as flat_bc.py's does; off: the paper's agent",
+        help="also feed the action taken at the previous step (an embedding; a start token at an "
+        "episode's first step), as flat_bc.py's does; off: the paper's agent",
     )
     parser.add_argument(
-        "--prev-action-dim", type=cli.positive_int, default=32, help="--prev-action: width of its embedding"
+        "--prev-action-dim",
+        type=cli.positive_int,
+        default=32,
+        help="--prev-action: width of its embedding",
     )
-    parser.add_argument("--num-envs", type=cli.positive_int, default=16, help="parallel envs of the batched env")
     parser.add_argument(
-        "--max-episode-steps", type=cli.positive_int, default=500, help="step limit of each training episode"
+        "--num-envs", type=cli.positive_int, default=16, help="parallel envs of the batched env"
     )
     parser.add_argument(
-        "--frame-stack", type=cli.positive_int, default=1, help="grey frames stacked as the network's channels"
+        "--max-episode-steps",
+        type=cli.positive_int,
+        default=500,
+        help="step limit of each training episode",
+    )
+    parser.add_argument(
+        "--frame-stack",
+        type=cli.positive_int,
+        default=1,
+        help="grey frames stacked as the network's channels",
     )
     parser.add_argument(
         "--frame-skip",
@@ -132,22 +167,45 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="env frames each chosen action is repeated for (demos are subsampled to match)",
     )
     parser.add_argument(
-        "--channels", type=cli.positive_int, nargs=3, default=[32, 64, 64], help="widths of the three conv layers"
+        "--channels",
+        type=cli.positive_int,
+        nargs=3,
+        default=[32, 64, 64],
+        help="widths of the three conv layers",
     )
-    parser.add_argument("--hidden", type=cli.positive_int, default=256, help="width of the first fully connected layer")
     parser.add_argument(
-        "--buffer-size", type=cli.positive_int, default=100_000, help="agent replay buffer capacity (transitions)"
+        "--hidden",
+        type=cli.positive_int,
+        default=256,
+        help="width of the first fully connected layer",
     )
     parser.add_argument(
-        "--batch-size", type=cli.positive_int, default=64, help="minibatch size, half demo and half agent"
+        "--buffer-size",
+        type=cli.positive_int,
+        default=100_000,
+        help="agent replay buffer capacity (transitions)",
     )
-    parser.add_argument("--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate")
+    parser.add_argument(
+        "--batch-size",
+        type=cli.positive_int,
+        default=64,
+        help="minibatch size, half demo and half agent",
+    )
+    parser.add_argument(
+        "--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate"
+    )
     parser.add_argument("--gamma", type=cli.fraction, default=0.99, help="discount factor")
     parser.add_argument(
-        "--alpha", type=cli.positive_float, default=0.2, help="soft Q temperature (target and acting policy)"
+        "--alpha",
+        type=cli.positive_float,
+        default=0.2,
+        help="soft Q temperature (target and acting policy)",
     )
     parser.add_argument(
-        "--recon-weight", type=cli.nonnegative_float, default=1.0, help="weight of the pixel-reconstruction loss"
+        "--recon-weight",
+        type=cli.nonnegative_float,
+        default=1.0,
+        help="weight of the pixel-reconstruction loss",
     )
     parser.add_argument(
         "--learning-starts",
@@ -155,7 +213,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=1_000,
         help="env frames of agent experience collected before the first gradient step",
     )
-    parser.add_argument("--train-frequency", type=cli.positive_int, default=4, help="env frames per gradient step")
+    parser.add_argument(
+        "--train-frequency", type=cli.positive_int, default=4, help="env frames per gradient step"
+    )
     parser.add_argument(
         "--target-network-frequency",
         type=cli.positive_int,
@@ -163,10 +223,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="env frames between target network copies",
     )
     parser.add_argument(
-        "--eval-episodes", type=cli.nonnegative_int, default=16, help="evaluation episodes per env and policy (0: skip)"
+        "--eval-episodes",
+        type=cli.nonnegative_int,
+        default=16,
+        help="evaluation episodes per env and policy (0: skip)",
     )
     parser.add_argument(
-        "--eval-max-steps", type=cli.positive_int, default=500, help="step budget of each evaluation episode"
+        "--eval-max-steps",
+        type=cli.positive_int,
+        default=500,
+        help="step budget of each evaluation episode",
     )
     parser.add_argument(
         "--capture-video",
@@ -186,16 +252,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     if args.batch_size < 2:
-        parser.error(f"argument --batch-size: '{args.batch_size}' is not an integer >= 2 (half demo, half agent)")
+        parser.error(
+            f"argument --batch-size: '{args.batch_size}' is not an integer >= 2 (half demo, half "
+            "agent)"
+        )
     args.run_name = args.run_name or seihai.default_run_name("choptree", args.seed)
     return args
 
 
 class QNetwork(nn.Module):
-    """(B, k, 64, 64) uint8 frames (and, with ``vector_size``, (B, vector_size) observation vectors through a small
-    ReLU layer joined to the conv features) -> Q-values over the action set; three convs, two fully connected layers
-    with a dueling last layer, and a transposed-conv head that rebuilds the newest frame at 32x32 from the conv
-    features."""
+    """(B, k, 64, 64) uint8 frames (and, with ``vector_size``, (B, vector_size) observation vectors
+    through a small ReLU layer joined to the conv features) -> Q-values over the action set; three
+    convs, two fully connected layers with a dueling last layer, and a transposed-conv head that
+    rebuilds the newest frame at 32x32 from the conv features."""
 
     def __init__(
         self,
@@ -226,8 +295,13 @@ class QNetwork(nn.Module):
             nn.ReLU(),  # -> 16
             nn.ConvTranspose2d(c1, 1, 4, stride=2, padding=1),
         )  # -> 32
-        # Made last, so that a pov-only network draws the same initial weights as before the branch existed.
-        self.vector_branch = nn.Sequential(nn.Linear(vector_size, VECTOR_FEATURES), nn.ReLU()) if vector_size else None
+        # Made last, so that a pov-only network draws the same initial weights as before the branch
+        # existed.
+        self.vector_branch = (
+            nn.Sequential(nn.Linear(vector_size, VECTOR_FEATURES), nn.ReLU())
+            if vector_size
+            else None
+        )
         # Index n_actions is the start token (no action before an episode's first step).
         self.prev_action = nn.Embedding(n_actions + 1, prev_action_dim) if prev_action_dim else None
 
@@ -238,7 +312,8 @@ class QNetwork(nn.Module):
         prev_action: torch.Tensor | None = None,
         reconstruct: bool = False,
     ):
-        """``prev_action`` (B,) int64, with --prev-action: the action before each step (n_actions at a start)."""
+        """``prev_action`` (B,) int64, with --prev-action: the action before each step (n_actions at
+        a start)."""
         features = self.encoder(frames.float() / 255.0)
         joined = [features.flatten(1)]
         if self.vector_branch is not None:
@@ -253,13 +328,14 @@ class QNetwork(nn.Module):
 
 
 def action_set(codebooks: seihai.Codebooks, name: str) -> np.ndarray:
-    """The actions ``--action-set name`` chooses among: the 60 codebook actions, or the flat set with crafting."""
+    """The actions ``--action-set name`` chooses among: the 60 codebook actions, or the flat set
+    with crafting."""
     return codebooks.flat_actions if name == "flat" else codebooks.discrete_actions
 
 
 def make_network(args: argparse.Namespace, n_actions: int) -> QNetwork:
-    """The Q-network ``args`` describe (frame stack, widths, the vector and previous-action inputs) over
-    ``n_actions`` actions."""
+    """The Q-network ``args`` describe (frame stack, widths, the vector and previous-action inputs)
+    over ``n_actions`` actions."""
     return QNetwork(
         args.frame_stack,
         n_actions,
@@ -278,7 +354,8 @@ def soft_value(q: torch.Tensor, alpha: float) -> torch.Tensor:
 def sqil_target(
     next_q: torch.Tensor, reward: torch.Tensor, done: torch.Tensor, gamma: float, alpha: float
 ) -> torch.Tensor:
-    """SQIL's soft Bellman target r + gamma (1 - done) V(s'), with r = 1 for demo and 0 for agent transitions."""
+    """SQIL's soft Bellman target r + gamma (1 - done) V(s'), with r = 1 for demo and 0 for agent
+    transitions."""
     return reward + gamma * (1.0 - done) * soft_value(next_q, alpha)
 
 
@@ -288,7 +365,8 @@ def reconstruction_target(frames: torch.Tensor) -> torch.Tensor:
 
 
 class Batch(NamedTuple):
-    """A minibatch on the device: frame stacks (B, k, 64, 64) uint8, their newest observation vectors (B, 64)."""
+    """A minibatch on the device: frame stacks (B, k, 64, 64) uint8, their newest observation
+    vectors (B, 64)."""
 
     obs: torch.Tensor
     vector: torch.Tensor
@@ -297,7 +375,8 @@ class Batch(NamedTuple):
     next_obs: torch.Tensor
     next_vector: torch.Tensor
     done: torch.Tensor
-    prev_action: torch.Tensor  # the action before each step (--prev-action); the next step's is ``action``
+    # the action before each step (--prev-action); the next step's is ``action``
+    prev_action: torch.Tensor
 
 
 def gradient_step(
@@ -307,7 +386,8 @@ def gradient_step(
     batch: Batch,
     args: argparse.Namespace,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """One SQIL update (soft TD loss plus the weighted reconstruction loss); returns (td_loss, recon_loss, q)."""
+    """One SQIL update (soft TD loss plus the weighted reconstruction loss); returns (td_loss,
+    recon_loss, q)."""
     with torch.no_grad():
         target = sqil_target(
             target_network(batch.next_obs, batch.next_vector, batch.action),
@@ -327,13 +407,15 @@ def gradient_step(
 
 
 class Transitions:
-    """Replay of (stack, action, next stack, done), a stack being ``frame_stack`` indices into a store of single
-    observations (a grey frame and the observation vector; a stack's vector is its newest observation's).
-    Consecutive stacks share frames, so each frame is stored once, not once per stack it is in. Both are
-    fixed-capacity rings; the observation ring must outlast the transitions pointing into it."""
+    """Replay of (stack, action, next stack, done), a stack being ``frame_stack`` indices into a
+    store of single observations (a grey frame and the observation vector; a stack's vector is its
+    newest observation's). Consecutive stacks share frames, so each frame is stored once, not once
+    per stack it is in. Both are fixed-capacity rings; the observation ring must outlast the
+    transitions pointing into it."""
 
     def __init__(self, capacity: int, observation_capacity: int, frame_stack: int):
-        self.frames = np.zeros((observation_capacity, 64, 64), dtype=np.uint8)  # zeros: pages are touched as filled
+        # zeros: pages are touched as filled
+        self.frames = np.zeros((observation_capacity, 64, 64), dtype=np.uint8)
         self.vectors = np.zeros((observation_capacity, OBS_VECTOR_SIZE), dtype=np.float32)
         self.obs = np.zeros((capacity, frame_stack), dtype=np.int64)
         self.next_obs = np.zeros_like(self.obs)
@@ -343,18 +425,30 @@ class Transitions:
         self.capacity, self.size, self.cursor, self.observation_cursor = capacity, 0, 0, 0
 
     def add_observations(self, frames: np.ndarray, vectors: np.ndarray) -> np.ndarray:
-        """Store (n, 64, 64) grey frames with their (n, 64) observation vectors; returns their (n,) indices."""
+        """Store (n, 64, 64) grey frames with their (n, 64) observation vectors; returns their (n,)
+        indices."""
         index = (self.observation_cursor + np.arange(len(frames))) % len(self.frames)
         self.frames[index], self.vectors[index] = frames, vectors
         self.observation_cursor = (self.observation_cursor + len(frames)) % len(self.frames)
         return index
 
     def add(
-        self, obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, done: np.ndarray, prev_action: np.ndarray
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        next_obs: np.ndarray,
+        done: np.ndarray,
+        prev_action: np.ndarray,
     ) -> None:
-        """Append n transitions in row order; ``obs`` and ``next_obs`` are (n, frame_stack) observation indices."""
+        """Append n transitions in row order; ``obs`` and ``next_obs`` are (n, frame_stack)
+        observation indices."""
         index = (self.cursor + np.arange(len(action))) % self.capacity
-        self.obs[index], self.action[index], self.next_obs[index], self.done[index] = obs, action, next_obs, done
+        self.obs[index], self.action[index], self.next_obs[index], self.done[index] = (
+            obs,
+            action,
+            next_obs,
+            done,
+        )
         self.prev_action[index] = prev_action
         self.cursor, self.size = (
             (self.cursor + len(action)) % self.capacity,
@@ -362,7 +456,8 @@ class Transitions:
         )
 
     def first_stacks(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """Store the observations of envs starting an episode; returns their stacks: the first one, repeated."""
+        """Store the observations of envs starting an episode; returns their stacks: the first one,
+        repeated."""
         first = self.add_observations(seihai.grey(obs["pov"]), obs["vector"])
         return np.repeat(first[:, None], self.obs.shape[1], axis=1)
 
@@ -376,10 +471,10 @@ class Transitions:
         ended: np.ndarray,
         prev_action: np.ndarray,
     ) -> np.ndarray:
-        """Add one batched env step, each env's (stack, action, next stack, done, the action before), and return
-        the stacks to act on
-        next: a next stack ends with its own episode's last observation (``next_obs``), never the new episode's;
-        rows that ``ended`` start afresh at ``obs``."""
+        """Add one batched env step, each env's (stack, action, next stack, done, the action
+        before), and return the stacks to act on
+        next: a next stack ends with its own episode's last observation (``next_obs``), never the
+        new episode's; rows that ``ended`` start afresh at ``obs``."""
         newest = self.add_observations(seihai.grey(next_obs["pov"]), next_obs["vector"])
         next_stack = np.concatenate([stack[:, 1:], newest[:, None]], axis=1)
         self.add(stack, action, next_stack, done, prev_action)
@@ -388,11 +483,13 @@ class Transitions:
         return next_stack
 
     def stacks(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(frames (n, k, 64, 64), newest vectors (n, 64)) of the stacks given as (n, k) observation indices."""
+        """(frames (n, k, 64, 64), newest vectors (n, 64)) of the stacks given as (n, k) observation
+        indices."""
         return self.frames[index], self.vectors[index[:, -1]]
 
     def sample(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
-        """n uniform transitions: (frames, vector, action, next frames, next vector, done, previous action)."""
+        """n uniform transitions: (frames, vector, action, next frames, next vector, done, previous
+        action)."""
         index = rng.integers(self.size, size=n)
         return (
             *self.stacks(self.obs[index]),
@@ -404,8 +501,9 @@ class Transitions:
 
 
 def agent_observation_capacity(buffer_size: int, num_envs: int, frame_stack: int) -> int:
-    """Observations the agent's transitions can point to: a step stores one per env, plus the first observation
-    of every episode that ends, and a transition's stack reaches ``frame_stack`` steps back."""
+    """Observations the agent's transitions can point to: a step stores one per env, plus the first
+    observation of every episode that ends, and a transition's stack reaches ``frame_stack`` steps
+    back."""
     steps = -(-buffer_size // num_envs) + frame_stack + 1
     return 2 * num_envs * steps
 
@@ -413,9 +511,10 @@ def agent_observation_capacity(buffer_size: int, num_envs: int, frame_stack: int
 def demo_transitions(
     pipe: Any, actions: np.ndarray, frame_stack: int, frame_skip: int, truncate_before_planks: bool
 ) -> Transitions:
-    """Every demo step t (every ``frame_skip``-th) as (stack at t, nearest action of ``actions`` at t, stack at
-    t + skip), never done (a demo's end is bootstrapped like any state); ObtainDiamond demos are cut before
-    their first planks reward, where the ChopTree phase is certainly over. Only every skip-th observation is kept."""
+    """Every demo step t (every ``frame_skip``-th) as (stack at t, nearest action of ``actions`` at
+    t, stack at t + skip), never done (a demo's end is bootstrapped like any state); ObtainDiamond
+    demos are cut before their first planks reward, where the ChopTree phase is certainly over. Only
+    every skip-th observation is kept."""
     names = pipe.get_trajectory_names()
     counts = []  # transitions per demo, from its rewards alone, so the store is allocated once
     for name in names:
@@ -430,15 +529,27 @@ def demo_transitions(
         if count == 0:
             continue
         traj = pipe.load_trajectory(name)
-        kept = frame_skip * np.arange(count + 1)  # the observations at the steps and the last step's next
+        # the observations at the steps and the last step's next
+        kept = frame_skip * np.arange(count + 1)
         first = demos.add_observations(seihai.grey(traj.pov[kept]), traj.obs_vector[kept])[0]
-        history = first + np.clip(np.arange(count)[:, None] + np.arange(1 - frame_stack, 1), 0, None)  # (n, k)
+        # (n, k)
+        history = first + np.clip(
+            np.arange(count)[:, None] + np.arange(1 - frame_stack, 1), 0, None
+        )
         labels = seihai.nearest_codebook_action(traj.action_vector[kept[:-1]], actions)
-        demos.add(history, labels, history + 1, np.zeros(count), np.concatenate([[len(actions)], labels[:-1]]))
+        demos.add(
+            history,
+            labels,
+            history + 1,
+            np.zeros(count),
+            np.concatenate([[len(actions)], labels[:-1]]),
+        )
     return demos
 
 
-def to_batch(demo: tuple[np.ndarray, ...], agent: tuple[np.ndarray, ...], device: torch.device) -> Batch:
+def to_batch(
+    demo: tuple[np.ndarray, ...], agent: tuple[np.ndarray, ...], device: torch.device
+) -> Batch:
     """A minibatch of demo samples (reward 1) followed by agent samples (reward 0)."""
     obs, vector, action, next_obs, next_vector, done, prev_action = (
         torch.as_tensor(np.concatenate([d, a]), device=device) for d, a in zip(demo, agent)
@@ -448,9 +559,10 @@ def to_batch(demo: tuple[np.ndarray, ...], agent: tuple[np.ndarray, ...], device
 
 
 class ChopTreePolicy:
-    """Samples actions of its action set from softmax(Q / alpha) (``greedy``: argmax). Stateful when frames are
-    stacked or the previous action is an input: ``act(obs, reset_mask, env_ids)`` takes the rows that start a new
-    episode and which envs of the batch the rows are (None: all of them; see seihai.FrameStack)."""
+    """Samples actions of its action set from softmax(Q / alpha) (``greedy``: argmax). Stateful when
+    frames are stacked or the previous action is an input: ``act(obs, reset_mask, env_ids)`` takes
+    the rows that start a new episode and which envs of the batch the rows are (None: all of them;
+    see seihai.FrameStack)."""
 
     def __init__(
         self,
@@ -463,36 +575,59 @@ class ChopTreePolicy:
         device: str,
         greedy: bool = False,
     ):
-        self.model, self.actions, self.alpha, self.device, self.greedy = model.eval(), actions, alpha, device, greedy
+        self.model, self.actions, self.alpha, self.device, self.greedy = (
+            model.eval(),
+            actions,
+            alpha,
+            device,
+            greedy,
+        )
         self.stack, self.frame_skip = seihai.FrameStack(frame_stack), frame_skip
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
-        self.prev_action = np.zeros(0, dtype=np.int64)  # (envs,) each env's last action, len(actions) at a start
+        # (envs,) each env's last action, len(actions) at a start
+        self.prev_action = np.zeros(0, dtype=np.int64)
 
     @torch.inference_mode()
-    def choose(self, frames: np.ndarray, vector: np.ndarray, prev_action: np.ndarray | None = None) -> np.ndarray:
-        """Action indices for (B, k, 64, 64) frame stacks, their (B, 64) observation vectors and (--prev-action)
-        the (B,) actions taken before them."""
-        prev = None if self.model.prev_action is None else torch.as_tensor(prev_action, device=self.device)
+    def choose(
+        self, frames: np.ndarray, vector: np.ndarray, prev_action: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Action indices for (B, k, 64, 64) frame stacks, their (B, 64) observation vectors and
+        (--prev-action) the (B,) actions taken before them."""
+        prev = (
+            None
+            if self.model.prev_action is None
+            else torch.as_tensor(prev_action, device=self.device)
+        )
         q = self.model(
-            torch.as_tensor(frames, device=self.device), torch.as_tensor(vector, device=self.device), prev
+            torch.as_tensor(frames, device=self.device),
+            torch.as_tensor(vector, device=self.device),
+            prev,
         ).cpu()
         if self.greedy:
             return q.argmax(dim=1).numpy()
-        return torch.multinomial(F.softmax(q / self.alpha, dim=1), 1, generator=self.generator)[:, 0].numpy()
+        return torch.multinomial(F.softmax(q / self.alpha, dim=1), 1, generator=self.generator)[
+            :, 0
+        ].numpy()
 
     def act(
-        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+        self,
+        obs: dict[str, np.ndarray],
+        reset_mask: np.ndarray | None = None,
+        env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
         frames = self.stack.push(obs["pov"], reset_mask, env_ids)
         if self.model.prev_action is None:
             return self.actions[self.choose(frames, obs["vector"])]
         batch = len(frames)
-        if env_ids is None and len(self.prev_action) != batch:  # a batch of another size starts afresh
+        # a batch of another size starts afresh
+        if env_ids is None and len(self.prev_action) != batch:
             self.prev_action = self.prev_action[:0]
         rows = seihai.env_rows(env_ids, batch)
         if rows.size and rows.max() >= len(self.prev_action):
             grow = rows.max() + 1 - len(self.prev_action)
-            self.prev_action = np.concatenate([self.prev_action, np.full(grow, len(self.actions), dtype=np.int64)])
+            self.prev_action = np.concatenate(
+                [self.prev_action, np.full(grow, len(self.actions), dtype=np.int64)]
+            )
         if reset_mask is not None:
             self.prev_action[rows[np.asarray(reset_mask, dtype=bool)]] = len(self.actions)
         chosen = self.choose(frames, obs["vector"], self.prev_action[rows])
@@ -503,27 +638,36 @@ class ChopTreePolicy:
 def load_policy(
     path: str = "artifacts/choptree.pt", device: str = "cpu", expect: dict[str, Any] | None = None
 ) -> ChopTreePolicy:
-    """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
+    """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what
+    made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
     # Made before --obs-vector or --prev-action: without those inputs.
     flags = argparse.Namespace(**{"obs_vector": False, "prev_action": False, **meta["flags"]})
     actions = payload["codebook"]  # the action set, whichever --action-set chose
     model = make_network(flags, len(actions)).to(device)
     model.load_state_dict(payload["model"])
-    return ChopTreePolicy(model, actions, flags.frame_stack, flags.frame_skip, flags.alpha, meta["seed"], device)
+    return ChopTreePolicy(
+        model, actions, flags.frame_stack, flags.frame_skip, flags.alpha, meta["seed"], device
+    )
 
 
-def gradient_step_limit(args: argparse.Namespace, n_actions: int | None = None, steps: int = 30) -> float:
-    """The env frames per second training could reach if only its network cost time: ``--train-frequency`` over
-    the seconds of one gradient step (target forward on the next stacks, forward, reconstruction, backward, Adam)
-    of the networks ``args`` describe, on random batches of ``--batch-size``, timed over ``steps`` steps after a
-    warm-up. ``n_actions`` defaults to the size of the action set in ``--codebooks``. Global RNGs are untouched."""
+def gradient_step_limit(
+    args: argparse.Namespace, n_actions: int | None = None, steps: int = 30
+) -> float:
+    """The env frames per second training could reach if only its network cost time:
+    ``--train-frequency`` over the seconds of one gradient step (target forward on the next stacks,
+    forward, reconstruction, backward, Adam) of the networks ``args`` describe, on random batches of
+    ``--batch-size``, timed over ``steps`` steps after a warm-up. ``n_actions`` defaults to the size
+    of the action set in ``--codebooks``. Global RNGs are untouched."""
     if n_actions is None:
         n_actions = len(action_set(seihai.load_codebooks(args.codebooks), args.action_set))
     device = torch.device(args.device)
     torch.set_num_threads(args.threads)
     with torch.random.fork_rng(devices=[]):
-        q_network, target_network = make_network(args, n_actions).to(device), make_network(args, n_actions).to(device)
+        q_network, target_network = (
+            make_network(args, n_actions).to(device),
+            make_network(args, n_actions).to(device),
+        )
         optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate)
         b, k = args.batch_size, args.frame_stack
         batch = Batch(
@@ -547,17 +691,20 @@ def gradient_step_limit(args: argparse.Namespace, n_actions: int | None = None, 
 
 
 def logs_in(env_id: str, reward: np.ndarray) -> np.ndarray:
-    """Logs a step collected: Treechop pays +1 per log; in ObtainDiamondDense a log is the only odd reward."""
+    """Logs a step collected: Treechop pays +1 per log; in ObtainDiamondDense a log is the only odd
+    reward."""
     if "Treechop" in env_id:
         return np.rint(reward).astype(np.int64)
     return np.rint(reward).astype(np.int64) & seihai.LOG
 
 
-def step_skipped(envs: gymnasium.vector.VectorEnv, action: np.ndarray, frame_skip: int, env_id: str):
-    """Repeat ``action`` for ``frame_skip`` frames. A row whose episode ends on a sub-step keeps its final
-    observation as its transition's end (the rest of the repeats play in its next episode, counted there).
-    Returns (obs, logs of the ended/continuing episode, logs of new episodes, next obs of the transition (a dict
-    like obs), terminated, ended)."""
+def step_skipped(
+    envs: gymnasium.vector.VectorEnv, action: np.ndarray, frame_skip: int, env_id: str
+):
+    """Repeat ``action`` for ``frame_skip`` frames. A row whose episode ends on a sub-step keeps its
+    final observation as its transition's end (the rest of the repeats play in its next episode,
+    counted there). Returns (obs, logs of the ended/continuing episode, logs of new episodes, next
+    obs of the transition (a dict like obs), terminated, ended)."""
     n = len(action)
     logs, new_logs = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
     terminated, ended = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
@@ -569,7 +716,11 @@ def step_skipped(envs: gymnasium.vector.VectorEnv, action: np.ndarray, frame_ski
         new_logs += np.where(ended, got, 0)
         newly = (term | trunc) & ~ended
         if newly.any():
-            final_obs = {key: value.copy() for key, value in obs.items()} if final_obs is None else final_obs
+            final_obs = (
+                {key: value.copy() for key, value in obs.items()}
+                if final_obs is None
+                else final_obs
+            )
             for i in np.flatnonzero(newly):
                 for key in final_obs:
                     final_obs[key][i] = info["final_obs"][i][key]
@@ -584,15 +735,27 @@ def step_skipped(envs: gymnasium.vector.VectorEnv, action: np.ndarray, frame_ski
 
 
 def evaluate(
-    policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, max_steps: int, seed: int, log_threshold: int
+    policy: Any,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    episodes: int,
+    max_steps: int,
+    seed: int,
+    log_threshold: int,
 ) -> dict[str, float]:
-    """Mean logs per episode over ``episodes`` vectorized episodes of ``max_steps`` steps (each env's first
-    episode only) in ``env_id``, and the shares of episodes with a log and with ``log_threshold`` logs (where the
-    scheduler hands over to CraftWoodenPickaxe); the policy acts on every ``frame_skip``-th frame."""
+    """Mean logs per episode over ``episodes`` vectorized episodes of ``max_steps`` steps (each
+    env's first episode only) in ``env_id``, and the shares of episodes with a log and with
+    ``log_threshold`` logs (where the scheduler hands over to CraftWoodenPickaxe); the policy acts
+    on every ``frame_skip``-th frame."""
     envs = mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps)
     obs, _ = envs.reset(seed=seed)
     frame_skip = getattr(policy, "frame_skip", 1)
-    logs, running, frames, reset = np.zeros(episodes), np.ones(episodes, dtype=bool), 0, np.ones(episodes, bool)
+    logs, running, frames, reset = (
+        np.zeros(episodes),
+        np.ones(episodes, dtype=bool),
+        0,
+        np.ones(episodes, bool),
+    )
     while running.any():
         obs, got, _, _, _, ended = step_skipped(envs, policy.act(obs, reset), frame_skip, env_id)
         frames += frame_skip * int(running.sum())
@@ -612,7 +775,8 @@ def evaluate(
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
-    """Both SQIL stages, the checkpoint and the evaluation; returns the metrics written to runs/<run_name>/."""
+    """Both SQIL stages, the checkpoint and the evaluation; returns the metrics written to
+    runs/<run_name>/."""
     start = time.time()
     seihai.seed_everything(args.seed)
     torch.set_num_threads(args.threads)
@@ -627,7 +791,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         },
     )
     env_kwargs = dict(diamond_pipe.env_kwargs)
-    treechop_pipe.check_env_kwargs(args.treechop_env_id, env_kwargs.get("obf_key"), env_kwargs.get("texture_key"))
+    treechop_pipe.check_env_kwargs(
+        args.treechop_env_id, env_kwargs.get("obf_key"), env_kwargs.get("texture_key")
+    )
     diamond_pipe.check_env_kwargs(args.env_id)
     actions = action_set(codebooks, args.action_set)
     device = torch.device(args.device)
@@ -635,13 +801,21 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     target_network = make_network(args, len(actions)).to(device)
     target_network.load_state_dict(q_network.state_dict())
     optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate)
-    policy = ChopTreePolicy(q_network, actions, args.frame_stack, args.frame_skip, args.alpha, args.seed, args.device)
+    policy = ChopTreePolicy(
+        q_network, actions, args.frame_stack, args.frame_skip, args.alpha, args.seed, args.device
+    )
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
     half = args.batch_size // 2
     stage_frames = int(args.total_steps * args.treechop_fraction)
     stages = [
         ("treechop", args.treechop_env_id, treechop_pipe, False, stage_frames),
-        ("obtain_diamond", args.env_id, diamond_pipe, args.truncate_demos, args.total_steps - stage_frames),
+        (
+            "obtain_diamond",
+            args.env_id,
+            diamond_pipe,
+            args.truncate_demos,
+            args.total_steps - stage_frames,
+        ),
     ]
     episodes: list[dict[str, Any]] = []
     losses: list[dict[str, float]] = []
@@ -656,10 +830,15 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             agent_observation_capacity(args.buffer_size, args.num_envs, args.frame_stack),
             args.frame_stack,
         )
-        print(f"stage {stage}: {demos.size} demo transitions, {frames_budget} env frames in {env_id}")
-        envs = mineworld.make_data_vec_env(env_id, args.num_envs, env_kwargs, max_episode_steps=args.max_episode_steps)
+        print(
+            f"stage {stage}: {demos.size} demo transitions, {frames_budget} env frames in {env_id}"
+        )
+        envs = mineworld.make_data_vec_env(
+            env_id, args.num_envs, env_kwargs, max_episode_steps=args.max_episode_steps
+        )
         obs, _ = envs.reset(seed=args.seed + 1_000 * stage_index)  # env i plays worlds of seed + i
-        stack = agent.first_stacks(obs)  # each env's current stack, as indices into the agent's observations
+        # each env's current stack, as indices into the agent's observations
+        stack = agent.first_stacks(obs)
         prev_action = np.full(args.num_envs, len(actions), dtype=np.int64)  # the start token
         episode_logs = np.zeros(args.num_envs, dtype=np.int64)
         stage_start, last_train = global_step, global_step
@@ -670,12 +849,18 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 envs, actions[action], args.frame_skip, env_id
             )
             global_step += args.num_envs * args.frame_skip
-            stack = agent.add_step(stack, action, next_obs, terminated.astype(np.float32), obs, ended, prev_action)
+            stack = agent.add_step(
+                stack, action, next_obs, terminated.astype(np.float32), obs, ended, prev_action
+            )
             prev_action = np.where(ended, len(actions), action)
             episode_logs += logs
             for i in np.flatnonzero(ended):
-                episodes.append({"global_step": global_step, "stage": stage, "logs": int(episode_logs[i])})
-                print(f"global_step={global_step}, stage={stage}, episodic_return={episode_logs[i]}")
+                episodes.append(
+                    {"global_step": global_step, "stage": stage, "logs": int(episode_logs[i])}
+                )
+                print(
+                    f"global_step={global_step}, stage={stage}, episodic_return={episode_logs[i]}"
+                )
                 writer.add_scalar("charts/episodic_return", episode_logs[i], global_step)
                 writer.add_scalar(f"charts/episodic_return_{stage}", episode_logs[i], global_step)
             episode_logs = np.where(ended, new_logs, episode_logs)
@@ -684,8 +869,12 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 continue
             while global_step - last_train >= args.train_frequency:
                 last_train += args.train_frequency
-                batch = to_batch(demos.sample(half, rng), agent.sample(args.batch_size - half, rng), device)
-                td_loss, recon_loss, q = gradient_step(q_network, target_network, optimizer, batch, args)
+                batch = to_batch(
+                    demos.sample(half, rng), agent.sample(args.batch_size - half, rng), device
+                )
+                td_loss, recon_loss, q = gradient_step(
+                    q_network, target_network, optimizer, batch, args
+                )
                 if not losses or last_train - losses[-1]["global_step"] >= 2_000:
                     sps = int(global_step / (time.time() - start))
                     losses.append(
@@ -726,7 +915,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             {"frames_up_to": (b + 1) * bucket, "episodes": len(v), "mean_logs": float(np.mean(v))}
             for b, v in sorted(logs_by_bucket.items())
         ]
-    limit = gradient_step_limit(args, len(actions))  # measured now, beside the run, on the same machine
+    # measured now, beside the run, on the same machine
+    limit = gradient_step_limit(args, len(actions))
     metrics: dict[str, Any] = {
         "env_frames": global_step,
         "train_seconds": train_seconds,
@@ -738,11 +928,13 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         "episodes": episodes,
     }
     print(
-        f"SPS={int(metrics['sps'])}, {metrics['share_of_limit']:.0%} of the network's limit ({int(limit)} SPS: "
-        f"{args.train_frequency} frames per gradient step)"
+        f"SPS={int(metrics['sps'])}, {metrics['share_of_limit']:.0%} of the network's limit "
+        f"({int(limit)} SPS: {args.train_frequency} frames per gradient step)"
     )
     if args.eval_episodes > 0:
-        trained = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
+        trained = load_policy(
+            args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint}
+        )
         metrics["eval"] = {}
         for name, env_id in (("treechop", args.treechop_env_id), ("obtain_diamond", args.env_id)):
             baseline = seihai.RandomCodebookPolicy(actions, args.seed)
@@ -758,11 +950,14 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 )  # worlds training never saw
                 metrics["eval"][f"{name}/{label}"] = result
                 print(
-                    f"eval {name} {label}: {result['mean_logs']:.2f} logs per episode of {args.eval_max_steps} "
-                    f"steps; a log in {result['share_with_a_log']:.1%}, {codebooks.log_threshold} logs in "
-                    f"{result['share_at_threshold']:.1%} of {args.eval_episodes} episodes"
+                    f"eval {name} {label}: {result['mean_logs']:.2f} logs per episode of "
+                    f"{args.eval_max_steps} steps; a log in {result['share_with_a_log']:.1%}, "
+                    f"{codebooks.log_threshold} logs in {result['share_at_threshold']:.1%} of "
+                    f"{args.eval_episodes} episodes"
                 )
-                writer.add_scalar(f"eval/{name}/{label}/mean_logs", result["mean_logs"], global_step)
+                writer.add_scalar(
+                    f"eval/{name}/{label}/mean_logs", result["mean_logs"], global_step
+                )
         metrics["eval_env_frames"] = sum(r["env_frames"] for r in metrics["eval"].values())
     if args.capture_video:
         trained = load_policy(args.out, args.device)
@@ -777,7 +972,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 Path("videos") / args.run_name / name,
                 title="ChopTree",
             )
-            for name, env_id in (("treechop", args.treechop_env_id), ("obtain_diamond", args.env_id))
+            for name, env_id in (
+                ("treechop", args.treechop_env_id),
+                ("obtain_diamond", args.env_id),
+            )
         }
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "choptree.json", metrics)
@@ -787,7 +985,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             f"{stage} mean logs per episode per {bucket} frames: "
             + ", ".join(f"{p['mean_logs']:.2f} (n={p['episodes']})" for p in points)
         )
-    print(f"env_frames={global_step} SPS={int(metrics['sps'])} -> {args.out} ({metrics['wall_seconds']:.1f}s)")
+    print(
+        f"env_frames={global_step} SPS={int(metrics['sps'])} -> {args.out} "
+        f"({metrics['wall_seconds']:.1f}s)"
+    )
     return metrics
 
 

@@ -1,22 +1,26 @@
-"""CraftIronPickaxe agent (past the paper, issue #13): behaviour cloning of the smelting and crafting phase.
+"""CraftIronPickaxe agent (past the paper, issue #13): behaviour cloning of the smelting and
+crafting phase.
 
-The paper stops at RandomSearch and names this as future work ("If we design specific agents to craft
-Iron_Ingot and Iron_Pickaxe, we believe the score can be further improved"). Built like CraftWoodenPickaxe:
-the phase runs from the learned iron threshold of iron ores (seihai.division_points with the codebooks'
-``iron_threshold``) to the iron pickaxe, its inventory-changing actions (placing the furnace, smelting, planks,
-the crafting table, sticks, the pickaxe; also the odd block mined for fuel) are clustered with a
-Dirichlet-process Gaussian mixture as discretize.py clusters the paper's two crafting phases, and a fully
-connected network with two hidden layers of 64 learns observation vector -> centroid index. What to do next
-depends only on the inventory; a station is always within reach right after it is placed, so the pov is left
-out. The action set lives in this agent's checkpoint, not in the shared codebooks: no other agent uses it, and
-the codebooks' fingerprint (which every artifact of the paper's five agents records) stays as it was.
+The paper stops at RandomSearch and names this as future work ("If we design specific agents to
+craft Iron_Ingot and Iron_Pickaxe, we believe the score can be further improved"). Built like
+CraftWoodenPickaxe: the phase runs from the learned iron threshold of iron ores
+(seihai.division_points with the codebooks' ``iron_threshold``) to the iron pickaxe, its
+inventory-changing actions (placing the furnace, smelting, planks, the crafting table, sticks, the
+pickaxe; also the odd block mined for fuel) are clustered with a Dirichlet-process Gaussian mixture
+as discretize.py clusters the paper's two crafting phases, and a fully connected network with two
+hidden layers of 64 learns observation vector -> centroid index. What to do next depends only on the
+inventory; a station is always within reach right after it is placed, so the pov is left out. The
+action set lives in this agent's checkpoint, not in the shared codebooks: no other agent uses it,
+and the codebooks' fingerprint (which every artifact of the paper's five agents records) stays as it
+was.
 
-At the end it plays from a reset holding the phase's start (seihai.phase_starts: the iron threshold's ores, the
-furnace still held, planks for fuel, the stone pickaxe in hand) and reports the conditional success rates: the
-shares of episodes whose sparse reward pays for the first iron ingot and for the iron pickaxe within the budget,
-beside uniformly random actions of the same set.
+At the end it plays from a reset holding the phase's start (seihai.phase_starts: the iron
+threshold's ores, the furnace still held, planks for fuel, the stone pickaxe in hand) and reports
+the conditional success rates: the shares of episodes whose sparse reward pays for the first iron
+ingot and for the iron pickaxe within the budget, beside uniformly random actions of the same set.
 
-    python craft_iron.py --data-dir data          # -> artifacts/craft_iron.pt, runs/<run_name>/craft_iron.json
+    python craft_iron.py --data-dir data
+        # -> artifacts/craft_iron.pt, runs/<run_name>/craft_iron.json
 """
 
 from __future__ import annotations
@@ -39,8 +43,12 @@ SCRIPT = "craft_iron.py"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
+    )
     parser.add_argument(
         "--codebooks",
         type=str,
@@ -48,10 +56,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="codebooks written by discretize.py (they hold the learned thresholds)",
     )
     parser.add_argument(
-        "--out", type=cli.output_file, default="artifacts/craft_iron.pt", help="where to write the agent"
+        "--out",
+        type=cli.output_file,
+        default="artifacts/craft_iron.pt",
+        help="where to write the agent",
     )
     parser.add_argument(
-        "--seed", type=cli.seed, default=1, help="seed of the mixture, numpy, torch, the split, the envs"
+        "--seed",
+        type=cli.seed,
+        default=1,
+        help="seed of the mixture, numpy, torch, the split, the envs",
     )
     parser.add_argument(
         "--run-name",
@@ -60,7 +74,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="metrics go to runs/<run_name>/ (default: craft_iron__<seed>__<time>__<pid>-<n>)",
     )
     parser.add_argument(
-        "--dp-max-components", type=cli.positive_int, default=20, help="truncation of the Dirichlet-process mixture"
+        "--dp-max-components",
+        type=cli.positive_int,
+        default=20,
+        help="truncation of the Dirichlet-process mixture",
     )
     parser.add_argument(
         "--dp-concentration",
@@ -74,17 +91,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=0.01,
         help="keep mixture components holding at least this share of the phase's actions",
     )
-    parser.add_argument("--dp-n-init", type=cli.positive_int, default=2, help="mixture restarts (best bound kept)")
-    parser.add_argument("--hidden", type=cli.positive_int, default=64, help="width of each of the two hidden layers")
-    parser.add_argument("--epochs", type=cli.positive_int, default=100, help="passes over the training set")
+    parser.add_argument(
+        "--dp-n-init", type=cli.positive_int, default=2, help="mixture restarts (best bound kept)"
+    )
+    parser.add_argument(
+        "--hidden", type=cli.positive_int, default=64, help="width of each of the two hidden layers"
+    )
+    parser.add_argument(
+        "--epochs", type=cli.positive_int, default=100, help="passes over the training set"
+    )
     parser.add_argument("--batch-size", type=cli.positive_int, default=128, help="minibatch size")
-    parser.add_argument("--learning-rate", type=cli.positive_float, default=1e-3, help="Adam learning rate")
+    parser.add_argument(
+        "--learning-rate", type=cli.positive_float, default=1e-3, help="Adam learning rate"
+    )
     parser.add_argument(
         "--temperature",
         type=cli.nonnegative_float,
         default=0.0,
-        help="the agent samples softmax(logits / temperature); 0 (the default, chosen on the tuning worlds) "
-        "acts greedily: sampled crafts waste the planks that are the fuel",
+        help="the agent samples softmax(logits / temperature); 0 (the default, chosen on the "
+        "tuning worlds) acts greedily: sampled crafts waste the planks that are the fuel",
     )
     parser.add_argument(
         "--validation-fraction",
@@ -93,7 +118,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="share of demos held out whole for validation accuracy",
     )
     parser.add_argument(
-        "--eval-episodes", type=cli.nonnegative_int, default=32, help="online evaluation episodes (0: skip)"
+        "--eval-episodes",
+        type=cli.nonnegative_int,
+        default=32,
+        help="online evaluation episodes (0: skip)",
     )
     parser.add_argument(
         "--eval-seed",
@@ -103,7 +131,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "world seed (env i plays eval-seed + i)",
     )
     parser.add_argument(
-        "--eval-max-steps", type=cli.positive_int, default=300, help="step budget of each evaluation episode"
+        "--eval-max-steps",
+        type=cli.positive_int,
+        default=300,
+        help="step budget of each evaluation episode",
     )
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
     cli.add_debug_flag(parser)
@@ -113,11 +144,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def crafting_centroids(actions: np.ndarray, args: argparse.Namespace) -> np.ndarray:
-    """The phase's action set: centroids of the Dirichlet-process mixture's components holding at least
-    ``--dp-min-share`` of its actions, largest first (discretize.py's method for the paper's crafting phases)."""
+    """The phase's action set: centroids of the Dirichlet-process mixture's components holding at
+    least ``--dp-min-share`` of its actions, largest first (discretize.py's method for the paper's
+    crafting phases)."""
     if len(actions) < 2:
         raise ValueError(
-            f"{len(actions)} inventory-changing CraftIronPickaxe actions are too few to cluster; make a larger dataset"
+            f"{len(actions)} inventory-changing CraftIronPickaxe actions are too few to cluster; "
+            "make a larger dataset"
         )
     mixture = BayesianGaussianMixture(
         n_components=min(args.dp_max_components, len(actions)),
@@ -139,7 +172,11 @@ class CraftClassifier(nn.Module):
     def __init__(self, n_actions: int, hidden: int = 64):
         super().__init__()
         self.net = nn.Sequential(
-            nn.Linear(64, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_actions)
+            nn.Linear(64, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, n_actions),
         )
 
     def forward(self, obs_vector: torch.Tensor) -> torch.Tensor:
@@ -152,20 +189,38 @@ def bc_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
 
 
 class CraftIronPolicy:
-    """The classifier's most likely action (``temperature`` 0), or one sampled from softmax(logits / temperature):
-    ``act(obs, reset_mask, env_ids)`` -> (B, 64) action vectors; stateless, the last two are the common interface.
-    Greedy repeats an action that failed (nothing changes the observation); sampling instead spends the planks
-    that are the fuel on extra tables and sticks, which on the tuning worlds cost more (README)."""
+    """The classifier's most likely action (``temperature`` 0), or one sampled from
+    softmax(logits / temperature): ``act(obs, reset_mask, env_ids)`` -> (B, 64) action vectors;
+    stateless, the last two are the common interface. Greedy repeats an action that failed (nothing
+    changes the observation); sampling instead spends the planks that are the fuel on extra tables
+    and sticks, which on the tuning worlds cost more (README)."""
 
-    def __init__(self, model: CraftClassifier, centroids: np.ndarray, temperature: float, seed: int, device: str):
-        self.model, self.centroids, self.temperature, self.device = model.eval(), centroids, temperature, device
+    def __init__(
+        self,
+        model: CraftClassifier,
+        centroids: np.ndarray,
+        temperature: float,
+        seed: int,
+        device: str,
+    ):
+        self.model, self.centroids, self.temperature, self.device = (
+            model.eval(),
+            centroids,
+            temperature,
+            device,
+        )
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
 
     @torch.inference_mode()
     def act(
-        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+        self,
+        obs: dict[str, np.ndarray],
+        reset_mask: np.ndarray | None = None,
+        env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
-        logits = self.model(torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device)).cpu()
+        logits = self.model(
+            torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device)
+        ).cpu()
         if self.temperature == 0:
             return self.centroids[logits.argmax(dim=1).numpy()]
         probs = F.softmax(logits / self.temperature, dim=1)
@@ -175,11 +230,16 @@ class CraftIronPolicy:
 def load_policy(
     path: str = "artifacts/craft_iron.pt", device: str = "cpu", expect: dict[str, Any] | None = None
 ) -> CraftIronPolicy:
-    """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
-    payload, meta = seihai.load_artifact(path, expect, script=SCRIPT, payload_keys=("model", "centroids"))
+    """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what
+    made it."""
+    payload, meta = seihai.load_artifact(
+        path, expect, script=SCRIPT, payload_keys=("model", "centroids")
+    )
     model = CraftClassifier(len(payload["centroids"]), meta["flags"]["hidden"]).to(device)
     model.load_state_dict(payload["model"])
-    return CraftIronPolicy(model, payload["centroids"], meta["flags"]["temperature"], meta["seed"], device)
+    return CraftIronPolicy(
+        model, payload["centroids"], meta["flags"]["temperature"], meta["seed"], device
+    )
 
 
 def evaluate(
@@ -190,16 +250,28 @@ def evaluate(
     max_steps: int,
     seed: int,
 ) -> dict[str, Any]:
-    """Conditional success rates from the CraftIronPickaxe start (``thresholds``: log, stone and iron): the shares
-    of episodes whose sparse reward pays for the first iron ingot, and for the iron pickaxe, within ``max_steps``."""
+    """Conditional success rates from the CraftIronPickaxe start (``thresholds``: log, stone and
+    iron): the shares of episodes whose sparse reward pays for the first iron ingot, and for the
+    iron pickaxe, within ``max_steps``."""
     start_inventory, equipped = seihai.phase_starts(*thresholds)[seihai.CRAFT_IRON]
     rates = {
         item: seihai.crafting_success_rate(
-            policy, env_kwargs, start_inventory, equipped, episodes, max_steps, seed, goal_reward=goal
+            policy,
+            env_kwargs,
+            start_inventory,
+            equipped,
+            episodes,
+            max_steps,
+            seed,
+            goal_reward=goal,
         )
         for item, goal in (("iron_ingot", seihai.IRON_INGOT), ("iron_pickaxe", seihai.IRON_PICKAXE))
     }
-    return {**rates, "success_rate": rates["iron_pickaxe"]["success_rate"], "start_inventory": start_inventory}
+    return {
+        **rates,
+        "success_rate": rates["iron_pickaxe"]["success_rate"],
+        "start_inventory": start_inventory,
+    }
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
@@ -207,17 +279,26 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     start = time.time()
     seihai.seed_everything(args.seed)
     demos = seihai.load_demos(args.data_dir)
-    codebooks = seihai.load_codebooks(args.codebooks, expect={"data_fingerprint": demos.fingerprint})
+    codebooks = seihai.load_codebooks(
+        args.codebooks, expect={"data_fingerprint": demos.fingerprint}
+    )
     thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
     data = seihai.phased_transitions(demos, *thresholds)
     critical = (data.phase == seihai.CRAFT_IRON) & data.changed
     centroids = crafting_centroids(data.action_vector[critical], args)
-    obs, labels = data.obs_vector[critical], seihai.nearest_codebook_action(data.action_vector[critical], centroids)
-    is_val = seihai.split_trajectories(len(data.names), args.validation_fraction, args.seed)[data.trajectory[critical]]
+    obs, labels = (
+        data.obs_vector[critical],
+        seihai.nearest_codebook_action(data.action_vector[critical], centroids),
+    )
+    is_val = seihai.split_trajectories(len(data.names), args.validation_fraction, args.seed)[
+        data.trajectory[critical]
+    ]
     print(
-        f"{critical.sum()} critical CraftIronPickaxe actions from {len(np.unique(data.trajectory[critical]))} demos "
-        f"({(~is_val).sum()} train / {is_val.sum()} validation; iron threshold {codebooks.iron_threshold}) -> "
-        f"{len(centroids)} crafting actions; label counts {np.bincount(labels, minlength=len(centroids)).tolist()}"
+        f"{critical.sum()} critical CraftIronPickaxe actions from "
+        f"{len(np.unique(data.trajectory[critical]))} demos ({(~is_val).sum()} train / "
+        f"{is_val.sum()} validation; iron threshold {codebooks.iron_threshold}) -> "
+        f"{len(centroids)} crafting actions; label counts "
+        f"{np.bincount(labels, minlength=len(centroids)).tolist()}"
     )
 
     device = torch.device(args.device)
@@ -237,7 +318,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     updates = 0
     for epoch in range(args.epochs):
         model.train()
-        for batch in np.array_split(rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)):
+        for batch in np.array_split(
+            rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)
+        ):
             loss = bc_loss(model(x[batch]), y[batch])
             optimizer.zero_grad()
             loss.backward()
@@ -250,9 +333,13 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             ("charts/train_accuracy", train_acc),
             ("charts/validation_accuracy", val_acc),
         ):
-            writer.add_scalar(tag, value, updates)  # global_step: gradient updates (no env frames offline)
+            # global_step: gradient updates (no env frames offline)
+            writer.add_scalar(tag, value, updates)
         if epoch % max(1, args.epochs // 5) == 0 or epoch == args.epochs - 1:
-            print(f"epoch {epoch:4d} loss {loss.item():.4f} train acc {train_acc:.3f} val acc {val_acc:.3f}")
+            print(
+                f"epoch {epoch:4d} loss {loss.item():.4f} train acc {train_acc:.3f} val acc "
+                f"{val_acc:.3f}"
+            )
     metrics: dict[str, Any] = {
         "train_accuracy": accuracy(train_idx),
         "validation_accuracy": accuracy(val_idx),
@@ -262,34 +349,48 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         "env_frames": 0,
     }
     meta = seihai.provenance(
-        SCRIPT, args, codebooks, env_kwargs=demos.env_kwargs, env_frames=0, iron_threshold=codebooks.iron_threshold
+        SCRIPT,
+        args,
+        codebooks,
+        env_kwargs=demos.env_kwargs,
+        env_frames=0,
+        iron_threshold=codebooks.iron_threshold,
     )
     seihai.save_artifact(args.out, {"model": model.state_dict(), "centroids": centroids}, meta)
     metrics["train_seconds"] = time.time() - start
 
     if args.eval_episodes > 0:
-        policy = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
+        policy = load_policy(
+            args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint}
+        )
         baseline = seihai.RandomCodebookPolicy(centroids, args.seed)
         metrics["eval"] = {
             label: evaluate(
-                acting, demos.env_kwargs, thresholds, args.eval_episodes, args.eval_max_steps, args.eval_seed
+                acting,
+                demos.env_kwargs,
+                thresholds,
+                args.eval_episodes,
+                args.eval_max_steps,
+                args.eval_seed,
             )
             for label, acting in (("craft_iron", policy), ("random_actions", baseline))
         }
         for label, result in metrics["eval"].items():
             print(
-                f"online {label}: from {result['start_inventory']} within {args.eval_max_steps} steps, iron ingot "
-                f"in {result['iron_ingot']['success_rate']:.1%} and iron pickaxe in "
-                f"{result['iron_pickaxe']['success_rate']:.1%} of {args.eval_episodes} episodes"
+                f"online {label}: from {result['start_inventory']} within {args.eval_max_steps} "
+                f"steps, iron ingot in {result['iron_ingot']['success_rate']:.1%} and iron pickaxe "
+                f"in {result['iron_pickaxe']['success_rate']:.1%} of {args.eval_episodes} episodes"
             )
             for item in ("iron_ingot", "iron_pickaxe"):
-                writer.add_scalar(f"eval/{label}/{item}_rate", result[item]["success_rate"], updates)
+                writer.add_scalar(
+                    f"eval/{label}/{item}_rate", result[item]["success_rate"], updates
+                )
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "craft_iron.json", metrics)
     writer.close()
     print(
-        f"train acc {metrics['train_accuracy']:.3f}, val acc {metrics['validation_accuracy']:.3f} -> {args.out} "
-        f"({metrics['wall_seconds']:.1f}s)"
+        f"train acc {metrics['train_accuracy']:.3f}, val acc {metrics['validation_accuracy']:.3f} "
+        f"-> {args.out} ({metrics['wall_seconds']:.1f}s)"
     )
     return metrics
 

@@ -1,15 +1,18 @@
-"""CraftStonePickaxe agent (SEIHAI paper, Method: "The CraftStonePickaxe Agent"): uniform over a clustered set.
+"""CraftStonePickaxe agent (SEIHAI paper, Method: "The CraftStonePickaxe Agent"): uniform over a
+clustered set.
 
-The stone pickaxe and the furnace can be made in either order, so the paper's agent does not learn an order:
-at every step it picks one of the CraftStonePickaxe phase's crafting actions (the Dirichlet-process clusters of
-the phase's inventory-changing demo actions, from discretize.py) uniformly at random; executed often enough,
-the critical actions make both. Nothing is trained; the artifact records the action set and its provenance.
+The stone pickaxe and the furnace can be made in either order, so the paper's agent does not learn
+an order: at every step it picks one of the CraftStonePickaxe phase's crafting actions (the
+Dirichlet-process clusters of the phase's inventory-changing demo actions, from discretize.py)
+uniformly at random; executed often enough, the critical actions make both. Nothing is trained; the
+artifact records the action set and its provenance.
 
-At the end it plays in mineworld from a reset holding what the phase starts with (``seihai.phase_starts``) and
-reports the conditional success rate: the share of episodes that make both the stone pickaxe and the furnace
-within the budget.
+At the end it plays in mineworld from a reset holding what the phase starts with
+(``seihai.phase_starts``) and reports the conditional success rate: the share of episodes that make
+both the stone pickaxe and the furnace within the budget.
 
-    python craft_stone.py --data-dir data         # -> artifacts/craft_stone.pt, runs/<run_name>/craft_stone.json
+    python craft_stone.py --data-dir data
+        # -> artifacts/craft_stone.pt, runs/<run_name>/craft_stone.json
 """
 
 from __future__ import annotations
@@ -30,17 +33,30 @@ SCRIPT = "craft_stone.py"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument(
-        "--data-dir", type=str, default="data", help="dataset root; checked against the codebooks' data fingerprint"
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument(
-        "--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS, help="codebooks written by discretize.py"
+        "--data-dir",
+        type=str,
+        default="data",
+        help="dataset root; checked against the codebooks' data fingerprint",
     )
     parser.add_argument(
-        "--out", type=cli.output_file, default="artifacts/craft_stone.pt", help="where to write the agent"
+        "--codebooks",
+        type=str,
+        default=seihai.DEFAULT_CODEBOOKS,
+        help="codebooks written by discretize.py",
     )
-    parser.add_argument("--seed", type=cli.seed, default=1, help="seed of the action sampling and the envs")
+    parser.add_argument(
+        "--out",
+        type=cli.output_file,
+        default="artifacts/craft_stone.pt",
+        help="where to write the agent",
+    )
+    parser.add_argument(
+        "--seed", type=cli.seed, default=1, help="seed of the action sampling and the envs"
+    )
     parser.add_argument(
         "--run-name",
         type=cli.run_name,
@@ -48,7 +64,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="metrics go to runs/<run_name>/ (default: craft_stone__<seed>__<time>__<pid>-<n>)",
     )
     parser.add_argument(
-        "--eval-episodes", type=cli.nonnegative_int, default=32, help="online evaluation episodes (0: skip)"
+        "--eval-episodes",
+        type=cli.nonnegative_int,
+        default=32,
+        help="online evaluation episodes (0: skip)",
     )
     parser.add_argument(
         "--eval-seed",
@@ -58,7 +77,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "world seed (env i plays eval-seed + i)",
     )
     parser.add_argument(
-        "--eval-max-steps", type=cli.positive_int, default=300, help="step budget of each evaluation episode"
+        "--eval-max-steps",
+        type=cli.positive_int,
+        default=300,
+        help="step budget of each evaluation episode",
     )
     parser.add_argument(
         "--eval-start",
@@ -70,7 +92,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--capture-video",
         action="store_true",
-        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs requirements-viz.txt)",
+        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs "
+        "requirements-viz.txt)",
     )
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
@@ -84,22 +107,27 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 class UniformCraftPolicy:
-    """``act(obs, reset_mask, env_ids)`` -> (B, 64): one of the phase's crafting centroids per env, uniformly at
-    random (stateless: the last two are accepted for the common interface)."""
+    """``act(obs, reset_mask, env_ids)`` -> (B, 64): one of the phase's crafting centroids per env,
+    uniformly at random (stateless: the last two are accepted for the common interface)."""
 
     def __init__(self, centroids: np.ndarray, seed: int):
         self.centroids = centroids
         self.rng = np.random.default_rng(seed)
 
     def act(
-        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+        self,
+        obs: dict[str, np.ndarray],
+        reset_mask: np.ndarray | None = None,
+        env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
         batch = len(obs["vector"])
         return self.centroids[self.rng.integers(len(self.centroids), size=batch)]
 
 
 def load_policy(
-    path: str = "artifacts/craft_stone.pt", device: str = "cpu", expect: dict[str, Any] | None = None
+    path: str = "artifacts/craft_stone.pt",
+    device: str = "cpu",
+    expect: dict[str, Any] | None = None,
 ) -> UniformCraftPolicy:
     """Load the agent (``device`` is accepted for the common interface; nothing runs on it)."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
@@ -107,16 +135,16 @@ def load_policy(
 
 
 def parse_inventory(text: str) -> dict[str, int]:
-    """``item=count,...`` -> {item: count}; a ValueError names the part that is not an inventory item with a
-    count in [0, MAX_COUNT]."""
+    """``item=count,...`` -> {item: count}; a ValueError names the part that is not an inventory
+    item with a count in [0, MAX_COUNT]."""
     inventory = {}
     for part in filter(None, text.split(",")):
         name, _, count = part.partition("=")
         name = name.strip()
         if name not in INVENTORY_ITEMS or not count.strip().isdigit() or int(count) > MAX_COUNT:
             raise ValueError(
-                f"{part!r} is not item=count with an item of {', '.join(INVENTORY_ITEMS)} and a count "
-                f"in [0, {MAX_COUNT}]"
+                f"{part!r} is not item=count with an item of {', '.join(INVENTORY_ITEMS)} and a "
+                f"count in [0, {MAX_COUNT}]"
             )
         inventory[name] = int(count)
     return inventory
@@ -130,8 +158,9 @@ def evaluate(
     max_steps: int,
     seed: int,
 ) -> dict[str, Any]:
-    """Conditional success rate: from ``start_inventory`` with the wooden pickaxe in hand, the share of episodes
-    whose sparse reward pays the 32 of both the stone pickaxe and the furnace within ``max_steps``."""
+    """Conditional success rate: from ``start_inventory`` with the wooden pickaxe in hand, the share
+    of episodes whose sparse reward pays the 32 of both the stone pickaxe and the furnace within
+    ``max_steps``."""
     result = seihai.crafting_success_rate(
         policy,
         env_kwargs,
@@ -147,7 +176,8 @@ def evaluate(
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
-    """Take the CraftStonePickaxe action set from the codebooks, save the agent and evaluate it online."""
+    """Take the CraftStonePickaxe action set from the codebooks, save the agent and evaluate it
+    online."""
     start = time.time()
     seihai.seed_everything(args.seed)
     codebooks = seihai.load_codebooks(
@@ -162,7 +192,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     start_inventory = (
         parse_inventory(args.eval_start)
         if args.eval_start
-        else seihai.phase_starts(codebooks.log_threshold, codebooks.stone_threshold)[seihai.CRAFT_STONE][0]
+        else seihai.phase_starts(codebooks.log_threshold, codebooks.stone_threshold)[
+            seihai.CRAFT_STONE
+        ][0]
     )
     if args.eval_episodes > 0:
         policy = load_policy(args.out, expect={"codebook_fingerprint": codebooks.fingerprint})
@@ -175,8 +207,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             args.eval_seed,
         )
         print(
-            f"online: stone pickaxe and furnace from {start_inventory} within {args.eval_max_steps} steps in "
-            f"{metrics['eval']['success_rate']:.1%} of {args.eval_episodes} episodes"
+            f"online: stone pickaxe and furnace from {start_inventory} within "
+            f"{args.eval_max_steps} steps in {metrics['eval']['success_rate']:.1%} of "
+            f"{args.eval_episodes} episodes"
         )
         writer.add_scalar("eval/success_rate", metrics["eval"]["success_rate"], 0)
     if args.capture_video:

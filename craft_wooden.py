@@ -1,14 +1,18 @@
-"""CraftWoodenPickaxe agent (SEIHAI paper, Method: "The CraftWoodenPickaxe Agent"): behaviour cloning.
+"""CraftWoodenPickaxe agent (SEIHAI paper, Method: "The CraftWoodenPickaxe Agent"): behaviour
+cloning.
 
-The critical actions of the CraftWoodenPickaxe phase (those that change the observation vector) are labelled
-with their nearest crafting centroid from discretize.py's Dirichlet-process codebook, and a fully connected
-network with two hidden layers of 64 learns observation vector -> centroid index. The pov is left out: what to
-craft next depends only on the inventory, which the observation vector carries (encoded).
+The critical actions of the CraftWoodenPickaxe phase (those that change the observation vector) are
+labelled with their nearest crafting centroid from discretize.py's Dirichlet-process codebook, and a
+fully connected network with two hidden layers of 64 learns observation vector -> centroid index.
+The pov is left out: what to craft next depends only on the inventory, which the observation vector
+carries (encoded).
 
-At the end it plays in mineworld from a reset holding the learned log threshold's logs (the phase's start) and
-reports the conditional success rate: the share of episodes that make the wooden pickaxe within the budget.
+At the end it plays in mineworld from a reset holding the learned log threshold's logs (the phase's
+start) and reports the conditional success rate: the share of episodes that make the wooden pickaxe
+within the budget.
 
-    python craft_wooden.py --data-dir data        # -> artifacts/craft_wooden.pt, runs/<run_name>/craft_wooden.json
+    python craft_wooden.py --data-dir data
+        # -> artifacts/craft_wooden.pt, runs/<run_name>/craft_wooden.json
 """
 
 from __future__ import annotations
@@ -31,15 +35,27 @@ SCRIPT = "craft_wooden.py"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
-    parser.add_argument(
-        "--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS, help="codebooks written by discretize.py"
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument(
-        "--out", type=cli.output_file, default="artifacts/craft_wooden.pt", help="where to write the agent"
+        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
     )
-    parser.add_argument("--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs")
+    parser.add_argument(
+        "--codebooks",
+        type=str,
+        default=seihai.DEFAULT_CODEBOOKS,
+        help="codebooks written by discretize.py",
+    )
+    parser.add_argument(
+        "--out",
+        type=cli.output_file,
+        default="artifacts/craft_wooden.pt",
+        help="where to write the agent",
+    )
+    parser.add_argument(
+        "--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs"
+    )
     parser.add_argument(
         "--run-name",
         type=cli.run_name,
@@ -47,11 +63,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="metrics go to runs/<run_name>/ (default: craft_wooden__<seed>__<time>__<pid>-<n>)",
     )
     parser.add_argument(
-        "--hidden", type=cli.positive_int, default=64, help="width of each of the two hidden layers (paper: 64)"
+        "--hidden",
+        type=cli.positive_int,
+        default=64,
+        help="width of each of the two hidden layers (paper: 64)",
     )
-    parser.add_argument("--epochs", type=cli.positive_int, default=100, help="passes over the training set")
+    parser.add_argument(
+        "--epochs", type=cli.positive_int, default=100, help="passes over the training set"
+    )
     parser.add_argument("--batch-size", type=cli.positive_int, default=128, help="minibatch size")
-    parser.add_argument("--learning-rate", type=cli.positive_float, default=1e-3, help="Adam learning rate")
+    parser.add_argument(
+        "--learning-rate", type=cli.positive_float, default=1e-3, help="Adam learning rate"
+    )
     parser.add_argument(
         "--validation-fraction",
         type=cli.fraction,
@@ -66,7 +89,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "that did not work (e.g. no room to place the table) is not repeated forever",
     )
     parser.add_argument(
-        "--eval-episodes", type=cli.nonnegative_int, default=32, help="online evaluation episodes (0: skip)"
+        "--eval-episodes",
+        type=cli.nonnegative_int,
+        default=32,
+        help="online evaluation episodes (0: skip)",
     )
     parser.add_argument(
         "--eval-seed",
@@ -83,12 +109,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "phase starts; 3 is the recipes' minimum)",
     )
     parser.add_argument(
-        "--eval-max-steps", type=cli.positive_int, default=200, help="step budget of each evaluation episode"
+        "--eval-max-steps",
+        type=cli.positive_int,
+        default=200,
+        help="step budget of each evaluation episode",
     )
     parser.add_argument(
         "--capture-video",
         action="store_true",
-        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs requirements-viz.txt)",
+        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs "
+        "requirements-viz.txt)",
     )
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
     cli.add_debug_flag(parser)
@@ -98,12 +128,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 class CraftClassifier(nn.Module):
-    """Observation vector (64) -> logits over the K crafting actions; two hidden layers (paper: 64 each)."""
+    """Observation vector (64) -> logits over the K crafting actions; two hidden layers (paper: 64
+    each)."""
 
     def __init__(self, n_actions: int, hidden: int = 64):
         super().__init__()
         self.net = nn.Sequential(
-            nn.Linear(64, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_actions)
+            nn.Linear(64, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, n_actions),
         )
 
     def forward(self, obs_vector: torch.Tensor) -> torch.Tensor:
@@ -116,43 +151,76 @@ def bc_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
 
 
 class CraftWoodenPolicy:
-    """The trained classifier acting through the crafting centroids: ``act(obs, reset_mask, env_ids)`` -> (B, 64)
-    action vectors (stateless: the last two are accepted for the common interface)."""
+    """The trained classifier acting through the crafting centroids:
+    ``act(obs, reset_mask, env_ids)`` -> (B, 64) action vectors (stateless: the last two are
+    accepted for the common interface)."""
 
-    def __init__(self, model: CraftClassifier, centroids: np.ndarray, greedy: bool, seed: int, device: str):
-        self.model, self.centroids, self.greedy, self.device = model.eval(), centroids, greedy, device
+    def __init__(
+        self, model: CraftClassifier, centroids: np.ndarray, greedy: bool, seed: int, device: str
+    ):
+        self.model, self.centroids, self.greedy, self.device = (
+            model.eval(),
+            centroids,
+            greedy,
+            device,
+        )
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
 
     @torch.inference_mode()
     def act(
-        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+        self,
+        obs: dict[str, np.ndarray],
+        reset_mask: np.ndarray | None = None,
+        env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
-        logits = self.model(torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device))
+        logits = self.model(
+            torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device)
+        )
         if self.greedy:
             index = logits.argmax(dim=1).cpu()
         else:
-            index = torch.multinomial(F.softmax(logits, dim=1).cpu(), 1, generator=self.generator)[:, 0]
+            index = torch.multinomial(F.softmax(logits, dim=1).cpu(), 1, generator=self.generator)[
+                :, 0
+            ]
         return self.centroids[index.numpy()]
 
 
 def load_policy(
-    path: str = "artifacts/craft_wooden.pt", device: str = "cpu", expect: dict[str, Any] | None = None
+    path: str = "artifacts/craft_wooden.pt",
+    device: str = "cpu",
+    expect: dict[str, Any] | None = None,
 ) -> CraftWoodenPolicy:
-    """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
+    """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what
+    made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
     model = CraftClassifier(len(payload["centroids"]), meta["flags"]["hidden"]).to(device)
     model.load_state_dict(payload["model"])
-    return CraftWoodenPolicy(model, payload["centroids"], meta["flags"]["greedy"], meta["seed"], device)
+    return CraftWoodenPolicy(
+        model, payload["centroids"], meta["flags"]["greedy"], meta["seed"], device
+    )
 
 
 def evaluate(
-    policy: CraftWoodenPolicy, env_kwargs: dict[str, Any], logs: int, episodes: int, max_steps: int, seed: int
+    policy: CraftWoodenPolicy,
+    env_kwargs: dict[str, Any],
+    logs: int,
+    episodes: int,
+    max_steps: int,
+    seed: int,
 ) -> dict[str, Any]:
-    """Conditional success rate: from a reset holding ``logs`` logs (the learned threshold is where the phase
-    starts), the share of episodes whose sparse reward pays for the wooden pickaxe within ``max_steps``."""
+    """Conditional success rate: from a reset holding ``logs`` logs (the learned threshold is where
+    the phase starts), the share of episodes whose sparse reward pays for the wooden pickaxe within
+    ``max_steps``."""
     start_inventory, equipped = seihai.phase_starts(logs, 0)[seihai.CRAFT_WOODEN]
     result = seihai.crafting_success_rate(
-        policy, env_kwargs, start_inventory, equipped, episodes, max_steps, seed, goal_reward=seihai.WOODEN_PICKAXE
+        policy,
+        env_kwargs,
+        start_inventory,
+        equipped,
+        episodes,
+        max_steps,
+        seed,
+        goal_reward=seihai.WOODEN_PICKAXE,
     )
     return {**result, "start_inventory": start_inventory}
 
@@ -162,16 +230,24 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     start = time.time()
     seihai.seed_everything(args.seed)
     demos = seihai.load_demos(args.data_dir)
-    codebooks = seihai.load_codebooks(args.codebooks, expect={"data_fingerprint": demos.fingerprint})
+    codebooks = seihai.load_codebooks(
+        args.codebooks, expect={"data_fingerprint": demos.fingerprint}
+    )
     centroids = codebooks.craft_wooden_actions
     data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold)
     critical = (data.phase == seihai.CRAFT_WOODEN) & data.changed
-    obs, labels = data.obs_vector[critical], seihai.nearest_codebook_action(data.action_vector[critical], centroids)
-    is_val = seihai.split_trajectories(len(data.names), args.validation_fraction, args.seed)[data.trajectory[critical]]
+    obs, labels = (
+        data.obs_vector[critical],
+        seihai.nearest_codebook_action(data.action_vector[critical], centroids),
+    )
+    is_val = seihai.split_trajectories(len(data.names), args.validation_fraction, args.seed)[
+        data.trajectory[critical]
+    ]
     label_counts = np.bincount(labels, minlength=len(centroids)).tolist()
     print(
-        f"{critical.sum()} critical CraftWoodenPickaxe actions ({(~is_val).sum()} train / {is_val.sum()} "
-        f"validation), {len(centroids)} crafting actions; label counts {label_counts}"
+        f"{critical.sum()} critical CraftWoodenPickaxe actions ({(~is_val).sum()} train / "
+        f"{is_val.sum()} validation), {len(centroids)} crafting actions; label counts "
+        f"{label_counts}"
     )
 
     device = torch.device(args.device)
@@ -192,7 +268,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     updates = 0
     for epoch in range(args.epochs):
         model.train()
-        for batch in np.array_split(rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)):
+        for batch in np.array_split(
+            rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)
+        ):
             loss = bc_loss(model(x[batch]), y[batch])
             optimizer.zero_grad()
             loss.backward()
@@ -203,7 +281,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             ("charts/train_accuracy", accuracy(train_idx)),
             ("charts/validation_accuracy", accuracy(val_idx)),
         ):
-            writer.add_scalar(tag, value, updates)  # global_step: gradient updates (no env frames offline)
+            # global_step: gradient updates (no env frames offline)
+            writer.add_scalar(tag, value, updates)
         if epoch % max(1, args.epochs // 5) == 0 or epoch == args.epochs - 1:
             model.eval()
             print(
@@ -223,15 +302,22 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     metrics["train_seconds"] = time.time() - start
 
     if args.eval_episodes > 0:
-        policy = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
+        policy = load_policy(
+            args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint}
+        )
         eval_logs = codebooks.log_threshold if args.eval_logs is None else args.eval_logs
         metrics["eval"] = evaluate(
-            policy, demos.env_kwargs, eval_logs, args.eval_episodes, args.eval_max_steps, args.eval_seed
+            policy,
+            demos.env_kwargs,
+            eval_logs,
+            args.eval_episodes,
+            args.eval_max_steps,
+            args.eval_seed,
         )
         print(
-            f"online: wooden pickaxe from {metrics['eval']['start_inventory']} within {args.eval_max_steps} "
-            f"steps in "
-            f"{metrics['eval']['success_rate']:.1%} of {args.eval_episodes} episodes"
+            f"online: wooden pickaxe from {metrics['eval']['start_inventory']} within "
+            f"{args.eval_max_steps} steps in {metrics['eval']['success_rate']:.1%} of "
+            f"{args.eval_episodes} episodes"
         )
         writer.add_scalar("eval/success_rate", metrics["eval"]["success_rate"], updates)
     if args.capture_video:
@@ -253,8 +339,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     seihai.write_json(Path("runs") / args.run_name / "craft_wooden.json", metrics)
     writer.close()
     print(
-        f"train acc {metrics['train_accuracy']:.3f}, val acc {metrics['validation_accuracy']:.3f} -> {args.out} "
-        f"({metrics['wall_seconds']:.1f}s)"
+        f"train acc {metrics['train_accuracy']:.3f}, val acc {metrics['validation_accuracy']:.3f} "
+        f"-> {args.out} ({metrics['wall_seconds']:.1f}s)"
     )
     return metrics
 

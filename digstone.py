@@ -1,28 +1,33 @@
-"""DigStone agent (SEIHAI paper, Method: "The DigStone Agent"): Large Margin Imitation (LarMI), offline.
+"""DigStone agent (SEIHAI paper, Method: "The DigStone Agent"): Large Margin Imitation (LarMI),
+offline.
 
-The DigStone phase of each ObtainDiamond demo (from the wooden pickaxe to the learned stone threshold of
-cobblestones, seihai.division_points) is labelled with each step's nearest action of discretize.py's 60-action
-codebook, and the ChopTree agent's network shape (three convs, two fully connected layers with a dueling last
-layer, on the grey pov; no reconstruction head) learns "relative values" Q(s, a) with the paper's loss
+The DigStone phase of each ObtainDiamond demo (from the wooden pickaxe to the learned stone
+threshold of cobblestones, seihai.division_points) is labelled with each step's nearest action of
+discretize.py's 60-action codebook, and the ChopTree agent's network shape (three convs, two fully
+connected layers with a dueling last layer, on the grey pov; no reconstruction head) learns
+"relative values" Q(s, a) with the paper's loss
 
     J(Q) = max_a [Q(s, a) + T * (a != a_D)] - Q(s, a_D),
 
-which is zero once the demonstrator's action a_D beats every other action by the margin T (``--margin``).
-By default the margin of each other action is scaled by its vector's distance from a_D (``margin_matrix``):
-K-means splits one behaviour into centroids that differ only in camera jitter, and a flat margin then leaves
-their values tied (no single one is the demonstrator's most of the time), so argmax picks among them and every
-other action at random. ``--no-margin-by-distance`` gives the paper's flat margin.
-The agent samples softmax(Q / ``--temperature``) (0: the paper's argmax, which gets stuck against walls here)
-among the actions the demonstrators took in at least ``--min-action-share`` of the phase's steps: sampling over
-all 60 now and then picks a crafting action, which spends the planks the next phase needs.
+which is zero once the demonstrator's action a_D beats every other action by the margin T
+(``--margin``). By default the margin of each other action is scaled by its vector's distance from
+a_D (``margin_matrix``): K-means splits one behaviour into centroids that differ only in camera
+jitter, and a flat margin then leaves their values tied (no single one is the demonstrator's most of
+the time), so argmax picks among them and every other action at random. ``--no-margin-by-distance``
+gives the paper's flat margin.
+The agent samples softmax(Q / ``--temperature``) (0: the paper's argmax, which gets stuck against
+walls here) among the actions the demonstrators took in at least ``--min-action-share`` of the
+phase's steps: sampling over all 60 now and then picks a crafting action, which spends the planks
+the next phase needs.
 No environment frames are used for training.
 
-At the end it plays from a reset holding the DigStone start (a wooden pickaxe equipped, seihai.phase_starts)
-and reports the conditional success rate: the share of episodes that collect the learned stone threshold of
-cobblestones within the budget, counted from ObtainDiamondDense rewards (+16 per cobblestone), beside the
-rate of uniformly random codebook actions.
+At the end it plays from a reset holding the DigStone start (a wooden pickaxe equipped,
+seihai.phase_starts) and reports the conditional success rate: the share of episodes that collect
+the learned stone threshold of cobblestones within the budget, counted from ObtainDiamondDense
+rewards (+16 per cobblestone), beside the rate of uniformly random codebook actions.
 
-    python digstone.py --data-dir data            # -> artifacts/digstone.pt, runs/<run_name>/digstone.json
+    python digstone.py --data-dir data
+        # -> artifacts/digstone.pt, runs/<run_name>/digstone.json
 """
 
 from __future__ import annotations
@@ -47,16 +52,27 @@ OBTAIN_DIAMOND_DENSE_ENV = "mineworld/ObtainDiamondDenseVectorObf-v0"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
+    )
     parser.add_argument(
         "--codebooks",
         type=str,
         default=seihai.DEFAULT_CODEBOOKS,
         help="codebooks written by discretize.py (they hold the learned thresholds)",
     )
-    parser.add_argument("--out", type=cli.output_file, default="artifacts/digstone.pt", help="where to write the agent")
-    parser.add_argument("--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs")
+    parser.add_argument(
+        "--out",
+        type=cli.output_file,
+        default="artifacts/digstone.pt",
+        help="where to write the agent",
+    )
+    parser.add_argument(
+        "--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs"
+    )
     parser.add_argument(
         "--run-name",
         type=cli.run_name,
@@ -81,18 +97,35 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--min-action-share",
         type=cli.fraction,
         default=0.001,
-        help="act only among codebook actions that are at least this share of the DigStone demo steps (0: all 60)",
+        help="act only among codebook actions that are at least this share of the DigStone demo "
+        "steps (0: all 60)",
     )
     parser.add_argument(
-        "--frame-stack", type=cli.positive_int, default=1, help="grey frames stacked as the network's channels"
+        "--frame-stack",
+        type=cli.positive_int,
+        default=1,
+        help="grey frames stacked as the network's channels",
     )
     parser.add_argument(
-        "--channels", type=cli.positive_int, nargs=3, default=[32, 64, 64], help="widths of the three conv layers"
+        "--channels",
+        type=cli.positive_int,
+        nargs=3,
+        default=[32, 64, 64],
+        help="widths of the three conv layers",
     )
-    parser.add_argument("--hidden", type=cli.positive_int, default=256, help="width of the first fully connected layer")
-    parser.add_argument("--epochs", type=cli.positive_int, default=8, help="passes over the training set")
+    parser.add_argument(
+        "--hidden",
+        type=cli.positive_int,
+        default=256,
+        help="width of the first fully connected layer",
+    )
+    parser.add_argument(
+        "--epochs", type=cli.positive_int, default=8, help="passes over the training set"
+    )
     parser.add_argument("--batch-size", type=cli.positive_int, default=64, help="minibatch size")
-    parser.add_argument("--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate")
+    parser.add_argument(
+        "--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate"
+    )
     parser.add_argument(
         "--validation-fraction",
         type=cli.fraction,
@@ -100,7 +133,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="share of demos held out whole for validation accuracy",
     )
     parser.add_argument(
-        "--eval-episodes", type=cli.nonnegative_int, default=32, help="online evaluation episodes (0: skip)"
+        "--eval-episodes",
+        type=cli.nonnegative_int,
+        default=32,
+        help="online evaluation episodes (0: skip)",
     )
     parser.add_argument(
         "--eval-seed",
@@ -110,12 +146,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "world seed (env i plays eval-seed + i)",
     )
     parser.add_argument(
-        "--eval-max-steps", type=cli.positive_int, default=1000, help="step budget of each evaluation episode"
+        "--eval-max-steps",
+        type=cli.positive_int,
+        default=1000,
+        help="step budget of each evaluation episode",
     )
     parser.add_argument(
         "--capture-video",
         action="store_true",
-        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs requirements-viz.txt)",
+        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs "
+        "requirements-viz.txt)",
     )
     parser.add_argument("--threads", type=cli.positive_int, default=2, help="torch CPU threads")
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
@@ -126,8 +166,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 class QNetwork(nn.Module):
-    """(B, k, 64, 64) uint8 frames -> relative values over the codebook: ChopTree's three convs and two fully
-    connected layers with a dueling last layer."""
+    """(B, k, 64, 64) uint8 frames -> relative values over the codebook: ChopTree's three convs and
+    two fully connected layers with a dueling last layer."""
 
     def __init__(self, frame_stack: int, n_actions: int, channels: list[int], hidden: int):
         super().__init__()
@@ -151,11 +191,12 @@ class QNetwork(nn.Module):
 
 
 def margin_matrix(codebook: np.ndarray, margin: float, by_distance: bool) -> torch.Tensor:
-    """(A, A) margins l(a_D, a): the paper's ``margin * (a != a_D)``, or (``by_distance``) that margin scaled by how
-    far apart the two actions' vectors are, capped at 1 at the codebook's median distance. K-means splits one
-    behaviour (attack, say) into many centroids that differ only in camera jitter; with a flat margin no single
-    one of them is the demonstrator's action most of the time in a state, so the margin loss is minimised by
-    leaving their values tied, and the argmax is arbitrary. Near-duplicates get a near-zero margin instead."""
+    """(A, A) margins l(a_D, a): the paper's ``margin * (a != a_D)``, or (``by_distance``) that
+    margin scaled by how far apart the two actions' vectors are, capped at 1 at the codebook's
+    median distance. K-means splits one behaviour (attack, say) into many centroids that differ only
+    in camera jitter; with a flat margin no single one of them is the demonstrator's action most of
+    the time in a state, so the margin loss is minimised by leaving their values tied, and the
+    argmax is arbitrary. Near-duplicates get a near-zero margin instead."""
     if not by_distance:
         return torch.full((len(codebook),) * 2, margin).fill_diagonal_(0.0)
     distance = np.sqrt(((codebook[:, None, :] - codebook[None, :, :]) ** 2).sum(-1))
@@ -164,14 +205,18 @@ def margin_matrix(codebook: np.ndarray, margin: float, by_distance: bool) -> tor
 
 
 def larmi_loss(q: torch.Tensor, demo_action: torch.Tensor, margins: torch.Tensor) -> torch.Tensor:
-    """Mean over the batch of max_a [Q(s, a) + l(a_D, a)] - Q(s, a_D) with l = ``margins[a_D]`` (zero on the
-    diagonal, so never negative: a = a_D is in the max)."""
-    return ((q + margins[demo_action]).max(dim=1).values - q.gather(1, demo_action[:, None])[:, 0]).mean()
+    """Mean over the batch of max_a [Q(s, a) + l(a_D, a)] - Q(s, a_D) with l = ``margins[a_D]``
+    (zero on the diagonal, so never negative: a = a_D is in the max)."""
+    return (
+        (q + margins[demo_action]).max(dim=1).values - q.gather(1, demo_action[:, None])[:, 0]
+    ).mean()
 
 
-def dig_stone_demos(data_dir: str, codebooks: seihai.Codebooks, frame_stack: int) -> dict[str, np.ndarray]:
-    """The DigStone phase of every ObtainDiamond demo: ``frames`` (N, k, 64, 64) uint8, ``action`` (N,)
-    codebook indices and ``trajectory`` (N,) demo indices."""
+def dig_stone_demos(
+    data_dir: str, codebooks: seihai.Codebooks, frame_stack: int
+) -> dict[str, np.ndarray]:
+    """The DigStone phase of every ObtainDiamond demo: ``frames`` (N, k, 64, 64) uint8, ``action``
+    (N,) codebook indices and ``trajectory`` (N,) demo indices."""
     demos = seihai.load_demos(data_dir)
     data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold)
     pipe = mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=data_dir)
@@ -183,10 +228,14 @@ def dig_stone_demos(data_dir: str, codebooks: seihai.Codebooks, frame_stack: int
         steps = data.step[rows]
         pov = seihai.grey(pipe.load_trajectory(name).pov)
         frames.append(pov[np.clip(steps[:, None] + np.arange(1 - frame_stack, 1), 0, None)])
-        actions.append(seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions))
+        actions.append(
+            seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions)
+        )
         trajectory.append(np.full(rows.size, i))
     if not frames:
-        raise ValueError(f"no demo under {data_dir} reaches the DigStone phase; make a larger dataset")
+        raise ValueError(
+            f"no demo under {data_dir} reaches the DigStone phase; make a larger dataset"
+        )
     return {
         "frames": np.concatenate(frames),
         "action": np.concatenate(actions),
@@ -196,12 +245,12 @@ def dig_stone_demos(data_dir: str, codebooks: seihai.Codebooks, frame_stack: int
 
 
 class DigStonePolicy:
-    """Acts through the codebook on the relative values of the ``allowed`` actions: samples softmax(Q /
-    temperature), or argmax_a Q(s, a) at temperature 0 (the paper's greedy policy, which in this partially
-    observed world walks into the same wall forever). Stateful when frames are stacked: ``act(obs,
-    reset_mask, env_ids)`` takes the rows that start a new episode and which envs of the batch the rows are
-    (None: all of them; see seihai.FrameStack). ``values(obs, reset_mask, env_ids)`` gives the (B, 60) relative
-    values."""
+    """Acts through the codebook on the relative values of the ``allowed`` actions: samples
+    softmax(Q / temperature), or argmax_a Q(s, a) at temperature 0 (the paper's greedy policy, which
+    in this partially observed world walks into the same wall forever). Stateful when frames are
+    stacked: ``act(obs, reset_mask, env_ids)`` takes the rows that start a new episode and which
+    envs of the batch the rows are (None: all of them; see seihai.FrameStack).
+    ``values(obs, reset_mask, env_ids)`` gives the (B, 60) relative values."""
 
     def __init__(
         self,
@@ -213,16 +262,26 @@ class DigStonePolicy:
         temperature: float,
         seed: int,
     ):
-        self.model, self.codebook, self.device, self.temperature = model.eval(), codebook, device, temperature
+        self.model, self.codebook, self.device, self.temperature = (
+            model.eval(),
+            codebook,
+            device,
+            temperature,
+        )
         self.allowed = allowed
         self.stack = seihai.FrameStack(frame_stack)
         self.rng = np.random.default_rng(seed)
 
     @torch.inference_mode()
     def values(
-        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+        self,
+        obs: dict[str, np.ndarray],
+        reset_mask: np.ndarray | None = None,
+        env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
-        frames = torch.as_tensor(self.stack.push(obs["pov"], reset_mask, env_ids), device=self.device)
+        frames = torch.as_tensor(
+            self.stack.push(obs["pov"], reset_mask, env_ids), device=self.device
+        )
         return self.model(frames).cpu().numpy()
 
     def act(
@@ -232,26 +291,43 @@ class DigStonePolicy:
         env_ids: np.ndarray | None = None,
         allowed: np.ndarray | None = None,
     ) -> np.ndarray:
-        """(B, 64) action vectors; ``allowed`` replaces the agent's own action mask (RandomSearch's phase)."""
-        q = np.where(self.allowed if allowed is None else allowed, self.values(obs, reset_mask, env_ids), -np.inf)
+        """(B, 64) action vectors; ``allowed`` replaces the agent's own action mask (RandomSearch's
+        phase)."""
+        q = np.where(
+            self.allowed if allowed is None else allowed,
+            self.values(obs, reset_mask, env_ids),
+            -np.inf,
+        )
         if self.temperature == 0:
             return self.codebook[q.argmax(axis=1)]
         logits = (q - q.max(axis=1, keepdims=True)) / self.temperature
         probs = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
-        choice = (probs.cumsum(axis=1) < self.rng.random((len(q), 1))).sum(axis=1)  # inverse-CDF sampling
+        # inverse-CDF sampling
+        choice = (probs.cumsum(axis=1) < self.rng.random((len(q), 1))).sum(axis=1)
         return self.codebook[np.minimum(choice, len(self.codebook) - 1)]
 
 
 def load_policy(
     path: str = "artifacts/digstone.pt", device: str = "cpu", expect: dict[str, Any] | None = None
 ) -> DigStonePolicy:
-    """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
-    payload, meta = seihai.load_artifact(path, expect, script=SCRIPT, payload_keys=("model", "codebook", "allowed"))
+    """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what
+    made it."""
+    payload, meta = seihai.load_artifact(
+        path, expect, script=SCRIPT, payload_keys=("model", "codebook", "allowed")
+    )
     flags = meta["flags"]
-    model = QNetwork(flags["frame_stack"], len(payload["codebook"]), flags["channels"], flags["hidden"]).to(device)
+    model = QNetwork(
+        flags["frame_stack"], len(payload["codebook"]), flags["channels"], flags["hidden"]
+    ).to(device)
     model.load_state_dict(payload["model"])
     return DigStonePolicy(
-        model, payload["codebook"], payload["allowed"], flags["frame_stack"], device, flags["temperature"], meta["seed"]
+        model,
+        payload["codebook"],
+        payload["allowed"],
+        flags["frame_stack"],
+        device,
+        flags["temperature"],
+        meta["seed"],
     )
 
 
@@ -264,9 +340,12 @@ def evaluate(
     max_steps: int,
     seed: int,
 ) -> dict[str, Any]:
-    """Conditional success rate: from the DigStone start (wooden pickaxe equipped), the share of episodes of
-    ObtainDiamondDense whose rewards count ``stone_threshold`` cobblestones (+16 each) within ``max_steps``."""
-    start_inventory, equipped = seihai.phase_starts(log_threshold, stone_threshold)[seihai.DIG_STONE]
+    """Conditional success rate: from the DigStone start (wooden pickaxe equipped), the share of
+    episodes of ObtainDiamondDense whose rewards count ``stone_threshold`` cobblestones (+16 each)
+    within ``max_steps``."""
+    start_inventory, equipped = seihai.phase_starts(log_threshold, stone_threshold)[
+        seihai.DIG_STONE
+    ]
     envs = mineworld.make_data_vec_env(
         OBTAIN_DIAMOND_DENSE_ENV,
         episodes,
@@ -294,7 +373,9 @@ def evaluate(
     return {
         "success_rate": float(success.mean()),
         "mean_cobblestones": float(cobblestones.mean()),
-        "mean_steps_to_success": float(np.nanmean(steps_to_goal)) if success.any() else float("nan"),
+        "mean_steps_to_success": float(np.nanmean(steps_to_goal))
+        if success.any()
+        else float("nan"),
         "episodes": episodes,
         "max_steps": max_steps,
         "env_frames": frames,
@@ -312,21 +393,27 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     )
     env_kwargs = dict(mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=args.data_dir).env_kwargs)
     demos = dig_stone_demos(args.data_dir, codebooks, args.frame_stack)
-    is_val = seihai.split_trajectories(demos["n_trajectories"], args.validation_fraction, args.seed)[
-        demos["trajectory"]
-    ]
+    is_val = seihai.split_trajectories(
+        demos["n_trajectories"], args.validation_fraction, args.seed
+    )[demos["trajectory"]]
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
-    allowed = seihai.action_support(demos["action"][train_idx], len(codebooks.discrete_actions), args.min_action_share)
+    allowed = seihai.action_support(
+        demos["action"][train_idx], len(codebooks.discrete_actions), args.min_action_share
+    )
     print(
-        f"{len(demos['action'])} DigStone demo steps ({len(train_idx)} train / {len(val_idx)} validation), "
-        f"acting among {allowed.sum()} of {len(codebooks.discrete_actions)} actions, stone threshold "
-        f"{codebooks.stone_threshold}"
+        f"{len(demos['action'])} DigStone demo steps ({len(train_idx)} train / {len(val_idx)} "
+        f"validation), acting among {allowed.sum()} of {len(codebooks.discrete_actions)} actions, "
+        f"stone threshold {codebooks.stone_threshold}"
     )
 
     device = torch.device(args.device)
-    model = QNetwork(args.frame_stack, len(codebooks.discrete_actions), args.channels, args.hidden).to(device)
+    model = QNetwork(
+        args.frame_stack, len(codebooks.discrete_actions), args.channels, args.hidden
+    ).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
-    margins = margin_matrix(codebooks.discrete_actions, args.margin, args.margin_by_distance).to(device)
+    margins = margin_matrix(codebooks.discrete_actions, args.margin, args.margin_by_distance).to(
+        device
+    )
     frames, actions = torch.as_tensor(demos["frames"]), torch.as_tensor(demos["action"])
     rng = np.random.default_rng(args.seed)
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
@@ -346,7 +433,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     history, updates = [], 0
     for epoch in range(args.epochs):
         model.train()
-        for batch in np.array_split(rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)):
+        for batch in np.array_split(
+            rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)
+        ):
             loss = larmi_loss(model(frames[batch].to(device)), actions[batch].to(device), margins)
             optimizer.zero_grad()
             loss.backward()
@@ -364,8 +453,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             }
         )
         print(
-            f"epoch {epoch:3d} larmi train {train_loss:.4f} val {val_loss:.4f}, acc train {train_acc:.3f} "
-            f"val {val_acc:.3f}"
+            f"epoch {epoch:3d} larmi train {train_loss:.4f} val {val_loss:.4f}, acc train "
+            f"{train_acc:.3f} val {val_acc:.3f}"
         )
         for tag, value in (
             ("losses/larmi_loss", train_loss),
@@ -373,10 +462,13 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             ("charts/train_accuracy", train_acc),
             ("charts/validation_accuracy", val_acc),
         ):
-            writer.add_scalar(tag, value, updates)  # global_step: gradient updates (no env frames offline)
+            # global_step: gradient updates (no env frames offline)
+            writer.add_scalar(tag, value, updates)
     meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=env_kwargs, env_frames=0)
     seihai.save_artifact(
-        args.out, {"model": model.state_dict(), "codebook": codebooks.discrete_actions, "allowed": allowed}, meta
+        args.out,
+        {"model": model.state_dict(), "codebook": codebooks.discrete_actions, "allowed": allowed},
+        meta,
     )
     metrics: dict[str, Any] = {
         "env_frames": 0,
@@ -387,7 +479,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     }
 
     if args.eval_episodes > 0:
-        policy = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
+        policy = load_policy(
+            args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint}
+        )
         baseline = seihai.RandomCodebookPolicy(codebooks.discrete_actions, args.seed)
         metrics["eval"] = {
             label: evaluate(
@@ -404,16 +498,19 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         metrics["eval_env_frames"] = sum(r["env_frames"] for r in metrics["eval"].values())
         for label, result in metrics["eval"].items():
             print(
-                f"online {label}: {codebooks.stone_threshold} cobblestones from {result['start_inventory']} within "
-                f"{args.eval_max_steps} steps in {result['success_rate']:.1%} of {args.eval_episodes} episodes "
-                f"(mean {result['mean_cobblestones']:.1f} cobblestones)"
+                f"online {label}: {codebooks.stone_threshold} cobblestones from "
+                f"{result['start_inventory']} within {args.eval_max_steps} steps in "
+                f"{result['success_rate']:.1%} of {args.eval_episodes} episodes (mean "
+                f"{result['mean_cobblestones']:.1f} cobblestones)"
             )
             writer.add_scalar(f"eval/{label}/success_rate", result["success_rate"], updates)
-            writer.add_scalar(f"eval/{label}/mean_cobblestones", result["mean_cobblestones"], updates)
+            writer.add_scalar(
+                f"eval/{label}/mean_cobblestones", result["mean_cobblestones"], updates
+            )
     if args.capture_video:
-        start_inventory, equipped = seihai.phase_starts(codebooks.log_threshold, codebooks.stone_threshold)[
-            seihai.DIG_STONE
-        ]
+        start_inventory, equipped = seihai.phase_starts(
+            codebooks.log_threshold, codebooks.stone_threshold
+        )[seihai.DIG_STONE]
         metrics["videos"] = video.record_episodes(
             load_policy(args.out, args.device),
             OBTAIN_DIAMOND_DENSE_ENV,
@@ -429,7 +526,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "digstone.json", metrics)
     writer.close()
-    print(f"env_frames=0 (eval {metrics.get('eval_env_frames', 0)}) -> {args.out} ({metrics['wall_seconds']:.1f}s)")
+    print(
+        f"env_frames=0 (eval {metrics.get('eval_env_frames', 0)}) -> {args.out} "
+        f"({metrics['wall_seconds']:.1f}s)"
+    )
     return metrics
 
 

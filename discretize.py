@@ -1,17 +1,21 @@
-"""Action Discretization (SEIHAI paper, Method: "Action Discretization"), the shared action codebooks.
+"""Action Discretization (SEIHAI paper, Method: "Action Discretization"), the shared action
+codebooks.
 
 The obfuscated action space is a 64-d box, so every agent acts through a finite set of centroids:
 
-* ChopTree, DigStone and RandomSearch: their demo actions (ObtainDiamond phases 0, 2, 4, plus the Treechop
-  demos) are split by whether the observation vector changes between t and t+1 (moving vs chopping and
-  digging) and each set is K-means clustered into 30, giving 60 discrete actions;
-* CraftWoodenPickaxe and CraftStonePickaxe: only the inventory-changing actions of each phase, clustered with
-  a Dirichlet-process Gaussian mixture, so the number of crafting actions is found rather than fixed.
+* ChopTree, DigStone and RandomSearch: their demo actions (ObtainDiamond phases 0, 2, 4, plus the
+  Treechop demos) are split by whether the observation vector changes between t and t+1 (moving vs
+  chopping and digging) and each set is K-means clustered into 30, giving 60 discrete actions;
+* CraftWoodenPickaxe and CraftStonePickaxe: only the inventory-changing actions of each phase,
+  clustered with a Dirichlet-process Gaussian mixture, so the number of crafting actions is found
+  rather than fixed.
 
-The phases come from the demos' rewards (seihai.division_points) with the log and stone thresholds learned
-here as the demos' minimums and saved with the codebooks, so every other script divides the demos the same way.
+The phases come from the demos' rewards (seihai.division_points) with the log and stone thresholds
+learned here as the demos' minimums and saved with the codebooks, so every other script divides the
+demos the same way.
 
-    python discretize.py --data-dir data          # -> artifacts/codebooks.npz, runs/<run_name>/discretize.json
+    python discretize.py --data-dir data
+        # -> artifacts/codebooks.npz, runs/<run_name>/discretize.json
 """
 
 from __future__ import annotations
@@ -31,7 +35,9 @@ from mineworld import cli
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument(
         "--data-dir",
         type=str,
@@ -39,9 +45,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="dataset root holding MineRL{ObtainDiamond,ObtainDiamondDense,Treechop}VectorObf-v0",
     )
     parser.add_argument(
-        "--out", type=cli.output_file, default=seihai.DEFAULT_CODEBOOKS, help="where to write the codebooks"
+        "--out",
+        type=cli.output_file,
+        default=seihai.DEFAULT_CODEBOOKS,
+        help="where to write the codebooks",
     )
-    parser.add_argument("--seed", type=cli.seed, default=1, help="seed of K-means, the mixtures and subsampling")
+    parser.add_argument(
+        "--seed", type=cli.seed, default=1, help="seed of K-means, the mixtures and subsampling"
+    )
     parser.add_argument(
         "--run-name",
         type=cli.run_name,
@@ -55,7 +66,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="K-means clusters per set (moving / inventory-changing): the paper's 30, 60 in all",
     )
     parser.add_argument(
-        "--kmeans-n-init", type=cli.positive_int, default=4, help="K-means restarts (best inertia kept)"
+        "--kmeans-n-init",
+        type=cli.positive_int,
+        default=4,
+        help="K-means restarts (best inertia kept)",
     )
     parser.add_argument(
         "--max-kmeans-samples",
@@ -91,7 +105,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "e.g. a stone axe, which a uniform CraftStonePickaxe policy would waste stone on)",
     )
     parser.add_argument(
-        "--dp-n-init", type=cli.positive_int, default=3, help="mixture restarts (best lower bound kept)"
+        "--dp-n-init",
+        type=cli.positive_int,
+        default=3,
+        help="mixture restarts (best lower bound kept)",
     )
     parser.add_argument(
         "--decode-diagnostic",
@@ -112,21 +129,28 @@ def subsample(actions: np.ndarray, limit: int, rng: np.random.Generator) -> np.n
 
 
 def kmeans_centroids(actions: np.ndarray, n_clusters: int, n_init: int, seed: int) -> np.ndarray:
-    """(n_clusters, 64) K-means centroids, ordered by cluster size (largest first) so indices are stable."""
+    """(n_clusters, 64) K-means centroids, ordered by cluster size (largest first) so indices are
+    stable."""
     if len(actions) < n_clusters:
         raise ValueError(
-            f"{len(actions)} actions are too few for {n_clusters} clusters; use more demos or a smaller --n-clusters"
+            f"{len(actions)} actions are too few for {n_clusters} clusters; use more demos or a "
+            "smaller --n-clusters"
         )
     model = KMeans(n_clusters=n_clusters, n_init=n_init, random_state=seed).fit(actions)
     order = np.argsort(-np.bincount(model.labels_, minlength=n_clusters), kind="stable")
     return model.cluster_centers_[order].astype(np.float32)
 
 
-def dirichlet_process_centroids(actions: np.ndarray, args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray]:
-    """Centroids and sizes of the Dirichlet-process mixture's components that hold at least ``dp_min_share``
-    of the actions (the rest are the truncation's unused components), largest first."""
+def dirichlet_process_centroids(
+    actions: np.ndarray, args: argparse.Namespace
+) -> tuple[np.ndarray, np.ndarray]:
+    """Centroids and sizes of the Dirichlet-process mixture's components that hold at least
+    ``dp_min_share`` of the actions (the rest are the truncation's unused components), largest
+    first."""
     if len(actions) < 2:
-        raise ValueError(f"{len(actions)} inventory-changing crafting actions are too few to cluster")
+        raise ValueError(
+            f"{len(actions)} inventory-changing crafting actions are too few to cluster"
+        )
     mixture = BayesianGaussianMixture(
         n_components=min(args.dp_max_components, len(actions)),
         covariance_type="diag",
@@ -155,16 +179,22 @@ def quantization_error(actions: np.ndarray, centroids: np.ndarray) -> float:
     return float(np.sqrt(nearest).mean())
 
 
-def treechop_actions(data_dir: str, obf_key: int | None) -> tuple[np.ndarray, np.ndarray, str] | None:
-    """(actions, changed, fingerprint) of the Treechop demos, or None where the dataset has no Treechop
-    directory (a damaged one is an error, not a reason to leave them out)."""
+def treechop_actions(
+    data_dir: str, obf_key: int | None
+) -> tuple[np.ndarray, np.ndarray, str] | None:
+    """(actions, changed, fingerprint) of the Treechop demos, or None where the dataset has no
+    Treechop directory (a damaged one is an error, not a reason to leave them out)."""
     if not os.path.isdir(os.path.join(data_dir, seihai.TREECHOP)):
         print(f"no Treechop demos used (no {seihai.TREECHOP} under {data_dir})")
         return None
     pipe = mineworld.data.make(seihai.TREECHOP, data_dir=data_dir)
     pipe.check_env_kwargs(obf_key=obf_key)
     tr = pipe.transitions()
-    return tr["action_vector"], seihai.inventory_changed(tr["obs_vector"], tr["next_obs_vector"]), pipe.fingerprint()
+    return (
+        tr["action_vector"],
+        seihai.inventory_changed(tr["obs_vector"], tr["next_obs_vector"]),
+        pipe.fingerprint(),
+    )
 
 
 def train(args: argparse.Namespace) -> seihai.Codebooks:
@@ -183,14 +213,20 @@ def train(args: argparse.Namespace) -> seihai.Codebooks:
     )
     data = seihai.phased_transitions(demos, thresholds.log_threshold, thresholds.stone_threshold)
     counts = np.bincount(data.phase, minlength=len(seihai.PAPER_PHASES))
-    print("transitions per phase: " + ", ".join(f"{p} {n}" for p, n in zip(seihai.PAPER_PHASES, counts)))
+    print(
+        "transitions per phase: "
+        + ", ".join(f"{p} {n}" for p, n in zip(seihai.PAPER_PHASES, counts))
+    )
 
     # ChopTree / DigStone / RandomSearch actions, split by inventory change.
     navigation = np.isin(data.phase, [seihai.CHOP_TREE, seihai.DIG_STONE, seihai.RANDOM_SEARCH])
     actions, changed = data.action_vector[navigation], data.changed[navigation]
     treechop = treechop_actions(args.data_dir, obf_key) if args.treechop else None
     if treechop is not None:
-        actions, changed = np.concatenate([actions, treechop[0]]), np.concatenate([changed, treechop[1]])
+        actions, changed = (
+            np.concatenate([actions, treechop[0]]),
+            np.concatenate([changed, treechop[1]]),
+        )
         print(f"+ {len(treechop[0])} Treechop transitions")
     sets = {"moving": actions[~changed], "inventory_changing": actions[changed]}
     centroids = []
@@ -198,14 +234,20 @@ def train(args: argparse.Namespace) -> seihai.Codebooks:
         print(f"K-means on {len(set_actions)} {name} actions into {args.n_clusters} clusters ...")
         centroids.append(
             kmeans_centroids(
-                subsample(set_actions, args.max_kmeans_samples, rng), args.n_clusters, args.kmeans_n_init, args.seed
+                subsample(set_actions, args.max_kmeans_samples, rng),
+                args.n_clusters,
+                args.kmeans_n_init,
+                args.seed,
             )
         )
     discrete = np.concatenate(centroids)
 
     # Crafting phases: inventory-changing actions only, Dirichlet-process mixture.
     crafting, sizes = {}, {}
-    for key, phase in (("craft_wooden_actions", seihai.CRAFT_WOODEN), ("craft_stone_actions", seihai.CRAFT_STONE)):
+    for key, phase in (
+        ("craft_wooden_actions", seihai.CRAFT_WOODEN),
+        ("craft_stone_actions", seihai.CRAFT_STONE),
+    ):
         phase_actions = data.action_vector[(data.phase == phase) & data.changed]
         crafting[key], sizes[key] = dirichlet_process_centroids(phase_actions, args)
         print(
@@ -213,7 +255,10 @@ def train(args: argparse.Namespace) -> seihai.Codebooks:
             f"{len(crafting[key])} crafting actions found (sizes {sizes[key].tolist()})"
         )
 
-    errors = {name: quantization_error(subsample(a, 20_000, rng), c) for (name, a), c in zip(sets.items(), centroids)}
+    errors = {
+        name: quantization_error(subsample(a, 20_000, rng), c)
+        for (name, a), c in zip(sets.items(), centroids)
+    }
     meta = {
         "script": "discretize.py",
         "flags": vars(args),
@@ -266,9 +311,9 @@ def train(args: argparse.Namespace) -> seihai.Codebooks:
         writer.add_scalar(f"codebooks/n_{key}", size, 0)
     writer.close()
     print(
-        f"codebooks: {len(discrete)} discrete actions, {len(crafting['craft_wooden_actions'])} CraftWoodenPickaxe "
-        f"and {len(crafting['craft_stone_actions'])} CraftStonePickaxe actions -> {args.out} "
-        f"(fingerprint {codebooks.fingerprint}); {metrics['wall_seconds']:.1f}s"
+        f"codebooks: {len(discrete)} discrete actions, {len(crafting['craft_wooden_actions'])} "
+        f"CraftWoodenPickaxe and {len(crafting['craft_stone_actions'])} CraftStonePickaxe actions "
+        f"-> {args.out} (fingerprint {codebooks.fingerprint}); {metrics['wall_seconds']:.1f}s"
     )
     if args.decode_diagnostic:
         decode_diagnostic(codebooks)
@@ -276,7 +321,8 @@ def train(args: argparse.Namespace) -> seihai.Codebooks:
 
 
 def decode_diagnostic(codebooks: seihai.Codebooks) -> None:
-    """Print what the crafting centroids do, decoded with the world's decoder (a diagnostic for people only)."""
+    """Print what the crafting centroids do, decoded with the world's decoder (a diagnostic for
+    people only)."""
     from mineworld import items
     from mineworld.obfuscation import Obfuscator
 
@@ -287,7 +333,9 @@ def decode_diagnostic(codebooks: seihai.Codebooks) -> None:
         for i in range(len(raw.keys)):
             keys = [k for k, on in zip(items.KEYS, raw.keys[i]) if on]
             enums = {
-                name: values[getattr(raw, name)[i]] for name, values in items.ENUMS.items() if getattr(raw, name)[i] > 0
+                name: values[getattr(raw, name)[i]]
+                for name, values in items.ENUMS.items()
+                if getattr(raw, name)[i] > 0
             }
             print(f"  {i:2d}: keys={keys} camera={raw.camera[i].round(1).tolist()} {enums}")
 

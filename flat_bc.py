@@ -1,28 +1,33 @@
-"""Flat behaviour cloning baselines (no hierarchy): one policy for all of ObtainDiamond, cloned from every demo step.
+"""Flat behaviour cloning baselines (no hierarchy): one policy for all of ObtainDiamond, cloned from
+every demo step.
 
-The baselines SEIHAI is measured against in ``run_hierarchy.py --compare`` (issue: an honest headline). A careful
-flat baseline must be able to play the whole task, so it acts over every phase's actions in one set (the 60
-move/mine centroids of discretize.py plus both crafting phases' Dirichlet-process actions: ``--action-set flat``)
-and sees what SEIHAI's agents see together: the grey pov (``--frame-stack`` frames) and the 64-d observation
-vector (where the inventory lives), and the set action it took at the previous step (``--prev-action``: the
-demos hold attack for the consecutive steps a block needs and pause for runs of steps, so a policy of the frame
-alone puts the same ~40% on attack at every step facing a tree and almost never lands the 6 hits in a row; with
-its last action it can go on doing what it was doing). The network is the pixel agents' (three conv layers, two
-fully connected layers) with a small MLP branch for the vector and an embedding of the previous action joined
-before the fully connected layers; ``--memory gru`` adds a recurrent core, as the strongest 2020 BC entries had
-memory: a GRU trained by truncated backpropagation through time over ``--seq-len`` windows of whole demos laid
-end to end on parallel streams, its state carried from window to window and zeroed where a demo starts, so that
-in training as at evaluation the state runs through a whole episode.
+The baselines SEIHAI is measured against in ``run_hierarchy.py --compare`` (issue: an honest
+headline). A careful flat baseline must be able to play the whole task, so it acts over every
+phase's actions in one set (the 60 move/mine centroids of discretize.py plus both crafting phases'
+Dirichlet-process actions: ``--action-set flat``) and sees what SEIHAI's agents see together: the
+grey pov (``--frame-stack`` frames) and the 64-d observation vector (where the inventory lives), and
+the set action it took at the previous step (``--prev-action``: the demos hold attack for the
+consecutive steps a block needs and pause for runs of steps, so a policy of the frame alone puts the
+same ~40% on attack at every step facing a tree and almost never lands the 6 hits in a row; with its
+last action it can go on doing what it was doing). The network is the pixel agents' (three conv
+layers, two fully connected layers) with a small MLP branch for the vector and an embedding of the
+previous action joined before the fully connected layers; ``--memory gru`` adds a recurrent core, as
+the strongest 2020 BC entries had memory: a GRU trained by truncated backpropagation through time
+over ``--seq-len`` windows of whole demos laid end to end on parallel streams, its state carried
+from window to window and zeroed where a demo starts, so that in training as at evaluation the state
+runs through a whole episode.
 
-Training is cross-entropy on the nearest set action of each demo step, on the demos that are not held out; the
-epoch count is chosen by the held-out demos' loss (early stopping: the best epoch's weights are kept, training
-stops after ``--patience`` epochs without improvement). The policy samples softmax(logits / ``--temperature``).
-No env frames are used in training.
+Training is cross-entropy on the nearest set action of each demo step, on the demos that are not
+held out; the epoch count is chosen by the held-out demos' loss (early stopping: the best epoch's
+weights are kept, training stops after ``--patience`` epochs without improvement). The policy
+samples softmax(logits / ``--temperature``). No env frames are used in training.
 
-The old, handicapped baseline (pov only, the 60 move/mine actions, one epoch) is ``--action-set codebook
---no-obs-vector --frame-stack 1 --max-epochs 1``: it cannot craft a wooden pickaxe, so it cannot pass 11 points.
+The old, handicapped baseline (pov only, the 60 move/mine actions, one epoch) is
+``--action-set codebook --no-obs-vector --frame-stack 1 --max-epochs
+1``: it cannot craft a wooden pickaxe, so it cannot pass 11 points.
 
-    python flat_bc.py --data-dir data                 # -> artifacts/flat_bc.pt, runs/<run_name>/flat_bc.json
+    python flat_bc.py --data-dir data
+        # -> artifacts/flat_bc.pt, runs/<run_name>/flat_bc.json
     python flat_bc.py --data-dir data --memory gru --out artifacts/flat_bc_gru.pt
 """
 
@@ -49,13 +54,27 @@ ENV_ID = "mineworld/ObtainDiamondVectorObf-v0"  # sparse rewards: the score is t
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
-    parser.add_argument(
-        "--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS, help="codebooks written by discretize.py"
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--out", type=cli.output_file, default="artifacts/flat_bc.pt", help="where to write the agent")
-    parser.add_argument("--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the sampling")
+    parser.add_argument(
+        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
+    )
+    parser.add_argument(
+        "--codebooks",
+        type=str,
+        default=seihai.DEFAULT_CODEBOOKS,
+        help="codebooks written by discretize.py",
+    )
+    parser.add_argument(
+        "--out",
+        type=cli.output_file,
+        default="artifacts/flat_bc.pt",
+        help="where to write the agent",
+    )
+    parser.add_argument(
+        "--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the sampling"
+    )
     parser.add_argument(
         "--run-name",
         type=cli.run_name,
@@ -96,16 +115,29 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="--prev-action: width of the previous action's embedding",
     )
     parser.add_argument(
-        "--frame-stack", type=cli.positive_int, default=1, help="grey frames stacked as the network's channels"
+        "--frame-stack",
+        type=cli.positive_int,
+        default=1,
+        help="grey frames stacked as the network's channels",
     )
     parser.add_argument(
-        "--channels", type=cli.positive_int, nargs=3, default=[32, 64, 64], help="widths of the three conv layers"
+        "--channels",
+        type=cli.positive_int,
+        nargs=3,
+        default=[32, 64, 64],
+        help="widths of the three conv layers",
     )
     parser.add_argument(
-        "--hidden", type=cli.positive_int, default=256, help="width of the fully connected layer (and the GRU)"
+        "--hidden",
+        type=cli.positive_int,
+        default=256,
+        help="width of the fully connected layer (and the GRU)",
     )
     parser.add_argument(
-        "--vector-hidden", type=cli.positive_int, default=64, help="width of the observation vector's branch"
+        "--vector-hidden",
+        type=cli.positive_int,
+        default=64,
+        help="width of the observation vector's branch",
     )
     parser.add_argument(
         "--seq-len",
@@ -137,7 +169,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=128,
         help="demo steps per minibatch (feed-forward; the GRU's is --streams x --seq-len)",
     )
-    parser.add_argument("--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate")
+    parser.add_argument(
+        "--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate"
+    )
     parser.add_argument(
         "--validation-fraction",
         type=cli.fraction,
@@ -151,10 +185,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="the policy samples softmax(logits / temperature); 0 takes the argmax",
     )
     parser.add_argument(
-        "--eval-episodes", type=cli.nonnegative_int, default=16, help="online ObtainDiamond episodes (0: skip)"
+        "--eval-episodes",
+        type=cli.nonnegative_int,
+        default=16,
+        help="online ObtainDiamond episodes (0: skip)",
     )
     parser.add_argument(
-        "--eval-max-steps", type=cli.positive_int, default=2000, help="step budget of each evaluation episode"
+        "--eval-max-steps",
+        type=cli.positive_int,
+        default=2000,
+        help="step budget of each evaluation episode",
     )
     parser.add_argument(
         "--eval-seed",
@@ -165,7 +205,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--capture-video",
         action="store_true",
-        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs requirements-viz.txt)",
+        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs "
+        "requirements-viz.txt)",
     )
     parser.add_argument("--threads", type=cli.positive_int, default=2, help="torch CPU threads")
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
@@ -176,8 +217,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 class PolicyNetwork(nn.Module):
-    """(B, T, k, 64, 64) uint8 frames and (B, T, 64) observation vectors -> (B, T, A) action logits. The pixel
-    agents' three convs and fully connected layer, a vector branch joined before it, and an optional GRU core."""
+    """(B, T, k, 64, 64) uint8 frames and (B, T, 64) observation vectors -> (B, T, A) action logits.
+    The pixel agents' three convs and fully connected layer, a vector branch joined before it, and
+    an optional GRU core."""
 
     def __init__(
         self,
@@ -200,17 +242,26 @@ class PolicyNetwork(nn.Module):
             nn.ReLU(),
             nn.Flatten(),
         )  # -> 4
-        self.vector = nn.Sequential(nn.Linear(64, vector_hidden), nn.ReLU()) if vector_hidden else None
+        self.vector = (
+            nn.Sequential(nn.Linear(64, vector_hidden), nn.ReLU()) if vector_hidden else None
+        )
         # index n_actions is the start token: no action before an episode's first step
         self.prev_action = nn.Embedding(n_actions + 1, prev_action_dim) if prev_action_dim else None
-        self.fc = nn.Sequential(nn.Linear(c3 * 4 * 4 + vector_hidden + prev_action_dim, hidden), nn.ReLU())
+        self.fc = nn.Sequential(
+            nn.Linear(c3 * 4 * 4 + vector_hidden + prev_action_dim, hidden), nn.ReLU()
+        )
         self.core = nn.GRU(hidden, hidden, batch_first=True) if memory == "gru" else None
         self.logits = nn.Linear(hidden, n_actions)
 
     def forward(
-        self, frames: torch.Tensor, vector: torch.Tensor, prev_action: torch.Tensor, state: torch.Tensor | None = None
+        self,
+        frames: torch.Tensor,
+        vector: torch.Tensor,
+        prev_action: torch.Tensor,
+        state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """``prev_action`` (B, T) int64: the set action taken before each step (n_actions at an episode's start)."""
+        """``prev_action`` (B, T) int64: the set action taken before each step (n_actions at an
+        episode's start)."""
         batch, steps = frames.shape[:2]
         features = [self.encoder(frames.flatten(0, 1).float() / 255.0)]
         if self.vector is not None:
@@ -225,15 +276,17 @@ class PolicyNetwork(nn.Module):
 
 
 def bc_loss(logits: torch.Tensor, labels: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Behaviour cloning: cross-entropy of the demonstrator's (discretized) action, over the unpadded steps."""
+    """Behaviour cloning: cross-entropy of the demonstrator's (discretized) action, over the
+    unpadded steps."""
     losses = F.cross_entropy(logits.flatten(0, 1), labels.flatten(), reduction="none")
     return (losses * mask.flatten()).sum() / mask.sum().clamp(min=1)
 
 
 class DemoSteps:
-    """Every ObtainDiamond demo step, read once: grey frames, observation vectors, nearest set actions (and the
-    one before each step, ``len(actions)`` at a demo's start), and where each demo starts, so that frame stacks and
-    sequences are cut on the fly without copying the data k times."""
+    """Every ObtainDiamond demo step, read once: grey frames, observation vectors, nearest set
+    actions (and the one before each step, ``len(actions)`` at a demo's start), and where each demo
+    starts, so that frame stacks and sequences are cut on the fly without copying the data k
+    times."""
 
     def __init__(self, pipe: mineworld.data.DataPipeline, actions: np.ndarray):
         frames, vectors, labels, lengths = [], [], [], []
@@ -252,15 +305,19 @@ class DemoSteps:
         self.demo = np.repeat(np.arange(len(lengths)), self.lengths)
 
     def stacks(self, index: np.ndarray, k: int) -> np.ndarray:
-        """(*index.shape, k, 64, 64) the k frames up to each step, the demo's first frame repeated before it."""
+        """(*index.shape, k, 64, 64) the k frames up to each step, the demo's first frame repeated
+        before it."""
         history = index[..., None] + np.arange(1 - k, 1)
         return self.frames[np.maximum(history, self.starts[self.demo[index]][..., None])]
 
-    def streams(self, demos: np.ndarray, n_streams: int, seq_len: int) -> tuple[np.ndarray, np.ndarray]:
-        """Lay ``demos`` (in the order given) end to end on ``n_streams`` parallel streams, each demo padded to whole
-        ``seq_len`` windows: (S, W, seq_len) step indices (-1 pads) and (S, W) flags of the windows that start a
-        demo. A recurrent state carried from window to window along a stream and zeroed where a demo starts sees
-        each demo from its first step on, as the policy's state runs through a whole episode."""
+    def streams(
+        self, demos: np.ndarray, n_streams: int, seq_len: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Lay ``demos`` (in the order given) end to end on ``n_streams`` parallel streams, each
+        demo padded to whole ``seq_len`` windows: (S, W, seq_len) step indices (-1 pads) and (S, W)
+        flags of the windows that start a demo. A recurrent state carried from window to window
+        along a stream and zeroed where a demo starts sees each demo from its first step on, as the
+        policy's state runs through a whole episode."""
         windows = -(-self.lengths // seq_len)
         assigned: list[list[int]] = [[] for _ in range(n_streams)]
         load = np.zeros(n_streams, dtype=np.int64)
@@ -282,8 +339,11 @@ class DemoSteps:
         return index, first
 
 
-def batch_tensors(data: DemoSteps, index: np.ndarray, k: int, device: torch.device) -> tuple[torch.Tensor, ...]:
-    """(frames, vectors, previous actions, labels, mask) of an (S, T) array of step indices, -1 for padding."""
+def batch_tensors(
+    data: DemoSteps, index: np.ndarray, k: int, device: torch.device
+) -> tuple[torch.Tensor, ...]:
+    """(frames, vectors, previous actions, labels, mask) of an (S, T) array of step indices, -1 for
+    padding."""
     safe = np.maximum(index, 0)
     return (
         torch.as_tensor(data.stacks(safe, k), device=device),
@@ -295,22 +355,38 @@ def batch_tensors(data: DemoSteps, index: np.ndarray, k: int, device: torch.devi
 
 
 class FlatBCPolicy:
-    """Samples set actions from softmax(logits / temperature) (argmax at 0). Keeps per-env frame stacks, previous
-    actions and GRU states: ``act(obs, reset_mask, env_ids)`` takes the rows that start a new episode and which envs
-    of the batch the rows are (None: all of them; a batch of another size starts afresh)."""
+    """Samples set actions from softmax(logits / temperature) (argmax at 0). Keeps per-env frame
+    stacks, previous actions and GRU states: ``act(obs, reset_mask, env_ids)`` takes the rows that
+    start a new episode and which envs of the batch the rows are (None: all of them; a batch of
+    another size starts afresh)."""
 
     def __init__(
-        self, model: PolicyNetwork, actions: np.ndarray, frame_stack: int, temperature: float, seed: int, device: str
+        self,
+        model: PolicyNetwork,
+        actions: np.ndarray,
+        frame_stack: int,
+        temperature: float,
+        seed: int,
+        device: str,
     ):
-        self.model, self.actions, self.temperature, self.device = model.eval(), actions, temperature, device
+        self.model, self.actions, self.temperature, self.device = (
+            model.eval(),
+            actions,
+            temperature,
+            device,
+        )
         self.stack = seihai.FrameStack(frame_stack)
         hidden = model.logits.in_features if model.core is not None else 0
         self.state = torch.zeros(0, hidden)  # (envs, hidden) GRU state of each env
-        self.prev_action = torch.zeros(0, dtype=torch.int64)  # (envs,) each env's last action, len(actions) at start
+        # (envs,) each env's last action, len(actions) at start
+        self.prev_action = torch.zeros(0, dtype=torch.int64)
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
 
-    def _rows(self, batch: int, reset_mask: np.ndarray | None, env_ids: np.ndarray | None) -> torch.Tensor:
-        """The per-env memory rows of this call, grown for envs never seen and cleared for new episodes."""
+    def _rows(
+        self, batch: int, reset_mask: np.ndarray | None, env_ids: np.ndarray | None
+    ) -> torch.Tensor:
+        """The per-env memory rows of this call, grown for envs never seen and cleared for new
+        episodes."""
         if env_ids is None and len(self.prev_action) != batch:
             self.state, self.prev_action = self.state[:0], self.prev_action[:0]
         rows = torch.as_tensor(seihai.env_rows(env_ids, batch))
@@ -325,20 +401,31 @@ class FlatBCPolicy:
 
     @torch.inference_mode()
     def act(
-        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+        self,
+        obs: dict[str, np.ndarray],
+        reset_mask: np.ndarray | None = None,
+        env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
         rows = self._rows(len(obs["pov"]), reset_mask, env_ids)
-        frames = torch.as_tensor(self.stack.push(obs["pov"], reset_mask, env_ids), device=self.device)[:, None]
-        vector = torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device)[:, None]
+        frames = torch.as_tensor(
+            self.stack.push(obs["pov"], reset_mask, env_ids), device=self.device
+        )[:, None]
+        vector = torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device)[
+            :, None
+        ]
         state = self.state[rows][None].to(self.device) if self.model.core is not None else None
-        logits, state = self.model(frames, vector, self.prev_action[rows][:, None].to(self.device), state)
+        logits, state = self.model(
+            frames, vector, self.prev_action[rows][:, None].to(self.device), state
+        )
         if state is not None:
             self.state[rows] = state[0].cpu()
         logits = logits[:, 0].cpu()
         if self.temperature == 0:
             chosen = logits.argmax(dim=1)
         else:
-            chosen = torch.multinomial(F.softmax(logits / self.temperature, dim=1), 1, generator=self.generator)[:, 0]
+            chosen = torch.multinomial(
+                F.softmax(logits / self.temperature, dim=1), 1, generator=self.generator
+            )[:, 0]
         self.prev_action[rows] = chosen
         return self.actions[chosen.numpy()]
 
@@ -347,7 +434,9 @@ def load_policy(
     path: str = "artifacts/flat_bc.pt", device: str = "cpu", expect: dict[str, Any] | None = None
 ) -> FlatBCPolicy:
     """The trained network acting through its action set: ``act(obs, reset_mask, env_ids)``."""
-    payload, meta = seihai.load_artifact(path, expect, script=SCRIPT, payload_keys=("model", "actions"))
+    payload, meta = seihai.load_artifact(
+        path, expect, script=SCRIPT, payload_keys=("model", "actions")
+    )
     flags = meta["flags"]
     model = PolicyNetwork(
         flags["frame_stack"],
@@ -359,11 +448,16 @@ def load_policy(
         flags["prev_action_dim"] if flags.get("prev_action") else 0,
     ).to(device)
     model.load_state_dict(payload["model"])
-    return FlatBCPolicy(model, payload["actions"], flags["frame_stack"], flags["temperature"], meta["seed"], device)
+    return FlatBCPolicy(
+        model, payload["actions"], flags["frame_stack"], flags["temperature"], meta["seed"], device
+    )
 
 
-def evaluate(policy: Any, env_kwargs: dict[str, Any], episodes: int, max_steps: int, seed: int) -> dict[str, Any]:
-    """Mean ObtainDiamond score (sparse rewards: each item's value the first time) of each env's first episode."""
+def evaluate(
+    policy: Any, env_kwargs: dict[str, Any], episodes: int, max_steps: int, seed: int
+) -> dict[str, Any]:
+    """Mean ObtainDiamond score (sparse rewards: each item's value the first time) of each env's
+    first episode."""
     envs = mineworld.make_data_vec_env(ENV_ID, episodes, env_kwargs, max_episode_steps=max_steps)
     scores = np.zeros(episodes)
     for reward, _, live in seihai.play_first_episodes(policy, envs, seed, max_steps):
@@ -379,7 +473,8 @@ def evaluate(policy: Any, env_kwargs: dict[str, Any], episodes: int, max_steps: 
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
-    """Clone every ObtainDiamond demo step, stop at the lowest validation loss, save and evaluate the agent."""
+    """Clone every ObtainDiamond demo step, stop at the lowest validation loss, save and evaluate
+    the agent."""
     start = time.time()
     seihai.seed_everything(args.seed)
     torch.set_num_threads(args.threads)
@@ -409,19 +504,25 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
     rng = np.random.default_rng(args.seed)
     seq_len = args.seq_len if args.memory == "gru" else 1
-    per_batch = args.batch_size if seq_len == 1 else args.streams  # rows (single steps, or streams) per minibatch
+    # rows (single steps, or streams) per minibatch
+    per_batch = args.batch_size if seq_len == 1 else args.streams
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
 
-    def minibatches(demos: np.ndarray, shuffle: bool, n_streams: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-        """(step indices (S, T), windows starting a demo (S,)): shuffled single steps for a feed-forward policy;
-        for the GRU, consecutive windows of ``n_streams`` streams of whole demos (see DemoSteps.streams)."""
+    def minibatches(
+        demos: np.ndarray, shuffle: bool, n_streams: int
+    ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """(step indices (S, T), windows starting a demo (S,)): shuffled single steps for a
+        feed-forward policy; for the GRU, consecutive windows of ``n_streams`` streams of whole
+        demos (see DemoSteps.streams)."""
         if seq_len == 1:
             steps = np.concatenate([data.starts[d] + np.arange(data.lengths[d]) for d in demos])
             steps = rng.permutation(steps) if shuffle else steps
             for batch in np.array_split(steps, max(1, len(steps) // per_batch)):
                 yield batch[:, None], np.ones(len(batch), dtype=bool)
             return
-        index, first = data.streams(rng.permutation(demos) if shuffle else demos, n_streams, seq_len)
+        index, first = data.streams(
+            rng.permutation(demos) if shuffle else demos, n_streams, seq_len
+        )
         for w in range(index.shape[1]):
             if (index[:, w] >= 0).any():  # streams that ran out of demos pad with empty windows
                 yield index[:, w], first[:, w]
@@ -429,19 +530,27 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     def step_through(
         batch: np.ndarray, first: np.ndarray, state: torch.Tensor | None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """Logits, labels and mask of a minibatch; the GRU's state carried from the stream's last window (zeroed
-        where a demo starts; no gradient flows back across windows)."""
-        frames, vectors, prev_actions, labels, mask = batch_tensors(data, batch, args.frame_stack, device)
+        """Logits, labels and mask of a minibatch; the GRU's state carried from the stream's last
+        window (zeroed where a demo starts; no gradient flows back across windows)."""
+        frames, vectors, prev_actions, labels, mask = batch_tensors(
+            data, batch, args.frame_stack, device
+        )
         if state is not None:
-            state = state.detach() * torch.as_tensor(~first, dtype=torch.float32, device=device)[None, :, None]
+            state = (
+                state.detach()
+                * torch.as_tensor(~first, dtype=torch.float32, device=device)[None, :, None]
+            )
         logits, state = model(frames, vectors, prev_actions, state)
         return logits, labels, mask, state
 
     def zero_state(n_streams: int) -> torch.Tensor | None:
-        return torch.zeros(1, n_streams, args.hidden, device=device) if args.memory == "gru" else None
+        return (
+            torch.zeros(1, n_streams, args.hidden, device=device) if args.memory == "gru" else None
+        )
 
     def validation() -> tuple[float, float]:
-        """Held-out demos' mean loss and accuracy (the GRU runs through each demo from a zero state)."""
+        """Held-out demos' mean loss and accuracy (the GRU runs through each demo from a zero
+        state)."""
         loss_sum, hits, count = 0.0, 0.0, 0.0
         model.eval()
         with torch.inference_mode():
@@ -477,15 +586,17 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             }
         )
         print(
-            f"epoch={epoch} updates={updates} train_loss={loss.item():.4f} validation_loss={val_loss:.4f} "
-            f"validation_accuracy={val_accuracy:.3f} SPS={int(updates * per_batch * seq_len / (time.time() - start))}"
+            f"epoch={epoch} updates={updates} train_loss={loss.item():.4f} "
+            f"validation_loss={val_loss:.4f} validation_accuracy={val_accuracy:.3f} "
+            f"SPS={int(updates * per_batch * seq_len / (time.time() - start))}"
         )
         for tag, value in (
             ("losses/bc_loss", loss.item()),
             ("losses/validation_loss", val_loss),
             ("charts/validation_accuracy", val_accuracy),
         ):
-            writer.add_scalar(tag, value, updates)  # global_step: gradient updates (no env frames offline)
+            # global_step: gradient updates (no env frames offline)
+            writer.add_scalar(tag, value, updates)
         if val_loss < best_loss:
             best_loss, best_epoch = val_loss, epoch
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
@@ -501,7 +612,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         "updates": updates,
         "n_actions": len(actions),
     }
-    meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=dict(pipe.env_kwargs), env_frames=0)
+    meta = seihai.provenance(
+        SCRIPT, args, codebooks, env_kwargs=dict(pipe.env_kwargs), env_frames=0
+    )
     seihai.save_artifact(args.out, {"model": model.state_dict(), "actions": actions}, meta)
     metrics["train_seconds"] = time.time() - start
     print(
@@ -509,13 +622,15 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         f"{metrics['validation_accuracy']:.3f} -> {args.out}"
     )
     if args.eval_episodes > 0:
-        policy = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
+        policy = load_policy(
+            args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint}
+        )
         metrics["eval"] = evaluate(
             policy, dict(pipe.env_kwargs), args.eval_episodes, args.eval_max_steps, args.eval_seed
         )
         print(
-            f"online: mean score {metrics['eval']['mean_score']:.2f} over {args.eval_episodes} ObtainDiamond "
-            f"episodes of {args.eval_max_steps} steps"
+            f"online: mean score {metrics['eval']['mean_score']:.2f} over {args.eval_episodes} "
+            f"ObtainDiamond episodes of {args.eval_max_steps} steps"
         )
         writer.add_scalar("eval/mean_score", metrics["eval"]["mean_score"], updates)
     if args.capture_video:

@@ -1,14 +1,16 @@
-"""Plots of what the scripts wrote: learning curves, Table 3 as a funnel against the paper's, the score
-distribution, and the multi-seed comparison with its intervals, as PNGs (matplotlib: requirements-viz.txt).
+"""Plots of what the scripts wrote: learning curves, Table 3 as a funnel against the paper's, the
+score distribution, and the multi-seed comparison with its intervals, as PNGs (matplotlib:
+requirements-viz.txt).
 
-Each path is a run directory (every ``metrics.jsonl`` under it, written by the scripts while they run: one
-learning-curve PNG per run) or a JSON file of ``run_hierarchy.py --json`` (its ``per_seed`` evaluations and their
-``summary``): Table 3 as a funnel of SEIHAI's phase rates beside the paper's (over every seed: the mean, the
-seeds' range as whiskers), every method's score distribution beside the paper's, and each method's mean and IQM
-score with their 95% intervals and the seeds' means.
+Each path is a run directory (every ``metrics.jsonl`` under it, written by the scripts while they
+run: one learning-curve PNG per run) or a JSON file of ``run_hierarchy.py --json`` (its ``per_seed``
+evaluations and their ``summary``): Table 3 as a funnel of SEIHAI's phase rates beside the paper's
+(over every seed: the mean, the seeds' range as whiskers), every method's score distribution beside
+the paper's, and each method's mean and IQM score with their 95% intervals and the seeds' means.
 
     python plots.py runs/artifacts_quick --out plots          # learning curves of every component
-    python plots.py seeds.json --out plots                    # table3_funnel, score_distribution, seed_comparison
+    python plots.py seeds.json --out plots
+        # table3_funnel, score_distribution, seed_comparison
 """
 
 from __future__ import annotations
@@ -23,8 +25,9 @@ import numpy as np
 import seihai
 from mineworld import cli
 
-# The paper's Table 3 (seihai.tex, tab:AgentEvaluation; 200 episodes): each agent's conditional rate and rate,
-# and the episodes ending at each milestone (scores 0, 1, 3, 7, 11, 19, 35, 67, 99, 163, 291, 547, 1571).
+# The paper's Table 3 (seihai.tex, tab:AgentEvaluation; 200 episodes): each agent's conditional rate
+# and rate, and the episodes ending at each milestone (scores 0, 1, 3, 7, 11, 19, 35, 67, 99, 163,
+# 291, 547, 1571).
 PAPER_RATES = {
     "ChopTree": (0.640, 0.640),
     "CraftWoodenPickaxe": (0.786, 0.460),
@@ -39,14 +42,18 @@ SMOOTH_ABOVE = 60  # curves with more points get a running mean over the raw poi
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument(
         "paths",
         nargs="+",
         type=Path,
         help="run directories (searched for metrics.jsonl) and run_hierarchy.py --json files",
     )
-    parser.add_argument("--out", type=cli.output_dir, default="plots", help="directory the PNGs are written to")
+    parser.add_argument(
+        "--out", type=cli.output_dir, default="plots", help="directory the PNGs are written to"
+    )
     parser.add_argument(
         "--method",
         type=str,
@@ -63,7 +70,9 @@ def _pyplot() -> Any:
     try:
         import matplotlib
     except ImportError:
-        raise ModuleNotFoundError("plots need matplotlib: pip install -r requirements-viz.txt") from None
+        raise ModuleNotFoundError(
+            "plots need matplotlib: pip install -r requirements-viz.txt"
+        ) from None
     matplotlib.use("Agg")  # files only, no display
     import matplotlib.pyplot as plt
 
@@ -77,7 +86,7 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
-# ------------------------------------------------------------------------------------------------ learning curves
+# ---------------------------------------------------------------------------------- learning curves
 def running_mean(values: np.ndarray, window: int) -> np.ndarray:
     """Mean of each value and the ``window - 1`` before it (fewer at the start)."""
     sums = np.concatenate([[0.0], np.cumsum(values)])
@@ -87,9 +96,14 @@ def running_mean(values: np.ndarray, window: int) -> np.ndarray:
 
 
 def plot_learning_curves(metrics_path: Path, name: str, out: Path) -> Path | None:
-    """One panel per tag of the last run in ``metrics_path`` logged at two steps or more (evaluations and
-    codebook sizes, logged once, are no curve), over global_step; None if the run logged no curve."""
-    curves = {tag: points for tag, points in seihai.read_metrics(metrics_path).items() if len(np.unique(points[0])) > 1}
+    """One panel per tag of the last run in ``metrics_path`` logged at two steps or more
+    (evaluations and codebook sizes, logged once, are no curve), over global_step; None if the run
+    logged no curve."""
+    curves = {
+        tag: points
+        for tag, points in seihai.read_metrics(metrics_path).items()
+        if len(np.unique(points[0])) > 1
+    }
     if not curves:
         return None
     plt = _pyplot()
@@ -101,7 +115,9 @@ def plot_learning_curves(metrics_path: Path, name: str, out: Path) -> Path | Non
             ax.plot(steps, values, ".", markersize=2, alpha=0.25, color="tab:blue")
             ax.plot(steps, running_mean(values, len(values) // 20), color="tab:blue", linewidth=1.5)
         else:
-            ax.plot(steps, values, "o-" if len(values) < 20 else "-", markersize=3, color="tab:blue")
+            ax.plot(
+                steps, values, "o-" if len(values) < 20 else "-", markersize=3, color="tab:blue"
+            )
         ax.set_title(tag, fontsize=10)
         ax.set_xlabel("global_step", fontsize=8)
         ax.tick_params(labelsize=8)
@@ -113,15 +129,18 @@ def plot_learning_curves(metrics_path: Path, name: str, out: Path) -> Path | Non
     return _save(fig, out / f"curves_{name.replace('/', '_')}.png")
 
 
-# ------------------------------------------------------------------------------------------------ evaluations
+# ---------------------------------------------------------------------------------- evaluations
 def load_evaluations(path: Path) -> tuple[dict[str, list[dict[str, Any]]], dict[str, Any]]:
-    """(method -> its evaluations, one per training seed; the summary) of a run_hierarchy.py --json file."""
+    """(method -> its evaluations, one per training seed; the summary) of a run_hierarchy.py --json
+    file."""
     try:
         data = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise ValueError(f"{path}: cannot read it as JSON ({err})") from None
     if not isinstance(data, dict) or "per_seed" not in data or "summary" not in data:
-        raise ValueError(f"{path}: not a run_hierarchy.py --json file (it has no 'per_seed' and 'summary')")
+        raise ValueError(
+            f"{path}: not a run_hierarchy.py --json file (it has no 'per_seed' and 'summary')"
+        )
     evaluations: dict[str, list[dict[str, Any]]] = {}
     for seed in sorted(data["per_seed"], key=int):
         for method, result in data["per_seed"][seed].items():
@@ -130,9 +149,9 @@ def load_evaluations(path: Path) -> tuple[dict[str, list[dict[str, Any]]], dict[
 
 
 def plot_funnel(evaluations: list[dict[str, Any]], method: str, out: Path) -> Path:
-    """Table 3 as a funnel: each agent's rate (the share of episodes reaching its goal item) as a centred bar,
-    the mean over seeds with the seeds' range as whiskers, beside the paper's rate (dashed outline), with the
-    conditional rates written beside."""
+    """Table 3 as a funnel: each agent's rate (the share of episodes reaching its goal item) as a
+    centred bar, the mean over seeds with the seeds' range as whiskers, beside the paper's rate
+    (dashed outline), with the conditional rates written beside."""
     plt = _pyplot()
     agents = [a["agent"] for a in evaluations[0]["agents"]]
     goals = [a["goal"] for a in evaluations[0]["agents"]]
@@ -140,13 +159,23 @@ def plot_funnel(evaluations: list[dict[str, Any]], method: str, out: Path) -> Pa
     conditional = np.array([[a["conditional_rate"] for a in e["agents"]] for e in evaluations])
     mean = rates.mean(axis=0)
     y = np.arange(len(agents))[::-1]
-    fig, ax = plt.subplots(figsize=(8.5, 3.6))
-    ax.barh(y, mean, left=(1 - mean) / 2, height=0.6, color="tab:green", alpha=0.8, label=f"{method} (this run)")
-    paper = np.array([PAPER_RATES[a][1] for a in agents])
+    fig, ax = plt.subplots(figsize=(8.5, 0.55 * len(agents) + 0.85))
     ax.barh(
         y,
-        paper,
-        left=(1 - paper) / 2,
+        mean,
+        left=(1 - mean) / 2,
+        height=0.6,
+        color="tab:green",
+        alpha=0.8,
+        label=f"{method} (this run)",
+    )
+    # the agents past the paper have no paper bar
+    in_paper = np.array([a in PAPER_RATES for a in agents])
+    paper = np.array([PAPER_RATES[a][1] if a in PAPER_RATES else np.nan for a in agents])
+    ax.barh(
+        y[in_paper],
+        paper[in_paper],
+        left=(1 - paper[in_paper]) / 2,
         height=0.6,
         fill=False,
         edgecolor="black",
@@ -168,7 +197,12 @@ def plot_funnel(evaluations: list[dict[str, Any]], method: str, out: Path) -> Pa
         ax.text(
             1.02,
             yi,
-            f"{r:.1%}, cond. {_percent(c)}\npaper {p:.1%}, cond. {PAPER_RATES[agent][0]:.1%}",
+            f"{r:.1%}, cond. {_percent(c)}\n"
+            + (
+                f"paper {p:.1%}, cond. {PAPER_RATES[agent][0]:.1%}"
+                if agent in PAPER_RATES
+                else "past the paper"
+            ),
             va="center",
             fontsize=8,
         )
@@ -177,7 +211,9 @@ def plot_funnel(evaluations: list[dict[str, Any]], method: str, out: Path) -> Pa
     ax.set_xticks([])
     seeds = f", {len(evaluations)} seeds" if len(evaluations) > 1 else ""
     fig.suptitle(
-        f"Table 3 funnel: share of {evaluations[0]['episodes']} episodes reaching each agent's goal{seeds}", fontsize=10
+        f"Table 3 funnel: share of {evaluations[0]['episodes']} episodes reaching each agent's "
+        f"goal{seeds}",
+        fontsize=10,
     )
     ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=2, fontsize=8, frameon=False)
     for side in ("top", "right", "bottom"):
@@ -188,7 +224,8 @@ def plot_funnel(evaluations: list[dict[str, Any]], method: str, out: Path) -> Pa
 
 
 def _mean_or_nan(values: np.ndarray) -> np.ndarray:
-    """Column means ignoring NaN (a conditional rate after a zero rate), NaN where a column has no number."""
+    """Column means ignoring NaN (a conditional rate after a zero rate), NaN where a column has no
+    number."""
     counts = (~np.isnan(values)).sum(axis=0)
     return np.where(counts > 0, np.nansum(values, axis=0) / np.maximum(counts, 1), np.nan)
 
@@ -198,15 +235,20 @@ def _percent(x: float) -> str:
 
 
 def plot_score_distribution(evaluations: dict[str, list[dict[str, Any]]], out: Path) -> Path:
-    """Share of episodes ending at each score, per method (every seed's episodes pooled) and the paper's."""
+    """Share of episodes ending at each score, per method (every seed's episodes pooled) and the
+    paper's."""
     plt = _pyplot()
     shares = {}
     for method, results in evaluations.items():
         scores = np.concatenate([np.asarray(r["scores"], dtype=np.int64) for r in results])
         values, counts = np.unique(scores, return_counts=True)
-        shares[f"{method} (mean {scores.mean():.2f})"] = dict(zip(values.tolist(), (counts / len(scores)).tolist()))
+        shares[f"{method} (mean {scores.mean():.2f})"] = dict(
+            zip(values.tolist(), (counts / len(scores)).tolist())
+        )
     total = sum(PAPER_EPISODES.values())
-    shares[f"paper SEIHAI (mean {PAPER_MEAN_SCORE})"] = {s: n / total for s, n in PAPER_EPISODES.items()}
+    shares[f"paper SEIHAI (mean {PAPER_MEAN_SCORE})"] = {
+        s: n / total for s, n in PAPER_EPISODES.items()
+    }
     scores = sorted(set().union(*shares.values()))
     width = 0.8 / len(shares)
     fig, ax = plt.subplots(figsize=(max(6.0, 0.55 * len(scores) * len(shares) ** 0.5 + 2), 3.4))
@@ -235,25 +277,36 @@ def plot_score_distribution(evaluations: dict[str, list[dict[str, Any]]], out: P
 
 
 def plot_seed_comparison(summary: dict[str, dict[str, Any]], out: Path) -> Path:
-    """Each method's mean score and IQM over seeds as bars with their 95% intervals as whiskers, and every seed's
-    mean score as a dot."""
+    """Each method's mean score and IQM over seeds as bars with their 95% intervals as whiskers, and
+    every seed's mean score as a dot."""
     plt = _pyplot()
     methods = list(summary)
     x = np.arange(len(methods))
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
-    for ax, (key, interval, label) in zip(axes, (("mean", "ci95", "mean score"), ("iqm", "iqm_ci95", "IQM score"))):
+    for ax, (key, interval, label) in zip(
+        axes, (("mean", "ci95", "mean score"), ("iqm", "iqm_ci95", "IQM score"))
+    ):
         centre = np.array([summary[m][key] for m in methods], dtype=np.float64)
         bounds = np.array([summary[m][interval] for m in methods], dtype=np.float64)
         ax.bar(x, centre, color="tab:blue", alpha=0.7)
         for xi, value, top in zip(x, centre, bounds[:, 1]):
             ax.text(xi, top, f"{value:.2f}", ha="center", va="bottom", fontsize=8)
         ax.errorbar(
-            x, centre, yerr=[centre - bounds[:, 0], bounds[:, 1] - centre], fmt="none", ecolor="black", capsize=4
+            x,
+            centre,
+            yerr=[centre - bounds[:, 0], bounds[:, 1] - centre],
+            fmt="none",
+            ecolor="black",
+            capsize=4,
         )
         for xi, m in zip(x, methods):
             seeds = summary[m].get("seed_means", [])
             ax.plot(
-                np.full(len(seeds), xi) + np.linspace(-0.15, 0.15, len(seeds)), seeds, "o", color="black", markersize=3
+                np.full(len(seeds), xi) + np.linspace(-0.15, 0.15, len(seeds)),
+                seeds,
+                "o",
+                color="black",
+                markersize=3,
             )
         ax.set_xticks(x, methods, fontsize=8)
         ax.set_title(f"{label}, 95% interval, seeds as dots", fontsize=10)
@@ -263,12 +316,16 @@ def plot_seed_comparison(summary: dict[str, dict[str, Any]], out: Path) -> Path:
     return _save(fig, out / "seed_comparison.png")
 
 
-# ------------------------------------------------------------------------------------------------ main
+# ---------------------------------------------------------------------------------- main
 def run_name(metrics_path: Path, root: Path) -> str:
-    """The run's name: its directory relative to ``runs/`` where it is under one, else to ``root``."""
+    """The run's name: its directory relative to ``runs/`` where it is under one, else to
+    ``root``."""
     parts = metrics_path.parent.resolve().parts
     if "runs" in parts:
-        return "/".join(parts[len(parts) - 1 - parts[::-1].index("runs") + 1 :]) or metrics_path.parent.name
+        return (
+            "/".join(parts[len(parts) - 1 - parts[::-1].index("runs") + 1 :])
+            or metrics_path.parent.name
+        )
     return str(metrics_path.parent.relative_to(root)) if metrics_path.parent != root else root.name
 
 
@@ -282,11 +339,15 @@ def main(args: argparse.Namespace) -> list[Path]:
             if not runs:
                 raise FileNotFoundError(f"{path}: no {seihai.METRICS_FILE} under it")
             for metrics_path in runs:
-                written.append(plot_learning_curves(metrics_path, run_name(metrics_path, path), args.out))
+                written.append(
+                    plot_learning_curves(metrics_path, run_name(metrics_path, path), args.out)
+                )
             continue
         evaluations, summary = load_evaluations(path)
         if args.method not in evaluations:
-            raise ValueError(f"{path}: no method {args.method!r} (--method); it has {sorted(evaluations)}")
+            raise ValueError(
+                f"{path}: no method {args.method!r} (--method); it has {sorted(evaluations)}"
+            )
         written.append(plot_funnel(evaluations[args.method], args.method, args.out))
         written.append(plot_score_distribution(evaluations, args.out))
         written.append(plot_seed_comparison(summary, args.out))

@@ -1,22 +1,25 @@
-"""RandomSearch agent (SEIHAI paper, Method: "The RandomSearch Agent"): DigStone mixed with random actions.
+"""RandomSearch agent (SEIHAI paper, Method: "The RandomSearch Agent"): DigStone mixed with random
+actions.
 
-At every step each env takes a uniformly random action of the phase's action set with probability equal to
-its exploration threshold, and otherwise the DigStone agent's action within that set. The threshold rises
-linearly over the episode from ``--start-threshold`` to 1, reached after ``--steps-to-one`` steps, so the agent
-first digs like DigStone and then searches ever more randomly for iron ore, wherever it is. The action set is
-the codebook actions the demonstrators took in at least ``--min-action-share`` of the RandomSearch phase's
-steps: it holds equipping the stone pickaxe, which the agent must do first (it takes over with the wooden
-pickaxe in hand, and iron ore needs stone), and not equipping the wooden one, which DigStone learned. Nothing
-is trained (0 env frames): the artifact holds the action set, the exploration flags and the DigStone
-checkpoint it builds on (loaded with ``digstone.load_policy``; its bytes' hash is kept, so a retrained DigStone
-is refused until this is re-run).
+At every step each env takes a uniformly random action of the phase's action set with probability
+equal to its exploration threshold, and otherwise the DigStone agent's action within that set. The
+threshold rises linearly over the episode from ``--start-threshold`` to 1, reached after
+``--steps-to-one`` steps, so the agent first digs like DigStone and then searches ever more randomly
+for iron ore, wherever it is. The action set is the codebook actions the demonstrators took in at
+least ``--min-action-share`` of the RandomSearch phase's steps: it holds equipping the stone
+pickaxe, which the agent must do first (it takes over with the wooden pickaxe in hand, and iron ore
+needs stone), and not equipping the wooden one, which DigStone learned. Nothing is trained (0 env
+frames): the artifact holds the action set, the exploration flags and the DigStone checkpoint it
+builds on (loaded with ``digstone.load_policy``; its bytes' hash is kept, so a retrained DigStone is
+refused until this is re-run).
 
-At the end it plays from a reset holding the RandomSearch start (the stone pickaxe just crafted, the wooden
-one in hand: seihai.phase_starts) and reports the conditional success rate: the share of episodes whose sparse
-ObtainDiamond reward pays for the first iron ore (64) within the budget, beside pure DigStone (threshold 0) and
-pure random actions (threshold 1).
+At the end it plays from a reset holding the RandomSearch start (the stone pickaxe just crafted, the
+wooden one in hand: seihai.phase_starts) and reports the conditional success rate: the share of
+episodes whose sparse ObtainDiamond reward pays for the first iron ore (64) within the budget,
+beside pure DigStone (threshold 0) and pure random actions (threshold 1).
 
-    python random_search.py --data-dir data       # -> artifacts/random_search.pt, runs/<run_name>/random_search.json
+    python random_search.py --data-dir data
+        # -> artifacts/random_search.pt, runs/<run_name>/random_search.json
 """
 
 from __future__ import annotations
@@ -38,16 +41,30 @@ SCRIPT = "random_search.py"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
-    parser.add_argument(
-        "--codebooks", type=str, default=seihai.DEFAULT_CODEBOOKS, help="codebooks written by discretize.py"
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--digstone", type=str, default="artifacts/digstone.pt", help="checkpoint of digstone.py")
     parser.add_argument(
-        "--out", type=cli.output_file, default="artifacts/random_search.pt", help="where to write the agent"
+        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
     )
-    parser.add_argument("--seed", type=cli.seed, default=1, help="seed of the random actions and the envs")
+    parser.add_argument(
+        "--codebooks",
+        type=str,
+        default=seihai.DEFAULT_CODEBOOKS,
+        help="codebooks written by discretize.py",
+    )
+    parser.add_argument(
+        "--digstone", type=str, default="artifacts/digstone.pt", help="checkpoint of digstone.py"
+    )
+    parser.add_argument(
+        "--out",
+        type=cli.output_file,
+        default="artifacts/random_search.pt",
+        help="where to write the agent",
+    )
+    parser.add_argument(
+        "--seed", type=cli.seed, default=1, help="seed of the random actions and the envs"
+    )
     parser.add_argument(
         "--run-name",
         type=cli.run_name,
@@ -75,7 +92,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "ObtainDiamond's episode limit, so it is fully random only at the very end)",
     )
     parser.add_argument(
-        "--eval-episodes", type=cli.nonnegative_int, default=64, help="online evaluation episodes (0: skip)"
+        "--eval-episodes",
+        type=cli.nonnegative_int,
+        default=64,
+        help="online evaluation episodes (0: skip)",
     )
     parser.add_argument(
         "--eval-seed",
@@ -85,12 +105,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "world seed (env i plays eval-seed + i)",
     )
     parser.add_argument(
-        "--eval-max-steps", type=cli.positive_int, default=3000, help="step budget of each evaluation episode"
+        "--eval-max-steps",
+        type=cli.positive_int,
+        default=3000,
+        help="step budget of each evaluation episode",
     )
     parser.add_argument(
         "--capture-video",
         action="store_true",
-        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs requirements-viz.txt)",
+        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs "
+        "requirements-viz.txt)",
     )
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
     cli.add_debug_flag(parser)
@@ -100,43 +124,60 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def exploration_threshold(step: np.ndarray, start: float, steps_to_one: int) -> np.ndarray:
-    """Probability of a random action at each env's episode step: linear from ``start`` to 1 at ``steps_to_one``."""
+    """Probability of a random action at each env's episode step: linear from ``start`` to 1 at
+    ``steps_to_one``."""
     return np.minimum(1.0, start + (1.0 - start) * np.asarray(step) / max(1, steps_to_one))
 
 
 class RandomSearchPolicy:
-    """DigStone's action within the ``allowed`` set, replaced by a uniformly random one of the set with the
-    exploration threshold's probability. Stateful (each env's episode step, DigStone's frame stack):
-    ``act(obs, reset_mask, env_ids)`` takes the rows that start a new episode and which envs of the batch the
-    rows are (None: all of them; a batch of another size starts afresh)."""
+    """DigStone's action within the ``allowed`` set, replaced by a uniformly random one of the set
+    with the exploration threshold's probability. Stateful (each env's episode step, DigStone's
+    frame stack): ``act(obs, reset_mask, env_ids)`` takes the rows that start a new episode and
+    which envs of the batch the rows are (None: all of them; a batch of another size starts
+    afresh)."""
 
     def __init__(
-        self, dig_stone: digstone.DigStonePolicy, allowed: np.ndarray, start: float, steps_to_one: int, seed: int
+        self,
+        dig_stone: digstone.DigStonePolicy,
+        allowed: np.ndarray,
+        start: float,
+        steps_to_one: int,
+        seed: int,
     ):
         self.dig_stone, self.start, self.steps_to_one = dig_stone, start, steps_to_one
         self.random_actions = dig_stone.codebook[allowed]
-        # DigStone's own actions that are also this phase's; all of the phase's if the two sets do not meet.
+        # DigStone's own actions that are also this phase's; all of the phase's if the two sets do
+        # not meet.
         both = allowed & dig_stone.allowed
         self.dig_stone_allowed = both if both.any() else allowed
         self.rng = np.random.default_rng(seed)
         self.step = np.zeros(0, dtype=np.int64)  # each env's episode step
 
     def act(
-        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+        self,
+        obs: dict[str, np.ndarray],
+        reset_mask: np.ndarray | None = None,
+        env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
         batch = len(obs["pov"])
         if env_ids is None and len(self.step) != batch:
             self.step = np.full(batch, -1, dtype=np.int64)
         rows = seihai.env_rows(env_ids, batch)
         if rows.size and rows.max() >= len(self.step):
-            self.step = np.concatenate([self.step, np.full(rows.max() + 1 - len(self.step), -1, dtype=np.int64)])
+            self.step = np.concatenate(
+                [self.step, np.full(rows.max() + 1 - len(self.step), -1, dtype=np.int64)]
+            )
         step = self.step[rows]  # -1: an env never seen, started afresh
         fresh = step < 0 if reset_mask is None else (step < 0) | reset_mask
         step[fresh] = 0
         # DigStone acts every step, so its frame stack stays current.
         action = self.dig_stone.act(obs, fresh, env_ids, allowed=self.dig_stone_allowed)
-        explore = self.rng.random(batch) < exploration_threshold(step, self.start, self.steps_to_one)
-        action[explore] = self.random_actions[self.rng.integers(len(self.random_actions), size=int(explore.sum()))]
+        explore = self.rng.random(batch) < exploration_threshold(
+            step, self.start, self.steps_to_one
+        )
+        action[explore] = self.random_actions[
+            self.rng.integers(len(self.random_actions), size=int(explore.sum()))
+        ]
         self.step[rows] = step + 1
         return action
 
@@ -146,14 +187,17 @@ def file_hash(path: str | Path) -> str:
 
 
 def load_policy(
-    path: str = "artifacts/random_search.pt", device: str = "cpu", expect: dict[str, Any] | None = None
+    path: str = "artifacts/random_search.pt",
+    device: str = "cpu",
+    expect: dict[str, Any] | None = None,
 ) -> RandomSearchPolicy:
-    """Load the agent and the DigStone checkpoint it names, refusing either if ``expect`` disagrees or if the
-    DigStone file changed since this agent was made."""
+    """Load the agent and the DigStone checkpoint it names, refusing either if ``expect`` disagrees
+    or if the DigStone file changed since this agent was made."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT, payload_keys=("allowed",))
     if file_hash(meta["digstone_path"]) != meta["digstone_hash"]:
         raise seihai.ArtifactMismatchError(
-            f"{path} was made with another {meta['digstone_path']} (its hash changed); rerun random_search.py"
+            f"{path} was made with another {meta['digstone_path']} (its hash changed); rerun "
+            "random_search.py"
         )
     dig_stone = digstone.load_policy(
         meta["digstone_path"], device, expect={"codebook_fingerprint": meta["codebook_fingerprint"]}
@@ -164,12 +208,18 @@ def load_policy(
     )
 
 
-def phase_action_support(demos: seihai.Demos, codebooks: seihai.Codebooks, min_share: float) -> np.ndarray:
-    """(60,) bool: the codebook actions that are at least ``min_share`` of the RandomSearch phase's demo steps."""
+def phase_action_support(
+    demos: seihai.Demos, codebooks: seihai.Codebooks, min_share: float
+) -> np.ndarray:
+    """(60,) bool: the codebook actions that are at least ``min_share`` of the RandomSearch phase's
+    demo steps."""
     data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold)
     rows = data.phase == seihai.RANDOM_SEARCH
     if not rows.any():
-        raise ValueError(f"none of the {len(demos.names)} demos reaches the RandomSearch phase; make a larger dataset")
+        raise ValueError(
+            f"none of the {len(demos.names)} demos reaches the RandomSearch phase; make a larger "
+            "dataset"
+        )
     actions = seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions)
     return seihai.action_support(actions, len(codebooks.discrete_actions), min_share)
 
@@ -183,24 +233,38 @@ def evaluate(
     max_steps: int,
     seed: int,
 ) -> dict[str, Any]:
-    """Conditional success rate: from the RandomSearch start (wooden pickaxe in hand), the share of episodes
-    whose sparse reward pays for the first iron ore within ``max_steps``."""
-    start_inventory, equipped = seihai.phase_starts(log_threshold, stone_threshold)[seihai.RANDOM_SEARCH]
+    """Conditional success rate: from the RandomSearch start (wooden pickaxe in hand), the share of
+    episodes whose sparse reward pays for the first iron ore within ``max_steps``."""
+    start_inventory, equipped = seihai.phase_starts(log_threshold, stone_threshold)[
+        seihai.RANDOM_SEARCH
+    ]
     result = seihai.crafting_success_rate(
-        policy, env_kwargs, start_inventory, equipped, episodes, max_steps, seed, goal_reward=seihai.IRON_ORE
+        policy,
+        env_kwargs,
+        start_inventory,
+        equipped,
+        episodes,
+        max_steps,
+        seed,
+        goal_reward=seihai.IRON_ORE,
     )
     return {**result, "start_inventory": start_inventory}
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
-    """Build the agent on the DigStone checkpoint, save it and evaluate it online; returns the metrics."""
+    """Build the agent on the DigStone checkpoint, save it and evaluate it online; returns the
+    metrics."""
     start = time.time()
     seihai.seed_everything(args.seed)
     demos = seihai.load_demos(args.data_dir)
-    codebooks = seihai.load_codebooks(args.codebooks, expect={"data_fingerprint": demos.fingerprint})
+    codebooks = seihai.load_codebooks(
+        args.codebooks, expect={"data_fingerprint": demos.fingerprint}
+    )
     env_kwargs = demos.env_kwargs
-    expect = {"codebook_fingerprint": codebooks.fingerprint}  # which pins the data, so its obfuscation too
-    digstone.load_policy(args.digstone, args.device, expect=expect)  # refuse a mismatched one before saving
+    # which pins the data, so its obfuscation too
+    expect = {"codebook_fingerprint": codebooks.fingerprint}
+    # refuse a mismatched one before saving
+    digstone.load_policy(args.digstone, args.device, expect=expect)
     allowed = phase_action_support(demos, codebooks, args.min_action_share)
     print(f"RandomSearch acts among {allowed.sum()} of {len(allowed)} codebook actions")
     meta = seihai.provenance(
@@ -234,17 +298,20 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             )
             for label, acting in variants.items()
         }
-        metrics["eval_env_frames"] = sum(r["episodes"] * r["max_steps"] for r in metrics["eval"].values())
+        metrics["eval_env_frames"] = sum(
+            r["episodes"] * r["max_steps"] for r in metrics["eval"].values()
+        )
         for label, result in metrics["eval"].items():
             print(
-                f"online {label}: iron ore from {result['start_inventory']} within {args.eval_max_steps} steps "
-                f"in {result['success_rate']:.1%} of {args.eval_episodes} episodes"
+                f"online {label}: iron ore from {result['start_inventory']} within "
+                f"{args.eval_max_steps} steps in {result['success_rate']:.1%} of "
+                f"{args.eval_episodes} episodes"
             )
             writer.add_scalar(f"eval/{label}/success_rate", result["success_rate"], 0)
     if args.capture_video:
-        start_inventory, equipped = seihai.phase_starts(codebooks.log_threshold, codebooks.stone_threshold)[
-            seihai.RANDOM_SEARCH
-        ]
+        start_inventory, equipped = seihai.phase_starts(
+            codebooks.log_threshold, codebooks.stone_threshold
+        )[seihai.RANDOM_SEARCH]
         metrics["videos"] = video.record_episodes(
             load_policy(args.out, args.device),
             seihai.ENV_ID,

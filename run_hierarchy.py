@@ -1,37 +1,47 @@
-"""SEIHAI end to end (paper: Experiments, Table 3): make what is missing, play ObtainDiamond, print Table 3.
+"""SEIHAI end to end (paper: Experiments, Table 3): make what is missing, play ObtainDiamond, print
+Table 3.
 
-Composition and evaluation only; every algorithm lives in its component script. With no arguments this makes
-whatever is missing under ``--data-dir`` and ``--artifacts`` (dataset, codebooks, the agents, the scheduler) by
-running each script's ``train(parse_args([...]))`` with its defaults, printing each stage and its wall time, then
-plays ``--episodes`` vectorized, seeded ObtainDiamond episodes in which the scheduler picks the agent of every env
-at every step, and prints Table 3 for this run.
+Composition and evaluation only; every algorithm lives in its component script. With no arguments
+this makes whatever is missing under ``--data-dir`` and ``--artifacts`` (dataset, codebooks, the
+agents, the scheduler) by running each script's ``train(parse_args([...]))`` with its defaults,
+printing each stage and its wall time, then plays ``--episodes`` vectorized, seeded ObtainDiamond
+episodes in which the scheduler picks the agent of every env at every step, and prints Table 3 for
+this run.
 
-Two hierarchies (``--methods``): ``SEIHAI`` (the default) has seven agents, the paper's five and two past it
-(issue #13): RandomSearch until the learned iron threshold of iron ores, then CraftIronPickaxe (craft_iron.py)
-until the iron pickaxe, then SearchDiamond (search_ore.py --phase SearchDiamond). ``SEIHAI (paper)`` is the
-paper's own: its five agents, and RandomSearch with the exploration threshold at one after the first iron ore
-(its scheduler divides the demos there, scheduler.py --iron-threshold 1); its Table 3 has the paper's rows.
+Two hierarchies (``--methods``): ``SEIHAI`` (the default) has seven agents, the paper's five and two
+past it (issue #13): RandomSearch until the learned iron threshold of iron ores, then
+CraftIronPickaxe (craft_iron.py) until the iron pickaxe, then SearchDiamond (search_ore.py --phase
+SearchDiamond). ``SEIHAI (paper)`` is the paper's own: its five agents, and RandomSearch with the
+exploration threshold at one after the first iron ore (its scheduler divides the demos there,
+scheduler.py --iron-threshold 1); its Table 3 has the paper's rows.
 
-``--compare`` adds SEIHAI (paper) and the baselines, each trained on the same data: uniformly random actions, flat
-behaviour cloning (feed-forward and with a GRU) and flat SQIL, each one policy for the whole task that acts over every
-phase's actions and sees the pov and the observation vector. ``--seeds`` trains and evaluates every method once
-per training seed (jobs run here, in ``--workers`` processes or as Ray tasks) and prints per method the mean
-score over seeds and the interquartile mean over all episodes, each with a 95% bootstrap interval. Evaluation
-worlds are ``--eval-seed tuning`` (the default: every choice is made there) or ``reporting`` (headline figures).
+``--compare`` adds SEIHAI (paper) and the baselines, each trained on the same data: uniformly random
+actions, flat behaviour cloning (feed-forward and with a GRU) and flat SQIL, each one policy for the
+whole task that acts over every phase's actions and sees the pov and the observation vector.
+``--seeds`` trains and evaluates every method once per training seed (jobs run here, in
+``--workers`` processes or as Ray tasks) and prints per method the mean score over seeds and the
+interquartile mean over all episodes, each with a 95% bootstrap interval. Evaluation worlds are
+``--eval-seed tuning`` (the default: every choice is made there) or ``reporting`` (headline
+figures).
 
-The item an episode reached is read from its sparse rewards only (MineRL pays each item's value the first
-time): each value names its item, except that the stick and the crafting table both pay 4 and the stone
-pickaxe and the furnace both pay 32. As in the paper's Table 3, one 4 counts as the stick and two as the
-crafting table, one 32 as the stone pickaxe and two as the furnace, so the milestones' score column reads
-0, 1, 3, 7, 11, 19, 35, 67, 99, 163, ...; an episode ends at the furthest milestone whose reward it was paid.
+The item an episode reached is read from its sparse rewards only (MineRL pays each item's value the
+first time): each value names its item, except that the stick and the crafting table both pay 4 and
+the stone pickaxe and the furnace both pay 32. As in the paper's Table 3, one 4 counts as the stick
+and two as the crafting table, one 32 as the stone pickaxe and two as the furnace, so the
+milestones' score column reads 0, 1, 3, 7, 11, 19, 35, 67, 99, 163, ...; an episode ends at the
+furthest milestone whose reward it was paid.
 
-An artifact is "missing" when its file is absent or refuses to load for the current data or codebooks (every
-artifact records what made it), so changing the dataset rebuilds everything downstream of it.
+An artifact is "missing" when its file is absent or refuses to load for the current data or
+codebooks (every artifact records what made it), so changing the dataset rebuilds everything
+downstream of it.
 
     python run_hierarchy.py                       # default pipeline, Table 3 of 200 episodes
-    python run_hierarchy.py --methods "SEIHAI (paper)"   # the paper's five agents, threshold one after iron ore
-    python run_hierarchy.py --quick               # tiny sizes into data_quick/ and artifacts_quick/, minutes
-    python run_hierarchy.py --compare             # random, flat BC, flat BC (GRU), flat SQIL and both hierarchies
+    python run_hierarchy.py --methods "SEIHAI (paper)"
+        # the paper's five agents, threshold one after iron ore
+    python run_hierarchy.py --quick
+        # tiny sizes into data_quick/ and artifacts_quick/, minutes
+    python run_hierarchy.py --compare
+        # random, flat BC, flat BC (GRU), flat SQIL and both hierarchies
     python run_hierarchy.py --compare --seeds 1 2 3 --eval-seed reporting   # the README's headline
 """
 
@@ -68,9 +78,10 @@ from mineworld.demos import write_dataset
 from mineworld.items import REWARD_VALUES
 from mineworld.rules import TASKS
 
-# ------------------------------------------------------------------------------------------------ milestones
-# Table 3's rows in the paper's order, extended past the paper (issue #13): (agent whose phase the item belongs to,
-# item). In the paper-faithful hierarchy RandomSearch plays everything after the stone tools (PAPER_AGENT_OF).
+# ------------------------------------------------------------------------------------- milestones
+# Table 3's rows in the paper's order, extended past the paper (issue #13): (agent whose phase the
+# item belongs to, item). In the paper-faithful hierarchy RandomSearch plays everything after the
+# stone tools (PAPER_AGENT_OF).
 MILESTONES = (
     ("ChopTree", "none"),
     ("ChopTree", "log"),
@@ -98,11 +109,13 @@ AGENT_GOALS = {
     "SearchDiamond": "diamond",
 }
 PROGRESS_EVERY = 500  # evaluation steps between progress lines
-REWARD_BITS = np.array(sorted(set(REWARD_VALUES.values())), dtype=np.int64)  # 1, 2, 4, ..., 1024: distinct bits
+# 1, 2, 4, ..., 1024: distinct bits
+REWARD_BITS = np.array(sorted(set(REWARD_VALUES.values())), dtype=np.int64)
 
 
 def _milestone_requirements() -> list[tuple[int, int]]:
-    """(reward value, times paid) each milestone needs: the second item paying a shared value needs it twice."""
+    """(reward value, times paid) each milestone needs: the second item paying a shared value needs
+    it twice."""
     requirements, seen = [(0, 0)], {}
     for _, item in MILESTONES[1:]:
         value = REWARD_VALUES[item]
@@ -112,19 +125,21 @@ def _milestone_requirements() -> list[tuple[int, int]]:
 
 
 MILESTONE_REQUIREMENTS = _milestone_requirements()
-MILESTONE_SCORES = np.cumsum([value for value, _ in MILESTONE_REQUIREMENTS])  # 0, 1, 3, 7, 11, 19, 35, ...
+# 0, 1, 3, 7, 11, 19, 35, ...
+MILESTONE_SCORES = np.cumsum([value for value, _ in MILESTONE_REQUIREMENTS])
 
 
 def reward_counts(sparse_rewards: np.ndarray) -> np.ndarray:
-    """(..., len(REWARD_BITS)) how often each reward value appears in steps' sparse rewards (...,): a step's sparse
-    reward is a sum of distinct values (items never pay twice, and the two items sharing a value are both
-    crafted, one per step), so its bits are the values paid."""
+    """(..., len(REWARD_BITS)) how often each reward value appears in steps' sparse rewards (...,):
+    a step's sparse reward is a sum of distinct values (items never pay twice, and the two items
+    sharing a value are both crafted, one per step), so its bits are the values paid."""
     reward = np.rint(np.asarray(sparse_rewards, dtype=np.float64)).astype(np.int64)
     return ((reward[..., None] & REWARD_BITS) > 0).astype(np.int64)
 
 
 def milestone_index(counts: np.ndarray) -> np.ndarray:
-    """(...,) index into MILESTONES of the furthest milestone paid, from (..., len(REWARD_BITS)) episode counts."""
+    """(...,) index into MILESTONES of the furthest milestone paid, from (..., len(REWARD_BITS))
+    episode counts."""
     counts = np.asarray(counts)
     reached = np.zeros(counts.shape[:-1], dtype=np.int64)
     for index, (value, times) in enumerate(MILESTONE_REQUIREMENTS[1:], start=1):
@@ -133,11 +148,12 @@ def milestone_index(counts: np.ndarray) -> np.ndarray:
     return reached
 
 
-# ------------------------------------------------------------------------------------------------ Table 3
+# ------------------------------------------------------------------------------------- Table 3
 def table3(milestones: np.ndarray, scores: np.ndarray, paper: bool = False) -> dict[str, Any]:
-    """Table 3 of one evaluation: per milestone its episodes, per agent the rate (share of episodes reaching its
-    goal item) and the conditional rate (rate / the previous agent's rate), and the score statistics. ``paper``:
-    the paper's five agents, RandomSearch's goal the iron ore and its rows every item after the stone tools."""
+    """Table 3 of one evaluation: per milestone its episodes, per agent the rate (share of episodes
+    reaching its goal item) and the conditional rate (rate / the previous agent's rate), and the
+    score statistics. ``paper``: the paper's five agents, RandomSearch's goal the iron ore and its
+    rows every item after the stone tools."""
     milestones, scores = np.asarray(milestones), np.asarray(scores, dtype=np.float64)
     n = len(milestones)
     ending = np.bincount(milestones, minlength=len(MILESTONES))
@@ -182,13 +198,20 @@ def _percent(x: float) -> str:
 
 def format_table3(table: dict[str, Any]) -> str:
     rate = {a["agent"]: a for a in table["agents"]}
-    lines = [f"{'Agent':20s}{'Item':16s}{'Score':>7s}{'# Episode':>11s}{'Cond. Rate':>12s}{'Rate':>9s}"]
+    lines = [
+        f"{'Agent':20s}{'Item':16s}{'Score':>7s}{'# Episode':>11s}{'Cond. Rate':>12s}{'Rate':>9s}"
+    ]
     for i, row in enumerate(table["rows"]):
         first = i == 0 or table["rows"][i - 1]["agent"] != row["agent"]
         agent = rate[row["agent"]]
         lines.append(
-            f"{row['agent'] if first else '':20s}{row['item']:16s}{row['score']:7d}{row['episodes']:11d}"
-            + (f"{_percent(agent['conditional_rate']):>12s}{_percent(agent['rate']):>9s}" if first else "")
+            f"{row['agent'] if first else '':20s}{row['item']:16s}"
+            f"{row['score']:7d}{row['episodes']:11d}"
+            + (
+                f"{_percent(agent['conditional_rate']):>12s}{_percent(agent['rate']):>9s}"
+                if first
+                else ""
+            )
         )
     lines.append(
         f"mean score {table['mean_score']:.2f} +- {table['score_se']:.2f} (s.e.) over "
@@ -198,34 +221,74 @@ def format_table3(table: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-# ------------------------------------------------------------------------------------------------ playing
+# ------------------------------------------------------------------------------------- playing
 class Hierarchy:
-    """SEIHAI's composition: the scheduler picks each env's phase from its observation and that phase's agent
-    acts, on its own envs' rows only (one network pass per env step). Agents keep per-env state (frame stacks,
-    exploration schedules) by env index (``env_ids``); an env handed to an agent this step (or starting an
-    episode) is flagged in the agent's ``reset_mask``, so the agent starts it afresh."""
+    """SEIHAI's composition: the scheduler picks each env's phase from its observation and that
+    phase's agent acts, on its own envs' rows only (one network pass per env step). Agents keep
+    per-env state (frame stacks, exploration schedules) by env index (``env_ids``); an env handed to
+    an agent this step (or starting an episode) is flagged in the agent's ``reset_mask``, so the
+    agent starts it afresh.
 
-    def __init__(self, scheduler: Any, agents: list[Any]):
-        self.scheduler, self.agents = scheduler, agents
+    ``gated`` (past the paper): the scheduler's phase is capped at the furthest phase whose division
+    event (seihai.PHASE_GATES) the episode's sparse rewards have paid, read through
+    ``observe_reward``. The scheduler sees only the obfuscated vector, and off the demos'
+    distribution it sends envs ahead, e.g. to SearchDiamond without an iron pickaxe; the rewards say
+    which phases cannot have begun."""
+
+    def __init__(self, scheduler: Any, agents: list[Any], gated: bool = False):
+        self.scheduler, self.agents, self.gated = scheduler, agents, gated
         self.phase = np.zeros(0, dtype=np.int64)  # each env's phase at its last step (-1: none yet)
-        self.phase_steps = np.zeros(len(agents), dtype=np.int64)  # env steps each agent acted (diagnostic)
+        # each env's sparse payments this episode
+        self.paid = np.zeros((0, len(REWARD_BITS)), dtype=np.int64)
+        # env steps each agent acted (diagnostic)
+        self.phase_steps = np.zeros(len(agents), dtype=np.int64)
+
+    def _grow(self, rows: np.ndarray) -> None:
+        if rows.size and rows.max() >= len(self.phase):
+            grow = rows.max() + 1 - len(self.phase)
+            self.phase = np.concatenate([self.phase, np.full(grow, -1)])
+            self.paid = np.concatenate(
+                [self.paid, np.zeros((grow, len(REWARD_BITS)), dtype=np.int64)]
+            )
+
+    def observe_reward(self, reward: np.ndarray, env_ids: np.ndarray) -> None:
+        """Count the sparse rewards the envs ``env_ids`` were just paid (the rollout calls this
+        after each step)."""
+        self._grow(np.asarray(env_ids))
+        self.paid[env_ids] += reward_counts(reward)
+
+    def allowed_phase(self, rows: np.ndarray) -> np.ndarray:
+        """(len(rows),) the furthest phase each env's payments so far allow."""
+        allowed = np.zeros(len(rows), dtype=np.int64)
+        for phase, (value, times) in enumerate(seihai.PHASE_GATES, start=1):
+            paid = self.paid[rows, int(np.flatnonzero(REWARD_BITS == value)[0])] >= times
+            allowed = np.where(paid, phase, allowed)
+        return allowed
 
     def act(
-        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+        self,
+        obs: dict[str, np.ndarray],
+        reset_mask: np.ndarray | None = None,
+        env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
         rows = seihai.env_rows(env_ids, len(obs["vector"]))
         if env_ids is None and len(rows) != len(self.phase):
-            self.phase = np.zeros(0, dtype=np.int64)
-        if rows.size and rows.max() >= len(self.phase):
-            self.phase = np.concatenate([self.phase, np.full(rows.max() + 1 - len(self.phase), -1)])
+            self.phase, self.paid = self.phase[:0], self.paid[:0]
+        self._grow(rows)
+        if reset_mask is not None:
+            self.paid[rows[reset_mask]] = 0  # a new episode has been paid nothing
         phase = self.scheduler.predict(obs)
+        if self.gated:
+            phase = np.minimum(phase, self.allowed_phase(rows))
         handed_over = phase != self.phase[rows]
         if reset_mask is not None:
             handed_over |= reset_mask
         action = np.zeros((len(phase), 64), dtype=np.float32)
         for p in np.unique(phase):
             mine = np.flatnonzero(phase == p)
-            action[mine] = self.agents[p].act(seihai.take_rows(obs, mine), handed_over[mine], rows[mine])
+            action[mine] = self.agents[p].act(
+                seihai.take_rows(obs, mine), handed_over[mine], rows[mine]
+            )
         self.phase[rows] = phase
         self.phase_steps += np.bincount(phase, minlength=len(self.agents))
         return action
@@ -234,19 +297,26 @@ class Hierarchy:
 def play_obtain_diamond(
     policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, max_steps: int, seed: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(episodes, len(REWARD_BITS)) reward values each env's first ObtainDiamond episode was paid (sparse env
-    ``env_id``, ``max_steps`` steps at most; env i plays the world of ``seed + i``), and (episodes,) its steps.
-    ``policy.act(obs, reset_mask, env_ids)`` acts only for the episodes still running."""
+    """(episodes, len(REWARD_BITS)) reward values each env's first ObtainDiamond episode was paid
+    (sparse env ``env_id``, ``max_steps`` steps at most; env i plays the world of ``seed + i``), and
+    (episodes,) its steps. ``policy.act(obs, reset_mask, env_ids)`` acts only for the episodes still
+    running."""
     envs = mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps)
-    counts, steps = np.zeros((episodes, len(REWARD_BITS)), dtype=np.int64), np.zeros(episodes, dtype=np.int64)
+    counts, steps = (
+        np.zeros((episodes, len(REWARD_BITS)), dtype=np.int64),
+        np.zeros(episodes, dtype=np.int64),
+    )
     start = time.time()
-    for step, (reward, _, live) in enumerate(seihai.play_first_episodes(policy, envs, seed, max_steps), start=1):
+    for step, (reward, _, live) in enumerate(
+        seihai.play_first_episodes(policy, envs, seed, max_steps), start=1
+    ):
         counts[live] += reward_counts(reward[live])
         steps += live
         if step % PROGRESS_EVERY == 0:
             print(
-                f"  step {step}/{max_steps}: {int(live.sum())} of {episodes} episodes running, mean score so far "
-                f"{(counts @ REWARD_BITS).mean():.2f}, SPS={int(step * episodes / (time.time() - start))}",
+                f"  step {step}/{max_steps}: {int(live.sum())} of {episodes} episodes running, "
+                f"mean score so far {(counts @ REWARD_BITS).mean():.2f}, "
+                f"SPS={int(step * episodes / (time.time() - start))}",
                 flush=True,
             )
     envs.close()
@@ -272,13 +342,13 @@ def evaluate(
     }
 
 
-# ------------------------------------------------------------------------------------------------ the pipeline
+# ------------------------------------------------------------------------------------- the pipeline
 @dataclass(frozen=True)
 class Component:
-    """One component script: its module, artifact file, the flags ``--quick`` adds to its defaults, (flag,
-    artifact) pairs naming the other artifacts it builds on, flags it always runs with (a baseline made by
-    another script, or another configuration of its own), and the flags it needs on real MineRL (its env ids;
-    no phase-start evaluation, which needs mineworld)."""
+    """One component script: its module, artifact file, the flags ``--quick`` adds to its defaults,
+    (flag, artifact) pairs naming the other artifacts it builds on, flags it always runs with (a
+    baseline made by another script, or another configuration of its own), and the flags it needs on
+    real MineRL (its env ids; no phase-start evaluation, which needs mineworld)."""
 
     module: str
     artifact: str
@@ -295,7 +365,8 @@ class Component:
 
     @property
     def name(self) -> str:
-        """The stage's name: the script's, or the artifact's for another configuration of a script."""
+        """The stage's name: the script's, or the artifact's for another configuration of a
+        script."""
         return Path(self.artifact).stem if self.flags else self.module
 
 
@@ -306,7 +377,12 @@ CODEBOOKS = Component(
     False,
     minerl_flags=(),
 )
-CHOPTREE_MINERL_FLAGS = ("--treechop-env-id", seihai.TREECHOP, "--env-id", seihai.OBTAIN_DIAMOND_DENSE)
+CHOPTREE_MINERL_FLAGS = (
+    "--treechop-env-id",
+    seihai.TREECHOP,
+    "--env-id",
+    seihai.OBTAIN_DIAMOND_DENSE,
+)
 CHOPTREE_QUICK_FLAGS = (
     "--total-steps",
     "1000",
@@ -327,53 +403,78 @@ PAPER_AGENTS = (
     Component("craft_wooden", "craft_wooden.pt", ("--eval-episodes", "0")),
     Component("digstone", "digstone.pt", ("--epochs", "1", "--eval-episodes", "0")),
     Component("craft_stone", "craft_stone.pt", ("--eval-episodes", "0")),
-    Component("random_search", "random_search.pt", ("--eval-episodes", "0"), inputs=(("--digstone", "digstone.pt"),)),
+    Component(
+        "random_search",
+        "random_search.pt",
+        ("--eval-episodes", "0"),
+        inputs=(("--digstone", "digstone.pt"),),
+    ),
 )
 SCHEDULER = Component("scheduler", "scheduler.pt", ("--eval-episodes", "0"))
-# The paper-faithful hierarchy ("SEIHAI (paper)"): after the first iron ore, RandomSearch with its exploration
-# threshold at one ("in the hope that it can obtain any left items by luck"); its scheduler splits there.
+# The paper-faithful hierarchy ("SEIHAI (paper)"): after the first iron ore, RandomSearch with its
+# exploration threshold at one ("in the hope that it can obtain any left items by luck"); its
+# scheduler splits there.
 RANDOM_SEARCH_AT_ONE = Component(
     "random_search",
     "random_search_one.pt",
     inputs=(("--digstone", "digstone.pt"),),
-    flags=("--start-threshold", "1", "--eval-episodes", "0"),  # its actions are random_search's random_actions
+    # its actions are random_search's random_actions
+    flags=("--start-threshold", "1", "--eval-episodes", "0"),
 )
 PAPER_SCHEDULER = Component(
     "scheduler", "scheduler_paper.pt", ("--eval-episodes", "0"), flags=("--iron-threshold", "1")
 )
-# Past the paper (issue #13, "SEIHAI"): RandomSearch until the learned iron threshold of iron ores, then the
-# smelting and crafting agent, then the diamond search trained on its phase's demos.
+# Past the paper (issue #13, "SEIHAI"): RandomSearch until the learned iron threshold of iron ores,
+# then the smelting and crafting agent, then the diamond search trained on its phase's demos.
 EXTENDED_AGENTS = (
     *PAPER_AGENTS,
     Component("craft_iron", "craft_iron.pt", ("--eval-episodes", "0")),
     Component(
-        "search_ore", "search_diamond.pt", ("--epochs", "1", "--eval-episodes", "0"), flags=("--phase", "SearchDiamond")
+        "search_ore",
+        "search_diamond.pt",
+        ("--epochs", "1", "--eval-episodes", "0"),
+        flags=("--phase", "SearchDiamond"),
     ),
 )
 HIERARCHIES = {
-    "SEIHAI (paper)": (PAPER_AGENTS + (RANDOM_SEARCH_AT_ONE, RANDOM_SEARCH_AT_ONE), PAPER_SCHEDULER),
+    "SEIHAI (paper)": (
+        PAPER_AGENTS + (RANDOM_SEARCH_AT_ONE, RANDOM_SEARCH_AT_ONE),
+        PAPER_SCHEDULER,
+    ),
     "SEIHAI": (EXTENDED_AGENTS, SCHEDULER),
 }
 AGENTS = EXTENDED_AGENTS  # the default hierarchy's agents in PHASES order
-# The flat baselines: one policy for the whole task over every phase's actions (crafting included), seeing the
-# pov and the observation vector (flat_bc.py; choptree.py's SQIL without the hierarchy).
+# The flat baselines: one policy for the whole task over every phase's actions (crafting included),
+# seeing the pov and the observation vector (flat_bc.py; choptree.py's SQIL without the hierarchy).
 FLAT_BC_QUICK_FLAGS = ("--max-epochs", "1", "--eval-episodes", "0")
 FLAT_BC = Component("flat_bc", "flat_bc.pt", FLAT_BC_QUICK_FLAGS)
 FLAT_BC_GRU = Component(
-    "flat_bc", "flat_bc_gru.pt", FLAT_BC_QUICK_FLAGS + ("--seq-len", "8", "--streams", "4"), flags=("--memory", "gru")
+    "flat_bc",
+    "flat_bc_gru.pt",
+    FLAT_BC_QUICK_FLAGS + ("--seq-len", "8", "--streams", "4"),
+    flags=("--memory", "gru"),
 )
-# Flat SQIL gets the env frames the hierarchy's ChopTree uses, all in ObtainDiamond, with the whole demos.
+# Flat SQIL gets the env frames the hierarchy's ChopTree uses, all in ObtainDiamond, with the whole
+# demos.
 FLAT_SQIL = Component(
     "choptree",
     "flat_sqil.pt",
     CHOPTREE_QUICK_FLAGS,
-    flags=("--treechop-fraction", "0", "--no-truncate-demos", "--action-set", "flat", "--obs-vector"),
+    flags=(
+        "--treechop-fraction",
+        "0",
+        "--no-truncate-demos",
+        "--action-set",
+        "flat",
+        "--obs-vector",
+    ),
     minerl_flags=CHOPTREE_MINERL_FLAGS,
 )
 # --compare's methods in the order they are printed; the hierarchies last.
 METHODS = ("random", "flat BC", "flat BC (GRU)", "flat SQIL", "SEIHAI (paper)", "SEIHAI")
 BASELINES = {"flat BC": FLAT_BC, "flat BC (GRU)": FLAT_BC_GRU, "flat SQIL": FLAT_SQIL}
-# Every component script by module name, so that the dependencies are imports a reader and a tool can see.
+# Every component script by module name, so that the dependencies are imports a reader and a tool
+# can see.
 SCRIPTS = {
     m.__name__: m
     for m in (
@@ -389,31 +490,36 @@ SCRIPTS = {
         search_ore,
     )
 }
-# The scripts with a --threads flag: they get run_hierarchy's --threads, so that --workers N jobs of T threads each
-# never ask for more threads than cores (torch stalls badly when its threads outnumber the idle cores).
+# The scripts with a --threads flag: they get run_hierarchy's --threads, so that --workers N jobs of
+# T threads each never ask for more threads than cores (torch stalls badly when its threads
+# outnumber the idle cores).
 THREADED = ("choptree", "digstone", "flat_bc", "search_ore")
 QUICK_DATASET = {"treechop": 6, "obtain_diamond": 8}
-IRON_THRESHOLD_SCRIPTS = ("scheduler", "craft_iron", "search_ore")  # their artifacts record the iron threshold
+# their artifacts record the iron threshold
+IRON_THRESHOLD_SCRIPTS = ("scheduler", "craft_iron", "search_ore")
 
 
 @dataclass
 class Pipeline:
-    """Where things are, how big they are made and with which training seed; ``stages`` records each stage's
-    wall time."""
+    """Where things are, how big they are made and with which training seed; ``stages`` records each
+    stage's wall time."""
 
     data_dir: Path
     artifacts: Path
     quick: bool
     device: str
-    minerl: bool = False  # real MineRL data and envs: never write a dataset, pass the components MineRL flags
+    # real MineRL data and envs: never write a dataset, pass the components MineRL flags
+    minerl: bool = False
     seed: int = 1  # every component is trained with --seed seed
-    threads: int = 2  # torch CPU threads of the scripts that take --threads (the pixel agents, flat BC)
+    # torch CPU threads of the scripts that take --threads (the pixel agents, flat BC)
+    threads: int = 2
     stages: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def run_prefix(self) -> str:
-        """``runs/`` subdirectory of this pipeline's metrics: the artifacts directory's name and a hash of its
-        full path, so two pipelines with different --artifacts never write to the same run."""
+        """``runs/`` subdirectory of this pipeline's metrics: the artifacts directory's name and a
+        hash of its full path, so two pipelines with different --artifacts never write to the same
+        run."""
         return f"{self.artifacts.name}-{seihai.hash_strings([str(self.artifacts.resolve())])[:8]}"
 
     def path(self, component: Component) -> Path:
@@ -428,11 +534,14 @@ class Pipeline:
         return result
 
     def ensure_dataset(self) -> None:
-        """Write the dataset if any of its three parts is absent or empty (an interrupted write is completed);
-        a dataset already there is used as it is, whatever its size."""
+        """Write the dataset if any of its three parts is absent or empty (an interrupted write is
+        completed); a dataset already there is used as it is, whatever its size."""
         envs = (seihai.TREECHOP, seihai.OBTAIN_DIAMOND, seihai.OBTAIN_DIAMOND_DENSE)
         try:
-            have = {env: len(mineworld.data.make(env, data_dir=self.data_dir).get_trajectory_names()) for env in envs}
+            have = {
+                env: len(mineworld.data.make(env, data_dir=self.data_dir).get_trajectory_names())
+                for env in envs
+            }
         except mineworld.data.DatasetError:
             have = {env: 0 for env in envs}
         if min(have.values()) > 0:
@@ -450,7 +559,8 @@ class Pipeline:
         expect = {"data_fingerprint": seihai.demos_fingerprint(str(self.data_dir))}
         try:
             codebooks = seihai.load_codebooks(self.path(CODEBOOKS), expect=expect)
-            codebooks.iron_threshold  # noqa: B018 - codebooks older than issue #13 lack it and are rebuilt
+            # codebooks older than issue #13 lack it and are rebuilt
+            codebooks.iron_threshold  # noqa: B018
             return codebooks
         except (FileNotFoundError, seihai.ArtifactMismatchError) as why:
             print(f"codebooks missing or unusable, rebuilding them: {why}")
@@ -487,26 +597,34 @@ class Pipeline:
         args = module.parse_args(self.flags(component, *extra))
         self.stage(component.name, lambda: module.train(args))
 
-    def ensure(self, component: Component, codebooks: seihai.Codebooks, *extra: str) -> dict[str, Any]:
-        """The component's artifact metadata, training it first if it is missing or made for other codebooks
-        (or, past the paper, for another iron threshold)."""
+    def ensure(
+        self, component: Component, codebooks: seihai.Codebooks, *extra: str
+    ) -> dict[str, Any]:
+        """The component's artifact metadata, training it first if it is missing or made for other
+        codebooks (or, past the paper, for another iron threshold)."""
         expect = {"codebook_fingerprint": codebooks.fingerprint}
         if component.module in IRON_THRESHOLD_SCRIPTS:
             flags = component.flags
-            given = flags[flags.index("--iron-threshold") + 1] if "--iron-threshold" in flags else None
+            given = (
+                flags[flags.index("--iron-threshold") + 1] if "--iron-threshold" in flags else None
+            )
             expect["iron_threshold"] = codebooks.iron_threshold if given is None else int(given)
         try:
-            self.load(component, expect)  # the script's own loader: it knows every reason to refuse its file
+            # the script's own loader: it knows every reason to refuse its file
+            self.load(component, expect)
         except (FileNotFoundError, seihai.ArtifactMismatchError) as why:
             print(f"{component.name} missing or unusable, rebuilding it: {why}")
             self.run_script(component, *extra)
-        return seihai.load_artifact(self.path(component), expect, script=f"{component.module}.py")[1]
+        return seihai.load_artifact(self.path(component), expect, script=f"{component.module}.py")[
+            1
+        ]
 
     def load(self, component: Component, expect: dict[str, Any] | None = None) -> Any:
         return component.script.load_policy(str(self.path(component)), self.device, expect=expect)
 
     def choptree_frames(self) -> int:
-        """The env frames the hierarchy's ChopTree trains on with this pipeline's flags (flat SQIL's budget)."""
+        """The env frames the hierarchy's ChopTree trains on with this pipeline's flags (flat SQIL's
+        budget)."""
         return choptree.parse_args(self.flags(AGENTS[0])).total_steps
 
 
@@ -516,7 +634,9 @@ def env_frames(meta: dict[str, Any]) -> int:
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument(
         "--data-dir",
         type=cli.output_dir,
@@ -549,11 +669,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="evaluate only these methods (default: SEIHAI, or all of them with --compare)",
     )
     parser.add_argument(
+        "--gate",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="past the paper: cap SEIHAI's scheduler at the furthest phase whose division event "
+        "the episode's sparse rewards have paid (SEIHAI (paper) is never gated)",
+    )
+    parser.add_argument(
         "--env-id",
         type=cli.env_id,
         default=seihai.ENV_ID,
-        help="the env played (sparse ObtainDiamond): a mineworld id, or MineRLObtainDiamondVectorObf-v0 "
-        "with real MineRL data and minerl installed",
+        help="the env played (sparse ObtainDiamond): a mineworld id, or "
+        "MineRLObtainDiamondVectorObf-v0 with real MineRL data and minerl installed",
     )
     parser.add_argument(
         "--episodes",
@@ -565,14 +692,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--max-steps",
         type=cli.positive_int,
         default=None,
-        help="step limit of each evaluation episode (default: the env's 6000, or 1000 with --quick)",
+        help="step limit of each evaluation episode (default: the env's 6000, or 1000 with "
+        "--quick)",
     )
     parser.add_argument(
         "--seeds",
         type=cli.seed,
         nargs="+",
         default=[1],
-        help="training seeds: every component (and baseline) is trained and evaluated once per seed",
+        help="training seeds: every component (and baseline) is trained and evaluated once per "
+        "seed",
     )
     parser.add_argument(
         "--eval-seed",
@@ -600,15 +729,22 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=10_000,
         help="bootstrap resamples of the 95%% confidence intervals",
     )
-    parser.add_argument("--json", type=cli.output_file, default=None, help="also write the tables as JSON here")
+    parser.add_argument(
+        "--json", type=cli.output_file, default=None, help="also write the tables as JSON here"
+    )
     parser.add_argument(
         "--capture-video",
         action="store_true",
-        help=f"also film {video.EPISODES} SEIHAI episodes (fresh agents, the first evaluation worlds) "
-        "into videos/<artifacts>-<hash>/hierarchy/, beside its runs/ (needs requirements-viz.txt)",
+        help=f"also film {video.EPISODES} SEIHAI episodes (fresh agents, the first evaluation "
+        "worlds) into videos/<artifacts>-<hash>/hierarchy/, beside its runs/ (needs "
+        "requirements-viz.txt)",
     )
-    parser.add_argument("--threads", type=cli.positive_int, default=2, help="torch CPU threads of each job")
-    parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device of the agents")
+    parser.add_argument(
+        "--threads", type=cli.positive_int, default=2, help="torch CPU threads of each job"
+    )
+    parser.add_argument(
+        "--device", type=seihai.torch_device, default="cpu", help="torch device of the agents"
+    )
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     args.data_dir = args.data_dir or ("data_quick" if args.quick else "data")
@@ -622,10 +758,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-# ------------------------------------------------------------------------------------------------ jobs
+# ------------------------------------------------------------------------------------- jobs
 def seed_pipeline(args: argparse.Namespace, seed: int) -> Pipeline:
-    """The pipeline of one training seed: ``--artifacts`` itself for a single seed, else its seed<k> subdirectory."""
-    artifacts = Path(args.artifacts) if len(args.seeds) == 1 else Path(args.artifacts) / f"seed{seed}"
+    """The pipeline of one training seed: ``--artifacts`` itself for a single seed, else its seed<k>
+    subdirectory."""
+    artifacts = (
+        Path(args.artifacts) if len(args.seeds) == 1 else Path(args.artifacts) / f"seed{seed}"
+    )
     return Pipeline(
         Path(args.data_dir),
         artifacts,
@@ -637,11 +776,14 @@ def seed_pipeline(args: argparse.Namespace, seed: int) -> Pipeline:
     )
 
 
-def run_job(args: argparse.Namespace, seed: int, method: str, cwd: str | None = None) -> dict[str, Any]:
-    """One (seed, method) job: make the method's artifacts for this seed if missing, then evaluate it on the
-    evaluation worlds. Returns evaluate()'s result plus the env frames its training used and the job's stages.
-    Jobs are independent once the seed's codebooks exist (main makes them first). ``cwd``: the directory the
-    relative paths (data, artifacts, runs/) are relative to, for a job running in another process."""
+def run_job(
+    args: argparse.Namespace, seed: int, method: str, cwd: str | None = None
+) -> dict[str, Any]:
+    """One (seed, method) job: make the method's artifacts for this seed if missing, then evaluate
+    it on the evaluation worlds. Returns evaluate()'s result plus the env frames its training used
+    and the job's stages. Jobs are independent once the seed's codebooks exist (main makes them
+    first). ``cwd``: the directory the relative paths (data, artifacts, runs/) are relative to, for
+    a job running in another process."""
     if cwd is not None:
         os.chdir(cwd)
     pipeline = seed_pipeline(args, seed)
@@ -652,7 +794,8 @@ def run_job(args: argparse.Namespace, seed: int, method: str, cwd: str | None = 
     if method in HIERARCHIES:
         agents, schedule = HIERARCHIES[method]
         metas = {c.name: pipeline.ensure(c, codebooks) for c in (*agents, schedule)}
-        policy = Hierarchy(pipeline.load(schedule), [pipeline.load(c) for c in agents])
+        gated = args.gate and method == "SEIHAI"
+        policy = Hierarchy(pipeline.load(schedule), [pipeline.load(c) for c in agents], gated)
         frames = {name: env_frames(meta) for name, meta in metas.items()}
         extra["env_frames"] = {**frames, "total": sum(frames.values())}
     elif method == "random":
@@ -660,22 +803,27 @@ def run_job(args: argparse.Namespace, seed: int, method: str, cwd: str | None = 
         extra["env_frames"] = {"total": 0}
     else:
         component = BASELINES[method]
-        budget = ("--total-steps", str(pipeline.choptree_frames())) if component is FLAT_SQIL else ()
+        budget = (
+            ("--total-steps", str(pipeline.choptree_frames())) if component is FLAT_SQIL else ()
+        )
         meta = pipeline.ensure(component, codebooks, *budget)
         policy = pipeline.load(component)
         extra["env_frames"] = {"total": env_frames(meta)}
     seihai.seed_everything(seed)
     result = pipeline.stage(
         f"evaluate {method} (seed {seed})",
-        lambda: evaluate(policy, args.env_id, env_kwargs, args.episodes, args.max_steps, args.eval_seed),
+        lambda: evaluate(
+            policy, args.env_id, env_kwargs, args.episodes, args.max_steps, args.eval_seed
+        ),
     )
     if method == "SEIHAI (paper)":  # its Table 3 has the paper's five agents
         result.update(table3(result["milestones"], result["scores"], paper=True))
     if method in HIERARCHIES:
         result["agent_steps"] = dict(zip(seihai.PHASES, policy.phase_steps.tolist()))
-    if method in HIERARCHIES and args.capture_video:  # fresh agents: filming neither depends on nor changes the play
+    # fresh agents: filming neither depends on nor changes the play
+    if method in HIERARCHIES and args.capture_video:
         agents, schedule = HIERARCHIES[method]
-        filmed = Hierarchy(pipeline.load(schedule), [pipeline.load(c) for c in agents])
+        filmed = Hierarchy(pipeline.load(schedule), [pipeline.load(c) for c in agents], gated)
         result["videos"] = pipeline.stage(
             f"film {method} (seed {seed})",
             lambda: video.record_hierarchy_episodes(
@@ -694,27 +842,34 @@ def run_job(args: argparse.Namespace, seed: int, method: str, cwd: str | None = 
 
 
 def run_jobs(args: argparse.Namespace, jobs: list[tuple[int, str]]) -> list[dict[str, Any]]:
-    """Run the (seed, method) jobs here one after another, in ``--workers`` local processes, or as Ray tasks."""
+    """Run the (seed, method) jobs here one after another, in ``--workers`` local processes, or as
+    Ray tasks."""
     if args.ray_address:
         import ray  # optional: requirements-ray.txt
 
         if not ray.is_initialized():
             ray.init(address=None if args.ray_address == "local" else args.ray_address)
-        # Each task imports this project and resolves paths as the driver does: on a cluster, every node needs
-        # the project at the same path and the data and artifacts on a shared filesystem.
+        # Each task imports this project and resolves paths as the driver does: on a cluster, every
+        # node needs the project at the same path and the data and artifacts on a shared filesystem.
         here = str(Path(__file__).resolve().parent)
-        remote_job = ray.remote(run_job).options(num_cpus=args.threads, runtime_env={"env_vars": {"PYTHONPATH": here}})
-        return ray.get([remote_job.remote(args, seed, method, os.getcwd()) for seed, method in jobs])
+        remote_job = ray.remote(run_job).options(
+            num_cpus=args.threads, runtime_env={"env_vars": {"PYTHONPATH": here}}
+        )
+        return ray.get(
+            [remote_job.remote(args, seed, method, os.getcwd()) for seed, method in jobs]
+        )
     if args.workers > 1:
-        context = multiprocessing.get_context("spawn")  # fresh interpreters: no forked torch thread pools
+        # fresh interpreters: no forked torch thread pools
+        context = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(args.workers, mp_context=context) as pool:
             return list(pool.map(run_job, [args] * len(jobs), *zip(*jobs)))
     return [run_job(args, seed, method) for seed, method in jobs]
 
 
-# ------------------------------------------------------------------------------------------------ statistics
+# ------------------------------------------------------------------------------------- statistics
 def interquartile_mean(scores: np.ndarray) -> float:
-    """The mean of the middle half of the scores (rliable's IQM: a quarter trimmed from each end)."""
+    """The mean of the middle half of the scores (rliable's IQM: a quarter trimmed from each
+    end)."""
     scores = np.sort(np.asarray(scores, dtype=np.float64))
     cut = int(0.25 * len(scores))
     return float(scores[cut : len(scores) - cut].mean())
@@ -726,29 +881,40 @@ def bootstrap_ci(
     samples: int,
     rng: np.random.Generator,
 ) -> tuple[float, float]:
-    """95% percentile interval of ``statistic`` (of the pooled episode scores) under a two-level bootstrap:
-    resample the training seeds, then each drawn seed's episodes, so the interval holds both the seed-to-seed
-    and the world-to-world variation."""
+    """95% percentile interval of ``statistic`` (of the pooled episode scores) under a two-level
+    bootstrap: resample the training seeds, then each drawn seed's episodes, so the interval holds
+    both the seed-to-seed and the world-to-world variation."""
     values = np.empty(samples)
     for b in range(samples):
         seeds = rng.integers(len(per_seed), size=len(per_seed))
         values[b] = statistic(
-            np.concatenate([per_seed[s][rng.integers(len(per_seed[s]), size=len(per_seed[s]))] for s in seeds])
+            np.concatenate(
+                [per_seed[s][rng.integers(len(per_seed[s]), size=len(per_seed[s]))] for s in seeds]
+            )
         )
     low, high = np.percentile(values, [2.5, 97.5])
     return float(low), float(high)
 
 
 def summarize(per_seed: dict[int, dict[str, Any]], samples: int, seed: int = 0) -> dict[str, Any]:
-    """Per method: each seed's mean score, the mean over seeds and the IQM over all episodes, each with a 95%
-    bootstrap interval, and the mean over seeds of each agent's rate."""
+    """Per method: each seed's mean score, the mean over seeds and the IQM over all episodes, each
+    with a 95% bootstrap interval, and the mean over seeds of each agent's rate."""
     rng = np.random.default_rng(seed)
     summary = {}
     methods = [m for m in METHODS if all(m in results for results in per_seed.values())]
     for method in methods:
-        scores = [np.asarray(results[method]["scores"], dtype=np.float64) for results in per_seed.values()]
+        scores = [
+            np.asarray(results[method]["scores"], dtype=np.float64) for results in per_seed.values()
+        ]
         rates = {
-            goal: float(np.mean([goal_rate(results[method]["milestones"], goal) for results in per_seed.values()]))
+            goal: float(
+                np.mean(
+                    [
+                        goal_rate(results[method]["milestones"], goal)
+                        for results in per_seed.values()
+                    ]
+                )
+            )
             for goal in AGENT_GOALS.values()
         }
         summary[method] = {
@@ -759,7 +925,9 @@ def summarize(per_seed: dict[int, dict[str, Any]], samples: int, seed: int = 0) 
             "iqm_ci95": bootstrap_ci(scores, interquartile_mean, samples, rng),
             "rates": rates,
             "episodes": int(sum(len(s) for s in scores)),
-            "env_frames": int(np.mean([results[method]["env_frames"]["total"] for results in per_seed.values()])),
+            "env_frames": int(
+                np.mean([results[method]["env_frames"]["total"] for results in per_seed.values()])
+            ),
         }
     return summary
 
@@ -779,15 +947,16 @@ def format_summary(summary: dict[str, Any], seeds: list[int]) -> str:
             + f"{s['env_frames']:14d}"
         )
     lines.append(
-        f"{len(seeds)} training seed(s) {seeds}, {summary[next(iter(summary))]['episodes'] // len(seeds)} "
-        f"episodes each; rates are means over seeds"
+        f"{len(seeds)} training seed(s) {seeds}, "
+        f"{summary[next(iter(summary))]['episodes'] // len(seeds)} episodes each; rates are means "
+        "over seeds"
     )
     return "\n".join(lines)
 
 
 def main(args: argparse.Namespace) -> dict[str, Any]:
-    """Make what is missing, evaluate SEIHAI (and with --compare the baselines) once per training seed, print
-    and return the tables."""
+    """Make what is missing, evaluate SEIHAI (and with --compare the baselines) once per training
+    seed, print and return the tables."""
     start = time.time()
     setup = []
     for seed in args.seeds:  # the dataset, then each seed's codebooks: every job builds on them
@@ -796,10 +965,14 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
         pipeline.codebooks()
         setup += pipeline.stages
     methods = (
-        tuple(m for m in METHODS if m in args.methods) if args.methods else METHODS if args.compare else ("SEIHAI",)
+        tuple(m for m in METHODS if m in args.methods)
+        if args.methods
+        else METHODS
+        if args.compare
+        else ("SEIHAI",)
     )
-    # The hierarchies' jobs first: they are the longest (their agents and a scheduler to train), so --workers ends
-    # sooner; SEIHAI before SEIHAI (paper), which reuses its five agents.
+    # The hierarchies' jobs first: they are the longest (their agents and a scheduler to train), so
+    # --workers ends sooner; SEIHAI before SEIHAI (paper), which reuses its five agents.
     jobs = [
         (seed, method)
         for method in sorted(methods, key=lambda m: (m not in HIERARCHIES, m != "SEIHAI"))
@@ -811,15 +984,26 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     for seed, method in [(seed, m) for m in methods if m in HIERARCHIES for seed in args.seeds]:
         table = per_seed[seed][method]
         print(
-            f"\nTable 3 ({method}, training seed {seed}, {args.episodes} episodes of at most {args.max_steps} "
-            f"steps, worlds {args.eval_seed}+i):"
+            f"\nTable 3 ({method}, training seed {seed}, {args.episodes} episodes of at most "
+            f"{args.max_steps} steps, worlds {args.eval_seed}+i):"
         )
         print(format_table3(table))
-        print("steps each agent acted: " + ", ".join(f"{k} {v}" for k, v in table["agent_steps"].items()))
-        print("env frames used in training: " + ", ".join(f"{k} {v}" for k, v in table["env_frames"].items()))
+        print(
+            "steps each agent acted: "
+            + ", ".join(f"{k} {v}" for k, v in table["agent_steps"].items())
+        )
+        print(
+            "env frames used in training: "
+            + ", ".join(f"{k} {v}" for k, v in table["env_frames"].items())
+        )
     summary = summarize(per_seed, args.bootstrap_samples)
     print("\n" + format_summary(summary, args.seeds))
-    stages = setup + [stage for results in per_seed.values() for r in results.values() for stage in r.pop("stages")]
+    stages = setup + [
+        stage
+        for results in per_seed.values()
+        for r in results.values()
+        for stage in r.pop("stages")
+    ]
     result = {
         "summary": summary,
         "per_seed": {str(k): v for k, v in per_seed.items()},

@@ -1,22 +1,27 @@
-"""The Scheduler (SEIHAI paper, Method: "The Scheduler"): a supervised classifier picking the agent to run.
+"""The Scheduler (SEIHAI paper, Method: "The Scheduler"): a supervised classifier picking the agent
+to run.
 
-Each ObtainDiamond demo is split into phases at its division points (seihai.division_points, from the dense and
-sparse rewards, with the thresholds discretize.py learned), and every observation is labelled with its phase. A
-fully connected network (two hidden layers of 64) learns observation -> phase. Past the paper (issue #13), the
-split has seven phases: the paper's five, then CraftIronPickaxe once the learned iron threshold of iron ores is
-held and SearchDiamond once the iron pickaxe is made. ``--iron-threshold 1`` splits at the first iron ore
-instead, where the paper's RandomSearch turns fully random (run_hierarchy.py --paper-faithful).
+Each ObtainDiamond demo is split into phases at its division points (seihai.division_points, from
+the dense and sparse rewards, with the thresholds discretize.py learned), and every observation is
+labelled with its phase. A fully connected network (two hidden layers of 64) learns
+observation -> phase. Past the paper (issue #13), the split has seven phases: the paper's five, then
+CraftIronPickaxe once the learned iron threshold of iron ores is held and SearchDiamond once the
+iron pickaxe is made. ``--iron-threshold 1`` splits at the first iron ore instead, where the paper's
+RandomSearch turns fully random (run_hierarchy.py --paper-faithful).
 
 Input: the observation vector only. Every division point is defined by the inventory (logs
-collected, wooden pickaxe made, cobblestones collected, stone pickaxe and furnace made), which the vector
-carries and the pov does not; the pov would only add scene noise and cost. Its one use would be ChopTree vs
-CraftWoodenPickaxe before the threshold's last log, which the demos label ChopTree anyway.
+collected, wooden pickaxe made, cobblestones collected, stone pickaxe and furnace made), which the
+vector carries and the pov does not; the pov would only add scene noise and cost. Its one use would
+be ChopTree vs CraftWoodenPickaxe before the threshold's last log, which the demos label ChopTree
+anyway.
 
-Phases are imbalanced (RandomSearch holds most steps), so the loss weights classes by inverse frequency and
-the report gives the confusion matrix and the balanced accuracy besides the plain one. Online it resets
-mineworld into each phase's start (seihai.phase_starts) and checks the phase it picks.
+Phases are imbalanced (RandomSearch holds most steps), so the loss weights classes by inverse
+frequency and the report gives the confusion matrix and the balanced accuracy besides the plain one.
+Online it resets mineworld into each phase's start (seihai.phase_starts) and checks the phase it
+picks.
 
-    python scheduler.py --data-dir data           # -> artifacts/scheduler.pt, runs/<run_name>/scheduler.json
+    python scheduler.py --data-dir data
+        # -> artifacts/scheduler.pt, runs/<run_name>/scheduler.json
 """
 
 from __future__ import annotations
@@ -38,8 +43,12 @@ SCRIPT = "scheduler.py"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
+    )
     parser.add_argument(
         "--codebooks",
         type=str,
@@ -47,9 +56,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="codebooks written by discretize.py (they hold the learned thresholds)",
     )
     parser.add_argument(
-        "--out", type=cli.output_file, default="artifacts/scheduler.pt", help="where to write the scheduler"
+        "--out",
+        type=cli.output_file,
+        default="artifacts/scheduler.pt",
+        help="where to write the scheduler",
     )
-    parser.add_argument("--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs")
+    parser.add_argument(
+        "--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs"
+    )
     parser.add_argument(
         "--run-name",
         type=cli.run_name,
@@ -60,15 +74,24 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--iron-threshold",
         type=cli.positive_int,
         default=None,
-        help="iron ores that end the RandomSearch phase (default: the one the codebooks learned; 1: the "
-        "paper's division, at the first iron ore)",
+        help="iron ores that end the RandomSearch phase (default: the one the codebooks learned; "
+        "1: the paper's division, at the first iron ore)",
     )
-    parser.add_argument("--hidden", type=cli.positive_int, default=64, help="width of each of the two hidden layers")
-    parser.add_argument("--epochs", type=cli.positive_int, default=10, help="passes over the training set")
-    parser.add_argument("--batch-size", type=cli.positive_int, default=256, help="minibatch size")
-    parser.add_argument("--learning-rate", type=cli.positive_float, default=1e-3, help="Adam learning rate")
     parser.add_argument(
-        "--validation-fraction", type=cli.fraction, default=0.2, help="share of demos held out whole for validation"
+        "--hidden", type=cli.positive_int, default=64, help="width of each of the two hidden layers"
+    )
+    parser.add_argument(
+        "--epochs", type=cli.positive_int, default=10, help="passes over the training set"
+    )
+    parser.add_argument("--batch-size", type=cli.positive_int, default=256, help="minibatch size")
+    parser.add_argument(
+        "--learning-rate", type=cli.positive_float, default=1e-3, help="Adam learning rate"
+    )
+    parser.add_argument(
+        "--validation-fraction",
+        type=cli.fraction,
+        default=0.2,
+        help="share of demos held out whole for validation",
     )
     parser.add_argument(
         "--balance-classes",
@@ -103,20 +126,27 @@ class PhaseClassifier(nn.Module):
     def __init__(self, hidden: int = 64, n_phases: int = len(seihai.PHASES)):
         super().__init__()
         self.net = nn.Sequential(
-            nn.Linear(64, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_phases)
+            nn.Linear(64, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, n_phases),
         )
 
     def forward(self, obs_vector: torch.Tensor) -> torch.Tensor:
         return self.net(obs_vector)
 
 
-def scheduler_loss(logits: torch.Tensor, labels: torch.Tensor, class_weights: torch.Tensor | None) -> torch.Tensor:
+def scheduler_loss(
+    logits: torch.Tensor, labels: torch.Tensor, class_weights: torch.Tensor | None
+) -> torch.Tensor:
     """Cross-entropy of the demo's phase, optionally class-weighted."""
     return F.cross_entropy(logits, labels, weight=class_weights)
 
 
 class Scheduler:
-    """``predict(obs)`` -> (B,) index into ``phases``: which agent to run on each env's observation."""
+    """``predict(obs)`` -> (B,) index into ``phases``: which agent to run on each env's
+    observation."""
 
     phases = seihai.PHASES
 
@@ -132,16 +162,21 @@ class Scheduler:
 def load_policy(
     path: str = "artifacts/scheduler.pt", device: str = "cpu", expect: dict[str, Any] | None = None
 ) -> Scheduler:
-    """Load a trained scheduler; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
+    """Load a trained scheduler; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what
+    made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
     if "iron_threshold" not in meta:
-        raise seihai.ArtifactMismatchError(f"{path} predates the seven phases (issue #13); rerun scheduler.py")
+        raise seihai.ArtifactMismatchError(
+            f"{path} predates the seven phases (issue #13); rerun scheduler.py"
+        )
     model = PhaseClassifier(meta["flags"]["hidden"]).to(device)
     model.load_state_dict(payload["model"])
     return Scheduler(model, device)
 
 
-def confusion_matrix(labels: np.ndarray, predicted: np.ndarray, n: int = len(seihai.PHASES)) -> np.ndarray:
+def confusion_matrix(
+    labels: np.ndarray, predicted: np.ndarray, n: int = len(seihai.PHASES)
+) -> np.ndarray:
     """(n, n) counts, rows the true phase, columns the predicted one."""
     return np.bincount(labels * n + predicted, minlength=n * n).reshape(n, n)
 
@@ -149,7 +184,9 @@ def confusion_matrix(labels: np.ndarray, predicted: np.ndarray, n: int = len(sei
 def format_confusion(matrix: np.ndarray) -> str:
     short = [p[:12] for p in seihai.PHASES]
     lines = ["true \\ predicted".ljust(18) + "".join(s.rjust(13) for s in short)]
-    lines += [short[i].ljust(18) + "".join(str(v).rjust(13) for v in row) for i, row in enumerate(matrix)]
+    lines += [
+        short[i].ljust(18) + "".join(str(v).rjust(13) for v in row) for i, row in enumerate(matrix)
+    ]
     return "\n".join(lines)
 
 
@@ -162,10 +199,12 @@ def evaluate(
     episodes: int,
     seed: int,
 ) -> dict[str, Any]:
-    """Online check: reset ``episodes`` mineworld envs into each phase's start (seihai.phase_starts) and report
-    the share of them the scheduler assigns to that phase."""
+    """Online check: reset ``episodes`` mineworld envs into each phase's start (seihai.phase_starts)
+    and report the share of them the scheduler assigns to that phase."""
     result = {}
-    for phase, (inventory, equipped) in seihai.phase_starts(log_threshold, stone_threshold, iron_threshold).items():
+    for phase, (inventory, equipped) in seihai.phase_starts(
+        log_threshold, stone_threshold, iron_threshold
+    ).items():
         envs = seihai.make_eval_envs(env_kwargs, episodes, inventory, equipped, max_steps=1)
         obs, _ = envs.reset(seed=seed)
         predicted = scheduler.predict(obs)
@@ -181,19 +220,29 @@ def evaluate(
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
-    """Label the demos' observations with their phases, fit the classifier, save it and check it online."""
+    """Label the demos' observations with their phases, fit the classifier, save it and check it
+    online."""
     start = time.time()
     seihai.seed_everything(args.seed)
     demos = seihai.load_demos(args.data_dir)
-    codebooks = seihai.load_codebooks(args.codebooks, expect={"data_fingerprint": demos.fingerprint})
-    iron_threshold = codebooks.iron_threshold if args.iron_threshold is None else args.iron_threshold
-    data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold, iron_threshold)
-    is_val = seihai.split_trajectories(len(data.names), args.validation_fraction, args.seed)[data.trajectory]
+    codebooks = seihai.load_codebooks(
+        args.codebooks, expect={"data_fingerprint": demos.fingerprint}
+    )
+    iron_threshold = (
+        codebooks.iron_threshold if args.iron_threshold is None else args.iron_threshold
+    )
+    data = seihai.phased_transitions(
+        demos, codebooks.log_threshold, codebooks.stone_threshold, iron_threshold
+    )
+    is_val = seihai.split_trajectories(len(data.names), args.validation_fraction, args.seed)[
+        data.trajectory
+    ]
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     counts = np.bincount(data.phase[train_idx], minlength=len(seihai.PHASES))
     print(
-        f"{len(data.phase)} labelled observations ({len(train_idx)} train / {len(val_idx)} validation); "
-        f"train per phase (iron threshold {iron_threshold}): {dict(zip(seihai.PHASES, counts.tolist()))}"
+        f"{len(data.phase)} labelled observations ({len(train_idx)} train / {len(val_idx)} "
+        f"validation); train per phase (iron threshold {iron_threshold}): "
+        f"{dict(zip(seihai.PHASES, counts.tolist()))}"
     )
 
     device = torch.device(args.device)
@@ -204,7 +253,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     weights = None
     if args.balance_classes:
         present = np.maximum(counts, 1)
-        weights = torch.as_tensor(counts.sum() / (len(counts) * present), dtype=torch.float32, device=device)
+        weights = torch.as_tensor(
+            counts.sum() / (len(counts) * present), dtype=torch.float32, device=device
+        )
     rng = np.random.default_rng(args.seed)
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
 
@@ -215,7 +266,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     updates = 0
     for epoch in range(args.epochs):
         model.train()
-        for batch in np.array_split(rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)):
+        for batch in np.array_split(
+            rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)
+        ):
             loss = scheduler_loss(model(x[batch]), y[batch], weights)
             optimizer.zero_grad()
             loss.backward()
@@ -224,13 +277,17 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         model.eval()
         train_acc = (predict(train_idx) == data.phase[train_idx]).mean()
         val_acc = (predict(val_idx) == data.phase[val_idx]).mean()
-        print(f"epoch {epoch:3d} loss {loss.item():.4f} train acc {train_acc:.3f} val acc {val_acc:.3f}")
+        print(
+            f"epoch {epoch:3d} loss {loss.item():.4f} train acc {train_acc:.3f} val acc "
+            f"{val_acc:.3f}"
+        )
         for tag, value in (
             ("losses/scheduler_loss", loss.item()),
             ("charts/train_accuracy", train_acc),
             ("charts/validation_accuracy", val_acc),
         ):
-            writer.add_scalar(tag, value, updates)  # global_step: gradient updates (no env frames offline)
+            # global_step: gradient updates (no env frames offline)
+            writer.add_scalar(tag, value, updates)
 
     model.eval()
     metrics: dict[str, Any] = {}
@@ -245,14 +302,18 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     val = metrics["validation"]
     writer.add_scalar("charts/validation_balanced_accuracy", val["balanced_accuracy"], updates)
     print(
-        f"validation accuracy {val['accuracy']:.3f} (balanced {val['balanced_accuracy']:.3f}); confusion "
-        f"matrix:\n{format_confusion(np.array(val['confusion']))}"
+        f"validation accuracy {val['accuracy']:.3f} (balanced {val['balanced_accuracy']:.3f}); "
+        f"confusion matrix:\n{format_confusion(np.array(val['confusion']))}"
     )
-    meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=demos.env_kwargs, iron_threshold=iron_threshold)
+    meta = seihai.provenance(
+        SCRIPT, args, codebooks, env_kwargs=demos.env_kwargs, iron_threshold=iron_threshold
+    )
     seihai.save_artifact(args.out, {"model": model.state_dict()}, meta)
     metrics["train_seconds"] = time.time() - start
     if args.eval_episodes > 0:
-        scheduler = load_policy(args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint})
+        scheduler = load_policy(
+            args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint}
+        )
         metrics["eval"] = evaluate(
             scheduler,
             demos.env_kwargs,
@@ -264,7 +325,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         )
         for phase in seihai.PHASES:
             r = metrics["eval"][phase]
-            print(f"online: start of {phase:18s} {r['start_inventory']} -> {r['predicted']} ({r['correct']:.0%})")
+            print(
+                f"online: start of {phase:18s} {r['start_inventory']} -> {r['predicted']} "
+                f"({r['correct']:.0%})"
+            )
         writer.add_scalar("eval/phase_start_correct", metrics["eval"]["mean_correct"], updates)
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "scheduler.json", metrics)

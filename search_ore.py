@@ -1,28 +1,35 @@
-"""SearchIronOre / SearchDiamond agents (past the paper, issue #13): LarMI on a search phase's own demos.
+"""SearchIronOre / SearchDiamond agents (past the paper, issue #13): LarMI on a search phase's own
+demos.
 
-The paper searches for iron ore (and, with the threshold at one, for everything after it) with RandomSearch:
-DigStone's network, trained on digging stone, mixed with random actions. Its future work: "well-designed agents
-for obtaining Iron_Ore and subsequent items can further improve the overall performance". This agent keeps
-RandomSearch's rising exploration threshold but replaces DigStone's network with one trained, with DigStone's
-loss (Large Margin Imitation, offline, no env frames), on the demos of the phase it plays:
+The paper searches for iron ore (and, with the threshold at one, for everything after it) with
+RandomSearch: DigStone's network, trained on digging stone, mixed with random actions. Its future
+work: "well-designed agents for obtaining Iron_Ore and subsequent items can further improve the
+overall performance". This agent keeps RandomSearch's rising exploration threshold but replaces
+DigStone's network with one trained, with DigStone's loss (Large Margin Imitation, offline, no env
+frames), on the demos of the phase it plays:
 
-* ``--phase RandomSearch``: from the stone tools to the learned iron threshold of iron ores (seihai.division_points
-  with the codebooks' ``iron_threshold``): the demonstrators walking to and mining iron ore;
-* ``--phase SearchDiamond``: from the iron pickaxe to the end: equipping it, digging down to a diamond.
+* ``--phase RandomSearch``: from the stone tools to the learned iron threshold of iron ores
+  (seihai.division_points with the codebooks' ``iron_threshold``): the demonstrators walking to and
+  mining iron ore;
+* ``--phase SearchDiamond``: from the iron pickaxe to the end: equipping it, digging down to a
+  diamond.
 
-Each step is labelled with its nearest action of discretize.py's 60-action codebook, and the network (DigStone's:
-three convs, two fully connected layers with a dueling last layer, on the grey pov) learns relative values with
+Each step is labelled with its nearest action of discretize.py's 60-action codebook, and the network
+(DigStone's: three convs, two fully connected layers with a dueling last layer, on the grey pov)
+learns relative values with
 
-    J(Q) = max_a [Q(s, a) + l(a_D, a)] - Q(s, a_D),   l(a_D, a) = T * min(1, |a - a_D| / median distance).
+    J(Q) = max_a [Q(s, a) + l(a_D, a)] - Q(s, a_D),
+    l(a_D, a) = T * min(1, |a - a_D| / median distance).
 
-The agent samples softmax(Q / ``--temperature``) among the actions the phase's demos took in at least
-``--min-action-share`` of its steps; with the exploration threshold's probability it takes a uniformly random
-one of them instead (linear from ``--start-threshold`` to 1 over ``--steps-to-one`` steps, RandomSearch's schedule).
+The agent samples softmax(Q / ``--temperature``) among the actions the phase's demos took in at
+least ``--min-action-share`` of its steps; with the exploration threshold's probability it takes a
+uniformly random one of them instead (linear from ``--start-threshold`` to 1 over ``--steps-to-one``
+steps, RandomSearch's schedule).
 
-At the end it plays from a reset holding the phase's start (seihai.phase_starts) and reports the conditional
-success rate, counted from ObtainDiamondDense rewards: the iron threshold's iron ores (+64 each) or the diamond
-(+1024), beside the agent's own network at threshold 1 (pure random actions of its set) and, with
-``--random-search``, the paper's RandomSearch from the same start.
+At the end it plays from a reset holding the phase's start (seihai.phase_starts) and reports the
+conditional success rate, counted from ObtainDiamondDense rewards: the iron threshold's iron ores
+(+64 each) or the diamond (+1024), beside the agent's own network at threshold 1 (pure random
+actions of its set) and, with ``--random-search``, the paper's RandomSearch from the same start.
 
     python search_ore.py --data-dir data                          # -> artifacts/search_iron.pt
     python search_ore.py --data-dir data --phase SearchDiamond    # -> artifacts/search_diamond.pt
@@ -49,12 +56,19 @@ SCRIPT = "search_ore.py"
 OBTAIN_DIAMOND_DENSE_ENV = "mineworld/ObtainDiamondDenseVectorObf-v0"
 # The phases this agent can play, and the dense reward bit its success counts.
 GOALS = {"RandomSearch": seihai.IRON_ORE, "SearchDiamond": seihai.DIAMOND}
-DEFAULT_OUT = {"RandomSearch": "artifacts/search_iron.pt", "SearchDiamond": "artifacts/search_diamond.pt"}
+DEFAULT_OUT = {
+    "RandomSearch": "artifacts/search_iron.pt",
+    "SearchDiamond": "artifacts/search_diamond.pt",
+}
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
+    )
     parser.add_argument(
         "--codebooks",
         type=str,
@@ -62,22 +76,30 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="codebooks written by discretize.py (they hold the learned thresholds)",
     )
     parser.add_argument(
-        "--phase", choices=tuple(GOALS), default="RandomSearch", help="the search phase whose demos it learns and plays"
+        "--phase",
+        choices=tuple(GOALS),
+        default="RandomSearch",
+        help="the search phase whose demos it learns and plays",
     )
     parser.add_argument(
         "--out",
         type=cli.output_file,
         default=None,
-        help="where to write the agent (default: artifacts/search_iron.pt or artifacts/search_diamond.pt)",
+        help="where to write the agent (default: artifacts/search_iron.pt or "
+        "artifacts/search_diamond.pt)",
     )
-    parser.add_argument("--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs")
+    parser.add_argument(
+        "--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs"
+    )
     parser.add_argument(
         "--run-name",
         type=cli.run_name,
         default=None,
         help="metrics go to runs/<run_name>/ (default: search_ore__<seed>__<time>__<pid>-<n>)",
     )
-    parser.add_argument("--margin", type=cli.positive_float, default=0.8, help="LarMI margin T (DigStone's)")
+    parser.add_argument(
+        "--margin", type=cli.positive_float, default=0.8, help="LarMI margin T (DigStone's)"
+    )
     parser.add_argument(
         "--temperature",
         type=cli.nonnegative_float,
@@ -88,13 +110,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--min-action-share",
         type=cli.fraction,
         default=0.001,
-        help="act only among codebook actions that are at least this share of the phase's demo steps",
+        help="act only among codebook actions that are at least this share of the phase's demo "
+        "steps",
     )
     parser.add_argument(
         "--start-threshold",
         type=cli.fraction,
         default=0.0,
-        help="exploration threshold (probability of a random action of the set) when the agent takes over",
+        help="exploration threshold (probability of a random action of the set) when the agent "
+        "takes over",
     )
     parser.add_argument(
         "--steps-to-one",
@@ -103,12 +127,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="steps over which the threshold rises linearly to 1 (RandomSearch's default schedule)",
     )
     parser.add_argument(
-        "--channels", type=cli.positive_int, nargs=3, default=[32, 64, 64], help="widths of the three conv layers"
+        "--channels",
+        type=cli.positive_int,
+        nargs=3,
+        default=[32, 64, 64],
+        help="widths of the three conv layers",
     )
-    parser.add_argument("--hidden", type=cli.positive_int, default=256, help="width of the first fully connected layer")
-    parser.add_argument("--epochs", type=cli.positive_int, default=8, help="passes over the training set")
+    parser.add_argument(
+        "--hidden",
+        type=cli.positive_int,
+        default=256,
+        help="width of the first fully connected layer",
+    )
+    parser.add_argument(
+        "--epochs", type=cli.positive_int, default=8, help="passes over the training set"
+    )
     parser.add_argument("--batch-size", type=cli.positive_int, default=64, help="minibatch size")
-    parser.add_argument("--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate")
+    parser.add_argument(
+        "--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate"
+    )
     parser.add_argument(
         "--validation-fraction",
         type=cli.fraction,
@@ -116,7 +153,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="share of demos held out whole for validation accuracy",
     )
     parser.add_argument(
-        "--eval-episodes", type=cli.nonnegative_int, default=32, help="online evaluation episodes (0: skip)"
+        "--eval-episodes",
+        type=cli.nonnegative_int,
+        default=32,
+        help="online evaluation episodes (0: skip)",
     )
     parser.add_argument(
         "--eval-seed",
@@ -126,13 +166,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "world seed (env i plays eval-seed + i)",
     )
     parser.add_argument(
-        "--eval-max-steps", type=cli.positive_int, default=3000, help="step budget of each evaluation episode"
+        "--eval-max-steps",
+        type=cli.positive_int,
+        default=3000,
+        help="step budget of each evaluation episode",
     )
     parser.add_argument(
         "--random-search",
         type=str,
         default=None,
-        help="also evaluate this random_search.py checkpoint from the same start (the paper's agent)",
+        help="also evaluate this random_search.py checkpoint from the same start (the paper's "
+        "agent)",
     )
     parser.add_argument("--threads", type=cli.positive_int, default=2, help="torch CPU threads")
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
@@ -144,8 +188,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 class QNetwork(nn.Module):
-    """(B, 1, 64, 64) uint8 frames -> relative values over the codebook: DigStone's three convs and two fully
-    connected layers with a dueling last layer."""
+    """(B, 1, 64, 64) uint8 frames -> relative values over the codebook: DigStone's three convs and
+    two fully connected layers with a dueling last layer."""
 
     def __init__(self, n_actions: int, channels: list[int], hidden: int):
         super().__init__()
@@ -169,9 +213,9 @@ class QNetwork(nn.Module):
 
 
 def margin_matrix(codebook: np.ndarray, margin: float) -> torch.Tensor:
-    """(A, A) margins: ``margin`` scaled by the distance between the two actions' vectors, capped at 1 at the
-    codebook's median distance, so near-duplicate centroids (one behaviour, camera jitter apart) are not pushed
-    apart (DigStone's default; see digstone.margin_matrix)."""
+    """(A, A) margins: ``margin`` scaled by the distance between the two actions' vectors, capped at
+    1 at the codebook's median distance, so near-duplicate centroids (one behaviour, camera jitter
+    apart) are not pushed apart (DigStone's default; see digstone.margin_matrix)."""
     distance = np.sqrt(((codebook[:, None, :] - codebook[None, :, :]) ** 2).sum(-1))
     reference = np.median(distance[~np.eye(len(codebook), dtype=bool)])
     return torch.as_tensor(margin * np.minimum(1.0, distance / reference), dtype=torch.float32)
@@ -179,12 +223,14 @@ def margin_matrix(codebook: np.ndarray, margin: float) -> torch.Tensor:
 
 def larmi_loss(q: torch.Tensor, demo_action: torch.Tensor, margins: torch.Tensor) -> torch.Tensor:
     """Mean over the batch of max_a [Q(s, a) + l(a_D, a)] - Q(s, a_D)."""
-    return ((q + margins[demo_action]).max(dim=1).values - q.gather(1, demo_action[:, None])[:, 0]).mean()
+    return (
+        (q + margins[demo_action]).max(dim=1).values - q.gather(1, demo_action[:, None])[:, 0]
+    ).mean()
 
 
 def phase_demos(data_dir: str, codebooks: seihai.Codebooks, phase: int) -> dict[str, np.ndarray]:
-    """The ``phase`` steps of every ObtainDiamond demo (seven-phase split): ``frames`` (N, 1, 64, 64) uint8 grey
-    povs, ``action`` (N,) codebook indices and ``trajectory`` (N,) demo indices."""
+    """The ``phase`` steps of every ObtainDiamond demo (seven-phase split): ``frames`` (N, 1, 64,
+    64) uint8 grey povs, ``action`` (N,) codebook indices and ``trajectory`` (N,) demo indices."""
     demos = seihai.load_demos(data_dir)
     thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
     data = seihai.phased_transitions(demos, *thresholds)
@@ -192,11 +238,18 @@ def phase_demos(data_dir: str, codebooks: seihai.Codebooks, phase: int) -> dict[
     frames, actions, trajectory = [], [], []
     for i in np.unique(data.trajectory[data.phase == phase]):
         rows = np.flatnonzero((data.trajectory == i) & (data.phase == phase))
-        frames.append(seihai.grey(pipe.load_trajectory(data.names[i]).pov[data.step[rows]])[:, None])
-        actions.append(seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions))
+        frames.append(
+            seihai.grey(pipe.load_trajectory(data.names[i]).pov[data.step[rows]])[:, None]
+        )
+        actions.append(
+            seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions)
+        )
         trajectory.append(np.full(rows.size, i))
     if not frames:
-        raise ValueError(f"no demo under {data_dir} reaches the {seihai.PHASES[phase]} phase; make a larger dataset")
+        raise ValueError(
+            f"no demo under {data_dir} reaches the {seihai.PHASES[phase]} phase; make a larger "
+            "dataset"
+        )
     return {
         "frames": np.concatenate(frames),
         "action": np.concatenate(actions),
@@ -206,9 +259,10 @@ def phase_demos(data_dir: str, codebooks: seihai.Codebooks, phase: int) -> dict[
 
 
 class SearchPolicy:
-    """Samples softmax(Q / temperature) among the ``allowed`` actions; with the exploration threshold's
-    probability (rising with each env's steps in the phase) a uniformly random allowed action instead.
-    ``act(obs, reset_mask, env_ids)``: rows flagged in ``reset_mask`` (or never seen) start the schedule afresh."""
+    """Samples softmax(Q / temperature) among the ``allowed`` actions; with the exploration
+    threshold's probability (rising with each env's steps in the phase) a uniformly random allowed
+    action instead. ``act(obs, reset_mask, env_ids)``: rows flagged in ``reset_mask`` (or never
+    seen) start the schedule afresh."""
 
     def __init__(
         self,
@@ -221,21 +275,31 @@ class SearchPolicy:
         device: str,
         seed: int,
     ):
-        self.model, self.codebook, self.allowed, self.device = model.eval(), codebook, allowed, device
+        self.model, self.codebook, self.allowed, self.device = (
+            model.eval(),
+            codebook,
+            allowed,
+            device,
+        )
         self.temperature, self.start, self.steps_to_one = temperature, start, steps_to_one
         self.rng = np.random.default_rng(seed)
         self.step = np.zeros(0, dtype=np.int64)  # each env's step in the phase (-1: never seen)
 
     @torch.inference_mode()
     def act(
-        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+        self,
+        obs: dict[str, np.ndarray],
+        reset_mask: np.ndarray | None = None,
+        env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
         batch = len(obs["pov"])
         if env_ids is None and len(self.step) != batch:
             self.step = np.full(batch, -1, dtype=np.int64)
         rows = seihai.env_rows(env_ids, batch)
         if rows.size and rows.max() >= len(self.step):
-            self.step = np.concatenate([self.step, np.full(rows.max() + 1 - len(self.step), -1, dtype=np.int64)])
+            self.step = np.concatenate(
+                [self.step, np.full(rows.max() + 1 - len(self.step), -1, dtype=np.int64)]
+            )
         step = self.step[rows]
         step[(step < 0) if reset_mask is None else (step < 0) | reset_mask] = 0
         frames = torch.as_tensor(seihai.grey(np.asarray(obs["pov"]))[:, None], device=self.device)
@@ -245,8 +309,12 @@ class SearchPolicy:
         else:
             logits = (q - q.max(axis=1, keepdims=True)) / self.temperature
             probs = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
-            choice = np.minimum((probs.cumsum(axis=1) < self.rng.random((batch, 1))).sum(axis=1), len(q[0]) - 1)
-        threshold = np.minimum(1.0, self.start + (1.0 - self.start) * step / max(1, self.steps_to_one))
+            choice = np.minimum(
+                (probs.cumsum(axis=1) < self.rng.random((batch, 1))).sum(axis=1), len(q[0]) - 1
+            )
+        threshold = np.minimum(
+            1.0, self.start + (1.0 - self.start) * step / max(1, self.steps_to_one)
+        )
         explore = self.rng.random(batch) < threshold
         choice[explore] = self.rng.choice(np.flatnonzero(self.allowed), size=int(explore.sum()))
         self.step[rows] = step + 1
@@ -254,10 +322,15 @@ class SearchPolicy:
 
 
 def load_policy(
-    path: str = "artifacts/search_iron.pt", device: str = "cpu", expect: dict[str, Any] | None = None
+    path: str = "artifacts/search_iron.pt",
+    device: str = "cpu",
+    expect: dict[str, Any] | None = None,
 ) -> SearchPolicy:
-    """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what made it."""
-    payload, meta = seihai.load_artifact(path, expect, script=SCRIPT, payload_keys=("model", "codebook", "allowed"))
+    """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what
+    made it."""
+    payload, meta = seihai.load_artifact(
+        path, expect, script=SCRIPT, payload_keys=("model", "codebook", "allowed")
+    )
     flags = meta["flags"]
     model = QNetwork(len(payload["codebook"]), flags["channels"], flags["hidden"]).to(device)
     model.load_state_dict(payload["model"])
@@ -282,9 +355,9 @@ def evaluate(
     max_steps: int,
     seed: int,
 ) -> dict[str, Any]:
-    """Conditional success rate from ``phase``'s start (``thresholds``: log, stone and iron): the share of
-    ObtainDiamondDense episodes whose rewards count the phase's goal (the iron threshold's iron ores, or the
-    diamond) within ``max_steps``, and the share that got at least one of it."""
+    """Conditional success rate from ``phase``'s start (``thresholds``: log, stone and iron): the
+    share of ObtainDiamondDense episodes whose rewards count the phase's goal (the iron threshold's
+    iron ores, or the diamond) within ``max_steps``, and the share that got at least one of it."""
     start_inventory, equipped = seihai.phase_starts(*thresholds)[phase]
     goal_bit = GOALS[seihai.PHASES[phase]]
     goal_count = thresholds[2] if phase == seihai.RANDOM_SEARCH else 1
@@ -298,7 +371,9 @@ def evaluate(
     )
     found = np.zeros(episodes, dtype=np.int64)
     steps_to_goal = np.full(episodes, np.nan)
-    for t, (reward, _, live) in enumerate(seihai.play_first_episodes(policy, envs, seed, max_steps), start=1):
+    for t, (reward, _, live) in enumerate(
+        seihai.play_first_episodes(policy, envs, seed, max_steps), start=1
+    ):
         found += live & ((np.rint(reward).astype(np.int64) & goal_bit) > 0)
         reached = live & (found >= goal_count)
         steps_to_goal[reached] = t
@@ -309,7 +384,9 @@ def evaluate(
         "success_rate": float(success.mean()),
         "first_rate": float((found > 0).mean()),
         "goal_count": goal_count,
-        "mean_steps_to_success": float(np.nanmean(steps_to_goal)) if success.any() else float("nan"),
+        "mean_steps_to_success": float(np.nanmean(steps_to_goal))
+        if success.any()
+        else float("nan"),
         "episodes": episodes,
         "max_steps": max_steps,
         "start_inventory": start_inventory,
@@ -328,14 +405,17 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     phase = seihai.PHASES.index(args.phase)
     env_kwargs = dict(mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=args.data_dir).env_kwargs)
     demos = phase_demos(args.data_dir, codebooks, phase)
-    is_val = seihai.split_trajectories(demos["n_trajectories"], args.validation_fraction, args.seed)[
-        demos["trajectory"]
-    ]
+    is_val = seihai.split_trajectories(
+        demos["n_trajectories"], args.validation_fraction, args.seed
+    )[demos["trajectory"]]
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
-    allowed = seihai.action_support(demos["action"][train_idx], len(codebooks.discrete_actions), args.min_action_share)
+    allowed = seihai.action_support(
+        demos["action"][train_idx], len(codebooks.discrete_actions), args.min_action_share
+    )
     print(
-        f"{len(demos['action'])} {args.phase} demo steps ({len(train_idx)} train / {len(val_idx)} validation), "
-        f"acting among {allowed.sum()} of {len(codebooks.discrete_actions)} actions, iron threshold {thresholds[2]}"
+        f"{len(demos['action'])} {args.phase} demo steps ({len(train_idx)} train / {len(val_idx)} "
+        f"validation), acting among {allowed.sum()} of {len(codebooks.discrete_actions)} actions, "
+        f"iron threshold {thresholds[2]}"
     )
 
     device = torch.device(args.device)
@@ -361,7 +441,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     history, updates = [], 0
     for epoch in range(args.epochs):
         model.train()
-        for batch in np.array_split(rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)):
+        for batch in np.array_split(
+            rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)
+        ):
             loss = larmi_loss(model(frames[batch].to(device)), actions[batch].to(device), margins)
             optimizer.zero_grad()
             loss.backward()
@@ -369,10 +451,17 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             updates += 1
         model.eval()
         (train_loss, train_acc), (val_loss, val_acc) = score(train_idx), score(val_idx)
-        history.append({"epoch": epoch, "train_loss": train_loss, "validation_loss": val_loss, "val_acc": val_acc})
+        history.append(
+            {
+                "epoch": epoch,
+                "train_loss": train_loss,
+                "validation_loss": val_loss,
+                "val_acc": val_acc,
+            }
+        )
         print(
-            f"epoch {epoch:3d} larmi train {train_loss:.4f} val {val_loss:.4f}, acc train {train_acc:.3f} "
-            f"val {val_acc:.3f}"
+            f"epoch {epoch:3d} larmi train {train_loss:.4f} val {val_loss:.4f}, acc train "
+            f"{train_acc:.3f} val {val_acc:.3f}"
         )
         for tag, value in (
             ("losses/larmi_loss", train_loss),
@@ -380,12 +469,20 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             ("charts/train_accuracy", train_acc),
             ("charts/validation_accuracy", val_acc),
         ):
-            writer.add_scalar(tag, value, updates)  # global_step: gradient updates (no env frames offline)
+            # global_step: gradient updates (no env frames offline)
+            writer.add_scalar(tag, value, updates)
     meta = seihai.provenance(
-        SCRIPT, args, codebooks, env_kwargs=env_kwargs, env_frames=0, iron_threshold=codebooks.iron_threshold
+        SCRIPT,
+        args,
+        codebooks,
+        env_kwargs=env_kwargs,
+        env_frames=0,
+        iron_threshold=codebooks.iron_threshold,
     )
     seihai.save_artifact(
-        args.out, {"model": model.state_dict(), "codebook": codebooks.discrete_actions, "allowed": allowed}, meta
+        args.out,
+        {"model": model.state_dict(), "codebook": codebooks.discrete_actions, "allowed": allowed},
+        meta,
     )
     metrics: dict[str, Any] = {
         "env_frames": 0,
@@ -401,22 +498,37 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         variants = {
             "search_ore": policy,
             "random_actions": SearchPolicy(
-                policy.model, policy.codebook, allowed, args.temperature, 1.0, 1, args.device, args.seed
+                policy.model,
+                policy.codebook,
+                allowed,
+                args.temperature,
+                1.0,
+                1,
+                args.device,
+                args.seed,
             ),
         }
         if args.random_search:
-            variants["random_search"] = random_search.load_policy(args.random_search, args.device, expect=expect)
+            variants["random_search"] = random_search.load_policy(
+                args.random_search, args.device, expect=expect
+            )
         metrics["eval"] = {
             label: evaluate(
-                acting, env_kwargs, thresholds, phase, args.eval_episodes, args.eval_max_steps, args.eval_seed
+                acting,
+                env_kwargs,
+                thresholds,
+                phase,
+                args.eval_episodes,
+                args.eval_max_steps,
+                args.eval_seed,
             )
             for label, acting in variants.items()
         }
         for label, result in metrics["eval"].items():
             print(
-                f"online {label}: {result['goal_count']} x goal from {result['start_inventory']} within "
-                f"{args.eval_max_steps} steps in {result['success_rate']:.1%} of {args.eval_episodes} episodes "
-                f"(at least one in {result['first_rate']:.1%})"
+                f"online {label}: {result['goal_count']} x goal from {result['start_inventory']} "
+                f"within {args.eval_max_steps} steps in {result['success_rate']:.1%} of "
+                f"{args.eval_episodes} episodes (at least one in {result['first_rate']:.1%})"
             )
             writer.add_scalar(f"eval/{label}/success_rate", result["success_rate"], updates)
     metrics["wall_seconds"] = time.time() - start

@@ -2,14 +2,16 @@
 
 Only what several component scripts need, and no learning algorithm:
 
-* phase division points of a demonstration from its rewards (the scheduler's labels, and which transitions
-  each agent and each action codebook is built from), with the log and stone thresholds learned from the demos;
+* phase division points of a demonstration from its rewards (the scheduler's labels, and which
+  transitions each agent and each action codebook is built from), with the log and stone thresholds
+  learned from the demos;
 * the demos joined with their phase labels, as flat transition arrays;
-* codebook and artifact I/O: every file records what made it and loaders refuse a mismatch; writes are atomic;
+* codebook and artifact I/O: every file records what made it and loaders refuse a mismatch; writes
+  are atomic;
 * the run metrics every script streams while it runs (``MetricsWriter``: CleanRL's ``add_scalar``).
 
-Rewards, the obfuscated vectors and their changes are what an agent may see; nothing here decodes the
-obfuscation or reads a raw inventory. The reward values are MineRL's published table.
+Rewards, the obfuscated vectors and their changes are what an agent may see; nothing here decodes
+the obfuscation or reads a raw inventory. The reward values are MineRL's published table.
 """
 
 from __future__ import annotations
@@ -39,31 +41,37 @@ from mineworld import cli
 from mineworld.data import atomic_write
 from mineworld.items import REWARD_VALUES
 
-# The paper's five phases, then two past the paper (issue #13): smelting and crafting the iron pickaxe once the
-# learned iron threshold of iron ore is held, and the diamond search once the iron pickaxe is made. Dividing a demo
-# without an iron threshold gives the paper's five (RandomSearch to the end).
+# The paper's five phases, then two past the paper (issue #13): smelting and crafting the iron
+# pickaxe once the learned iron threshold of iron ore is held, and the diamond search once the iron
+# pickaxe is made. Dividing a demo without an iron threshold gives the paper's five (RandomSearch to
+# the end).
 PAPER_PHASES = ("ChopTree", "CraftWoodenPickaxe", "DigStone", "CraftStonePickaxe", "RandomSearch")
 PHASES = PAPER_PHASES + ("CraftIronPickaxe", "SearchDiamond")
-CHOP_TREE, CRAFT_WOODEN, DIG_STONE, CRAFT_STONE, RANDOM_SEARCH, CRAFT_IRON, SEARCH_DIAMOND = range(len(PHASES))
+CHOP_TREE, CRAFT_WOODEN, DIG_STONE, CRAFT_STONE, RANDOM_SEARCH, CRAFT_IRON, SEARCH_DIAMOND = range(
+    len(PHASES)
+)
 
 OBTAIN_DIAMOND = "MineRLObtainDiamondVectorObf-v0"
 OBTAIN_DIAMOND_DENSE = "MineRLObtainDiamondDenseVectorObf-v0"
 TREECHOP = "MineRLTreechopVectorObf-v0"
 ENV_ID = "mineworld/ObtainDiamondVectorObf-v0"  # the online counterpart of the ObtainDiamond demos
 
-LOG = REWARD_VALUES["log"]  # 1: the only odd reward, so a step's dense reward is odd exactly when a log came in
+# 1: the only odd reward, so a step's dense reward is odd exactly when a log came in
+LOG = REWARD_VALUES["log"]
 WOODEN_PICKAXE = REWARD_VALUES["wooden_pickaxe"]  # 8
 COBBLESTONE = REWARD_VALUES["cobblestone"]  # 16
-STONE_TOOL = REWARD_VALUES["stone_pickaxe"]  # 32, shared with the furnace: the phase needs both, in any order
+# 32, shared with the furnace: the phase needs both, in any order
+STONE_TOOL = REWARD_VALUES["stone_pickaxe"]
 IRON_ORE = REWARD_VALUES["iron_ore"]  # 64
 IRON_INGOT = REWARD_VALUES["iron_ingot"]  # 128
 IRON_PICKAXE = REWARD_VALUES["iron_pickaxe"]  # 256
 DIAMOND = REWARD_VALUES["diamond"]  # 1024
 assert REWARD_VALUES["furnace"] == STONE_TOOL
 
-# Evaluation worlds: env i of an evaluation plays the world seeded ``TUNING_WORLDS + i`` or ``REPORTING_WORLDS + i``.
-# Every default, flag value and ablation is chosen on the tuning worlds; the README's headline figures come only
-# from the reporting worlds, which no choice ever looked at. Training envs use small seeds (--seed + i).
+# Evaluation worlds: env i of an evaluation plays the world seeded ``TUNING_WORLDS + i`` or
+# ``REPORTING_WORLDS + i``. Every default, flag value and ablation is chosen on the tuning worlds;
+# the README's headline figures come only from the reporting worlds, which no choice ever looked at.
+# Training envs use small seeds (--seed + i).
 EVAL_WORLDS = {"tuning": 1_000_000, "reporting": 2_000_000}
 
 
@@ -75,21 +83,26 @@ def eval_seed(text: str) -> int:
         return cli.seed(text)
     except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(
-            f"{text!r} is not 'tuning', 'reporting' or a world seed (an integer in [0, {cli.MAX_SEED}])"
+            f"{text!r} is not 'tuning', 'reporting' or a world seed (an integer in [0, "
+            f"{cli.MAX_SEED}])"
         ) from None
 
 
-CHANGE_TOLERANCE = 1e-6  # the obfuscated state is a deterministic function of the inventory: equal or changed
+# the obfuscated state is a deterministic function of the inventory: equal or changed
+CHANGE_TOLERANCE = 1e-6
 DEFAULT_CODEBOOKS = "artifacts/codebooks.npz"
 
 
-# --------------------------------------------------------------------------------------------- command line
+# -------------------------------------------------------------------------------- command line
 def torch_device(text: str) -> str:
-    """argparse type of ``--device``: a device torch knows and this machine has (``cpu``, ``cuda``, ``cuda:1``)."""
+    """argparse type of ``--device``: a device torch knows and this machine has (``cpu``, ``cuda``,
+    ``cuda:1``)."""
     try:
         device = torch.device(text)
     except RuntimeError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a torch device (cpu, cuda, cuda:N, mps)") from None
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a torch device (cpu, cuda, cuda:N, mps)"
+        ) from None
     if device.type == "cuda" and not torch.cuda.is_available():
         raise argparse.ArgumentTypeError(f"{text!r}: this torch has no CUDA device (use cpu)")
     return text
@@ -99,19 +112,22 @@ _RUNS = itertools.count()
 
 
 def default_run_name(script: str, seed: int) -> str:
-    """``<script>__<seed>__<unix time>`` as CleanRL names runs, plus the process id and a per-process count, so
-    two runs started in the same second (in one process or several) never share ``runs/<run_name>/``."""
+    """``<script>__<seed>__<unix time>`` as CleanRL names runs, plus the process id and a
+    per-process count, so two runs started in the same second (in one process or several) never
+    share ``runs/<run_name>/``."""
     return f"{script}__{seed}__{int(time.time())}__{os.getpid()}-{next(_RUNS)}"
 
 
-# --------------------------------------------------------------------------------------------- reward events
+# -------------------------------------------------------------------------------- reward events
 @dataclass(frozen=True)
 class RewardEvents:
-    """Per-step events of one demonstration, read off its sparse and dense rewards (each (N,) ints)."""
+    """Per-step events of one demonstration, read off its sparse and dense rewards (each (N,)
+    ints)."""
 
     logs: np.ndarray  # logs collected at step t (dense reward odd)
     wooden_pickaxe: np.ndarray  # the first wooden pickaxe (sparse value 8)
-    cobblestone: np.ndarray  # cobblestones collected (dense value 16, once a wooden pickaxe is held)
+    # cobblestones collected (dense value 16, once a wooden pickaxe is held)
+    cobblestone: np.ndarray
     stone_tools: np.ndarray  # the first stone pickaxe or the first furnace (sparse value 32)
     iron_ore: np.ndarray  # the first iron ore (sparse value 64)
     iron_ores: np.ndarray  # iron ores collected at step t (the 64 bit of the dense reward)
@@ -122,17 +138,21 @@ class RewardEvents:
 def reward_events(dense: np.ndarray, sparse: np.ndarray) -> RewardEvents:
     """Decompose a demonstration's rewards into the events that divide it into phases.
 
-    Sparse rewards pay each item's value once, the first time, and MineRL's values are powers of two, so a
-    step's sparse reward is the sum of distinct bits (the two 32s, stone pickaxe and furnace, are both
-    nearby-crafts and never share a step). Dense rewards pay value x count at every increase and give the
-    counts: odd means a log (every other value is even); the 16 bit after the first wooden pickaxe is a
-    cobblestone (a re-crafted batch of sticks is also 16 and would be counted as one: a known ambiguity), the 64
-    bit an iron ore (no other item pays 64 or a sum with that bit in one step of one action).
+    Sparse rewards pay each item's value once, the first time, and MineRL's values are powers of
+    two, so a step's sparse reward is the sum of distinct bits (the two 32s, stone pickaxe and
+    furnace, are both nearby-crafts and never share a step). Dense rewards pay value x count at
+    every increase and give the counts: odd means a log (every other value is even); the 16 bit
+    after the first wooden pickaxe is a cobblestone (a re-crafted batch of sticks is also 16 and
+    would be counted as one: a known ambiguity), the 64 bit an iron ore (no other item pays 64 or a
+    sum with that bit in one step of one action).
     """
     dense_int = np.rint(np.asarray(dense, dtype=np.float64)).astype(np.int64)
     sparse_int = np.rint(np.asarray(sparse, dtype=np.float64)).astype(np.int64)
     if dense_int.shape != sparse_int.shape or dense_int.ndim != 1:
-        raise ValueError(f"dense {dense_int.shape} and sparse {sparse_int.shape} rewards must be equal 1-D arrays")
+        raise ValueError(
+            f"dense {dense_int.shape} and sparse {sparse_int.shape} rewards must be equal 1-D "
+            "arrays"
+        )
     wooden_pickaxe = (sparse_int & WOODEN_PICKAXE) > 0
     has_pickaxe = np.cumsum(wooden_pickaxe) > 0
     # A pickaxe crafted at step t can mine only from step t+1 on.
@@ -150,34 +170,39 @@ def reward_events(dense: np.ndarray, sparse: np.ndarray) -> RewardEvents:
 
 
 def _first_reached(cumulative: np.ndarray, target: float) -> int:
-    """Observation index at which a per-step count's running total first reaches ``target`` (N+1: never).
-    Observation i follows step i-1, so index 0 is the start and the total there is 0."""
+    """Observation index at which a per-step count's running total first reaches ``target`` (N+1:
+    never). Observation i follows step i-1, so index 0 is the start and the total there is 0."""
     totals = np.concatenate([[0], np.cumsum(cumulative)])
     hit = np.flatnonzero(totals >= target)
     return int(hit[0]) if hit.size else len(totals)
 
 
 def _stone_tools_done(events: RewardEvents) -> int:
-    """Observation index where the stone pickaxe and the furnace are both made (or iron ore, which needs the
-    stone pickaxe, came in first); N+1 if never."""
+    """Observation index where the stone pickaxe and the furnace are both made (or iron ore, which
+    needs the stone pickaxe, came in first); N+1 if never."""
     both = _first_reached(events.stone_tools, 2)
     iron = _first_reached(events.iron_ore, 1)
     return min(both, iron)
 
 
 def division_points(
-    dense: np.ndarray, sparse: np.ndarray, log_threshold: int, stone_threshold: int, iron_threshold: int | None = None
+    dense: np.ndarray,
+    sparse: np.ndarray,
+    log_threshold: int,
+    stone_threshold: int,
+    iron_threshold: int | None = None,
 ) -> np.ndarray:
-    """Observation indices where the phases after the first begin: (4,) for the paper's five phases, (6,) with an
-    ``iron_threshold`` (CraftWoodenPickaxe, DigStone, CraftStonePickaxe, RandomSearch, CraftIronPickaxe,
-    SearchDiamond).
+    """Observation indices where the phases after the first begin: (4,) for the paper's five phases,
+    (6,) with an ``iron_threshold`` (CraftWoodenPickaxe, DigStone, CraftStonePickaxe, RandomSearch,
+    CraftIronPickaxe, SearchDiamond).
 
-    ChopTree lasts until ``log_threshold`` logs have been collected, CraftWoodenPickaxe until the wooden pickaxe
-    is made, DigStone until ``stone_threshold`` cobblestones have been collected, CraftStonePickaxe until the
-    stone pickaxe and the furnace are made, RandomSearch to the end or, with an iron threshold, until that many
-    iron ores have been collected, CraftIronPickaxe until the iron pickaxe is made, SearchDiamond to the end.
-    Points never reached are N+1 and the points are non-decreasing (a phase never starts before the previous
-    one), e.g. logs beyond the threshold collected while crafting stay in CraftWoodenPickaxe."""
+    ChopTree lasts until ``log_threshold`` logs have been collected, CraftWoodenPickaxe until the
+    wooden pickaxe is made, DigStone until ``stone_threshold`` cobblestones have been collected,
+    CraftStonePickaxe until the stone pickaxe and the furnace are made, RandomSearch to the end or,
+    with an iron threshold, until that many iron ores have been collected, CraftIronPickaxe until
+    the iron pickaxe is made, SearchDiamond to the end. Points never reached are N+1 and the points
+    are non-decreasing (a phase never starts before the previous one), e.g. logs beyond the
+    threshold collected while crafting stay in CraftWoodenPickaxe."""
     events = reward_events(dense, sparse)
     points = [
         _first_reached(events.logs, log_threshold),
@@ -186,13 +211,33 @@ def division_points(
         _stone_tools_done(events),
     ]
     if iron_threshold is not None:
-        points += [_first_reached(events.iron_ores, iron_threshold), _first_reached(events.iron_pickaxe, 1)]
+        points += [
+            _first_reached(events.iron_ores, iron_threshold),
+            _first_reached(events.iron_pickaxe, 1),
+        ]
     return np.maximum.accumulate(np.array(points, dtype=np.int64))
+
+
+# The sparse rewards (value, times paid) that mark each later phase's division point, read online:
+# the first log, the wooden pickaxe, the first cobblestone, both stone tools, the first iron ore,
+# the iron pickaxe. A necessary condition of each point (the thresholds' counts are not in the
+# sparse stream); past the paper, run_hierarchy's SEIHAI never lets the scheduler pick a phase whose
+# event has not been paid in the episode.
+PHASE_GATES = (
+    (LOG, 1),
+    (WOODEN_PICKAXE, 1),
+    (COBBLESTONE, 1),
+    (STONE_TOOL, 2),
+    (IRON_ORE, 1),
+    (IRON_PICKAXE, 1),
+)
 
 
 def phase_labels(points: np.ndarray, n_observations: int) -> np.ndarray:
     """(n_observations,) phase index of each observation given its trajectory's division points."""
-    return np.searchsorted(np.asarray(points), np.arange(n_observations), side="right").astype(np.int64)
+    return np.searchsorted(np.asarray(points), np.arange(n_observations), side="right").astype(
+        np.int64
+    )
 
 
 @dataclass(frozen=True)
@@ -205,13 +250,15 @@ class Thresholds:
     stone_support: int
     source: str  # "stone_tools" (the paper's definition) or a named fallback
     iron_threshold: int = 1  # past the paper: iron ores held when the smelting and crafting begin
-    iron_support: int = 0  # demos it was learned from (0: none made an iron pickaxe, so the paper's first ore)
+    # demos it was learned from (0: none made an iron pickaxe, so the paper's first ore)
+    iron_support: int = 0
 
 
 def learn_iron_threshold(rewards: list[tuple[np.ndarray, np.ndarray]]) -> tuple[int, int]:
-    """(iron threshold, demos it was learned from): the fewest iron ores any demo had collected when it made the
-    iron pickaxe, as the stone threshold is the fewest cobblestones by the stone tools. Where no demo made one,
-    (1, 0): the first iron ore, where the paper's RandomSearch turns fully random."""
+    """(iron threshold, demos it was learned from): the fewest iron ores any demo had collected when
+    it made the iron pickaxe, as the stone threshold is the fewest cobblestones by the stone tools.
+    Where no demo made one, (1, 0): the first iron ore, where the paper's RandomSearch turns fully
+    random."""
     at_pickaxe = []
     for dense, sparse in rewards:
         events = reward_events(dense, sparse)
@@ -224,11 +271,12 @@ def learn_iron_threshold(rewards: list[tuple[np.ndarray, np.ndarray]]) -> tuple[
 def learn_thresholds(rewards: list[tuple[np.ndarray, np.ndarray]]) -> Thresholds:
     """Learn the thresholds from (dense, sparse) reward pairs of ObtainDiamond demos.
 
-    The log threshold is the fewest logs any demo collected before it had made the stone pickaxe and the
-    furnace, the stone threshold the fewest cobblestones (collected with the wooden pickaxe) by then. Where no
-    demo got that far (tiny datasets), the log threshold falls back to the fewest logs before the wooden
-    pickaxe and the stone threshold to the fewest cobblestones before the first stone tool; with no demo
-    that far either, a ValueError says so. The iron threshold: ``learn_iron_threshold``."""
+    The log threshold is the fewest logs any demo collected before it had made the stone pickaxe and
+    the furnace, the stone threshold the fewest cobblestones (collected with the wooden pickaxe) by
+    then. Where no demo got that far (tiny datasets), the log threshold falls back to the fewest
+    logs before the wooden pickaxe and the stone threshold to the fewest cobblestones before the
+    first stone tool; with no demo that far either, a ValueError says so. The iron threshold:
+    ``learn_iron_threshold``."""
     logs_done, cobble_done, logs_wooden, cobble_first = [], [], [], []
     for dense, sparse in rewards:
         events = reward_events(dense, sparse)
@@ -247,7 +295,12 @@ def learn_thresholds(rewards: list[tuple[np.ndarray, np.ndarray]]) -> Thresholds
     iron = learn_iron_threshold(rewards)
     if logs_done:
         return Thresholds(
-            int(min(logs_done)), int(min(cobble_done)), len(logs_done), len(cobble_done), "stone_tools", *iron
+            int(min(logs_done)),
+            int(min(cobble_done)),
+            len(logs_done),
+            len(cobble_done),
+            "stone_tools",
+            *iron,
         )
     if logs_wooden and cobble_first:
         return Thresholds(
@@ -264,11 +317,12 @@ def learn_thresholds(rewards: list[tuple[np.ndarray, np.ndarray]]) -> Thresholds
     )
 
 
-# --------------------------------------------------------------------------------------------- the demos
+# -------------------------------------------------------------------------------- the demos
 @dataclass
 class PhasedTransitions:
-    """ObtainDiamond demo transitions, flat over trajectories, each with its phase and whether it changed the
-    (obfuscated) inventory vector. ``names[trajectory[i]]`` names transition i's demo."""
+    """ObtainDiamond demo transitions, flat over trajectories, each with its phase and whether it
+    changed the (obfuscated) inventory vector. ``names[trajectory[i]]`` names transition i's
+    demo."""
 
     obs_vector: np.ndarray  # (T, 64) float32
     action_vector: np.ndarray  # (T, 64) float32
@@ -282,8 +336,11 @@ class PhasedTransitions:
 
 
 def inventory_changed(obs_vector: np.ndarray, next_obs_vector: np.ndarray) -> np.ndarray:
-    """(T,) whether the observation vector changed between t and t+1 (the paper's inventory-changing set)."""
-    return np.abs(np.asarray(next_obs_vector) - np.asarray(obs_vector)).max(axis=1) > CHANGE_TOLERANCE
+    """(T,) whether the observation vector changed between t and t+1 (the paper's inventory-changing
+    set)."""
+    return (
+        np.abs(np.asarray(next_obs_vector) - np.asarray(obs_vector)).max(axis=1) > CHANGE_TOLERANCE
+    )
 
 
 def _group_rewards(transitions: dict[str, np.ndarray], n_trajectories: int) -> list[np.ndarray]:
@@ -295,7 +352,8 @@ def _group_rewards(transitions: dict[str, np.ndarray], n_trajectories: int) -> l
 
 @dataclass
 class Demos:
-    """The ObtainDiamond demos (sparse and dense joined), their learned thresholds and provenance."""
+    """The ObtainDiamond demos (sparse and dense joined), their learned thresholds and
+    provenance."""
 
     transitions: dict[str, np.ndarray]
     dense_rewards: list[np.ndarray]
@@ -306,8 +364,8 @@ class Demos:
 
 
 def load_demos(data_dir: str | None) -> Demos:
-    """Load the ObtainDiamond demos with both reward streams. The sparse and dense datasets hold the same
-    trajectories; this checks that they do (names and observations) before joining them."""
+    """Load the ObtainDiamond demos with both reward streams. The sparse and dense datasets hold the
+    same trajectories; this checks that they do (names and observations) before joining them."""
     sparse_pipe = mineworld.data.make(OBTAIN_DIAMOND, data_dir=data_dir)
     dense_pipe = mineworld.data.make(OBTAIN_DIAMOND_DENSE, data_dir=data_dir)
     names = list(sparse_pipe.get_trajectory_names())
@@ -344,14 +402,19 @@ def _check_item_rewards(
     bad = np.flatnonzero((reward < 0) | (reward != np.rint(reward)))
     if bad.size:
         row = bad[0]
-        path = os.path.join(pipe.data_dir, names[transitions["trajectory"][row]], mineworld.data.NPZ_FILE)
+        path = os.path.join(
+            pipe.data_dir, names[transitions["trajectory"][row]], mineworld.data.NPZ_FILE
+        )
         raise mineworld.data.DatasetError(
-            f"{path}: reward {float(reward[row])} at step {transitions['step'][row]} is not a whole number >= 0 "
-            f"(MineRL's rewards are sums of item values; {bad.size} such steps); regenerate the dataset"
+            f"{path}: reward {float(reward[row])} at step {transitions['step'][row]} is not a "
+            f"whole number >= 0 (MineRL's rewards are sums of item values; {bad.size} such steps); "
+            "regenerate the dataset"
         )
 
 
-def _fingerprint(sparse_pipe: mineworld.data.DataPipeline, dense_pipe: mineworld.data.DataPipeline) -> str:
+def _fingerprint(
+    sparse_pipe: mineworld.data.DataPipeline, dense_pipe: mineworld.data.DataPipeline
+) -> str:
     return hash_strings([sparse_pipe.fingerprint(), dense_pipe.fingerprint()])
 
 
@@ -366,15 +429,19 @@ def demos_fingerprint(data_dir: str | None) -> str:
 def phased_transitions(
     demos: Demos, log_threshold: int, stone_threshold: int, iron_threshold: int | None = None
 ) -> PhasedTransitions:
-    """Label every demo transition with the phase of its observation t: one of the paper's five, or of all
-    seven ``PHASES`` with an ``iron_threshold`` (see division_points)."""
+    """Label every demo transition with the phase of its observation t: one of the paper's five, or
+    of all seven ``PHASES`` with an ``iron_threshold`` (see division_points)."""
     tr = demos.transitions
     phase = np.zeros(len(tr["step"]), dtype=np.int64)
     points = {}
     for i, name in enumerate(demos.names):
         where = np.flatnonzero(tr["trajectory"] == i)
         traj_points = division_points(
-            demos.dense_rewards[i], demos.sparse_rewards[i], log_threshold, stone_threshold, iron_threshold
+            demos.dense_rewards[i],
+            demos.sparse_rewards[i],
+            log_threshold,
+            stone_threshold,
+            iron_threshold,
         )
         points[name] = traj_points.tolist()
         phase[where] = phase_labels(traj_points, len(demos.dense_rewards[i]))[tr["step"][where]]
@@ -392,7 +459,8 @@ def phased_transitions(
 
 
 def split_trajectories(n_trajectories: int, validation_fraction: float, seed: int) -> np.ndarray:
-    """(n,) bool, True for validation demos: whole demos are held out, so validation states are unseen."""
+    """(n,) bool, True for validation demos: whole demos are held out, so validation states are
+    unseen."""
     rng = np.random.default_rng(seed)
     n_val = int(round(validation_fraction * n_trajectories))
     n_val = min(max(n_val, 1 if n_trajectories > 1 else 0), n_trajectories - 1)
@@ -401,21 +469,23 @@ def split_trajectories(n_trajectories: int, validation_fraction: float, seed: in
     return is_val
 
 
-# --------------------------------------------------------------------------------------------- online evaluation
+# -------------------------------------------------------------------------------- online evaluation
 def phase_starts(
     log_threshold: int, stone_threshold: int, iron_threshold: int | None = None
 ) -> dict[int, tuple[dict[str, int], str]]:
-    """Phase -> (start inventory, item in hand) for evaluating one phase from a reset: the state at each division
-    point on the fewest-resources route the learned thresholds allow (the paper's five phases; all seven with an
-    ``iron_threshold``). An evaluation setting written from the game's recipes, never shown to an agent:
-    ``log_threshold`` logs make 4 planks each; the crafting table (4 planks, left placed behind), sticks (2
-    planks make 4) and the wooden pickaxe (3 planks, 2 sticks) leave 4 x logs - 9 planks and 2 sticks; the stone
-    pickaxe (3 cobblestones, 2 sticks) and the furnace (8) leave ``stone_threshold`` - 11 cobblestones.
-    RandomSearch starts with the wooden pickaxe still in hand: the stone pickaxe has just been crafted, and
-    equipping it is the new phase's first step. CraftIronPickaxe starts with ``iron_threshold`` iron ores, the
-    stone pickaxe in hand and the furnace still held (no coal: planks are the fuel); the iron pickaxe takes 3
-    ingots (3 ores, 3 planks of fuel), 2 sticks (2 planks) and a table placed near (4 planks), so SearchDiamond
-    starts with 4 x logs - 18 planks, 2 sticks and the ores beyond 3, the stone pickaxe in hand."""
+    """Phase -> (start inventory, item in hand) for evaluating one phase from a reset: the state at
+    each division point on the fewest-resources route the learned thresholds allow (the paper's five
+    phases; all seven with an ``iron_threshold``). An evaluation setting written from the game's
+    recipes, never shown to an agent: ``log_threshold`` logs make 4 planks each; the crafting table
+    (4 planks, left placed behind), sticks (2 planks make 4) and the wooden pickaxe (3 planks, 2
+    sticks) leave 4 x logs - 9 planks and 2 sticks; the stone pickaxe (3 cobblestones, 2 sticks) and
+    the furnace (8) leave ``stone_threshold`` - 11 cobblestones. RandomSearch starts with the wooden
+    pickaxe still in hand: the stone pickaxe has just been crafted, and equipping it is the new
+    phase's first step. CraftIronPickaxe starts with ``iron_threshold`` iron ores, the stone pickaxe
+    in hand and the furnace still held (no coal: planks are the fuel); the iron pickaxe takes 3
+    ingots (3 ores, 3 planks of fuel), 2 sticks (2 planks) and a table placed near (4 planks), so
+    SearchDiamond starts with 4 x logs - 18 planks, 2 sticks and the ores beyond 3, the stone
+    pickaxe in hand."""
     planks = 4 * log_threshold - 9
     cobblestone = max(0, stone_threshold - 11)
     starts = {
@@ -427,15 +497,29 @@ def phase_starts(
             "wooden_pickaxe",
         ),
         RANDOM_SEARCH: (
-            {"planks": planks, "wooden_pickaxe": 1, "stone_pickaxe": 1, "furnace": 1, "cobblestone": cobblestone},
+            {
+                "planks": planks,
+                "wooden_pickaxe": 1,
+                "stone_pickaxe": 1,
+                "furnace": 1,
+                "cobblestone": cobblestone,
+            },
             "wooden_pickaxe",
         ),
     }
     if iron_threshold is None:
         return starts
     held = {"wooden_pickaxe": 1, "stone_pickaxe": 1, "cobblestone": cobblestone}
-    starts[CRAFT_IRON] = ({**held, "planks": planks, "furnace": 1, "iron_ore": iron_threshold}, "stone_pickaxe")
-    after = {**held, "planks": max(0, planks - 9), "stick": 2, "iron_ore": max(0, iron_threshold - 3)}
+    starts[CRAFT_IRON] = (
+        {**held, "planks": planks, "furnace": 1, "iron_ore": iron_threshold},
+        "stone_pickaxe",
+    )
+    after = {
+        **held,
+        "planks": max(0, planks - 9),
+        "stick": 2,
+        "iron_ore": max(0, iron_threshold - 3),
+    }
     starts[SEARCH_DIAMOND] = ({**after, "iron_pickaxe": 1}, "stone_pickaxe")
     return starts
 
@@ -446,7 +530,8 @@ def take_rows(obs: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndar
 
 
 def env_rows(env_ids: np.ndarray | None, batch: int) -> np.ndarray:
-    """The env indices a policy's ``act(obs, reset_mask, env_ids)`` acts for: ``env_ids``, or all ``batch`` rows."""
+    """The env indices a policy's ``act(obs, reset_mask, env_ids)`` acts for: ``env_ids``, or all
+    ``batch`` rows."""
     return np.arange(batch) if env_ids is None else np.asarray(env_ids, dtype=np.int64)
 
 
@@ -456,16 +541,18 @@ GREY = np.array([77, 150, 29], dtype=np.uint16)  # ITU-R 601 luma weights, out o
 
 def grey(pov: np.ndarray) -> np.ndarray:
     """(..., 64, 64, 3) uint8 RGB -> (..., 64, 64) uint8 luma."""
-    luma = pov[..., 0] * GREY[0]  # uint16 (at most 255 * 256), channel by channel: 10x a sum over the last axis
+    # uint16 (at most 255 * 256), channel by channel: 10x a sum over the last axis
+    luma = pov[..., 0] * GREY[0]
     luma += pov[..., 1] * GREY[1]
     luma += pov[..., 2] * GREY[2]
     return (luma >> 8).astype(np.uint8)
 
 
 class FrameStack:
-    """The last ``k`` grey frames of each env of a batch. ``push`` takes the frames of the envs ``env_ids`` (all
-    rows when None: a batch of another size starts afresh); rows flagged in ``reset_mask`` (new episodes), and
-    envs never pushed before, are filled with their first frame, as at the start."""
+    """The last ``k`` grey frames of each env of a batch. ``push`` takes the frames of the envs
+    ``env_ids`` (all rows when None: a batch of another size starts afresh); rows flagged in
+    ``reset_mask`` (new episodes), and envs never pushed before, are filled with their first frame,
+    as at the start."""
 
     def __init__(self, k: int):
         self.k = k
@@ -473,7 +560,10 @@ class FrameStack:
         self.started = np.zeros(0, dtype=bool)
 
     def push(
-        self, pov: np.ndarray, reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+        self,
+        pov: np.ndarray,
+        reset_mask: np.ndarray | None = None,
+        env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
         frame = grey(np.asarray(pov))
         if self.k == 1:  # nothing to remember
@@ -483,7 +573,9 @@ class FrameStack:
         rows = env_rows(env_ids, len(frame))
         if rows.size and rows.max() >= len(self.frames):
             grow = rows.max() + 1 - len(self.frames)
-            self.frames = np.concatenate([self.frames, np.zeros((grow, self.k, 64, 64), dtype=np.uint8)])
+            self.frames = np.concatenate(
+                [self.frames, np.zeros((grow, self.k, 64, 64), dtype=np.uint8)]
+            )
             self.started = np.concatenate([self.started, np.zeros(grow, dtype=bool)])
         fresh = ~self.started[rows] if reset_mask is None else ~self.started[rows] | reset_mask
         stack = np.concatenate([self.frames[rows, 1:], frame[:, None]], axis=1)
@@ -495,13 +587,17 @@ class FrameStack:
 def play_first_episodes(
     policy: Any, envs: gymnasium.vector.VectorEnv, seed: int, max_steps: int
 ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Play the first episode of every env of ``envs`` (env i on the world of ``seed + i``), yielding ``(reward,
-    ended, live)`` after each step, at most ``max_steps`` steps.
+    """Play the first episode of every env of ``envs`` (env i on the world of ``seed + i``),
+    yielding ``(reward, ended, live)`` after each step, at most ``max_steps`` steps.
 
-    ``policy.act(obs, reset_mask, env_ids)`` is called only for the envs still in their first episode, with their
-    rows of the observation: a finished episode leaves the batch and costs no network pass (its env goes on
-    stepping a no-op vector, ignored). ``live`` (B,) marks the envs that acted this step; the caller may clear
-    entries of it to stop an env early (its goal reached). ``ended`` is terminated | truncated."""
+    ``policy.act(obs, reset_mask, env_ids)`` is called only for the envs still in their first
+    episode, with their rows of the observation: a finished episode leaves the batch and costs no
+    network pass (its env goes on stepping a no-op vector, ignored). A policy that also reads the
+    rewards (run_hierarchy's gated hierarchy) has ``observe_reward(reward, env_ids)``, called with
+    those rows' rewards after every step. ``live`` (B,) marks the envs that acted this step; the
+    caller may clear entries of it to stop an env early (its goal reached). ``ended`` is terminated
+    | truncated."""
+    observe_reward = getattr(policy, "observe_reward", None)
     obs, _ = envs.reset(seed=seed)
     live = np.ones(envs.num_envs, dtype=bool)
     reset_mask = np.ones(envs.num_envs, dtype=bool)
@@ -513,6 +609,8 @@ def play_first_episodes(
         action[:] = 0.0
         action[rows] = policy.act(take_rows(obs, rows), reset_mask[rows], rows)
         obs, reward, terminated, truncated, _ = envs.step({"vector": action})
+        if observe_reward is not None:
+            observe_reward(reward[rows], rows)
         ended = terminated | truncated
         yield reward, ended, live
         live &= ~ended
@@ -526,7 +624,8 @@ def make_eval_envs(
     start_equipped: str | None,
     max_steps: int,
 ) -> gymnasium.vector.VectorEnv:
-    """The batched ObtainDiamond env (sparse rewards) matching the demos' obfuscation, from a phase's start."""
+    """The batched ObtainDiamond env (sparse rewards) matching the demos' obfuscation, from a
+    phase's start."""
     return mineworld.make_data_vec_env(
         ENV_ID,
         num_envs,
@@ -549,15 +648,17 @@ def crafting_success_rate(
     goal_count: int = 1,
 ) -> dict[str, float]:
     """Conditional success rate of a crafting agent: ``episodes`` vectorized episodes of the sparse
-    ObtainDiamond env from ``start_inventory``; an episode succeeds once ``goal_count`` of its steps' sparse
-    rewards include the ``goal_reward`` bit (the item's first time) within ``max_steps`` steps."""
+    ObtainDiamond env from ``start_inventory``; an episode succeeds once ``goal_count`` of its
+    steps' sparse rewards include the ``goal_reward`` bit (the item's first time) within
+    ``max_steps`` steps."""
     start = time.time()
     envs = make_eval_envs(env_kwargs, episodes, start_inventory, start_equipped, max_steps)
     obs, _ = envs.reset(seed=seed)
     goals = np.zeros(episodes, dtype=np.int64)
     steps_to_goal = np.full(episodes, np.nan)
     running = np.ones(episodes, dtype=bool)  # only each env's first episode counts
-    env_steps, batched_steps = 0, 0  # bench.py's counts: the running episodes' steps, the batch's steps
+    # bench.py's counts: the running episodes' steps, the batch's steps
+    env_steps, batched_steps = 0, 0
     for t in range(max_steps):
         obs, reward, terminated, truncated, _ = envs.step({"vector": policy.act(obs)})
         env_steps, batched_steps = env_steps + int(running.sum()), t + 1
@@ -574,14 +675,16 @@ def crafting_success_rate(
         "success_rate": float(success.mean()),
         "episodes": episodes,
         "max_steps": max_steps,
-        "mean_steps_to_success": float(np.nanmean(steps_to_goal)) if success.any() else float("nan"),
+        "mean_steps_to_success": float(np.nanmean(steps_to_goal))
+        if success.any()
+        else float("nan"),
         "env_steps": env_steps,
         "batched_steps": batched_steps,
         "wall_seconds": time.time() - start,
     }
 
 
-# --------------------------------------------------------------------------------------------- provenance
+# -------------------------------------------------------------------------------- provenance
 def hash_strings(parts: list[str]) -> str:
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
@@ -596,19 +699,21 @@ def hash_arrays(arrays: dict[str, np.ndarray]) -> str:
 
 
 def seed_everything(seed: int) -> None:
-    """Seed Python, numpy and torch (the CPU kernels used here are deterministic: same seed, same result)."""
+    """Seed Python, numpy and torch (the CPU kernels used here are deterministic: same seed, same
+    result)."""
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
 
 
 class ArtifactMismatchError(ValueError):
-    """An artifact was made from other data, another obfuscation key or other codebooks than expected."""
+    """An artifact was made from other data, another obfuscation key or other codebooks than
+    expected."""
 
 
 class CorruptArtifactError(ArtifactMismatchError):
-    """An artifact file that cannot be read as one (empty, truncated, garbage, damaged): a mismatch with
-    anything, so whatever rebuilds a mismatched artifact rebuilds it too."""
+    """An artifact file that cannot be read as one (empty, truncated, garbage, damaged): a mismatch
+    with anything, so whatever rebuilds a mismatched artifact rebuilds it too."""
 
 
 def _brief(error: BaseException) -> str:
@@ -631,21 +736,25 @@ def check_provenance(meta: dict[str, Any], expect: dict[str, Any] | None, path: 
 
 
 def write_json(path: str | Path, value: Any) -> None:
-    atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(value, indent=2, sort_keys=True) + "\n"))
+    atomic_write(
+        path, lambda tmp: Path(tmp).write_text(json.dumps(value, indent=2, sort_keys=True) + "\n")
+    )
 
 
-# --------------------------------------------------------------------------------------------- run metrics
+# -------------------------------------------------------------------------------- run metrics
 METRICS_FILE = "metrics.jsonl"
 
 
 class MetricsWriter:
-    """CleanRL's ``writer.add_scalar(tag, value, global_step)`` into ``run_dir`` (``runs/<run_name>``).
+    """CleanRL's ``writer.add_scalar(tag, value, global_step)`` into ``run_dir``
+    (``runs/<run_name>``).
 
-    Every scalar is appended to ``metrics.jsonl`` as one line, flushed at once, so an interrupted run leaves a
-    readable curve up to its last step; where ``tensorboard`` is installed (requirements-viz.txt) the same
-    scalars also go to TensorBoard event files in the same directory (``tensorboard --logdir runs``). Each run
-    first appends a header line holding its ``config`` (the flags); a rerun into the same directory appends
-    after it, and ``read_metrics`` returns the last run's scalars. Closed at exit if not before."""
+    Every scalar is appended to ``metrics.jsonl`` as one line, flushed at once, so an interrupted
+    run leaves a readable curve up to its last step; where ``tensorboard`` is installed
+    (requirements-viz.txt) the same scalars also go to TensorBoard event files in the same directory
+    (``tensorboard --logdir runs``). Each run first appends a header line holding its ``config``
+    (the flags); a rerun into the same directory appends after it, and ``read_metrics`` returns the
+    last run's scalars. Closed at exit if not before."""
 
     def __init__(self, run_dir: str | Path, config: dict[str, Any] | None = None):
         self.run_dir = Path(run_dir)
@@ -689,13 +798,16 @@ class MetricsWriter:
 
 
 def read_metrics(path: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Tag -> (steps, values) of the last run in a ``metrics.jsonl`` (or the run directory holding it); a
-    value logged as null (not finite) reads as NaN. A half-written last line (a run killed mid-write) is
-    skipped; any other unreadable line raises a ValueError naming the file and line."""
+    """Tag -> (steps, values) of the last run in a ``metrics.jsonl`` (or the run directory holding
+    it); a value logged as null (not finite) reads as NaN. A half-written last line (a run killed
+    mid-write) is skipped; any other unreadable line raises a ValueError naming the file and
+    line."""
     path = Path(path)
     path = path / METRICS_FILE if path.is_dir() else path
     if not path.exists():
-        raise FileNotFoundError(f"{path} not found: the scripts write it under runs/<run_name>/ as they run")
+        raise FileNotFoundError(
+            f"{path} not found: the scripts write it under runs/<run_name>/ as they run"
+        )
     lines = path.read_text(encoding="utf-8").splitlines()
     scalars: dict[str, list[tuple[int, float]]] = {}
     for number, line in enumerate(lines, start=1):
@@ -709,22 +821,28 @@ def read_metrics(path: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
             scalars = {}
         elif "tag" in record:
             value = record["value"]
-            scalars.setdefault(record["tag"], []).append((record["step"], math.nan if value is None else value))
+            scalars.setdefault(record["tag"], []).append(
+                (record["step"], math.nan if value is None else value)
+            )
     return {
-        tag: (np.array([s for s, _ in points], dtype=np.int64), np.array([v for _, v in points], dtype=np.float64))
+        tag: (
+            np.array([s for s, _ in points], dtype=np.int64),
+            np.array([v for _, v in points], dtype=np.float64),
+        )
         for tag, points in scalars.items()
     }
 
 
-# --------------------------------------------------------------------------------------------- codebooks
+# -------------------------------------------------------------------------------- codebooks
 CODEBOOK_KEYS = ("discrete_actions", "craft_wooden_actions", "craft_stone_actions")
 
 
 @dataclass(frozen=True)
 class Codebooks:
-    """The shared action codebooks: ``discrete_actions`` (60, 64), the first half the centroids of actions that
-    leave the inventory vector unchanged (moving) and the second half of those that change it (chopping,
-    digging); ``craft_wooden_actions`` and ``craft_stone_actions`` (K, 64) the crafting phases' actions."""
+    """The shared action codebooks: ``discrete_actions`` (60, 64), the first half the centroids of
+    actions that leave the inventory vector unchanged (moving) and the second half of those that
+    change it (chopping, digging); ``craft_wooden_actions`` and ``craft_stone_actions`` (K, 64) the
+    crafting phases' actions."""
 
     discrete_actions: np.ndarray
     craft_wooden_actions: np.ndarray
@@ -737,9 +855,12 @@ class Codebooks:
 
     @property
     def flat_actions(self) -> np.ndarray:
-        """(60 + K_wooden + K_stone, 64) every phase's actions in one set, crafting included: the action set of
-        the flat baselines, which must be able to play the whole task without a scheduler."""
-        return np.concatenate([self.discrete_actions, self.craft_wooden_actions, self.craft_stone_actions])
+        """(60 + K_wooden + K_stone, 64) every phase's actions in one set, crafting included: the
+        action set of the flat baselines, which must be able to play the whole task without a
+        scheduler."""
+        return np.concatenate(
+            [self.discrete_actions, self.craft_wooden_actions, self.craft_stone_actions]
+        )
 
     @property
     def log_threshold(self) -> int:
@@ -751,19 +872,23 @@ class Codebooks:
 
     @property
     def iron_threshold(self) -> int:
-        """Past the paper: the iron ores the smelting and crafting phase starts with (learn_iron_threshold). Not
-        part of the fingerprint, so the paper's five agents stay valid; the agents past the paper record it."""
+        """Past the paper: the iron ores the smelting and crafting phase starts with
+        (learn_iron_threshold). Not part of the fingerprint, so the paper's five agents stay valid;
+        the agents past the paper record it."""
         if "iron_threshold" not in self.meta:
             raise ArtifactMismatchError(
-                "these codebooks predate the iron threshold (issue #13); rerun `python discretize.py` "
-                "(the same data gives the same centroids and fingerprint, so no other artifact is rebuilt)"
+                "these codebooks predate the iron threshold (issue #13); rerun `python "
+                "discretize.py` (the same data gives the same centroids and fingerprint, so no "
+                "other artifact is rebuilt)"
             )
         return int(self.meta["iron_threshold"])
 
 
-def save_codebooks(path: str | Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> Codebooks:
-    """Save the codebooks with their metadata (JSON inside the npz); adds ``codebook_fingerprint``, a hash of
-    the centroids and the thresholds, which every artifact built on them records."""
+def save_codebooks(
+    path: str | Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]
+) -> Codebooks:
+    """Save the codebooks with their metadata (JSON inside the npz); adds ``codebook_fingerprint``,
+    a hash of the centroids and the thresholds, which every artifact built on them records."""
     missing = set(CODEBOOK_KEYS) - set(arrays)
     if missing:
         raise ValueError(f"codebooks need {sorted(missing)}")
@@ -783,9 +908,11 @@ def save_codebooks(path: str | Path, arrays: dict[str, np.ndarray], meta: dict[s
     return Codebooks(**arrays, meta=meta)
 
 
-def load_codebooks(path: str | Path = DEFAULT_CODEBOOKS, expect: dict[str, Any] | None = None) -> Codebooks:
-    """Load codebooks written by discretize.py, refusing them unless their metadata agrees with ``expect``
-    (e.g. ``{"obf_key": ..., "data_fingerprint": ...}``)."""
+def load_codebooks(
+    path: str | Path = DEFAULT_CODEBOOKS, expect: dict[str, Any] | None = None
+) -> Codebooks:
+    """Load codebooks written by discretize.py, refusing them unless their metadata agrees with
+    ``expect`` (e.g. ``{"obf_key": ..., "data_fingerprint": ...}``)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path} not found: run `python discretize.py` first")
@@ -794,7 +921,15 @@ def load_codebooks(path: str | Path = DEFAULT_CODEBOOKS, expect: dict[str, Any] 
             meta = json.loads(f["meta_json"].tobytes().decode())
             arrays = {k: f[k] for k in CODEBOOK_KEYS}
         fingerprint = str(meta["codebook_fingerprint"])
-    except (ValueError, EOFError, KeyError, TypeError, UnicodeDecodeError, zipfile.BadZipFile, zlib.error) as err:
+    except (
+        ValueError,
+        EOFError,
+        KeyError,
+        TypeError,
+        UnicodeDecodeError,
+        zipfile.BadZipFile,
+        zlib.error,
+    ) as err:
         raise CorruptArtifactError(
             f"{path}: not readable as codebooks ({_brief(err)}); the file is damaged or not "
             f"discretize.py's: rebuild it with `python discretize.py`"
@@ -809,19 +944,23 @@ def load_codebooks(path: str | Path = DEFAULT_CODEBOOKS, expect: dict[str, Any] 
 
 
 def nearest_codebook_action(actions: np.ndarray, codebook: np.ndarray) -> np.ndarray:
-    """(N,) index of each action vector's nearest codebook entry (Euclidean): its discrete action."""
+    """(N,) index of each action vector's nearest codebook entry (Euclidean): its discrete
+    action."""
     dist = (actions**2).sum(1, keepdims=True) - 2 * actions @ codebook.T + (codebook**2).sum(1)
     return dist.argmin(axis=1)
 
 
 def action_support(actions: np.ndarray, n_actions: int, min_share: float) -> np.ndarray:
-    """(n_actions,) bool: the codebook actions that are at least ``min_share`` of the demo ``actions`` (codebook
-    indices of one phase's steps). An agent acting only among them never takes a phase's foreign actions
-    (crafting while digging, say) however its values rank them; 0 allows every action."""
+    """(n_actions,) bool: the codebook actions that are at least ``min_share`` of the demo
+    ``actions`` (codebook indices of one phase's steps). An agent acting only among them never takes
+    a phase's foreign actions (crafting while digging, say) however its values rank them; 0 allows
+    every action."""
     share = np.bincount(actions, minlength=n_actions) / max(1, len(actions))
     support = share >= min_share
     if not support.any():
-        raise ValueError(f"no codebook action is {min_share} of the {len(actions)} demo steps; lower the share")
+        raise ValueError(
+            f"no codebook action is {min_share} of the {len(actions)} demo steps; lower the share"
+        )
     return support
 
 
@@ -832,14 +971,18 @@ class RandomCodebookPolicy:
         self.codebook, self.rng = codebook, np.random.default_rng(seed)
 
     def act(
-        self, obs: dict[str, np.ndarray], reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+        self,
+        obs: dict[str, np.ndarray],
+        reset_mask: np.ndarray | None = None,
+        env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
         return self.codebook[self.rng.integers(len(self.codebook), size=len(obs["pov"]))]
 
 
-# --------------------------------------------------------------------------------------------- artifacts
+# -------------------------------------------------------------------------------- artifacts
 def save_artifact(path: str | Path, payload: dict[str, Any], meta: dict[str, Any]) -> None:
-    """Save a component's artifact (``payload``: tensors, arrays, state dicts) with its provenance ``meta``."""
+    """Save a component's artifact (``payload``: tensors, arrays, state dicts) with its provenance
+    ``meta``."""
     atomic_write(path, lambda tmp: torch.save({"meta": meta, "payload": payload}, tmp))
 
 
@@ -849,11 +992,14 @@ def load_artifact(
     script: str | None = None,
     payload_keys: tuple[str, ...] = (),
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Load (payload, meta) of an artifact, refusing it if ``script`` did not make it, ``expect`` disagrees
-    with its provenance or its payload lacks one of ``payload_keys`` (made by an older version of the script)."""
+    """Load (payload, meta) of an artifact, refusing it if ``script`` did not make it, ``expect``
+    disagrees with its provenance or its payload lacks one of ``payload_keys`` (made by an older
+    version of the script)."""
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path} not found: run `python {script or 'the component script'}` first")
+        raise FileNotFoundError(
+            f"{path} not found: run `python {script or 'the component script'}` first"
+        )
     try:
         blob = torch.load(path, map_location="cpu", weights_only=False)
     except OSError:
@@ -863,7 +1009,11 @@ def load_artifact(
             f"{path}: not readable as a checkpoint ({_brief(err)}); the file is damaged: "
             f"rerun `python {script or 'the component script'}`"
         ) from err
-    if not (isinstance(blob, dict) and isinstance(blob.get("meta"), dict) and isinstance(blob.get("payload"), dict)):
+    if not (
+        isinstance(blob, dict)
+        and isinstance(blob.get("meta"), dict)
+        and isinstance(blob.get("payload"), dict)
+    ):
         raise CorruptArtifactError(
             f"{path}: not a checkpoint of this project (no meta and payload dicts); rerun "
             f"`python {script or 'the component script'}`"
@@ -874,14 +1024,22 @@ def load_artifact(
     check_provenance(meta, expect, path)
     missing = [key for key in payload_keys if key not in blob["payload"]]
     if missing:
-        raise ArtifactMismatchError(f"{path} lacks {missing}: an older {meta.get('script')} made it; rerun it")
+        raise ArtifactMismatchError(
+            f"{path} lacks {missing}: an older {meta.get('script')} made it; rerun it"
+        )
     return blob["payload"], meta
 
 
-def provenance(script: str, args: Any, codebooks: Codebooks | None = None, **extra: Any) -> dict[str, Any]:
+def provenance(
+    script: str, args: Any, codebooks: Codebooks | None = None, **extra: Any
+) -> dict[str, Any]:
     """What made an artifact: the script, its flags and seed, the obfuscation key, data and codebook
     fingerprints (from the codebooks it was built on) and anything in ``extra``."""
-    meta = {"script": script, "flags": {k: v for k, v in vars(args).items()}, "seed": int(args.seed)}
+    meta = {
+        "script": script,
+        "flags": {k: v for k, v in vars(args).items()},
+        "seed": int(args.seed),
+    }
     if codebooks is not None:
         for key in (
             "obf_key",

@@ -1,16 +1,20 @@
 """Episode videos: watch an agent play (a named diagnostic, for people only).
 
-Each frame shows the pov enlarged and beside it the episode's step, its return so far, the item in hand and the
-inventory, read from the world's raw state (the mineworld env kwarg ``info_state=True``: shown to the viewer,
-never given to an agent, which acts on the observation alone) and, for the hierarchy, the name of the agent
-the scheduler chose for that step, so a viewer sees the hand-overs. On real MineRL ids the panel has no
-inventory (their env exposes none). Videos are MP4 (imageio with its ffmpeg plugin) or, where no ffmpeg is
-installed, GIF (Pillow, every k-th frame of long episodes); both are in requirements-viz.txt. A hierarchy
-episode also gets a strip of the frames where each agent first took over, and the last.
+Each frame shows the pov enlarged and beside it the episode's step, its return so far, the item in
+hand and the inventory, read from the world's raw state (the mineworld env kwarg
+``info_state=True``: shown to the viewer, never given to an agent, which acts on the observation
+alone) and, for the hierarchy, the name of the agent the scheduler chose for that step, so a viewer
+sees the hand-overs. On real MineRL ids the panel has no inventory (their env exposes none). Videos
+are MP4 (imageio with its ffmpeg plugin) or, where no ffmpeg is installed, GIF (Pillow, every k-th
+frame of long episodes); both are in requirements-viz.txt. A hierarchy episode also gets a strip of
+the frames where each agent first took over, and the last.
 
-    python run_hierarchy.py --quick --capture-video    # -> videos/artifacts_quick/hierarchy/episode-<i>.mp4
-    python choptree.py --capture-video                 # likewise every script that evaluates, --capture-video
-    python video.py --artifacts artifacts --start log=5 --out videos/from_logs   # the hierarchy from a phase's start
+    python run_hierarchy.py --quick --capture-video
+        # -> videos/artifacts_quick/hierarchy/episode-<i>.mp4
+    python choptree.py --capture-video
+        # likewise every script that evaluates, --capture-video
+    python video.py --artifacts artifacts --start log=5 --out videos/from_logs
+        # the hierarchy from a phase's start
 """
 
 from __future__ import annotations
@@ -72,7 +76,9 @@ def _pil() -> Any:
     try:
         from PIL import Image, ImageDraw
     except ImportError:
-        raise ModuleNotFoundError("videos and their frames need Pillow: pip install -r requirements-viz.txt") from None
+        raise ModuleNotFoundError(
+            "videos and their frames need Pillow: pip install -r requirements-viz.txt"
+        ) from None
     return Image, ImageDraw
 
 
@@ -83,8 +89,8 @@ def compose_frame(
     panel: int = PANEL_WIDTH,
     below: bool = False,
 ) -> np.ndarray:
-    """(H, W, 3) uint8: the (64, 64, 3) ``pov`` enlarged ``scale`` times with ``lines`` of (text, colour) on a
-    panel ``panel`` pixels wide beside it (or, ``below``, as tall under it)."""
+    """(H, W, 3) uint8: the (64, 64, 3) ``pov`` enlarged ``scale`` times with ``lines`` of (text,
+    colour) on a panel ``panel`` pixels wide beside it (or, ``below``, as tall under it)."""
     Image, ImageDraw = _pil()
     big = np.asarray(pov, dtype=np.uint8).repeat(scale, 0).repeat(scale, 1)
     h, w, _ = big.shape
@@ -99,10 +105,15 @@ def compose_frame(
 
 
 def panel_lines(
-    step: int, episode_return: float, state: dict[str, np.ndarray] | None, title: str, agent: str | None, max_lines: int
+    step: int,
+    episode_return: float,
+    state: dict[str, np.ndarray] | None,
+    title: str,
+    agent: str | None,
+    max_lines: int,
 ) -> list[tuple[str, tuple[int, int, int]]]:
-    """The panel's text: title, active agent, step, return, item in hand and the non-zero inventory (from the
-    world's raw ``state`` row, if any), cut to ``max_lines``."""
+    """The panel's text: title, active agent, step, return, item in hand and the non-zero inventory
+    (from the world's raw ``state`` row, if any), cut to ``max_lines``."""
     lines = [(title, DIM)] if title else []
     if agent is not None:
         lines.append((agent, AGENT_COLOURS.get(agent, TEXT)))
@@ -132,9 +143,9 @@ def video_format() -> str:
 
 
 class EpisodeWriter:
-    """Frames appended one at a time to ``<stem>.mp4`` (streamed to ffmpeg) or ``<stem>.gif`` (every k-th of at
-    most ``max_frames``, kept to at most GIF_MAX_FRAMES), written under a hidden temp name and renamed into
-    place by ``close()``, which returns the path."""
+    """Frames appended one at a time to ``<stem>.mp4`` (streamed to ffmpeg) or ``<stem>.gif`` (every
+    k-th of at most ``max_frames``, kept to at most GIF_MAX_FRAMES), written under a hidden temp
+    name and renamed into place by ``close()``, which returns the path."""
 
     def __init__(self, stem: Path, fps: int, max_frames: int, fmt: str | None = None):
         self.format = fmt or video_format()
@@ -147,7 +158,12 @@ class EpisodeWriter:
             import imageio.v2 as imageio
 
             self.writer = imageio.get_writer(
-                self.tmp, format="FFMPEG", fps=fps, codec="libx264", quality=7, ffmpeg_log_level="error"
+                self.tmp,
+                format="FFMPEG",
+                fps=fps,
+                codec="libx264",
+                quality=7,
+                ffmpeg_log_level="error",
             )
         else:
             self.kept: list[np.ndarray] = []
@@ -189,9 +205,12 @@ def _make_envs(
     start_inventory: dict[str, int] | None,
     start_equipped: str | None,
 ) -> Any:
-    """The evaluation's env, with the raw state in info (mineworld ids; a MineRL env has none to give)."""
+    """The evaluation's env, with the raw state in info (mineworld ids; a MineRL env has none to
+    give)."""
     if mineworld.minerl_compat.is_minerl_id(env_id):
-        return mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps)
+        return mineworld.make_data_vec_env(
+            env_id, episodes, env_kwargs, max_episode_steps=max_steps
+        )
     return mineworld.make_vec_env(
         env_id,
         episodes,
@@ -221,32 +240,42 @@ def record_episodes(
     start_equipped: str | None = None,
     active_agent: Callable[[], Sequence[str]] | None = None,
 ) -> list[dict[str, Any]]:
-    """Play and film the first episode of each of ``episodes`` envs of ``env_id`` (env i plays the world of
-    ``seed + i``, at most ``max_steps`` steps, from ``start_inventory``/``start_equipped`` if given) into
-    ``out_dir/episode-<i>.mp4``. ``policy.act(obs, reset_mask)`` (or ``act(obs)``) acts, repeating each action
-    for its ``frame_skip`` frames if it has one; every env frame is filmed. ``active_agent()``, called after
-    each act, names each env's acting agent: frames show it, and ``episode-<i>-handovers.png`` shows the frame
-    where each agent first took over, and the last. Returns per episode its path, frame count, return and the
-    agents in the order they took over."""
+    """Play and film the first episode of each of ``episodes`` envs of ``env_id`` (env i plays the
+    world of ``seed + i``, at most ``max_steps`` steps, from ``start_inventory``/``start_equipped``
+    if given) into ``out_dir/episode-<i>.mp4``. ``policy.act(obs, reset_mask)`` (or ``act(obs)``)
+    acts, repeating each action for its ``frame_skip`` frames if it has one; every env frame is
+    filmed. ``active_agent()``, called after each act, names each env's acting agent: frames show
+    it, and ``episode-<i>-handovers.png`` shows the frame where each agent first took over, and the
+    last. Returns per episode its path, frame count, return and the agents in the order they took
+    over."""
     out_dir = Path(out_dir)
     envs = _make_envs(env_id, episodes, env_kwargs, max_steps, start_inventory, start_equipped)
     obs, info = envs.reset(seed=seed)
     stateful = "reset_mask" in inspect.signature(policy.act).parameters
     frame_skip = int(getattr(policy, "frame_skip", 1))
     fmt = video_format()
-    writers = [EpisodeWriter(out_dir / f"episode-{i}", FPS, max_steps + 1, fmt) for i in range(episodes)]
+    writers = [
+        EpisodeWriter(out_dir / f"episode-{i}", FPS, max_steps + 1, fmt) for i in range(episodes)
+    ]
     returns, steps = np.zeros(episodes), np.zeros(episodes, dtype=np.int64)
     running, reset = np.ones(episodes, dtype=bool), np.ones(episodes, dtype=bool)
-    takeovers: list[dict[str, tuple[np.ndarray, int, float, dict | None]]] = [{} for _ in range(episodes)]
+    takeovers: list[dict[str, tuple[np.ndarray, int, float, dict | None]]] = [
+        {} for _ in range(episodes)
+    ]
     last: list[tuple[np.ndarray, int, float, dict | None] | None] = [None] * episodes
 
     def film(i: int, pov: np.ndarray, state: dict | None, agent: str | None) -> None:
-        writers[i].append(compose_frame(pov, panel_lines(int(steps[i]), returns[i], state, title, agent, PANEL_LINES)))
+        writers[i].append(
+            compose_frame(
+                pov, panel_lines(int(steps[i]), returns[i], state, title, agent, PANEL_LINES)
+            )
+        )
         if agent is not None:
             snapshot = (pov.copy(), int(steps[i]), float(returns[i]), state)
             takeovers[i].setdefault(agent, snapshot)
             last[i] = snapshot
 
+    observe_reward = getattr(policy, "observe_reward", None)
     while running.any():
         action = policy.act(obs, reset) if stateful else policy.act(obs)
         agents = list(active_agent()) if active_agent is not None else [None] * episodes
@@ -255,11 +284,20 @@ def record_episodes(
             for i in np.flatnonzero(running):
                 film(i, obs["pov"][i], _state_row(info, i), agents[i])
             obs, reward, terminated, truncated, info = envs.step({"vector": action})
+            # a policy that also reads the rewards (the gated hierarchy)
+            if observe_reward is not None:
+                observe_reward(reward, np.arange(episodes))
             returns += np.where(running, reward, 0.0)
             steps += running
             ended = running & (terminated | truncated)
-            for i in np.flatnonzero(ended):  # same-step autoreset: the episode's last frame is in final_obs
-                film(i, info["final_obs"][i]["pov"], _state_row(info.get("final_info", {}), i), agents[i])
+            # same-step autoreset: the episode's last frame is in final_obs
+            for i in np.flatnonzero(ended):
+                film(
+                    i,
+                    info["final_obs"][i]["pov"],
+                    _state_row(info.get("final_info", {}), i),
+                    agents[i],
+                )
             running &= ~ended
             reset |= terminated | truncated
             if not running.any():
@@ -268,10 +306,18 @@ def record_episodes(
     recorded = []
     for i, writer in enumerate(writers):
         path = writer.close()
-        entry = {"path": str(path), "frames": writer.frames, "return": float(returns[i]), "agents": list(takeovers[i])}
+        entry = {
+            "path": str(path),
+            "frames": writer.frames,
+            "return": float(returns[i]),
+            "agents": list(takeovers[i]),
+        }
         if takeovers[i]:
             entry["strip"] = str(
-                write_strip(out_dir / f"episode-{i}-handovers.png", [*takeovers[i].items(), ("end", last[i])])
+                write_strip(
+                    out_dir / f"episode-{i}-handovers.png",
+                    [*takeovers[i].items(), ("end", last[i])],
+                )
             )
         recorded.append(entry)
     frames = ", ".join(str(entry["frames"]) for entry in recorded)
@@ -280,9 +326,11 @@ def record_episodes(
     return recorded
 
 
-def write_strip(path: Path, moments: list[tuple[str, tuple[np.ndarray, int, float, dict | None]]]) -> Path:
-    """A PNG of one tile per (agent, (pov, step, return, state)) moment side by side, each the pov with its
-    agent, step, return and inventory written below."""
+def write_strip(
+    path: Path, moments: list[tuple[str, tuple[np.ndarray, int, float, dict | None]]]
+) -> Path:
+    """A PNG of one tile per (agent, (pov, step, return, state)) moment side by side, each the pov
+    with its agent, step, return and inventory written below."""
     tiles = []
     for agent, (pov, step, episode_return, state) in moments:
         lines = [
@@ -293,7 +341,11 @@ def write_strip(path: Path, moments: list[tuple[str, tuple[np.ndarray, int, floa
             held = ", ".join(f"{name} {n}" for name, n in inventory(state)) or "inventory empty"
             lines += [(f"hand: {items.MAINHAND[int(state['mainhand'])]}", TEXT), *_wrap(held, 26)]
         lines = (lines + [("", TEXT)] * STRIP_TEXT_LINES)[:STRIP_TEXT_LINES]
-        tiles.append(compose_frame(pov, lines, scale=STRIP_SCALE, panel=STRIP_TEXT_LINES * LINE_HEIGHT + 8, below=True))
+        tiles.append(
+            compose_frame(
+                pov, lines, scale=STRIP_SCALE, panel=STRIP_TEXT_LINES * LINE_HEIGHT + 8, below=True
+            )
+        )
     gap = np.full((tiles[0].shape[0], 6, 3), 255, dtype=np.uint8)
     write_png(path, np.concatenate([x for tile in tiles for x in (tile, gap)][:-1], axis=1))
     return path
@@ -322,9 +374,10 @@ def record_hierarchy_episodes(
     start_inventory: dict[str, int] | None = None,
     start_equipped: str | None = None,
 ) -> list[dict[str, Any]]:
-    """``record_episodes`` of SEIHAI's hierarchy, each frame naming the agent its scheduler chose (read from
-    ``hierarchy.phase``, the (B,) phase index of each env after every ``act``). It plays its own episodes, so
-    pass a hierarchy whose agents start fresh (new batch size, new episodes)."""
+    """``record_episodes`` of SEIHAI's hierarchy, each frame naming the agent its scheduler chose
+    (read from ``hierarchy.phase``, the (B,) phase index of each env after every ``act``). It plays
+    its own episodes, so pass a hierarchy whose agents start fresh (new batch size, new
+    episodes)."""
     return record_episodes(
         hierarchy,
         env_id,
@@ -341,20 +394,24 @@ def record_hierarchy_episodes(
 
 
 def start_inventory(text: str) -> dict[str, int]:
-    """argparse type of ``--start``: ``item=count,...`` of MineRL's inventory items, counts at least 1."""
+    """argparse type of ``--start``: ``item=count,...`` of MineRL's inventory items, counts at least
+    1."""
     held = {}
     for part in filter(None, text.split(",")):
         name, _, count = (x.strip() for x in part.partition("="))
         if name not in items.INVENTORY_ITEMS or not count.isdigit() or int(count) < 1:
             raise argparse.ArgumentTypeError(
-                f"{part!r} is not item=count with an item of {items.INVENTORY_ITEMS} and a count of at least 1"
+                f"{part!r} is not item=count with an item of {items.INVENTORY_ITEMS} and a count "
+                "of at least 1"
             )
         held[name] = int(count)
     return held
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument(
         "--artifacts",
         type=str,
@@ -362,15 +419,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="run_hierarchy.py's directory of codebooks, agents and scheduler (all must be there)",
     )
     parser.add_argument(
-        "--env-id", type=cli.env_id, default=seihai.ENV_ID, help="the env played (sparse ObtainDiamond)"
+        "--env-id",
+        type=cli.env_id,
+        default=seihai.ENV_ID,
+        help="the env played (sparse ObtainDiamond)",
     )
-    parser.add_argument("--episodes", type=cli.positive_int, default=EPISODES, help="episodes filmed, one per env")
-    parser.add_argument("--max-steps", type=cli.positive_int, default=6000, help="step limit of each episode")
+    parser.add_argument(
+        "--episodes", type=cli.positive_int, default=EPISODES, help="episodes filmed, one per env"
+    )
+    parser.add_argument(
+        "--max-steps", type=cli.positive_int, default=6000, help="step limit of each episode"
+    )
     parser.add_argument(
         "--eval-seed",
         type=seihai.eval_seed,
         default="tuning",
-        help="worlds: tuning, reporting or a world seed (env i plays seed + i), as run_hierarchy.py's",
+        help="worlds: tuning, reporting or a world seed (env i plays seed + i), as "
+        "run_hierarchy.py's",
     )
     parser.add_argument(
         "--start",
@@ -380,7 +445,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "default: an empty one, as the evaluation",
     )
     parser.add_argument(
-        "--start-equipped", choices=items.MAINHAND, default=None, help="item in hand at the start (default: none)"
+        "--start-equipped",
+        choices=items.MAINHAND,
+        default=None,
+        help="item in hand at the start (default: none)",
     )
     parser.add_argument(
         "--out",
@@ -388,7 +456,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=None,
         help="directory of the videos (default: videos/<artifacts directory name>/hierarchy)",
     )
-    parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device of the agents")
+    parser.add_argument(
+        "--device", type=seihai.torch_device, default="cpu", help="torch device of the agents"
+    )
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     args.out = args.out or str(Path("videos") / Path(args.artifacts).name / "hierarchy")
@@ -396,7 +466,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def main(args: argparse.Namespace) -> list[dict[str, Any]]:
-    """Film the hierarchy that run_hierarchy.py made under ``--artifacts`` (nothing is trained here)."""
+    """Film the hierarchy that run_hierarchy.py made under ``--artifacts`` (nothing is trained
+    here)."""
     import run_hierarchy
 
     artifacts = Path(args.artifacts)
@@ -404,9 +475,13 @@ def main(args: argparse.Namespace) -> list[dict[str, Any]]:
     expect = {"codebook_fingerprint": codebooks.fingerprint}
 
     def load(component: Any) -> Any:
-        return component.script.load_policy(str(artifacts / component.artifact), args.device, expect=expect)
+        return component.script.load_policy(
+            str(artifacts / component.artifact), args.device, expect=expect
+        )
 
-    hierarchy = run_hierarchy.Hierarchy(load(run_hierarchy.SCHEDULER), [load(c) for c in run_hierarchy.AGENTS])
+    hierarchy = run_hierarchy.Hierarchy(
+        load(run_hierarchy.SCHEDULER), [load(c) for c in run_hierarchy.AGENTS], gated=True
+    )
     return record_hierarchy_episodes(
         hierarchy,
         args.env_id,

@@ -2,10 +2,11 @@
 
     python -m mineworld.bench [--json] [--steps N]
 
-Times a single ``ObtainDiamondVectorObf`` env (``gymnasium.make``, with gymnasium's default wrappers) and
-``gymnasium.make_vec(num_envs=64)``. Everything an agent pays for is inside the timed region: the initial
-reset, pov rendering, obfuscation both ways, and episode resets (explicit for the single env, same-step
-autoreset for the vector env). The policy is not: action vectors are drawn uniformly from the box beforehand.
+Times a single ``ObtainDiamondVectorObf`` env (``gymnasium.make``, with gymnasium's default
+wrappers) and ``gymnasium.make_vec(num_envs=64)``. Everything an agent pays for is inside the timed
+region: the initial reset, pov rendering, obfuscation both ways, and episode resets (explicit for
+the single env, same-step autoreset for the vector env). The policy is not: action vectors are drawn
+uniformly from the box beforehand.
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ def _actions(rng: np.random.Generator, batch: int) -> np.ndarray:
 
 
 def bench_single(steps: int, seed: int = 0) -> tuple[float, int]:
-    """Steps/s of one env over ``steps`` steps, and how many episodes ended (each followed by a reset)."""
+    """Steps/s of one env over ``steps`` steps, and how many episodes ended (each followed by a
+    reset)."""
     env = gymnasium.make(ENV_ID)
     actions = _actions(np.random.default_rng(seed), 1)[:, 0]
     ended = 0
@@ -47,7 +49,8 @@ def bench_single(steps: int, seed: int = 0) -> tuple[float, int]:
 
 
 def bench_vector(steps: int, num_envs: int = 64, seed: int = 0) -> tuple[float, int]:
-    """Env-steps/s of the native vector env over ``steps`` batched steps, and how many episodes ended."""
+    """Env-steps/s of the native vector env over ``steps`` batched steps, and how many episodes
+    ended."""
     envs = gymnasium.make_vec(ENV_ID, num_envs=num_envs)
     actions = _actions(np.random.default_rng(seed), num_envs)
     ended = 0
@@ -73,7 +76,9 @@ def main(argv: list[str] | None = None) -> None:
         help="steps per env for each measurement; the default is one full ObtainDiamond "
         "episode, so every env resets at least once (default: %(default)s)",
     )
-    parser.add_argument("--seed", type=cli.seed, default=0, help="env and action seed (default: %(default)s)")
+    parser.add_argument(
+        "--seed", type=cli.seed, default=0, help="env and action seed (default: %(default)s)"
+    )
     parser.add_argument(
         "--json",
         action="store_true",
@@ -89,9 +94,16 @@ def report(args: argparse.Namespace) -> None:
     if args.json:
         print(json.dumps({"sps_single": round(sps_single, 1), "sps_vec64": round(sps_vec, 1)}))
         return
-    print(f"{ENV_ID}, random actions, pov + obfuscation + resets included, {args.steps} steps per env")
-    print(f"single env (gymnasium.make):     {sps_single:10,.0f} steps/s   ({ended_single} episodes ended)")
-    print(f"vector env (make_vec, 64 envs):  {sps_vec:10,.0f} steps/s   ({ended_vec} episodes ended)")
+    print(
+        f"{ENV_ID}, random actions, pov + obfuscation + resets included, {args.steps} steps per env"
+    )
+    print(
+        f"single env (gymnasium.make):     {sps_single:10,.0f} steps/s   ({ended_single} episodes "
+        "ended)"
+    )
+    print(
+        f"vector env (make_vec, 64 envs):  {sps_vec:10,.0f} steps/s   ({ended_vec} episodes ended)"
+    )
 
 
 if __name__ == "__main__":

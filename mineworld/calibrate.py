@@ -2,11 +2,12 @@
 
     python -m mineworld.calibrate [--episodes 200] [--seed 0] [--json]
 
-Plays ``--episodes`` full ObtainDiamond episodes with action vectors drawn uniformly from the VectorObf box,
-in ``make_vec`` worlds, and reports the mean score (sparse reward) with its standard error, the max score and,
-per item, the share of episodes in which it was ever held. The contract, which a world change must keep: the
-mean score is at most 5 and no episode makes a wooden pickaxe (so everything past the first crafts needs a
-purposeful agent). Exits with status 1 if the contract fails.
+Plays ``--episodes`` full ObtainDiamond episodes with action vectors drawn uniformly from the
+VectorObf box, in ``make_vec`` worlds, and reports the mean score (sparse reward) with its standard
+error, the max score and, per item, the share of episodes in which it was ever held. The contract,
+which a world change must keep: the mean score is at most 5 and no episode makes a wooden pickaxe
+(so everything past the first crafts needs a purposeful agent). Exits with status 1 if the contract
+fails.
 """
 
 from __future__ import annotations
@@ -25,14 +26,16 @@ from mineworld.obfuscation import ACTION_HIGH, ACTION_LOW
 
 ENV_ID = "mineworld/ObtainDiamondVectorObf-v0"
 MAX_MEAN_SCORE = 5.0
-REPORTED_ITEMS = tuple(T.REWARD_VALUES) + tuple(i for i in T.INVENTORY_ITEMS if i not in T.REWARD_VALUES)
+REPORTED_ITEMS = tuple(T.REWARD_VALUES) + tuple(
+    i for i in T.INVENTORY_ITEMS if i not in T.REWARD_VALUES
+)
 
 
 def random_episodes(episodes: int, seed: int, num_envs: int = 64) -> tuple[np.ndarray, np.ndarray]:
     """Scores (E,) and ever-held flags (E, N_ITEMS) of ``episodes`` random-policy episodes.
 
-    Env i contributes exactly its first ``quota[i]`` episodes: keeping whichever episodes finish first would
-    over-sample short (lava) episodes.
+    Env i contributes exactly its first ``quota[i]`` episodes: keeping whichever episodes finish
+    first would over-sample short (lava) episodes.
     """
     num_envs = min(num_envs, episodes)
     quota = np.full(num_envs, episodes // num_envs) + (np.arange(num_envs) < episodes % num_envs)
@@ -48,7 +51,8 @@ def random_episodes(episodes: int, seed: int, num_envs: int = 64) -> tuple[np.nd
         _, reward, terminated, truncated, info = envs.step({"vector": vectors})
         score += reward
         ended = terminated | truncated
-        now = _held(info)  # ended rows: their new episode's start; their last state is in final_info
+        # ended rows: their new episode's start; their last state is in final_info
+        now = _held(info)
         if ended.any():
             held |= np.where(ended[:, None], _held(info["final_info"]), now)
         else:
@@ -97,11 +101,19 @@ PROG = "python -m mineworld.calibrate"
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     parser.add_argument(
-        "--episodes", type=cli.positive_int, default=200, help="episodes to play (default: %(default)s)"
+        "--episodes",
+        type=cli.positive_int,
+        default=200,
+        help="episodes to play (default: %(default)s)",
     )
-    parser.add_argument("--seed", type=cli.seed, default=0, help="env and policy seed (default: %(default)s)")
     parser.add_argument(
-        "--num-envs", type=cli.positive_int, default=64, help="worlds stepped at once (default: %(default)s)"
+        "--seed", type=cli.seed, default=0, help="env and policy seed (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--num-envs",
+        type=cli.positive_int,
+        default=64,
+        help="worlds stepped at once (default: %(default)s)",
     )
     parser.add_argument("--json", action="store_true", help="print the report as one JSON object")
     cli.add_debug_flag(parser)
@@ -114,7 +126,10 @@ def calibrate(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report))
     else:
-        print(f"{report['env_id']}: uniformly random action vectors, {report['episodes']} episodes, seed {args.seed}")
+        print(
+            f"{report['env_id']}: uniformly random action vectors, {report['episodes']} episodes, "
+            f"seed {args.seed}"
+        )
         print(
             f"mean score {report['mean_score']:.3f} +- {report['stderr']:.3f} (standard error), "
             f"max {report['max_score']:g} of {T.MAX_SCORE:g}"

@@ -1,5 +1,5 @@
-"""The command-line conventions of every script in the project: range-checked argparse types, and one
-top-level handler that turns a known failure into one line.
+"""The command-line conventions of every script in the project: range-checked argparse types, and
+one top-level handler that turns a known failure into one line.
 
     parser.add_argument("--num-envs", type=cli.positive_int, default=16, help="...")
     cli.add_debug_flag(parser)
@@ -7,13 +7,14 @@ top-level handler that turns a known failure into one line.
     if __name__ == "__main__":
         cli.run(train, parse_args())
 
-A flag out of its range stops at parsing (argparse's usage line, then ``<script>: error: argument --flag:
-'value' is not ...``), before anything is read or written. A known failure while running prints
-``<script>: error: <file or value>: <problem>`` and exits with status 1; ``--debug`` or ``SEIHAI_DEBUG=1``
-re-raises it with its traceback. Known failures are the errors that describe bad input: ``ValueError`` (and
-so ``mineworld.data.DatasetError``, the artifact loaders' mismatch errors, JSON decode errors), ``OSError``
-(missing files, a full disk, a path through a file), gymnasium's errors and a missing optional package.
-Anything else is a bug and keeps its traceback.
+A flag out of its range stops at parsing (argparse's usage line, then
+``<script>: error: argument --flag: 'value' is not ...``), before anything is read or written. A
+known failure while running prints ``<script>: error: <file or value>: <problem>`` and exits with
+status 1; ``--debug`` or ``SEIHAI_DEBUG=1`` re-raises it with its traceback. Known failures are the
+errors that describe bad input: ``ValueError`` (and so ``mineworld.data.DatasetError``, the artifact
+loaders' mismatch errors, JSON decode errors), ``OSError`` (missing files, a full disk, a path
+through a file), gymnasium's errors and a missing optional package. Anything else is a bug and keeps
+its traceback.
 """
 
 from __future__ import annotations
@@ -33,8 +34,10 @@ KNOWN_FAILURES = (ValueError, OSError, gymnasium.error.Error, ModuleNotFoundErro
 MAX_SEED = 2**32 - 1  # np.random.seed's limit
 
 
-# ---------------------------------------------------------------------------------------------- argparse types
-def _parsed(text: str, convert: Callable[[str], Any], valid: Callable[[Any], bool], what: str) -> Any:
+# ----------------------------------------------------------------------------------- argparse types
+def _parsed(
+    text: str, convert: Callable[[str], Any], valid: Callable[[Any], bool], what: str
+) -> Any:
     try:
         value = convert(text)
     except ValueError:
@@ -56,7 +59,9 @@ def nonnegative_int(text: str) -> int:
 
 def seed(text: str) -> int:
     """A seed: an integer in [0, 2**32 - 1], what numpy, torch and the envs all take."""
-    return _parsed(text, int, lambda v: 0 <= v <= MAX_SEED, f"a seed (an integer in [0, {MAX_SEED}])")
+    return _parsed(
+        text, int, lambda v: 0 <= v <= MAX_SEED, f"a seed (an integer in [0, {MAX_SEED}])"
+    )
 
 
 def positive_float(text: str) -> float:
@@ -86,7 +91,8 @@ def run_name(text: str) -> str:
 
 
 def _writable_place(path: Path) -> str | None:
-    """Why ``path`` cannot be created (a file in the way, an unwritable directory), or None if it can."""
+    """Why ``path`` cannot be created (a file in the way, an unwritable directory), or None if it
+    can."""
     for parent in path.absolute().parents:
         if parent.exists():
             if not parent.is_dir():
@@ -96,7 +102,8 @@ def _writable_place(path: Path) -> str | None:
 
 
 def output_file(text: str) -> str:
-    """A file to write (a checkpoint, codebooks, JSON): not a directory, and its directory can be made."""
+    """A file to write (a checkpoint, codebooks, JSON): not a directory, and its directory can be
+    made."""
     path = Path(text)
     why = f"{path} is a directory" if path.is_dir() else _writable_place(path)
     if why:
@@ -116,8 +123,8 @@ def output_dir(text: str) -> str:
 
 
 def env_id(text: str) -> str:
-    """A registered gymnasium id (``import mineworld`` registers mineworld's) or a real ``MineRL...`` id,
-    which needs minerl only when the env is built."""
+    """A registered gymnasium id (``import mineworld`` registers mineworld's) or a real
+    ``MineRL...`` id, which needs minerl only when the env is built."""
     if text.startswith("MineRL") or text in gymnasium.registry:
         return text
     known = sorted(i for i in gymnasium.registry if i.startswith("mineworld/"))
@@ -135,10 +142,10 @@ def add_debug_flag(parser: argparse.ArgumentParser) -> None:
     )
 
 
-# ---------------------------------------------------------------------------------------------- the handler
+# ----------------------------------------------------------------------------------- the handler
 def describe(error: BaseException) -> str:
-    """One line: ``<file>: <problem>`` for an OSError that names its file, else the error's own message
-    (the project's errors start with the file, flag or value they are about)."""
+    """One line: ``<file>: <problem>`` for an OSError that names its file, else the error's own
+    message (the project's errors start with the file, flag or value they are about)."""
     if isinstance(error, OSError) and error.filename is not None:
         text = f"{error.filename}: {error.strerror or error}"
     else:
@@ -150,9 +157,11 @@ def debugging(args: argparse.Namespace | None = None) -> bool:
     return bool(getattr(args, "debug", False)) or os.environ.get(DEBUG_ENV, "") not in ("", "0")
 
 
-def run(main: Callable[[argparse.Namespace], Any], args: argparse.Namespace, prog: str | None = None) -> Any:
-    """``main(args)``; a known failure becomes ``<prog>: error: <describe(error)>`` on stderr and exit status
-    1, unless ``args.debug`` or $SEIHAI_DEBUG asks for the traceback."""
+def run(
+    main: Callable[[argparse.Namespace], Any], args: argparse.Namespace, prog: str | None = None
+) -> Any:
+    """``main(args)``; a known failure becomes ``<prog>: error: <describe(error)>`` on stderr and
+    exit status 1, unless ``args.debug`` or $SEIHAI_DEBUG asks for the traceback."""
     try:
         return main(args)
     except KNOWN_FAILURES as error:

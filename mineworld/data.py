@@ -1,23 +1,27 @@
-"""``mineworld.data``: minerl 0.3.7's dataset API (``minerl.data``) over MineRL's on-disk layout, plus fast paths.
+"""``mineworld.data``: minerl 0.3.7's dataset API (``minerl.data``) over MineRL's on-disk layout,
+plus fast paths.
 
 Layout, MineRL's (data version 3): ``DATA_ROOT/VERSION`` (the text ``3``) and
-``DATA_ROOT/<MineRL env name>/v3_<trajectory>/{rendered.npz, metadata.json[, recording.mp4]}``. rendered.npz
-holds MineRL's flattened keys: ``reward`` (N,), ``action$...`` (N rows each) and ``observation$...`` (N+1 rows
-each): ``action$vector`` / ``observation$vector`` (64,) in the VectorObf datasets, and in the raw ones
-``action$forward`` ... ``action$camera`` and the enums (``action$craft``, ...) as item names, and
-``observation$inventory$<item>`` and ``observation$equipped_items.mainhand.{type, damage, maxDamage}``. Data
-written by ``python -m mineworld.demos`` also keeps the pov as ``observation$pov`` (N+1, 64, 64, 3) uint8 (the
-fast path, read first); real MineRL data keeps it in recording.mp4 only, read here with MineRL's frame alignment
-(``align_frames``) when the optional video reader is installed (``pip install -r requirements-minerl.txt``).
-metadata.json has MineRL's fields and types (``success`` is the string ``"True"`` or ``"False"``,
-``true_video_frame_count``, ...). mineworld's writer also leaves ``DATA_ROOT/<env>/dataset.json``, what the data
-was made with, so consumers can build the matching env from the data alone (``pipeline.env_kwargs``) and refuse
-a mismatched one (``pipeline.check_env_kwargs``). Data in mineworld's earlier layout (no VERSION file, no
-``v3_`` prefix) reads the same.
+``DATA_ROOT/<MineRL env name>/v3_<trajectory>/{rendered.npz, metadata.json[,
+recording.mp4]}``. rendered.npz holds MineRL's flattened keys: ``reward`` (N,), ``action$...`` (N
+rows each) and ``observation$...`` (N+1 rows each): ``action$vector`` / ``observation$vector`` (64,)
+in the VectorObf datasets, and in the raw ones ``action$forward`` ... ``action$camera`` and the
+enums (``action$craft``, ...) as item names, and ``observation$inventory$<item>`` and
+``observation$equipped_items.mainhand.{type, damage, maxDamage}``. Data written by
+``python -m mineworld.demos`` also keeps the pov as ``observation$pov`` (N+1, 64, 64, 3) uint8 (the
+fast path, read first); real MineRL data keeps it in recording.mp4 only, read here with MineRL's
+frame alignment (``align_frames``) when the optional video reader is installed
+(``pip install -r requirements-minerl.txt``). metadata.json has MineRL's fields and types
+(``success`` is the string ``"True"`` or ``"False"``, ``true_video_frame_count``, ...). mineworld's
+writer also leaves ``DATA_ROOT/<env>/dataset.json``, what the data was made with, so consumers can
+build the matching env from the data alone (``pipeline.env_kwargs``) and refuse a mismatched one
+(``pipeline.check_env_kwargs``). Data in mineworld's earlier layout (no VERSION file, no ``v3_``
+prefix) reads the same.
 
 Every problem with the files raises ``DatasetError`` naming the file. Content is checked, not only
-existence: the arrays' shapes and dtypes (pov uint8), finite values, and, where the writer recorded them in
-metadata.json (``mineworld.demos`` does; real MineRL data does not), rendered.npz's byte count and sha256.
+existence: the arrays' shapes and dtypes (pov uint8), finite values, and, where the writer recorded
+them in metadata.json (``mineworld.demos`` does; real MineRL data does not), rendered.npz's byte
+count and sha256.
 """
 
 from __future__ import annotations
@@ -38,31 +42,52 @@ from typing import Any, NoReturn
 import gymnasium
 import numpy as np
 
-from mineworld.envs import obf_action_space, obf_observation_space, raw_action_space, raw_observation_space
+from mineworld.envs import (
+    obf_action_space,
+    obf_observation_space,
+    raw_action_space,
+    raw_observation_space,
+)
 from mineworld.minerl_compat import is_minerl_id
 from mineworld.rules import TASKS
 
 # mineworld id -> MineRL dataset name, VectorObf and raw, for every task.
 MINERL_NAMES = {
-    f"mineworld/{task}{suffix}-v0": f"MineRL{task}{suffix}-v0" for suffix in ("VectorObf", "") for task in TASKS
+    f"mineworld/{task}{suffix}-v0": f"MineRL{task}{suffix}-v0"
+    for suffix in ("VectorObf", "")
+    for task in TASKS
 }
 DATA_VERSION, FILE_PREFIX, VERSION_FILE = 3, "v3_", "VERSION"  # minerl.data.version's scheme
-NPZ_FILE, METADATA_FILE, VIDEO_FILE, DATASET_FILE = "rendered.npz", "metadata.json", "recording.mp4", "dataset.json"
-REWARD_KEY, ACTION_KEY, VECTOR_KEY, POV_KEY = "reward", "action$vector", "observation$vector", "observation$pov"
-TEMP_PREFIX = "."  # writers build trajectories in hidden dirs and rename them into place; readers skip these
+NPZ_FILE, METADATA_FILE, VIDEO_FILE, DATASET_FILE = (
+    "rendered.npz",
+    "metadata.json",
+    "recording.mp4",
+    "dataset.json",
+)
+REWARD_KEY, ACTION_KEY, VECTOR_KEY, POV_KEY = (
+    "reward",
+    "action$vector",
+    "observation$vector",
+    "observation$pov",
+)
+# writers build trajectories in hidden dirs and rename them into place; readers skip these
+TEMP_PREFIX = "."
 TEMP_WRITE_PREFIX = ".tmp-"  # atomic_write's temp files, cleaned up by writers that find them stale
 VIDEO_EXTRA = "pip install -r requirements-minerl.txt"
-NPZ_SHA256_KEY, NPZ_BYTES_KEY = "rendered_npz_sha256", "rendered_npz_bytes"  # metadata.json, mineworld's writer
+# metadata.json, mineworld's writer
+NPZ_SHA256_KEY, NPZ_BYTES_KEY = "rendered_npz_sha256", "rendered_npz_bytes"
 
 StepRange = tuple[int | None, int | None]
 
 
 class DatasetError(ValueError):
-    """A dataset file is missing, malformed or does not match what was asked for; the message names it."""
+    """A dataset file is missing, malformed or does not match what was asked for; the message names
+    it."""
 
 
 class DatasetNotFoundError(DatasetError, FileNotFoundError):
-    """A data root or dataset directory that does not exist: a FileNotFoundError too, as minerl raises."""
+    """A data root or dataset directory that does not exist: a FileNotFoundError too, as minerl
+    raises."""
 
 
 class DatasetVersionError(DatasetError, RuntimeError):
@@ -71,8 +96,8 @@ class DatasetVersionError(DatasetError, RuntimeError):
 
 @dataclass
 class Trajectory:
-    """One whole demonstration, N steps: the obs arrays have N+1 rows (the last is the final observation).
-    ``pov`` is None when loaded with ``include_pov=False``."""
+    """One whole demonstration, N steps: the obs arrays have N+1 rows (the last is the final
+    observation). ``pov`` is None when loaded with ``include_pov=False``."""
 
     pov: np.ndarray | None  # (N+1, 64, 64, 3) uint8
     obs_vector: np.ndarray  # (N+1, 64) float32
@@ -85,7 +110,8 @@ class Trajectory:
 
 
 def minerl_name(environment: str) -> str:
-    """``mineworld/ObtainDiamondVectorObf-v0`` or ``MineRLObtainDiamondVectorObf-v0`` -> the MineRL name."""
+    """``mineworld/ObtainDiamondVectorObf-v0`` or ``MineRLObtainDiamondVectorObf-v0`` -> the MineRL
+    name."""
     if environment in MINERL_NAMES.values():
         return environment
     if environment in MINERL_NAMES:
@@ -108,11 +134,14 @@ def make(
 ) -> DataPipeline:
     """``minerl.data.make``, same arguments in the same order: the dataset of ``environment`` under
     ``data_dir``, else ``$MINERL_DATA_ROOT``. ``num_workers``, ``worker_batch_size`` and
-    ``minimum_size_to_dequeue`` are checked and kept (loading is synchronous here); ``force_download`` with
-    no data there raises ``download``'s error. ``video_reader(path) -> (T, 64, 64, 3) uint8 RGB frames``
-    decodes recording.mp4 (real MineRL data only); the default needs the optional extra."""
+    ``minimum_size_to_dequeue`` are checked and kept (loading is synchronous here);
+    ``force_download`` with no data there raises ``download``'s error.
+    ``video_reader(path) -> (T, 64, 64, 3) uint8 RGB frames`` decodes recording.mp4 (real MineRL
+    data only); the default needs the optional extra."""
     if environment is None:
-        raise ValueError(f"make(environment=None): name a dataset, one of {sorted(MINERL_NAMES.values())}")
+        raise ValueError(
+            f"make(environment=None): name a dataset, one of {sorted(MINERL_NAMES.values())}"
+        )
     name = minerl_name(environment)
     root = data_dir if data_dir is not None else os.environ.get("MINERL_DATA_ROOT") or None
     if force_download and (root is None or not os.path.isdir(root)):
@@ -125,16 +154,23 @@ def make(
     root = os.fspath(root)
     if not os.path.isdir(root):
         raise DatasetNotFoundError(
-            f"{root}: no such data directory (write a dataset there with: python -m mineworld.demos --out {root})"
+            f"{root}: no such data directory (write a dataset there with: python -m "
+            f"mineworld.demos --out {root})"
         )
     check_version(root)
     env_dir = os.path.join(root, name)
     if not os.path.isdir(env_dir):
         raise DatasetNotFoundError(
-            f"{env_dir}: no dataset directory for {environment} (data root holds: {sorted(os.listdir(root))})"
+            f"{env_dir}: no dataset directory for {environment} (data root holds: "
+            f"{sorted(os.listdir(root))})"
         )
     return DataPipeline(
-        env_dir, name, num_workers, worker_batch_size, minimum_size_to_dequeue, video_reader=video_reader
+        env_dir,
+        name,
+        num_workers,
+        worker_batch_size,
+        minimum_size_to_dequeue,
+        video_reader=video_reader,
     )
 
 
@@ -147,8 +183,9 @@ def download(
     experiment: str | None = None,
     minimal: bool = False,
 ) -> NoReturn:
-    """``minerl.data.download``'s signature. There is nothing to download for mineworld, whose demonstrations
-    are made locally, so this always raises ``DatasetError`` saying how to write them."""
+    """``minerl.data.download``'s signature. There is nothing to download for mineworld, whose
+    demonstrations are made locally, so this always raises ``DatasetError`` saying how to write
+    them."""
     where = directory or os.environ.get("MINERL_DATA_ROOT") or "DIR"
     raise DatasetError(
         f"mineworld.data.download({where!r}): mineworld's dataset is not downloaded but written "
@@ -158,8 +195,8 @@ def download(
 
 
 def check_version(root: str) -> None:
-    """minerl's ``assert_version``: a VERSION file, where present, must say version 3. Without one, the data is
-    mineworld's earlier layout (or MineRL's without the marker) and is read as it is."""
+    """minerl's ``assert_version``: a VERSION file, where present, must say version 3. Without one,
+    the data is mineworld's earlier layout (or MineRL's without the marker) and is read as it is."""
     path = os.path.join(root, VERSION_FILE)
     if not os.path.exists(path):
         return
@@ -172,11 +209,12 @@ def check_version(root: str) -> None:
 
 
 class DataPipeline:
-    """The trajectories of one environment: ``minerl.data.DataPipeline`` (``data_dir``, ``environment``,
-    ``spec``, ``observation_space``, ``action_space``, ``get_trajectory_names``, ``load_data``,
-    ``batch_iter``, ``_get_all_valid_recordings``) plus whole-array access for training code
-    (``load_trajectory``, ``transitions``) and provenance (``env_kwargs``, ``check_env_kwargs``,
-    ``fingerprint``). The spaces and spec are those of the mineworld env of the dataset's task."""
+    """The trajectories of one environment: ``minerl.data.DataPipeline`` (``data_dir``,
+    ``environment``, ``spec``, ``observation_space``, ``action_space``, ``get_trajectory_names``,
+    ``load_data``, ``batch_iter``, ``_get_all_valid_recordings``) plus whole-array access for
+    training code (``load_trajectory``, ``transitions``) and provenance (``env_kwargs``,
+    ``check_env_kwargs``, ``fingerprint``). The spaces and spec are those of the mineworld env of
+    the dataset's task."""
 
     def __init__(
         self,
@@ -210,7 +248,8 @@ class DataPipeline:
 
     @property
     def spec(self) -> gymnasium.envs.registration.EnvSpec:
-        """The gymnasium spec of the mineworld env of this dataset's task (minerl gives its own EnvSpec)."""
+        """The gymnasium spec of the mineworld env of this dataset's task (minerl gives its own
+        EnvSpec)."""
         return gymnasium.spec(self._env_id)
 
     @property
@@ -221,15 +260,17 @@ class DataPipeline:
     def action_space(self) -> gymnasium.spaces.Dict:
         return obf_action_space() if self.obfuscated else raw_action_space()
 
-    # ------------------------------------------------------------------ minerl.data's API
+    # ----------------------------------------------------------------- minerl.data's API
     def get_trajectory_names(self) -> list[str]:
-        """Trajectory names, sorted (minerl shuffles them; sorted keeps indices into this list stable)."""
+        """Trajectory names, sorted (minerl shuffles them; sorted keeps indices into this list
+        stable)."""
         return [os.path.basename(path) for path in self._get_all_valid_recordings(self.data_dir)]
 
     @staticmethod
     def _get_all_valid_recordings(path: str | os.PathLike) -> list[str]:
-        """minerl's: every directory under ``path`` holding a recording, as paths, here sorted. A recording is a
-        rendered.npz (minerl also wants recording.mp4 beside it; here the pov may be in the npz instead)."""
+        """minerl's: every directory under ``path`` holding a recording, as paths, here sorted. A
+        recording is a rendered.npz (minerl also wants recording.mp4 beside it; here the pov may be
+        in the npz instead)."""
         path = os.fspath(path)
         if not os.path.isdir(path):
             raise DatasetNotFoundError(f"{path}: no such dataset directory")
@@ -240,15 +281,24 @@ class DataPipeline:
                 found.append(directory)
         return sorted(found)
 
-    def load_data(self, stream_name: str, skip_interval: int = 0, include_metadata: bool = False) -> Iterator[list]:
-        """Yield ``[obs, act, reward, next_obs, done]`` (+ ``[metadata]``) per step, as minerl does: obs and act
-        are the npz's ``observation$`` / ``action$`` keys unflattened at ``$`` (``{"pov", "vector"}`` and
-        ``{"vector"}`` in the VectorObf datasets), ``done`` is True on the last step. ``stream_name`` is a name
-        from ``get_trajectory_names`` or, as in minerl, a path (it holds a ``/``). minerl ignores
-        ``skip_interval``; here it yields every ``(skip_interval + 1)``-th step."""
+    def load_data(
+        self, stream_name: str, skip_interval: int = 0, include_metadata: bool = False
+    ) -> Iterator[list]:
+        """Yield ``[obs, act, reward, next_obs, done]`` (+ ``[metadata]``) per step, as minerl does:
+        obs and act are the npz's ``observation$`` / ``action$`` keys unflattened at ``$``
+        (``{"pov", "vector"}`` and ``{"vector"}`` in the VectorObf datasets), ``done`` is True on
+        the last step. ``stream_name`` is a name from ``get_trajectory_names`` or, as in minerl, a
+        path (it holds a ``/``). minerl ignores ``skip_interval``; here it yields every
+        ``(skip_interval + 1)``-th step."""
         obs, act, reward, metadata = self._load_streams(stream_name)
         for t in range(0, len(reward), skip_interval + 1):
-            step = [_tree_row(obs, t), _tree_row(act, t), reward[t], _tree_row(obs, t + 1), t == len(reward) - 1]
+            step = [
+                _tree_row(obs, t),
+                _tree_row(act, t),
+                reward[t],
+                _tree_row(obs, t + 1),
+                t == len(reward) - 1,
+            ]
             yield (step + [metadata]) if include_metadata else step
 
     def batch_iter(
@@ -260,24 +310,29 @@ class DataPipeline:
         seed: int | None = None,
         include_metadata: bool = False,
     ) -> Iterator[list]:
-        """minerl's ``batch_iter``, same arguments in the same order: ``[obs, act, reward, next_obs, done]``
-        with leading dims (batch_size, seq_len). As minerl's ``minibatch_gen``, each batch row runs through whole
-        trajectories in order, the next one (in a per-epoch shuffle) joining where one ends (``done`` marks the
-        seam); an epoch ends when a row finds no trajectory left, dropping the rest. ``num_epochs`` <= 0 repeats
-        forever, as minerl's. ``seed`` seeds the shuffles (minerl ignores it). ``preload_buffer_size`` is
-        checked and unused (loading is synchronous), and as in minerl no metadata is yielded, whatever
-        ``include_metadata`` says (a warning says so: ``load_data`` yields it)."""
+        """minerl's ``batch_iter``, same arguments in the same order:
+        ``[obs, act, reward, next_obs, done]`` with leading dims (batch_size, seq_len). As minerl's
+        ``minibatch_gen``, each batch row runs through whole trajectories in order, the next one (in
+        a per-epoch shuffle) joining where one ends (``done`` marks the seam); an epoch ends when a
+        row finds no trajectory left, dropping the rest. ``num_epochs`` <= 0 repeats forever, as
+        minerl's. ``seed`` seeds the shuffles (minerl ignores it). ``preload_buffer_size`` is
+        checked and unused (loading is synchronous), and as in minerl no metadata is yielded,
+        whatever ``include_metadata`` says (a warning says so: ``load_data`` yields it)."""
         _check_positive("preload_buffer_size", preload_buffer_size)
         if include_metadata:
             warnings.warn(
-                "batch_iter yields no metadata, as minerl's; use load_data(name, include_metadata=True)", stacklevel=2
+                "batch_iter yields no metadata, as minerl's; use load_data(name, "
+                "include_metadata=True)",
+                stacklevel=2,
             )
         names = self.get_trajectory_names()
         rng = np.random.default_rng(seed)
         epoch = 0
         while num_epochs <= 0 or epoch < num_epochs:
             batches = _minibatches(
-                self._step_arrays([names[i] for i in rng.permutation(len(names))]), batch_size, seq_len
+                self._step_arrays([names[i] for i in rng.permutation(len(names))]),
+                batch_size,
+                seq_len,
             )
             first = next(batches, None)
             if first is None:  # minerl would loop forever yielding nothing
@@ -311,22 +366,29 @@ class DataPipeline:
         seed: int | None = None,
         include_metadata: bool = False,
     ) -> NoReturn:
-        """Deprecated in minerl 0.3.7, which raises this: use ``batch_iter`` (another return signature)."""
+        """Deprecated in minerl 0.3.7, which raises this: use ``batch_iter`` (another return
+        signature)."""
         raise DeprecationWarning(
             "DataPipeline.seq_iter is deprecated (as in minerl 0.3.7): use "
             "DataPipeline.batch_iter(batch_size, seq_len), whose return signature differs"
         )
 
-    # ------------------------------------------------------------------ fast paths for training code
+    # ----------------------------------------------------------------- fast paths for training code
     def load_trajectory(self, stream_name: str, include_pov: bool = True) -> Trajectory:
-        """One whole trajectory of a VectorObf dataset as arrays, checked: missing files or keys and mismatched
-        lengths raise ``DatasetError`` naming the file."""
+        """One whole trajectory of a VectorObf dataset as arrays, checked: missing files or keys and
+        mismatched lengths raise ``DatasetError`` naming the file."""
         directory, npz_path, metadata = self._locate(stream_name)
         required = (REWARD_KEY, ACTION_KEY, VECTOR_KEY)
-        files, arrays = _read_npz(npz_path, lambda key: key in required or include_pov and key == POV_KEY, metadata)
+        files, arrays = _read_npz(
+            npz_path, lambda key: key in required or include_pov and key == POV_KEY, metadata
+        )
         missing = [k for k in required if k not in arrays]
         if missing:
-            raw = "" if self.obfuscated else "; a raw dataset has no vectors: read it with load_data or batch_iter"
+            raw = (
+                ""
+                if self.obfuscated
+                else "; a raw dataset has no vectors: read it with load_data or batch_iter"
+            )
             raise DatasetError(f"{npz_path}: missing keys {missing} (it has {sorted(files)}){raw}")
         reward = _reward(arrays, npz_path)
         steps = len(reward)
@@ -347,12 +409,13 @@ class DataPipeline:
         step_range: StepRange | Callable[[Trajectory], StepRange] | None = None,
         include_pov: bool = False,
     ) -> dict[str, np.ndarray]:
-        """Concatenated transitions of ``stream_names`` (default: all, in ``get_trajectory_names`` order):
-        ``obs_vector``, ``action_vector``, ``reward``, ``next_obs_vector``, ``done`` (the trajectory's last
-        step), ``trajectory`` (index into ``stream_names``), ``step``, and ``pov``/``next_pov`` if asked.
-        ``step_range`` keeps steps ``[start, stop)`` of each trajectory (slice semantics), or is a callable
-        ``Trajectory -> (start, stop)`` (e.g. a phase; its Trajectory has no pov unless ``include_pov``).
-        One trajectory is loaded at a time and only the kept slices are held."""
+        """Concatenated transitions of ``stream_names`` (default: all, in ``get_trajectory_names``
+        order): ``obs_vector``, ``action_vector``, ``reward``, ``next_obs_vector``, ``done`` (the
+        trajectory's last step), ``trajectory`` (index into ``stream_names``), ``step``, and
+        ``pov``/``next_pov`` if asked. ``step_range`` keeps steps ``[start, stop)`` of each
+        trajectory (slice semantics), or is a callable ``Trajectory -> (start, stop)`` (e.g. a
+        phase; its Trajectory has no pov unless ``include_pov``). One trajectory is loaded at a time
+        and only the kept slices are held."""
         names = self.get_trajectory_names() if stream_names is None else list(stream_names)
         parts: dict[str, list[np.ndarray]] = {k: [] for k in _TRANSITION_SHAPES}
         for index, name in enumerate(names):
@@ -382,13 +445,13 @@ class DataPipeline:
             for k in keys
         }
 
-    # ------------------------------------------------------------------ provenance
+    # ----------------------------------------------------------------- provenance
     def check_env_kwargs(
         self, env_id: str | None = None, obf_key: int | None = None, texture_key: int | None = None
     ) -> None:
-        """Raise ``DatasetError`` (naming dataset.json) if an env built with these arguments would not match
-        the data: real MineRL data against a mineworld env or the reverse, or another obf_key or texture_key.
-        Arguments left None are not checked."""
+        """Raise ``DatasetError`` (naming dataset.json) if an env built with these arguments would
+        not match the data: real MineRL data against a mineworld env or the reverse, or another
+        obf_key or texture_key. Arguments left None are not checked."""
         source = os.path.join(self.data_dir, DATASET_FILE)
         recorded = self.env_kwargs
         if env_id is not None and is_minerl_id(env_id) != is_minerl_id(recorded["env_id"]):
@@ -412,20 +475,24 @@ class DataPipeline:
                 )
 
     def fingerprint(self) -> str:
-        """A stable sha256 of the dataset: environment, made-with env kwargs, trajectory names and file sizes
-        (not paths or times, so a copied dataset keeps its fingerprint)."""
+        """A stable sha256 of the dataset: environment, made-with env kwargs, trajectory names and
+        file sizes (not paths or times, so a copied dataset keeps its fingerprint)."""
         listing = []
         for name in self.get_trajectory_names():
             directory = os.path.join(self.data_dir, name)
-            sizes = {f: os.path.getsize(os.path.join(directory, f)) for f in sorted(os.listdir(directory))}
+            sizes = {
+                f: os.path.getsize(os.path.join(directory, f))
+                for f in sorted(os.listdir(directory))
+            }
             _check_recorded_size(directory, sizes.get(NPZ_FILE))
             listing.append([name, sizes])
         blob = json.dumps([self.environment, self.env_kwargs, listing], sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()
 
-    # ------------------------------------------------------------------ internals
+    # ----------------------------------------------------------------- internals
     def _locate(self, stream_name: str) -> tuple[str, str, dict[str, Any]]:
-        """A trajectory's directory (``stream_name`` is a name, or as in minerl a path), npz path and metadata."""
+        """A trajectory's directory (``stream_name`` is a name, or as in minerl a path), npz path
+        and metadata."""
         name = os.fspath(stream_name)
         directory = name if "/" in name else os.path.join(self.data_dir, name)
         npz_path = os.path.join(directory, NPZ_FILE)
@@ -435,13 +502,18 @@ class DataPipeline:
         metadata.setdefault("stream_name", os.path.basename(directory))
         return directory, npz_path, metadata
 
-    def _load_streams(self, stream_name: str) -> tuple[dict[str, Any], dict[str, Any], np.ndarray, dict]:
-        """minerl's reading of one trajectory, any dataset: (obs, act, reward, metadata), obs and act the npz's
-        ``observation$`` (N+1 rows) and ``action$`` (N rows) keys unflattened at ``$``, the pov from the npz
-        (mineworld's fast path) or else from recording.mp4 (real MineRL data)."""
+    def _load_streams(
+        self, stream_name: str
+    ) -> tuple[dict[str, Any], dict[str, Any], np.ndarray, dict]:
+        """minerl's reading of one trajectory, any dataset: (obs, act, reward, metadata), obs and
+        act the npz's ``observation$`` (N+1 rows) and ``action$`` (N rows) keys unflattened at
+        ``$``, the pov from the npz (mineworld's fast path) or else from recording.mp4 (real MineRL
+        data)."""
         directory, npz_path, metadata = self._locate(stream_name)
         _, arrays = _read_npz(
-            npz_path, lambda key: key == REWARD_KEY or key.startswith(("action$", "observation$")), metadata
+            npz_path,
+            lambda key: key == REWARD_KEY or key.startswith(("action$", "observation$")),
+            metadata,
         )
         reward = _reward(arrays, npz_path)
         del arrays[REWARD_KEY]
@@ -463,18 +535,24 @@ class DataPipeline:
     def _video_pov(self, directory: str, num_states: int, metadata: dict) -> np.ndarray:
         video_path = os.path.join(directory, VIDEO_FILE)
         if not os.path.isfile(video_path):
-            raise DatasetError(f"{directory}: no pov: {NPZ_FILE} has no {POV_KEY!r} and there is no {VIDEO_FILE}")
+            raise DatasetError(
+                f"{directory}: no pov: {NPZ_FILE} has no {POV_KEY!r} and there is no {VIDEO_FILE}"
+            )
         if "true_video_frame_count" not in metadata:
             raise DatasetError(
                 f"{os.path.join(directory, METADATA_FILE)}: no 'true_video_frame_count', needed to "
                 f"align {VIDEO_FILE} with the states"
             )
         return align_frames(
-            self.video_reader(video_path), num_states, int(metadata["true_video_frame_count"]), video_path
+            self.video_reader(video_path),
+            num_states,
+            int(metadata["true_video_frame_count"]),
+            video_path,
         )
 
     def _step_arrays(self, names: Sequence[str]) -> Iterator[dict[str, np.ndarray]]:
-        """Each trajectory's steps as one flat dict: ``obs$...``, ``act$...``, ``next_obs$...``, reward, done."""
+        """Each trajectory's steps as one flat dict: ``obs$...``, ``act$...``, ``next_obs$...``,
+        reward, done."""
         for name in names:
             obs, act, reward, _ = self._load_streams(name)
             steps = {"reward": reward, "done": np.arange(len(reward)) == len(reward) - 1}
@@ -497,8 +575,11 @@ _TRANSITION_SHAPES = {
 }
 
 
-def _minibatches(trajectories: Iterator[dict[str, np.ndarray]], batch_size: int, seq_len: int) -> Iterator[list]:
-    """minerl's ``minibatch_gen`` over flat step-array dicts: each row a queue of trajectory pieces."""
+def _minibatches(
+    trajectories: Iterator[dict[str, np.ndarray]], batch_size: int, seq_len: int
+) -> Iterator[list]:
+    """minerl's ``minibatch_gen`` over flat step-array dicts: each row a queue of trajectory
+    pieces."""
     rows: list[list[dict[str, np.ndarray]]] = []
     for _ in range(batch_size):
         first = next(trajectories, None)
@@ -525,11 +606,18 @@ def _minibatches(trajectories: Iterator[dict[str, np.ndarray]], batch_size: int,
                 need -= k
             taken.append({key: np.concatenate([p[key] for p in pieces]) for key in head})
         batch = _unflatten({key: np.stack([t[key] for t in taken]) for key in taken[0]})
-        yield [batch["obs"], batch.get("act", {}), batch["reward"], batch["next_obs"], batch["done"]]
+        yield [
+            batch["obs"],
+            batch.get("act", {}),
+            batch["reward"],
+            batch["next_obs"],
+            batch["done"],
+        ]
 
 
 def _unflatten(flat: dict[str, Any]) -> dict[str, Any]:
-    """minerl's ``unflatten``: ``{"a$b": x}`` -> ``{"a": {"b": x}}`` (only ``$`` splits, as minerl's)."""
+    """minerl's ``unflatten``: ``{"a$b": x}`` -> ``{"a": {"b": x}}`` (only ``$`` splits, as
+    minerl's)."""
     tree: dict[str, Any] = {}
     for key, value in flat.items():
         *parents, leaf = key.split("$")
@@ -552,11 +640,13 @@ def _tree_row(tree: dict[str, Any], t: int) -> dict[str, Any]:
     return {k: _tree_row(v, t) if isinstance(v, dict) else v[t] for k, v in tree.items()}
 
 
-def align_frames(frames: np.ndarray, num_states: int, true_video_frame_count: int, path: str) -> np.ndarray:
-    """MineRL's video alignment (``minerl/data/data_pipeline.py``, ``_load_data_pyfunc``): a recording starts
-    with frames of the client loading, so state t is frame ``true_video_frame_count - num_states + t``, and
-    frames past ``true_video_frame_count`` are ignored; then, as minerl does, the final state's frame is
-    replaced by the one before it."""
+def align_frames(
+    frames: np.ndarray, num_states: int, true_video_frame_count: int, path: str
+) -> np.ndarray:
+    """MineRL's video alignment (``minerl/data/data_pipeline.py``, ``_load_data_pyfunc``): a
+    recording starts with frames of the client loading, so state t is frame
+    ``true_video_frame_count - num_states + t``, and frames past ``true_video_frame_count`` are
+    ignored; then, as minerl does, the final state's frame is replaced by the one before it."""
     start = true_video_frame_count - num_states
     if start < 0 or len(frames) < true_video_frame_count:
         raise DatasetError(
@@ -570,7 +660,8 @@ def align_frames(frames: np.ndarray, num_states: int, true_video_frame_count: in
 
 
 def read_video(path: str) -> np.ndarray:
-    """Decode an mp4 to (T, H, W, 3) uint8 RGB frames with OpenCV, as minerl does (the optional extra)."""
+    """Decode an mp4 to (T, H, W, 3) uint8 RGB frames with OpenCV, as minerl does (the optional
+    extra)."""
     cv2 = import_opencv(f"{path}: real MineRL data keeps its pov in {VIDEO_FILE}, and reading it")
     capture = cv2.VideoCapture(path)
     frames = []
@@ -586,7 +677,8 @@ def read_video(path: str) -> np.ndarray:
 
 
 def import_opencv(what: str) -> Any:
-    """The cv2 module (the optional video extra), or a DatasetError saying that ``what`` needs it."""
+    """The cv2 module (the optional video extra), or a DatasetError saying that ``what`` needs
+    it."""
     try:
         import cv2  # optional: only recording.mp4 needs it
     except ImportError:
@@ -596,7 +688,8 @@ def import_opencv(what: str) -> Any:
 
 def _read_env_kwargs(env_dir: str, environment: str) -> dict[str, Any]:
     path = os.path.join(env_dir, DATASET_FILE)
-    if not os.path.exists(path):  # real MineRL data: made by MineRL's own env, whose id is the directory's
+    # real MineRL data: made by MineRL's own env, whose id is the directory's
+    if not os.path.exists(path):
         return {"env_id": environment}
     info = _read_json(path)
     missing = [k for k in ("env_id", "obf_key", "texture_key") if k not in info]
@@ -621,13 +714,15 @@ def _read_json(path: str) -> dict[str, Any]:
 def _read_npz(
     path: str, wanted: Callable[[str], bool], metadata: dict[str, Any]
 ) -> tuple[list[str], dict[str, np.ndarray]]:
-    """The npz's key names and its arrays whose key is ``wanted``, checked: the file against the sha256 its
-    metadata records (if any), every float array finite, the pov uint8. Problems raise naming the file."""
+    """The npz's key names and its arrays whose key is ``wanted``, checked: the file against the
+    sha256 its metadata records (if any), every float array finite, the pov uint8. Problems raise
+    naming the file."""
     source = _verified_npz(path, metadata)
     try:
         with np.load(source) as npz:
             files, arrays = npz.files, {key: npz[key] for key in npz.files if wanted(key)}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as err:  # not an npz, or damaged
+    # not an npz, or damaged
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as err:
         raise DatasetError(f"{path}: cannot read ({err})") from err
     for key, values in arrays.items():
         if values.dtype.kind == "f":
@@ -646,8 +741,8 @@ def file_sha256(path: str | os.PathLike) -> str:
 
 
 def _verified_npz(npz_path: str, metadata: dict[str, Any]) -> str | io.BytesIO:
-    """What ``np.load`` should read: the file itself, or, where metadata.json records its sha256, its bytes
-    once they are checked against it (read once, so the check costs no second read)."""
+    """What ``np.load`` should read: the file itself, or, where metadata.json records its sha256,
+    its bytes once they are checked against it (read once, so the check costs no second read)."""
     if NPZ_SHA256_KEY not in metadata:
         return npz_path
     with open(npz_path, "rb") as f:
@@ -662,8 +757,9 @@ def _verified_npz(npz_path: str, metadata: dict[str, Any]) -> str | io.BytesIO:
 
 
 def _check_recorded_size(directory: str, size: int | None) -> None:
-    """Refuse a rendered.npz whose size is not the one its metadata.json records (a truncated or appended
-    file), so a damaged demo is blamed on itself before its changed size changes the dataset's fingerprint."""
+    """Refuse a rendered.npz whose size is not the one its metadata.json records (a truncated or
+    appended file), so a damaged demo is blamed on itself before its changed size changes the
+    dataset's fingerprint."""
     meta_path = os.path.join(directory, METADATA_FILE)
     if not os.path.isfile(meta_path):
         return
@@ -671,8 +767,8 @@ def _check_recorded_size(directory: str, size: int | None) -> None:
     if recorded is not None and recorded != size:
         raise DatasetError(
             f"{os.path.join(directory, NPZ_FILE)}: damaged ({size} bytes, metadata.json records "
-            f"{recorded}); rewrite it: python -m mineworld.demos --out <data root> rewrites damaged "
-            f"trajectories"
+            f"{recorded}); rewrite it: python -m mineworld.demos --out <data root> rewrites "
+            "damaged trajectories"
         )
 
 
@@ -680,7 +776,9 @@ def _check_finite(values: np.ndarray, key: str, path: str) -> None:
     bad = ~np.isfinite(values)
     if bad.any():
         row = int(np.flatnonzero(bad.reshape(len(values), -1).any(axis=1))[0])
-        raise DatasetError(f"{path}: {key!r} has {int(bad.sum())} NaN or infinite values (first in row {row})")
+        raise DatasetError(
+            f"{path}: {key!r} has {int(bad.sum())} NaN or infinite values (first in row {row})"
+        )
 
 
 def _reward(arrays: dict[str, np.ndarray], path: str) -> np.ndarray:
@@ -697,28 +795,35 @@ def _check_positive(argument: str, value: Any) -> None:
         raise ValueError(f"{argument}={value!r}: expected a positive int")
 
 
-def _checked(arrays: dict[str, np.ndarray], key: str, shape: tuple[int, ...], steps: int, path: str) -> np.ndarray:
+def _checked(
+    arrays: dict[str, np.ndarray], key: str, shape: tuple[int, ...], steps: int, path: str
+) -> np.ndarray:
     array = arrays[key]
     if array.shape != shape:
         raise DatasetError(
-            f"{path}: {key!r} has shape {array.shape}, expected {shape} for len({REWARD_KEY!r}) = {steps} steps"
+            f"{path}: {key!r} has shape {array.shape}, expected {shape} for len({REWARD_KEY!r}) = "
+            f"{steps} steps"
         )
     return array
 
 
 def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
-    """Write through ``write(temp_path)`` into a temp file beside ``path``, then rename it into place, so a
-    reader never sees a half-written file. The temp's name is hidden (a dot-name), so dataset readers skip it.
-    The one atomic file write of the project: datasets, codebooks, checkpoints, metrics, pictures."""
+    """Write through ``write(temp_path)`` into a temp file beside ``path``, then rename it into
+    place, so a reader never sees a half-written file. The temp's name is hidden (a dot-name), so
+    dataset readers skip it. The one atomic file write of the project: datasets, codebooks,
+    checkpoints, metrics, pictures."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f"{TEMP_WRITE_PREFIX}{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(
+        prefix=f"{TEMP_WRITE_PREFIX}{path.name}.", suffix=".tmp", dir=path.parent
+    )
     os.close(fd)
     try:
         write(tmp)
         os.replace(tmp, path)
     except BaseException as err:
         Path(tmp).unlink(missing_ok=True)
-        if isinstance(err, OSError) and err.filename is None:  # e.g. ENOSPC from a write(): name the file
+        # e.g. ENOSPC from a write(): name the file
+        if isinstance(err, OSError) and err.filename is None:
             raise OSError(err.errno, err.strerror or str(err), os.fspath(path)) from err
         raise

@@ -1,15 +1,18 @@
-"""The scripted demonstrator: a human-like player that sees the true world state and plays the tech tree.
+"""The scripted demonstrator: a human-like player that sees the true world state and plays the tech
+tree.
 
-``play_episode`` plays one episode of a task in a fresh world with a randomly drawn human-like skill, acting
-only through raw MineRL actions (so every step is legal), and returns everything the dataset writer needs.
+``play_episode`` plays one episode of a task in a fresh world with a randomly drawn human-like
+skill, acting only through raw MineRL actions (so every step is legal), and returns everything the
+dataset writer needs.
 
-How it plays: every step it picks the next subgoal from its inventory by walking the tech tree backwards
-(diamond needs an iron pickaxe, which needs 3 ingots, a table and sticks, ...), so it recovers by itself when a
-tool wears out or a craft was wasted. Subgoals are craft/equip/place/smelt clicks, or "reach" goals: face one of
-a set of blocks (a tree, stone, an ore) or stand near a table or furnace. A reach goal is served by a cost-to-go
-field (Dijkstra from the goal tiles, digging through stone allowed at a cost, lava never entered), computed once
-per subgoal and followed greedily, so slips and detours need no replanning; it is replanned only when the goal
-vanished or the way got blocked. Human imperfection (slips, idling, detours, camera jitter, wasted crafts,
+How it plays: every step it picks the next subgoal from its inventory by walking the tech tree
+backwards (diamond needs an iron pickaxe, which needs 3 ingots, a table and sticks, ...), so it
+recovers by itself when a tool wears out or a craft was wasted. Subgoals are craft/equip/place/smelt
+clicks, or "reach" goals: face one of a set of blocks (a tree, stone, an ore) or stand near a table
+or furnace. A reach goal is served by a cost-to-go field (Dijkstra from the goal tiles, digging
+through stone allowed at a cost, lava never entered), computed once per subgoal and followed
+greedily, so slips and detours need no replanning; it is replanned only when the goal vanished or
+the way got blocked. Human imperfection (slips, idling, detours, camera jitter, wasted crafts,
 impatient mining, giving up) comes from a per-trajectory ``Skill`` drawn from ``skill_seed``.
 """
 
@@ -59,16 +62,20 @@ class Episode:
     pov: np.ndarray  # (N+1, 64, 64, 3) uint8
     obs_vector: np.ndarray  # (N+1, 64) float32, VectorObf state under obf_key
     action_vector: np.ndarray  # (N, 64) float32, VectorObf encoding of the raw actions taken
-    rewards: dict[str, np.ndarray]  # env name -> (N,) float32: "Treechop", or "ObtainDiamond" and "ObtainDiamondDense"
+    # env name -> (N,) float32: "Treechop", or "ObtainDiamond" and "ObtainDiamondDense"
+    rewards: dict[str, np.ndarray]
     success: bool  # the task's goal reached (64 logs / a diamond)
     meta: dict = field(default_factory=dict)  # world_seed, skill parameters, items obtained, ...
-    raw_actions: RawActions | None = None  # the N raw actions taken (for the raw, non-VectorObf datasets)
-    raw_state: dict[str, np.ndarray] | None = None  # N+1 rows: "inventory" (18 items), "mainhand", "damage"
+    # the N raw actions taken (for the raw, non-VectorObf datasets)
+    raw_actions: RawActions | None = None
+    # N+1 rows: "inventory" (18 items), "mainhand", "damage"
+    raw_state: dict[str, np.ndarray] | None = None
 
 
 def _enter_costs() -> list[list[float]]:
-    """Per mainhand type, per block: steps to get onto that tile from a neighbour. Walking costs 1, wading 2
-    (water moves every other step), digging through hits + 1, and lava, trees, tables, bedrock are walls."""
+    """Per mainhand type, per block: steps to get onto that tile from a neighbour. Walking costs 1,
+    wading 2 (water moves every other step), digging through hits + 1, and lava, trees, tables,
+    bedrock are walls."""
     cost = np.full((len(T.MAINHAND), T.N_BLOCKS), _INF)
     for name in ("grass", "sand", "path", "torch"):
         cost[:, _B[name]] = 1.0
@@ -94,8 +101,10 @@ class Skill:
     detour: float  # per-subgoal probability of wandering off a few steps first
     detour_len: int  # longest detour, steps
     distraction: float  # per-step probability of wandering off on a detour
-    impatience: float  # per-step probability of letting go of attack while mining (progress restarts)
-    wasted_craft: float  # per-craft probability of a wasted planks/sticks click before the intended one
+    # per-step probability of letting go of attack while mining (progress restarts)
+    impatience: float
+    # per-craft probability of a wasted planks/sticks click before the intended one
+    wasted_craft: float
     wrong_tool: float  # per-tool-craft probability of clicking the axe instead of the pickaxe
     strafe: float  # probability of strafing to a side tile rather than turning to face it
     turn_yaw: tuple[float, float]  # |yaw| range of a turn, degrees (>= 15 turns)
@@ -103,8 +112,10 @@ class Skill:
     pitch_std: float  # pitch noise, degrees (pitch has no effect)
     sneak_near_lava: bool
     log_target: int  # logs chopped before the first crafts
-    cobble_target: int  # cobblestone dug before the stone pickaxe (3 for it + 8 for the furnace + spare)
-    walk_back: int  # walks back to a table/furnace this close (Manhattan) instead of making a new one
+    # cobblestone dug before the stone pickaxe (3 for it + 8 for the furnace + spare)
+    cobble_target: int
+    # walks back to a table/furnace this close (Manhattan) instead of making a new one
+    walk_back: int
     gather_coal: bool  # mines coal for fuel on the way to iron (else burns planks)
     patience: int  # steps without a new item before giving up
     quit_step: int  # step at which the player stops regardless (-1: never)
@@ -115,7 +126,8 @@ def draw_skill(rng: random.Random, task: str) -> Skill:
     q = rng.random()
     bad = 1.0 - q
     turn_low = rng.uniform(30.0, 60.0)
-    quit_rate = 0.1 if task == "Treechop" else 0.4  # share of players who stop at a random time, bored
+    # share of players who stop at a random time, bored
+    quit_rate = 0.1 if task == "Treechop" else 0.4
     return Skill(
         quality=q,
         slip=0.01 + 0.12 * bad * rng.random(),
@@ -138,18 +150,22 @@ def draw_skill(rng: random.Random, task: str) -> Skill:
         walk_back=rng.randint(6, 24),
         gather_coal=rng.random() < 0.85,
         patience=rng.randint(400, 900) + int((500 if task == "Treechop" else 2500) * q),
-        quit_step=rng.randint(50, TASKS[task].max_episode_steps // 6) if rng.random() < quit_rate else -1,
+        quit_step=rng.randint(50, TASKS[task].max_episode_steps // 6)
+        if rng.random() < quit_rate
+        else -1,
     )
 
 
-def distance_field(cost: list[float], sources: np.ndarray, start: int, side: int, slack: float = 8.0) -> list[float]:
-    """Cost-to-go from every tile to the nearest goal tile of ``sources`` (flat indices into the side x side
-    grid), where ``cost[i]`` is the cost of stepping onto tile i (inf: a wall).
+def distance_field(
+    cost: list[float], sources: np.ndarray, start: int, side: int, slack: float = 8.0
+) -> list[float]:
+    """Cost-to-go from every tile to the nearest goal tile of ``sources`` (flat indices into the
+    side x side grid), where ``cost[i]`` is the cost of stepping onto tile i (inf: a wall).
 
-    Dijkstra from the goals, ordered A*-style by the Manhattan distance to the agent's tile ``start`` (every
-    step costs >= 1, so the order is consistent) and stopped ``slack`` past the agent: it settles the tiles
-    around the agent's best route, not the whole map; the other values stay upper bounds, which greedy
-    following tolerates.
+    Dijkstra from the goals, ordered A*-style by the Manhattan distance to the agent's tile
+    ``start`` (every step costs >= 1, so the order is consistent) and stopped ``slack`` past the
+    agent: it settles the tiles around the agent's best route, not the whole map; the other values
+    stay upper bounds, which greedy following tolerates.
     """
     dist = [_INF] * len(cost)
     r0, c0 = divmod(start, side)
@@ -182,7 +198,8 @@ def distance_field(cost: list[float], sources: np.ndarray, start: int, side: int
 
 
 def _neighbours(mask: np.ndarray) -> np.ndarray:
-    """Tiles with a 4-neighbour in ``mask`` (the map's bedrock border keeps the roll's wrap-around harmless)."""
+    """Tiles with a 4-neighbour in ``mask`` (the map's bedrock border keeps the roll's wrap-around
+    harmless)."""
     return np.roll(mask, 1, 0) | np.roll(mask, -1, 0) | np.roll(mask, 1, 1) | np.roll(mask, -1, 1)
 
 
@@ -200,7 +217,8 @@ class Player:
         self.field_key: tuple | None = None
         self.dist: list[float] = []
         self.exploring = False
-        self.seen = np.zeros((self.side, self.side), dtype=bool)  # the tiles ever on screen: its map memory
+        # the tiles ever on screen: its map memory
+        self.seen = np.zeros((self.side, self.side), dtype=bool)
         self.idle_left = self.wander_left = 0
 
     # ------------------------------------------------------------------ reading the screen
@@ -217,7 +235,12 @@ class Player:
     def _near(self, block: int) -> bool:
         """The block within crafting reach (what nearbyCraft / nearbySmelt check)."""
         rad, grid = T.NEARBY_RADIUS, self.world.tiles[0]
-        return bool((grid[self.row - rad : self.row + rad + 1, self.col - rad : self.col + rad + 1] == block).any())
+        return bool(
+            (
+                grid[self.row - rad : self.row + rad + 1, self.col - rad : self.col + rad + 1]
+                == block
+            ).any()
+        )
 
     def _closest(self, block: int) -> int:
         """Manhattan distance to the nearest such block (a large number when there is none)."""
@@ -254,7 +277,9 @@ class Player:
 
     def _mine(self, targets: frozenset) -> tuple:
         """Dig one of ``targets`` with the best pickaxe held (the callers hold one)."""
-        tool = next(t for t in ("iron_pickaxe", "stone_pickaxe", "wooden_pickaxe") if self.inv[_I[t]])
+        tool = next(
+            t for t in ("iron_pickaxe", "stone_pickaxe", "wooden_pickaxe") if self.inv[_I[t]]
+        )
         return self._equip(tool) or ("face", targets)
 
     def _planks(self, n: int) -> tuple | None:
@@ -268,8 +293,8 @@ class Player:
         return self._planks(2) or ("craft", T.CRAFT.index("stick"))
 
     def _station(self, block: str, make: tuple | None) -> tuple | None:
-        """Get within reach of a table/furnace: walk back to a close one, place one held, else make one
-        (``make``: the subgoal towards making one, None when it can be made now)."""
+        """Get within reach of a table/furnace: walk back to a close one, place one held, else make
+        one (``make``: the subgoal towards making one, None when it can be made now)."""
         b = _B[block]
         if self._near(b):
             return None
@@ -319,7 +344,8 @@ class Player:
         self._read()
         rng, skill = self.rng, self.skill
         goal = self._subgoal()
-        if goal != self.intent:  # a new subgoal: a human takes a moment, and sometimes wanders off first
+        # a new subgoal: a human takes a moment, and sometimes wanders off first
+        if goal != self.intent:
             self.intent = goal
             self.idle_left = max(self.idle_left, rng.randint(0, skill.reaction))
             if rng.random() < skill.detour:
@@ -339,23 +365,37 @@ class Player:
         kind, arg = goal
         if kind == "face" or kind == "near":
             return self._reach(arg, kind == "face")
-        if kind == "place" and not any(T.PLACEABLE_ON[self.tiles[self.here + o]] for o in self.offsets):
+        if kind == "place" and not any(
+            T.PLACEABLE_ON[self.tiles[self.here + o]] for o in self.offsets
+        ):
             return self._make_room()
-        if kind == "nearbyCraft" and T.NEARBY_CRAFT[arg].endswith("pickaxe") and rng.random() < skill.wrong_tool:
-            arg -= 1  # the axe of the same material sits next to the pickaxe, and takes the same materials
-        if kind == "craft" and rng.random() < skill.wasted_craft:  # an extra click on the wrong recipe
-            arg = T.CRAFT.index("stick" if arg == T.CRAFT.index("planks") and self.inv[_I["planks"]] >= 2 else "planks")
+        if (
+            kind == "nearbyCraft"
+            and T.NEARBY_CRAFT[arg].endswith("pickaxe")
+            and rng.random() < skill.wrong_tool
+        ):
+            # the axe of the same material sits next to the pickaxe, and takes the same materials
+            arg -= 1
+        # an extra click on the wrong recipe
+        if kind == "craft" and rng.random() < skill.wasted_craft:
+            arg = T.CRAFT.index(
+                "stick"
+                if arg == T.CRAFT.index("planks") and self.inv[_I["planks"]] >= 2
+                else "planks"
+            )
         return self._finish((), self._yaw_jitter(), kind, arg)
 
     def _reach(self, targets, face: bool) -> tuple:
-        """One step towards facing a block of ``targets`` (face) or standing near block ``targets``; when no
-        target block has been seen yet, one step of exploring."""
+        """One step towards facing a block of ``targets`` (face) or standing near block ``targets``;
+        when no target block has been seen yet, one step of exploring."""
         tiles, here, cost = self.tiles, self.here, ENTER_COST[self.hand]
         ahead = here + self.offsets[self.facing]
         if face and tiles[ahead] in targets:
             return self._attack()
         key = (face, targets, self.hand)
-        if self.exploring and (self.dist[here] == 0.0 or np.isin(self._window(), list(targets)).any()):
+        if self.exploring and (
+            self.dist[here] == 0.0 or np.isin(self._window(), list(targets)).any()
+        ):
             self.field_key = None  # reached the unknown, or spotted a target: look again
         for fresh in (False, True):
             if fresh or key != self.field_key or self.dist[here] == _INF:
@@ -365,7 +405,11 @@ class Player:
                 d = (self.facing + turn) % 4
                 y = here + self.offsets[d]
                 block = tiles[y]
-                value = 0.0 if face and not self.exploring and block in targets else cost[block] + self.dist[y]
+                value = (
+                    0.0
+                    if face and not self.exploring and block in targets
+                    else cost[block] + self.dist[y]
+                )
                 if value < best:
                     best, best_d = value, d
             if best <= self.dist[here]:  # the field still holds
@@ -375,13 +419,17 @@ class Player:
         return self._wander()
 
     def _window(self) -> np.ndarray:
-        """The tiles on screen (the view is a VIEW x VIEW square around the agent, whatever the facing)."""
+        """The tiles on screen (the view is a VIEW x VIEW square around the agent, whatever the
+        facing)."""
         rad = VIEW // 2
-        return self.world.tiles[0, self.row - rad : self.row + rad + 1, self.col - rad : self.col + rad + 1]
+        return self.world.tiles[
+            0, self.row - rad : self.row + rad + 1, self.col - rad : self.col + rad + 1
+        ]
 
     def _plan(self, key: tuple, targets, face: bool, cost: list[float]) -> None:
-        """A fresh cost-to-go field to the goal: the standable tiles next to a seen target block (face), or
-        within crafting reach of block ``targets``; with no target seen, to the edge of the unexplored."""
+        """A fresh cost-to-go field to the goal: the standable tiles next to a seen target block
+        (face), or within crafting reach of block ``targets``; with no target seen, to the edge of
+        the unexplored."""
         side, tiles = self.side, self.world.tiles[0]
         standable = np.asarray(cost)[tiles] < _INF
         if face:
@@ -406,7 +454,8 @@ class Player:
         """Move onto (or dig into, or attack) the neighbour in world direction ``d``."""
         y = self.here + self.offsets[d]
         turn = (d - self.facing) % 4
-        if not T.WALKABLE[self.tiles[y]]:  # a block: face it and hit it (a turn and a hit fit in one step)
+        # a block: face it and hit it (a turn and a hit fit in one step)
+        if not T.WALKABLE[self.tiles[y]]:
             return self._attack() if turn == 0 else self._finish((ATTACK,), self._turn_yaw(turn))
         if turn == 0:
             return self._finish((FORWARD,), self._yaw_jitter())
@@ -419,7 +468,8 @@ class Player:
             )
         if rng.random() < self.skill.strafe:
             return self._finish((RIGHT if turn == 1 else LEFT,), self._yaw_jitter())
-        return self._finish((FORWARD,), self._turn_yaw(turn))  # turn, then walk the new way, in one step
+        # turn, then walk the new way, in one step
+        return self._finish((FORWARD,), self._turn_yaw(turn))
 
     def _attack(self) -> tuple:
         if self.rng.random() < self.skill.impatience:
@@ -427,7 +477,8 @@ class Player:
         return self._finish((ATTACK,), self._yaw_jitter())
 
     def _make_room(self) -> tuple:
-        """Nowhere to place a block (in water, or walled in): dig out a neighbour, else step elsewhere."""
+        """Nowhere to place a block (in water, or walled in): dig out a neighbour, else step
+        elsewhere."""
         cost = ENTER_COST[self.hand]
         for d in range(4):
             block = self.tiles[self.here + self.offsets[d]]
@@ -450,7 +501,8 @@ class Player:
         return self._finish(pressed, yaw)
 
     def _turn_yaw(self, turn: int) -> float:
-        """A yaw that turns right (turn 1) or left (turn 3) by 90 degrees; a half turn takes two steps."""
+        """A yaw that turns right (turn 1) or left (turn 3) by 90 degrees; a half turn takes two
+        steps."""
         yaw = self.rng.uniform(*self.skill.turn_yaw)
         return -yaw if turn == 3 else yaw
 
@@ -459,12 +511,21 @@ class Player:
         return self.rng.uniform(-j, j)
 
     def _finish(self, pressed: tuple, yaw: float, enum: str | None = None, value: int = 0) -> tuple:
-        """Add pitch noise, and sneak where the move would step onto lava (or near it, if cautious)."""
+        """Add pitch noise, and sneak where the move would step onto lava (or near it, if
+        cautious)."""
         f = (self.facing + (yaw >= TURN) - (yaw <= -TURN)) % 4
         if FORWARD in pressed or BACK in pressed or LEFT in pressed or RIGHT in pressed:
             along = (FORWARD in pressed) - (BACK in pressed)
             side = (RIGHT in pressed) - (LEFT in pressed)
-            d = f if along > 0 else (f + 2) % 4 if along < 0 else (f + 1) % 4 if side > 0 else (f + 3) % 4
+            d = (
+                f
+                if along > 0
+                else (f + 2) % 4
+                if along < 0
+                else (f + 1) % 4
+                if side > 0
+                else (f + 3) % 4
+            )
             moves = along != 0 or side != 0
             lava = _B["lava"]
             if (
@@ -472,7 +533,10 @@ class Player:
                 and SNEAK not in pressed
                 and (
                     self.tiles[self.here + self.offsets[d]] == lava
-                    or (self.skill.sneak_near_lava and any(self.tiles[self.here + o] == lava for o in self.offsets))
+                    or (
+                        self.skill.sneak_near_lava
+                        and any(self.tiles[self.here + o] == lava for o in self.offsets)
+                    )
                 )
             ):
                 pressed = pressed + (SNEAK,)
@@ -483,10 +547,12 @@ class Player:
 _ENUM_NAMES = tuple(T.ENUMS)
 
 
-def play_episode(task: str, world_seed: int, skill_seed: int, obf_key: int = 0, texture_key: int = 0) -> Episode:
-    """Play one demonstration of ``task`` ("Treechop" or "ObtainDiamond") in world ``world_seed``: the world
-    ``gymnasium.make(f"mineworld/{task}VectorObf-v0", obf_key=..., texture_key=...).reset(seed=world_seed)``
-    makes. Same arguments, same episode."""
+def play_episode(
+    task: str, world_seed: int, skill_seed: int, obf_key: int = 0, texture_key: int = 0
+) -> Episode:
+    """Play one demonstration of ``task`` ("Treechop" or "ObtainDiamond") in world ``world_seed``:
+    the world ``gymnasium.make(f"mineworld/{task}VectorObf-v0", obf_key=...,
+    texture_key=...).reset(seed=world_seed)`` makes. Same arguments, same episode."""
     if task not in ("Treechop", "ObtainDiamond"):
         raise ValueError(f"task={task!r} is not 'Treechop' or 'ObtainDiamond'")
     batch = MineBatch(1, task, True, obf_key, texture_key, None, None, None)
@@ -520,7 +586,9 @@ def play_episode(task: str, world_seed: int, skill_seed: int, obf_key: int = 0, 
         camera[n] = pitch, yaw
         if enum is not None:
             enums[enum][n] = value
-        raw = RawActions(keys[n : n + 1], camera[n : n + 1], **{k: v[n : n + 1] for k, v in enums.items()})
+        raw = RawActions(
+            keys[n : n + 1], camera[n : n + 1], **{k: v[n : n + 1] for k, v in enums.items()}
+        )
         r, terminated, truncated = world.step(raw)
         reward[n] = r[0]
         inventory[n + 1] = world.inventory[0]
@@ -531,7 +599,13 @@ def play_episode(task: str, world_seed: int, skill_seed: int, obf_key: int = 0, 
         n += 1
         counts = inventory[n]
         for j, i in enumerate(rewarded):
-            if not seen[j] and counts[i] > 0 or task == "Treechop" and j == 0 and counts[i] > inventory[n - 1, i]:
+            if (
+                not seen[j]
+                and counts[i] > 0
+                or task == "Treechop"
+                and j == 0
+                and counts[i] > inventory[n - 1, i]
+            ):
                 seen[j] = True
                 last_new = n
         if terminated[0] or truncated[0]:
@@ -591,13 +665,27 @@ PROG = "python -m mineworld.demonstrator"
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog=PROG, description="Play scripted demonstrations and print how they went.")
-    parser.add_argument(
-        "--task", default="ObtainDiamond", choices=("ObtainDiamond", "Treechop"), help="the demonstrated task"
+    parser = argparse.ArgumentParser(
+        prog=PROG, description="Play scripted demonstrations and print how they went."
     )
-    parser.add_argument("--episodes", type=cli.positive_int, default=100, help="demonstrations to play")
-    parser.add_argument("--workers", type=cli.positive_int, default=2, help="worker processes (1: in this one)")
-    parser.add_argument("--seed", type=cli.seed, default=0, help="episode i plays world seed+i with skill seed+i+10**6")
+    parser.add_argument(
+        "--task",
+        default="ObtainDiamond",
+        choices=("ObtainDiamond", "Treechop"),
+        help="the demonstrated task",
+    )
+    parser.add_argument(
+        "--episodes", type=cli.positive_int, default=100, help="demonstrations to play"
+    )
+    parser.add_argument(
+        "--workers", type=cli.positive_int, default=2, help="worker processes (1: in this one)"
+    )
+    parser.add_argument(
+        "--seed",
+        type=cli.seed,
+        default=0,
+        help="episode i plays world seed+i with skill seed+i+10**6",
+    )
     cli.add_debug_flag(parser)
     cli.run(report, parser.parse_args(argv), PROG)
 
@@ -621,9 +709,13 @@ def report(args: argparse.Namespace) -> None:
         when = f"median first step {int(np.median(firsts[got]))}" if got.any() else ""
         print(f"  {name:15s} {got.mean():6.1%}  {when}")
     success = np.array([r["success"] for r in results])
-    print(f"success {success.mean():.1%}  quit early {np.mean([r['quit_early'] for r in results]):.1%}")
     print(
-        f"median length {int(np.median(steps))} (successes {int(np.median(steps[success])) if success.any() else '-'})"
+        f"success {success.mean():.1%}  quit early "
+        f"{np.mean([r['quit_early'] for r in results]):.1%}"
+    )
+    print(
+        f"median length {int(np.median(steps))} (successes "
+        f"{int(np.median(steps[success])) if success.any() else '-'})"
     )
     print(
         f"steps/s per process (CPU time) {steps.sum() / sum(r['seconds'] for r in results):.0f}, "

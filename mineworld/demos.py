@@ -1,23 +1,25 @@
 """Write the demonstration dataset in MineRL's layout: ``python -m mineworld.demos --out DIR``.
 
-Each demonstration is one ``demonstrator.play_episode``, written as one trajectory (same name) into every dataset
-of its task that was asked for (``--datasets``), as MineRL's data holds the same trajectories under several env
-names: by default ``MineRLTreechopVectorObf-v0``, ``MineRLObtainDiamondVectorObf-v0`` (sparse reward) and
-``MineRLObtainDiamondDenseVectorObf-v0`` (dense); also the raw, non-obfuscated ``MineRLTreechop-v0``,
-``MineRLObtainDiamond(Dense)-v0`` (the raw actions the demonstrator took, enums as item names) and
-``MineRLObtainIronPickaxe(Dense)(VectorObf)-v0`` (the ObtainDiamond demonstration up to its iron pickaxe).
-The layout is MineRL's data version 3 (a ``VERSION`` file, ``v3_`` trajectory names, metadata.json's field
-types), and ``--video`` adds MineRL's ``recording.mp4`` (OpenCV, the optional extra), so minerl's own reader
-can load the data. Episodes run in parallel worker processes. Each trajectory is built in a hidden temp dir
-beside its final place and renamed into it, so an interrupted run leaves only whole trajectories; a rerun
-removes stale temps and writes only what is missing or damaged: each metadata.json records its rendered.npz's
-byte count and sha256, which the rerun (and every reader) checks. One writer at a time: the data root is locked
-while writing, and a second writer stops with an error naming the first one's process.
+Each demonstration is one ``demonstrator.play_episode``, written as one trajectory (same name) into
+every dataset of its task that was asked for (``--datasets``), as MineRL's data holds the same
+trajectories under several env names: by default ``MineRLTreechopVectorObf-v0``,
+``MineRLObtainDiamondVectorObf-v0`` (sparse reward) and ``MineRLObtainDiamondDenseVectorObf-v0``
+(dense); also the raw, non-obfuscated ``MineRLTreechop-v0``, ``MineRLObtainDiamond(Dense)-v0`` (the
+raw actions the demonstrator took, enums as item names) and
+``MineRLObtainIronPickaxe(Dense)(VectorObf)-v0`` (the ObtainDiamond demonstration up to its iron
+pickaxe). The layout is MineRL's data version 3 (a ``VERSION`` file, ``v3_`` trajectory names,
+metadata.json's field types), and ``--video`` adds MineRL's ``recording.mp4`` (OpenCV, the optional
+extra), so minerl's own reader can load the data. Episodes run in parallel worker processes. Each
+trajectory is built in a hidden temp dir beside its final place and renamed into it, so an
+interrupted run leaves only whole trajectories; a rerun removes stale temps and writes only what is
+missing or damaged: each metadata.json records its rendered.npz's byte count and sha256, which the
+rerun (and every reader) checks. One writer at a time: the data root is locked while writing, and a
+second writer stops with an error naming the first one's process.
 
-The pov dominates both time and size, and the datasets of one demonstration differ only in ``reward`` (and the
-raw ones in their action and state keys), so each array is deflated once and the same bytes go into every npz
-file that holds it (``_write_npz``, a minimal zip writer: the standard ``zipfile`` cannot take
-already-compressed data); the files are ordinary npz files for ``np.load``.
+The pov dominates both time and size, and the datasets of one demonstration differ only in
+``reward`` (and the raw ones in their action and state keys), so each array is deflated once and the
+same bytes go into every npz file that holds it (``_write_npz``, a minimal zip writer: the standard
+``zipfile`` cannot take already-compressed data); the files are ordinary npz files for ``np.load``.
 """
 
 from __future__ import annotations
@@ -78,17 +80,19 @@ DEFAULT_DATASETS = (
     "MineRLObtainDiamondDenseVectorObf-v0",
 )
 ALL_DATASETS = tuple(MINERL_NAMES.values())
-TEMP = TEMP_WRITE_PREFIX  # prefix of unfinished writes; hidden from mineworld.data (it skips dot-names)
+# prefix of unfinished writes; hidden from mineworld.data (it skips dot-names)
+TEMP = TEMP_WRITE_PREFIX
 FPS = 20  # MineRL's recording.mp4 frame rate
-# zlib level, np.savez_compressed's. On the default dataset's pov: 284 B/frame at 69 us/frame; level 1 is 754 B/frame
-# at 28 us/frame. Both fit the budgets; 6 keeps the dataset under 0.4 GB.
+# zlib level, np.savez_compressed's. On the default dataset's pov: 284 B/frame at 69 us/frame; level
+# 1 is 754 B/frame at 28 us/frame. Both fit the budgets; 6 keeps the dataset under 0.4 GB.
 LEVEL = 6
 STEP_MS = 50  # MineRL's metadata duration_ms: 20 ticks a second
 LOCK_FILE = ".mineworld-demos.lock"  # in the data root; a dot-name, like the temps
 
 
 def dataset_env(dataset: str) -> tuple[str, bool]:
-    """A dataset name -> (its env's task in ``rules.TASKS``, obfuscated), e.g. ``("ObtainDiamond", True)``."""
+    """A dataset name -> (its env's task in ``rules.TASKS``, obfuscated), e.g.
+    ``("ObtainDiamond", True)``."""
     ids = {name: env_id for env_id, name in MINERL_NAMES.items()}
     if dataset not in ids:
         raise ValueError(f"unknown dataset {dataset!r}; use one of {ALL_DATASETS}")
@@ -96,15 +100,17 @@ def dataset_env(dataset: str) -> tuple[str, bool]:
 
 
 def demonstrated_task(env: str) -> str:
-    """The demonstrations an env's dataset is made from: Treechop's, else ObtainDiamond's (IronPickaxe's are
-    ObtainDiamond's up to the iron pickaxe)."""
+    """The demonstrations an env's dataset is made from: Treechop's, else ObtainDiamond's
+    (IronPickaxe's are ObtainDiamond's up to the iron pickaxe)."""
     return "Treechop" if env == "Treechop" else "ObtainDiamond"
 
 
 def episode_seeds(seed: int, task: str, index: int) -> tuple[int, int]:
-    """The world and skill seeds of demonstration ``index`` of ``task``: independent streams per dataset seed,
-    task and index, so adding demonstrations never changes existing ones."""
-    world_seed, skill_seed = np.random.SeedSequence([seed, list(DATASETS).index(task), index]).generate_state(2)
+    """The world and skill seeds of demonstration ``index`` of ``task``: independent streams per
+    dataset seed, task and index, so adding demonstrations never changes existing ones."""
+    world_seed, skill_seed = np.random.SeedSequence(
+        [seed, list(DATASETS).index(task), index]
+    ).generate_state(2)
     return int(world_seed), int(skill_seed)
 
 
@@ -138,9 +144,10 @@ def write_dataset(
     play: Callable[..., Episode] = play_episode,
     log: Callable[[str], None] = print,
 ) -> dict:
-    """Write (or complete) the ``datasets`` under ``out`` and return their summary (see ``summarize``);
-    ``video`` adds recording.mp4 (needs OpenCV). ``play`` has ``demonstrator.play_episode``'s signature (tests
-    pass stand-ins); ``workers`` defaults to the cores."""
+    """Write (or complete) the ``datasets`` under ``out`` and return their summary (see
+    ``summarize``); ``video`` adds recording.mp4 (needs OpenCV). ``play`` has
+    ``demonstrator.play_episode``'s signature (tests pass stand-ins); ``workers`` defaults to the
+    cores."""
     out = os.fspath(out)
     start = time.perf_counter()
     datasets = tuple(dict.fromkeys(datasets))
@@ -163,16 +170,21 @@ def write_dataset(
         ]
         for job in todo:
             for path in _damaged(out, job.task, job.index, seed, datasets):
-                log(f"{path}: damaged or incomplete (its rendered.npz does not match metadata.json), rewriting it")
+                log(
+                    f"{path}: damaged or incomplete (its rendered.npz does not match "
+                    "metadata.json), rewriting it"
+                )
         log(
-            f"writing {len(todo)} of {treechop} Treechop + {obtain_diamond} ObtainDiamond demonstrations to {out} "
-            f"with {workers or os.cpu_count()} workers (obf_key={obf_key}, texture_key={texture_key}, seed={seed})"
+            f"writing {len(todo)} of {treechop} Treechop + {obtain_diamond} ObtainDiamond "
+            f"demonstrations to {out} with {workers or os.cpu_count()} workers (obf_key={obf_key}, "
+            f"texture_key={texture_key}, seed={seed})"
         )
         with Pool(workers) as pool:
             for done, row in enumerate(pool.imap_unordered(_run_job, todo), 1):
                 log(
                     f"[{done}/{len(todo)}] {row['task']} {row['name']}: {row['steps']} steps, "
-                    f"success={row['success']}, {row['seconds']:.1f}s ({time.perf_counter() - start:.0f}s elapsed)"
+                    f"success={row['success']}, {row['seconds']:.1f}s "
+                    f"({time.perf_counter() - start:.0f}s elapsed)"
                 )
         summary = summarize(out, counts, seed, datasets)
     summary["wall_seconds"] = time.perf_counter() - start
@@ -182,10 +194,11 @@ def write_dataset(
 
 @contextlib.contextmanager
 def dataset_lock(out: str) -> Iterator[None]:
-    """Hold an exclusive lock on the data root ``out`` while writing into it; a second writer stops at once
-    with a DatasetError naming the holder's pid. The lock is an flock on ``out/.mineworld-demos.lock``, which
-    the kernel releases when its holder exits, however it exits: a lock file left by a killed writer is stale
-    and taken over (its pid is read only for the message). The holder removes the file when it is done."""
+    """Hold an exclusive lock on the data root ``out`` while writing into it; a second writer stops
+    at once with a DatasetError naming the holder's pid. The lock is an flock on
+    ``out/.mineworld-demos.lock``, which the kernel releases when its holder exits, however it
+    exits: a lock file left by a killed writer is stale and taken over (its pid is read only for the
+    message). The holder removes the file when it is done."""
     os.makedirs(out, exist_ok=True)
     path = os.path.join(out, LOCK_FILE)
     while True:
@@ -210,13 +223,15 @@ def dataset_lock(out: str) -> Iterator[None]:
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         yield
     finally:
-        os.unlink(path)  # while still holding the lock, so no one can lock the removed file unnoticed
+        # while still holding the lock, so no one can lock the removed file unnoticed
+        os.unlink(path)
         os.close(fd)
 
 
 def _prepare_root(out: str) -> None:
-    """Write MineRL's VERSION marker into a new data root, or check an existing one's; a root holding data of
-    mineworld's earlier layout (no marker, no ``v3_`` names) is not mixed with the new one."""
+    """Write MineRL's VERSION marker into a new data root, or check an existing one's; a root
+    holding data of mineworld's earlier layout (no marker, no ``v3_`` names) is not mixed with the
+    new one."""
     os.makedirs(out, exist_ok=True)
     if os.path.exists(os.path.join(out, VERSION_FILE)):
         check_version(out)
@@ -226,17 +241,25 @@ def _prepare_root(out: str) -> None:
         if (
             entry.startswith("MineRL")
             and os.path.isdir(env_dir)
-            and any(not name.startswith(TEMP) and name != DATASET_FILE for name in os.listdir(env_dir))
+            and any(
+                not name.startswith(TEMP) and name != DATASET_FILE for name in os.listdir(env_dir)
+            )
         ):
             raise DatasetError(
-                f"{env_dir}: data of mineworld's earlier layout (no {VERSION_FILE} file in {out}, no "
-                f"{FILE_PREFIX} names); it still reads as it is, but write new data to another --out"
+                f"{env_dir}: data of mineworld's earlier layout (no {VERSION_FILE} file in {out}, "
+                f"no {FILE_PREFIX} names); it still reads as it is, but write new data to another "
+                "--out"
             )
-    atomic_write(os.path.join(out, VERSION_FILE), lambda tmp: Path(tmp).write_text(str(DATA_VERSION)))
+    atomic_write(
+        os.path.join(out, VERSION_FILE), lambda tmp: Path(tmp).write_text(str(DATA_VERSION))
+    )
 
 
-def _prepare_env_dir(out: str, dataset: str, seed: int, obf_key: int, texture_key: int, video: bool) -> None:
-    """Create the env dir with its dataset.json, or check an existing one matches; remove stale temps."""
+def _prepare_env_dir(
+    out: str, dataset: str, seed: int, obf_key: int, texture_key: int, video: bool
+) -> None:
+    """Create the env dir with its dataset.json, or check an existing one matches; remove stale
+    temps."""
     env_dir = os.path.join(out, dataset)
     os.makedirs(env_dir, exist_ok=True)
     for name in os.listdir(env_dir):
@@ -261,7 +284,9 @@ def _prepare_env_dir(out: str, dataset: str, seed: int, obf_key: int, texture_ke
             with open(path) as f:
                 existing = json.load(f)
         except (OSError, ValueError) as err:
-            raise DatasetError(f"{path}: cannot read ({err}); delete it (or the whole {out}) to write afresh") from err
+            raise DatasetError(
+                f"{path}: cannot read ({err}); delete it (or the whole {out}) to write afresh"
+            ) from err
         if existing != info:
             raise DatasetError(
                 f"{path}: this dataset was made with {existing}, not {info}; resume it with the "
@@ -272,25 +297,30 @@ def _prepare_env_dir(out: str, dataset: str, seed: int, obf_key: int, texture_ke
 
 
 def _missing(out: str, task: str, index: int, seed: int, datasets: Sequence[str]) -> list[str]:
-    """The ``datasets`` of ``task``'s demonstrations whose copy of demonstration ``index`` is absent or damaged."""
+    """The ``datasets`` of ``task``'s demonstrations whose copy of demonstration ``index`` is absent
+    or damaged."""
     name = trajectory_name(index, episode_seeds(seed, task, index)[0])
     return [
         d
         for d in datasets
-        if demonstrated_task(dataset_env(d)[0]) == task and not _complete(os.path.join(out, d, name))
+        if demonstrated_task(dataset_env(d)[0]) == task
+        and not _complete(os.path.join(out, d, name))
     ]
 
 
 def _damaged(out: str, task: str, index: int, seed: int, datasets: Sequence[str]) -> list[str]:
     """The trajectory directories of demonstration ``index`` that exist but are not complete."""
     name = trajectory_name(index, episode_seeds(seed, task, index)[0])
-    paths = [os.path.join(out, d, name) for d in datasets if demonstrated_task(dataset_env(d)[0]) == task]
+    paths = [
+        os.path.join(out, d, name) for d in datasets if demonstrated_task(dataset_env(d)[0]) == task
+    ]
     return [p for p in paths if os.path.exists(p) and not _complete(p)]
 
 
 def _complete(directory: str) -> bool:
-    """Whether a trajectory was written whole: its metadata.json reads and its rendered.npz has the recorded
-    sha256 (one written before checksums were recorded: its zip members pass their CRCs)."""
+    """Whether a trajectory was written whole: its metadata.json reads and its rendered.npz has the
+    recorded sha256 (one written before checksums were recorded: its zip members pass their
+    CRCs)."""
     try:
         with open(os.path.join(directory, METADATA_FILE)) as f:
             recorded = json.load(f).get(NPZ_SHA256_KEY)
@@ -310,7 +340,8 @@ def _run_job(job: _Job) -> dict:
     name = trajectory_name(job.index, world_seed)
     episode = job.play(job.task, world_seed, skill_seed, job.obf_key, job.texture_key)
     _check_episode(episode, job.task, name)
-    members: dict[tuple[str, int], _Member] = {}  # (npz key, steps kept) -> deflated once, shared by datasets
+    # (npz key, steps kept) -> deflated once, shared by datasets
+    members: dict[tuple[str, int], _Member] = {}
     videos: dict[int, str] = {}  # steps kept -> a recording.mp4 already written
 
     def member(key: str, steps: int, array: Callable[[], np.ndarray]) -> _Member:
@@ -332,7 +363,9 @@ def _run_job(job: _Job) -> dict:
         else:
             npz = [pov] + [
                 member(key, steps, lambda v=value: v)
-                for key, value in _raw_streams(episode, steps, f"demonstration {job.task} {name}").items()
+                for key, value in _raw_streams(
+                    episode, steps, f"demonstration {job.task} {name}"
+                ).items()
             ]
         metadata = {
             "success": str(success),
@@ -352,7 +385,11 @@ def _run_job(job: _Job) -> dict:
         if job.video:
             video = functools.partial(_video, videos.get(steps), episode.pov[: steps + 1])
         written = _write_trajectory(
-            os.path.join(job.out, dataset), name, npz + [_deflate(REWARD_KEY, reward)], metadata, video
+            os.path.join(job.out, dataset),
+            name,
+            npz + [_deflate(REWARD_KEY, reward)],
+            metadata,
+            video,
         )
         videos.setdefault(steps, os.path.join(written, VIDEO_FILE))
     return {
@@ -365,8 +402,9 @@ def _run_job(job: _Job) -> dict:
 
 
 def _kept_steps(episode: Episode, env: str) -> tuple[int, bool]:
-    """How many steps of ``episode`` ``env``'s dataset keeps, and whether they reach its goal: an env whose goal
-    comes before the demonstrated task's (ObtainIronPickaxe) ends on the step that obtained it."""
+    """How many steps of ``episode`` ``env``'s dataset keeps, and whether they reach its goal: an
+    env whose goal comes before the demonstrated task's (ObtainIronPickaxe) ends on the step that
+    obtained it."""
     steps = len(episode.action_vector)
     if not _kept_steps_differ(env):
         return steps, bool(episode.success)
@@ -375,7 +413,8 @@ def _kept_steps(episode: Episode, env: str) -> tuple[int, bool]:
 
 
 def _kept_steps_differ(env: str) -> bool:
-    """Whether ``env``'s goal is another than its demonstrations' (so its dataset may cut them short)."""
+    """Whether ``env``'s goal is another than its demonstrations' (so its dataset may cut them
+    short)."""
     return TASKS[env].goal_item != TASKS[demonstrated_task(env)].goal_item
 
 
@@ -385,7 +424,9 @@ def _raw_streams(episode: Episode, steps: int, what: str) -> dict[str, np.ndarra
     ``observation$equipped_items.mainhand.{damage, maxDamage, type}`` (the type as a name)."""
     act, state = episode.raw_actions, episode.raw_state
     if act is None or state is None:
-        raise ValueError(f"{what}: the Episode has no raw_actions/raw_state, which the raw datasets are made of")
+        raise ValueError(
+            f"{what}: the Episode has no raw_actions/raw_state, which the raw datasets are made of"
+        )
     streams = {f"action${k}": act.keys[:steps, i].astype(np.int64) for i, k in enumerate(T.KEYS)}
     streams["action$camera"] = act.camera[:steps].astype(np.float32)
     for k, names in T.ENUMS.items():
@@ -401,7 +442,8 @@ def _raw_streams(episode: Episode, steps: int, what: str) -> dict[str, np.ndarra
 
 
 def _video(source: str | None, frames: np.ndarray, path: str) -> None:
-    """recording.mp4 of ``frames``: a copy of ``source`` (the same frames, already encoded) where there is one."""
+    """recording.mp4 of ``frames``: a copy of ``source`` (the same frames, already encoded) where
+    there is one."""
     if source is not None:
         shutil.copyfile(source, path)
     else:
@@ -409,8 +451,8 @@ def _video(source: str | None, frames: np.ndarray, path: str) -> None:
 
 
 def write_video(path: str, frames: np.ndarray) -> None:
-    """MineRL's recording.mp4: the RGB ``frames`` at 20 fps as MPEG-4 ('mp4v'), which OpenCV (minerl's reader)
-    decodes back, lossily; the npz pov stays the exact copy."""
+    """MineRL's recording.mp4: the RGB ``frames`` at 20 fps as MPEG-4 ('mp4v'), which OpenCV
+    (minerl's reader) decodes back, lossily; the npz pov stays the exact copy."""
     cv2 = import_opencv(f"{path}: writing {VIDEO_FILE}")
     height, width = frames.shape[1:3]
     writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), FPS, (width, height))
@@ -431,22 +473,31 @@ def _check_episode(episode: Episode, task: str, name: str) -> None:
     bad = {k: v for k, v in shapes.items() if v[0] != v[1]}
     if bad or episode.pov.dtype != np.uint8:
         raise ValueError(
-            f"demonstration {task} {name}: bad Episode arrays (shape, expected): {bad}, pov dtype {episode.pov.dtype}"
+            f"demonstration {task} {name}: bad Episode arrays (shape, expected): {bad}, pov dtype "
+            f"{episode.pov.dtype}"
         )
 
 
 def _write_trajectory(
-    env_dir: str, name: str, members: list[_Member], metadata: dict, video: Callable[[str], None] | None = None
+    env_dir: str,
+    name: str,
+    members: list[_Member],
+    metadata: dict,
+    video: Callable[[str], None] | None = None,
 ) -> str:
-    """Write ``env_dir/name/{rendered.npz, metadata.json[, recording.mp4]}`` atomically: into a temp dir, then
-    one rename. Returns the trajectory's directory."""
+    """Write ``env_dir/name/{rendered.npz, metadata.json[, recording.mp4]}`` atomically: into a temp
+    dir, then one rename. Returns the trajectory's directory."""
     temp = os.path.join(env_dir, f"{TEMP}{name}-{os.getpid()}")
     final = os.path.join(env_dir, name)
     os.makedirs(temp)
     try:
         npz = os.path.join(temp, NPZ_FILE)
         _write_npz(npz, members)
-        metadata = {**metadata, NPZ_BYTES_KEY: os.path.getsize(npz), NPZ_SHA256_KEY: file_sha256(npz)}
+        metadata = {
+            **metadata,
+            NPZ_BYTES_KEY: os.path.getsize(npz),
+            NPZ_SHA256_KEY: file_sha256(npz),
+        }
         with open(os.path.join(temp, METADATA_FILE), "w") as f:
             json.dump(metadata, f, indent=1, default=_json_default)
         if video is not None:
@@ -455,7 +506,8 @@ def _write_trajectory(
         if err.filename is None:  # e.g. ENOSPC from a write(): name the trajectory
             raise OSError(err.errno, err.strerror or str(err), final) from err
         raise
-    if os.path.isdir(final):  # a damaged copy (the writer holds the lock: no one else is writing it)
+    # a damaged copy (the writer holds the lock: no one else is writing it)
+    if os.path.isdir(final):
         shutil.rmtree(final)
     os.rename(temp, final)
     return final
@@ -467,7 +519,7 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"{type(value).__name__} is not JSON serializable")
 
 
-# ---------------------------------------------------------------------- npz writing from compressed bytes
+# ---------------------------------------------------------------- npz writing from compressed bytes
 @dataclass(frozen=True)
 class _Member:
     """One npz entry, deflated: ``name`` is the array's key + ``.npy``."""
@@ -489,14 +541,28 @@ def _deflate(key: str, array: np.ndarray) -> _Member:
 
 def _write_npz(path: str, members: list[_Member]) -> None:
     """A zip of deflated members (no zip64: every member and the file stay under 4 GiB)."""
-    dos_date, attributes, central = 0x21, 0o644 << 16, []  # 1980-01-01: no timestamps, so files are reproducible
+    # 1980-01-01: no timestamps, so files are reproducible
+    dos_date, attributes, central = 0x21, 0o644 << 16, []
     with open(path, "wb") as f:
         for m in members:
             offset, name = f.tell(), m.name.encode()
             if max(m.size, offset + len(m.data)) >= 2**32:
                 raise ValueError(f"{path}: {m.name} is too large for a zip without zip64")
             f.write(
-                struct.pack("<IHHHHHIIIHH", 0x04034B50, 20, 0, 8, 0, dos_date, m.crc, len(m.data), m.size, len(name), 0)
+                struct.pack(
+                    "<IHHHHHIIIHH",
+                    0x04034B50,
+                    20,
+                    0,
+                    8,
+                    0,
+                    dos_date,
+                    m.crc,
+                    len(m.data),
+                    m.size,
+                    len(name),
+                    0,
+                )
                 + name
             )
             f.write(m.data)
@@ -525,16 +591,31 @@ def _write_npz(path: str, members: list[_Member]) -> None:
             )
         start = f.tell()
         f.write(b"".join(central))
-        f.write(struct.pack("<IHHHHIIH", 0x06054B50, 0, 0, len(members), len(members), f.tell() - start, start, 0))
+        f.write(
+            struct.pack(
+                "<IHHHHIIH",
+                0x06054B50,
+                0,
+                0,
+                len(members),
+                len(members),
+                f.tell() - start,
+                start,
+                0,
+            )
+        )
 
 
-# ---------------------------------------------------------------------- summary
+# ---------------------------------------------------------------- summary
 def summarize(
-    out: str | os.PathLike, counts: dict[str, int], seed: int, datasets: Sequence[str] = DEFAULT_DATASETS
+    out: str | os.PathLike,
+    counts: dict[str, int],
+    seed: int,
+    datasets: Sequence[str] = DEFAULT_DATASETS,
 ) -> dict:
-    """Per demonstrated task (from the metadata of demonstrations 0..count-1 in one of ``datasets`` made of
-    them, one holding them whole where there is one): number, success rate, median length, and the fraction
-    of demonstrations that obtained each item; plus the dataset's disk usage."""
+    """Per demonstrated task (from the metadata of demonstrations 0..count-1 in one of ``datasets``
+    made of them, one holding them whole where there is one): number, success rate, median length,
+    and the fraction of demonstrations that obtained each item; plus the dataset's disk usage."""
     out = os.fspath(out)
     tasks = {}
     for task, count in counts.items():
@@ -546,16 +627,26 @@ def summarize(
             continue
         metas = []
         for i in range(count):
-            path = os.path.join(out, made_of[0], trajectory_name(i, episode_seeds(seed, task, i)[0]), METADATA_FILE)
+            path = os.path.join(
+                out, made_of[0], trajectory_name(i, episode_seeds(seed, task, i)[0]), METADATA_FILE
+            )
             with open(path) as f:
                 metas.append(json.load(f))
-        items = list(dict.fromkeys(item for m in metas for item in m["demonstrator"].get("items", {})))  # tree order
+        # tree order
+        items = list(
+            dict.fromkeys(item for m in metas for item in m["demonstrator"].get("items", {}))
+        )
         tasks[task] = {
             "demonstrations": count,
-            "success_rate": float(np.mean([m["success"] == "True" for m in metas])) if metas else 0.0,
-            "median_steps": float(np.median([m["duration_steps"] for m in metas])) if metas else 0.0,
+            "success_rate": float(np.mean([m["success"] == "True" for m in metas]))
+            if metas
+            else 0.0,
+            "median_steps": float(np.median([m["duration_steps"] for m in metas]))
+            if metas
+            else 0.0,
             "item_rates": {
-                item: float(np.mean([m["demonstrator"]["items"].get(item, -1) >= 0 for m in metas])) for item in items
+                item: float(np.mean([m["demonstrator"]["items"].get(item, -1) >= 0 for m in metas]))
+                for item in items
             },
         }
     return {"tasks": tasks, "disk_bytes": _disk_usage(out)}
@@ -579,7 +670,11 @@ def format_summary(summary: dict) -> str:
 
 def _disk_usage(path: str) -> int:
     """Bytes allocated on disk under ``path`` (what ``du`` counts)."""
-    return sum(os.stat(os.path.join(root, f)).st_blocks * 512 for root, _, files in os.walk(path) for f in files)
+    return sum(
+        os.stat(os.path.join(root, f)).st_blocks * 512
+        for root, _, files in os.walk(path)
+        for f in files
+    )
 
 
 PROG = "python -m mineworld.demos"
@@ -588,21 +683,46 @@ PROG = "python -m mineworld.demos"
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     parser.add_argument(
-        "--out", type=cli.output_dir, required=True, help="data root (MINERL_DATA_ROOT) to write or complete"
+        "--out",
+        type=cli.output_dir,
+        required=True,
+        help="data root (MINERL_DATA_ROOT) to write or complete",
     )
-    parser.add_argument("--treechop", type=cli.nonnegative_int, default=200, help="Treechop demonstrations")
-    parser.add_argument("--obtain-diamond", type=cli.nonnegative_int, default=200, help="ObtainDiamond demonstrations")
-    parser.add_argument("--seed", type=cli.seed, default=0, help="dataset seed: world and skill seeds derive from it")
-    parser.add_argument("--obf-key", type=cli.seed, default=0, help="VectorObf key of observations and actions")
-    parser.add_argument("--texture-key", type=cli.seed, default=0, help="texture atlas key of the pov")
-    parser.add_argument("--workers", type=cli.positive_int, default=None, help="worker processes (default: all cores)")
+    parser.add_argument(
+        "--treechop", type=cli.nonnegative_int, default=200, help="Treechop demonstrations"
+    )
+    parser.add_argument(
+        "--obtain-diamond",
+        type=cli.nonnegative_int,
+        default=200,
+        help="ObtainDiamond demonstrations",
+    )
+    parser.add_argument(
+        "--seed",
+        type=cli.seed,
+        default=0,
+        help="dataset seed: world and skill seeds derive from it",
+    )
+    parser.add_argument(
+        "--obf-key", type=cli.seed, default=0, help="VectorObf key of observations and actions"
+    )
+    parser.add_argument(
+        "--texture-key", type=cli.seed, default=0, help="texture atlas key of the pov"
+    )
+    parser.add_argument(
+        "--workers",
+        type=cli.positive_int,
+        default=None,
+        help="worker processes (default: all cores)",
+    )
     parser.add_argument(
         "--datasets",
         nargs="+",
         default=list(DEFAULT_DATASETS),
         choices=ALL_DATASETS + ("all",),
         metavar="NAME",
-        help=f"MineRL datasets to write, or 'all' (default: %(default)s; known: {', '.join(ALL_DATASETS)})",
+        help="MineRL datasets to write, or 'all' (default: %(default)s; known: "
+        f"{', '.join(ALL_DATASETS)})",
     )
     parser.add_argument(
         "--video",

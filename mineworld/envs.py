@@ -1,16 +1,17 @@
 """gymnasium environments over ``rules.WorldBatch``: one batched implementation, served two ways.
 
-``MineVectorEnv`` is the native vector env (``gymnasium.make_vec``): B worlds stepped by array ops, with
-same-step autoreset. ``MineEnv`` is the single env (``gymnasium.make``): the batch of one, not a copy.
-Observations are MineRL's raw dicts or, with ``obfuscated=True``, VectorObf's ``{"pov", "vector"}``.
+``MineVectorEnv`` is the native vector env (``gymnasium.make_vec``): B worlds stepped by array ops,
+with same-step autoreset. ``MineEnv`` is the single env (``gymnasium.make``): the batch of one, not
+a copy. Observations are MineRL's raw dicts or, with ``obfuscated=True``, VectorObf's
+``{"pov", "vector"}``.
 
-Actions are checked at the top of ``step`` (``check_action``) and a malformed one is refused with a ValueError
-naming the key, shape, dtype or value: exactly the space's keys, the single env's shapes ((64,), scalars,
-(2,)) or the vector env's with one leading row per env (never reshaped), real numbers (integers, float32,
-float64; not bool, complex or float16) with no NaN or infinity, binary keys 0 or 1, enums whole numbers in
-range or MineRL's item names. Finite values outside a Box are clipped, as MineRL takes them: its VectorObf
-decoder accepts any vector and clips what it decodes, and its camera takes any angle (here |yaw| >= 15 turns
-90 degrees either way).
+Actions are checked at the top of ``step`` (``check_action``) and a malformed one is refused with a
+ValueError naming the key, shape, dtype or value: exactly the space's keys, the single env's shapes
+((64,), scalars, (2,)) or the vector env's with one leading row per env (never reshaped), real
+numbers (integers, float32, float64; not bool, complex or float16) with no NaN or infinity, binary
+keys 0 or 1, enums whole numbers in range or MineRL's item names. Finite values outside a Box are
+clipped, as MineRL takes them: its VectorObf decoder accepts any vector and clips what it decodes,
+and its camera takes any angle (here |yaw| >= 15 turns 90 degrees either way).
 """
 
 from __future__ import annotations
@@ -35,9 +36,10 @@ _OBF_KEYS, _RAW_KEYS = frozenset({"vector"}), frozenset({*T.KEYS, "camera", *T.E
 
 
 class MineRLDict(spaces.Dict):
-    """gymnasium's Dict with minerl's ``noop()`` (alias ``no_op()``): every key at rest, as minerl's spaces give
-    it: 0 for each Discrete (``"none"`` for the enums), zeros for each Box (in VectorObf envs the zero vector,
-    as in MineRL, which is not the encoding of the raw no-op). ``batch_shape`` prefixes every leaf's shape."""
+    """gymnasium's Dict with minerl's ``noop()`` (alias ``no_op()``): every key at rest, as minerl's
+    spaces give it: 0 for each Discrete (``"none"`` for the enums), zeros for each Box (in VectorObf
+    envs the zero vector, as in MineRL, which is not the encoding of the raw no-op). ``batch_shape``
+    prefixes every leaf's shape."""
 
     def noop(self, batch_shape: tuple[int, ...] = ()) -> dict[str, Any]:
         return {k: _noop(space, tuple(batch_shape)) for k, space in self.spaces.items()}
@@ -56,7 +58,9 @@ def _noop(space: spaces.Space, batch_shape: tuple[int, ...]) -> Any:
 def raw_action_space() -> MineRLDict:
     keys = {k: spaces.Discrete(2) for k in T.KEYS}
     camera = {"camera": spaces.Box(-180.0, 180.0, (2,), np.float32)}
-    return MineRLDict({**keys, **camera, **{k: spaces.Discrete(len(v)) for k, v in T.ENUMS.items()}})
+    return MineRLDict(
+        {**keys, **camera, **{k: spaces.Discrete(len(v)) for k, v in T.ENUMS.items()}}
+    )
 
 
 def raw_observation_space() -> MineRLDict:
@@ -82,11 +86,14 @@ def obf_action_space() -> MineRLDict:
 
 
 def obf_observation_space() -> MineRLDict:
-    return MineRLDict({"pov": POV_SPACE, "vector": spaces.Box(OBS_LOW, OBS_HIGH, (64,), np.float32)})
+    return MineRLDict(
+        {"pov": POV_SPACE, "vector": spaces.Box(OBS_LOW, OBS_HIGH, (64,), np.float32)}
+    )
 
 
 class MineBatch:
-    """B worlds with MineRL's observation and action formats; no autoreset (the env classes decide that)."""
+    """B worlds with MineRL's observation and action formats; no autoreset (the env classes decide
+    that)."""
 
     def __init__(
         self,
@@ -103,11 +110,13 @@ class MineBatch:
             raise ValueError(f"task={task!r} is not one of {sorted(TASKS)}")
         spec = TASKS[task]
         if not _is_count(num_envs):
-            raise ValueError(f"num_envs={num_envs!r}: an env batch needs a whole number of envs >= 1")
+            raise ValueError(
+                f"num_envs={num_envs!r}: an env batch needs a whole number of envs >= 1"
+            )
         if max_episode_steps is not None and not _is_count(max_episode_steps):
             raise ValueError(
-                f"max_episode_steps={max_episode_steps!r}: must be a whole number >= 1, or None for "
-                f"the task's own {spec.max_episode_steps}"
+                f"max_episode_steps={max_episode_steps!r}: must be a whole number >= 1, or None "
+                f"for the task's own {spec.max_episode_steps}"
             )
         if max_episode_steps is not None:
             spec = type(spec)(**{**spec.__dict__, "max_episode_steps": int(max_episode_steps)})
@@ -119,49 +128,73 @@ class MineBatch:
         self.seed_rngs = [np.random.default_rng() for _ in range(num_envs)]
 
     def reseed(self, seed: int | Sequence[int | None] | None) -> None:
-        """Env i's episodes draw their world seeds from a generator seeded with ``seed + i``, or with ``seed[i]``
-        for a list (``SyncVectorEnv``'s convention: ``[s, s + 1, ...]`` is the same as ``s``; None is random)."""
+        """Env i's episodes draw their world seeds from a generator seeded with ``seed + i``, or
+        with ``seed[i]`` for a list (``SyncVectorEnv``'s convention: ``[s, s + 1, ...]`` is the same
+        as ``s``; None is random)."""
         n = self.world.num_worlds
         if seed is None or isinstance(seed, (int, np.integer)):
             seed = [None if seed is None else int(seed) + i for i in range(n)]
         if len(seed) != n:
-            raise ValueError(f"reset(seed=[...]) needs one seed per env: {len(seed)} seeds for num_envs={n}")
+            raise ValueError(
+                f"reset(seed=[...]) needs one seed per env: {len(seed)} seeds for num_envs={n}"
+            )
         self.seed_rngs = [np.random.default_rng(s) for s in seed]
 
     def reset(self, index: np.ndarray, options: dict[str, Any] | None = None) -> None:
         options = options or {}
         unknown = set(options) - {"inventory", "equipped"}
         if unknown:
-            raise ValueError(f"reset options {sorted(unknown)} are not supported; use 'inventory' and 'equipped'")
+            raise ValueError(
+                f"reset options {sorted(unknown)} are not supported; use 'inventory' and 'equipped'"
+            )
         seeds = np.array([self.seed_rngs[i].integers(2**31) for i in index], dtype=np.int64)
         self.world.reset_worlds(
-            index, seeds, options.get("inventory", self.start_inventory), options.get("equipped", self.start_equipped)
+            index,
+            seeds,
+            options.get("inventory", self.start_inventory),
+            options.get("equipped", self.start_equipped),
         )
 
     def observe(self, index: np.ndarray | slice = slice(None)) -> dict[str, Any]:
         w = self.world
         pov = render(w.tiles[index], w.pos[index], w.facing[index], self.atlas)
-        # Copies, not views: the world updates its arrays in place (recipes, resets), and an observation
-        # already handed out (or kept as info["final_obs"]) must not change with it.
+        # Copies, not views: the world updates its arrays in place (recipes, resets), and an
+        # observation already handed out (or kept as info["final_obs"]) must not change with it.
         mainhand = w.mainhand[index].copy()
         damage = w.tool_damage[index][np.arange(len(mainhand)), mainhand]
         if self.obfuscated:
-            return {"pov": pov, "vector": self.obfuscator.encode_state(w.inventory[index], mainhand, damage)}
+            return {
+                "pov": pov,
+                "vector": self.obfuscator.encode_state(w.inventory[index], mainhand, damage),
+            }
         inventory = w.inventory[index].copy()
         return {
             "pov": pov,
             "inventory": {k: inventory[:, i] for i, k in enumerate(T.INVENTORY_ITEMS)},
-            "equipped_items": {"mainhand": {"type": mainhand, "damage": damage, "maxDamage": T.MAX_DAMAGE[mainhand]}},
+            "equipped_items": {
+                "mainhand": {
+                    "type": mainhand,
+                    "damage": damage,
+                    "maxDamage": T.MAX_DAMAGE[mainhand],
+                }
+            },
         }
 
     def raw_actions(self, action: dict[str, Any]) -> RawActions:
         if self.obfuscated:
-            vector = np.asarray(action["vector"], dtype=np.float32).reshape(self.world.num_worlds, 64)
+            vector = np.asarray(action["vector"], dtype=np.float32).reshape(
+                self.world.num_worlds, 64
+            )
             return self.obfuscator.decode_action(vector)
         b = self.world.num_worlds
         keys = np.stack([np.asarray(action[k]).reshape(b) for k in T.KEYS], axis=1).astype(bool)
-        camera = np.clip(np.asarray(action["camera"], dtype=np.float64), -180, 180).astype(np.float32).reshape(b, 2)
-        enums = {k: _enum_values(k, action[k], b) for k in T.ENUMS}  # names and ranges: check_action
+        camera = (
+            np.clip(np.asarray(action["camera"], dtype=np.float64), -180, 180)
+            .astype(np.float32)
+            .reshape(b, 2)
+        )
+        # names and ranges: check_action
+        enums = {k: _enum_values(k, action[k], b) for k in T.ENUMS}
         return RawActions(keys=keys, camera=camera, **enums)
 
     def state_info(self) -> dict[str, np.ndarray]:
@@ -176,7 +209,8 @@ class MineBatch:
 
 
 def _enum_values(key: str, value: Any, batch: int) -> np.ndarray:
-    """An enum action as (batch,) indices: ints, or MineRL's item names (``craft="planks"``) as its Enum takes."""
+    """An enum action as (batch,) indices: ints, or MineRL's item names (``craft="planks"``) as its
+    Enum takes."""
     array = np.asarray(value)
     if array.dtype.kind not in "USO":
         return array.astype(np.int64).reshape(batch)
@@ -185,11 +219,12 @@ def _enum_values(key: str, value: Any, batch: int) -> np.ndarray:
 
 
 class MineVectorEnv(VectorEnv):
-    """Native vector env. Same-step autoreset: when an episode ends, the returned observation is the next
-    episode's first, and ``info["final_obs"]`` is, as in ``SyncVectorEnv``, an object array holding each finished
-    episode's last observation (None elsewhere; ``info["_final_obs"]`` marks the finished ones). ``reset`` takes
-    an int seed (env i gets ``seed + i``) or a list of one seed per env. ``info_state=True`` adds the raw state to
-    info, for logging only; ``info["final_info"]`` then holds the ended episodes' last state, batched."""
+    """Native vector env. Same-step autoreset: when an episode ends, the returned observation is the
+    next episode's first, and ``info["final_obs"]`` is, as in ``SyncVectorEnv``, an object array
+    holding each finished episode's last observation (None elsewhere; ``info["_final_obs"]`` marks
+    the finished ones). ``reset`` takes an int seed (env i gets ``seed + i``) or a list of one seed
+    per env. ``info_state=True`` adds the raw state to info, for logging only;
+    ``info["final_info"]`` then holds the ended episodes' last state, batched."""
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"]}
 
@@ -207,19 +242,33 @@ class MineVectorEnv(VectorEnv):
         render_mode: str | None = None,
     ):
         self.core = MineBatch(
-            num_envs, task, obfuscated, obf_key, texture_key, max_episode_steps, start_inventory, start_equipped
+            num_envs,
+            task,
+            obfuscated,
+            obf_key,
+            texture_key,
+            max_episode_steps,
+            start_inventory,
+            start_equipped,
         )
         self.num_envs = num_envs
         self.info_state = info_state
         self.render_mode = render_mode
-        self.single_observation_space = obf_observation_space() if obfuscated else raw_observation_space()
+        self.single_observation_space = (
+            obf_observation_space() if obfuscated else raw_observation_space()
+        )
         self.single_action_space = obf_action_space() if obfuscated else raw_action_space()
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._all = np.arange(num_envs)
         self._obs: dict[str, Any] | None = None
 
-    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None):
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ):
         if seed is not None:
             self.core.reseed(seed)
         first = seed[0] if isinstance(seed, Sequence) else seed  # [s, s + 1, ...] is the same as s
@@ -241,12 +290,17 @@ class MineVectorEnv(VectorEnv):
         ended = terminated | truncated
         done = np.flatnonzero(ended)
         if done.size:
-            # gymnasium's same-step convention: obs and info describe the new episodes' starts (as reset() would)
-            # and final_obs / final_info the ended episodes' last step.
+            # gymnasium's same-step convention: obs and info describe the new episodes' starts (as
+            # reset() would) and final_obs / final_info the ended episodes' last step.
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in done:
                 final_obs[i] = _unbatch(obs, self.single_observation_space, i)
-            final = {"final_obs": final_obs, "_final_obs": ended, "final_info": info, "_final_info": ended}
+            final = {
+                "final_obs": final_obs,
+                "_final_obs": ended,
+                "final_info": info,
+                "_final_info": ended,
+            }
             obs = _copy_tree(obs)
             core.reset(done)
             _assign_rows(obs, done, core.observe(done))
@@ -262,8 +316,9 @@ class MineVectorEnv(VectorEnv):
 
 
 class MineEnv(gymnasium.Env):
-    """Single env: the batch of one. ``reset(options={"inventory": {...}, "equipped": ...})`` sets the start,
-    for evaluating one sub-task at a time; ``info`` is empty unless ``info_state=True`` (logging only)."""
+    """Single env: the batch of one. ``reset(options={"inventory": {...}, "equipped": ...})`` sets
+    the start, for evaluating one sub-task at a time; ``info`` is empty unless ``info_state=True``
+    (logging only)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
@@ -280,7 +335,14 @@ class MineEnv(gymnasium.Env):
         render_mode: str | None = None,
     ):
         self.core = MineBatch(
-            1, task, obfuscated, obf_key, texture_key, max_episode_steps, start_inventory, start_equipped
+            1,
+            task,
+            obfuscated,
+            obf_key,
+            texture_key,
+            max_episode_steps,
+            start_inventory,
+            start_equipped,
         )
         self.info_state = info_state
         self.render_mode = render_mode
@@ -311,15 +373,22 @@ class MineEnv(gymnasium.Env):
 
 
 def check_action(action: Any, obfuscated: bool, batch_shape: tuple[int, ...]) -> None:
-    """Refuse, with a ValueError naming what is wrong, an action that does not fit the action space: the
-    single env's (``batch_shape`` ()) or a vector env's (``(num_envs,)``), VectorObf or raw (see the module
-    docstring). Cheap enough for every step: a few array checks on the (B, 64) batch."""
+    """Refuse, with a ValueError naming what is wrong, an action that does not fit the action space:
+    the single env's (``batch_shape`` ()) or a vector env's (``(num_envs,)``), VectorObf or raw (see
+    the module docstring). Cheap enough for every step: a few array checks on the (B, 64) batch."""
     expected = _OBF_KEYS if obfuscated else _RAW_KEYS
     if not isinstance(action, Mapping):
-        raise ValueError(f"an action is a dict with the keys {sorted(expected)}, got a {type(action).__name__}")
+        raise ValueError(
+            f"an action is a dict with the keys {sorted(expected)}, got a {type(action).__name__}"
+        )
     if action.keys() != expected:
-        missing, unknown = sorted(expected - action.keys()), sorted(map(str, action.keys() - expected))
-        wrong = ", ".join(f"{what} {keys}" for what, keys in (("missing", missing), ("unknown", unknown)) if keys)
+        missing, unknown = (
+            sorted(expected - action.keys()),
+            sorted(map(str, action.keys() - expected)),
+        )
+        wrong = ", ".join(
+            f"{what} {keys}" for what, keys in (("missing", missing), ("unknown", unknown)) if keys
+        )
         raise ValueError(f"action keys: {wrong}; the space's keys are {sorted(expected)}")
     if obfuscated:
         _real(action["vector"], "vector", (*batch_shape, 64))
@@ -330,26 +399,31 @@ def check_action(action: Any, obfuscated: bool, batch_shape: tuple[int, ...]) ->
 
 
 def _real(value: Any, key: str, shape: tuple[int, ...]) -> np.ndarray:
-    """``value`` as an array of ``shape`` with a real, non-half dtype and finite values, else a ValueError."""
+    """``value`` as an array of ``shape`` with a real, non-half dtype and finite values, else a
+    ValueError."""
     array = np.asarray(value)
     kind = array.dtype.kind
     if not (kind in "iu" or (kind == "f" and array.itemsize in (4, 8))):
-        raise ValueError(f"action[{key!r}] has dtype {array.dtype}; use float32, float64 or integers")
+        raise ValueError(
+            f"action[{key!r}] has dtype {array.dtype}; use float32, float64 or integers"
+        )
     if array.shape != shape:
         rows = " (one row per env; nothing is reshaped)" if len(shape) > 1 else ""
         raise ValueError(f"action[{key!r}] has shape {array.shape}, expected {shape}{rows}")
-    # A finite sum means every value is finite (NaN and infinity propagate); only then is the cheap test enough.
+    # A finite sum means every value is finite (NaN and infinity propagate); only then is the cheap
+    # test enough.
     if kind == "f" and not math.isfinite(array.sum()) and not np.isfinite(array).all():
         where = np.argwhere(~np.isfinite(array))[0].tolist()
         raise ValueError(
-            f"action[{key!r}] holds NaN or infinity (first at index {where}: {array[tuple(where)].item()})"
+            f"action[{key!r}] holds NaN or infinity (first at index {where}: "
+            f"{array[tuple(where)].item()})"
         )
     return array
 
 
 def _choice(value: Any, key: str, n: int, shape: tuple[int, ...]) -> None:
-    """A Discrete(n) entry of ``shape``: whole numbers in 0..n-1, bools for a binary key, MineRL's item names
-    for an enum."""
+    """A Discrete(n) entry of ``shape``: whole numbers in 0..n-1, bools for a binary key, MineRL's
+    item names for an enum."""
     array = np.asarray(value)
     if key in T.ENUMS and array.dtype.kind in "USO":
         unknown = sorted({str(v) for v in array.reshape(-1)} - set(T.ENUMS[key]))
@@ -372,8 +446,8 @@ def _is_count(value: Any) -> bool:
 
 
 def _unbatch(tree, space: spaces.Space | None = None, row: int = 0):
-    """Row ``row`` of every leaf: an np.int64 where ``space`` is Discrete (the mainhand type), else an array, as
-    gymnasium's checker expects of each space."""
+    """Row ``row`` of every leaf: an np.int64 where ``space`` is Discrete (the mainhand type), else
+    an array, as gymnasium's checker expects of each space."""
     if isinstance(tree, dict):
         return {k: _unbatch(v, None if space is None else space[k], row) for k, v in tree.items()}
     return np.int64(tree[row]) if isinstance(space, spaces.Discrete) else np.asarray(tree[row])

@@ -1,10 +1,12 @@
-"""One way to build envs of either world: ``make_env`` and ``make_vec_env`` take mineworld or MineRL ids.
+"""One way to build envs of either world: ``make_env`` and ``make_vec_env`` take mineworld or MineRL
+ids.
 
 mineworld ids (``mineworld/ObtainDiamondVectorObf-v0``) build the native envs. MineRL ids
-(``MineRLObtainDiamondVectorObf-v0``) build the real ``minerl`` env, which speaks the old gym API (``reset() ->
-obs``; ``step -> obs, reward, done, info`` with ``info["TimeLimit.truncated"]``), through ``OldGymAdapter``.
-``minerl`` is not a dependency (it needs Java and Minecraft); MineRL ids without it raise a clear error.
-``make_data_vec_env`` is what the agent scripts call: a vector env of either world that matches a dataset.
+(``MineRLObtainDiamondVectorObf-v0``) build the real ``minerl`` env, which speaks the old gym API
+(``reset() -> obs``; ``step -> obs, reward, done, info`` with ``info["TimeLimit.truncated"]``),
+through ``OldGymAdapter``. ``minerl`` is not a dependency (it needs Java and Minecraft); MineRL ids
+without it raise a clear error. ``make_data_vec_env`` is what the agent scripts call: a vector env
+of either world that matches a dataset.
 """
 
 from __future__ import annotations
@@ -27,9 +29,9 @@ def is_minerl_id(env_id: str) -> bool:
 
 
 def make_env(env_id: str, max_episode_steps: int | None = None, **kwargs: Any) -> gymnasium.Env:
-    """A single gymnasium env, cut at ``max_episode_steps`` in both worlds. mineworld ids take mineworld's
-    kwargs (``obf_key``, ``texture_key``, ...); MineRL ids take no others (MineRL fixes its own obfuscation and
-    textures) and get a ``TimeLimit`` within MineRL's own."""
+    """A single gymnasium env, cut at ``max_episode_steps`` in both worlds. mineworld ids take
+    mineworld's kwargs (``obf_key``, ``texture_key``, ...); MineRL ids take no others (MineRL fixes
+    its own obfuscation and textures) and get a ``TimeLimit`` within MineRL's own."""
     if not is_minerl_id(env_id):
         return gymnasium.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
     if kwargs:
@@ -43,12 +45,15 @@ def make_env(env_id: str, max_episode_steps: int | None = None, **kwargs: Any) -
 
 def make_vec_env(env_id: str, num_envs: int, **kwargs: Any) -> VectorEnv:
     """A vector env with same-step autoreset in both worlds (finished episodes' last observations in
-    ``info["final_obs"]``, gymnasium's object array). ``reset(seed=s)`` seeds env i with ``s + i`` in both.
-    mineworld ids use the native batched env; MineRL ids run one adapted minerl env per process."""
+    ``info["final_obs"]``, gymnasium's object array). ``reset(seed=s)`` seeds env i with ``s + i``
+    in both. mineworld ids use the native batched env; MineRL ids run one adapted minerl env per
+    process."""
     if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
         raise ValueError(f"num_envs={num_envs!r}: an env batch needs a whole number of envs >= 1")
     if not is_minerl_id(env_id):
-        return gymnasium.make_vec(env_id, num_envs, vectorization_mode="vector_entry_point", **kwargs)
+        return gymnasium.make_vec(
+            env_id, num_envs, vectorization_mode="vector_entry_point", **kwargs
+        )
     make_one = functools.partial(make_env, env_id, **kwargs)
     return AsyncVectorEnv([make_one] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP)
 
@@ -62,14 +67,16 @@ def make_data_vec_env(
     start_equipped: str | None = None,
 ) -> VectorEnv:
     """``make_vec_env`` for an env that must match a dataset: ``env_kwargs`` is the data's
-    (``pipeline.env_kwargs``). A mineworld id gets the data's obfuscation and texture keys; a MineRL id needs
-    MineRL data (which records no keys: MineRL's env fixes its own). Starting an episode holding items is
-    mineworld's alone."""
-    from_minerl = "obf_key" not in env_kwargs  # mineworld data records its keys, MineRL data does not
+    (``pipeline.env_kwargs``). A mineworld id gets the data's obfuscation and texture keys; a MineRL
+    id needs MineRL data (which records no keys: MineRL's env fixes its own). Starting an episode
+    holding items is mineworld's alone."""
+    # mineworld data records its keys, MineRL data does not
+    from_minerl = "obf_key" not in env_kwargs
     if (start_inventory or start_equipped) and (from_minerl or is_minerl_id(env_id)):
         raise ValueError(
-            f"{env_id} with data of {env_kwargs.get('env_id')}: a MineRL episode cannot start holding "
-            f"items, so phase-start evaluations need mineworld data (pass --eval-episodes 0 on MineRL)"
+            f"{env_id} with data of {env_kwargs.get('env_id')}: a MineRL episode cannot start "
+            "holding items, so phase-start evaluations need mineworld data (pass --eval-episodes 0 "
+            "on MineRL)"
         )
     if is_minerl_id(env_id) != from_minerl:
         raise ValueError(
@@ -90,9 +97,10 @@ def make_data_vec_env(
 
 
 class OldGymAdapter(gymnasium.Env):
-    """A gymnasium env over an old-gym env such as minerl's: ``reset(seed=)`` calls the old ``seed()``,
-    ``done`` splits into terminated and truncated by ``info["TimeLimit.truncated"]`` (how gym's TimeLimit marks
-    a time-out), and observations are cast to the converted spaces' dtypes."""
+    """A gymnasium env over an old-gym env such as minerl's: ``reset(seed=)`` calls the old
+    ``seed()``, ``done`` splits into terminated and truncated by ``info["TimeLimit.truncated"]``
+    (how gym's TimeLimit marks a time-out), and observations are cast to the converted spaces'
+    dtypes."""
 
     metadata = {"render_modes": []}
 
@@ -113,23 +121,34 @@ class OldGymAdapter(gymnasium.Env):
     def step(self, action: Any):
         obs, reward, done, info = self.env.step(action)
         truncated = bool(done) and bool(info.get("TimeLimit.truncated", False))
-        return _cast(obs, self.observation_space), float(reward), bool(done) and not truncated, truncated, info
+        return (
+            _cast(obs, self.observation_space),
+            float(reward),
+            bool(done) and not truncated,
+            truncated,
+            info,
+        )
 
     def close(self) -> None:
         self.env.close()
 
 
 def convert_space(space: Any) -> spaces.Space:
-    """An old gym (or minerl) space -> the gymnasium space of the same shape, by duck typing, since old gym's
-    classes are not gymnasium's. minerl's string-valued Enum (non-VectorObf envs) has no equivalent."""
+    """An old gym (or minerl) space -> the gymnasium space of the same shape, by duck typing, since
+    old gym's classes are not gymnasium's. minerl's string-valued Enum (non-VectorObf envs) has no
+    equivalent."""
     if isinstance(getattr(space, "spaces", None), Mapping):
         return spaces.Dict({k: convert_space(v) for k, v in space.spaces.items()})
     if hasattr(space, "values") and hasattr(space, "n"):
-        raise TypeError(f"{space!r}: minerl's Enum spaces are not supported; use the VectorObf envs")
+        raise TypeError(
+            f"{space!r}: minerl's Enum spaces are not supported; use the VectorObf envs"
+        )
     if hasattr(space, "n"):
         return spaces.Discrete(int(space.n))
     if all(hasattr(space, a) for a in ("low", "high", "shape", "dtype")):
-        return spaces.Box(np.asarray(space.low), np.asarray(space.high), tuple(space.shape), space.dtype)
+        return spaces.Box(
+            np.asarray(space.low), np.asarray(space.high), tuple(space.shape), space.dtype
+        )
     raise TypeError(f"cannot convert {space!r} to a gymnasium space")
 
 
@@ -155,7 +174,8 @@ def _make_minerl(env_id: str) -> Any:
 
 
 def mineworld_counterpart(env_id: str) -> str:
-    """What to use instead of the MineRL id ``env_id``: its mineworld id where there is one, else the list."""
+    """What to use instead of the MineRL id ``env_id``: its mineworld id where there is one, else
+    the list."""
     twin = env_id.replace("MineRL", "mineworld/", 1)
     if twin in ENV_IDS:
         return f"use the mineworld id {twin} instead"

@@ -1,10 +1,11 @@
 """VectorObf: MineRL 2020's obfuscated vectors, keyed by ``obf_key``.
 
-Raw actions are laid out as MineRL's 49 features (a two-way one-hot per key, camera / 180, a one-hot per enum)
-and raw state as 30 features (18 log-scaled inventory counts, a 9-way mainhand type one-hot, damage, maxDamage,
-remaining durability). A seeded orthonormal 64 x F matrix mixes every feature into every dimension and a tanh
-squashes the result into the box: continuous, entangled, and exactly invertible. Decoding is total: any vector
-in the action box decodes (projection, then argmax per one-hot group) to a valid raw action.
+Raw actions are laid out as MineRL's 49 features (a two-way one-hot per key, camera / 180, a one-hot
+per enum) and raw state as 30 features (18 log-scaled inventory counts, a 9-way mainhand type
+one-hot, damage, maxDamage, remaining durability). A seeded orthonormal 64 x F matrix mixes every
+feature into every dimension and a tanh squashes the result into the box: continuous, entangled, and
+exactly invertible. Decoding is total: any vector in the action box decodes (projection, then argmax
+per one-hot group) to a valid raw action.
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ def _mixing(obf_key: int, features: int, salt: int) -> np.ndarray:
 
 
 class Obfuscator:
-    """Encoder and decoder of one obfuscation key; world internals, tests and named diagnostics only."""
+    """Encoder and decoder of one obfuscation key; world internals, tests and named diagnostics
+    only."""
 
     def __init__(self, obf_key: int):
         self.obf_key = int(obf_key)
@@ -73,7 +75,9 @@ class Obfuscator:
         return RawActions(keys=keys, camera=camera, **enums)
 
     # ------------------------------------------------------------------ state
-    def state_features(self, inventory: np.ndarray, mainhand: np.ndarray, damage: np.ndarray) -> np.ndarray:
+    def state_features(
+        self, inventory: np.ndarray, mainhand: np.ndarray, damage: np.ndarray
+    ) -> np.ndarray:
         b = inventory.shape[0]
         f = np.zeros((b, STATE_FEATURES), dtype=np.float64)
         f[:, : T.N_INVENTORY] = np.log1p(inventory[:, : T.N_INVENTORY]) / _COUNT_SCALE
@@ -84,16 +88,22 @@ class Obfuscator:
         f[:, -1] = (max_damage - damage) / _DAMAGE_SCALE
         return f
 
-    def encode_state(self, inventory: np.ndarray, mainhand: np.ndarray, damage: np.ndarray) -> np.ndarray:
-        """Inventory (B, >=18) counts, mainhand type (B,), its damage (B,) -> (B, 64) float32 in [-1.2, 1.2]."""
+    def encode_state(
+        self, inventory: np.ndarray, mainhand: np.ndarray, damage: np.ndarray
+    ) -> np.ndarray:
+        """Inventory (B, >=18) counts, mainhand type (B,), its damage (B,) -> (B, 64) float32 in
+        [-1.2, 1.2]."""
         mixed = self.state_features(inventory, mainhand, damage) @ self.state_matrix.T
         return (OBS_HIGH * np.tanh(_SQUASH * mixed)).astype(np.float32)
 
     def decode_state(self, vector: np.ndarray) -> dict[str, np.ndarray]:
-        """Inverse of ``encode_state`` (diagnostics and tests): inventory (B, 18), mainhand, damage, maxDamage."""
+        """Inverse of ``encode_state`` (diagnostics and tests): inventory (B, 18), mainhand, damage,
+        maxDamage."""
         v = np.clip(np.asarray(vector, dtype=np.float64) / OBS_HIGH, -1 + 1e-7, 1 - 1e-7)
         f = (np.arctanh(v) / _SQUASH) @ self.state_matrix
-        inventory = np.rint(np.expm1(np.maximum(f[:, : T.N_INVENTORY], 0) * _COUNT_SCALE)).astype(np.int64)
+        inventory = np.rint(np.expm1(np.maximum(f[:, : T.N_INVENTORY], 0) * _COUNT_SCALE)).astype(
+            np.int64
+        )
         mainhand = f[:, T.N_INVENTORY : T.N_INVENTORY + len(T.MAINHAND)].argmax(axis=1)
         return {
             "inventory": inventory,

@@ -2,10 +2,11 @@
 
     python -m mineworld.pictures --out docs [--seed 0]
 
-Writes ``pov.png`` (the agent's 64x64 view, upscaled x4, at four spots of one ObtainDiamond world chosen for
-their scenery: forest, lake, desert, mountain ores; then the first spot again under ``texture_key=1``) and
-``map.png`` (the whole world, the agent's spawn outlined by its view). A diagnostic: it reads and
-moves the world's true state. PNGs are written with Pillow (requirements-viz.txt).
+Writes ``pov.png`` (the agent's 64x64 view, upscaled x4, at four spots of one ObtainDiamond world
+chosen for their scenery: forest, lake, desert, mountain ores; then the first spot again under
+``texture_key=1``) and ``map.png`` (the whole world, the agent's spawn outlined by its view). A
+diagnostic: it reads and moves the world's true state. PNGs are written with Pillow
+(requirements-viz.txt).
 """
 
 from __future__ import annotations
@@ -37,18 +38,26 @@ def write_png(path: Path, image: np.ndarray) -> None:
     try:
         from PIL import Image
     except ImportError:
-        raise ModuleNotFoundError("writing PNGs needs Pillow: pip install -r requirements-viz.txt") from None
-    atomic_write(path, lambda tmp: Image.fromarray(np.asarray(image, dtype=np.uint8)).save(tmp, format="PNG"))
+        raise ModuleNotFoundError(
+            "writing PNGs needs Pillow: pip install -r requirements-viz.txt"
+        ) from None
+    atomic_write(
+        path, lambda tmp: Image.fromarray(np.asarray(image, dtype=np.uint8)).save(tmp, format="PNG")
+    )
 
 
 def scenic_spot(tiles: np.ndarray, blocks: tuple[str, ...]) -> tuple[int, int]:
-    """The standable tile whose view holds the most of ``blocks`` (a box filter by cumulative sums)."""
+    """The standable tile whose view holds the most of ``blocks`` (a box filter by cumulative
+    sums)."""
     hits = np.isin(tiles, [T.BLOCK[b] for b in blocks]).astype(np.int64)
     c = np.pad(hits.cumsum(0).cumsum(1), ((1, 0), (1, 0)))
     r = VIEW // 2
     h, w = tiles.shape
-    window = np.zeros((h, w), dtype=np.int64)  # the border (bedrock) keeps 0: it can never be the best spot
-    window[r : h - r, r : w - r] = c[VIEW:, VIEW:] - c[:-VIEW, VIEW:] - c[VIEW:, :-VIEW] + c[:-VIEW, :-VIEW]
+    # the border (bedrock) keeps 0: it can never be the best spot
+    window = np.zeros((h, w), dtype=np.int64)
+    window[r : h - r, r : w - r] = (
+        c[VIEW:, VIEW:] - c[:-VIEW, VIEW:] - c[VIEW:, :-VIEW] + c[:-VIEW, :-VIEW]
+    )
     standable = np.isin(tiles, [T.BLOCK[b] for b in ("grass", "sand", "path")])
     best = np.argmax(np.where(standable, window, -1))
     return int(best // w), int(best % w)
@@ -61,7 +70,8 @@ def _frame_at(env: MineEnv, spot: tuple[int, int]) -> np.ndarray:
 
 
 def pov_strip(seed: int) -> np.ndarray:
-    """The scenery frames of world ``seed`` and the first again with texture_key=1, side by side, x4."""
+    """The scenery frames of world ``seed`` and the first again with texture_key=1, side by side,
+    x4."""
     env, recoloured = MineEnv(), MineEnv(texture_key=1)
     env.reset(seed=seed)
     recoloured.reset(seed=seed)  # same seed, same world
@@ -80,7 +90,12 @@ def world_map(seed: int) -> np.ndarray:
     y, x = (int(v) for v in world.pos[0])
     image = render_map(world.tiles[0], (y, x))
     r = VIEW // 2
-    top, left, bottom, right = (y - r) * TILE, (x - r) * TILE, (y + r + 1) * TILE - 1, (x + r + 1) * TILE - 1
+    top, left, bottom, right = (
+        (y - r) * TILE,
+        (x - r) * TILE,
+        (y + r + 1) * TILE - 1,
+        (x + r + 1) * TILE - 1,
+    )
     for t in (0, 1):  # a 2-pixel outline
         image[top + t, left : right + 1] = image[bottom - t, left : right + 1] = OUTLINE
         image[top : bottom + 1, left + t] = image[top : bottom + 1, right - t] = OUTLINE
@@ -92,9 +107,14 @@ PROG = "python -m mineworld.pictures"
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=cli.output_dir, default="docs", help="output folder (default: %(default)s)")
     parser.add_argument(
-        "--seed", type=cli.seed, default=0, help="env seed of the pictured world (default: %(default)s)"
+        "--out", type=cli.output_dir, default="docs", help="output folder (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--seed",
+        type=cli.seed,
+        default=0,
+        help="env seed of the pictured world (default: %(default)s)",
     )
     cli.add_debug_flag(parser)
     cli.run(write_pictures, parser.parse_args(argv), PROG)

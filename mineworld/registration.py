@@ -7,7 +7,9 @@ import gymnasium
 from mineworld.rules import TASKS
 
 ENV_IDS = {
-    f"mineworld/{task}{suffix}-v0": (task, suffix == "VectorObf") for task in TASKS for suffix in ("", "VectorObf")
+    f"mineworld/{task}{suffix}-v0": (task, suffix == "VectorObf")
+    for task in TASKS
+    for suffix in ("", "VectorObf")
 }
 
 
@@ -16,7 +18,8 @@ def register_envs() -> None:
         if env_id in gymnasium.registry:
             continue
         kwargs = {"task": task, "obfuscated": obfuscated}
-        # spec.max_episode_steps is the task's own limit (the world truncates there too), as MineRL's specs say.
+        # spec.max_episode_steps is the task's own limit (the world truncates there too), as
+        # MineRL's specs say.
         gymnasium.register(
             env_id,
             entry_point="mineworld.envs:MineEnv",

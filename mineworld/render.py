@@ -1,9 +1,10 @@
-"""The pov: an egocentric top-down view, 15x15 tiles of 4x4 pixels around the agent, rotated so the agent
-always faces up (what is ahead in the world is above it on screen), in a 64x64x3 uint8 frame. Seven tiles
-each way is enough to spot trees and mountains from a distance, as a first-person Minecraft view does.
+"""The pov: an egocentric top-down view, 15x15 tiles of 4x4 pixels around the agent, rotated so the
+agent always faces up (what is ahead in the world is above it on screen), in a 64x64x3 uint8 frame.
+Seven tiles each way is enough to spot trees and mountains from a distance, as a first-person
+Minecraft view does.
 
-Rendering is two gathers: the view's tile ids from the map, then each tile's texture rows from an atlas laid
-out so that the gathered rows are already the frame's memory layout.
+Rendering is two gathers: the view's tile ids from the map, then each tile's texture rows from an
+atlas laid out so that the gathered rows are already the frame's memory layout.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ POV = 64  # frame size; the view fills 60x60 inside a 2-pixel black border
 BORDER = (POV - VIEW * TILE) // 2
 AGENT = N_BLOCKS  # texture id of the agent sprite
 
-# Base colours (RGB) and a second "detail" colour per texture; patterns make blocks distinct beyond hue.
+# Base colours (RGB) and a second "detail" colour per texture; patterns make blocks distinct beyond
+# hue.
 _COLOURS = {
     "grass": ((86, 160, 62), (70, 140, 50)),
     "sand": ((219, 205, 140), (200, 185, 120)),
@@ -76,8 +78,8 @@ def _pattern(kind: str) -> np.ndarray:
 
 
 def make_atlas(texture_key: int = 0) -> np.ndarray:
-    """Texture rows, shape (N_BLOCKS + 1, TILE, TILE * 3) uint8. ``texture_key`` != 0 remaps the palette (the
-    competition's round-2 re-rendered textures): same shapes, new seeded colours."""
+    """Texture rows, shape (N_BLOCKS + 1, TILE, TILE * 3) uint8. ``texture_key`` != 0 remaps the
+    palette (the competition's round-2 re-rendered textures): same shapes, new seeded colours."""
     names = list(BLOCK) + ["agent"]
     colours = np.array([_COLOURS[n] for n in names], dtype=np.float64)  # (N, 2, 3)
     if texture_key:
@@ -96,7 +98,8 @@ def _view_offsets() -> np.ndarray:
     """(4, VIEW, VIEW, 2) map offsets of each screen tile, per facing (north, east, south, west)."""
     r = np.arange(VIEW) - VIEW // 2
     dy, dx = np.meshgrid(r, r, indexing="ij")  # screen row, col offsets when facing north
-    # Facing east, "up" on screen is +col in the world: rotate the screen offsets clockwise per quarter turn.
+    # Facing east, "up" on screen is +col in the world: rotate the screen offsets clockwise per
+    # quarter turn.
     rotations = [(dy, dx), (dx, -dy), (-dy, -dx), (-dx, dy)]
     return np.stack([np.stack(r_, -1) for r_ in rotations])
 
@@ -106,14 +109,17 @@ _PIXEL_ROWS = np.arange(TILE)
 
 
 def render(tiles: np.ndarray, pos: np.ndarray, facing: np.ndarray, atlas: np.ndarray) -> np.ndarray:
-    """Frames (B, 64, 64, 3) uint8 for worlds ``tiles`` (B, H, W), agents at ``pos`` (B, 2) facing ``facing``."""
+    """Frames (B, 64, 64, 3) uint8 for worlds ``tiles`` (B, H, W), agents at ``pos`` (B, 2) facing
+    ``facing``."""
     b = tiles.shape[0]
     cells = pos[:, None, None, :] + VIEW_OFFSETS[facing]  # (B, VIEW, VIEW, 2)
     ids = tiles[np.arange(b)[:, None, None], cells[..., 0], cells[..., 1]].astype(np.int64)
     ids[:, VIEW // 2, VIEW // 2] = AGENT
-    # Row index into the atlas for every (tile row, pixel row, tile col): the gather lands in frame layout.
+    # Row index into the atlas for every (tile row, pixel row, tile col): the gather lands in frame
+    # layout.
     rows = ids[:, :, None, :] * TILE + _PIXEL_ROWS[None, None, :, None]
-    # np.take copies whole rows; the equivalent fancy index atlas[rows] is ~5x slower here (numpy 2.4).
+    # np.take copies whole rows; the equivalent fancy index atlas[rows] is ~5x slower here (numpy
+    # 2.4).
     view = np.take(atlas.reshape(-1, TILE * 3), rows, axis=0)  # (B, VIEW, TILE, VIEW, TILE*3)
     frame = np.zeros((b, POV, POV, 3), dtype=np.uint8)
     frame[:, BORDER : BORDER + VIEW * TILE, BORDER : BORDER + VIEW * TILE] = view.reshape(
@@ -122,7 +128,9 @@ def render(tiles: np.ndarray, pos: np.ndarray, facing: np.ndarray, atlas: np.nda
     return frame
 
 
-def render_map(tiles: np.ndarray, pos: tuple[int, int] | None = None, texture_key: int = 0) -> np.ndarray:
+def render_map(
+    tiles: np.ndarray, pos: tuple[int, int] | None = None, texture_key: int = 0
+) -> np.ndarray:
     """A whole map (H, W) as an image (H*7, W*7, 3), for the README and debugging."""
     atlas = make_atlas(texture_key).reshape(-1, TILE, TILE, 3)
     ids = tiles.astype(np.int64).copy()

@@ -1,8 +1,9 @@
 """The game's rules, stepped for a batch of worlds at once with array operations.
 
-``WorldBatch`` holds the true state of B independent worlds (tiles, agent, inventory, tools, mining progress)
-and ``step`` applies one raw MineRL action per world: turn, move, equip, craft, smelt, place, attack, in that
-order. No Python loop runs over worlds or tiles here; only ``reset_worlds`` loops, once per finished episode.
+``WorldBatch`` holds the true state of B independent worlds (tiles, agent, inventory, tools, mining
+progress) and ``step`` applies one raw MineRL action per world: turn, move, equip, craft, smelt,
+place, attack, in that order. No Python loop runs over worlds or tiles here; only ``reset_worlds``
+loops, once per finished episode.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import numpy as np
 from mineworld import items as T
 from mineworld.worldgen import PAD, WorldParams, generate
 
-FACING = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.int64)  # north, east, south, west (row, col)
+# north, east, south, west (row, col)
+FACING = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.int64)
 
 
 @dataclass(frozen=True)
@@ -22,7 +24,8 @@ class Task:
     """What an episode is: its world, reward, start and end. One per registered env family."""
 
     name: str
-    reward: str  # "sparse" (first time per item), "dense" (value x every increase) or "logs" (+1 per log)
+    # "sparse" (first time per item), "dense" (value x every increase) or "logs" (+1 per log)
+    reward: str
     max_episode_steps: int
     world: WorldParams = field(default_factory=WorldParams)
     start_equipped: str = "none"
@@ -36,23 +39,28 @@ TASKS = {
         "Treechop",
         "logs",
         2000,
-        WorldParams(forest_fraction=0.6, tree_density=0.35, mountain_fraction=0.15, lake_fraction=0.06),
+        WorldParams(
+            forest_fraction=0.6, tree_density=0.35, mountain_fraction=0.15, lake_fraction=0.06
+        ),
         start_equipped="iron_axe",
         start_inventory=(("iron_axe", 1),),
         logs_to_finish=64,
     ),
     "ObtainDiamond": Task("ObtainDiamond", "sparse", 6000),
     "ObtainDiamondDense": Task("ObtainDiamondDense", "dense", 6000),
-    # MineRL's ObtainIronPickaxe: ObtainDiamond's world and rewards, over once an iron pickaxe is made.
+    # MineRL's ObtainIronPickaxe: ObtainDiamond's world and rewards, over once an iron pickaxe is
+    # made.
     "ObtainIronPickaxe": Task("ObtainIronPickaxe", "sparse", 6000, goal_item="iron_pickaxe"),
-    "ObtainIronPickaxeDense": Task("ObtainIronPickaxeDense", "dense", 6000, goal_item="iron_pickaxe"),
+    "ObtainIronPickaxeDense": Task(
+        "ObtainIronPickaxeDense", "dense", 6000, goal_item="iron_pickaxe"
+    ),
 }
 
 
 @dataclass
 class RawActions:
-    """A batch of raw MineRL actions as arrays: ``keys`` (B, 8) bool in ``items.KEYS`` order, ``camera`` (B, 2)
-    degrees (pitch, yaw), and one int array (B,) per enum in ``items.ENUMS``."""
+    """A batch of raw MineRL actions as arrays: ``keys`` (B, 8) bool in ``items.KEYS`` order,
+    ``camera`` (B, 2) degrees (pitch, yaw), and one int array (B,) per enum in ``items.ENUMS``."""
 
     keys: np.ndarray
     camera: np.ndarray
@@ -85,8 +93,8 @@ NEARBY = _offsets(T.NEARBY_RADIUS)
 
 
 class WorldBatch:
-    """The true state of ``num_worlds`` worlds of one task. Arrays are batch-first and public, for the env,
-    the renderer, the demonstrator and tests; agents never see them."""
+    """The true state of ``num_worlds`` worlds of one task. Arrays are batch-first and public, for
+    the env, the renderer, the demonstrator and tests; agents never see them."""
 
     def __init__(self, num_worlds: int, task: Task):
         self.task = task
@@ -98,9 +106,12 @@ class WorldBatch:
         self.facing = np.zeros(b, dtype=np.int64)
         self.inventory = np.zeros((b, T.N_ITEMS), dtype=np.int64)
         self.mainhand = np.zeros(b, dtype=np.int64)  # index into items.MAINHAND
-        self.tool_damage = np.zeros((b, len(T.MAINHAND)), dtype=np.int64)  # damage of the top item of each tool
-        self.progress = np.zeros(b, dtype=np.int64)  # consecutive attack steps on the current target
-        self.target = np.full((b, 4), -1, dtype=np.int64)  # (row, col, block, mainhand) being mined; -1: none
+        # damage of the top item of each tool
+        self.tool_damage = np.zeros((b, len(T.MAINHAND)), dtype=np.int64)
+        # consecutive attack steps on the current target
+        self.progress = np.zeros(b, dtype=np.int64)
+        # (row, col, block, mainhand) being mined; -1: none
+        self.target = np.full((b, 4), -1, dtype=np.int64)
         self.obtained = np.zeros((b, T.N_ITEMS), dtype=bool)  # sparse reward already paid
         self.steps = np.zeros(b, dtype=np.int64)
         self.dead = np.zeros(b, dtype=bool)
@@ -109,10 +120,14 @@ class WorldBatch:
 
     # ------------------------------------------------------------------ reset
     def reset_worlds(
-        self, index: np.ndarray, seeds: np.ndarray, inventory: dict[str, int] | None = None, equipped: str | None = None
+        self,
+        index: np.ndarray,
+        seeds: np.ndarray,
+        inventory: dict[str, int] | None = None,
+        equipped: str | None = None,
     ) -> None:
-        """Generate fresh worlds for the worlds in ``index``; ``inventory``/``equipped`` override the task's
-        start (for evaluating one sub-task at a time)."""
+        """Generate fresh worlds for the worlds in ``index``; ``inventory``/``equipped`` override
+        the task's start (for evaluating one sub-task at a time)."""
         start_inventory = dict(self.task.start_inventory) if inventory is None else dict(inventory)
         equipped = self.task.start_equipped if equipped is None else equipped
         if equipped not in T.MAINHAND:
@@ -171,21 +186,27 @@ class WorldBatch:
         rows = self._rows
         keys = act.keys.astype(bool)
 
-        # Turn: a yaw at or beyond the threshold turns 90 degrees; pitch is accepted and has no effect.
+        # Turn: a yaw at or beyond the threshold turns 90 degrees; pitch is accepted and has no
+        # effect.
         yaw = act.camera[:, 1]
-        self.facing = (self.facing + (yaw >= T.CAMERA_TURN_DEGREES) - (yaw <= -T.CAMERA_TURN_DEGREES)) % 4
+        self.facing = (
+            self.facing + (yaw >= T.CAMERA_TURN_DEGREES) - (yaw <= -T.CAMERA_TURN_DEGREES)
+        ) % 4
 
         # Move one tile, forward/back along the facing, else strafe; water moves only on even steps.
         along = keys[:, T.KEY["forward"]].astype(np.int64) - keys[:, T.KEY["back"]]
         side = keys[:, T.KEY["right"]].astype(np.int64) - keys[:, T.KEY["left"]]
         direction = np.where(
-            along[:, None] != 0, FACING[self.facing] * along[:, None], FACING[(self.facing + 1) % 4] * side[:, None]
+            along[:, None] != 0,
+            FACING[self.facing] * along[:, None],
+            FACING[(self.facing + 1) % 4] * side[:, None],
         )
         dest = self.pos + direction
         dest_tile = self._tile(dest)
         in_water = self._tile(self.pos) == T.BLOCK["water"]
         can_move = T.WALKABLE[dest_tile] & ~(in_water & (self.steps % 2 == 1))
-        can_move &= ~(keys[:, T.KEY["sneak"]] & (dest_tile == T.BLOCK["lava"]))  # sneaking stops at a lava edge
+        # sneaking stops at a lava edge
+        can_move &= ~(keys[:, T.KEY["sneak"]] & (dest_tile == T.BLOCK["lava"]))
         self.pos = np.where(can_move[:, None], dest, self.pos)
         self.dead |= self._tile(self.pos) == T.BLOCK["lava"]
 
@@ -197,7 +218,9 @@ class WorldBatch:
 
         # Craft anywhere; nearbyCraft needs a table, nearbySmelt a furnace within reach.
         self._apply_recipes(T.CRAFT_RECIPES, act.craft, np.ones_like(has))
-        self._apply_recipes(T.NEARBY_CRAFT_RECIPES, act.nearbyCraft, self.near(T.BLOCK["crafting_table"]))
+        self._apply_recipes(
+            T.NEARBY_CRAFT_RECIPES, act.nearbyCraft, self.near(T.BLOCK["crafting_table"])
+        )
         self._apply_recipes(T.NEARBY_SMELT_RECIPES, act.nearbySmelt, self.near(T.BLOCK["furnace"]))
 
         # Place on the faced tile, else the first open neighbour (front, left, right, back).
@@ -213,9 +236,9 @@ class WorldBatch:
         self.tiles[w, spot[w, 0], spot[w, 1]] = T.PLACE_BLOCK[act.place[w]]
         self.inventory[w, place_item[w]] -= 1
 
-        # Attack: hold it for BREAK_HITS[block, mainhand] consecutive steps on the same faced tile, block and
-        # tool. Any change restarts the count, so hits made bare-handed (or on open ground, before placing a
-        # block there) never count towards a block that needs a tool.
+        # Attack: hold it for BREAK_HITS[block, mainhand] consecutive steps on the same faced tile,
+        # block and tool. Any change restarts the count, so hits made bare-handed (or on open
+        # ground, before placing a block there) never count towards a block that needs a tool.
         faced = self.faced()
         block = self._tile(faced)
         target = np.concatenate([faced, block[:, None], self.mainhand[:, None]], axis=1)
@@ -229,7 +252,8 @@ class WorldBatch:
         ty, tx, blk = target[w, 0], target[w, 1], block[w]
         np.add.at(self.inventory, (w, T.DROP[blk]), 1)
         is_tree = blk == T.BLOCK["tree"]
-        # Saturating: a tree tile written without a log count (a hand-edited scene) falls after one log.
+        # Saturating: a tree tile written without a log count (a hand-edited scene) falls after one
+        # log.
         logs_left = np.maximum(self.tree_logs[w, ty, tx].astype(np.int64) - is_tree, 0)
         self.tree_logs[w, ty, tx] = logs_left
         felled = ~is_tree | (logs_left == 0)

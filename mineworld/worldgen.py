@@ -1,9 +1,10 @@
-"""Procedural world generation: one 2D tile map per seed, vectorized over tiles (Crafter's worldgen, in numpy).
+"""Procedural world generation: one 2D tile map per seed, vectorized over tiles (Crafter's worldgen,
+in numpy).
 
-Layers of smooth value noise decide the biome of every tile at once: lakes where the elevation is low,
-stone mountains where it is high (with caves, ores by depth and lava deep inside), desert where it is dry,
-grassland with tree clusters elsewhere. Depth is the distance into a mountain, so iron sits deeper than coal
-and diamonds deepest.
+Layers of smooth value noise decide the biome of every tile at once: lakes where the elevation is
+low, stone mountains where it is high (with caves, ores by depth and lava deep inside), desert where
+it is dry, grassland with tree clusters elsewhere. Depth is the distance into a mountain, so iron
+sits deeper than coal and diamonds deepest.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ PAD = 8  # bedrock border; >= the pov's view radius so rendering never indexes o
 
 @dataclass(frozen=True)
 class WorldParams:
-    """Knobs of one task's world; part of the world's calibrated contract (see mineworld.calibrate)."""
+    """Knobs of one task's world; part of the world's calibrated contract (see
+    mineworld.calibrate)."""
 
     size: int = 64
     tree_density: float = 0.30  # probability of a tree on a tile inside a forest patch
@@ -47,13 +49,15 @@ def _noise(rng: np.random.Generator, size: int, cell: int) -> np.ndarray:
 
 
 def _fbm(rng: np.random.Generator, size: int) -> np.ndarray:
-    """Two octaves of value noise, rescaled to ranks in [0, 1) so fractions map to exact tile shares."""
+    """Two octaves of value noise, rescaled to ranks in [0, 1) so fractions map to exact tile
+    shares."""
     field = 0.7 * _noise(rng, size, 16) + 0.3 * _noise(rng, size, 6)
     return field.argsort(axis=None).argsort().reshape(size, size) / field.size
 
 
 def _depth(mask: np.ndarray, max_depth: int = 12) -> np.ndarray:
-    """Chebyshev distance of each True tile to the nearest False tile (capped), by repeated erosion."""
+    """Chebyshev distance of each True tile to the nearest False tile (capped), by repeated
+    erosion."""
     depth = np.zeros(mask.shape, dtype=np.int64)
     inside = mask.copy()
     for d in range(1, max_depth + 1):
@@ -72,26 +76,36 @@ def _depth(mask: np.ndarray, max_depth: int = 12) -> np.ndarray:
 def generate(seed: int, params: WorldParams) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     """Make one world.
 
-    Returns ``tiles`` (size+2*PAD, size+2*PAD) uint8 block ids with a bedrock border, ``tree_logs`` (same shape)
-    logs left in each tree, and the spawn tile ``(row, col)`` in padded coordinates.
+    Returns ``tiles`` (size+2*PAD, size+2*PAD) uint8 block ids with a bedrock border, ``tree_logs``
+    (same shape) logs left in each tree, and the spawn tile ``(row, col)`` in padded coordinates.
     """
     rng = np.random.default_rng(seed)
     size = params.size
     elevation, moisture, forest, caves, ore = (_fbm(rng, size) for _ in range(5))
-    # A guaranteed mountain: lift elevation around a random centre so every world has stone, ores and a diamond.
+    # A guaranteed mountain: lift elevation around a random centre so every world has stone, ores
+    # and a diamond.
     cy, cx = rng.integers(size // 4, 3 * size // 4, size=2)
     yy, xx = np.mgrid[:size, :size]
     bump = np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * (size / 6) ** 2))
-    elevation = (elevation + 0.8 * bump).argsort(axis=None).argsort().reshape(size, size) / elevation.size
+    elevation = (elevation + 0.8 * bump).argsort(axis=None).argsort().reshape(
+        size, size
+    ) / elevation.size
 
     tiles = np.full((size, size), BLOCK["grass"], dtype=np.uint8)
     mountain = elevation >= 1 - params.mountain_fraction
     lake = elevation < params.lake_fraction
-    desert = ~mountain & ~lake & (moisture < params.desert_fraction / (1 - params.mountain_fraction))
+    desert = (
+        ~mountain & ~lake & (moisture < params.desert_fraction / (1 - params.mountain_fraction))
+    )
     tiles[desert] = BLOCK["sand"]
     tiles[lake] = BLOCK["water"]
-    grass = (tiles == BLOCK["grass"]) & ~mountain  # mountains turn to stone below; no trees buried there
-    trees = grass & (forest >= 1 - params.forest_fraction) & (rng.random((size, size)) < params.tree_density)
+    # mountains turn to stone below; no trees buried there
+    grass = (tiles == BLOCK["grass"]) & ~mountain
+    trees = (
+        grass
+        & (forest >= 1 - params.forest_fraction)
+        & (rng.random((size, size)) < params.tree_density)
+    )
     tiles[trees] = BLOCK["tree"]
 
     depth = _depth(mountain)
@@ -105,8 +119,10 @@ def generate(seed: int, params: WorldParams) -> tuple[np.ndarray, np.ndarray, tu
     tiles[stone & (depth >= 3) & (roll >= 1 - params.iron_rate)] = BLOCK["iron_ore"]
     deep = stone & (depth >= 5)
     diamonds = deep & (ore < params.diamond_rate * 4) & (roll > 0.75)
-    if not diamonds.any():  # at least one diamond per world: at the deep stone tile of the lowest ore noise, the
-        # likeliest diamond spot, far from the lava (the highest ore noise), which used to wall some in
+    # at least one diamond per world: at the deep stone tile of the lowest ore noise, the
+    if not diamonds.any():
+        # likeliest diamond spot, far from the lava (the highest ore noise), which used to wall some
+        # in
         pool = deep if deep.any() else stone & (depth == depth[stone].max())
         diamonds.flat[np.flatnonzero(pool)[ore[pool].argmin()]] = True
     tiles[diamonds] = BLOCK["diamond_ore"]

@@ -1,4 +1,5 @@
-"""Shared fixtures, made once per test session: a tiny real demonstration dataset and its codebooks."""
+"""Shared fixtures, made once per test session: a tiny real demonstration dataset and its
+codebooks."""
 
 from __future__ import annotations
 
@@ -10,14 +11,23 @@ import pytest
 from mineworld.demos import ALL_DATASETS, write_dataset
 
 TINY = {"treechop": 3, "obtain_diamond": 3, "seed": 0, "obf_key": 0, "texture_key": 0}
-# Every dataset name, with enough Treechop demonstrations for minerl's k-means tutorial's batch_iter(16, 32, 2).
-EVERY = {"treechop": 16, "obtain_diamond": 2, "seed": 1, "obf_key": 2, "texture_key": 1, "datasets": ALL_DATASETS}
+# Every dataset name, with enough Treechop demonstrations for minerl's k-means tutorial's
+# batch_iter(16, 32, 2).
+EVERY = {
+    "treechop": 16,
+    "obtain_diamond": 2,
+    "seed": 1,
+    "obf_key": 2,
+    "texture_key": 1,
+    "datasets": ALL_DATASETS,
+}
 
 
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A data root (MINERL_DATA_ROOT) with 3 Treechop and 3 ObtainDiamond (+ Dense) real demonstrations
-    written by ``mineworld.demos`` with ``TINY``'s settings. Read-only: tests that modify data copy it."""
+    """A data root (MINERL_DATA_ROOT) with 3 Treechop and 3 ObtainDiamond (+ Dense) real
+    demonstrations written by ``mineworld.demos`` with ``TINY``'s settings. Read-only: tests that
+    modify data copy it."""
     root = tmp_path_factory.mktemp("tiny_dataset")
     write_dataset(root, workers=2, log=lambda line: None, **TINY)
     return root
@@ -25,8 +35,8 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def every_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A data root with all of mineworld's MineRL datasets (raw, VectorObf, ObtainIronPickaxe) written by
-    ``mineworld.demos`` with ``EVERY``'s settings. Read-only."""
+    """A data root with all of mineworld's MineRL datasets (raw, VectorObf, ObtainIronPickaxe)
+    written by ``mineworld.demos`` with ``EVERY``'s settings. Read-only."""
     root = tmp_path_factory.mktemp("every_dataset")
     write_dataset(root, workers=2, log=lambda line: None, **EVERY)
     return root
@@ -34,8 +44,8 @@ def every_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def tiny_codebooks(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """codebooks.npz of ``tiny_dataset`` (discretize.py with small K-means settings). Read-only: tests copy it
-    into their working directory with ``codebooks_in``."""
+    """codebooks.npz of ``tiny_dataset`` (discretize.py with small K-means settings). Read-only:
+    tests copy it into their working directory with ``codebooks_in``."""
     import discretize
 
     out = tmp_path_factory.mktemp("tiny_codebooks")
@@ -61,6 +71,7 @@ def tiny_codebooks(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory)
 
 
 def codebooks_in(directory: Path, tiny_codebooks: Path) -> Path:
-    """Copy the session's codebooks to ``directory``/codebooks.npz, where the scripts under test look."""
+    """Copy the session's codebooks to ``directory``/codebooks.npz, where the scripts under test
+    look."""
     shutil.copy(tiny_codebooks, directory / "codebooks.npz")
     return directory

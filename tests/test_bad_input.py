@@ -1,7 +1,8 @@
-"""Bad input, as a new user gives it: flags out of range are refused at parsing, a known failure is one line
-naming the file or value (the traceback with --debug or SEIHAI_DEBUG=1), corrupt or mismatched artifacts are
-rebuilt by run_hierarchy.py with a line saying why, a damaged demo is blamed on itself, nothing good is
-overwritten by a refused run, and runs never share a metrics directory."""
+"""Bad input, as a new user gives it: flags out of range are refused at parsing, a known failure is
+one line naming the file or value (the traceback with --debug or SEIHAI_DEBUG=1), corrupt or
+mismatched artifacts are rebuilt by run_hierarchy.py with a line saying why, a damaged demo is
+blamed on itself, nothing good is overwritten by a refused run, and runs never share a metrics
+directory."""
 
 from __future__ import annotations
 
@@ -35,13 +36,19 @@ SCRIPTS = (
     "flat_bc",
     "run_hierarchy",
 )
-TOOLS = ("mineworld.demos", "mineworld.bench", "mineworld.calibrate", "mineworld.pictures", "mineworld.demonstrator")
+TOOLS = (
+    "mineworld.demos",
+    "mineworld.bench",
+    "mineworld.calibrate",
+    "mineworld.pictures",
+    "mineworld.demonstrator",
+)
 
 
-# ---------------------------------------------------------------------------------------------- flags
+# -------------------------------------------------------------------------------------- flags
 def _parse(module: str, argv: list[str]) -> argparse.Namespace:
-    """The module's parse_args(argv), or, for the mineworld tools that have none, its main(argv) (only ever
-    called here with flags that stop it at parsing)."""
+    """The module's parse_args(argv), or, for the mineworld tools that have none, its main(argv)
+    (only ever called here with flags that stop it at parsing)."""
     mod = importlib.import_module(module)
     return mod.parse_args(argv) if hasattr(mod, "parse_args") else mod.main(argv)
 
@@ -69,7 +76,9 @@ def test_every_numeric_flag_is_range_checked_and_every_flag_has_help(module):
         if action.dest == "help":
             continue
         assert action.help, f"{module} {action.option_strings} has no help"
-        assert action.type not in (int, float), f"{module} {action.option_strings}: a bare {action.type.__name__}"
+        assert action.type not in (int, float), (
+            f"{module} {action.option_strings}: a bare {action.type.__name__}"
+        )
     assert "--debug" in _parser(module)._option_string_actions
 
 
@@ -115,8 +124,12 @@ BAD_FLAGS = [  # (module, flag, value, what the error shows): each the issue's o
 ]
 
 
-@pytest.mark.parametrize("module,flag,value,shown", [(*case, f"'{case[2]}'")[:4] for case in BAD_FLAGS])
-def test_out_of_range_flags_are_refused_at_parsing_naming_flag_and_value(module, flag, value, shown, capsys, tmp_path):
+@pytest.mark.parametrize(
+    "module,flag,value,shown", [(*case, f"'{case[2]}'")[:4] for case in BAD_FLAGS]
+)
+def test_out_of_range_flags_are_refused_at_parsing_naming_flag_and_value(
+    module, flag, value, shown, capsys, tmp_path
+):
     argv = ["--out", str(tmp_path / "out")] if module == "mineworld.demos" else []
     with pytest.raises(SystemExit) as stop:
         _parse(module, argv + [flag, *value.split()])
@@ -191,7 +204,7 @@ def test_refused_flags_never_overwrite_a_good_artifact(workdir, tiny_dataset, mo
     assert good.read_bytes() == before
 
 
-# ---------------------------------------------------------------------------------------------- the handler
+# -------------------------------------------------------------------------------------- the handler
 def _fails(error: BaseException):
     def main(args):
         raise error
@@ -204,14 +217,24 @@ def test_a_known_failure_is_one_line_naming_the_file(capsys, monkeypatch):
     cases = [
         (data.DatasetError("data/x/rendered.npz: damaged"), "data/x/rendered.npz: damaged"),
         (NotADirectoryError(errno.ENOTDIR, "Not a directory", "a/b.pt"), "a/b.pt: Not a directory"),
-        (OSError(errno.ENOSPC, "No space left on device", "runs/x.json"), "runs/x.json: No space left on device"),
-        (seihai.ArtifactMismatchError("art/c.npz was made for something else"), "art/c.npz was made for"),
+        (
+            OSError(errno.ENOSPC, "No space left on device", "runs/x.json"),
+            "runs/x.json: No space left on device",
+        ),
+        (
+            seihai.ArtifactMismatchError("art/c.npz was made for something else"),
+            "art/c.npz was made for",
+        ),
     ]
     for error, text in cases:
         with pytest.raises(SystemExit) as stop:
             cli.run(_fails(error), argparse.Namespace(debug=False), prog="tool.py")
         err = capsys.readouterr().err
-        assert stop.value.code == 1 and err.count("\n") == 1 and err.startswith(f"tool.py: error: {text}")
+        assert (
+            stop.value.code == 1
+            and err.count("\n") == 1
+            and err.startswith(f"tool.py: error: {text}")
+        )
 
 
 def test_debug_flag_or_env_var_keeps_the_traceback_and_bugs_always_do(monkeypatch):
@@ -231,7 +254,9 @@ def test_every_script_main_prints_one_line_and_exits_1(script, tmp_path, capsys,
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv(cli.DEBUG_ENV, raising=False)
     missing = str(tmp_path / "no_data")
-    argv = (["--env-id", "MineRLObtainDiamondVectorObf-v0"] if script == "run_hierarchy" else []) + [
+    argv = (
+        ["--env-id", "MineRLObtainDiamondVectorObf-v0"] if script == "run_hierarchy" else []
+    ) + [
         "--data-dir",
         missing,
     ]
@@ -249,15 +274,18 @@ def test_mineworld_tools_use_the_handler_too(tmp_path, capsys, monkeypatch):
     monkeypatch.delenv(cli.DEBUG_ENV, raising=False)
     with demos.dataset_lock(str(tmp_path)):  # another writer holds the dataset
         monkeypatch.setattr(
-            sys, "argv", ["demos.py", "--out", str(tmp_path), "--treechop", "0", "--obtain-diamond", "0"]
+            sys,
+            "argv",
+            ["demos.py", "--out", str(tmp_path), "--treechop", "0", "--obtain-diamond", "0"],
         )
         with pytest.raises(SystemExit) as stop:
             runpy.run_module("mineworld.demos", run_name="__main__")
     err = capsys.readouterr().err
     assert stop.value.code == 1
     assert (
-        err == f"python -m mineworld.demos: error: {tmp_path}: another writer (pid {os.getpid()}) is writing "
-        f"this dataset; wait for it to finish, or write to another --out\n"
+        err
+        == f"python -m mineworld.demos: error: {tmp_path}: another writer (pid {os.getpid()}) is "
+        "writing this dataset; wait for it to finish, or write to another --out\n"
     )
 
     from mineworld import pictures
@@ -265,15 +293,18 @@ def test_mineworld_tools_use_the_handler_too(tmp_path, capsys, monkeypatch):
     def no_space(tmp: str) -> None:  # how a write() fails on a full disk: an OSError naming no file
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(pictures, "write_png", lambda path, image: data.atomic_write(path, no_space))
+    monkeypatch.setattr(
+        pictures, "write_png", lambda path, image: data.atomic_write(path, no_space)
+    )
     with pytest.raises(SystemExit):
         pictures.main(["--out", str(tmp_path / "docs")])
     assert capsys.readouterr().err == (
-        f"python -m mineworld.pictures: error: {tmp_path / 'docs' / 'pov.png'}: No space left on device\n"
+        f"python -m mineworld.pictures: error: {tmp_path / 'docs' / 'pov.png'}: No space left on "
+        "device\n"
     )
 
 
-# ---------------------------------------------------------------------------------------------- artifacts
+# -------------------------------------------------------------------------------------- artifacts
 @pytest.fixture
 def workdir(tiny_codebooks, tmp_path):
     return codebooks_in(tmp_path, tiny_codebooks)
@@ -294,12 +325,16 @@ def _damage(path: Path, how: str) -> None:
 def test_corrupt_codebooks_and_checkpoints_are_refused_naming_the_file(how, workdir):
     codebooks = workdir / "codebooks.npz"
     _damage(codebooks, how)
-    with pytest.raises(seihai.CorruptArtifactError, match=rf"^{codebooks}: not readable as codebooks"):
+    with pytest.raises(
+        seihai.CorruptArtifactError, match=rf"^{codebooks}: not readable as codebooks"
+    ):
         seihai.load_codebooks(codebooks)
     checkpoint = workdir / "a.pt"
     seihai.save_artifact(checkpoint, {"weights": np.arange(3)}, {"script": "craft_stone.py"})
     _damage(checkpoint, how)
-    with pytest.raises(seihai.CorruptArtifactError, match=rf"^{checkpoint}: not readable as a checkpoint"):
+    with pytest.raises(
+        seihai.CorruptArtifactError, match=rf"^{checkpoint}: not readable as a checkpoint"
+    ):
         seihai.load_artifact(checkpoint, script="craft_stone.py")
 
 
@@ -309,7 +344,9 @@ def test_a_readable_file_that_is_no_checkpoint_is_refused(tmp_path):
         seihai.load_artifact(tmp_path / "list.pt")
 
 
-def test_run_hierarchy_rebuilds_corrupt_artifacts_saying_why(workdir, tiny_dataset, capsys, monkeypatch):
+def test_run_hierarchy_rebuilds_corrupt_artifacts_saying_why(
+    workdir, tiny_dataset, capsys, monkeypatch
+):
     monkeypatch.chdir(workdir)
     artifacts = workdir / "artifacts"
     artifacts.mkdir()
@@ -319,17 +356,25 @@ def test_run_hierarchy_rebuilds_corrupt_artifacts_saying_why(workdir, tiny_datas
     (artifacts / craft_stone.artifact).write_bytes(b"")
     meta = pipeline.ensure(craft_stone, pipeline.codebooks())
     out = capsys.readouterr().out
-    assert f"craft_stone missing or unusable, rebuilding it: {artifacts / 'craft_stone.pt'}: not readable" in out
+    assert (
+        f"craft_stone missing or unusable, rebuilding it: {artifacts / 'craft_stone.pt'}: "
+        "not readable" in out
+    )
     assert meta["script"] == "craft_stone.py" and pipeline.load(craft_stone) is not None
 
     _damage(artifacts / "codebooks.npz", "truncated")
     codebooks = pipeline.codebooks()
     out = capsys.readouterr().out
-    assert f"codebooks missing or unusable, rebuilding them: {artifacts / 'codebooks.npz'}: not readable" in out
+    assert (
+        f"codebooks missing or unusable, rebuilding them: {artifacts / 'codebooks.npz'}: "
+        "not readable" in out
+    )
     assert seihai.load_codebooks(artifacts / "codebooks.npz").fingerprint == codebooks.fingerprint
 
 
-def test_a_damaged_demo_is_blamed_on_the_demo_not_the_codebooks(workdir, tiny_dataset, tmp_path_factory):
+def test_a_damaged_demo_is_blamed_on_the_demo_not_the_codebooks(
+    workdir, tiny_dataset, tmp_path_factory
+):
     import craft_stone
     import craft_wooden
 
@@ -349,7 +394,8 @@ def test_a_damaged_demo_is_blamed_on_the_demo_not_the_codebooks(workdir, tiny_da
     ]
     blob = npz.read_bytes()
     npz.write_bytes(blob[:-100])  # truncated: the dataset's fingerprint changes too
-    for script in (craft_stone, craft_wooden):  # the first checks the codebooks' fingerprint before any demo
+    # the first checks the codebooks' fingerprint before any demo
+    for script in (craft_stone, craft_wooden):
         with pytest.raises(data.DatasetError, match=rf"^{npz}: damaged \({len(blob) - 100} bytes"):
             script.train(script.parse_args(flags))
     with pytest.raises(data.DatasetError, match=rf"^{npz}: damaged"):
@@ -362,18 +408,22 @@ def test_a_damaged_demo_is_blamed_on_the_demo_not_the_codebooks(workdir, tiny_da
     assert not (workdir / "x.pt").exists()
 
 
-# ---------------------------------------------------------------------------------------------- run names
+# -------------------------------------------------------------------------------------- run names
 def test_default_run_names_are_unique_within_a_second():
     import choptree
     import discretize
 
-    names = {choptree.parse_args([]).run_name for _ in range(5)} | {discretize.parse_args([]).run_name}
+    names = {choptree.parse_args([]).run_name for _ in range(5)} | {
+        discretize.parse_args([]).run_name
+    }
     assert len(names) == 6 and all(f"__{os.getpid()}-" in n for n in names)
 
 
 def test_pipelines_with_different_artifacts_use_different_runs(tmp_path):
     a = rh.Pipeline(tmp_path / "data", tmp_path / "a" / "artifacts", quick=True, device="cpu")
     b = rh.Pipeline(tmp_path / "data", tmp_path / "b" / "artifacts", quick=True, device="cpu")
-    same = rh.Pipeline(tmp_path / "data", tmp_path / "a" / "x" / ".." / "artifacts", quick=True, device="cpu")
+    same = rh.Pipeline(
+        tmp_path / "data", tmp_path / "a" / "x" / ".." / "artifacts", quick=True, device="cpu"
+    )
     assert a.run_prefix != b.run_prefix and a.run_prefix == same.run_prefix
     assert a.run_prefix.startswith("artifacts-")

@@ -1,5 +1,6 @@
-"""bench.py: the limit microbenchmarks on tiny shapes, the evaluations' step counters they are multiplied by, and
-the table arithmetic on synthetic stages (the whole benchmark is the pipeline itself: too long for a test)."""
+"""bench.py: the limit microbenchmarks on tiny shapes, the evaluations' step counters they are
+multiplied by, and the table arithmetic on synthetic stages (the whole benchmark is the pipeline
+itself: too long for a test)."""
 
 import math
 
@@ -11,6 +12,7 @@ import choptree
 import digstone
 import flat_bc
 import run_hierarchy
+import search_ore
 import seihai
 
 TINY_NETWORK = ["--channels", "4", "4", "4", "--hidden", "8", "--batch-size", "4", "--threads", "1"]
@@ -26,10 +28,17 @@ def test_gradient_step_limits_on_tiny_networks():
     steps = [
         choptree.parse_args(TINY_NETWORK).train_frequency
         / choptree.gradient_step_limit(choptree.parse_args(TINY_NETWORK), 5, steps=3),
-        bench.larmi_step_seconds(vars(digstone.parse_args(TINY_NETWORK)), codebook, calls=3),
+        bench.larmi_step_seconds(
+            "digstone", vars(digstone.parse_args(TINY_NETWORK)), codebook, calls=3
+        ),
+        bench.larmi_step_seconds(
+            "search_ore", vars(search_ore.parse_args(TINY_NETWORK)), codebook, calls=3
+        ),
         bench.bc_step_seconds(vars(flat_bc.parse_args(TINY_NETWORK)), 5, calls=3),
         bench.bc_step_seconds(
-            vars(flat_bc.parse_args(TINY_NETWORK + ["--memory", "gru", "--seq-len", "2"])), 5, calls=3
+            vars(flat_bc.parse_args(TINY_NETWORK + ["--memory", "gru", "--seq-len", "2"])),
+            5,
+            calls=3,
         ),
     ]
     assert all(_positive_finite(s) for s in steps), steps
@@ -39,13 +48,18 @@ def test_forward_and_world_limits():
     model = choptree.QNetwork(1, 5, [4, 4, 4], 8)
     per_row = bench.forward_seconds_per_row(model, (bench.random_frames(6, 1),), threads=1, calls=3)
     world = bench.world_seconds(seihai.ENV_ID, ENV_KWARGS, batch=2, steps=3)
-    assert _positive_finite(per_row) and all(_positive_finite(v) for v in world.values()), (per_row, world)
+    assert _positive_finite(per_row) and all(_positive_finite(v) for v in world.values()), (
+        per_row,
+        world,
+    )
     assert not model.training  # measured as it acts
 
 
 def test_evaluation_limit_adds_network_rows_and_world_steps():
     world = {"reset_seconds": 2.0, "step_seconds": 0.5}
-    assert bench.evaluation_limit_seconds([(10, 0.1), (5, 0.2)], 3, 1, world) == pytest.approx(1 + 1 + 2 + 1.5)
+    assert bench.evaluation_limit_seconds([(10, 0.1), (5, 0.2)], 3, 1, world) == pytest.approx(
+        1 + 1 + 2 + 1.5
+    )
     assert bench.evaluation_limit_seconds([], 4, 2, world) == pytest.approx(4 + 2)
 
 
@@ -63,13 +77,16 @@ class _CountingPolicy(seihai.RandomCodebookPolicy):
 
 def test_evaluations_count_the_steps_they_acted():
     policy = _CountingPolicy()
-    result = run_hierarchy.evaluate(policy, seihai.ENV_ID, ENV_KWARGS, episodes=3, max_steps=6, seed=0)
+    result = run_hierarchy.evaluate(
+        policy, seihai.ENV_ID, ENV_KWARGS, episodes=3, max_steps=6, seed=0
+    )
     assert result["env_steps"] == policy.rows and result["batched_steps"] == 6
     policy = _CountingPolicy()
     crafted = seihai.crafting_success_rate(
         policy, ENV_KWARGS, {}, None, episodes=3, max_steps=4, seed=0, goal_reward=seihai.IRON_ORE
     )
-    # Every row of the batch acts each step, finished or not; only the running episodes' steps count.
+    # Every row of the batch acts each step, finished or not; only the running episodes' steps
+    # count.
     assert policy.rows == 3 * crafted["batched_steps"] == 12 and 0 < crafted["env_steps"] <= 12
     assert _positive_finite(crafted["wall_seconds"])
 
@@ -98,6 +115,9 @@ def test_table_of_synthetic_stages():
     assert total["ratio"] == pytest.approx((5 + 3) / (10 + 4)) and total["measured_seconds"] == 14
     table = bench.format_table(rows, total).splitlines()
     assert len(table) == 2 + len(rows) + 1
-    assert "| choptree | 12.0 s | 1,000 env frames in 10.0 s | 100/s | 200/s | 50% | SQIL |" == table[2]
+    assert (
+        "| choptree | 12.0 s | 1,000 env frames in 10.0 s | 100/s | 200/s | 50% | SQIL |"
+        == table[2]
+    )
     assert "| n/a | n/a | no limit: K-means |" in table[3] and "75%" in table[4]
     assert table[-1].startswith("| **total** | **20.0 s** |") and "**57%**" in table[-1]

@@ -1,5 +1,6 @@
-"""choptree.py: the SQIL target, the frame stack, demo truncation, and a CleanRL-like smoke run on the tiny
-real dataset (train with tiny flags, load the checkpoint, act in the box, refuse mismatches, same seed same run)."""
+"""choptree.py: the SQIL target, the frame stack, demo truncation, and a CleanRL-like smoke run on
+the tiny real dataset (train with tiny flags, load the checkpoint, act in the box, refuse
+mismatches, same seed same run)."""
 
 import math
 from pathlib import Path
@@ -48,7 +49,8 @@ TINY_FLAGS = [
 
 @pytest.fixture(scope="module")
 def workdir(tiny_codebooks, tmp_path_factory):
-    """A directory with codebooks of the tiny dataset; scripts run with it as the working directory."""
+    """A directory with codebooks of the tiny dataset; scripts run with it as the working
+    directory."""
     return codebooks_in(tmp_path_factory.mktemp("choptree"), tiny_codebooks)
 
 
@@ -74,13 +76,23 @@ def _train(tiny_dataset, out: str, *extra: str) -> dict:
 def test_sqil_target_is_reward_plus_discounted_soft_value():
     next_q = torch.tensor([[1.0, 2.0], [0.0, 0.0], [0.0, 0.0]])
     target = choptree.sqil_target(
-        next_q, reward=torch.tensor([1.0, 0.0, 1.0]), done=torch.tensor([0.0, 0.0, 1.0]), gamma=0.5, alpha=1.0
+        next_q,
+        reward=torch.tensor([1.0, 0.0, 1.0]),
+        done=torch.tensor([0.0, 0.0, 1.0]),
+        gamma=0.5,
+        alpha=1.0,
     )
-    expected = [1 + 0.5 * math.log(math.e + math.e**2), 0.5 * math.log(2.0), 1.0]  # done: no bootstrap
+    # done: no bootstrap
+    expected = [1 + 0.5 * math.log(math.e + math.e**2), 0.5 * math.log(2.0), 1.0]
     assert torch.allclose(target, torch.tensor(expected))
-    # A cold temperature makes the soft value the hard max (Q-learning); a hot one adds alpha * log |A|.
-    assert torch.allclose(choptree.soft_value(next_q[:1], alpha=1e-3), torch.tensor([2.0]), atol=1e-2)
-    assert torch.allclose(choptree.soft_value(next_q[1:2], alpha=10.0), torch.tensor([10 * math.log(2)]))
+    # A cold temperature makes the soft value the hard max (Q-learning); a hot one adds alpha * log
+    # |A|.
+    assert torch.allclose(
+        choptree.soft_value(next_q[:1], alpha=1e-3), torch.tensor([2.0]), atol=1e-2
+    )
+    assert torch.allclose(
+        choptree.soft_value(next_q[1:2], alpha=10.0), torch.tensor([10 * math.log(2)])
+    )
 
 
 def test_network_shapes_and_reconstruction_target():
@@ -90,7 +102,8 @@ def test_network_shapes_and_reconstruction_target():
     assert q.shape == (3, 60) and reconstruction.shape == (3, 32, 32)
     target = choptree.reconstruction_target(frames)
     assert target.shape == (3, 32, 32)
-    assert torch.isclose(target[0, 0, 0], frames[0, 1, :2, :2].float().mean() / 255)  # newest frame, 2x2 mean
+    # newest frame, 2x2 mean
+    assert torch.isclose(target[0, 0, 0], frames[0, 1, :2, :2].float().mean() / 255)
 
 
 def test_grey_is_the_luma_formula():
@@ -102,25 +115,36 @@ def test_grey_is_the_luma_formula():
 
 def test_frame_stack_shifts_and_restarts_rows():
     stack = seihai.FrameStack(3)
-    pov = lambda value: np.full((2, 64, 64, 3), value, np.uint8)  # noqa: E731 - the luma weights sum to 1: grey == value
+    # the luma weights sum to 1: grey == value
+    pov = lambda value: np.full((2, 64, 64, 3), value, np.uint8)  # noqa: E731
     first = stack.push(pov(10))
     assert first.shape == (2, 3, 64, 64) and (first[:, :, 0, 0] == 10).all()
     second = stack.push(pov(100), reset_mask=np.array([False, True]))
-    assert second[0, :, 0, 0].tolist() == [10, 10, 100] and second[1, :, 0, 0].tolist() == [100, 100, 100]
+    assert second[0, :, 0, 0].tolist() == [10, 10, 100] and second[1, :, 0, 0].tolist() == [
+        100,
+        100,
+        100,
+    ]
 
 
 def test_obtain_diamond_demos_are_cut_before_the_first_planks(tiny_dataset):
     pipe = mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=tiny_dataset)
     codebook = np.random.default_rng(0).uniform(-1, 1, (60, 64)).astype(np.float32)
-    demos = choptree.demo_transitions(pipe, codebook, frame_stack=1, frame_skip=1, truncate_before_planks=True)
+    demos = choptree.demo_transitions(
+        pipe, codebook, frame_stack=1, frame_skip=1, truncate_before_planks=True
+    )
     expected = 0
     for name in pipe.get_trajectory_names():
         reward = np.rint(pipe.load_trajectory(name, include_pov=False).reward).astype(int)
         planks = np.flatnonzero(reward & choptree.PLANKS)
         expected += int(planks[0]) if planks.size else len(reward)
     assert 0 < demos.size == expected
-    full = choptree.demo_transitions(pipe, codebook, frame_stack=1, frame_skip=2, truncate_before_planks=False)
-    assert full.size == sum(len(pipe.load_trajectory(n, include_pov=False)) // 2 for n in pipe.get_trajectory_names())
+    full = choptree.demo_transitions(
+        pipe, codebook, frame_stack=1, frame_skip=2, truncate_before_planks=False
+    )
+    assert full.size == sum(
+        len(pipe.load_trajectory(n, include_pov=False)) // 2 for n in pipe.get_trajectory_names()
+    )
 
 
 def test_choptree_trains_loads_acts_and_refuses_mismatch(workdir, tiny_dataset, monkeypatch):
@@ -132,7 +156,11 @@ def test_choptree_trains_loads_acts_and_refuses_mismatch(workdir, tiny_dataset, 
     assert (workdir / "runs" / "smoke" / "choptree.json").exists()
     codebooks = seihai.load_codebooks("codebooks.npz")
     policy = choptree.load_policy(
-        "ct.pt", expect={"codebook_fingerprint": codebooks.fingerprint, "obf_key": codebooks.meta["obf_key"]}
+        "ct.pt",
+        expect={
+            "codebook_fingerprint": codebooks.fingerprint,
+            "obf_key": codebooks.meta["obf_key"],
+        },
     )
     obs = {
         "pov": np.random.default_rng(0).integers(0, 256, (5, 64, 64, 3), dtype=np.uint8),
@@ -193,16 +221,22 @@ def test_choptree_streams_metrics_and_films_its_evaluation(workdir, tiny_dataset
         "losses/q_agent",
     } <= set(curves)
     assert curves["charts/episodic_return"][1].tolist() == [e["logs"] for e in metrics["episodes"]]
-    for stage in ("treechop", "obtain_diamond"):  # 8 steps, actions repeated in pairs, the start frame included
+    # 8 steps, actions repeated in pairs, the start frame included
+    for stage in ("treechop", "obtain_diamond"):
         assert [v["frames"] for v in metrics["videos"][stage]] == [9] * 3
         paths = [Path(v["path"]) for v in metrics["videos"][stage]]
-        assert all(p.resolve().parent == workdir / "videos" / "smoke_video" / stage and p.exists() for p in paths)
+        assert all(
+            p.resolve().parent == workdir / "videos" / "smoke_video" / stage and p.exists()
+            for p in paths
+        )
 
 
 def test_demo_stacks_are_every_skipth_observation_with_its_vector(tiny_dataset):
     pipe = mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=tiny_dataset)
     actions = np.random.default_rng(0).uniform(-1, 1, (73, 64)).astype(np.float32)
-    demos = choptree.demo_transitions(pipe, actions, frame_stack=3, frame_skip=2, truncate_before_planks=False)
+    demos = choptree.demo_transitions(
+        pipe, actions, frame_stack=3, frame_skip=2, truncate_before_planks=False
+    )
     traj = pipe.load_trajectory(pipe.get_trajectory_names()[0])
     frames, vector, action, next_frames, next_vector, done = (
         *demos.stacks(demos.obs[:10]),
@@ -215,14 +249,18 @@ def test_demo_stacks_are_every_skipth_observation_with_its_vector(tiny_dataset):
         history = np.clip(t + 2 * np.arange(-2, 1), 0, None)
         assert np.array_equal(frames[i], seihai.grey(traj.pov[history]))
         assert np.array_equal(next_frames[i], seihai.grey(traj.pov[history + 2]))
-        assert np.array_equal(vector[i], traj.obs_vector[t]) and np.array_equal(next_vector[i], traj.obs_vector[t + 2])
-    assert np.array_equal(action, seihai.nearest_codebook_action(traj.action_vector[0:20:2], actions))
+        assert np.array_equal(vector[i], traj.obs_vector[t]) and np.array_equal(
+            next_vector[i], traj.obs_vector[t + 2]
+        )
+    assert np.array_equal(
+        action, seihai.nearest_codebook_action(traj.action_vector[0:20:2], actions)
+    )
     assert not done.any()
 
 
 def test_agent_replay_stacks_match_the_frame_stack_through_resets_and_wraparound():
-    """The training loop's index stacks give the frames FrameStack gives, and every transition still in the ring
-    keeps its own frames after both rings wrapped around several times."""
+    """The training loop's index stacks give the frames FrameStack gives, and every transition still
+    in the ring keeps its own frames after both rings wrapped around several times."""
     rng = np.random.default_rng(0)
     n, k, capacity = 3, 3, 10
     agent = choptree.Transitions(capacity, choptree.agent_observation_capacity(capacity, n, k), k)
@@ -238,26 +276,44 @@ def test_agent_replay_stacks_match_the_frame_stack_through_resets_and_wraparound
     for _step in range(40):
         frames, vector = agent.stacks(stack)
         assert np.array_equal(frames, expected_stack) and np.array_equal(vector, expected_vector)
-        next_obs, ended = observe(), rng.random(n) < 0.3  # ended rows: next_obs is the episode's last observation
-        obs = {key: np.where(ended.reshape(-1, *[1] * (v.ndim - 1)), observe()[key], v) for key, v in next_obs.items()}
-        expected_next = np.concatenate([expected_stack[:, 1:], seihai.grey(next_obs["pov"])[:, None]], axis=1)
+        # ended rows: next_obs is the episode's last observation
+        next_obs, ended = observe(), rng.random(n) < 0.3
+        obs = {
+            key: np.where(ended.reshape(-1, *[1] * (v.ndim - 1)), observe()[key], v)
+            for key, v in next_obs.items()
+        }
+        expected_next = np.concatenate(
+            [expected_stack[:, 1:], seihai.grey(next_obs["pov"])[:, None]], axis=1
+        )
         for row in range(n):
-            kept[(agent.cursor + row) % capacity] = (expected_stack[row], expected_next[row], next_obs["vector"][row])
-        stack = agent.add_step(stack, np.arange(n), next_obs, ended.astype(np.float32), obs, ended, np.arange(n) + 5)
+            kept[(agent.cursor + row) % capacity] = (
+                expected_stack[row],
+                expected_next[row],
+                next_obs["vector"][row],
+            )
+        stack = agent.add_step(
+            stack, np.arange(n), next_obs, ended.astype(np.float32), obs, ended, np.arange(n) + 5
+        )
         expected_stack, expected_vector = reference.push(obs["pov"], ended), obs["vector"]
         for j, (obs_frames, next_frames, next_vector) in kept.items():
             assert np.array_equal(agent.stacks(agent.obs[j : j + 1])[0][0], obs_frames)
             stored_next, stored_vector = agent.stacks(agent.next_obs[j : j + 1])
-            assert np.array_equal(stored_next[0], next_frames) and np.array_equal(stored_vector[0], next_vector)
+            assert np.array_equal(stored_next[0], next_frames) and np.array_equal(
+                stored_vector[0], next_vector
+            )
     assert agent.size == capacity and (agent.prev_action == agent.action + 5).all()
 
 
-def test_demo_transitions_previous_action_is_the_last_label_and_a_start_token_at_each_demo(workdir, tiny_dataset):
+def test_demo_transitions_previous_action_is_the_last_label_and_a_start_token_at_each_demo(
+    workdir, tiny_dataset
+):
     import mineworld.data
 
     actions = seihai.load_codebooks(workdir / "codebooks.npz").flat_actions
     pipe = mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=str(tiny_dataset))
-    demos = choptree.demo_transitions(pipe, actions, frame_stack=2, frame_skip=1, truncate_before_planks=False)
+    demos = choptree.demo_transitions(
+        pipe, actions, frame_stack=2, frame_skip=1, truncate_before_planks=False
+    )
     starts = np.flatnonzero(demos.prev_action[: demos.size] == len(actions))
     assert starts.tolist()[0] == 0 and len(starts) == len(pipe.get_trajectory_names())
     inside = np.setdiff1d(np.arange(demos.size), starts)
@@ -287,7 +343,10 @@ def test_flat_sqil_with_obs_vector_trains_loads_and_acts_on_row_subsets(
     codebooks = seihai.load_codebooks("codebooks.npz")
     policy = choptree.load_policy("flat.pt", expect={"codebook_fingerprint": codebooks.fingerprint})
     assert np.array_equal(policy.actions, codebooks.flat_actions) and len(policy.actions) > 60
-    assert policy.model.vector_branch is not None and (policy.model.prev_action is not None) == prev_action
+    assert (
+        policy.model.vector_branch is not None
+        and (policy.model.prev_action is not None) == prev_action
+    )
     rng = np.random.default_rng(0)
     steps = [
         {
@@ -305,9 +364,12 @@ def test_flat_sqil_with_obs_vector_trains_loads_and_acts_on_row_subsets(
     ]
     assert not torch.allclose(q[0], q[1])
     if prev_action:  # the previous action is an input too
-        other = policy.model(torch.as_tensor(frames), torch.as_tensor(steps[0]["vector"]), torch.zeros(5, dtype=int))
+        other = policy.model(
+            torch.as_tensor(frames), torch.as_tensor(steps[0]["vector"]), torch.zeros(5, dtype=int)
+        )
         assert not torch.allclose(q[0], other)
-    # Acting for rows 1 and 3 alone (env_ids) gives what acting for all five gives them: per-env frame stacks.
+    # Acting for rows 1 and 3 alone (env_ids) gives what acting for all five gives them: per-env
+    # frame stacks.
     whole, subset = (choptree.load_policy("flat.pt") for _ in range(2))
     whole.greedy = subset.greedy = True
     whole.act(steps[0], np.ones(5, bool))
@@ -321,7 +383,9 @@ def test_flat_sqil_with_obs_vector_trains_loads_and_acts_on_row_subsets(
 
 def test_gradient_step_limit_is_a_positive_frame_rate(workdir, monkeypatch):
     monkeypatch.chdir(workdir)
-    args = choptree.parse_args(["--codebooks", "codebooks.npz", *TINY_FLAGS, "--obs-vector", "--action-set", "flat"])
+    args = choptree.parse_args(
+        ["--codebooks", "codebooks.npz", *TINY_FLAGS, "--obs-vector", "--action-set", "flat"]
+    )
     before = torch.get_rng_state()
     limit = choptree.gradient_step_limit(args, steps=2)
     assert isinstance(limit, float) and limit > 0 and torch.equal(torch.get_rng_state(), before)

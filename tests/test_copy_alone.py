@@ -1,6 +1,7 @@
-"""Every agent script, copied alone into a directory with no other Python file, runs its documented command (with
-tiny sizes): what it needs beyond itself (the world, the data, the shared helpers, a sibling's checkpoint loader)
-comes from the installed project (`pip install -e .`), never from files lying beside it."""
+"""Every agent script, copied alone into a directory with no other Python file, runs its documented
+command (with tiny sizes): what it needs beyond itself (the world, the data, the shared helpers, a
+sibling's checkpoint loader) comes from the installed project (`pip install -e .`), never from files
+lying beside it."""
 
 import os
 import shutil
@@ -13,7 +14,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 TINY_NETWORK = ["--channels", "4", "8", "8", "--hidden", "16", "--threads", "1"]
 EVAL = ["--eval-episodes", "1", "--eval-max-steps", "5"]
-# In pipeline order: each later script reads what the earlier ones wrote under artifacts/ (their defaults).
+# In pipeline order: each later script reads what the earlier ones wrote under artifacts/ (their
+# defaults).
 SCRIPTS = {
     "discretize": ["--kmeans-n-init", "1", "--dp-n-init", "1", "--max-kmeans-samples", "2000"],
     "craft_wooden": ["--epochs", "1", *EVAL],
@@ -22,7 +24,14 @@ SCRIPTS = {
     "digstone": ["--epochs", "1", *TINY_NETWORK, *EVAL],
     "random_search": EVAL,  # loads artifacts/digstone.pt through the installed digstone module
     "craft_iron": ["--epochs", "1", "--dp-n-init", "1", *EVAL],
-    "search_ore": ["--epochs", "1", *TINY_NETWORK, *EVAL, "--random-search", "artifacts/random_search.pt"],
+    "search_ore": [
+        "--epochs",
+        "1",
+        *TINY_NETWORK,
+        *EVAL,
+        "--random-search",
+        "artifacts/random_search.pt",
+    ],
     "choptree": [
         "--total-steps",
         "120",
@@ -54,7 +63,9 @@ def test_every_agent_script_copied_alone_runs(tiny_dataset, tmp_path):
         capture_output=True,
         text=True,
     )
-    assert found.returncode == 0, "the project is not installed: run `pip install -e .` (see README)"
+    assert found.returncode == 0, (
+        "the project is not installed: run `pip install -e .` (see README)"
+    )
     for name, flags in SCRIPTS.items():
         script = tmp_path / f"{name}.py"
         shutil.copy(ROOT / f"{name}.py", script)
@@ -67,7 +78,9 @@ def test_every_agent_script_copied_alone_runs(tiny_dataset, tmp_path):
             text=True,
             timeout=300,
         )
-        assert run.returncode == 0, f"{name}.py copied alone failed:\n{run.stdout[-2000:]}\n{run.stderr[-3000:]}"
+        assert run.returncode == 0, (
+            f"{name}.py copied alone failed:\n{run.stdout[-2000:]}\n{run.stderr[-3000:]}"
+        )
         script.unlink()
     made = {p.name for p in (tmp_path / "artifacts").iterdir()}
     assert {
@@ -86,9 +99,9 @@ def test_every_agent_script_copied_alone_runs(tiny_dataset, tmp_path):
 
 @pytest.mark.parametrize("name", list(SCRIPTS))
 def test_agent_scripts_import_no_sibling_but_to_load_its_checkpoint(name):
-    """The rule of the layout: a script imports mineworld, seihai and video (shared infrastructure), and another
-    agent script only to load that sibling's checkpoint (random_search: digstone; search_ore: random_search, the
-    baseline it is compared with)."""
+    """The rule of the layout: a script imports mineworld, seihai and video (shared infrastructure),
+    and another agent script only to load that sibling's checkpoint (random_search: digstone;
+    search_ore: random_search, the baseline it is compared with)."""
     text = (ROOT / f"{name}.py").read_text()
     imported = {
         line.split()[1].split(".")[0]
@@ -96,4 +109,6 @@ def test_agent_scripts_import_no_sibling_but_to_load_its_checkpoint(name):
         if line.startswith(("import ", "from ")) and not line.startswith("from __future__")
     }
     siblings = imported & set(SCRIPTS) - {name}
-    assert siblings == {"random_search": {"digstone"}, "search_ore": {"random_search"}}.get(name, set()), siblings
+    assert siblings == {"random_search": {"digstone"}, "search_ore": {"random_search"}}.get(
+        name, set()
+    ), siblings

@@ -1,5 +1,5 @@
-"""Smoke tests of craft_wooden.py and craft_stone.py on the tiny real dataset: train with tiny flags, load the
-artifact, act in the box, refuse mismatches."""
+"""Smoke tests of craft_wooden.py and craft_stone.py on the tiny real dataset: train with tiny
+flags, load the artifact, act in the box, refuse mismatches."""
 
 import shutil
 
@@ -14,7 +14,8 @@ import seihai
 
 @pytest.fixture(scope="module")
 def workdir(tiny_codebooks, tmp_path_factory):
-    """A directory with codebooks of the tiny dataset; scripts run with it as the working directory."""
+    """A directory with codebooks of the tiny dataset; scripts run with it as the working
+    directory."""
     return codebooks_in(tmp_path_factory.mktemp("craft"), tiny_codebooks)
 
 
@@ -46,11 +47,15 @@ def _flags(tiny_dataset, out: str, *extra: str) -> list[str]:
 
 def test_craft_wooden_trains_loads_and_acts(workdir, tiny_dataset, monkeypatch):
     monkeypatch.chdir(workdir)
-    metrics = craft_wooden.train(craft_wooden.parse_args(_flags(tiny_dataset, "cw.pt", "--epochs", "5")))
+    metrics = craft_wooden.train(
+        craft_wooden.parse_args(_flags(tiny_dataset, "cw.pt", "--epochs", "5"))
+    )
     assert 0 <= metrics["train_accuracy"] <= 1 and 0 <= metrics["eval"]["success_rate"] <= 1
     assert (workdir / "runs" / "smoke" / "craft_wooden.json").exists()
     codebooks = seihai.load_codebooks("codebooks.npz")
-    policy = craft_wooden.load_policy("cw.pt", "cpu", expect={"codebook_fingerprint": codebooks.fingerprint})
+    policy = craft_wooden.load_policy(
+        "cw.pt", "cpu", expect={"codebook_fingerprint": codebooks.fingerprint}
+    )
     actions = policy.act(_obs(5))
     assert actions.shape == (5, 64) and np.abs(actions).max() <= 1.05
     assert any(np.allclose(actions[0], c) for c in codebooks.craft_wooden_actions)
@@ -64,7 +69,9 @@ def test_craft_wooden_same_seed_same_result(workdir, tiny_dataset, monkeypatch):
     monkeypatch.chdir(workdir)
     runs = [
         craft_wooden.train(
-            craft_wooden.parse_args(_flags(tiny_dataset, f"cw{i}.pt", "--epochs", "3", "--eval-episodes", "0"))
+            craft_wooden.parse_args(
+                _flags(tiny_dataset, f"cw{i}.pt", "--epochs", "3", "--eval-episodes", "0")
+            )
         )
         for i in range(2)
     ]
@@ -77,7 +84,10 @@ def test_craft_stone_trains_loads_and_acts(workdir, tiny_dataset, monkeypatch):
     monkeypatch.chdir(workdir)
     metrics = craft_stone.train(craft_stone.parse_args(_flags(tiny_dataset, "cs.pt")))
     assert 0 <= metrics["eval"]["success_rate"] <= 1
-    assert metrics["eval"]["start_inventory"]["cobblestone"] == seihai.load_codebooks("codebooks.npz").stone_threshold
+    assert (
+        metrics["eval"]["start_inventory"]["cobblestone"]
+        == seihai.load_codebooks("codebooks.npz").stone_threshold
+    )
     actions = craft_stone.load_policy("cs.pt").act(_obs(7))
     assert actions.shape == (7, 64) and np.abs(actions).max() <= 1.05
 

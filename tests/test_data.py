@@ -1,5 +1,5 @@
-"""mineworld.data: minerl.data's API and semantics, the fast paths, provenance checks, errors that name the
-file, and real MineRL data (recording.mp4 with minerl's frame alignment)."""
+"""mineworld.data: minerl.data's API and semantics, the fast paths, provenance checks, errors that
+name the file, and real MineRL data (recording.mp4 with minerl's frame alignment)."""
 
 from __future__ import annotations
 
@@ -18,9 +18,12 @@ OD = "MineRLObtainDiamondVectorObf-v0"
 LENGTHS = (5, 9, 3, 12, 7, 4)  # trajectory i has LENGTHS[i] steps
 
 
-def write_trajectory(env_dir: Path, name: str, n: int, tag: int, pov: bool = True, **metadata) -> None:
-    """One trajectory with np.savez_compressed (not the writer under test): obs_vector[t] = (t, tag, ...),
-    action_vector[t] = (t + 0.5, tag, ...), reward[t] = 100 tag + t, pov[t] filled with t % 256."""
+def write_trajectory(
+    env_dir: Path, name: str, n: int, tag: int, pov: bool = True, **metadata
+) -> None:
+    """One trajectory with np.savez_compressed (not the writer under test):
+    obs_vector[t] = (t, tag, ...), action_vector[t] = (t + 0.5, tag, ...), reward[t] = 100 tag + t,
+    pov[t] filled with t % 256."""
     directory = env_dir / name
     directory.mkdir(parents=True)
     steps = np.arange(n + 1, dtype=np.float32)
@@ -50,19 +53,30 @@ def write_trajectory(env_dir: Path, name: str, n: int, tag: int, pov: bool = Tru
 
 @pytest.fixture
 def root(tmp_path: Path) -> Path:
-    """A mineworld-made ObtainDiamond dataset with the trajectories of ``LENGTHS`` (names t0..t5)."""
+    """A mineworld-made ObtainDiamond dataset with the trajectories of ``LENGTHS`` (names
+    t0..t5)."""
     env_dir = tmp_path / OD
     for i, n in enumerate(LENGTHS):
         write_trajectory(env_dir, f"t{i}", n, tag=i)
     (env_dir / "dataset.json").write_text(
-        json.dumps({"env_id": "mineworld/ObtainDiamondVectorObf-v0", "obf_key": 4, "texture_key": 1, "made_with": {}})
+        json.dumps(
+            {
+                "env_id": "mineworld/ObtainDiamondVectorObf-v0",
+                "obf_key": 4,
+                "texture_key": 1,
+                "made_with": {},
+            }
+        )
     )
     return tmp_path
 
 
 # ---------------------------------------------------------------------- make
 def test_make_takes_both_names_and_falls_back_to_minerl_data_root(root, monkeypatch):
-    assert data.make("mineworld/ObtainDiamondVectorObf-v0", root).data_dir == data.make(OD, str(root)).data_dir
+    assert (
+        data.make("mineworld/ObtainDiamondVectorObf-v0", root).data_dir
+        == data.make(OD, str(root)).data_dir
+    )
     monkeypatch.setenv("MINERL_DATA_ROOT", str(root))
     assert data.make(OD).get_trajectory_names() == [f"t{i}" for i in range(len(LENGTHS))]
     monkeypatch.delenv("MINERL_DATA_ROOT")
@@ -81,8 +95,14 @@ def test_load_data_yields_minerl_sarsd_tuples(root):
     assert len(steps) == LENGTHS[1]
     for t, (obs, act, reward, next_obs, done, meta) in enumerate(steps):
         assert set(obs) == {"pov", "vector"} and set(act) == {"vector"}
-        assert obs["vector"][0] == t and next_obs["vector"][0] == t + 1 and act["vector"][0] == t + 0.5
-        assert obs["pov"].shape == (64, 64, 3) and obs["pov"][0, 0, 0] == t and next_obs["pov"][0, 0, 0] == t + 1
+        assert (
+            obs["vector"][0] == t and next_obs["vector"][0] == t + 1 and act["vector"][0] == t + 0.5
+        )
+        assert (
+            obs["pov"].shape == (64, 64, 3)
+            and obs["pov"][0, 0, 0] == t
+            and next_obs["pov"][0, 0, 0] == t + 1
+        )
         assert reward == 100 + t and done == (t == LENGTHS[1] - 1)
         assert meta["stream_name"] == "t1"
     skipped = list(pipe.load_data("t1", skip_interval=2))
@@ -142,15 +162,26 @@ def test_load_trajectory_arrays(root):
 def test_transitions_concatenate_selected_steps(root):
     pipe = data.make(OD, root)
     every = pipe.transitions()
-    assert set(every) == {"obs_vector", "action_vector", "reward", "next_obs_vector", "done", "trajectory", "step"}
+    assert set(every) == {
+        "obs_vector",
+        "action_vector",
+        "reward",
+        "next_obs_vector",
+        "done",
+        "trajectory",
+        "step",
+    }
     assert len(every["reward"]) == sum(LENGTHS) and every["done"].sum() == len(LENGTHS)
     np.testing.assert_array_equal(every["obs_vector"][:, 0], every["step"])
     np.testing.assert_array_equal(every["obs_vector"][:, 1], every["trajectory"])
     np.testing.assert_array_equal(every["next_obs_vector"][:, 0], every["step"] + 1)
-    np.testing.assert_array_equal(every["done"], every["step"] == np.take(LENGTHS, every["trajectory"]) - 1)
+    np.testing.assert_array_equal(
+        every["done"], every["step"] == np.take(LENGTHS, every["trajectory"]) - 1
+    )
 
     picked = pipe.transitions(["t3", "t0"], step_range=(3, 5), include_pov=True)
-    np.testing.assert_array_equal(picked["trajectory"], [0, 0, 1, 1])  # indices into the names given
+    # indices into the names given
+    np.testing.assert_array_equal(picked["trajectory"], [0, 0, 1, 1])
     np.testing.assert_array_equal(picked["obs_vector"][:, 1], [3, 3, 0, 0])
     np.testing.assert_array_equal(picked["step"], [3, 4, 3, 4])
     np.testing.assert_array_equal(picked["pov"][:, 0, 0, 0], [3, 4, 3, 4])
@@ -166,8 +197,14 @@ def test_transitions_concatenate_selected_steps(root):
 # ---------------------------------------------------------------------- provenance
 def test_env_kwargs_and_mismatch_refusal(root):
     pipe = data.make(OD, root)
-    assert pipe.env_kwargs == {"env_id": "mineworld/ObtainDiamondVectorObf-v0", "obf_key": 4, "texture_key": 1}
-    pipe.check_env_kwargs(env_id="mineworld/ObtainDiamondDenseVectorObf-v0", obf_key=4, texture_key=1)
+    assert pipe.env_kwargs == {
+        "env_id": "mineworld/ObtainDiamondVectorObf-v0",
+        "obf_key": 4,
+        "texture_key": 1,
+    }
+    pipe.check_env_kwargs(
+        env_id="mineworld/ObtainDiamondDenseVectorObf-v0", obf_key=4, texture_key=1
+    )
     dataset_json = str(root / OD / "dataset.json")
     with pytest.raises(data.DatasetError, match=f"{dataset_json}.*obf_key=4.*obf_key=0"):
         pipe.check_env_kwargs(obf_key=0)
@@ -192,7 +229,10 @@ def test_fingerprint_is_stable_and_sensitive(root, tmp_path_factory):
 def test_tiny_dataset_reads_back_with_its_provenance(tiny_dataset):
     sparse = data.make("mineworld/ObtainDiamondVectorObf-v0", tiny_dataset)
     dense = data.make("mineworld/ObtainDiamondDenseVectorObf-v0", tiny_dataset)
-    assert sparse.get_trajectory_names() == dense.get_trajectory_names() and len(sparse.get_trajectory_names()) == 3
+    assert (
+        sparse.get_trajectory_names() == dense.get_trajectory_names()
+        and len(sparse.get_trajectory_names()) == 3
+    )
     a, b = sparse.transitions(include_pov=True), dense.transitions()
     np.testing.assert_array_equal(a["obs_vector"], b["obs_vector"])
     assert a["reward"].sum() <= b["reward"].sum()  # dense pays every increase, sparse firsts only
@@ -226,7 +266,9 @@ def test_bad_files_raise_errors_naming_them(root):
     os.remove(env_dir / "t1" / "metadata.json")
     with pytest.raises(data.DatasetError, match=str(env_dir / "t1" / "metadata.json")):
         pipe.load_trajectory("t1")
-    (env_dir / "dataset.json").write_text(json.dumps({"env_id": "mineworld/ObtainDiamondVectorObf-v0"}))
+    (env_dir / "dataset.json").write_text(
+        json.dumps({"env_id": "mineworld/ObtainDiamondVectorObf-v0"})
+    )
     with pytest.raises(data.DatasetError, match=f"{env_dir / 'dataset.json'}: missing keys"):
         data.make(OD, root)
 
@@ -237,14 +279,18 @@ COUNT, LOADING = 20, 6  # video frames, of which the first LOADING show the clie
 
 def indexed_frames(path: str) -> np.ndarray:
     """Stand-in video reader: frame i is filled with 10 i, so a pov pixel names its frame."""
-    return np.broadcast_to((10 * np.arange(COUNT, dtype=np.uint8))[:, None, None, None], (COUNT, 64, 64, 3))
+    return np.broadcast_to(
+        (10 * np.arange(COUNT, dtype=np.uint8))[:, None, None, None], (COUNT, 64, 64, 3)
+    )
 
 
 @pytest.fixture
 def minerl_root(tmp_path: Path) -> Path:
     """Real MineRL's layout: no pov in rendered.npz, recording.mp4 beside it, no dataset.json."""
     env_dir = tmp_path / OD
-    write_trajectory(env_dir, "v3_real-1", COUNT - LOADING - 1, tag=0, pov=False, true_video_frame_count=COUNT)
+    write_trajectory(
+        env_dir, "v3_real-1", COUNT - LOADING - 1, tag=0, pov=False, true_video_frame_count=COUNT
+    )
     (env_dir / "v3_real-1" / "recording.mp4").write_bytes(b"stand-in")
     return tmp_path
 
@@ -254,11 +300,14 @@ def test_real_minerl_video_alignment(minerl_root):
     traj = pipe.load_trajectory("v3_real-1")
     n = COUNT - LOADING - 1
     assert traj.pov.shape == (n + 1, 64, 64, 3) and traj.pov.dtype == np.uint8
-    # state t is frame LOADING + t; the last state repeats the frame before it, as minerl's loader does
+    # state t is frame LOADING + t; the last state repeats the frame before it, as minerl's loader
+    # does
     np.testing.assert_array_equal(traj.pov[:n, 0, 0, 0], 10 * (LOADING + np.arange(n)))
     assert traj.pov[n, 0, 0, 0] == traj.pov[n - 1, 0, 0, 0]
     first = next(pipe.load_data("v3_real-1"))
-    assert first[0]["pov"][0, 0, 0] == 10 * LOADING and first[3]["pov"][0, 0, 0] == 10 * (LOADING + 1)
+    assert first[0]["pov"][0, 0, 0] == 10 * LOADING and first[3]["pov"][0, 0, 0] == 10 * (
+        LOADING + 1
+    )
     assert pipe.env_kwargs == {"env_id": OD}
     with pytest.raises(data.DatasetError, match="real MineRL data records no obf_key"):
         pipe.check_env_kwargs(obf_key=0)
@@ -269,7 +318,9 @@ def test_real_minerl_video_alignment(minerl_root):
 
 def test_align_frames_refuses_a_short_video():
     frames = indexed_frames("x")[: COUNT - 1]
-    with pytest.raises(data.DatasetError, match="recording.mp4: 19 frames, true_video_frame_count=20"):
+    with pytest.raises(
+        data.DatasetError, match="recording.mp4: 19 frames, true_video_frame_count=20"
+    ):
         data.align_frames(frames, 10, COUNT, "recording.mp4")
     with pytest.raises(data.DatasetError, match="30 states"):
         data.align_frames(indexed_frames("x"), 30, COUNT, "recording.mp4")
@@ -291,7 +342,9 @@ def test_default_video_reader_without_opencv_says_how_to_install(minerl_root, mo
 
 
 def test_opencv_decodes_a_real_mp4_with_minerl_alignment(minerl_root):
-    cv2 = pytest.importorskip("cv2", reason="the optional video extra (requirements-minerl.txt) is not installed")
+    cv2 = pytest.importorskip(
+        "cv2", reason="the optional video extra (requirements-minerl.txt) is not installed"
+    )
     video = str(minerl_root / OD / "v3_real-1" / "recording.mp4")
     writer = cv2.VideoWriter(video, cv2.VideoWriter_fourcc(*"mp4v"), 20, (64, 64))
     colours = [(10 * i, 255 - 10 * i, 128) for i in range(COUNT)]  # RGB
@@ -307,15 +360,18 @@ def test_opencv_decodes_a_real_mp4_with_minerl_alignment(minerl_root):
 
 # ---------------------------------------------------------------------- content, not only existence
 def _rewrite(directory: Path, record: bool, **arrays: np.ndarray) -> Path:
-    """Replace some arrays of a trajectory's rendered.npz; ``record``: update metadata.json's size and sha256
-    as a writer would (values wrong at the source), else drop them (real MineRL data records none)."""
+    """Replace some arrays of a trajectory's rendered.npz; ``record``: update metadata.json's size
+    and sha256 as a writer would (values wrong at the source), else drop them (real MineRL data
+    records none)."""
     npz = directory / "rendered.npz"
     with np.load(npz) as f:
         np.savez_compressed(npz, **{**dict(f), **arrays})
     meta = json.loads((directory / "metadata.json").read_text())
     meta.pop(data.NPZ_SHA256_KEY, None), meta.pop(data.NPZ_BYTES_KEY, None)
     if record:
-        meta.update({data.NPZ_SHA256_KEY: data.file_sha256(npz), data.NPZ_BYTES_KEY: npz.stat().st_size})
+        meta.update(
+            {data.NPZ_SHA256_KEY: data.file_sha256(npz), data.NPZ_BYTES_KEY: npz.stat().st_size}
+        )
     (directory / "metadata.json").write_text(json.dumps(meta))
     return npz
 
@@ -327,10 +383,16 @@ def test_nan_values_and_a_float_pov_are_refused_on_load(root, record):
     reward, vectors = traj.reward.copy(), traj.obs_vector.copy()
     reward[1], vectors[2, 7] = np.nan, np.inf
     npz = _rewrite(root / OD / "t2", record, reward=reward)
-    with pytest.raises(data.DatasetError, match=rf"^{npz}: 'reward' has 1 NaN or infinite values \(first in row 1\)"):
+    with pytest.raises(
+        data.DatasetError,
+        match=rf"^{npz}: 'reward' has 1 NaN or infinite values \(first in row 1\)",
+    ):
         pipe.load_trajectory("t2", include_pov=False)
     _rewrite(root / OD / "t2", record, reward=traj.reward, **{"observation$vector": vectors})
-    with pytest.raises(data.DatasetError, match=r"'observation\$vector' has 1 NaN or infinite values \(first in row 2"):
+    with pytest.raises(
+        data.DatasetError,
+        match=r"'observation\$vector' has 1 NaN or infinite values \(first in row 2",
+    ):
         pipe.transitions(["t2"])
     _rewrite(
         root / OD / "t2",
@@ -342,18 +404,28 @@ def test_nan_values_and_a_float_pov_are_refused_on_load(root, record):
     assert pipe.load_trajectory("t2", include_pov=False).reward.tolist() == traj.reward.tolist()
 
 
-def test_a_checksum_in_metadata_catches_a_flipped_bit_and_a_recorded_size_a_truncation(tiny_dataset, tmp_path):
+def test_a_checksum_in_metadata_catches_a_flipped_bit_and_a_recorded_size_a_truncation(
+    tiny_dataset, tmp_path
+):
     shutil.copytree(tiny_dataset, tmp_path / "data")
     pipe = data.make(OD, tmp_path / "data")
     name = pipe.get_trajectory_names()[1]
     npz = tmp_path / "data" / OD / name / "rendered.npz"
     meta = pipe.load_trajectory(name, include_pov=False).metadata
-    assert meta[data.NPZ_SHA256_KEY] == data.file_sha256(npz) and meta[data.NPZ_BYTES_KEY] == npz.stat().st_size
+    assert (
+        meta[data.NPZ_SHA256_KEY] == data.file_sha256(npz)
+        and meta[data.NPZ_BYTES_KEY] == npz.stat().st_size
+    )
     blob = bytearray(npz.read_bytes())
     blob[-len(blob) // 3] ^= 0x10  # a bit inside a deflated member; only some loaders would read it
     npz.write_bytes(bytes(blob))
-    for load in (lambda: pipe.load_trajectory(name, include_pov=False), lambda: pipe.transitions([name])):
-        with pytest.raises(data.DatasetError, match=rf"^{npz}: damaged \({len(blob)} bytes whose sha256"):
+    for load in (
+        lambda: pipe.load_trajectory(name, include_pov=False),
+        lambda: pipe.transitions([name]),
+    ):
+        with pytest.raises(
+            data.DatasetError, match=rf"^{npz}: damaged \({len(blob)} bytes whose sha256"
+        ):
             load()
     pipe.fingerprint()  # the size is right: only the content check can tell
     npz.write_bytes(bytes(blob[:-10]))

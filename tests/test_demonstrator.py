@@ -1,4 +1,5 @@
-"""The scripted demonstrator: its episodes are legal, replayable in the registered envs, and reproducible."""
+"""The scripted demonstrator: its episodes are legal, replayable in the registered envs, and
+reproducible."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from mineworld.demonstrator import REWARD_ITEMS, play_episode
 from mineworld.obfuscation import Obfuscator
 from mineworld.rules import WorldBatch
 
-SEED = 6  # world and skill seeds of an ObtainDiamond episode that reaches the diamond (checked below)
+# world and skill seeds of an ObtainDiamond episode that reaches the diamond (checked below)
+SEED = 6
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +50,8 @@ def test_episode_shapes_and_meta(diamond_run):
     for name, first in zip(REWARD_ITEMS, firsts):
         expected[first] += T.REWARD_VALUES[name]
     np.testing.assert_array_equal(ep.rewards["ObtainDiamond"], expected)
-    assert ep.rewards["ObtainDiamondDense"].sum() > ep.rewards["ObtainDiamond"].sum()  # repeats pay too
+    # repeats pay too
+    assert ep.rewards["ObtainDiamondDense"].sum() > ep.rewards["ObtainDiamond"].sum()
 
 
 def test_action_vectors_decode_to_the_applied_actions(diamond_run):
@@ -59,18 +62,30 @@ def test_action_vectors_decode_to_the_applied_actions(diamond_run):
     camera = np.concatenate([a.camera for a in applied])
     np.testing.assert_array_equal(decoded.keys, keys)
     for name in T.ENUMS:
-        np.testing.assert_array_equal(getattr(decoded, name), np.concatenate([getattr(a, name) for a in applied]))
-    np.testing.assert_allclose(decoded.camera, camera, atol=1e-3)  # float32 round trip through the mixing
-    for yaw in (camera[:, 1], decoded.camera[:, 1]):  # turns are unambiguous: nowhere near the threshold
-        assert not ((np.abs(yaw) > T.CAMERA_TURN_DEGREES - 1) & (np.abs(yaw) < T.CAMERA_TURN_DEGREES + 1)).any()
+        np.testing.assert_array_equal(
+            getattr(decoded, name), np.concatenate([getattr(a, name) for a in applied])
+        )
+    # float32 round trip through the mixing
+    np.testing.assert_allclose(decoded.camera, camera, atol=1e-3)
+    # turns are unambiguous: nowhere near the threshold
+    for yaw in (camera[:, 1], decoded.camera[:, 1]):
+        assert not (
+            (np.abs(yaw) > T.CAMERA_TURN_DEGREES - 1) & (np.abs(yaw) < T.CAMERA_TURN_DEGREES + 1)
+        ).any()
     assert (np.abs(camera[:, 1]) >= T.CAMERA_TURN_DEGREES).any() and keys[:, T.KEY["attack"]].any()
-    assert (decoded.craft > 0).any() and (decoded.nearbyCraft > 0).any() and (decoded.nearbySmelt > 0).any()
+    assert (
+        (decoded.craft > 0).any()
+        and (decoded.nearbyCraft > 0).any()
+        and (decoded.nearbySmelt > 0).any()
+    )
 
 
 @pytest.mark.parametrize("env_name", ["ObtainDiamond", "ObtainDiamondDense"])
 def test_replay_in_the_env_reproduces_the_episode(diamond_run, env_name):
     ep, _ = diamond_run
-    env = gymnasium.make(f"mineworld/{env_name}VectorObf-v0", obf_key=3, texture_key=5, info_state=True)
+    env = gymnasium.make(
+        f"mineworld/{env_name}VectorObf-v0", obf_key=3, texture_key=5, info_state=True
+    )
     obs, _ = env.reset(seed=SEED)
     np.testing.assert_array_equal(obs["pov"], ep.pov[0])
     np.testing.assert_array_equal(obs["vector"], ep.obs_vector[0])

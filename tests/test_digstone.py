@@ -1,5 +1,6 @@
-"""digstone.py: the LarMI loss by hand and its margin, that it can be driven to zero, and a CleanRL-like smoke
-run on the tiny real dataset (train offline, load the checkpoint, act in the box, refuse mismatches)."""
+"""digstone.py: the LarMI loss by hand and its margin, that it can be driven to zero, and a
+CleanRL-like smoke run on the tiny real dataset (train offline, load the checkpoint, act in the box,
+refuse mismatches)."""
 
 import numpy as np
 import pytest
@@ -13,7 +14,8 @@ import seihai
 
 @pytest.fixture(scope="module")
 def workdir(tiny_codebooks, tmp_path_factory):
-    """A directory with codebooks of the tiny dataset; scripts run with it as the working directory."""
+    """A directory with codebooks of the tiny dataset; scripts run with it as the working
+    directory."""
     return codebooks_in(tmp_path_factory.mktemp("digstone"), tiny_codebooks)
 
 
@@ -24,20 +26,30 @@ def flat(margin: float, n: int) -> torch.Tensor:
 
 def test_larmi_loss_hand_computed():
     q = torch.tensor([[1.0, 0.5, 0.2], [1.0, 0.5, 0.2]])
-    # row 0, a_D = 0: max(1 + 0, 0.5 + 0.8, 0.2 + 0.8) - 1 = 0.3; row 1, a_D = 1: max(1.8, 0.5, 1.0) - 0.5 = 1.3
-    assert torch.isclose(digstone.larmi_loss(q, torch.tensor([0, 1]), flat(0.8, 3)), torch.tensor(0.8))
-    assert torch.isclose(digstone.larmi_loss(q[:1], torch.tensor([0]), flat(0.8, 3)), torch.tensor(0.3))
+    # row 0, a_D = 0: max(1 + 0, 0.5 + 0.8, 0.2 + 0.8) - 1 = 0.3;
+    # row 1, a_D = 1: max(1.8, 0.5, 1.0) - 0.5 = 1.3
+    assert torch.isclose(
+        digstone.larmi_loss(q, torch.tensor([0, 1]), flat(0.8, 3)), torch.tensor(0.8)
+    )
+    assert torch.isclose(
+        digstone.larmi_loss(q[:1], torch.tensor([0]), flat(0.8, 3)), torch.tensor(0.3)
+    )
 
 
 def test_larmi_margin_behaviour():
     q = torch.tensor([[2.0, 1.0, 0.0]])
-    assert digstone.larmi_loss(q, torch.tensor([0]), flat(0.8, 3)).item() == 0.0  # a_D leads by more than the margin
-    assert torch.isclose(digstone.larmi_loss(q, torch.tensor([0]), flat(1.5, 3)), torch.tensor(0.5))  # but not by 1.5
+    # a_D leads by more than the margin
+    assert digstone.larmi_loss(q, torch.tensor([0]), flat(0.8, 3)).item() == 0.0
+    # but not by 1.5
+    assert torch.isclose(digstone.larmi_loss(q, torch.tensor([0]), flat(1.5, 3)), torch.tensor(0.5))
     assert torch.isclose(
         digstone.larmi_loss(q, torch.tensor([2]), flat(0.0, 3)), torch.tensor(2.0)
     )  # T=0: max - Q(a_D)
     equal = torch.zeros(1, 60)
-    assert torch.isclose(digstone.larmi_loss(equal, torch.tensor([7]), flat(0.8, 60)), torch.tensor(0.8))  # all tied: T
+    # all tied: T
+    assert torch.isclose(
+        digstone.larmi_loss(equal, torch.tensor([7]), flat(0.8, 60)), torch.tensor(0.8)
+    )
     q = torch.tensor([[1.0, 1.2, 0.0]], requires_grad=True)
     digstone.larmi_loss(q, torch.tensor([0]), flat(0.8, 3)).backward()
     assert q.grad.tolist() == [[-1.0, 1.0, 0.0]]  # raise a_D, lower the strongest rival only
@@ -50,12 +62,15 @@ def test_distance_margins_merge_near_duplicate_actions():
     margins = digstone.margin_matrix(codebook, 0.8, by_distance=True)
     assert margins.diagonal().tolist() == [0.0, 0.0, 0.0]
     assert margins[0, 1] < 0.02 and torch.isclose(margins[0, 2], torch.tensor(0.8))
-    # The demonstrator picks the duplicates 30% + 30% of the time and the far action 40% in one state: with the
-    # paper's flat margin, tied values are optimal (raising the pair by d costs (1 - 2 * 0.3) * d); with distance
-    # margins raising the pair lowers the expected loss, so argmax picks the behaviour seen 60% of the time.
+    # The demonstrator picks the duplicates 30% + 30% of the time and the far action 40% in one
+    # state: with the paper's flat margin, tied values are optimal (raising the pair by d costs
+    # (1 - 2 * 0.3) * d); with distance margins raising the pair lowers the expected loss, so argmax
+    # picks the behaviour seen 60% of the time.
     demo = torch.tensor([0] * 3 + [1] * 3 + [2] * 4)
     tied, pair_up = torch.zeros(10, 3), torch.tensor([[0.1, 0.1, 0.0]]).repeat(10, 1)
-    assert digstone.larmi_loss(pair_up, demo, flat(0.8, 3)) > digstone.larmi_loss(tied, demo, flat(0.8, 3))
+    assert digstone.larmi_loss(pair_up, demo, flat(0.8, 3)) > digstone.larmi_loss(
+        tied, demo, flat(0.8, 3)
+    )
     assert digstone.larmi_loss(pair_up, demo, margins) < digstone.larmi_loss(tied, demo, margins)
 
 
@@ -106,7 +121,10 @@ def test_digstone_trains_loads_acts_and_refuses_mismatch(workdir, tiny_dataset, 
         )
     )
     assert metrics["env_frames"] == 0 and metrics["n_train"] > 0 and len(metrics["history"]) == 2
-    assert metrics["eval_env_frames"] == 2 * 2 * 10 and 0 <= metrics["eval"]["digstone"]["success_rate"] <= 1
+    assert (
+        metrics["eval_env_frames"] == 2 * 2 * 10
+        and 0 <= metrics["eval"]["digstone"]["success_rate"] <= 1
+    )
     assert (workdir / "runs" / "smoke" / "digstone.json").exists()
     codebooks = seihai.load_codebooks("codebooks.npz")
     policy = digstone.load_policy("ds.pt", expect={"codebook_fingerprint": codebooks.fingerprint})
@@ -147,7 +165,9 @@ def test_policy_acts_only_among_allowed_actions():
     obs = {"pov": np.random.default_rng(0).integers(0, 256, (256, 64, 64, 3), dtype=np.uint8)}
     allowed = np.array([True, False, True, False])
     for temperature in (0.0, 1e6):
-        policy = digstone.DigStonePolicy(net, codebook, allowed, 1, "cpu", temperature=temperature, seed=0)
+        policy = digstone.DigStonePolicy(
+            net, codebook, allowed, 1, "cpu", temperature=temperature, seed=0
+        )
         chosen = policy.act(obs).argmax(axis=1)
         assert set(chosen.tolist()) <= {0, 2}
         if temperature == 0:  # the best allowed action, not the best of all

@@ -17,7 +17,15 @@ def codebook_run(tiny_dataset, tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(out)
         args = discretize.parse_args(
-            ["--data-dir", str(tiny_dataset), "--out", str(out / "codebooks.npz"), "--run-name", "smoke", *TINY_FLAGS]
+            [
+                "--data-dir",
+                str(tiny_dataset),
+                "--out",
+                str(out / "codebooks.npz"),
+                "--run-name",
+                "smoke",
+                *TINY_FLAGS,
+            ]
         )
         codebooks = discretize.train(args)
     return out, codebooks
@@ -26,7 +34,8 @@ def codebook_run(tiny_dataset, tmp_path_factory):
 def test_codebooks_shapes_and_provenance(codebook_run, tiny_dataset):
     out, codebooks = codebook_run
     loaded = seihai.load_codebooks(
-        out / "codebooks.npz", expect={"obf_key": 0, "data_fingerprint": seihai.demos_fingerprint(tiny_dataset)}
+        out / "codebooks.npz",
+        expect={"obf_key": 0, "data_fingerprint": seihai.demos_fingerprint(tiny_dataset)},
     )
     assert loaded.discrete_actions.shape == (60, 64) and loaded.meta["n_moving"] == 30
     for key in ("craft_wooden_actions", "craft_stone_actions"):
@@ -36,7 +45,10 @@ def test_codebooks_shapes_and_provenance(codebook_run, tiny_dataset):
     assert loaded.fingerprint == codebooks.fingerprint
     assert loaded.log_threshold >= 3 and loaded.stone_threshold >= 11  # the recipes' true minimums
     metrics = json.loads((out / "runs" / "smoke" / "discretize.json").read_text())
-    assert metrics["sizes"]["discrete_actions"] == 60 and metrics["log_threshold"] == loaded.log_threshold
+    assert (
+        metrics["sizes"]["discrete_actions"] == 60
+        and metrics["log_threshold"] == loaded.log_threshold
+    )
 
 
 def test_same_seed_same_codebooks(codebook_run, tiny_dataset, tmp_path, monkeypatch):
@@ -44,7 +56,15 @@ def test_same_seed_same_codebooks(codebook_run, tiny_dataset, tmp_path, monkeypa
     monkeypatch.chdir(tmp_path)
     again = discretize.train(
         discretize.parse_args(
-            ["--data-dir", str(tiny_dataset), "--out", str(tmp_path / "cb.npz"), "--run-name", "again", *TINY_FLAGS]
+            [
+                "--data-dir",
+                str(tiny_dataset),
+                "--out",
+                str(tmp_path / "cb.npz"),
+                "--run-name",
+                "again",
+                *TINY_FLAGS,
+            ]
         )
     )
     assert again.fingerprint == codebooks.fingerprint

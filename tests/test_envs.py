@@ -1,5 +1,5 @@
-"""The gymnasium surface: registration, check_env, the native vector env against single envs, autoreset with
-RecordEpisodeStatistics, reset options, seeding and fuzzing."""
+"""The gymnasium surface: registration, check_env, the native vector env against single envs,
+autoreset with RecordEpisodeStatistics, reset options, seeding and fuzzing."""
 
 from __future__ import annotations
 
@@ -27,7 +27,13 @@ RAW = "mineworld/ObtainDiamond-v0"
 def test_all_ids_registered_with_both_entry_points():
     assert set(mineworld.ENV_IDS) == {
         f"mineworld/{t}{s}-v0"
-        for t in ("Treechop", "ObtainDiamond", "ObtainDiamondDense", "ObtainIronPickaxe", "ObtainIronPickaxeDense")
+        for t in (
+            "Treechop",
+            "ObtainDiamond",
+            "ObtainDiamondDense",
+            "ObtainIronPickaxe",
+            "ObtainIronPickaxeDense",
+        )
         for s in ("", "VectorObf")
     }
     for env_id in mineworld.ENV_IDS:
@@ -43,8 +49,11 @@ def test_check_env(env_id):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env.unwrapped)
-    # MineRL's camera Box(-180, 180) and VectorObf's 1.05 bound are the spec; nothing else may be flagged.
-    assert [str(w.message) for w in caught if "symmetric and normalized" not in str(w.message)] == []
+    # MineRL's camera Box(-180, 180) and VectorObf's 1.05 bound are the spec; nothing else may be
+    # flagged.
+    assert [
+        str(w.message) for w in caught if "symmetric and normalized" not in str(w.message)
+    ] == []
 
 
 @pytest.mark.parametrize("env_id", [OBF, "mineworld/TreechopVectorObf-v0"])
@@ -61,7 +70,8 @@ def test_make_vec_is_the_native_batched_env(env_id):
     obs, reward, terminated, truncated, _ = envs.step(envs.action_space.sample())
     assert reward.shape == terminated.shape == truncated.shape == (64,)
     assert envs.observation_space.contains(obs)
-    assert len({tiles.tobytes() for tiles in envs.unwrapped.core.world.tiles}) == 64  # 64 different worlds
+    # 64 different worlds
+    assert len({tiles.tobytes() for tiles in envs.unwrapped.core.world.tiles}) == 64
 
 
 def _assert_tree_equal(a, b, where: str) -> None:
@@ -74,12 +84,15 @@ def _assert_tree_equal(a, b, where: str) -> None:
 
 
 def _row(tree, i: int):
-    return {k: _row(v, i) for k, v in tree.items()} if isinstance(tree, dict) else np.asarray(tree)[i]
+    return (
+        {k: _row(v, i) for k, v in tree.items()} if isinstance(tree, dict) else np.asarray(tree)[i]
+    )
 
 
 @pytest.mark.parametrize("env_id", [OBF, RAW])
 def test_vector_env_agrees_with_single_envs_step_for_step(env_id):
-    """Vector env i seeded seed+i == single env seeded seed+i, through several same-step autoresets."""
+    """Vector env i seeded seed+i == single env seeded seed+i, through several same-step
+    autoresets."""
     n, seed, limit = 3, 11, 15
     vec = gymnasium.make_vec(env_id, num_envs=n, max_episode_steps=limit)
     singles = [gymnasium.make(env_id, max_episode_steps=limit) for _ in range(n)]
@@ -101,17 +114,21 @@ def test_vector_env_agrees_with_single_envs_step_for_step(env_id):
                 _assert_tree_equal(vinfo["final_obs"][i], sobs, f"final_obs[{t}, {i}]")
                 sobs, _ = env.reset()  # the next world seed from the same per-env stream
             else:
-                assert "final_obs" not in vinfo or (not vinfo["_final_obs"][i] and vinfo["final_obs"][i] is None)
+                assert "final_obs" not in vinfo or (
+                    not vinfo["_final_obs"][i] and vinfo["final_obs"][i] is None
+                )
             _assert_tree_equal(_row(vobs, i), sobs, f"obs[{t}, {i}]")
     assert ends == 2 * n
 
 
 def _craft_vectors(envs, rng: np.random.Generator) -> np.ndarray:
-    """Encoded raw actions that craft planks in about half the worlds (so returns differ), else no-op."""
+    """Encoded raw actions that craft planks in about half the worlds (so returns differ), else
+    no-op."""
     n = envs.num_envs
     raw = RawActions.noop(n)
     raw.craft[:] = np.where(rng.random(n) < 0.5, T.CRAFT.index("planks"), 0)
-    return envs.unwrapped.core.obfuscator.encode_action(raw)  # a test may use the world's own encoder
+    # a test may use the world's own encoder
+    return envs.unwrapped.core.obfuscator.encode_action(raw)
 
 
 def test_record_episode_statistics_and_final_obs_under_same_step_autoreset():
@@ -127,7 +144,8 @@ def test_record_episode_statistics_and_final_obs_under_same_step_autoreset():
     )
     obs, info = envs.reset(seed=3)
     world = envs.unwrapped.core.world
-    world.steps[:] = np.arange(n)  # stagger the first episodes: env i's first episode lasts limit - i steps
+    # stagger the first episodes: env i's first episode lasts limit - i steps
+    world.steps[:] = np.arange(n)
     decode = envs.unwrapped.core.obfuscator.decode_state
     rng = np.random.default_rng(0)
     returns, lengths, crafts = np.zeros(n), np.zeros(n, dtype=int), np.zeros(n, dtype=int)
@@ -142,7 +160,9 @@ def test_record_episode_statistics_and_final_obs_under_same_step_autoreset():
         crafts += crafted
         done = terminated | truncated
         if done.any():
-            assert np.array_equal(info["_episode"], done) and np.array_equal(info["_final_obs"], done)
+            assert np.array_equal(info["_episode"], done) and np.array_equal(
+                info["_final_obs"], done
+            )
             np.testing.assert_allclose(info["episode"]["r"][done], returns[done])
             assert np.array_equal(info["episode"]["l"][done], lengths[done])
             final = decode(np.stack([o["vector"] for o in info["final_obs"][done]]))["inventory"]
@@ -161,18 +181,27 @@ def test_record_episode_statistics_and_final_obs_under_same_step_autoreset():
 
 def test_reset_options_set_the_start_inventory_and_tool():
     env = gymnasium.make(RAW)
-    obs, _ = env.reset(seed=0, options={"inventory": {"log": 3, "stone_pickaxe": 1}, "equipped": "stone_pickaxe"})
+    obs, _ = env.reset(
+        seed=0, options={"inventory": {"log": 3, "stone_pickaxe": 1}, "equipped": "stone_pickaxe"}
+    )
     assert {k: int(v) for k, v in obs["inventory"].items() if v} == {"log": 3, "stone_pickaxe": 1}
     assert obs["equipped_items"]["mainhand"]["type"] == T.HAND["stone_pickaxe"]
     assert obs["equipped_items"]["mainhand"]["maxDamage"] == 131
     obs, _ = env.reset(seed=0)  # options apply to one reset only
     assert all(int(v) == 0 for v in obs["inventory"].values())
-    for bad in ({"inventory": {"gold": 1}}, {"inventory": {"log": -1}}, {"equipped": "sword"}, {"mode": 1}):
+    for bad in (
+        {"inventory": {"gold": 1}},
+        {"inventory": {"log": -1}},
+        {"equipped": "sword"},
+        {"mode": 1},
+    ):
         with pytest.raises(ValueError):
             env.reset(options=bad)
     envs = gymnasium.make_vec(OBF, num_envs=2, info_state=True)
     _, info = envs.reset(seed=0, options={"inventory": {"planks": 5}, "equipped": "air"})
-    assert (info["inventory"][:, T.ITEM["planks"]] == 5).all() and (info["mainhand"] == T.HAND["air"]).all()
+    assert (info["inventory"][:, T.ITEM["planks"]] == 5).all() and (
+        info["mainhand"] == T.HAND["air"]
+    ).all()
 
 
 def test_raw_observation_reports_mainhand_damage():
@@ -181,7 +210,11 @@ def test_raw_observation_reports_mainhand_damage():
     env.core.world.tool_damage[0, T.HAND["wooden_pickaxe"]] = 17
     obs, *_ = env.step(env.action_space.sample() | {"equip": 0, "craft": 0})
     mainhand = obs["equipped_items"]["mainhand"]
-    assert (mainhand["type"], mainhand["damage"], mainhand["maxDamage"]) == (T.HAND["wooden_pickaxe"], 17, 59)
+    assert (mainhand["type"], mainhand["damage"], mainhand["maxDamage"]) == (
+        T.HAND["wooden_pickaxe"],
+        17,
+        59,
+    )
 
 
 def test_treechop_env_starts_with_an_iron_axe():
@@ -207,9 +240,9 @@ def test_same_seed_same_trajectory_and_different_seeds_differ():
 
 
 def test_fuzzed_action_vectors_never_crash_and_keep_the_worlds_invariants():
-    """20k seeded action vectors over 32 worlds, through autoresets: inside the box, on its corners, zeros,
-    integers, and finite values far outside it (clipped); observations stay in their space and the world's
-    state stays legal."""
+    """20k seeded action vectors over 32 worlds, through autoresets: inside the box, on its corners,
+    zeros, integers, and finite values far outside it (clipped); observations stay in their space
+    and the world's state stays legal."""
     n, steps = 32, 625
     start = {
         "log": 5,
@@ -223,7 +256,12 @@ def test_fuzzed_action_vectors_never_crash_and_keep_the_worlds_invariants():
         "wooden_pickaxe": 1,
     }  # so that random crafts and placements change something
     envs = gymnasium.make_vec(
-        OBF, num_envs=n, max_episode_steps=100, info_state=True, start_inventory=start, start_equipped="wooden_pickaxe"
+        OBF,
+        num_envs=n,
+        max_episode_steps=100,
+        info_state=True,
+        start_inventory=start,
+        start_equipped="wooden_pickaxe",
     )
     envs.reset(seed=2)
     world = envs.unwrapped.core.world
@@ -256,7 +294,9 @@ def test_out_of_box_values_are_clipped_as_minerl_takes_them():
     for _ in range(20):
         wild = rng.uniform(-4, 4, (4, 64))
         obs_a, rew_a, *_ = a.step({"vector": wild})
-        obs_b, rew_b, *_ = b.step({"vector": np.clip(wild, ACTION_LOW, ACTION_HIGH).astype(np.float32)})
+        obs_b, rew_b, *_ = b.step(
+            {"vector": np.clip(wild, ACTION_LOW, ACTION_HIGH).astype(np.float32)}
+        )
         assert np.array_equal(obs_a["pov"], obs_b["pov"]) and np.array_equal(rew_a, rew_b)
     raw = gymnasium.make(RAW)
     raw.reset(seed=0)
@@ -268,13 +308,19 @@ def test_out_of_box_values_are_clipped_as_minerl_takes_them():
 
 
 BAD_VECTORS = [  # (vector env batch of 4, what the one-line refusal names)
-    (lambda z: np.where(np.arange(64) == 5, np.nan, z), r"NaN or infinity \(first at index \[0, 5\]: nan\)"),
+    (
+        lambda z: np.where(np.arange(64) == 5, np.nan, z),
+        r"NaN or infinity \(first at index \[0, 5\]: nan\)",
+    ),
     (lambda z: np.where(np.arange(64) == 7, -np.inf, z), r"NaN or infinity .*-inf"),
     (lambda z: z.astype(np.complex64), "dtype complex64"),
     (lambda z: z.astype(bool), "dtype bool"),
     (lambda z: z.astype(np.float16), "dtype float16"),
     (lambda z: z.astype(object), "dtype object"),
-    (lambda z: z.reshape(2, 128), r"shape \(2, 128\), expected \(4, 64\) \(one row per env; nothing is reshaped\)"),
+    (
+        lambda z: z.reshape(2, 128),
+        r"shape \(2, 128\), expected \(4, 64\) \(one row per env; nothing is reshaped\)",
+    ),
     (lambda z: z.reshape(256), r"shape \(256,\), expected \(4, 64\)"),
     (lambda z: z[:, :63], r"shape \(4, 63\), expected \(4, 64\)"),
     (lambda z: z[:3], r"shape \(3, 64\), expected \(4, 64\)"),
@@ -285,7 +331,9 @@ BAD_VECTORS = [  # (vector env batch of 4, what the one-line refusal names)
 def test_malformed_action_vectors_are_refused_in_one_line(bad, message):
     envs = gymnasium.make_vec(OBF, num_envs=4)
     envs.reset(seed=0)
-    with pytest.raises(ValueError, match=rf"^action\['vector'\] (has|holds) .*{message}") as refused:
+    with pytest.raises(
+        ValueError, match=rf"^action\['vector'\] (has|holds) .*{message}"
+    ) as refused:
         envs.step({"vector": bad(np.zeros((4, 64), np.float32))})
     assert "\n" not in str(refused.value)
 
@@ -310,18 +358,25 @@ def test_raw_actions_out_of_their_spaces_are_refused():
     good = envs.action_space.sample()
     cases = [
         ({"forward": np.array([0, 2])}, r"action\['forward'\] = 2 is not one of 0..1"),
-        ({"craft": np.array([1.7, 0])}, r"action\['craft'\] = 1.7 is not one of 0..4 \(none, torch"),
+        (
+            {"craft": np.array([1.7, 0])},
+            r"action\['craft'\] = 1.7 is not one of 0..4 \(none, torch",
+        ),
         ({"equip": np.array([-1, 0])}, r"action\['equip'\] = -1 is not one of 0..7"),
         ({"camera": np.array([[0, np.nan], [0, 0]])}, r"action\['camera'\] holds NaN"),
         ({"camera": np.zeros(2)}, r"action\['camera'\] has shape \(2,\), expected \(2, 2\)"),
         ({"attack": np.ones(3, int)}, r"action\['attack'\] has shape \(3,\), expected \(2,\)"),
-        ({"craft": np.array(["planks", "plank"])}, r"action\['craft'\] = 'plank' is not one of \('none'"),
+        (
+            {"craft": np.array(["planks", "plank"])},
+            r"action\['craft'\] = 'plank' is not one of \('none'",
+        ),
         ({"craft": np.array(["planks"])}, r"action\['craft'\] has shape \(1,\), expected \(2,\)"),
     ]
     for change, message in cases:
         with pytest.raises(ValueError, match=message):
             envs.step(good | change)
-    envs.step(good | {"craft": np.array([1.0, 0.0]), "attack": np.array([True, False])})  # whole floats, bools
+    # whole floats, bools
+    envs.step(good | {"craft": np.array([1.0, 0.0]), "attack": np.array([True, False])})
     envs.step(good | {"craft": np.array(["planks", "none"])})  # MineRL's item names
 
 
@@ -350,7 +405,10 @@ def test_render_returns_the_pov():
 def test_observations_handed_out_do_not_change_with_the_world():
     envs = gymnasium.make_vec(RAW, num_envs=2)
     first, _ = envs.reset(seed=0, options={"inventory": {"log": 1}, "equipped": "air"})
-    action = envs.action_space.sample() | {"craft": np.full(2, T.CRAFT.index("planks")), "equip": np.zeros(2, int)}
+    action = envs.action_space.sample() | {
+        "craft": np.full(2, T.CRAFT.index("planks")),
+        "equip": np.zeros(2, int),
+    }
     envs.step(action)
     assert (first["inventory"]["log"] == 1).all() and (first["inventory"]["planks"] == 0).all()
     assert (first["equipped_items"]["mainhand"]["type"] == T.HAND["air"]).all()

@@ -1,6 +1,6 @@
-"""flat_bc.py on the tiny real dataset: the flat action set holds the crafting actions, the network sees the pov
-and the vector, training stops early on the validation loss, and both variants (feed-forward, GRU) load and act
-on row subsets of a batch with per-env state."""
+"""flat_bc.py on the tiny real dataset: the flat action set holds the crafting actions, the network
+sees the pov and the vector, training stops early on the validation loss, and both variants
+(feed-forward, GRU) load and act on row subsets of a batch with per-env state."""
 
 import numpy as np
 import pytest
@@ -37,7 +37,9 @@ def _obs(n: int, seed: int = 0) -> dict[str, np.ndarray]:
 
 
 @pytest.mark.parametrize("memory", ["none", "gru"])
-def test_flat_bc_trains_stops_early_loads_and_acts(memory, tiny_dataset, tiny_codebooks, tmp_path, monkeypatch):
+def test_flat_bc_trains_stops_early_loads_and_acts(
+    memory, tiny_dataset, tiny_codebooks, tmp_path, monkeypatch
+):
     monkeypatch.chdir(tmp_path)
     codebooks_in(tmp_path, tiny_codebooks)
     metrics = flat_bc.train(
@@ -68,9 +70,15 @@ def test_flat_bc_trains_stops_early_loads_and_acts(memory, tiny_dataset, tiny_co
     history = metrics["history"]
     assert 1 <= len(history) <= 3 and metrics["updates"] > 0
     best = min(range(len(history)), key=lambda e: history[e]["validation_loss"])
-    assert metrics["best_epoch"] == best and metrics["validation_loss"] == history[best]["validation_loss"]
-    assert len(history) == 3 or len(history) - 1 - best >= 1  # stopped only after `patience` epochs without gain
-    assert metrics["eval"]["episodes"] == 2 and (tmp_path / "runs" / "smoke" / "flat_bc.json").exists()
+    assert (
+        metrics["best_epoch"] == best
+        and metrics["validation_loss"] == history[best]["validation_loss"]
+    )
+    # stopped only after `patience` epochs without gain
+    assert len(history) == 3 or len(history) - 1 - best >= 1
+    assert (
+        metrics["eval"]["episodes"] == 2 and (tmp_path / "runs" / "smoke" / "flat_bc.json").exists()
+    )
     codebooks = seihai.load_codebooks("codebooks.npz")
     assert metrics["n_actions"] == len(codebooks.flat_actions) > len(codebooks.discrete_actions)
     policy = flat_bc.load_policy("bc.pt", expect={"codebook_fingerprint": codebooks.fingerprint})
@@ -84,11 +92,15 @@ def test_flat_bc_trains_stops_early_loads_and_acts(memory, tiny_dataset, tiny_co
         flat_bc.load_policy("bc.pt", expect={"codebook_fingerprint": "other"})
 
 
-def test_demo_steps_previous_action_is_the_last_label_and_a_start_token_at_each_demo(tiny_dataset, tiny_codebooks):
+def test_demo_steps_previous_action_is_the_last_label_and_a_start_token_at_each_demo(
+    tiny_dataset, tiny_codebooks
+):
     import mineworld.data
 
     actions = seihai.load_codebooks(tiny_codebooks).flat_actions
-    data = flat_bc.DemoSteps(mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=str(tiny_dataset)), actions)
+    data = flat_bc.DemoSteps(
+        mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=str(tiny_dataset)), actions
+    )
     start = len(actions)
     assert (data.prev_labels[data.starts] == start).all() and len(data.starts) == 3
     inside = np.setdiff1d(np.arange(len(data.labels)), data.starts)
@@ -105,33 +117,47 @@ def test_the_previous_action_is_an_input_kept_per_env_and_reset_by_the_mask():
         after_0 = model(frames, vectors, torch.zeros(3, 1, dtype=torch.int64))[0]
         after_start = model(frames, vectors, torch.full((3, 1), 5))[0]
     assert not torch.allclose(after_0, after_start)
-    policy = flat_bc.FlatBCPolicy(model, np.eye(5, 64, dtype=np.float32), 1, 1.0, seed=0, device="cpu")
+    policy = flat_bc.FlatBCPolicy(
+        model, np.eye(5, 64, dtype=np.float32), 1, 1.0, seed=0, device="cpu"
+    )
     chosen = policy.act(obs, np.ones(3, dtype=bool))
-    assert policy.prev_action.tolist() == chosen.argmax(axis=1).tolist()  # np.eye: the action's index
+    # np.eye: the action's index
+    assert policy.prev_action.tolist() == chosen.argmax(axis=1).tolist()
     before = policy.prev_action.clone()
     policy.act(seihai.take_rows(obs, np.array([2])), np.array([True]), env_ids=np.array([2]))
     assert policy.prev_action[:2].tolist() == before[:2].tolist()
-    fresh = flat_bc.FlatBCPolicy(model, np.eye(5, 64, dtype=np.float32), 1, 0.0, seed=0, device="cpu")
+    fresh = flat_bc.FlatBCPolicy(
+        model, np.eye(5, 64, dtype=np.float32), 1, 0.0, seed=0, device="cpu"
+    )
     fresh.act(obs, np.ones(3, dtype=bool))
     with torch.inference_mode():  # the policy's memory is made under inference mode
         fresh.prev_action[:] = 0
-    fresh.act(obs, np.array([False, True, False]))  # greedy: the reset row acts from the start token, the others
+    # greedy: the reset row acts from the start token, the others
+    fresh.act(obs, np.array([False, True, False]))
     with torch.no_grad():  # from action 0
-        greedy = [model(frames, vectors, torch.full((3, 1), prev))[0][:, 0].argmax(1) for prev in (0, 5)]
+        greedy = [
+            model(frames, vectors, torch.full((3, 1), prev))[0][:, 0].argmax(1) for prev in (0, 5)
+        ]
     assert fresh.prev_action.tolist() == [int(greedy[0][0]), int(greedy[1][1]), int(greedy[0][2])]
 
 
 def test_gru_state_is_kept_per_env_and_reset_by_the_mask():
     model = flat_bc.PolicyNetwork(1, 5, [8, 16, 16], 16, 8, "gru")
-    policy = flat_bc.FlatBCPolicy(model, np.eye(5, 64, dtype=np.float32), 1, 1.0, seed=0, device="cpu")
+    policy = flat_bc.FlatBCPolicy(
+        model, np.eye(5, 64, dtype=np.float32), 1, 1.0, seed=0, device="cpu"
+    )
     obs = _obs(4)
     policy.act(obs, np.ones(4, dtype=bool))
     state = policy.state.clone()
     assert state.shape == (4, 16) and state.abs().sum() > 0
     policy.act(seihai.take_rows(obs, np.array([1])), np.array([False]), env_ids=np.array([1]))
-    assert torch.equal(policy.state[[0, 2, 3]], state[[0, 2, 3]]) and not torch.equal(policy.state[1], state[1])
+    assert torch.equal(policy.state[[0, 2, 3]], state[[0, 2, 3]]) and not torch.equal(
+        policy.state[1], state[1]
+    )
     policy.act(seihai.take_rows(obs, np.array([3])), np.array([True]), env_ids=np.array([3]))
-    fresh = flat_bc.FlatBCPolicy(model, np.eye(5, 64, dtype=np.float32), 1, 1.0, seed=0, device="cpu")
+    fresh = flat_bc.FlatBCPolicy(
+        model, np.eye(5, 64, dtype=np.float32), 1, 1.0, seed=0, device="cpu"
+    )
     fresh.act(seihai.take_rows(obs, np.array([3])), np.array([True]))
     assert torch.allclose(policy.state[3], fresh.state[0])  # a reset row starts from the zero state
 
@@ -139,10 +165,15 @@ def test_gru_state_is_kept_per_env_and_reset_by_the_mask():
 def test_frame_stacks_never_cross_a_demo_boundary():
     data = flat_bc.DemoSteps.__new__(flat_bc.DemoSteps)
     data.frames = np.arange(5, dtype=np.uint8)[:, None, None] * np.ones((1, 64, 64), np.uint8)
-    data.lengths, data.starts, data.demo = np.array([2, 3]), np.array([0, 2]), np.array([0, 0, 1, 1, 1])
+    data.lengths, data.starts, data.demo = (
+        np.array([2, 3]),
+        np.array([0, 2]),
+        np.array([0, 0, 1, 1, 1]),
+    )
     stacks = data.stacks(np.array([0, 2, 4]), 3)[..., 0, 0]
     assert stacks.tolist() == [[0, 0, 0], [2, 2, 2], [2, 3, 4]]
-    index, first = data.streams(np.array([0, 1]), 1, 2)  # one stream: the demos end to end, whole windows each
+    # one stream: the demos end to end, whole windows each
+    index, first = data.streams(np.array([0, 1]), 1, 2)
     assert index.tolist() == [[[0, 1], [2, 3], [4, -1]]] and first.tolist() == [[True, True, False]]
     index, first = data.streams(np.array([1, 0]), 2, 2)  # two streams, padded with empty windows
     assert index.tolist() == [[[2, 3], [4, -1]], [[0, 1], [-1, -1]]] and first.tolist() == [

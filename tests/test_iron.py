@@ -1,5 +1,5 @@
-"""Past the paper (issue #13): the seven-phase split, the learned iron threshold, the phase starts' arithmetic, the
-CraftIronPickaxe and search agents, and the paper-faithful hierarchy's Table 3."""
+"""Past the paper (issue #13): the seven-phase split, the learned iron threshold, the phase starts'
+arithmetic, the CraftIronPickaxe and search agents, and the paper-faithful hierarchy's Table 3."""
 
 import numpy as np
 import pytest
@@ -15,12 +15,24 @@ from mineworld.rules import TASKS, RawActions, WorldBatch
 
 
 def iron_demo(ores_before_ingots: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """(dense, sparse, step names) of a demo after its stone tools: ``ores_before_ingots`` iron ores (dense 64 each,
-    sparse 64 the first time), smelting, the iron pickaxe (256), digging, the diamond (1024)."""
-    events = [("log", 1, 1), ("wooden_pickaxe", 8, 8), ("cobble", 16, 16), ("stone_pickaxe", 32, 32)]
+    """(dense, sparse, step names) of a demo after its stone tools: ``ores_before_ingots`` iron ores
+    (dense 64 each, sparse 64 the first time), smelting, the iron pickaxe (256), digging, the
+    diamond (1024)."""
+    events = [
+        ("log", 1, 1),
+        ("wooden_pickaxe", 8, 8),
+        ("cobble", 16, 16),
+        ("stone_pickaxe", 32, 32),
+    ]
     events += [("furnace", 32, 32), ("idle", 0, 0)]
     events += [("iron_ore", 64, 64)] + [("iron_ore", 64, 0)] * (ores_before_ingots - 1)
-    events += [("place", 0, 0), ("ingot", 128, 128), ("ingot", 128, 0), ("ingot", 128, 0), ("sticks", 16, 0)]
+    events += [
+        ("place", 0, 0),
+        ("ingot", 128, 128),
+        ("ingot", 128, 0),
+        ("ingot", 128, 0),
+        ("sticks", 16, 0),
+    ]
     events += [("iron_pickaxe", 256, 256), ("dig", 16, 0), ("diamond", 1024, 1024)]
     return (
         np.array([d for _, d, _ in events], dtype=np.float32),
@@ -32,14 +44,18 @@ def iron_demo(ores_before_ingots: int) -> tuple[np.ndarray, np.ndarray, list[str
 def test_seven_phase_division_extends_the_papers_five():
     dense, sparse, names = iron_demo(ores_before_ingots=3)
     five = seihai.division_points(dense, sparse, log_threshold=1, stone_threshold=1)
-    seven = seihai.division_points(dense, sparse, log_threshold=1, stone_threshold=1, iron_threshold=3)
+    seven = seihai.division_points(
+        dense, sparse, log_threshold=1, stone_threshold=1, iron_threshold=3
+    )
     assert five.shape == (4,) and seven.shape == (6,) and (seven[:4] == five).all()
     third_ore = len(names) - 1 - names[::-1].index("iron_ore")
-    assert seven[4] == third_ore + 1  # CraftIronPickaxe starts at the observation after the third ore
+    # CraftIronPickaxe starts at the observation after the third ore
+    assert seven[4] == third_ore + 1
     assert seven[5] == names.index("iron_pickaxe") + 1
     labels = seihai.phase_labels(seven, len(dense) + 1)
     assert labels[-1] == seihai.SEARCH_DIAMOND and labels[names.index("ingot")] == seihai.CRAFT_IRON
-    # The paper's division (iron threshold 1) starts the phase after the stone tools at the first ore.
+    # The paper's division (iron threshold 1) starts the phase after the stone tools at the first
+    # ore.
     paper = seihai.division_points(dense, sparse, 1, 1, iron_threshold=1)
     assert paper[4] == names.index("iron_ore") + 1
 
@@ -48,12 +64,14 @@ def test_iron_threshold_is_the_fewest_ores_by_the_iron_pickaxe():
     demos = [iron_demo(4)[:2], iron_demo(3)[:2]]
     never = (np.zeros(5, dtype=np.float32), np.zeros(5, dtype=np.float32))
     assert seihai.learn_iron_threshold([*demos, never]) == (3, 2)
-    assert seihai.learn_iron_threshold([never]) == (1, 0)  # no iron pickaxe anywhere: the paper's first ore
+    # no iron pickaxe anywhere: the paper's first ore
+    assert seihai.learn_iron_threshold([never]) == (1, 0)
 
 
 def test_craft_iron_start_holds_exactly_enough_for_the_iron_pickaxe():
-    """seihai.phase_starts' CraftIronPickaxe start (planks as the fuel) makes the iron pickaxe by the recipes, and
-    what is left is the SearchDiamond start: the world's rules, step by step, with raw actions."""
+    """seihai.phase_starts' CraftIronPickaxe start (planks as the fuel) makes the iron pickaxe by
+    the recipes, and what is left is the SearchDiamond start: the world's rules, step by step, with
+    raw actions."""
     starts = seihai.phase_starts(5, 11, 3)
     inventory, equipped = starts[seihai.CRAFT_IRON]
     world = WorldBatch(1, TASKS["ObtainDiamond"])
@@ -79,29 +97,58 @@ def workdir(tiny_codebooks, tmp_path_factory):
 def test_craft_iron_trains_saves_loads_and_acts(workdir, tiny_dataset, monkeypatch):
     monkeypatch.chdir(workdir)
     args = craft_iron.parse_args(
-        ["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz", "--out", "craft_iron.pt", "--epochs", "3"]
+        [
+            "--data-dir",
+            str(tiny_dataset),
+            "--codebooks",
+            "codebooks.npz",
+            "--out",
+            "craft_iron.pt",
+            "--epochs",
+            "3",
+        ]
         + ["--dp-n-init", "1", "--eval-episodes", "2", "--eval-max-steps", "20"]
     )
     metrics = craft_iron.train(args)
     assert set(metrics["eval"]) == {"craft_iron", "random_actions"}
     for result in metrics["eval"].values():
-        assert result["iron_pickaxe"]["success_rate"] <= result["iron_ingot"]["success_rate"]  # ingots come first
+        # ingots come first
+        assert result["iron_pickaxe"]["success_rate"] <= result["iron_ingot"]["success_rate"]
     codebooks = seihai.load_codebooks("codebooks.npz")
-    policy = craft_iron.load_policy("craft_iron.pt", expect={"iron_threshold": codebooks.iron_threshold})
-    obs = {"pov": np.zeros((3, 64, 64, 3), np.uint8), "vector": np.random.default_rng(0).random((3, 64), np.float32)}
+    policy = craft_iron.load_policy(
+        "craft_iron.pt", expect={"iron_threshold": codebooks.iron_threshold}
+    )
+    obs = {
+        "pov": np.zeros((3, 64, 64, 3), np.uint8),
+        "vector": np.random.default_rng(0).random((3, 64), np.float32),
+    }
     action = policy.act(obs, np.ones(3, bool), np.arange(3))
     assert action.shape == (3, 64)
-    assert all(any(np.array_equal(a, c) for c in policy.centroids) for a in action)  # within its own action set
+    # within its own action set
+    assert all(any(np.array_equal(a, c) for c in policy.centroids) for a in action)
     with pytest.raises(seihai.ArtifactMismatchError):
-        craft_iron.load_policy("craft_iron.pt", expect={"iron_threshold": codebooks.iron_threshold + 1})
+        craft_iron.load_policy(
+            "craft_iron.pt", expect={"iron_threshold": codebooks.iron_threshold + 1}
+        )
 
 
 @pytest.mark.parametrize("phase", ["RandomSearch", "SearchDiamond"])
-def test_search_ore_trains_on_its_phase_and_acts_within_its_set(phase, workdir, tiny_dataset, monkeypatch):
+def test_search_ore_trains_on_its_phase_and_acts_within_its_set(
+    phase, workdir, tiny_dataset, monkeypatch
+):
     monkeypatch.chdir(workdir)
     out = f"search_{phase}.pt"
     args = search_ore.parse_args(
-        ["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz", "--out", out, "--phase", phase]
+        [
+            "--data-dir",
+            str(tiny_dataset),
+            "--codebooks",
+            "codebooks.npz",
+            "--out",
+            out,
+            "--phase",
+            phase,
+        ]
         + ["--epochs", "1", "--channels", "4", "8", "8", "--hidden", "16", "--threads", "1"]
         + ["--eval-episodes", "2", "--eval-max-steps", "10"]
     )
@@ -114,7 +161,10 @@ def test_search_ore_trains_on_its_phase_and_acts_within_its_set(phase, workdir, 
     assert goal["success_rate"] <= goal["first_rate"]
     policy = search_ore.load_policy(out)
     rng = np.random.default_rng(1)
-    obs = {"pov": rng.integers(0, 255, (4, 64, 64, 3), dtype=np.uint8), "vector": np.zeros((4, 64), np.float32)}
+    obs = {
+        "pov": rng.integers(0, 255, (4, 64, 64, 3), dtype=np.uint8),
+        "vector": np.zeros((4, 64), np.float32),
+    }
     allowed = policy.codebook[policy.allowed]
     for reset in (np.ones(4, bool), np.zeros(4, bool)):
         action = policy.act(obs, reset, np.arange(4))
@@ -139,7 +189,9 @@ def test_search_policy_exploration_rises_per_env():
 
 def test_paper_table3_gives_randomsearch_every_item_after_the_stone_tools():
     items = [item for _, item in rh.MILESTONES]
-    milestones = np.array([items.index("iron_pickaxe"), items.index("stone_pickaxe"), items.index("diamond"), 0])
+    milestones = np.array(
+        [items.index("iron_pickaxe"), items.index("stone_pickaxe"), items.index("diamond"), 0]
+    )
     scores = rh.MILESTONE_SCORES[milestones].astype(float)
     paper = rh.table3(milestones, scores, paper=True)
     extended = rh.table3(milestones, scores)
@@ -147,5 +199,61 @@ def test_paper_table3_gives_randomsearch_every_item_after_the_stone_tools():
     assert [a["agent"] for a in extended["agents"]] == list(seihai.PHASES)
     assert {r["agent"] for r in paper["rows"][9:]} == {"RandomSearch"}
     rate = {a["agent"]: a["rate"] for a in extended["agents"]}
-    assert rate["RandomSearch"] == 0.5 and rate["CraftIronPickaxe"] == 0.5 and rate["SearchDiamond"] == 0.25
+    assert (
+        rate["RandomSearch"] == 0.5
+        and rate["CraftIronPickaxe"] == 0.5
+        and rate["SearchDiamond"] == 0.25
+    )
     assert paper["mean_score"] == extended["mean_score"]
+
+
+class _Always:
+    """A scheduler that always picks ``phase``."""
+
+    def __init__(self, phase: int):
+        self.phase = phase
+
+    def predict(self, obs):
+        return np.full(len(obs["vector"]), self.phase)
+
+
+class _Marker:
+    """An agent whose action vector is its phase index (so a test can read which agent acted)."""
+
+    def __init__(self, phase: int):
+        self.phase = phase
+
+    def act(self, obs, reset_mask=None, env_ids=None):
+        return np.full((len(obs["vector"]), 64), float(self.phase), dtype=np.float32)
+
+
+def test_gated_hierarchy_caps_the_scheduler_by_the_rewards_paid():
+    agents = [_Marker(p) for p in range(len(seihai.PHASES))]
+    obs = {"pov": np.zeros((3, 64, 64, 3), np.uint8), "vector": np.zeros((3, 64), np.float32)}
+    gated = rh.Hierarchy(_Always(seihai.SEARCH_DIAMOND), agents, gated=True)
+    rows = np.arange(3)
+    # nothing paid yet
+    assert (gated.act(obs, np.ones(3, bool), rows)[:, 0] == seihai.CHOP_TREE).all()
+    paid = {
+        "log": 1,
+        "planks": 2,
+        "stick": 4,
+        "wooden_pickaxe": 8,
+        "cobblestone": 16,
+        "stone_pickaxe": 32,
+    }
+    gated.observe_reward(np.array([sum(paid.values()), 1.0, 0.0], np.float32), rows)
+    assert gated.act(obs, np.zeros(3, bool), rows)[:, 0].tolist() == [
+        seihai.CRAFT_STONE,
+        seihai.CRAFT_WOODEN,
+        0,
+    ]
+    # the furnace and the first iron ore
+    gated.observe_reward(np.array([32 + 64, 0.0, 0.0], np.float32), rows)
+    assert gated.act(obs, np.zeros(3, bool), rows)[0, 0] == seihai.CRAFT_IRON
+    gated.observe_reward(np.array([128 + 256, 0.0, 0.0], np.float32), rows)
+    assert gated.act(obs, np.zeros(3, bool), rows)[0, 0] == seihai.SEARCH_DIAMOND
+    # a new episode: unpaid
+    assert gated.act(obs, np.array([True, False, False]), rows)[:, 0].tolist() == [0, 1, 0]
+    ungated = rh.Hierarchy(_Always(seihai.SEARCH_DIAMOND), agents)
+    assert (ungated.act(obs, np.ones(3, bool), rows)[:, 0] == seihai.SEARCH_DIAMOND).all()

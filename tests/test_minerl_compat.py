@@ -1,5 +1,5 @@
-"""make_env / make_vec_env for both worlds, and the gymnasium adapter of minerl's old gym API, tested against a
-stand-in old-gym env with MineRL's exact VectorObf spaces."""
+"""make_env / make_vec_env for both worlds, and the gymnasium adapter of minerl's old gym API,
+tested against a stand-in old-gym env with MineRL's exact VectorObf spaces."""
 
 from __future__ import annotations
 
@@ -39,9 +39,10 @@ class OldEnum:
 
 
 class OldGymVectorObf:
-    """Old gym API: ``seed(s)``, ``reset() -> obs``, ``step -> obs, reward, done, info``; ends after ``limit``
-    steps as a time-out (``TimeLimit.truncated``) unless an action's first entry is > 1 (a terminal state).
-    Observations come as float64 vectors, as minerl's may. obs["vector"][0] is the seed, [1] the step."""
+    """Old gym API: ``seed(s)``, ``reset() -> obs``, ``step -> obs, reward, done, info``; ends after
+    ``limit`` steps as a time-out (``TimeLimit.truncated``) unless an action's first entry is > 1 (a
+    terminal state). Observations come as float64 vectors, as minerl's may. obs["vector"][0] is the
+    seed, [1] the step."""
 
     observation_space = OldDict(
         {
@@ -49,7 +50,9 @@ class OldGymVectorObf:
             "vector": OldBox(-1.2000000476837158, 1.2000000476837158, (64,), np.float32),
         }
     )
-    action_space = OldDict({"vector": OldBox(-1.0499999523162842, 1.0499999523162842, (64,), np.float32)})
+    action_space = OldDict(
+        {"vector": OldBox(-1.0499999523162842, 1.0499999523162842, (64,), np.float32)}
+    )
 
     def __init__(self, limit=3):
         self.limit, self.seeded, self.t, self.closed = limit, 0, 0, False
@@ -89,7 +92,9 @@ def test_spaces_convert_to_mineworlds_vectorobf_spaces():
             assert ours[key].shape == theirs[key].shape and ours[key].dtype == theirs[key].dtype
             np.testing.assert_allclose(ours[key].low, theirs[key].low)
             np.testing.assert_allclose(ours[key].high, theirs[key].high)
-    assert convert_space(OldDict({"n": type("D", (), {"n": 4})()}))["n"] == gymnasium.spaces.Discrete(4)
+    assert convert_space(OldDict({"n": type("D", (), {"n": 4})()}))[
+        "n"
+    ] == gymnasium.spaces.Discrete(4)
     with pytest.raises(TypeError, match="Enum"):
         convert_space(OldEnum("none", "log"))
 
@@ -99,7 +104,12 @@ def test_adapter_speaks_gymnasium():
     inner = OldGymVectorObf(limit=3)
     env = OldGymAdapter(inner)
     obs, info = env.reset(seed=7)
-    assert inner.seeded == 7 and info == {} and obs["vector"].dtype == np.float32 and obs in env.observation_space
+    assert (
+        inner.seeded == 7
+        and info == {}
+        and obs["vector"].dtype == np.float32
+        and obs in env.observation_space
+    )
     noop = {"vector": np.zeros(64, np.float32)}
     assert env.step(noop)[1:4] == (0.5, False, False)
     env.step(noop)
@@ -122,16 +132,21 @@ def test_make_env_and_make_vec_env_build_mineworld_envs():
     assert isinstance(vec, MineVectorEnv) and vec.num_envs == 3
     assert vec.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
     first, _ = vec.reset(seed=5)
-    again, _ = make_vec_env("mineworld/ObtainDiamondVectorObf-v0", 3, obf_key=2, texture_key=1).reset(seed=5)
+    again, _ = make_vec_env(
+        "mineworld/ObtainDiamondVectorObf-v0", 3, obf_key=2, texture_key=1
+    ).reset(seed=5)
     np.testing.assert_array_equal(first["vector"], again["vector"])
 
 
 @pytest.mark.skipif(HAS_MINERL, reason="minerl is installed")
 def test_minerl_ids_without_minerl_say_so():
-    with pytest.raises(ModuleNotFoundError, match="needs the minerl package.*mineworld/ObtainDiamondVectorObf-v0"):
+    with pytest.raises(
+        ModuleNotFoundError, match="needs the minerl package.*mineworld/ObtainDiamondVectorObf-v0"
+    ):
         make_env(MINERL_ID)
     with pytest.raises(
-        ModuleNotFoundError, match="mineworld has no counterpart of it; its envs are .*mineworld/TreechopVectorObf-v0"
+        ModuleNotFoundError,
+        match="mineworld has no counterpart of it; its envs are .*mineworld/TreechopVectorObf-v0",
     ):
         make_env("MineRLNavigateDense-v0")
     with pytest.raises(TypeError, match="takes no kwargs"):
@@ -144,7 +159,8 @@ def test_minerl_ids_go_through_the_adapter(monkeypatch):
     vec = make_vec_env(MINERL_ID, 2)
     try:
         obs, _ = vec.reset(seed=10)
-        np.testing.assert_allclose(obs["vector"][:, 0], [0.10, 0.11])  # env i is seeded with seed + i
+        # env i is seeded with seed + i
+        np.testing.assert_allclose(obs["vector"][:, 0], [0.10, 0.11])
         noop = {"vector": np.zeros((2, 64), np.float32)}
         vec.step(noop)
         obs, reward, terminated, truncated, info = vec.step(noop)
@@ -158,10 +174,18 @@ def test_minerl_ids_go_through_the_adapter(monkeypatch):
 
 
 def test_make_data_vec_env_matches_the_data(monkeypatch):
-    mineworld_data = {"env_id": "mineworld/ObtainDiamondVectorObf-v0", "obf_key": 3, "texture_key": 1}
+    mineworld_data = {
+        "env_id": "mineworld/ObtainDiamondVectorObf-v0",
+        "obf_key": 3,
+        "texture_key": 1,
+    }
     minerl_data = {"env_id": MINERL_ID}  # real MineRL data records no keys
     env = minerl_compat.make_data_vec_env(
-        "mineworld/ObtainDiamondVectorObf-v0", 2, mineworld_data, max_episode_steps=7, start_inventory={"log": 2}
+        "mineworld/ObtainDiamondVectorObf-v0",
+        2,
+        mineworld_data,
+        max_episode_steps=7,
+        start_inventory={"log": 2},
     )
     assert isinstance(env, MineVectorEnv) and env.core.obfuscator.obf_key == 3
     with pytest.raises(ValueError, match="does not match the data.*use a mineworld env id"):

@@ -27,7 +27,9 @@ def assert_same_action(a: RawActions, b: RawActions, camera_atol: float = 1e-3) 
 
 def assert_valid_action(a: RawActions, n: int) -> None:
     assert a.keys.shape == (n, len(T.KEYS)) and a.keys.dtype == bool
-    assert a.camera.shape == (n, 2) and np.isfinite(a.camera).all() and (np.abs(a.camera) <= 180).all()
+    assert (
+        a.camera.shape == (n, 2) and np.isfinite(a.camera).all() and (np.abs(a.camera) <= 180).all()
+    )
     for name, values in T.ENUMS.items():
         v = getattr(a, name)
         assert v.shape == (n,) and ((v >= 0) & (v < len(values))).all(), name
@@ -36,7 +38,8 @@ def assert_valid_action(a: RawActions, n: int) -> None:
 def test_action_round_trip_and_bounds():
     obf, rng = Obfuscator(0), np.random.default_rng(0)
     raw = random_raw(rng, 2000)
-    raw.camera[:4] = [[-180, 180], [180, -180], [0, 0], [14.999, 15.0]]  # extremes and the turn threshold
+    # extremes and the turn threshold
+    raw.camera[:4] = [[-180, 180], [180, -180], [0, 0], [14.999, 15.0]]
     vectors = obf.encode_action(raw)
     assert vectors.shape == (2000, 64) and vectors.dtype == np.float32
     assert (vectors >= ACTION_LOW).all() and (vectors <= ACTION_HIGH).all()
@@ -47,18 +50,23 @@ def test_action_round_trip_and_bounds():
 
 def test_noop_round_trips():
     obf = Obfuscator(5)
-    assert_same_action(obf.decode_action(obf.encode_action(RawActions.noop(3))), RawActions.noop(3), 1e-4)
+    assert_same_action(
+        obf.decode_action(obf.encode_action(RawActions.noop(3))), RawActions.noop(3), 1e-4
+    )
 
 
 def test_decoder_is_total_on_the_whole_box():
     obf, rng = Obfuscator(1), np.random.default_rng(1)
     uniform = rng.uniform(ACTION_LOW, ACTION_HIGH, (4000, 64))
     corners = rng.choice([ACTION_LOW, ACTION_HIGH], (1000, 64))
-    edges = np.concatenate([np.zeros((1, 64)), np.full((1, 64), ACTION_HIGH), np.full((1, 64), ACTION_LOW)])
+    edges = np.concatenate(
+        [np.zeros((1, 64)), np.full((1, 64), ACTION_HIGH), np.full((1, 64), ACTION_LOW)]
+    )
     outside = rng.normal(0, 10, (500, 64))  # out-of-box vectors are clipped, not rejected
     for vectors in (uniform, corners, edges, outside):
         assert_valid_action(obf.decode_action(vectors.astype(np.float32)), len(vectors))
-    # Random vectors reach every value of every enum, both states of every key, and both turn directions.
+    # Random vectors reach every value of every enum, both states of every key, and both turn
+    # directions.
     decoded = obf.decode_action(uniform.astype(np.float32))
     for name, values in T.ENUMS.items():
         assert set(np.unique(getattr(decoded, name))) == set(range(len(values))), name
@@ -96,9 +104,11 @@ def test_state_round_trip_and_bounds():
     state = obf.decode_state(vectors)
     small = inventory <= 64
     assert np.array_equal(
-        state["inventory"][small[:, : T.N_INVENTORY]], inventory[:, : T.N_INVENTORY][small[:, : T.N_INVENTORY]]
+        state["inventory"][small[:, : T.N_INVENTORY]],
+        inventory[:, : T.N_INVENTORY][small[:, : T.N_INVENTORY]],
     )
-    np.testing.assert_allclose(state["inventory"], inventory[:, : T.N_INVENTORY], rtol=2e-3)  # big stacks
+    # big stacks
+    np.testing.assert_allclose(state["inventory"], inventory[:, : T.N_INVENTORY], rtol=2e-3)
     assert np.array_equal(state["mainhand"], mainhand)
     assert np.array_equal(state["damage"], damage)
     assert np.array_equal(state["maxDamage"], T.MAX_DAMAGE[mainhand])
@@ -124,8 +134,18 @@ def test_texture_key_remaps_the_palette_but_not_the_layout():
     assert frames0.shape == frames1.shape == (4, 64, 64, 3)
     assert (frames0 != frames1).any(axis=-1).mean() > 0.5
     # Same scene, same layout: compare which of the 81 screen tiles look alike under each palette.
-    tile0 = frames0[:, :63, :63].reshape(4, 9, 7, 9, 7, 3).transpose(0, 1, 3, 2, 4, 5).reshape(4, 81, -1)
-    tile1 = frames1[:, :63, :63].reshape(4, 9, 7, 9, 7, 3).transpose(0, 1, 3, 2, 4, 5).reshape(4, 81, -1)
+    tile0 = (
+        frames0[:, :63, :63]
+        .reshape(4, 9, 7, 9, 7, 3)
+        .transpose(0, 1, 3, 2, 4, 5)
+        .reshape(4, 81, -1)
+    )
+    tile1 = (
+        frames1[:, :63, :63]
+        .reshape(4, 9, 7, 9, 7, 3)
+        .transpose(0, 1, 3, 2, 4, 5)
+        .reshape(4, 81, -1)
+    )
     same0 = (tile0[:, :, None] == tile0[:, None]).all(-1)
     same1 = (tile1[:, :, None] == tile1[:, None]).all(-1)
     assert np.array_equal(same0, same1)  # equal tiles stay equal and distinct ones distinct

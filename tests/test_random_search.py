@@ -1,5 +1,6 @@
-"""random_search.py: the rising exploration threshold, the mixing at its two ends, and a smoke run on a tiny
-DigStone checkpoint (save, load, act in the box, refuse a changed DigStone or another codebook)."""
+"""random_search.py: the rising exploration threshold, the mixing at its two ends, and a smoke run
+on a tiny DigStone checkpoint (save, load, act in the box, refuse a changed DigStone or another
+codebook)."""
 
 import numpy as np
 import pytest
@@ -51,7 +52,10 @@ def _obs(batch: int) -> dict:
 
 
 def test_exploration_threshold_rises_linearly_to_one():
-    assert np.allclose(random_search.exploration_threshold(np.array([0, 50, 100, 500]), 0.2, 100), [0.2, 0.6, 1.0, 1.0])
+    assert np.allclose(
+        random_search.exploration_threshold(np.array([0, 50, 100, 500]), 0.2, 100),
+        [0.2, 0.6, 1.0, 1.0],
+    )
 
 
 def test_mixing_at_the_two_ends(workdir, monkeypatch):
@@ -59,12 +63,15 @@ def test_mixing_at_the_two_ends(workdir, monkeypatch):
     dig = digstone.load_policy("ds.pt")
     every = np.ones(60, dtype=bool)
     greedy = dig.act(_obs(64))
-    never = random_search.RandomSearchPolicy(digstone.load_policy("ds.pt"), every, 0.0, 10**9, seed=0)
+    never = random_search.RandomSearchPolicy(
+        digstone.load_policy("ds.pt"), every, 0.0, 10**9, seed=0
+    )
     assert np.array_equal(never.act(_obs(64)), greedy)
     always = random_search.RandomSearchPolicy(digstone.load_policy("ds.pt"), every, 1.0, 1, seed=0)
     random_actions = always.act(_obs(64))
     assert not np.array_equal(random_actions, greedy)
-    assert len({a.tobytes() for a in random_actions}) > 10  # uniform over 60 actions, not one repeated
+    # uniform over 60 actions, not one repeated
+    assert len({a.tobytes() for a in random_actions}) > 10
     rising = random_search.RandomSearchPolicy(digstone.load_policy("ds.pt"), every, 0.0, 4, seed=0)
     for _ in range(5):
         rising.act(_obs(8))
@@ -80,7 +87,9 @@ def test_both_halves_act_within_the_phase_action_set(workdir, monkeypatch):
     phase = np.zeros(60, dtype=bool)
     phase[np.flatnonzero(dig.allowed)[:2]] = True  # two of DigStone's actions ...
     phase[np.flatnonzero(~dig.allowed)[:3]] = True  # ... and three it never takes
-    index = lambda actions: {int(np.flatnonzero((codebook == a).all(1))[0]) for a in actions}  # noqa: E731
+    index = lambda actions: {  # noqa: E731
+        int(np.flatnonzero((codebook == a).all(1))[0]) for a in actions
+    }
     random_half = random_search.RandomSearchPolicy(dig, phase, 1.0, 1, seed=0)
     assert index(random_half.act(_obs(256))) == set(np.flatnonzero(phase).tolist())
     dig_half = random_search.RandomSearchPolicy(dig, phase, 0.0, 10**9, seed=0)
@@ -109,9 +118,15 @@ def test_random_search_saves_loads_acts_and_refuses_mismatch(workdir, tiny_datas
             ]
         )
     )
-    assert metrics["env_frames"] == 0 and set(metrics["eval"]) == {"random_search", "digstone_only", "random_actions"}
+    assert metrics["env_frames"] == 0 and set(metrics["eval"]) == {
+        "random_search",
+        "digstone_only",
+        "random_actions",
+    }
     codebooks = seihai.load_codebooks("codebooks.npz")
-    policy = random_search.load_policy("rs.pt", expect={"codebook_fingerprint": codebooks.fingerprint})
+    policy = random_search.load_policy(
+        "rs.pt", expect={"codebook_fingerprint": codebooks.fingerprint}
+    )
     actions = policy.act(_obs(4))
     assert actions.shape == (4, 64) and np.abs(actions).max() <= 1.05
     assert all(any(np.array_equal(a, c) for c in codebooks.discrete_actions) for a in actions)

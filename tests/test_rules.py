@@ -1,7 +1,7 @@
 """The game's rules one by one, on small hand-edited scenes stepped through ``WorldBatch.step``.
 
-Expected numbers (recipe yields, reward values, episode lengths) are written out from the spec (issue #2) rather
-than read from ``mineworld.items``, so a wrong table fails here.
+Expected numbers (recipe yields, reward values, episode lengths) are written out from the spec
+(issue #2) rather than read from ``mineworld.items``, so a wrong table fails here.
 """
 
 from __future__ import annotations
@@ -19,9 +19,11 @@ NORTH, EAST, SOUTH, WEST = range(4)
 B = T.BLOCK
 
 
-def scene(task: str = "ObtainDiamond", n: int = 1, max_episode_steps: int | None = None) -> WorldBatch:
-    """Worlds reset from seeds 0..n-1, then a 9x9 grass clearing around the agent at the map centre, facing
-    north, with an empty inventory and an empty hand."""
+def scene(
+    task: str = "ObtainDiamond", n: int = 1, max_episode_steps: int | None = None
+) -> WorldBatch:
+    """Worlds reset from seeds 0..n-1, then a 9x9 grass clearing around the agent at the map centre,
+    facing north, with an empty inventory and an empty hand."""
     spec = TASKS[task]
     if max_episode_steps is not None:
         spec = dataclasses.replace(spec, max_episode_steps=max_episode_steps)
@@ -39,7 +41,8 @@ def scene(task: str = "ObtainDiamond", n: int = 1, max_episode_steps: int | None
 
 
 def act(n: int = 1, yaw: float = 0.0, pitch: float = 0.0, **kw) -> RawActions:
-    """Raw actions for n worlds: keys by name (``attack=True``), enums by value name (``craft="planks"``)."""
+    """Raw actions for n worlds: keys by name (``attack=True``), enums by value name
+    (``craft="planks"``)."""
     a = RawActions.noop(n)
     a.camera[:] = (pitch, yaw)
     for name, value in kw.items():
@@ -75,7 +78,7 @@ def attack(world: WorldBatch, steps: int) -> np.ndarray:
     return np.array([world.step(act(attack=True))[0][0] for _ in range(steps)])
 
 
-# ---------------------------------------------------------------------------------------------- movement
+# ------------------------------------------------------------------------------------- movement
 def test_camera_yaw_turns_ninety_degrees_past_threshold_and_pitch_is_accepted():
     world = scene()
     for yaw, pitch, expected in [
@@ -154,13 +157,27 @@ def test_walking_into_lava_kills_and_terminates_but_sneaking_stops_at_the_edge()
     assert world.dead[0] and terminated[0] and not truncated[0]
 
 
-# ---------------------------------------------------------------------------------------------- mining
-# Spec: trees by hand (any tool helps, axes most); stone and coal need a wooden pickaxe or better, iron ore a
-# stone pickaxe, diamond an iron pickaxe.
+# ------------------------------------------------------------------------------------- mining
+# Spec: trees by hand (any tool helps, axes most); stone and coal need a wooden pickaxe or better,
+# iron ore a stone pickaxe, diamond an iron pickaxe.
 REQUIRED_PICK = {"stone": 1, "coal_ore": 1, "iron_ore": 2, "diamond_ore": 3}
 PICK_TIER = {"wooden_pickaxe": 1, "stone_pickaxe": 2, "iron_pickaxe": 3}
-DROPS = {"stone": "cobblestone", "coal_ore": "coal", "iron_ore": "iron_ore", "diamond_ore": "diamond"}
-HANDS = ("none", "air", "wooden_axe", "wooden_pickaxe", "stone_axe", "stone_pickaxe", "iron_axe", "iron_pickaxe")
+DROPS = {
+    "stone": "cobblestone",
+    "coal_ore": "coal",
+    "iron_ore": "iron_ore",
+    "diamond_ore": "diamond",
+}
+HANDS = (
+    "none",
+    "air",
+    "wooden_axe",
+    "wooden_pickaxe",
+    "stone_axe",
+    "stone_pickaxe",
+    "iron_axe",
+    "iron_pickaxe",
+)
 
 
 def equipped(hand: str, task: str = "ObtainDiamond") -> WorldBatch:
@@ -191,9 +208,15 @@ def test_ores_and_stone_need_the_right_pickaxe(block, hand):
 
 def test_better_tools_mine_faster():
     for block in REQUIRED_PICK:
-        hits = [T.BREAK_HITS[B[block], T.HAND[p]] for p in PICK_TIER if PICK_TIER[p] >= REQUIRED_PICK[block]]
+        hits = [
+            T.BREAK_HITS[B[block], T.HAND[p]]
+            for p in PICK_TIER
+            if PICK_TIER[p] >= REQUIRED_PICK[block]
+        ]
         assert hits == sorted(hits, reverse=True) and (len(hits) == 1 or hits[0] > hits[-1]), block
-    tree = [T.BREAK_HITS[B["tree"], T.HAND[h]] for h in ("air", "wooden_axe", "stone_axe", "iron_axe")]
+    tree = [
+        T.BREAK_HITS[B["tree"], T.HAND[h]] for h in ("air", "wooden_axe", "stone_axe", "iron_axe")
+    ]
     assert tree == sorted(tree, reverse=True) and tree[0] > tree[-1]
 
 
@@ -271,7 +294,11 @@ def test_tools_wear_out_with_minecraft_durability():
     world.tool_damage[0, hand] = 58
     set_front(world, "stone")
     attack(world, hits)
-    assert inv(world)["wooden_pickaxe"] == 1 and world.mainhand[0] == hand and world.tool_damage[0, hand] == 0
+    assert (
+        inv(world)["wooden_pickaxe"] == 1
+        and world.mainhand[0] == hand
+        and world.tool_damage[0, hand] == 0
+    )
 
 
 def test_equip_needs_the_tool_and_air_empties_the_hand():
@@ -287,7 +314,7 @@ def test_equip_needs_the_tool_and_air_empties_the_hand():
     assert world.mainhand[0] == T.HAND["air"]
 
 
-# ---------------------------------------------------------------------------------------------- recipes
+# ------------------------------------------------------------------------------------- recipes
 @pytest.mark.parametrize(
     "option,before,after",
     [
@@ -349,7 +376,8 @@ def test_nearby_craft_furnace_from_eight_cobblestone():
     [
         ({"iron_ore": 1, "coal": 1}, {"iron_ingot": 1}),
         ({"iron_ore": 1, "planks": 1}, {"iron_ingot": 1}),  # planks are fuel too
-        ({"iron_ore": 1, "coal": 1, "planks": 1}, {"iron_ingot": 1, "planks": 1}),  # coal is burnt first
+        # coal is burnt first
+        ({"iron_ore": 1, "coal": 1, "planks": 1}, {"iron_ingot": 1, "planks": 1}),
         ({"iron_ore": 1}, {"iron_ore": 1}),  # no fuel
         ({"coal": 1, "planks": 1}, {"coal": 1, "planks": 1}),  # no ore
     ],
@@ -374,7 +402,7 @@ def test_smelt_coal_from_a_log():
     assert inv(world) == {"coal": 1}
 
 
-# ---------------------------------------------------------------------------------------------- placing
+# ------------------------------------------------------------------------------------- placing
 def test_place_puts_the_block_on_the_faced_tile():
     for option in ("dirt", "stone", "cobblestone", "crafting_table", "furnace", "torch"):
         world = scene()
@@ -402,7 +430,7 @@ def test_place_falls_back_to_the_first_free_neighbour():
     assert world.tiles[0, y + 1, x] == B["crafting_table"] and inv(world) == {"crafting_table": 2}
 
 
-# ---------------------------------------------------------------------------------------------- rewards
+# ------------------------------------------------------------------------------------- rewards
 VALUES = {
     "log": 1,
     "planks": 2,
@@ -420,7 +448,8 @@ VALUES = {
 
 
 def speedrun(task: str) -> list[tuple[str, float, bool]]:
-    """Play the whole tech tree in a hand-made scene; per step (what was done, reward, terminated)."""
+    """Play the whole tech tree in a hand-made scene; per step (what was done, reward,
+    terminated)."""
     world = scene(task)
     steps: list[tuple[str, float, bool]] = []
 
@@ -475,7 +504,8 @@ def test_sparse_reward_pays_each_item_once_and_the_full_tech_tree_scores_1571():
     paid = [r for r in rewards if r]
     assert sorted(paid) == sorted(VALUES.values())  # each item's value exactly once
     assert sum(rewards) == 1571 == T.MAX_SCORE
-    assert [t for *_, t in steps] == [False] * (len(steps) - 1) + [True]  # the diamond ends the episode
+    # the diamond ends the episode
+    assert [t for *_, t in steps] == [False] * (len(steps) - 1) + [True]
     label, reward, _ = steps[-1]
     assert label == "diamond_ore" and reward == 1024
 
@@ -534,9 +564,13 @@ def test_treechop_pays_one_per_log_and_ends_at_64_logs():
     assert ends == [False] * (2 * hits - 1) + [True]
 
 
-# ---------------------------------------------------------------------------------------------- episode ends
+# ------------------------------------------------------------------------------------- episode ends
 def test_episode_lengths_from_the_spec():
-    assert TASKS["ObtainDiamond"].max_episode_steps == 6000 == TASKS["ObtainDiamondDense"].max_episode_steps
+    assert (
+        TASKS["ObtainDiamond"].max_episode_steps
+        == 6000
+        == TASKS["ObtainDiamondDense"].max_episode_steps
+    )
 
 
 def test_truncation_at_max_episode_steps_and_termination_wins_ties():
@@ -557,7 +591,7 @@ def test_truncation_at_max_episode_steps_and_termination_wins_ties():
     assert terminated[0] and not truncated[0] and world.steps[0] == 5
 
 
-# ---------------------------------------------------------------------------------------------- worlds
+# ------------------------------------------------------------------------------------- worlds
 def test_worldgen_is_seeded_and_every_world_has_the_tech_tree():
     params = WorldParams()
     a, b = generate(7, params), generate(7, params)
@@ -598,9 +632,9 @@ def random_actions(rng: np.random.Generator, n: int) -> RawActions:
 
 
 def test_fuzzed_actions_keep_invariants():
-    """Random raw actions with a rich start inventory: counts stay in range, agents stand on walkable tiles,
-    tools held are owned, and the sparse reward pays each item at most once (its total is the value of what
-    was newly obtained)."""
+    """Random raw actions with a rich start inventory: counts stay in range, agents stand on
+    walkable tiles, tools held are owned, and the sparse reward pays each item at most once (its
+    total is the value of what was newly obtained)."""
     n, rng = 16, np.random.default_rng(1)
     world = WorldBatch(n, TASKS["ObtainDiamond"])
     start = {
@@ -636,7 +670,8 @@ def test_block_rules_are_named_records_compiled_into_the_tables():
     from mineworld.items import BLOCK, BLOCK_RULES, BREAK_HITS, DROP, HAND, ITEM, LEAVES, WALKABLE
 
     rules = {b.name: b for b in BLOCK_RULES}
-    assert BREAK_HITS[BLOCK["tree"], HAND["none"]] == rules["tree"].hits["any"] == 6  # "any": every other hand
+    # "any": every other hand
+    assert BREAK_HITS[BLOCK["tree"], HAND["none"]] == rules["tree"].hits["any"] == 6
     assert BREAK_HITS[BLOCK["tree"], HAND["stone_axe"]] == 3
     assert (
         BREAK_HITS[BLOCK["iron_ore"], HAND["wooden_pickaxe"]]
@@ -645,6 +680,7 @@ def test_block_rules_are_named_records_compiled_into_the_tables():
     )
     assert (BREAK_HITS[BLOCK["bedrock"]] == 0).all() and DROP[BLOCK["bedrock"]] == -1
     assert DROP[BLOCK["stone"]] == ITEM["cobblestone"] and LEAVES[BLOCK["stone"]] == BLOCK["path"]
-    for i, block in enumerate(BLOCK_RULES):  # a block that can be broken drops something and leaves something else
+    # a block that can be broken drops something and leaves something else
+    for i, block in enumerate(BLOCK_RULES):
         assert bool(block.hits) == (DROP[i] >= 0) == (LEAVES[i] != i), block.name
         assert WALKABLE[i] == block.walkable

@@ -1,5 +1,6 @@
-"""run_hierarchy.py: milestones read from sparse rewards, Table 3 arithmetic, and the whole pipeline end to end
-on the tiny dataset (quick sizes): it makes every artifact, plays, and a second run reuses them."""
+"""run_hierarchy.py: milestones read from sparse rewards, Table 3 arithmetic, and the whole pipeline
+end to end on the tiny dataset (quick sizes): it makes every artifact, plays, and a second run
+reuses them."""
 
 import importlib.util
 import json
@@ -13,7 +14,11 @@ import video
 
 
 def _milestone(*step_rewards: float) -> tuple[str, int]:
-    counts = rh.reward_counts(np.array(step_rewards, dtype=np.float32)).reshape(-1, len(rh.REWARD_BITS)).sum(0)
+    counts = (
+        rh.reward_counts(np.array(step_rewards, dtype=np.float32))
+        .reshape(-1, len(rh.REWARD_BITS))
+        .sum(0)
+    )
     return rh.MILESTONES[int(rh.milestone_index(counts))][1], int(counts @ rh.REWARD_BITS)
 
 
@@ -25,31 +30,38 @@ def test_milestones_from_sparse_rewards():
     assert _milestone() == ("none", 0)
     assert _milestone(0, 0) == ("none", 0)
     assert _milestone(1, 0, 2) == ("planks", 3)
-    assert _milestone(1, 2, 4) == ("stick", 7)  # one 4: the stick by the paper's convention, whichever it was
+    # one 4: the stick by the paper's convention, whichever it was
+    assert _milestone(1, 2, 4) == ("stick", 7)
     assert _milestone(1, 2, 4, 0, 4) == ("crafting_table", 11)
     assert _milestone(1, 2, 4, 4, 8, 16, 32) == ("stone_pickaxe", 67)
     assert _milestone(1, 2, 4, 4, 8, 16, 32, 32) == ("furnace", 99)
     assert _milestone(1, 2, 4, 4, 8, 16, 32, 32, 64) == ("iron_ore", 163)
-    # Off the paper's chain: iron ore without the furnace still ends at iron ore, with its true score.
+    # Off the paper's chain: iron ore without the furnace still ends at iron ore, with its true
+    # score.
     assert _milestone(1, 2, 4, 4, 8, 16, 32, 64) == ("iron_ore", 131)
-    assert _milestone(3) == ("planks", 3)  # two first-time items in one step are both read off the bits
+    # two first-time items in one step are both read off the bits
+    assert _milestone(3) == ("planks", 3)
 
 
 def test_table3_arithmetic_on_the_papers_episodes():
-    # The paper's Table 3 episode counts (they add up to 199, not the 200 evaluated; its rates use 200).
+    # The paper's Table 3 episode counts (they add up to 199, not the 200 evaluated; its rates use
+    # 200).
     ending = [72, 11, 15, 3, 6, 20, 9, 2, 47, 14, 0, 0, 0]
     milestones = np.repeat(np.arange(len(ending)), ending)
     scores = rh.MILESTONE_SCORES[milestones]
     table = rh.table3(milestones, scores, paper=True)  # the paper's five agents
     assert [r["episodes"] for r in table["rows"]] == ending and table["episodes"] == 199
     rates = [a["rate"] for a in table["agents"]]
-    reaching = [127, 92, 72, 63, 14]  # episodes at or past log, wooden pickaxe, cobblestone, stone pickaxe, iron ore
+    # episodes at or past log, wooden pickaxe, cobblestone, stone pickaxe, iron ore
+    reaching = [127, 92, 72, 63, 14]
     assert rates == pytest.approx([n / 199 for n in reaching])
     conditional = [a["conditional_rate"] for a in table["agents"]]
     assert conditional == pytest.approx([rates[0]] + [rates[i] / rates[i - 1] for i in range(1, 5)])
     assert table["mean_score"] == pytest.approx(7907 / 199)
     assert table["score_se"] == pytest.approx(scores.std(ddof=1) / np.sqrt(199))
-    assert table["score_distribution"]["99"] == 47 and sum(table["score_distribution"].values()) == 199
+    assert (
+        table["score_distribution"]["99"] == 47 and sum(table["score_distribution"].values()) == 199
+    )
     text = rh.format_table3(table)
     assert "64.0%" not in text and "63.8%" in text and "39.73 +-" in text  # 127 / 199, 7907 / 199
 
@@ -91,8 +103,11 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         assert sum(table["score_distribution"].values()) == 4
         assert table["seed"] == rh.seihai.EVAL_WORLDS["tuning"]  # the default evaluation worlds
         milestones, scores = np.array(table["milestones"]), np.array(table["scores"])
-        # Every episode's milestone needs at least the rewards of its item and is no further than its score.
-        assert np.all(rh.MILESTONE_SCORES[milestones] <= np.maximum(scores, rh.MILESTONE_SCORES[milestones]))
+        # Every episode's milestone needs at least the rewards of its item and is no further than
+        # its score.
+        assert np.all(
+            rh.MILESTONE_SCORES[milestones] <= np.maximum(scores, rh.MILESTONE_SCORES[milestones])
+        )
         assert np.all((milestones == 0) == (scores == 0))
         rates = [a["rate"] for a in table["agents"]]
         assert all(a >= b for a, b in zip(rates, rates[1:]))
@@ -108,16 +123,23 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     seihai_steps = written["per_seed"]["1"]["SEIHAI"]
     assert sum(seihai_steps["agent_steps"].values()) == seihai_steps["env_steps"] > 0
 
-    filming = importlib.util.find_spec("PIL") is not None  # videos need the optional requirements-viz.txt
+    # videos need the optional requirements-viz.txt
+    filming = importlib.util.find_spec("PIL") is not None
     again = rh.main(rh.parse_args(flags + ["--capture-video"] * filming))
-    assert [s["stage"] for s in again["stages"]] == ["evaluate SEIHAI (seed 1)"] + ["film SEIHAI (seed 1)"] * filming
+    assert [s["stage"] for s in again["stages"]] == ["evaluate SEIHAI (seed 1)"] + [
+        "film SEIHAI (seed 1)"
+    ] * filming
     again_seihai = again["per_seed"]["1"]["SEIHAI"]
-    assert again_seihai["scores"] == written["per_seed"]["1"]["SEIHAI"]["scores"]  # seeded, filmed or not
+    # seeded, filmed or not
+    assert again_seihai["scores"] == written["per_seed"]["1"]["SEIHAI"]["scores"]
     if filming:
         assert [v["frames"] for v in again_seihai["videos"]] == [101] * 3  # 100 steps and the start
-        videos = tmp_path / "videos" / rh.seed_pipeline(rh.parse_args(flags), 1).run_prefix / "hierarchy"
+        videos = (
+            tmp_path / "videos" / rh.seed_pipeline(rh.parse_args(flags), 1).run_prefix / "hierarchy"
+        )
         assert all(
-            Path(v["path"]).resolve().parent == videos and Path(v["strip"]).exists() for v in again_seihai["videos"]
+            Path(v["path"]).resolve().parent == videos and Path(v["strip"]).exists()
+            for v in again_seihai["videos"]
         )
         # video.py films the same artifacts from a phase's start, without the pipeline.
         filmed = video.main(
@@ -140,13 +162,15 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
 
 
 def test_interquartile_mean_trims_a_quarter_from_each_end():
-    assert rh.interquartile_mean(np.array([0, 1, 2, 3, 4, 5, 6, 100])) == pytest.approx(3.5)  # mean of 2..5
+    # mean of 2..5
+    assert rh.interquartile_mean(np.array([0, 1, 2, 3, 4, 5, 6, 100])) == pytest.approx(3.5)
     assert rh.interquartile_mean(np.array([7.0])) == 7.0
 
 
 def test_two_level_bootstrap_holds_the_seed_to_seed_spread():
     rng = np.random.default_rng(0)
-    # Three seeds whose episodes agree within a seed but not across seeds: the interval must span the seeds.
+    # Three seeds whose episodes agree within a seed but not across seeds: the interval must span
+    # the seeds.
     per_seed = [np.full(100, 10.0), np.full(100, 20.0), np.full(100, 30.0)]
     low, high = rh.bootstrap_ci(per_seed, np.mean, 2000, rng)
     assert low < 15 and high > 25
@@ -156,7 +180,9 @@ def test_two_level_bootstrap_holds_the_seed_to_seed_spread():
 
 def test_summary_of_two_seeds():
     def result(scores):
-        milestones = rh.milestone_index(np.stack([rh.reward_counts(np.array([s], np.float32))[0] for s in scores]))
+        milestones = rh.milestone_index(
+            np.stack([rh.reward_counts(np.array([s], np.float32))[0] for s in scores])
+        )
         return {
             **rh.table3(milestones, np.array(scores)),
             "scores": scores,
@@ -232,25 +258,42 @@ def test_jobs_run_as_ray_tasks(tiny_dataset, tmp_path, monkeypatch):
     assert [r["training_seed"] for r in results] == [1, 2]
     assert all(r["episodes"] == 2 and len(r["scores"]) == 2 for r in results)
     args.ray_address = None  # the same jobs in this process: seeded, so the same episodes
-    assert [r["scores"] for r in rh.run_jobs(args, [(1, "random"), (2, "random")])] == [r["scores"] for r in results]
+    assert [r["scores"] for r in rh.run_jobs(args, [(1, "random"), (2, "random")])] == [
+        r["scores"] for r in results
+    ]
 
 
 def test_threads_reach_every_script_that_takes_them():
-    """--workers N jobs of --threads T must not each train at the scripts' default threads (oversubscribed cores
-    stall torch); every script in THREADED has the flag, and the others do not."""
+    """--workers N jobs of --threads T must not each train at the scripts' default threads
+    (oversubscribed cores stall torch); every script in THREADED has the flag, and the others do
+    not."""
     pipeline = rh.seed_pipeline(rh.parse_args(["--threads", "1"]), seed=1)
     for component in (*rh.AGENTS, rh.SCHEDULER, rh.CODEBOOKS, *rh.BASELINES.values()):
         flags = pipeline.flags(component)
         takes = hasattr(component.script.parse_args([]), "threads")
         assert (component.module in rh.THREADED) == takes, component.module
         if takes:
-            assert flags[flags.index("--threads") + 1] == "1" and component.script.parse_args(flags).threads == 1
+            assert (
+                flags[flags.index("--threads") + 1] == "1"
+                and component.script.parse_args(flags).threads == 1
+            )
 
 
 def test_methods_evaluates_only_those_and_needs_no_seihai(tiny_dataset, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    flags = ["--quick", "--data-dir", str(tiny_dataset), "--artifacts", str(tmp_path / "artifacts"), "--episodes", "2"]
-    result = rh.main(rh.parse_args([*flags, "--max-steps", "20", "--methods", "random", "--seeds", "1", "2"]))
+    flags = [
+        "--quick",
+        "--data-dir",
+        str(tiny_dataset),
+        "--artifacts",
+        str(tmp_path / "artifacts"),
+        "--episodes",
+        "2",
+    ]
+    result = rh.main(
+        rh.parse_args([*flags, "--max-steps", "20", "--methods", "random", "--seeds", "1", "2"])
+    )
     assert set(result["summary"]) == {"random"} and set(result["per_seed"]) == {"1", "2"}
     assert all(set(per) == {"random"} for per in result["per_seed"].values())
-    assert not (tmp_path / "artifacts" / "seed1" / "choptree.pt").exists()  # nothing else was trained
+    # nothing else was trained
+    assert not (tmp_path / "artifacts" / "seed1" / "choptree.pt").exists()

@@ -1,4 +1,5 @@
-"""Unit tests of seihai.py: phase division on synthetic rewards with known answers, codebook and artifact I/O."""
+"""Unit tests of seihai.py: phase division on synthetic rewards with known answers, codebook and
+artifact I/O."""
 
 import argparse
 
@@ -8,9 +9,11 @@ import pytest
 import seihai
 
 
-def synthetic_demo(logs: int, cobble: int, extra_sticks: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
-    """(dense, sparse, expected) of a scripted demo: chop ``logs``, craft planks x3, table, sticks, wooden
-    pickaxe, dig ``cobble``, stone pickaxe, furnace, iron ore, then idle."""
+def synthetic_demo(
+    logs: int, cobble: int, extra_sticks: bool = False
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(dense, sparse, expected) of a scripted demo: chop ``logs``, craft planks x3, table, sticks,
+    wooden pickaxe, dig ``cobble``, stone pickaxe, furnace, iron ore, then idle."""
     events = [("log", 1, 1)] + [("log", 1, 0)] * (logs - 1)
     events += [
         ("planks", 8, 2),
@@ -26,7 +29,13 @@ def synthetic_demo(logs: int, cobble: int, extra_sticks: bool = False) -> tuple[
     events += [("cobble", 16, 16)] + [("cobble", 16, 0)] * (cobble - 1)
     if extra_sticks:
         events.insert(3, ("log_and_planks", 9, 0))
-    events += [("stone_pickaxe", 32, 32), ("idle", 0, 0), ("furnace", 32, 32), ("iron_ore", 64, 64), ("idle", 0, 0)]
+    events += [
+        ("stone_pickaxe", 32, 32),
+        ("idle", 0, 0),
+        ("furnace", 32, 32),
+        ("iron_ore", 64, 64),
+        ("idle", 0, 0),
+    ]
     dense = np.array([d for _, d, _ in events], dtype=np.float32)
     sparse = np.array([s for _, _, s in events], dtype=np.float32)
     names = [n for n, _, _ in events]
@@ -37,11 +46,13 @@ def test_division_points_known_answer():
     dense, sparse, info = synthetic_demo(logs=4, cobble=11)
     names = info["names"]
     points = seihai.division_points(dense, sparse, log_threshold=3, stone_threshold=11)
-    # Observation i follows step i-1: the third log is step 2, so CraftWoodenPickaxe starts at observation 3.
+    # Observation i follows step i-1: the third log is step 2, so CraftWoodenPickaxe starts at
+    # observation 3.
     assert points[0] == 3
     assert points[1] == names.index("wooden_pickaxe") + 1
     last_cobble = len(names) - 1 - names[::-1].index("cobble")
-    assert points[2] == last_cobble + 1  # the 11th cobblestone; the earlier 16 (sticks) is not counted
+    # the 11th cobblestone; the earlier 16 (sticks) is not counted
+    assert points[2] == last_cobble + 1
     assert points[3] == names.index("furnace") + 1
     labels = seihai.phase_labels(points, len(dense) + 1)
     assert labels[0] == seihai.CHOP_TREE and labels[-1] == seihai.RANDOM_SEARCH
@@ -59,8 +70,8 @@ def test_division_points_unreached_and_monotone():
     dense, sparse, _ = synthetic_demo(logs=3, cobble=5)
     points = seihai.division_points(dense, sparse, log_threshold=3, stone_threshold=11)
     n_obs = len(dense) + 1
-    # 5 cobblestones never reach 11, so DigStone lasts to the end: the stone tools made anyway do not start
-    # CraftStonePickaxe before DigStone has ended (points stay ordered).
+    # 5 cobblestones never reach 11, so DigStone lasts to the end: the stone tools made anyway do
+    # not start CraftStonePickaxe before DigStone has ended (points stay ordered).
     assert points[2] == n_obs and points[3] == n_obs
     nothing = np.zeros(10, dtype=np.float32)
     assert seihai.division_points(nothing, nothing, 3, 11).tolist() == [11, 11, 11, 11]
@@ -117,14 +128,18 @@ def test_artifact_roundtrip_and_refusal(tmp_path):
     meta = seihai.provenance("craft_wooden.py", args, obf_key=1, codebook_fingerprint="x")
     path = tmp_path / "a.pt"
     seihai.save_artifact(path, {"weights": np.arange(3)}, meta)
-    payload, loaded = seihai.load_artifact(path, expect={"codebook_fingerprint": "x"}, script="craft_wooden.py")
+    payload, loaded = seihai.load_artifact(
+        path, expect={"codebook_fingerprint": "x"}, script="craft_wooden.py"
+    )
     assert payload["weights"].tolist() == [0, 1, 2] and loaded["flags"] == {"seed": 3, "lr": 0.1}
     with pytest.raises(seihai.ArtifactMismatchError, match="codebook_fingerprint"):
         seihai.load_artifact(path, expect={"codebook_fingerprint": "y"})
     with pytest.raises(seihai.ArtifactMismatchError, match="script"):
         seihai.load_artifact(path, script="scheduler.py")
     assert seihai.load_artifact(path, payload_keys=("weights",))[0]["weights"].tolist() == [0, 1, 2]
-    with pytest.raises(seihai.ArtifactMismatchError, match=r"lacks \['allowed'\].*older craft_wooden.py"):
+    with pytest.raises(
+        seihai.ArtifactMismatchError, match=r"lacks \['allowed'\].*older craft_wooden.py"
+    ):
         seihai.load_artifact(path, payload_keys=("weights", "allowed"))
 
 
@@ -152,7 +167,9 @@ def _true_points(inventory: np.ndarray, log_threshold: int, stone_threshold: int
     from mineworld.items import INVENTORY_ITEMS
 
     col = {name: INVENTORY_ITEMS.index(name) for name in INVENTORY_ITEMS}
-    gained = np.vstack([np.zeros((1, inventory.shape[1]), np.int64), np.maximum(np.diff(inventory, axis=0), 0)])
+    gained = np.vstack(
+        [np.zeros((1, inventory.shape[1]), np.int64), np.maximum(np.diff(inventory, axis=0), 0)]
+    )
     collected = np.cumsum(gained, axis=0)
     held_ever = np.maximum.accumulate(inventory > 0, axis=0)
     n = len(inventory)
@@ -162,7 +179,9 @@ def _true_points(inventory: np.ndarray, log_threshold: int, stone_threshold: int
         return int(hit[0]) if hit.size else n
 
     wooden = first(held_ever[:, col["wooden_pickaxe"]])
-    cobble_since = collected[:, col["cobblestone"]] - (collected[wooden, col["cobblestone"]] if wooden < n else 0)
+    cobble_since = collected[:, col["cobblestone"]] - (
+        collected[wooden, col["cobblestone"]] if wooden < n else 0
+    )
     points = [
         first(collected[:, col["log"]] >= log_threshold),
         wooden,
@@ -188,22 +207,35 @@ def test_division_points_match_the_true_inventory(tiny_dataset):
         inventory = decoder.decode_state(vectors)["inventory"]
         expected = _true_points(inventory, thresholds.log_threshold, thresholds.stone_threshold)
         got = seihai.division_points(
-            demos.dense_rewards[i], demos.sparse_rewards[i], thresholds.log_threshold, thresholds.stone_threshold
+            demos.dense_rewards[i],
+            demos.sparse_rewards[i],
+            thresholds.log_threshold,
+            thresholds.stone_threshold,
         )
-        # A batch of sticks crafted after the wooden pickaxe is also a dense 16, counted as a cobblestone (the
-        # documented ambiguity): the stone points are exact only in demos without one.
+        # A batch of sticks crafted after the wooden pickaxe is also a dense 16, counted as a
+        # cobblestone (the documented ambiguity): the stone points are exact only in demos without
+        # one.
         sticks = INVENTORY_ITEMS.index("stick")
-        recrafted = (np.diff(inventory[expected[1] :, sticks]) > 0).any() if expected[1] < len(inventory) else False
+        recrafted = (
+            (np.diff(inventory[expected[1] :, sticks]) > 0).any()
+            if expected[1] < len(inventory)
+            else False
+        )
         compared = 2 if recrafted else 4
         assert got.tolist()[:compared] == expected[:compared], name
         done = expected[3]
-        if done < len(inventory):  # the threshold is learned from the demos that made both stone tools
-            true_logs.append(np.maximum(np.diff(inventory[: done + 1, INVENTORY_ITEMS.index("log")]), 0).sum())
+        # the threshold is learned from the demos that made both stone tools
+        if done < len(inventory):
+            true_logs.append(
+                np.maximum(np.diff(inventory[: done + 1, INVENTORY_ITEMS.index("log")]), 0).sum()
+            )
     assert thresholds.log_threshold == min(true_logs)
 
 
 @pytest.mark.parametrize("shift", [0.5, -1.0])
-def test_demo_rewards_that_are_not_item_values_are_refused_naming_the_file(tiny_dataset, tmp_path, shift):
+def test_demo_rewards_that_are_not_item_values_are_refused_naming_the_file(
+    tiny_dataset, tmp_path, shift
+):
     import json
     import shutil
 
@@ -215,10 +247,17 @@ def test_demo_rewards_that_are_not_item_values_are_refused_naming_the_file(tiny_
     npz = directory / data.NPZ_FILE
     with np.load(npz) as f:
         arrays = dict(f)
-    arrays["reward"] = arrays["reward"] + np.float32(shift) * (np.arange(len(arrays["reward"])) == 4)
+    arrays["reward"] = arrays["reward"] + np.float32(shift) * (
+        np.arange(len(arrays["reward"])) == 4
+    )
     np.savez(npz, **arrays)
     meta = json.loads((directory / data.METADATA_FILE).read_text())
-    meta.update({data.NPZ_SHA256_KEY: data.file_sha256(npz), data.NPZ_BYTES_KEY: npz.stat().st_size})
-    (directory / data.METADATA_FILE).write_text(json.dumps(meta))  # as a writer with a bug would record it
-    with pytest.raises(data.DatasetError, match=rf"^{npz}: reward .* at step 4 is not a whole number >= 0"):
+    meta.update(
+        {data.NPZ_SHA256_KEY: data.file_sha256(npz), data.NPZ_BYTES_KEY: npz.stat().st_size}
+    )
+    # as a writer with a bug would record it
+    (directory / data.METADATA_FILE).write_text(json.dumps(meta))
+    with pytest.raises(
+        data.DatasetError, match=rf"^{npz}: reward .* at step 4 is not a whole number >= 0"
+    ):
         seihai.load_demos(str(tmp_path / "data"))
