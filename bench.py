@@ -92,6 +92,8 @@ NO_LIMIT = {
     "online check",
     "scheduler": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its "
     "check",
+    "scheduler_seven": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos "
+    "and its check",
     "scheduler_paper": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos "
     "and its check",
     "craft_iron": "no limit: a Dirichlet-process mixture and a 64-64 MLP trained for seconds; the "

@@ -8,16 +8,19 @@ printing each stage and its wall time, then plays ``--episodes`` vectorized, see
 episodes in which the scheduler picks the agent of every env at every step, and prints Table 3 for
 this run.
 
-Two hierarchies (``--methods``): ``SEIHAI`` (the default) has seven agents, the paper's five and two
-past it (issue #13): RandomSearch until the learned iron threshold of iron ores, then
-CraftIronPickaxe (craft_iron.py) until the iron pickaxe, then SearchDiamond (search_ore.py --phase
-SearchDiamond). ``SEIHAI (paper)`` is the paper's own: its five agents, and RandomSearch with the
-exploration threshold at one after the first iron ore (its scheduler divides the demos there,
-scheduler.py --iron-threshold 1); its Table 3 has the paper's rows.
+Three hierarchies (``--methods``). ``SEIHAI`` (the default, the best measured) is the paper's five
+agents with RandomSearch's threshold rising to the end of the episode. ``SEIHAI (paper)`` is the
+paper's own last step: RandomSearch with the exploration threshold at one after the first iron ore
+(its scheduler divides the demos there, scheduler.py --phases 7 --iron-threshold 1); both have the
+paper's Table 3 rows. ``SEIHAI (7 agents)`` goes past the paper (issue #13): RandomSearch until the
+learned iron threshold of iron ores, then CraftIronPickaxe (craft_iron.py) until the iron pickaxe,
+then SearchDiamond (search_ore.py --phase SearchDiamond), its scheduler capped by the rewards paid
+(``--gate``).
 
-``--compare`` adds SEIHAI (paper) and the baselines, each trained on the same data: uniformly random
-actions, flat behaviour cloning (feed-forward and with a GRU) and flat SQIL, each one policy for the
-whole task that acts over every phase's actions and sees the pov and the observation vector.
+``--compare`` adds the other two hierarchies and the baselines, each trained on the same data:
+uniformly random actions, flat behaviour cloning (feed-forward and with a GRU) and flat SQIL, each
+one policy for the whole task that acts over every phase's actions and sees the pov and the
+observation vector.
 ``--seeds`` trains and evaluates every method once per training seed (jobs run here, in
 ``--workers`` processes or as Ray tasks) and prints per method the mean score over seeds and the
 interquartile mean over all episodes, each with a 95% bootstrap interval. Evaluation worlds are
@@ -36,12 +39,12 @@ codebooks (every artifact records what made it), so changing the dataset rebuild
 downstream of it.
 
     python run_hierarchy.py                       # default pipeline, Table 3 of 200 episodes
-    python run_hierarchy.py --methods "SEIHAI (paper)"
-        # the paper's five agents, threshold one after iron ore
+    python run_hierarchy.py --methods "SEIHAI (paper)" "SEIHAI (7 agents)"
+        # the paper's last step (threshold one after iron ore); past the paper
     python run_hierarchy.py --quick
         # tiny sizes into data_quick/ and artifacts_quick/, minutes
     python run_hierarchy.py --compare
-        # random, flat BC, flat BC (GRU), flat SQIL and both hierarchies
+        # random, flat BC, flat BC (GRU), flat SQIL and the three hierarchies
     python run_hierarchy.py --compare --seeds 1 2 3 --eval-seed reporting   # the README's headline
 """
 
@@ -422,10 +425,17 @@ RANDOM_SEARCH_AT_ONE = Component(
     flags=("--start-threshold", "1", "--eval-episodes", "0"),
 )
 PAPER_SCHEDULER = Component(
-    "scheduler", "scheduler_paper.pt", ("--eval-episodes", "0"), flags=("--iron-threshold", "1")
+    "scheduler",
+    "scheduler_paper.pt",
+    ("--eval-episodes", "0"),
+    flags=("--phases", "7", "--iron-threshold", "1"),
 )
-# Past the paper (issue #13, "SEIHAI"): RandomSearch until the learned iron threshold of iron ores,
-# then the smelting and crafting agent, then the diamond search trained on its phase's demos.
+# Past the paper (issue #13, "SEIHAI (7 agents)"): RandomSearch until the learned iron threshold of
+# iron ores, then the smelting and crafting agent, then the diamond search trained on its phase's
+# demos; its scheduler is capped by the rewards paid (Hierarchy's gate).
+SEVEN_SCHEDULER = Component(
+    "scheduler", "scheduler_seven.pt", ("--eval-episodes", "0"), flags=("--phases", "7")
+)
 EXTENDED_AGENTS = (
     *PAPER_AGENTS,
     Component("craft_iron", "craft_iron.pt", ("--eval-episodes", "0")),
@@ -436,14 +446,18 @@ EXTENDED_AGENTS = (
         flags=("--phase", "SearchDiamond"),
     ),
 )
+# SEIHAI, the default and the best measured (README): the paper's five agents, RandomSearch's
+# threshold rising to the end of the episode.
 HIERARCHIES = {
     "SEIHAI (paper)": (
         PAPER_AGENTS + (RANDOM_SEARCH_AT_ONE, RANDOM_SEARCH_AT_ONE),
         PAPER_SCHEDULER,
     ),
-    "SEIHAI": (EXTENDED_AGENTS, SCHEDULER),
+    "SEIHAI (7 agents)": (EXTENDED_AGENTS, SEVEN_SCHEDULER),
+    "SEIHAI": (PAPER_AGENTS, SCHEDULER),
 }
-AGENTS = EXTENDED_AGENTS  # the default hierarchy's agents in PHASES order
+AGENTS = PAPER_AGENTS  # the default hierarchy's agents in PHASES order
+GATED = "SEIHAI (7 agents)"  # the hierarchy whose scheduler is capped by the rewards (--gate)
 # The flat baselines: one policy for the whole task over every phase's actions (crafting included),
 # seeing the pov and the observation vector (flat_bc.py; choptree.py's SQIL without the hierarchy).
 FLAT_BC_QUICK_FLAGS = ("--max-epochs", "1", "--eval-episodes", "0")
@@ -471,7 +485,15 @@ FLAT_SQIL = Component(
     minerl_flags=CHOPTREE_MINERL_FLAGS,
 )
 # --compare's methods in the order they are printed; the hierarchies last.
-METHODS = ("random", "flat BC", "flat BC (GRU)", "flat SQIL", "SEIHAI (paper)", "SEIHAI")
+METHODS = (
+    "random",
+    "flat BC",
+    "flat BC (GRU)",
+    "flat SQIL",
+    "SEIHAI (paper)",
+    "SEIHAI (7 agents)",
+    "SEIHAI",
+)
 BASELINES = {"flat BC": FLAT_BC, "flat BC (GRU)": FLAT_BC_GRU, "flat SQIL": FLAT_SQIL}
 # Every component script by module name, so that the dependencies are imports a reader and a tool
 # can see.
@@ -609,6 +631,8 @@ class Pipeline:
                 flags[flags.index("--iron-threshold") + 1] if "--iron-threshold" in flags else None
             )
             expect["iron_threshold"] = codebooks.iron_threshold if given is None else int(given)
+            if component.module == "scheduler" and "--phases" not in flags:
+                expect["iron_threshold"] = None  # the paper's five phases: no iron division
         try:
             # the script's own loader: it knows every reason to refuse its file
             self.load(component, expect)
@@ -794,7 +818,7 @@ def run_job(
     if method in HIERARCHIES:
         agents, schedule = HIERARCHIES[method]
         metas = {c.name: pipeline.ensure(c, codebooks) for c in (*agents, schedule)}
-        gated = args.gate and method == "SEIHAI"
+        gated = args.gate and method == GATED
         policy = Hierarchy(pipeline.load(schedule), [pipeline.load(c) for c in agents], gated)
         frames = {name: env_frames(meta) for name, meta in metas.items()}
         extra["env_frames"] = {**frames, "total": sum(frames.values())}
@@ -816,7 +840,7 @@ def run_job(
             policy, args.env_id, env_kwargs, args.episodes, args.max_steps, args.eval_seed
         ),
     )
-    if method == "SEIHAI (paper)":  # its Table 3 has the paper's five agents
+    if method in HIERARCHIES and method != GATED:  # their Table 3 has the paper's five agents
         result.update(table3(result["milestones"], result["scores"], paper=True))
     if method in HIERARCHIES:
         result["agent_steps"] = dict(zip(seihai.PHASES, policy.phase_steps.tolist()))
@@ -835,7 +859,9 @@ def run_job(
                 args.eval_seed,
                 Path("videos")
                 / pipeline.run_prefix
-                / ("hierarchy_paper" if method == "SEIHAI (paper)" else "hierarchy"),
+                / {"SEIHAI (paper)": "hierarchy_paper", GATED: "hierarchy_seven"}.get(
+                    method, "hierarchy"
+                ),
             ),
         )
     return {**result, **extra, "training_seed": seed, "stages": pipeline.stages}

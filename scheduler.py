@@ -4,10 +4,10 @@ to run.
 Each ObtainDiamond demo is split into phases at its division points (seihai.division_points, from
 the dense and sparse rewards, with the thresholds discretize.py learned), and every observation is
 labelled with its phase. A fully connected network (two hidden layers of 64) learns
-observation -> phase. Past the paper (issue #13), the split has seven phases: the paper's five, then
-CraftIronPickaxe once the learned iron threshold of iron ores is held and SearchDiamond once the
-iron pickaxe is made. ``--iron-threshold 1`` splits at the first iron ore instead, where the paper's
-RandomSearch turns fully random (run_hierarchy.py --paper-faithful).
+observation -> phase. Past the paper (issue #13), ``--phases 7`` splits the demos into seven: the
+paper's five, then CraftIronPickaxe once the learned iron threshold of iron ores is held and
+SearchDiamond once the iron pickaxe is made; ``--iron-threshold 1`` splits at the first iron ore
+instead, where the paper's RandomSearch turns fully random (run_hierarchy.py's "SEIHAI (paper)").
 
 Input: the observation vector only. Every division point is defined by the inventory (logs
 collected, wooden pickaxe made, cobblestones collected, stone pickaxe and furnace made), which the
@@ -71,11 +71,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="metrics go to runs/<run_name>/ (default: scheduler__<seed>__<time>__<pid>-<n>)",
     )
     parser.add_argument(
+        "--phases",
+        type=int,
+        choices=(5, 7),
+        default=5,
+        help="the paper's five phases (RandomSearch to the end), or seven: past the paper, "
+        "CraftIronPickaxe and SearchDiamond after the iron threshold",
+    )
+    parser.add_argument(
         "--iron-threshold",
         type=cli.positive_int,
         default=None,
-        help="iron ores that end the RandomSearch phase (default: the one the codebooks learned; "
-        "1: the paper's division, at the first iron ore)",
+        help="with --phases 7: iron ores that end the RandomSearch phase (default: the one the "
+        "codebooks learned; 1: the paper's division, at the first iron ore)",
     )
     parser.add_argument(
         "--hidden", type=cli.positive_int, default=64, help="width of each of the two hidden layers"
@@ -121,9 +129,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 class PhaseClassifier(nn.Module):
-    """Observation vector (64) -> logits over the seven phases."""
+    """Observation vector (64) -> logits over the phases (the paper's five, or seven)."""
 
-    def __init__(self, hidden: int = 64, n_phases: int = len(seihai.PHASES)):
+    def __init__(self, hidden: int = 64, n_phases: int = len(seihai.PAPER_PHASES)):
         super().__init__()
         self.net = nn.Sequential(
             nn.Linear(64, hidden),
@@ -165,12 +173,16 @@ def load_policy(
     """Load a trained scheduler; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what
     made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
-    if "iron_threshold" not in meta:
+    # Schedulers from before issue #13 have the five phases and no "phases" flag.
+    n_phases = meta["flags"].get("phases", len(seihai.PAPER_PHASES))
+    model = PhaseClassifier(meta["flags"]["hidden"], n_phases).to(device)
+    try:
+        model.load_state_dict(payload["model"])
+    except RuntimeError as err:  # e.g. seven outputs saved by a version that had no --phases flag
         raise seihai.ArtifactMismatchError(
-            f"{path} predates the seven phases (issue #13); rerun scheduler.py"
-        )
-    model = PhaseClassifier(meta["flags"]["hidden"]).to(device)
-    model.load_state_dict(payload["model"])
+            f"{path}: its network does not fit its flags ({str(err).splitlines()[0]}); rerun "
+            "scheduler.py"
+        ) from err
     return Scheduler(model, device)
 
 
@@ -182,7 +194,7 @@ def confusion_matrix(
 
 
 def format_confusion(matrix: np.ndarray) -> str:
-    short = [p[:12] for p in seihai.PHASES]
+    short = [p[:12] for p in seihai.PHASES[: len(matrix)]]
     lines = ["true \\ predicted".ljust(18) + "".join(s.rjust(13) for s in short)]
     lines += [
         short[i].ljust(18) + "".join(str(v).rjust(13) for v in row) for i, row in enumerate(matrix)
@@ -195,12 +207,13 @@ def evaluate(
     env_kwargs: dict[str, Any],
     log_threshold: int,
     stone_threshold: int,
-    iron_threshold: int,
+    iron_threshold: int | None,
     episodes: int,
     seed: int,
 ) -> dict[str, Any]:
-    """Online check: reset ``episodes`` mineworld envs into each phase's start (seihai.phase_starts)
-    and report the share of them the scheduler assigns to that phase."""
+    """Online check: reset ``episodes`` mineworld envs into each phase's start (seihai.phase_starts:
+    the paper's five, or all seven with an ``iron_threshold``) and report the share of them the
+    scheduler assigns to that phase."""
     result = {}
     for phase, (inventory, equipped) in seihai.phase_starts(
         log_threshold, stone_threshold, iron_threshold
@@ -228,9 +241,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     codebooks = seihai.load_codebooks(
         args.codebooks, expect={"data_fingerprint": demos.fingerprint}
     )
-    iron_threshold = (
-        codebooks.iron_threshold if args.iron_threshold is None else args.iron_threshold
-    )
+    learned = codebooks.iron_threshold if args.iron_threshold is None else args.iron_threshold
+    iron_threshold = learned if args.phases == 7 else None
+    phases = seihai.PHASES[: args.phases]
     data = seihai.phased_transitions(
         demos, codebooks.log_threshold, codebooks.stone_threshold, iron_threshold
     )
@@ -238,15 +251,15 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         data.trajectory
     ]
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
-    counts = np.bincount(data.phase[train_idx], minlength=len(seihai.PHASES))
+    counts = np.bincount(data.phase[train_idx], minlength=len(phases))
     print(
         f"{len(data.phase)} labelled observations ({len(train_idx)} train / {len(val_idx)} "
         f"validation); train per phase (iron threshold {iron_threshold}): "
-        f"{dict(zip(seihai.PHASES, counts.tolist()))}"
+        f"{dict(zip(phases, counts.tolist()))}"
     )
 
     device = torch.device(args.device)
-    model = PhaseClassifier(args.hidden).to(device)
+    model = PhaseClassifier(args.hidden, len(phases)).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
     x = torch.as_tensor(data.obs_vector, device=device)
     y = torch.as_tensor(data.phase, device=device)
@@ -292,7 +305,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     model.eval()
     metrics: dict[str, Any] = {}
     for split, index in (("train", train_idx), ("validation", val_idx)):
-        matrix = confusion_matrix(data.phase[index], predict(index))
+        matrix = confusion_matrix(data.phase[index], predict(index), len(phases))
         recall = np.diag(matrix) / np.maximum(matrix.sum(1), 1)
         metrics[split] = {
             "accuracy": float(np.trace(matrix) / max(matrix.sum(), 1)),
@@ -323,7 +336,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             args.eval_episodes,
             args.eval_seed,
         )
-        for phase in seihai.PHASES:
+        for phase in phases:
             r = metrics["eval"][phase]
             print(
                 f"online: start of {phase:18s} {r['start_inventory']} -> {r['predicted']} "

@@ -219,15 +219,16 @@ def division_points(
 
 
 # The sparse rewards (value, times paid) that mark each later phase's division point, read online:
-# the first log, the wooden pickaxe, the first cobblestone, both stone tools, the first iron ore,
+# the first log, the wooden pickaxe, the first cobblestone, a stone tool, the first iron ore,
 # the iron pickaxe. A necessary condition of each point (the thresholds' counts are not in the
-# sparse stream); past the paper, run_hierarchy's SEIHAI never lets the scheduler pick a phase whose
-# event has not been paid in the episode.
+# sparse stream; one stone tool, not both: holding envs without the furnace back in
+# CraftStonePickaxe cost iron ore on the tuning worlds, README). Past the paper, run_hierarchy's
+# "SEIHAI (7 agents)" never lets the scheduler pick a phase whose event the episode has not been paid.
 PHASE_GATES = (
     (LOG, 1),
     (WOODEN_PICKAXE, 1),
     (COBBLESTONE, 1),
-    (STONE_TOOL, 2),
+    (STONE_TOOL, 1),
     (IRON_ORE, 1),
     (IRON_PICKAXE, 1),
 )

@@ -480,7 +480,7 @@ def main(args: argparse.Namespace) -> list[dict[str, Any]]:
         )
 
     hierarchy = run_hierarchy.Hierarchy(
-        load(run_hierarchy.SCHEDULER), [load(c) for c in run_hierarchy.AGENTS], gated=True
+        load(run_hierarchy.SCHEDULER), [load(c) for c in run_hierarchy.AGENTS]
     )
     return record_hierarchy_episodes(
         hierarchy,

@@ -244,7 +244,7 @@ def test_gated_hierarchy_caps_the_scheduler_by_the_rewards_paid():
     }
     gated.observe_reward(np.array([sum(paid.values()), 1.0, 0.0], np.float32), rows)
     assert gated.act(obs, np.zeros(3, bool), rows)[:, 0].tolist() == [
-        seihai.CRAFT_STONE,
+        seihai.RANDOM_SEARCH,  # one stone tool is enough: the paper-era pipeline went on too
         seihai.CRAFT_WOODEN,
         0,
     ]

@@ -30,39 +30,35 @@ def test_scheduler_trains_loads_and_predicts(tiny_dataset, tiny_codebooks, tmp_p
         )
     )
     confusion = np.array(metrics["validation"]["confusion"])
-    # the paper's five phases and two past it
-    assert confusion.shape == (7, 7) and confusion.sum() > 0
+    # the paper's five phases by default
+    assert confusion.shape == (5, 5) and confusion.sum() > 0
     assert 0 <= metrics["validation"]["accuracy"] <= 1
-    assert set(seihai.PHASES) <= set(metrics["eval"])
+    assert set(seihai.PAPER_PHASES) <= set(metrics["eval"])
     assert (tmp_path / "runs" / "smoke" / "scheduler.json").exists()
     fingerprint = seihai.load_codebooks("codebooks.npz").fingerprint
     loaded = scheduler.load_policy(
         "scheduler.pt", "cpu", expect={"codebook_fingerprint": fingerprint}
     )
     phases = loaded.predict({"vector": np.zeros((6, 64), np.float32)})
-    assert phases.shape == (6,) and ((0 <= phases) & (phases < len(seihai.PHASES))).all()
+    assert phases.shape == (6,) and ((0 <= phases) & (phases < 5)).all()
     with pytest.raises(seihai.ArtifactMismatchError):
         scheduler.load_policy("scheduler.pt", expect={"obf_key": 99})
+    # Past the paper: seven phases at the learned iron threshold, or at the first iron ore (the
+    # paper's division), each its own artifact, refused where another is expected.
     learned = seihai.load_codebooks("codebooks.npz").iron_threshold
-    # the codebooks' by default
-    assert scheduler.load_policy("scheduler.pt", expect={"iron_threshold": learned})
-    # The paper's division (at the first iron ore) is another artifact, refused where the learned
-    # one is expected.
-    scheduler.train(
-        scheduler.parse_args(
-            [
-                "--data-dir",
-                str(tiny_dataset),
-                "--codebooks",
-                "codebooks.npz",
-                "--out",
-                "paper.pt",
-                "--epochs",
-                "1",
-            ]
-            + ["--eval-episodes", "0", "--iron-threshold", "1"]
+    assert scheduler.load_policy("scheduler.pt", expect={"iron_threshold": None})
+    for out, extra in (("seven.pt", []), ("paper.pt", ["--iron-threshold", "1"])):
+        seven = scheduler.train(
+            scheduler.parse_args(
+                ["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz", "--out", out]
+                + ["--epochs", "1", "--eval-episodes", "1", "--phases", "7", *extra]
+            )
         )
-    )
-    if learned != 1:
-        with pytest.raises(seihai.ArtifactMismatchError):
-            scheduler.load_policy("paper.pt", expect={"iron_threshold": learned})
+        assert np.array(seven["validation"]["confusion"]).shape == (7, 7)
+        assert set(seven["eval"]) - {"mean_correct"} == set(seihai.PHASES)
+        policy = scheduler.load_policy(
+            out, expect={"iron_threshold": int(extra[1]) if extra else learned}
+        )
+        assert policy.predict({"vector": np.zeros((2, 64), np.float32)}).max() < 7
+    with pytest.raises(seihai.ArtifactMismatchError):
+        scheduler.load_policy("seven.pt", expect={"iron_threshold": None})
