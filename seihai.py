@@ -223,7 +223,7 @@ def division_points(
 # the iron pickaxe. A necessary condition of each point (the thresholds' counts are not in the
 # sparse stream; one stone tool, not both: holding envs without the furnace back in
 # CraftStonePickaxe cost iron ore on the tuning worlds, README). Past the paper, run_hierarchy's
-# "SEIHAI (7 agents)" never lets the scheduler pick a phase whose event the episode has not been paid.
+# "SEIHAI (7 agents)" never lets the scheduler pick a phase whose event the episode has not paid.
 PHASE_GATES = (
     (LOG, 1),
     (WOODEN_PICKAXE, 1),
