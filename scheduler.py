@@ -72,7 +72,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--phases",
-        type=int,
+        type=cli.positive_int,
         choices=(5, 7),
         default=5,
         help="the paper's five phases (RandomSearch to the end), or seven: past the paper, "

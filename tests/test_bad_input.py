@@ -34,6 +34,8 @@ SCRIPTS = (
     "digstone",
     "random_search",
     "flat_bc",
+    "craft_iron",
+    "search_ore",
     "run_hierarchy",
 )
 TOOLS = (
