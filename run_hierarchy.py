@@ -128,6 +128,10 @@ def _milestone_requirements() -> list[tuple[int, int]]:
 
 
 MILESTONE_REQUIREMENTS = _milestone_requirements()
+# seihai.PHASE_GATES as (column of REWARD_BITS, times paid), for the gated hierarchy's step.
+GATE_COLUMNS = tuple(
+    (int(np.flatnonzero(REWARD_BITS == value)[0]), times) for value, times in seihai.PHASE_GATES
+)
 # 0, 1, 3, 7, 11, 19, 35, ...
 MILESTONE_SCORES = np.cumsum([value for value, _ in MILESTONE_REQUIREMENTS])
 
@@ -256,16 +260,16 @@ class Hierarchy:
 
     def observe_reward(self, reward: np.ndarray, env_ids: np.ndarray) -> None:
         """Count the sparse rewards the envs ``env_ids`` were just paid (the rollout calls this
-        after each step)."""
-        self._grow(np.asarray(env_ids))
-        self.paid[env_ids] += reward_counts(reward)
+        after each step); only the gate reads them, so an ungated hierarchy keeps no count."""
+        if self.gated:
+            self._grow(np.asarray(env_ids))
+            self.paid[env_ids] += reward_counts(reward)
 
     def allowed_phase(self, rows: np.ndarray) -> np.ndarray:
         """(len(rows),) the furthest phase each env's payments so far allow."""
         allowed = np.zeros(len(rows), dtype=np.int64)
-        for phase, (value, times) in enumerate(seihai.PHASE_GATES, start=1):
-            paid = self.paid[rows, int(np.flatnonzero(REWARD_BITS == value)[0])] >= times
-            allowed = np.where(paid, phase, allowed)
+        for phase, (column, times) in enumerate(GATE_COLUMNS, start=1):
+            allowed = np.where(self.paid[rows, column] >= times, phase, allowed)
         return allowed
 
     def act(

@@ -124,6 +124,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
+    if args.iron_threshold is not None and args.phases != 7:
+        parser.error("--iron-threshold divides the seven phases: it needs --phases 7")
     args.run_name = args.run_name or seihai.default_run_name("scheduler", args.seed)
     return args
 
@@ -241,8 +243,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     codebooks = seihai.load_codebooks(
         args.codebooks, expect={"data_fingerprint": demos.fingerprint}
     )
-    learned = codebooks.iron_threshold if args.iron_threshold is None else args.iron_threshold
-    iron_threshold = learned if args.phases == 7 else None
+    iron_threshold = None  # the paper's five phases: no iron division (nor need of the threshold)
+    if args.phases == 7:
+        iron_threshold = args.iron_threshold or codebooks.iron_threshold
     phases = seihai.PHASES[: args.phases]
     data = seihai.phased_transitions(
         demos, codebooks.log_threshold, codebooks.stone_threshold, iron_threshold

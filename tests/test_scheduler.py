@@ -62,3 +62,9 @@ def test_scheduler_trains_loads_and_predicts(tiny_dataset, tiny_codebooks, tmp_p
         assert policy.predict({"vector": np.zeros((2, 64), np.float32)}).max() < 7
     with pytest.raises(seihai.ArtifactMismatchError):
         scheduler.load_policy("seven.pt", expect={"iron_threshold": None})
+
+
+def test_iron_threshold_needs_the_seven_phases():
+    with pytest.raises(SystemExit):
+        scheduler.parse_args(["--iron-threshold", "1"])  # the five phases have no iron division
+    assert scheduler.parse_args(["--phases", "7", "--iron-threshold", "1"]).iron_threshold == 1
