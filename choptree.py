@@ -559,10 +559,10 @@ def to_batch(
 
 
 class ChopTreePolicy:
-    """Samples actions of its action set from softmax(Q / alpha) (``greedy``: argmax). Stateful when
-    frames are stacked or the previous action is an input: ``act(obs, reset_mask, env_ids)`` takes
-    the rows that start a new episode and which envs of the batch the rows are (None: all of them;
-    see seihai.FrameStack)."""
+    """Samples actions of its action set from softmax(Q / alpha) (``greedy``: argmax), each held for
+    ``frame_skip`` frames. Stateful (frame stack, previous action, the held action):
+    ``act(obs, reset_mask, env_ids)`` takes the rows that start a new episode and which envs of the
+    batch the rows are (None: all of them; see seihai.EnvMemory)."""
 
     def __init__(
         self,
@@ -584,8 +584,9 @@ class ChopTreePolicy:
         )
         self.stack, self.frame_skip = seihai.FrameStack(frame_stack), frame_skip
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
-        # (envs,) each env's last action, len(actions) at a start
-        self.prev_action = np.zeros(0, dtype=np.int64)
+        # each env's last chosen action (len(actions) at a start: --prev-action's start token)
+        # and the frames it is still to be repeated for (--frame-skip)
+        self.memory = seihai.EnvMemory(action=np.int64(len(actions)), repeats=np.int64(0))
 
     @torch.inference_mode()
     def choose(
@@ -615,24 +616,18 @@ class ChopTreePolicy:
         reset_mask: np.ndarray | None = None,
         env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
-        frames = self.stack.push(obs["pov"], reset_mask, env_ids)
-        if self.model.prev_action is None:
-            return self.actions[self.choose(frames, obs["vector"])]
-        batch = len(frames)
-        # a batch of another size starts afresh
-        if env_ids is None and len(self.prev_action) != batch:
-            self.prev_action = self.prev_action[:0]
-        rows = seihai.env_rows(env_ids, batch)
-        if rows.size and rows.max() >= len(self.prev_action):
-            grow = rows.max() + 1 - len(self.prev_action)
-            self.prev_action = np.concatenate(
-                [self.prev_action, np.full(grow, len(self.actions), dtype=np.int64)]
-            )
-        if reset_mask is not None:
-            self.prev_action[rows[np.asarray(reset_mask, dtype=bool)]] = len(self.actions)
-        chosen = self.choose(frames, obs["vector"], self.prev_action[rows])
-        self.prev_action[rows] = chosen
-        return self.actions[chosen]
+        rows, fresh = self.memory.rows(len(obs["pov"]), reset_mask, env_ids)
+        action, repeats = self.memory["action"], self.memory["repeats"]
+        # A choice is repeated for frame_skip frames, and the frame stack holds the choosing frames
+        # only, as the demos' stacks hold every frame_skip-th frame.
+        choosing = np.flatnonzero(repeats[rows] == 0)
+        if choosing.size:
+            mine = rows[choosing]
+            frames = self.stack.push(obs["pov"][choosing], fresh[choosing], mine)
+            action[mine] = self.choose(frames, obs["vector"][choosing], action[mine])
+            repeats[mine] = self.frame_skip
+        repeats[rows] -= 1
+        return self.actions[action[rows]]
 
 
 def load_policy(
@@ -745,23 +740,12 @@ def evaluate(
 ) -> dict[str, float]:
     """Mean logs per episode over ``episodes`` vectorized episodes of ``max_steps`` steps (each
     env's first episode only) in ``env_id``, and the shares of episodes with a log and with
-    ``log_threshold`` logs (where the scheduler hands over to CraftWoodenPickaxe); the policy acts
-    on every ``frame_skip``-th frame."""
+    ``log_threshold`` logs (where the scheduler hands over to CraftWoodenPickaxe)."""
     envs = mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps)
-    obs, _ = envs.reset(seed=seed)
-    frame_skip = getattr(policy, "frame_skip", 1)
-    logs, running, frames, reset = (
-        np.zeros(episodes),
-        np.ones(episodes, dtype=bool),
-        0,
-        np.ones(episodes, bool),
-    )
-    while running.any():
-        obs, got, _, _, _, ended = step_skipped(envs, policy.act(obs, reset), frame_skip, env_id)
-        frames += frame_skip * int(running.sum())
-        logs += np.where(running, got, 0)
-        running &= ~ended
-        reset = ended
+    logs, frames = np.zeros(episodes), 0
+    for step in seihai.play_first_episodes(policy, envs, seed, max_steps):
+        logs += np.where(step.live, logs_in(env_id, step.reward), 0)
+        frames += int(step.live.sum())
     envs.close()
     return {
         "mean_logs": float(logs.mean()),

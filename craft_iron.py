@@ -254,19 +254,15 @@ def evaluate(
     iron): the shares of episodes whose sparse reward pays for the first iron ingot, and for the
     iron pickaxe, within ``max_steps``."""
     start_inventory, equipped = seihai.phase_starts(*thresholds)[seihai.CRAFT_IRON]
-    rates = {
-        item: seihai.crafting_success_rate(
-            policy,
-            env_kwargs,
-            start_inventory,
-            equipped,
-            episodes,
-            max_steps,
-            seed,
-            goal_reward=goal,
-        )
-        for item, goal in (("iron_ingot", seihai.IRON_INGOT), ("iron_pickaxe", seihai.IRON_PICKAXE))
-    }
+    envs = seihai.make_eval_envs(env_kwargs, episodes, start_inventory, equipped, max_steps)
+    rates = seihai.goal_success_rates(
+        policy,
+        envs,
+        seed,
+        max_steps,
+        {"iron_ingot": (seihai.IRON_INGOT, 1), "iron_pickaxe": (seihai.IRON_PICKAXE, 1)},
+    )
+    envs.close()
     return {
         **rates,
         "success_rate": rates["iron_pickaxe"]["success_rate"],

@@ -346,39 +346,20 @@ def evaluate(
     start_inventory, equipped = seihai.phase_starts(log_threshold, stone_threshold)[
         seihai.DIG_STONE
     ]
-    envs = mineworld.make_data_vec_env(
-        OBTAIN_DIAMOND_DENSE_ENV,
-        episodes,
-        env_kwargs,
-        max_episode_steps=max_steps,
-        start_inventory=start_inventory,
-        start_equipped=equipped,
+    envs = seihai.make_eval_envs(
+        env_kwargs, episodes, start_inventory, equipped, max_steps, OBTAIN_DIAMOND_DENSE_ENV
     )
-    obs, _ = envs.reset(seed=seed)
-    cobblestones = np.zeros(episodes, dtype=np.int64)
-    steps_to_goal = np.full(episodes, np.nan)
-    running, frames = np.ones(episodes, dtype=bool), 0
-    reset = np.ones(episodes, dtype=bool)
-    for t in range(max_steps):
-        obs, reward, terminated, truncated, _ = envs.step({"vector": policy.act(obs, reset)})
-        reset = terminated | truncated
-        frames += int(running.sum())
-        cobblestones += running & ((np.rint(reward).astype(np.int64) & seihai.COBBLESTONE) > 0)
-        steps_to_goal[running & (cobblestones >= stone_threshold)] = t + 1
-        running &= ~reset & np.isnan(steps_to_goal)
-        if not running.any():
-            break
+    rates = seihai.goal_success_rates(
+        policy, envs, seed, max_steps, {"cobblestone": (seihai.COBBLESTONE, stone_threshold)}
+    )
     envs.close()
-    success = ~np.isnan(steps_to_goal)
     return {
-        "success_rate": float(success.mean()),
-        "mean_cobblestones": float(cobblestones.mean()),
-        "mean_steps_to_success": float(np.nanmean(steps_to_goal))
-        if success.any()
-        else float("nan"),
+        "success_rate": rates["cobblestone"]["success_rate"],
+        "mean_cobblestones": rates["cobblestone"]["mean_paid"],
+        "mean_steps_to_success": rates["cobblestone"]["mean_steps_to_success"],
         "episodes": episodes,
         "max_steps": max_steps,
-        "env_frames": frames,
+        "env_frames": rates["env_steps"],
         "start_inventory": start_inventory,
     }
 

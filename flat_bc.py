@@ -377,27 +377,11 @@ class FlatBCPolicy:
         )
         self.stack = seihai.FrameStack(frame_stack)
         hidden = model.logits.in_features if model.core is not None else 0
-        self.state = torch.zeros(0, hidden)  # (envs, hidden) GRU state of each env
-        # (envs,) each env's last action, len(actions) at start
-        self.prev_action = torch.zeros(0, dtype=torch.int64)
+        # each env's GRU state and last action (len(actions) at start)
+        self.memory = seihai.EnvMemory(
+            state=np.zeros(hidden, dtype=np.float32), prev_action=np.int64(len(actions))
+        )
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
-
-    def _rows(
-        self, batch: int, reset_mask: np.ndarray | None, env_ids: np.ndarray | None
-    ) -> torch.Tensor:
-        """The per-env memory rows of this call, grown for envs never seen and cleared for new
-        episodes."""
-        if env_ids is None and len(self.prev_action) != batch:
-            self.state, self.prev_action = self.state[:0], self.prev_action[:0]
-        rows = torch.as_tensor(seihai.env_rows(env_ids, batch))
-        if rows.numel() and int(rows.max()) >= len(self.prev_action):
-            grow = int(rows.max()) + 1 - len(self.prev_action)
-            self.state = torch.cat([self.state, torch.zeros(grow, self.state.shape[1])])
-            self.prev_action = torch.cat([self.prev_action, torch.full((grow,), len(self.actions))])
-        if reset_mask is not None:
-            fresh = rows[torch.as_tensor(np.asarray(reset_mask, dtype=bool))]
-            self.state[fresh], self.prev_action[fresh] = 0.0, len(self.actions)
-        return rows
 
     @torch.inference_mode()
     def act(
@@ -406,19 +390,22 @@ class FlatBCPolicy:
         reset_mask: np.ndarray | None = None,
         env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
-        rows = self._rows(len(obs["pov"]), reset_mask, env_ids)
+        rows, _ = self.memory.rows(len(obs["pov"]), reset_mask, env_ids)
         frames = torch.as_tensor(
             self.stack.push(obs["pov"], reset_mask, env_ids), device=self.device
         )[:, None]
         vector = torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device)[
             :, None
         ]
-        state = self.state[rows][None].to(self.device) if self.model.core is not None else None
-        logits, state = self.model(
-            frames, vector, self.prev_action[rows][:, None].to(self.device), state
+        state = (
+            torch.as_tensor(self.memory["state"][rows][None], device=self.device)
+            if self.model.core is not None
+            else None
         )
+        prev_action = torch.as_tensor(self.memory["prev_action"][rows][:, None], device=self.device)
+        logits, state = self.model(frames, vector, prev_action, state)
         if state is not None:
-            self.state[rows] = state[0].cpu()
+            self.memory["state"][rows] = state[0].cpu().numpy()
         logits = logits[:, 0].cpu()
         if self.temperature == 0:
             chosen = logits.argmax(dim=1)
@@ -426,7 +413,7 @@ class FlatBCPolicy:
             chosen = torch.multinomial(
                 F.softmax(logits / self.temperature, dim=1), 1, generator=self.generator
             )[:, 0]
-        self.prev_action[rows] = chosen
+        self.memory["prev_action"][rows] = chosen.numpy()
         return self.actions[chosen.numpy()]
 
 
@@ -460,8 +447,8 @@ def evaluate(
     first episode."""
     envs = mineworld.make_data_vec_env(ENV_ID, episodes, env_kwargs, max_episode_steps=max_steps)
     scores = np.zeros(episodes)
-    for reward, _, live in seihai.play_first_episodes(policy, envs, seed, max_steps):
-        scores[live] += reward[live]
+    for step in seihai.play_first_episodes(policy, envs, seed, max_steps):
+        scores[step.live] += step.reward[step.live]
     envs.close()
     return {
         "mean_score": float(scores.mean()),

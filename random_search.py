@@ -151,7 +151,7 @@ class RandomSearchPolicy:
         both = allowed & dig_stone.allowed
         self.dig_stone_allowed = both if both.any() else allowed
         self.rng = np.random.default_rng(seed)
-        self.step = np.zeros(0, dtype=np.int64)  # each env's episode step
+        self.memory = seihai.EnvMemory(step=np.int64(0))  # each env's episode step
 
     def act(
         self,
@@ -160,16 +160,8 @@ class RandomSearchPolicy:
         env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
         batch = len(obs["pov"])
-        if env_ids is None and len(self.step) != batch:
-            self.step = np.full(batch, -1, dtype=np.int64)
-        rows = seihai.env_rows(env_ids, batch)
-        if rows.size and rows.max() >= len(self.step):
-            self.step = np.concatenate(
-                [self.step, np.full(rows.max() + 1 - len(self.step), -1, dtype=np.int64)]
-            )
-        step = self.step[rows]  # -1: an env never seen, started afresh
-        fresh = step < 0 if reset_mask is None else (step < 0) | reset_mask
-        step[fresh] = 0
+        rows, fresh = self.memory.rows(batch, reset_mask, env_ids)
+        step = self.memory["step"][rows]
         # DigStone acts every step, so its frame stack stays current.
         action = self.dig_stone.act(obs, fresh, env_ids, allowed=self.dig_stone_allowed)
         explore = self.rng.random(batch) < exploration_threshold(
@@ -178,7 +170,7 @@ class RandomSearchPolicy:
         action[explore] = self.random_actions[
             self.rng.integers(len(self.random_actions), size=int(explore.sum()))
         ]
-        self.step[rows] = step + 1
+        self.memory["step"][rows] = step + 1
         return action
 
 

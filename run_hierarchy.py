@@ -244,32 +244,25 @@ class Hierarchy:
 
     def __init__(self, scheduler: Any, agents: list[Any], gated: bool = False):
         self.scheduler, self.agents, self.gated = scheduler, agents, gated
-        self.phase = np.zeros(0, dtype=np.int64)  # each env's phase at its last step (-1: none yet)
-        # each env's sparse payments this episode
-        self.paid = np.zeros((0, len(REWARD_BITS)), dtype=np.int64)
+        # each env's phase at its last step (-1: none yet) and its sparse payments this episode
+        self.memory = seihai.EnvMemory(
+            phase=np.int64(-1), paid=np.zeros(len(REWARD_BITS), dtype=np.int64)
+        )
         # env steps each agent acted (diagnostic)
         self.phase_steps = np.zeros(len(agents), dtype=np.int64)
 
-    def _grow(self, rows: np.ndarray) -> None:
-        if rows.size and rows.max() >= len(self.phase):
-            grow = rows.max() + 1 - len(self.phase)
-            self.phase = np.concatenate([self.phase, np.full(grow, -1)])
-            self.paid = np.concatenate(
-                [self.paid, np.zeros((grow, len(REWARD_BITS)), dtype=np.int64)]
-            )
-
     def observe_reward(self, reward: np.ndarray, env_ids: np.ndarray) -> None:
         """Count the sparse rewards the envs ``env_ids`` were just paid (the rollout calls this
-        after each step); only the gate reads them, so an ungated hierarchy keeps no count."""
+        after each step, after ``act`` for the same envs); only the gate reads them, so an ungated
+        hierarchy keeps no count."""
         if self.gated:
-            self._grow(np.asarray(env_ids))
-            self.paid[env_ids] += reward_counts(reward)
+            self.memory["paid"][env_ids] += reward_counts(reward)
 
     def allowed_phase(self, rows: np.ndarray) -> np.ndarray:
         """(len(rows),) the furthest phase each env's payments so far allow."""
         allowed = np.zeros(len(rows), dtype=np.int64)
         for phase, (column, times) in enumerate(GATE_COLUMNS, start=1):
-            allowed = np.where(self.paid[rows, column] >= times, phase, allowed)
+            allowed = np.where(self.memory["paid"][rows, column] >= times, phase, allowed)
         return allowed
 
     def act(
@@ -278,25 +271,19 @@ class Hierarchy:
         reset_mask: np.ndarray | None = None,
         env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
-        rows = seihai.env_rows(env_ids, len(obs["vector"]))
-        if env_ids is None and len(rows) != len(self.phase):
-            self.phase, self.paid = self.phase[:0], self.paid[:0]
-        self._grow(rows)
-        if reset_mask is not None:
-            self.paid[rows[reset_mask]] = 0  # a new episode has been paid nothing
+        rows, _ = self.memory.rows(len(obs["vector"]), reset_mask, env_ids)
         phase = self.scheduler.predict(obs)
         if self.gated:
             phase = np.minimum(phase, self.allowed_phase(rows))
-        handed_over = phase != self.phase[rows]
-        if reset_mask is not None:
-            handed_over |= reset_mask
+        # a new episode (phase -1) is handed to its first agent afresh
+        handed_over = phase != self.memory["phase"][rows]
         action = np.zeros((len(phase), 64), dtype=np.float32)
         for p in np.unique(phase):
             mine = np.flatnonzero(phase == p)
             action[mine] = self.agents[p].act(
                 seihai.take_rows(obs, mine), handed_over[mine], rows[mine]
             )
-        self.phase[rows] = phase
+        self.memory["phase"][rows] = phase
         self.phase_steps += np.bincount(phase, minlength=len(self.agents))
         return action
 
@@ -314,16 +301,14 @@ def play_obtain_diamond(
         np.zeros(episodes, dtype=np.int64),
     )
     start = time.time()
-    for step, (reward, _, live) in enumerate(
-        seihai.play_first_episodes(policy, envs, seed, max_steps), start=1
-    ):
-        counts[live] += reward_counts(reward[live])
-        steps += live
-        if step % PROGRESS_EVERY == 0:
+    for t, step in enumerate(seihai.play_first_episodes(policy, envs, seed, max_steps), start=1):
+        counts[step.live] += reward_counts(step.reward[step.live])
+        steps += step.live
+        if t % PROGRESS_EVERY == 0:
             print(
-                f"  step {step}/{max_steps}: {int(live.sum())} of {episodes} episodes running, "
+                f"  step {t}/{max_steps}: {int(step.live.sum())} of {episodes} episodes running, "
                 f"mean score so far {(counts @ REWARD_BITS).mean():.2f}, "
-                f"SPS={int(step * episodes / (time.time() - start))}",
+                f"SPS={int(t * episodes / (time.time() - start))}",
                 flush=True,
             )
     envs.close()

@@ -283,7 +283,7 @@ class SearchPolicy:
         )
         self.temperature, self.start, self.steps_to_one = temperature, start, steps_to_one
         self.rng = np.random.default_rng(seed)
-        self.step = np.zeros(0, dtype=np.int64)  # each env's step in the phase (-1: never seen)
+        self.memory = seihai.EnvMemory(step=np.int64(0))  # each env's step in the phase
 
     @torch.inference_mode()
     def act(
@@ -293,15 +293,8 @@ class SearchPolicy:
         env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
         batch = len(obs["pov"])
-        if env_ids is None and len(self.step) != batch:
-            self.step = np.full(batch, -1, dtype=np.int64)
-        rows = seihai.env_rows(env_ids, batch)
-        if rows.size and rows.max() >= len(self.step):
-            self.step = np.concatenate(
-                [self.step, np.full(rows.max() + 1 - len(self.step), -1, dtype=np.int64)]
-            )
-        step = self.step[rows]
-        step[(step < 0) if reset_mask is None else (step < 0) | reset_mask] = 0
+        rows, _ = self.memory.rows(batch, reset_mask, env_ids)
+        step = self.memory["step"][rows]
         frames = torch.as_tensor(seihai.grey(np.asarray(obs["pov"]))[:, None], device=self.device)
         q = np.where(self.allowed, self.model(frames).cpu().numpy(), -np.inf)
         if self.temperature == 0:
@@ -317,7 +310,7 @@ class SearchPolicy:
         )
         explore = self.rng.random(batch) < threshold
         choice[explore] = self.rng.choice(np.flatnonzero(self.allowed), size=int(explore.sum()))
-        self.step[rows] = step + 1
+        self.memory["step"][rows] = step + 1
         return self.codebook[choice]
 
 
@@ -361,32 +354,18 @@ def evaluate(
     start_inventory, equipped = seihai.phase_starts(*thresholds)[phase]
     goal_bit = GOALS[seihai.PHASES[phase]]
     goal_count = thresholds[2] if phase == seihai.RANDOM_SEARCH else 1
-    envs = mineworld.make_data_vec_env(
-        OBTAIN_DIAMOND_DENSE_ENV,
-        episodes,
-        env_kwargs,
-        max_episode_steps=max_steps,
-        start_inventory=start_inventory,
-        start_equipped=equipped,
+    envs = seihai.make_eval_envs(
+        env_kwargs, episodes, start_inventory, equipped, max_steps, OBTAIN_DIAMOND_DENSE_ENV
     )
-    found = np.zeros(episodes, dtype=np.int64)
-    steps_to_goal = np.full(episodes, np.nan)
-    for t, (reward, _, live) in enumerate(
-        seihai.play_first_episodes(policy, envs, seed, max_steps), start=1
-    ):
-        found += live & ((np.rint(reward).astype(np.int64) & goal_bit) > 0)
-        reached = live & (found >= goal_count)
-        steps_to_goal[reached] = t
-        live &= ~reached  # the goal is reached: the episode leaves the batch
+    rates = seihai.goal_success_rates(
+        policy, envs, seed, max_steps, {"first": (goal_bit, 1), "goal": (goal_bit, goal_count)}
+    )
     envs.close()
-    success = ~np.isnan(steps_to_goal)
     return {
-        "success_rate": float(success.mean()),
-        "first_rate": float((found > 0).mean()),
+        "success_rate": rates["goal"]["success_rate"],
+        "first_rate": rates["first"]["success_rate"],
         "goal_count": goal_count,
-        "mean_steps_to_success": float(np.nanmean(steps_to_goal))
-        if success.any()
-        else float("nan"),
+        "mean_steps_to_success": rates["goal"]["mean_steps_to_success"],
         "episodes": episodes,
         "max_steps": max_steps,
         "start_inventory": start_inventory,

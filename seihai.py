@@ -30,7 +30,7 @@ import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium
 import numpy as np
@@ -530,10 +530,47 @@ def take_rows(obs: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndar
     return {key: value[rows] for key, value in obs.items()}
 
 
-def env_rows(env_ids: np.ndarray | None, batch: int) -> np.ndarray:
-    """The env indices a policy's ``act(obs, reset_mask, env_ids)`` acts for: ``env_ids``, or all
-    ``batch`` rows."""
-    return np.arange(batch) if env_ids is None else np.asarray(env_ids, dtype=np.int64)
+class EnvMemory:
+    """What a policy remembers of each env between ``act(obs, reset_mask, env_ids)`` calls: one
+    array a field, indexed by env id, each row starting at the field's start value.
+
+    ``EnvMemory(step=np.int64(0))`` keeps one int per env; ``fields[name]`` is the array.
+    ``rows(batch, reset_mask, env_ids)`` returns the env ids of this call's rows (``env_ids``, or
+    all ``batch`` rows when None) and which rows start afresh: envs never seen before and rows
+    flagged in ``reset_mask`` (new episodes); their fields are set back to the start values. A call
+    without ``env_ids`` whose batch has another size than the last starts every env afresh."""
+
+    def __init__(self, **start: Any):
+        self.start = {name: np.asarray(value) for name, value in start.items()}
+        self.fields = {
+            name: np.zeros((0, *value.shape), dtype=value.dtype)
+            for name, value in self.start.items()
+        }
+        self.seen = np.zeros(0, dtype=bool)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.fields[name]
+
+    def rows(
+        self, batch: int, reset_mask: np.ndarray | None = None, env_ids: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        if env_ids is None and batch != len(self.seen):
+            self.seen = self.seen[:0]
+        rows = np.arange(batch) if env_ids is None else np.asarray(env_ids, dtype=np.int64)
+        if rows.size and rows.max() >= len(self.seen):
+            size = int(rows.max()) + 1
+            self.seen = np.concatenate([self.seen, np.zeros(size - len(self.seen), dtype=bool)])
+            for name, value in self.fields.items():
+                grown = np.empty((size, *value.shape[1:]), dtype=value.dtype)
+                grown[: len(value)] = value[:size]
+                self.fields[name] = grown
+        fresh = ~self.seen[rows]
+        if reset_mask is not None:
+            fresh |= np.asarray(reset_mask, dtype=bool)
+        for name, value in self.fields.items():
+            value[rows[fresh]] = self.start[name]
+        self.seen[rows] = True
+        return rows, fresh
 
 
 # The pixel agents' observation: grey frames, stacked per env.
@@ -550,15 +587,13 @@ def grey(pov: np.ndarray) -> np.ndarray:
 
 
 class FrameStack:
-    """The last ``k`` grey frames of each env of a batch. ``push`` takes the frames of the envs
-    ``env_ids`` (all rows when None: a batch of another size starts afresh); rows flagged in
-    ``reset_mask`` (new episodes), and envs never pushed before, are filled with their first frame,
-    as at the start."""
+    """The last ``k`` grey frames of each env of a batch (an ``EnvMemory``). ``push`` takes the
+    frames of the envs ``env_ids`` (all rows when None); rows that start afresh (new episodes, envs
+    never pushed before) are filled with their first frame, as at the start."""
 
     def __init__(self, k: int):
         self.k = k
-        self.frames = np.zeros((0, k, 64, 64), dtype=np.uint8)
-        self.started = np.zeros(0, dtype=bool)
+        self.memory = EnvMemory(frames=np.zeros((k, 64, 64), dtype=np.uint8))
 
     def push(
         self,
@@ -569,37 +604,39 @@ class FrameStack:
         frame = grey(np.asarray(pov))
         if self.k == 1:  # nothing to remember
             return frame[:, None]
-        if env_ids is None and len(frame) != len(self.frames):
-            self.frames, self.started = self.frames[:0], self.started[:0]
-        rows = env_rows(env_ids, len(frame))
-        if rows.size and rows.max() >= len(self.frames):
-            grow = rows.max() + 1 - len(self.frames)
-            self.frames = np.concatenate(
-                [self.frames, np.zeros((grow, self.k, 64, 64), dtype=np.uint8)]
-            )
-            self.started = np.concatenate([self.started, np.zeros(grow, dtype=bool)])
-        fresh = ~self.started[rows] if reset_mask is None else ~self.started[rows] | reset_mask
-        stack = np.concatenate([self.frames[rows, 1:], frame[:, None]], axis=1)
+        rows, fresh = self.memory.rows(len(frame), reset_mask, env_ids)
+        frames = self.memory["frames"]
+        stack = np.concatenate([frames[rows, 1:], frame[:, None]], axis=1)
         stack[fresh] = frame[fresh, None]
-        self.frames[rows], self.started[rows] = stack, True
+        frames[rows] = stack
         return stack
+
+
+class RolloutStep(NamedTuple):
+    """One env step of ``play_first_episodes``, for all B envs of the batch."""
+
+    obs: dict[str, np.ndarray]  # what the policy acted on
+    info: dict[str, Any]  # the env's info about ``obs`` (the reset's, then the last step's)
+    reward: np.ndarray  # (B,) what the step paid
+    ended: np.ndarray  # (B,) terminated | truncated: info["final_obs"] holds the last observations
+    live: np.ndarray  # (B,) the envs that acted; clear entries to stop an env early
+    step_info: dict[str, Any]  # the step's info
 
 
 def play_first_episodes(
     policy: Any, envs: gymnasium.vector.VectorEnv, seed: int, max_steps: int
-) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Play the first episode of every env of ``envs`` (env i on the world of ``seed + i``),
-    yielding ``(reward, ended, live)`` after each step, at most ``max_steps`` steps.
+) -> Iterator[RolloutStep]:
+    """The one evaluation rollout: play the first episode of every env of ``envs`` (env i on the
+    world of ``seed + i``), yielding a ``RolloutStep`` after each step, at most ``max_steps`` steps.
 
     ``policy.act(obs, reset_mask, env_ids)`` is called only for the envs still in their first
     episode, with their rows of the observation: a finished episode leaves the batch and costs no
     network pass (its env goes on stepping a no-op vector, ignored). A policy that also reads the
     rewards (run_hierarchy's gated hierarchy) has ``observe_reward(reward, env_ids)``, called with
-    those rows' rewards after every step. ``live`` (B,) marks the envs that acted this step; the
-    caller may clear entries of it to stop an env early (its goal reached). ``ended`` is terminated
-    | truncated."""
+    those rows' rewards after every step. The caller may clear entries of the step's ``live`` to
+    stop an env early (its goal reached)."""
     observe_reward = getattr(policy, "observe_reward", None)
-    obs, _ = envs.reset(seed=seed)
+    obs, info = envs.reset(seed=seed)
     live = np.ones(envs.num_envs, dtype=bool)
     reset_mask = np.ones(envs.num_envs, dtype=bool)
     action = np.zeros((envs.num_envs, 64), dtype=np.float32)
@@ -609,13 +646,60 @@ def play_first_episodes(
             return
         action[:] = 0.0
         action[rows] = policy.act(take_rows(obs, rows), reset_mask[rows], rows)
-        obs, reward, terminated, truncated, _ = envs.step({"vector": action})
+        next_obs, reward, terminated, truncated, step_info = envs.step({"vector": action})
         if observe_reward is not None:
             observe_reward(reward[rows], rows)
         ended = terminated | truncated
-        yield reward, ended, live
+        yield RolloutStep(obs, info, reward, ended, live, step_info)
         live &= ~ended
-        reset_mask = ended
+        obs, info, reset_mask = next_obs, step_info, ended
+
+
+def goal_success_rates(
+    policy: Any,
+    envs: gymnasium.vector.VectorEnv,
+    seed: int,
+    max_steps: int,
+    goals: dict[str, tuple[int, int]],
+) -> dict[str, Any]:
+    """Conditional success rates of one component: the first episode of each env of ``envs``
+    (``play_first_episodes``), until every goal is reached or the episode ends. A goal ``name:
+    (reward_bit, count)`` is reached once ``count`` of the episode's steps were paid rewards that
+    include ``reward_bit`` (a sparse env pays an item's bit its first time, a dense env every
+    time). Per goal: the share of episodes that reached it, the mean steps to it, and the mean
+    times it was paid."""
+    start = time.time()
+    episodes = envs.num_envs
+    hits = np.zeros((episodes, len(goals)), dtype=np.int64)
+    steps_to_goal = np.full((episodes, len(goals)), np.nan)
+    bits = np.array([bit for bit, _ in goals.values()], dtype=np.int64)
+    counts = np.array([count for _, count in goals.values()], dtype=np.int64)
+    env_steps = batched_steps = 0  # bench.py's counts: the episodes' steps, the batch's steps
+    for t, step in enumerate(play_first_episodes(policy, envs, seed, max_steps), 1):
+        live = step.live
+        env_steps, batched_steps = env_steps + int(live.sum()), t
+        hits += live[:, None] & ((np.rint(step.reward).astype(np.int64)[:, None] & bits) > 0)
+        reached = live[:, None] & (hits >= counts) & np.isnan(steps_to_goal)
+        steps_to_goal[reached] = t
+        live &= ~(~np.isnan(steps_to_goal)).all(axis=1)  # every goal reached: leave the batch
+    result: dict[str, Any] = {}
+    for i, name in enumerate(goals):
+        success = ~np.isnan(steps_to_goal[:, i])
+        result[name] = {
+            "success_rate": float(success.mean()),
+            "mean_steps_to_success": float(np.nanmean(steps_to_goal[success, i]))
+            if success.any()
+            else float("nan"),
+            "mean_paid": float(hits[:, i].mean()),
+        }
+    return {
+        **result,
+        "episodes": episodes,
+        "max_steps": max_steps,
+        "env_steps": env_steps,
+        "batched_steps": batched_steps,
+        "wall_seconds": time.time() - start,
+    }
 
 
 def make_eval_envs(
@@ -624,11 +708,12 @@ def make_eval_envs(
     start_inventory: dict[str, int],
     start_equipped: str | None,
     max_steps: int,
+    env_id: str = ENV_ID,
 ) -> gymnasium.vector.VectorEnv:
-    """The batched ObtainDiamond env (sparse rewards) matching the demos' obfuscation, from a
-    phase's start."""
+    """The batched ObtainDiamond env ``env_id`` (sparse rewards by default) matching the demos'
+    obfuscation, from a phase's start."""
     return mineworld.make_data_vec_env(
-        ENV_ID,
+        env_id,
         num_envs,
         env_kwargs,
         max_episode_steps=max_steps,
@@ -652,37 +737,11 @@ def crafting_success_rate(
     ObtainDiamond env from ``start_inventory``; an episode succeeds once ``goal_count`` of its
     steps' sparse rewards include the ``goal_reward`` bit (the item's first time) within
     ``max_steps`` steps."""
-    start = time.time()
     envs = make_eval_envs(env_kwargs, episodes, start_inventory, start_equipped, max_steps)
-    obs, _ = envs.reset(seed=seed)
-    goals = np.zeros(episodes, dtype=np.int64)
-    steps_to_goal = np.full(episodes, np.nan)
-    running = np.ones(episodes, dtype=bool)  # only each env's first episode counts
-    # bench.py's counts: the running episodes' steps, the batch's steps
-    env_steps, batched_steps = 0, 0
-    for t in range(max_steps):
-        obs, reward, terminated, truncated, _ = envs.step({"vector": policy.act(obs)})
-        env_steps, batched_steps = env_steps + int(running.sum()), t + 1
-        hit = running & ((np.rint(reward).astype(np.int64) & goal_reward) > 0)
-        goals += hit
-        reached = running & (goals >= goal_count) & np.isnan(steps_to_goal)
-        steps_to_goal[reached] = t + 1
-        running &= ~(terminated | truncated) & np.isnan(steps_to_goal)
-        if not running.any():
-            break
+    rates = goal_success_rates(policy, envs, seed, max_steps, {"goal": (goal_reward, goal_count)})
     envs.close()
-    success = ~np.isnan(steps_to_goal)
-    return {
-        "success_rate": float(success.mean()),
-        "episodes": episodes,
-        "max_steps": max_steps,
-        "mean_steps_to_success": float(np.nanmean(steps_to_goal))
-        if success.any()
-        else float("nan"),
-        "env_steps": env_steps,
-        "batched_steps": batched_steps,
-        "wall_seconds": time.time() - start,
-    }
+    goal = rates.pop("goal")
+    return {"success_rate": goal["success_rate"], **rates, **goal}
 
 
 # -------------------------------------------------------------------------------- provenance

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import inspect
 import math
 import os
 from collections.abc import Callable, Sequence
@@ -242,23 +241,18 @@ def record_episodes(
 ) -> list[dict[str, Any]]:
     """Play and film the first episode of each of ``episodes`` envs of ``env_id`` (env i plays the
     world of ``seed + i``, at most ``max_steps`` steps, from ``start_inventory``/``start_equipped``
-    if given) into ``out_dir/episode-<i>.mp4``. ``policy.act(obs, reset_mask)`` (or ``act(obs)``)
-    acts, repeating each action for its ``frame_skip`` frames if it has one; every env frame is
-    filmed. ``active_agent()``, called after each act, names each env's acting agent: frames show
-    it, and ``episode-<i>-handovers.png`` shows the frame where each agent first took over, and the
-    last. Returns per episode its path, frame count, return and the agents in the order they took
-    over."""
+    if given) into ``out_dir/episode-<i>.mp4``, through seihai's one rollout
+    (``seihai.play_first_episodes``); every env frame is filmed. ``active_agent()``, called after
+    each act, names each env's acting agent: frames show it, and ``episode-<i>-handovers.png``
+    shows the frame where each agent first took over, and the last. Returns per episode its path,
+    frame count, return and the agents in the order they took over."""
     out_dir = Path(out_dir)
     envs = _make_envs(env_id, episodes, env_kwargs, max_steps, start_inventory, start_equipped)
-    obs, info = envs.reset(seed=seed)
-    stateful = "reset_mask" in inspect.signature(policy.act).parameters
-    frame_skip = int(getattr(policy, "frame_skip", 1))
     fmt = video_format()
     writers = [
         EpisodeWriter(out_dir / f"episode-{i}", FPS, max_steps + 1, fmt) for i in range(episodes)
     ]
     returns, steps = np.zeros(episodes), np.zeros(episodes, dtype=np.int64)
-    running, reset = np.ones(episodes, dtype=bool), np.ones(episodes, dtype=bool)
     takeovers: list[dict[str, tuple[np.ndarray, int, float, dict | None]]] = [
         {} for _ in range(episodes)
     ]
@@ -275,33 +269,20 @@ def record_episodes(
             takeovers[i].setdefault(agent, snapshot)
             last[i] = snapshot
 
-    observe_reward = getattr(policy, "observe_reward", None)
-    while running.any():
-        action = policy.act(obs, reset) if stateful else policy.act(obs)
+    for step in seihai.play_first_episodes(policy, envs, seed, max_steps):
         agents = list(active_agent()) if active_agent is not None else [None] * episodes
-        reset = np.zeros(episodes, dtype=bool)
-        for _ in range(frame_skip):
-            for i in np.flatnonzero(running):
-                film(i, obs["pov"][i], _state_row(info, i), agents[i])
-            obs, reward, terminated, truncated, info = envs.step({"vector": action})
-            # a policy that also reads the rewards (the gated hierarchy)
-            if observe_reward is not None:
-                observe_reward(reward, np.arange(episodes))
-            returns += np.where(running, reward, 0.0)
-            steps += running
-            ended = running & (terminated | truncated)
-            # same-step autoreset: the episode's last frame is in final_obs
-            for i in np.flatnonzero(ended):
-                film(
-                    i,
-                    info["final_obs"][i]["pov"],
-                    _state_row(info.get("final_info", {}), i),
-                    agents[i],
-                )
-            running &= ~ended
-            reset |= terminated | truncated
-            if not running.any():
-                break
+        for i in np.flatnonzero(step.live):
+            film(i, step.obs["pov"][i], _state_row(step.info, i), agents[i])
+        returns += np.where(step.live, step.reward, 0.0)
+        steps += step.live
+        # same-step autoreset: the episode's last frame is in final_obs
+        for i in np.flatnonzero(step.live & step.ended):
+            film(
+                i,
+                step.step_info["final_obs"][i]["pov"],
+                _state_row(step.step_info.get("final_info", {}), i),
+                agents[i],
+            )
     envs.close()
     recorded = []
     for i, writer in enumerate(writers):
@@ -375,8 +356,8 @@ def record_hierarchy_episodes(
     start_equipped: str | None = None,
 ) -> list[dict[str, Any]]:
     """``record_episodes`` of SEIHAI's hierarchy, each frame naming the agent its scheduler chose
-    (read from ``hierarchy.phase``, the (B,) phase index of each env after every ``act``). It plays
-    its own episodes, so pass a hierarchy whose agents start fresh (new batch size, new
+    (read from ``hierarchy.memory["phase"]``, each env's phase index after every ``act``). It
+    plays its own episodes, so pass a hierarchy whose agents start fresh (new batch size, new
     episodes)."""
     return record_episodes(
         hierarchy,
@@ -389,7 +370,7 @@ def record_hierarchy_episodes(
         title="SEIHAI",
         start_inventory=start_inventory,
         start_equipped=start_equipped,
-        active_agent=lambda: [seihai.PHASES[p] for p in hierarchy.phase],
+        active_agent=lambda: [seihai.PHASES[p] for p in hierarchy.memory["phase"]],
     )
 
 

@@ -87,7 +87,7 @@ def test_flat_bc_trains_stops_early_loads_and_acts(
     assert all(any(np.allclose(a, c) for c in codebooks.flat_actions) for a in actions)
     # A subset of the batch acts with its own envs' state; the others' state is untouched.
     policy.act(_obs(2, seed=1), np.zeros(2, dtype=bool), env_ids=np.array([0, 2]))
-    assert policy.stack.frames.shape[0] == 3
+    assert policy.memory["prev_action"].shape[0] == 3
     with pytest.raises(seihai.ArtifactMismatchError, match="codebook_fingerprint"):
         flat_bc.load_policy("bc.pt", expect={"codebook_fingerprint": "other"})
 
@@ -122,23 +122,26 @@ def test_the_previous_action_is_an_input_kept_per_env_and_reset_by_the_mask():
     )
     chosen = policy.act(obs, np.ones(3, dtype=bool))
     # np.eye: the action's index
-    assert policy.prev_action.tolist() == chosen.argmax(axis=1).tolist()
-    before = policy.prev_action.clone()
+    assert policy.memory["prev_action"].tolist() == chosen.argmax(axis=1).tolist()
+    before = policy.memory["prev_action"].copy()
     policy.act(seihai.take_rows(obs, np.array([2])), np.array([True]), env_ids=np.array([2]))
-    assert policy.prev_action[:2].tolist() == before[:2].tolist()
+    assert policy.memory["prev_action"][:2].tolist() == before[:2].tolist()
     fresh = flat_bc.FlatBCPolicy(
         model, np.eye(5, 64, dtype=np.float32), 1, 0.0, seed=0, device="cpu"
     )
     fresh.act(obs, np.ones(3, dtype=bool))
-    with torch.inference_mode():  # the policy's memory is made under inference mode
-        fresh.prev_action[:] = 0
+    fresh.memory["prev_action"][:] = 0
     # greedy: the reset row acts from the start token, the others
     fresh.act(obs, np.array([False, True, False]))
     with torch.no_grad():  # from action 0
         greedy = [
             model(frames, vectors, torch.full((3, 1), prev))[0][:, 0].argmax(1) for prev in (0, 5)
         ]
-    assert fresh.prev_action.tolist() == [int(greedy[0][0]), int(greedy[1][1]), int(greedy[0][2])]
+    assert fresh.memory["prev_action"].tolist() == [
+        int(greedy[0][0]),
+        int(greedy[1][1]),
+        int(greedy[0][2]),
+    ]
 
 
 def test_gru_state_is_kept_per_env_and_reset_by_the_mask():
@@ -148,18 +151,18 @@ def test_gru_state_is_kept_per_env_and_reset_by_the_mask():
     )
     obs = _obs(4)
     policy.act(obs, np.ones(4, dtype=bool))
-    state = policy.state.clone()
-    assert state.shape == (4, 16) and state.abs().sum() > 0
+    state = policy.memory["state"].copy()
+    assert state.shape == (4, 16) and np.abs(state).sum() > 0
     policy.act(seihai.take_rows(obs, np.array([1])), np.array([False]), env_ids=np.array([1]))
-    assert torch.equal(policy.state[[0, 2, 3]], state[[0, 2, 3]]) and not torch.equal(
-        policy.state[1], state[1]
-    )
+    assert np.array_equal(policy.memory["state"][[0, 2, 3]], state[[0, 2, 3]])
+    assert not np.array_equal(policy.memory["state"][1], state[1])
     policy.act(seihai.take_rows(obs, np.array([3])), np.array([True]), env_ids=np.array([3]))
     fresh = flat_bc.FlatBCPolicy(
         model, np.eye(5, 64, dtype=np.float32), 1, 1.0, seed=0, device="cpu"
     )
     fresh.act(seihai.take_rows(obs, np.array([3])), np.array([True]))
-    assert torch.allclose(policy.state[3], fresh.state[0])  # a reset row starts from the zero state
+    # a reset row starts from the zero state
+    assert np.allclose(policy.memory["state"][3], fresh.memory["state"][0])
 
 
 def test_frame_stacks_never_cross_a_demo_boundary():

@@ -75,9 +75,9 @@ def test_mixing_at_the_two_ends(workdir, monkeypatch):
     rising = random_search.RandomSearchPolicy(digstone.load_policy("ds.pt"), every, 0.0, 4, seed=0)
     for _ in range(5):
         rising.act(_obs(8))
-    assert rising.step.tolist() == [5] * 8
+    assert rising.memory["step"].tolist() == [5] * 8
     rising.act(_obs(8), reset_mask=np.array([True] + [False] * 7))
-    assert rising.step.tolist() == [1] + [6] * 7
+    assert rising.memory["step"].tolist() == [1] + [6] * 7
 
 
 def test_both_halves_act_within_the_phase_action_set(workdir, monkeypatch):
