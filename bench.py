@@ -638,7 +638,6 @@ def random_search_row(wall: float, limits: Limits) -> dict[str, Any]:
         limits.evaluation([("random_search", r["env_steps"])], batch, r["batched_steps"])
         for r in results.values()
     )
-    acted = sum(r["episodes"] * r["batched_steps"] for r in results.values())
     return stage_row(
         "random_search",
         wall,
@@ -647,8 +646,7 @@ def random_search_row(wall: float, limits: Limits) -> dict[str, Any]:
         sum(r["wall_seconds"] for r in results.values()),
         limit,
         f"its {len(results)} evaluations ({', '.join(results)}) of {batch} episodes, DigStone's "
-        f"network on every step; {acted:,} rows acted (finished episodes go on acting); the wall "
-        "adds reading the demos",
+        "network on every step of the running episodes; the wall adds reading the demos",
     )
 
 

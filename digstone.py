@@ -41,8 +41,6 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-import mineworld
-import mineworld.data
 import seihai
 import video
 from mineworld import cli
@@ -213,20 +211,19 @@ def larmi_loss(q: torch.Tensor, demo_action: torch.Tensor, margins: torch.Tensor
 
 
 def dig_stone_demos(
-    data_dir: str, codebooks: seihai.Codebooks, frame_stack: int
+    demos: seihai.Demos, codebooks: seihai.Codebooks, frame_stack: int
 ) -> dict[str, np.ndarray]:
     """The DigStone phase of every ObtainDiamond demo: ``frames`` (N, k, 64, 64) uint8, ``action``
-    (N,) codebook indices and ``trajectory`` (N,) demo indices."""
-    demos = seihai.load_demos(data_dir)
+    (N,) codebook indices and ``trajectory`` (N,) demo indices. The povs of the demos that reach
+    the phase are read once each, and only the phase's frames are kept."""
     data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold)
-    pipe = mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=data_dir)
     frames, actions, trajectory = [], [], []
     for i, name in enumerate(data.names):
         rows = np.flatnonzero((data.trajectory == i) & (data.phase == seihai.DIG_STONE))
         if rows.size == 0:
             continue
         steps = data.step[rows]
-        pov = seihai.grey(pipe.load_trajectory(name).pov)
+        pov = seihai.grey(demos.pipe.load_trajectory(name).pov)
         frames.append(pov[np.clip(steps[:, None] + np.arange(1 - frame_stack, 1), 0, None)])
         actions.append(
             seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions)
@@ -234,7 +231,7 @@ def dig_stone_demos(
         trajectory.append(np.full(rows.size, i))
     if not frames:
         raise ValueError(
-            f"no demo under {data_dir} reaches the DigStone phase; make a larger dataset"
+            f"no demo under {demos.pipe.data_dir} reaches the DigStone phase; make a larger dataset"
         )
     return {
         "frames": np.concatenate(frames),
@@ -369,20 +366,21 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     start = time.time()
     seihai.seed_everything(args.seed)
     torch.set_num_threads(args.threads)
+    demos = seihai.load_demos(args.data_dir)
     codebooks = seihai.load_codebooks(
-        args.codebooks, expect={"data_fingerprint": seihai.demos_fingerprint(args.data_dir)}
+        args.codebooks, expect={"data_fingerprint": demos.fingerprint}
     )
-    env_kwargs = dict(mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=args.data_dir).env_kwargs)
-    demos = dig_stone_demos(args.data_dir, codebooks, args.frame_stack)
-    is_val = seihai.split_trajectories(
-        demos["n_trajectories"], args.validation_fraction, args.seed
-    )[demos["trajectory"]]
+    env_kwargs = dict(demos.env_kwargs)
+    dig = dig_stone_demos(demos, codebooks, args.frame_stack)
+    is_val = seihai.split_trajectories(dig["n_trajectories"], args.validation_fraction, args.seed)[
+        dig["trajectory"]
+    ]
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     allowed = seihai.action_support(
-        demos["action"][train_idx], len(codebooks.discrete_actions), args.min_action_share
+        dig["action"][train_idx], len(codebooks.discrete_actions), args.min_action_share
     )
     print(
-        f"{len(demos['action'])} DigStone demo steps ({len(train_idx)} train / {len(val_idx)} "
+        f"{len(dig['action'])} DigStone demo steps ({len(train_idx)} train / {len(val_idx)} "
         f"validation), acting among {allowed.sum()} of {len(codebooks.discrete_actions)} actions, "
         f"stone threshold {codebooks.stone_threshold}"
     )
@@ -395,7 +393,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     margins = margin_matrix(codebooks.discrete_actions, args.margin, args.margin_by_distance).to(
         device
     )
-    frames, actions = torch.as_tensor(demos["frames"]), torch.as_tensor(demos["action"])
+    frames, actions = torch.as_tensor(dig["frames"]), torch.as_tensor(dig["action"])
     rng = np.random.default_rng(args.seed)
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
 

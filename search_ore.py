@@ -46,8 +46,6 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-import mineworld
-import mineworld.data
 import random_search
 import seihai
 from mineworld import cli
@@ -228,18 +226,19 @@ def larmi_loss(q: torch.Tensor, demo_action: torch.Tensor, margins: torch.Tensor
     ).mean()
 
 
-def phase_demos(data_dir: str, codebooks: seihai.Codebooks, phase: int) -> dict[str, np.ndarray]:
+def phase_demos(
+    demos: seihai.Demos, codebooks: seihai.Codebooks, phase: int
+) -> dict[str, np.ndarray]:
     """The ``phase`` steps of every ObtainDiamond demo (seven-phase split): ``frames`` (N, 1, 64,
-    64) uint8 grey povs, ``action`` (N,) codebook indices and ``trajectory`` (N,) demo indices."""
-    demos = seihai.load_demos(data_dir)
+    64) uint8 grey povs, ``action`` (N,) codebook indices and ``trajectory`` (N,) demo indices. The
+    povs of the demos that reach the phase are read once each, and only the phase's are kept."""
     thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
     data = seihai.phased_transitions(demos, *thresholds)
-    pipe = mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=data_dir)
     frames, actions, trajectory = [], [], []
     for i in np.unique(data.trajectory[data.phase == phase]):
         rows = np.flatnonzero((data.trajectory == i) & (data.phase == phase))
         frames.append(
-            seihai.grey(pipe.load_trajectory(data.names[i]).pov[data.step[rows]])[:, None]
+            seihai.grey(demos.pipe.load_trajectory(data.names[i]).pov[data.step[rows]])[:, None]
         )
         actions.append(
             seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions)
@@ -247,8 +246,8 @@ def phase_demos(data_dir: str, codebooks: seihai.Codebooks, phase: int) -> dict[
         trajectory.append(np.full(rows.size, i))
     if not frames:
         raise ValueError(
-            f"no demo under {data_dir} reaches the {seihai.PHASES[phase]} phase; make a larger "
-            "dataset"
+            f"no demo under {demos.pipe.data_dir} reaches the {seihai.PHASES[phase]} phase; make a "
+            "larger dataset"
         )
     return {
         "frames": np.concatenate(frames),
@@ -377,31 +376,32 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     start = time.time()
     seihai.seed_everything(args.seed)
     torch.set_num_threads(args.threads)
+    demos = seihai.load_demos(args.data_dir)
     codebooks = seihai.load_codebooks(
-        args.codebooks, expect={"data_fingerprint": seihai.demos_fingerprint(args.data_dir)}
+        args.codebooks, expect={"data_fingerprint": demos.fingerprint}
     )
     thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
     phase = seihai.PHASES.index(args.phase)
-    env_kwargs = dict(mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=args.data_dir).env_kwargs)
-    demos = phase_demos(args.data_dir, codebooks, phase)
+    env_kwargs = dict(demos.env_kwargs)
+    phase_data = phase_demos(demos, codebooks, phase)
     is_val = seihai.split_trajectories(
-        demos["n_trajectories"], args.validation_fraction, args.seed
-    )[demos["trajectory"]]
+        phase_data["n_trajectories"], args.validation_fraction, args.seed
+    )[phase_data["trajectory"]]
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     allowed = seihai.action_support(
-        demos["action"][train_idx], len(codebooks.discrete_actions), args.min_action_share
+        phase_data["action"][train_idx], len(codebooks.discrete_actions), args.min_action_share
     )
     print(
-        f"{len(demos['action'])} {args.phase} demo steps ({len(train_idx)} train / {len(val_idx)} "
-        f"validation), acting among {allowed.sum()} of {len(codebooks.discrete_actions)} actions, "
-        f"iron threshold {thresholds[2]}"
+        f"{len(phase_data['action'])} {args.phase} demo steps ({len(train_idx)} train / "
+        f"{len(val_idx)} validation), acting among {allowed.sum()} of "
+        f"{len(codebooks.discrete_actions)} actions, iron threshold {thresholds[2]}"
     )
 
     device = torch.device(args.device)
     model = QNetwork(len(codebooks.discrete_actions), args.channels, args.hidden).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
     margins = margin_matrix(codebooks.discrete_actions, args.margin).to(device)
-    frames, actions = torch.as_tensor(demos["frames"]), torch.as_tensor(demos["action"])
+    frames, actions = torch.as_tensor(phase_data["frames"]), torch.as_tensor(phase_data["action"])
     rng = np.random.default_rng(args.seed)
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
 

@@ -354,7 +354,7 @@ def _group_rewards(transitions: dict[str, np.ndarray], n_trajectories: int) -> l
 @dataclass
 class Demos:
     """The ObtainDiamond demos (sparse and dense joined), their learned thresholds and
-    provenance."""
+    provenance; ``pipe`` reads their povs (``pipe.load_trajectory(name).pov``)."""
 
     transitions: dict[str, np.ndarray]
     dense_rewards: list[np.ndarray]
@@ -362,6 +362,7 @@ class Demos:
     names: list[str]
     env_kwargs: dict[str, Any]
     fingerprint: str
+    pipe: mineworld.data.DataPipeline
 
 
 def load_demos(data_dir: str | None) -> Demos:
@@ -392,6 +393,7 @@ def load_demos(data_dir: str | None) -> Demos:
         names=names,
         env_kwargs=env_kwargs,
         fingerprint=_fingerprint(sparse_pipe, dense_pipe),
+        pipe=sparse_pipe,
     )
 
 
