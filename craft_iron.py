@@ -270,6 +270,12 @@ def evaluate(
     }
 
 
+def iron_threshold_of(args: argparse.Namespace, codebooks: seihai.Codebooks) -> int:
+    """The iron threshold this run divides the demos at: the one learned from them (run_hierarchy
+    asks, to check an artifact against its codebooks)."""
+    return codebooks.iron_threshold
+
+
 def train(args: argparse.Namespace) -> dict[str, Any]:
     """Cluster the phase's actions, behaviour-clone them, save the agent and evaluate it online."""
     start = time.time()
@@ -278,7 +284,11 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     codebooks = seihai.load_codebooks(
         args.codebooks, expect={"data_fingerprint": demos.fingerprint}
     )
-    thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
+    thresholds = (
+        codebooks.log_threshold,
+        codebooks.stone_threshold,
+        iron_threshold_of(args, codebooks),
+    )
     data = seihai.phased_transitions(demos, *thresholds)
     critical = (data.phase == seihai.CRAFT_IRON) & data.changed
     centroids = crafting_centroids(data.action_vector[critical], args)
@@ -292,7 +302,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     print(
         f"{critical.sum()} critical CraftIronPickaxe actions from "
         f"{len(np.unique(data.trajectory[critical]))} demos ({(~is_val).sum()} train / "
-        f"{is_val.sum()} validation; iron threshold {codebooks.iron_threshold}) -> "
+        f"{is_val.sum()} validation; iron threshold {thresholds[2]}) -> "
         f"{len(centroids)} crafting actions; label counts "
         f"{np.bincount(labels, minlength=len(centroids)).tolist()}"
     )
@@ -350,7 +360,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         codebooks,
         env_kwargs=demos.env_kwargs,
         env_frames=0,
-        iron_threshold=codebooks.iron_threshold,
+        iron_threshold=thresholds[2],
     )
     seihai.save_artifact(args.out, {"model": model.state_dict(), "centroids": centroids}, meta)
     metrics["train_seconds"] = time.time() - start

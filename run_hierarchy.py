@@ -506,8 +506,6 @@ SCRIPTS = {
 # outnumber the idle cores).
 THREADED = ("choptree", "digstone", "flat_bc", "search_ore")
 QUICK_DATASET = {"treechop": 6, "obtain_diamond": 8}
-# their artifacts record the iron threshold
-IRON_THRESHOLD_SCRIPTS = ("scheduler", "craft_iron", "search_ore")
 
 
 @dataclass
@@ -614,14 +612,9 @@ class Pipeline:
         """The component's artifact metadata, training it first if it is missing or made for other
         codebooks (or, past the paper, for another iron threshold)."""
         expect = {"codebook_fingerprint": codebooks.fingerprint}
-        if component.module in IRON_THRESHOLD_SCRIPTS:
-            flags = component.flags
-            given = (
-                flags[flags.index("--iron-threshold") + 1] if "--iron-threshold" in flags else None
-            )
-            expect["iron_threshold"] = codebooks.iron_threshold if given is None else int(given)
-            if component.module == "scheduler" and "--phases" not in flags:
-                expect["iron_threshold"] = None  # the paper's five phases: no iron division
+        if hasattr(component.script, "iron_threshold_of"):  # the scripts past the paper's phases
+            args = component.script.parse_args(self.flags(component, *extra))
+            expect["iron_threshold"] = component.script.iron_threshold_of(args, codebooks)
         try:
             # the script's own loader: it knows every reason to refuse its file
             self.load(component, expect)

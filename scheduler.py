@@ -234,6 +234,14 @@ def evaluate(
     return result
 
 
+def iron_threshold_of(args: argparse.Namespace, codebooks: seihai.Codebooks) -> int | None:
+    """The iron threshold this run divides the demos at: None for the paper's five phases (no iron
+    division, nor need of the threshold), else ``--iron-threshold`` or the learned one."""
+    if args.phases != 7:
+        return None
+    return args.iron_threshold or codebooks.iron_threshold
+
+
 def train(args: argparse.Namespace) -> dict[str, Any]:
     """Label the demos' observations with their phases, fit the classifier, save it and check it
     online."""
@@ -243,9 +251,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     codebooks = seihai.load_codebooks(
         args.codebooks, expect={"data_fingerprint": demos.fingerprint}
     )
-    iron_threshold = None  # the paper's five phases: no iron division (nor need of the threshold)
-    if args.phases == 7:
-        iron_threshold = args.iron_threshold or codebooks.iron_threshold
+    iron_threshold = iron_threshold_of(args, codebooks)
     phases = seihai.PHASES[: args.phases]
     data = seihai.phased_transitions(
         demos, codebooks.log_threshold, codebooks.stone_threshold, iron_threshold

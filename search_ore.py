@@ -371,6 +371,12 @@ def evaluate(
     }
 
 
+def iron_threshold_of(args: argparse.Namespace, codebooks: seihai.Codebooks) -> int:
+    """The iron threshold this run divides the demos at: the one learned from them (run_hierarchy
+    asks, to check an artifact against its codebooks)."""
+    return codebooks.iron_threshold
+
+
 def train(args: argparse.Namespace) -> dict[str, Any]:
     """LarMI on the phase's demos, save the agent and evaluate it online; returns the metrics."""
     start = time.time()
@@ -380,7 +386,11 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     codebooks = seihai.load_codebooks(
         args.codebooks, expect={"data_fingerprint": demos.fingerprint}
     )
-    thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
+    thresholds = (
+        codebooks.log_threshold,
+        codebooks.stone_threshold,
+        iron_threshold_of(args, codebooks),
+    )
     phase = seihai.PHASES.index(args.phase)
     env_kwargs = dict(demos.env_kwargs)
     phase_data = phase_demos(demos, codebooks, phase)
@@ -456,7 +466,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         codebooks,
         env_kwargs=env_kwargs,
         env_frames=0,
-        iron_threshold=codebooks.iron_threshold,
+        iron_threshold=thresholds[2],
     )
     seihai.save_artifact(
         args.out,
