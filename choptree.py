@@ -61,29 +61,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
-    )
-    parser.add_argument(
-        "--codebooks",
-        type=str,
-        default=seihai.DEFAULT_CODEBOOKS,
-        help="codebooks written by discretize.py",
-    )
-    parser.add_argument(
-        "--out",
-        type=cli.output_file,
-        default="artifacts/choptree.pt",
-        help="where to write the agent",
-    )
-    parser.add_argument(
-        "--seed", type=cli.seed, default=1, help="seed of numpy, torch and the envs"
-    )
-    parser.add_argument(
-        "--run-name",
-        type=cli.run_name,
-        default=None,
-        help="metrics go to runs/<run_name>/ (default: choptree__<seed>__<time>__<pid>-<n>)",
+    seihai.add_run_flags(
+        parser, "choptree", "artifacts/choptree.pt", seeds="numpy, torch and the envs"
     )
     parser.add_argument(
         "--treechop-env-id",
@@ -222,33 +201,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=4_000,
         help="env frames between target network copies",
     )
-    parser.add_argument(
-        "--eval-episodes",
-        type=cli.nonnegative_int,
-        default=16,
-        help="evaluation episodes per env and policy (0: skip)",
-    )
-    parser.add_argument(
-        "--eval-max-steps",
-        type=cli.positive_int,
-        default=500,
-        help="step budget of each evaluation episode",
-    )
-    parser.add_argument(
-        "--capture-video",
-        action="store_true",
-        help=f"also film {video.EPISODES} evaluation episodes per env into videos/<run_name>/ "
-        "(needs requirements-viz.txt)",
-    )
-    parser.add_argument("--threads", type=cli.positive_int, default=2, help="torch CPU threads")
-    parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
-    parser.add_argument(
-        "--eval-seed",
-        type=seihai.eval_seed,
-        default="tuning",
-        help="evaluation worlds: tuning, reporting (seihai.EVAL_WORLDS) or a world seed; env i "
-        "plays world EVAL_SEED + i",
-    )
+    seihai.add_eval_flags(parser, 16, 500, what="evaluation episodes per env and policy")
+    video.add_capture_video_flag(parser, per_env=True)
+    seihai.add_compute_flags(parser, threads=True)
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     if args.batch_size < 2:

@@ -46,32 +46,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
-    )
-    parser.add_argument(
-        "--codebooks",
-        type=str,
-        default=seihai.DEFAULT_CODEBOOKS,
-        help="codebooks written by discretize.py (they hold the learned thresholds)",
-    )
-    parser.add_argument(
-        "--out",
-        type=cli.output_file,
-        default="artifacts/craft_iron.pt",
-        help="where to write the agent",
-    )
-    parser.add_argument(
-        "--seed",
-        type=cli.seed,
-        default=1,
-        help="seed of the mixture, numpy, torch, the split, the envs",
-    )
-    parser.add_argument(
-        "--run-name",
-        type=cli.run_name,
-        default=None,
-        help="metrics go to runs/<run_name>/ (default: craft_iron__<seed>__<time>__<pid>-<n>)",
+    seihai.add_run_flags(
+        parser,
+        "craft_iron",
+        "artifacts/craft_iron.pt",
+        seeds="the mixture, numpy, torch, the split, the envs",
     )
     parser.add_argument(
         "--dp-max-components",
@@ -117,26 +96,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=0.2,
         help="share of demos held out whole for validation accuracy",
     )
-    parser.add_argument(
-        "--eval-episodes",
-        type=cli.nonnegative_int,
-        default=32,
-        help="online evaluation episodes (0: skip)",
-    )
-    parser.add_argument(
-        "--eval-seed",
-        type=seihai.eval_seed,
-        default="tuning",
-        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
-        "world seed (env i plays eval-seed + i)",
-    )
-    parser.add_argument(
-        "--eval-max-steps",
-        type=cli.positive_int,
-        default=300,
-        help="step budget of each evaluation episode",
-    )
-    parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
+    seihai.add_eval_flags(parser, 32, 300)
+    seihai.add_compute_flags(parser)
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     args.run_name = args.run_name or seihai.default_run_name("craft_iron", args.seed)

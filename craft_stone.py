@@ -36,52 +36,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "--data-dir",
-        type=str,
-        default="data",
-        help="dataset root; checked against the codebooks' data fingerprint",
+    seihai.add_run_flags(
+        parser, "craft_stone", "artifacts/craft_stone.pt", seeds="the action sampling and the envs"
     )
-    parser.add_argument(
-        "--codebooks",
-        type=str,
-        default=seihai.DEFAULT_CODEBOOKS,
-        help="codebooks written by discretize.py",
-    )
-    parser.add_argument(
-        "--out",
-        type=cli.output_file,
-        default="artifacts/craft_stone.pt",
-        help="where to write the agent",
-    )
-    parser.add_argument(
-        "--seed", type=cli.seed, default=1, help="seed of the action sampling and the envs"
-    )
-    parser.add_argument(
-        "--run-name",
-        type=cli.run_name,
-        default=None,
-        help="metrics go to runs/<run_name>/ (default: craft_stone__<seed>__<time>__<pid>-<n>)",
-    )
-    parser.add_argument(
-        "--eval-episodes",
-        type=cli.nonnegative_int,
-        default=32,
-        help="online evaluation episodes (0: skip)",
-    )
-    parser.add_argument(
-        "--eval-seed",
-        type=seihai.eval_seed,
-        default="tuning",
-        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
-        "world seed (env i plays eval-seed + i)",
-    )
-    parser.add_argument(
-        "--eval-max-steps",
-        type=cli.positive_int,
-        default=300,
-        help="step budget of each evaluation episode",
-    )
+    seihai.add_eval_flags(parser, 32, 300)
     parser.add_argument(
         "--eval-start",
         type=str,
@@ -89,12 +47,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="evaluation start inventory as item=count,...; default: seihai.phase_starts() of "
         "the learned thresholds (what the fewest-resources route holds at the phase's start)",
     )
-    parser.add_argument(
-        "--capture-video",
-        action="store_true",
-        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs "
-        "requirements-viz.txt)",
-    )
+    video.add_capture_video_flag(parser)
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     if args.eval_start:

@@ -38,29 +38,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
-    )
-    parser.add_argument(
-        "--codebooks",
-        type=str,
-        default=seihai.DEFAULT_CODEBOOKS,
-        help="codebooks written by discretize.py",
-    )
-    parser.add_argument(
-        "--out",
-        type=cli.output_file,
-        default="artifacts/craft_wooden.pt",
-        help="where to write the agent",
-    )
-    parser.add_argument(
-        "--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs"
-    )
-    parser.add_argument(
-        "--run-name",
-        type=cli.run_name,
-        default=None,
-        help="metrics go to runs/<run_name>/ (default: craft_wooden__<seed>__<time>__<pid>-<n>)",
+    seihai.add_run_flags(
+        parser,
+        "craft_wooden",
+        "artifacts/craft_wooden.pt",
+        seeds="numpy, torch, the split and the envs",
     )
     parser.add_argument(
         "--hidden",
@@ -88,19 +70,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="act by argmax; by default the action is sampled from the classifier, so an action "
         "that did not work (e.g. no room to place the table) is not repeated forever",
     )
-    parser.add_argument(
-        "--eval-episodes",
-        type=cli.nonnegative_int,
-        default=32,
-        help="online evaluation episodes (0: skip)",
-    )
-    parser.add_argument(
-        "--eval-seed",
-        type=seihai.eval_seed,
-        default="tuning",
-        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
-        "world seed (env i plays eval-seed + i)",
-    )
+    seihai.add_eval_flags(parser, 32, 200)
     parser.add_argument(
         "--eval-logs",
         type=cli.nonnegative_int,
@@ -108,19 +78,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="logs held at the evaluation's start (default: the learned log threshold, where the "
         "phase starts; 3 is the recipes' minimum)",
     )
-    parser.add_argument(
-        "--eval-max-steps",
-        type=cli.positive_int,
-        default=200,
-        help="step budget of each evaluation episode",
-    )
-    parser.add_argument(
-        "--capture-video",
-        action="store_true",
-        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs "
-        "requirements-viz.txt)",
-    )
-    parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
+    video.add_capture_video_flag(parser)
+    seihai.add_compute_flags(parser)
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     args.run_name = args.run_name or seihai.default_run_name("craft_wooden", args.seed)

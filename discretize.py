@@ -38,26 +38,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "--data-dir",
-        type=str,
-        default="data",
-        help="dataset root holding MineRL{ObtainDiamond,ObtainDiamondDense,Treechop}VectorObf-v0",
-    )
-    parser.add_argument(
-        "--out",
-        type=cli.output_file,
-        default=seihai.DEFAULT_CODEBOOKS,
-        help="where to write the codebooks",
-    )
-    parser.add_argument(
-        "--seed", type=cli.seed, default=1, help="seed of K-means, the mixtures and subsampling"
-    )
-    parser.add_argument(
-        "--run-name",
-        type=cli.run_name,
-        default=None,
-        help="metrics go to runs/<run_name>/ (default: discretize__<seed>__<time>__<pid>-<n>)",
+    seihai.add_run_flags(
+        parser,
+        "discretize",
+        seihai.DEFAULT_CODEBOOKS,
+        seeds="K-means, the mixtures and subsampling",
+        out_help="where to write the codebooks",
+        codebooks=False,
     )
     parser.add_argument(
         "--n-clusters",

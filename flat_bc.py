@@ -57,29 +57,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
-    )
-    parser.add_argument(
-        "--codebooks",
-        type=str,
-        default=seihai.DEFAULT_CODEBOOKS,
-        help="codebooks written by discretize.py",
-    )
-    parser.add_argument(
-        "--out",
-        type=cli.output_file,
-        default="artifacts/flat_bc.pt",
-        help="where to write the agent",
-    )
-    parser.add_argument(
-        "--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the sampling"
-    )
-    parser.add_argument(
-        "--run-name",
-        type=cli.run_name,
-        default=None,
-        help="metrics go to runs/<run_name>/ (default: flat_bc__<seed>__<time>__<pid>-<n>)",
+    seihai.add_run_flags(
+        parser, "flat_bc", "artifacts/flat_bc.pt", seeds="numpy, torch, the split and the sampling"
     )
     parser.add_argument(
         "--action-set",
@@ -184,32 +163,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=1.0,
         help="the policy samples softmax(logits / temperature); 0 takes the argmax",
     )
-    parser.add_argument(
-        "--eval-episodes",
-        type=cli.nonnegative_int,
-        default=16,
-        help="online ObtainDiamond episodes (0: skip)",
-    )
-    parser.add_argument(
-        "--eval-max-steps",
-        type=cli.positive_int,
-        default=2000,
-        help="step budget of each evaluation episode",
-    )
-    parser.add_argument(
-        "--eval-seed",
-        type=seihai.eval_seed,
-        default="tuning",
-        help="evaluation worlds: tuning, reporting or a world seed (env i plays seed + i)",
-    )
-    parser.add_argument(
-        "--capture-video",
-        action="store_true",
-        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs "
-        "requirements-viz.txt)",
-    )
-    parser.add_argument("--threads", type=cli.positive_int, default=2, help="torch CPU threads")
-    parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
+    seihai.add_eval_flags(parser, 16, 2000, what="online ObtainDiamond episodes")
+    video.add_capture_video_flag(parser)
+    seihai.add_compute_flags(parser, threads=True)
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     args.run_name = args.run_name or seihai.default_run_name("flat_bc", args.seed)

@@ -44,32 +44,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
-    )
-    parser.add_argument(
-        "--codebooks",
-        type=str,
-        default=seihai.DEFAULT_CODEBOOKS,
-        help="codebooks written by discretize.py",
+    seihai.add_run_flags(
+        parser,
+        "random_search",
+        "artifacts/random_search.pt",
+        seeds="the random actions and the envs",
     )
     parser.add_argument(
         "--digstone", type=str, default="artifacts/digstone.pt", help="checkpoint of digstone.py"
-    )
-    parser.add_argument(
-        "--out",
-        type=cli.output_file,
-        default="artifacts/random_search.pt",
-        help="where to write the agent",
-    )
-    parser.add_argument(
-        "--seed", type=cli.seed, default=1, help="seed of the random actions and the envs"
-    )
-    parser.add_argument(
-        "--run-name",
-        type=cli.run_name,
-        default=None,
-        help="metrics go to runs/<run_name>/ (default: random_search__<seed>__<time>__<pid>-<n>)",
     )
     parser.add_argument(
         "--min-action-share",
@@ -91,32 +73,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="steps over which the threshold rises linearly from the start value to 1 (default: "
         "ObtainDiamond's episode limit, so it is fully random only at the very end)",
     )
-    parser.add_argument(
-        "--eval-episodes",
-        type=cli.nonnegative_int,
-        default=64,
-        help="online evaluation episodes (0: skip)",
-    )
-    parser.add_argument(
-        "--eval-seed",
-        type=seihai.eval_seed,
-        default="tuning",
-        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
-        "world seed (env i plays eval-seed + i)",
-    )
-    parser.add_argument(
-        "--eval-max-steps",
-        type=cli.positive_int,
-        default=3000,
-        help="step budget of each evaluation episode",
-    )
-    parser.add_argument(
-        "--capture-video",
-        action="store_true",
-        help=f"also film {video.EPISODES} evaluation episodes into videos/<run_name>/ (needs "
-        "requirements-viz.txt)",
-    )
-    parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
+    seihai.add_eval_flags(parser, 64, 3000)
+    video.add_capture_video_flag(parser)
+    seihai.add_compute_flags(parser)
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     args.run_name = args.run_name or seihai.default_run_name("random_search", args.seed)

@@ -46,29 +46,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
-    )
-    parser.add_argument(
-        "--codebooks",
-        type=str,
-        default=seihai.DEFAULT_CODEBOOKS,
-        help="codebooks written by discretize.py (they hold the learned thresholds)",
-    )
-    parser.add_argument(
-        "--out",
-        type=cli.output_file,
-        default="artifacts/scheduler.pt",
-        help="where to write the scheduler",
-    )
-    parser.add_argument(
-        "--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs"
-    )
-    parser.add_argument(
-        "--run-name",
-        type=cli.run_name,
-        default=None,
-        help="metrics go to runs/<run_name>/ (default: scheduler__<seed>__<time>__<pid>-<n>)",
+    seihai.add_run_flags(
+        parser,
+        "scheduler",
+        "artifacts/scheduler.pt",
+        seeds="numpy, torch, the split and the envs",
+        out_help="where to write the scheduler",
     )
     parser.add_argument(
         "--phases",
@@ -108,20 +91,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="weight the loss by inverse phase frequency (short crafting phases count as much "
         "as the long RandomSearch)",
     )
-    parser.add_argument(
-        "--eval-episodes",
-        type=cli.nonnegative_int,
-        default=8,
-        help="envs per phase start in the online check (0: skip)",
-    )
-    parser.add_argument(
-        "--eval-seed",
-        type=seihai.eval_seed,
-        default="tuning",
-        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
-        "world seed (env i plays eval-seed + i)",
-    )
-    parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
+    seihai.add_eval_flags(parser, 8, None, what="envs per phase start in the online check")
+    seihai.add_compute_flags(parser)
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     if args.iron_threshold is not None and args.phases != 7:

@@ -64,36 +64,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
-    )
-    parser.add_argument(
-        "--codebooks",
-        type=str,
-        default=seihai.DEFAULT_CODEBOOKS,
-        help="codebooks written by discretize.py (they hold the learned thresholds)",
+    seihai.add_run_flags(
+        parser,
+        "search_ore",
+        None,
+        seeds="numpy, torch, the split and the envs",
+        out_help="where to write the agent (default: artifacts/search_iron.pt or "
+        "artifacts/search_diamond.pt)",
     )
     parser.add_argument(
         "--phase",
         choices=tuple(GOALS),
         default="RandomSearch",
         help="the search phase whose demos it learns and plays",
-    )
-    parser.add_argument(
-        "--out",
-        type=cli.output_file,
-        default=None,
-        help="where to write the agent (default: artifacts/search_iron.pt or "
-        "artifacts/search_diamond.pt)",
-    )
-    parser.add_argument(
-        "--seed", type=cli.seed, default=1, help="seed of numpy, torch, the split and the envs"
-    )
-    parser.add_argument(
-        "--run-name",
-        type=cli.run_name,
-        default=None,
-        help="metrics go to runs/<run_name>/ (default: search_ore__<seed>__<time>__<pid>-<n>)",
     )
     parser.add_argument(
         "--margin", type=cli.positive_float, default=0.8, help="LarMI margin T (DigStone's)"
@@ -150,25 +133,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=0.1,
         help="share of demos held out whole for validation accuracy",
     )
-    parser.add_argument(
-        "--eval-episodes",
-        type=cli.nonnegative_int,
-        default=32,
-        help="online evaluation episodes (0: skip)",
-    )
-    parser.add_argument(
-        "--eval-seed",
-        type=seihai.eval_seed,
-        default="tuning",
-        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
-        "world seed (env i plays eval-seed + i)",
-    )
-    parser.add_argument(
-        "--eval-max-steps",
-        type=cli.positive_int,
-        default=3000,
-        help="step budget of each evaluation episode",
-    )
+    seihai.add_eval_flags(parser, 32, 3000)
     parser.add_argument(
         "--random-search",
         type=str,
@@ -176,8 +141,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="also evaluate this random_search.py checkpoint from the same start (the paper's "
         "agent)",
     )
-    parser.add_argument("--threads", type=cli.positive_int, default=2, help="torch CPU threads")
-    parser.add_argument("--device", type=seihai.torch_device, default="cpu", help="torch device")
+    seihai.add_compute_flags(parser, threads=True)
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     args.out = args.out or DEFAULT_OUT[args.phase]

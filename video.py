@@ -196,6 +196,17 @@ class EpisodeWriter:
         return self.path
 
 
+def add_capture_video_flag(parser: argparse.ArgumentParser, per_env: bool = False) -> None:
+    """``--capture-video``: a component script also films ``EPISODES`` of its evaluation episodes
+    (``per_env``: of each env it evaluates in)."""
+    parser.add_argument(
+        "--capture-video",
+        action="store_true",
+        help=f"also film {EPISODES} evaluation episodes{' per env' if per_env else ''} into "
+        "videos/<run_name>/ (needs requirements-viz.txt)",
+    )
+
+
 def _make_envs(
     env_id: str,
     episodes: int,
