@@ -239,14 +239,27 @@ class Hierarchy:
     ``gated`` (past the paper): the scheduler's phase is capped at the furthest phase whose division
     event (seihai.PHASE_GATES) the episode's sparse rewards have paid, read through
     ``observe_reward``. The scheduler sees only the obfuscated vector, and off the demos'
-    distribution it sends envs ahead, e.g. to SearchDiamond without an iron pickaxe; the rewards say
-    which phases cannot have begun."""
+    distribution it sends envs ahead, e.g. to RandomSearch with the stone pickaxe but no furnace;
+    the rewards say which phases cannot have begun. ``patience`` (n_phases,) steps
+    (seihai.phase_patience) opens a shut gate once an env has spent that long in the phase before
+    it, so an agent that cannot pay the event (too few cobblestones for both stone tools) does not
+    hold its envs forever."""
 
-    def __init__(self, scheduler: Any, agents: list[Any], gated: bool = False):
-        self.scheduler, self.agents, self.gated = scheduler, agents, gated
-        # each env's phase at its last step (-1: none yet) and its sparse payments this episode
+    def __init__(
+        self,
+        scheduler: Any,
+        agents: list[Any],
+        gated: bool = False,
+        patience: np.ndarray | None = None,
+    ):
+        self.scheduler, self.agents, self.gated, self.patience = scheduler, agents, gated, patience
+        # each env's phase at its last step (-1: none yet), its steps in that phase, its sparse
+        # payments this episode and the furthest phase its patience opened
         self.memory = seihai.EnvMemory(
-            phase=np.int64(-1), paid=np.zeros(len(REWARD_BITS), dtype=np.int64)
+            phase=np.int64(-1),
+            steps=np.int64(0),
+            paid=np.zeros(len(REWARD_BITS), dtype=np.int64),
+            opened=np.int64(0),
         )
         # env steps each agent acted (diagnostic)
         self.phase_steps = np.zeros(len(agents), dtype=np.int64)
@@ -258,11 +271,25 @@ class Hierarchy:
         if self.gated:
             self.memory["paid"][env_ids] += reward_counts(reward)
 
-    def allowed_phase(self, rows: np.ndarray) -> np.ndarray:
-        """(len(rows),) the furthest phase each env's payments so far allow."""
-        allowed = np.zeros(len(rows), dtype=np.int64)
+    def allowed_phase(self, rows: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+        """(len(rows),) the furthest phase each env may be in: the one its payments so far allow,
+        or further where patience opened the gate; an env still ``wanted`` further by the
+        scheduler, that has spent its patience in the allowed phase, gets the next one."""
+        memory = self.memory
+        allowed = memory["opened"][rows]
         for phase, (column, times) in enumerate(GATE_COLUMNS, start=1):
-            allowed = np.where(self.memory["paid"][rows, column] >= times, phase, allowed)
+            allowed = np.where(
+                memory["paid"][rows, column] >= times, np.maximum(phase, allowed), allowed
+            )
+        if self.patience is not None:
+            current = memory["phase"][rows]
+            waited = (
+                (current == allowed)
+                & (wanted > allowed)
+                & (memory["steps"][rows] >= self.patience[np.maximum(current, 0)])
+            )
+            allowed = np.where(waited, allowed + 1, allowed)
+            memory["opened"][rows[waited]] = allowed[waited]
         return allowed
 
     def act(
@@ -274,9 +301,10 @@ class Hierarchy:
         rows, _ = self.memory.rows(len(obs["vector"]), reset_mask, env_ids)
         phase = self.scheduler.predict(obs)
         if self.gated:
-            phase = np.minimum(phase, self.allowed_phase(rows))
+            phase = np.minimum(phase, self.allowed_phase(rows, phase))
         # a new episode (phase -1) is handed to its first agent afresh
         handed_over = phase != self.memory["phase"][rows]
+        self.memory["steps"][rows] = np.where(handed_over, 1, self.memory["steps"][rows] + 1)
         action = np.zeros((len(phase), 64), dtype=np.float32)
         for p in np.unique(phase):
             mine = np.flatnonzero(phase == p)
@@ -443,10 +471,13 @@ HIERARCHIES = {
         PAPER_SCHEDULER,
     ),
     "SEIHAI (7 agents)": (EXTENDED_AGENTS, SEVEN_SCHEDULER),
+    # past the paper: the five agents, their scheduler capped by the rewards paid (Hierarchy's gate)
+    "SEIHAI (gated)": (PAPER_AGENTS, SCHEDULER),
     "SEIHAI": (PAPER_AGENTS, SCHEDULER),
 }
 AGENTS = PAPER_AGENTS  # the default hierarchy's agents in PHASES order
-GATED = "SEIHAI (7 agents)"  # the hierarchy whose scheduler is capped by the rewards (--gate)
+# the hierarchies whose scheduler is capped by the rewards (--gate)
+GATED = ("SEIHAI (7 agents)", "SEIHAI (gated)")
 # The flat baselines: one policy for the whole task over every phase's actions (crafting included),
 # seeing the pov and the observation vector (flat_bc.py; choptree.py's SQIL without the hierarchy).
 FLAT_BC_QUICK_FLAGS = ("--max-epochs", "1", "--eval-episodes", "0")
@@ -481,6 +512,7 @@ METHODS = (
     "flat SQIL",
     "SEIHAI (paper)",
     "SEIHAI (7 agents)",
+    "SEIHAI (gated)",
     "SEIHAI",
 )
 BASELINES = {"flat BC": FLAT_BC, "flat BC (GRU)": FLAT_BC_GRU, "flat SQIL": FLAT_SQIL}
@@ -678,8 +710,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--gate",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="past the paper: cap SEIHAI's scheduler at the furthest phase whose division event "
-        "the episode's sparse rewards have paid (SEIHAI (paper) is never gated)",
+        help="past the paper: cap the scheduler of SEIHAI (7 agents) and SEIHAI (gated) at the "
+        "furthest phase whose division event the episode's sparse rewards have paid",
+    )
+    parser.add_argument(
+        "--gate-patience",
+        type=cli.fraction,
+        default=0.95,
+        help="the gate opens for an env that has spent this quantile of the demos' lengths of its "
+        "phase in it (0: only the reward opens it)",
     )
     parser.add_argument(
         "--env-id",
@@ -782,6 +821,26 @@ def seed_pipeline(args: argparse.Namespace, seed: int) -> Pipeline:
     )
 
 
+def gate_patience(
+    pipeline: Pipeline,
+    codebooks: seihai.Codebooks,
+    scheduler_meta: dict[str, Any],
+    n_phases: int,
+    quantile: float,
+) -> np.ndarray | None:
+    """The gate's patience (seihai.phase_patience) on the demos divided as the hierarchy's
+    scheduler divided them; None (no patience) at quantile 0."""
+    if quantile == 0:
+        return None
+    data = seihai.phased_transitions(
+        seihai.load_demos(str(pipeline.data_dir)),
+        codebooks.log_threshold,
+        codebooks.stone_threshold,
+        scheduler_meta.get("iron_threshold"),
+    )
+    return seihai.phase_patience(data, n_phases, quantile)
+
+
 def run_job(
     args: argparse.Namespace, seed: int, method: str, cwd: str | None = None
 ) -> dict[str, Any]:
@@ -800,8 +859,17 @@ def run_job(
     if method in HIERARCHIES:
         agents, schedule = HIERARCHIES[method]
         metas = {c.name: pipeline.ensure(c, codebooks) for c in (*agents, schedule)}
-        gated = args.gate and method == GATED
-        policy = Hierarchy(pipeline.load(schedule), [pipeline.load(c) for c in agents], gated)
+        gated = args.gate and method in GATED
+        patience = (
+            gate_patience(
+                pipeline, codebooks, metas[schedule.name], len(agents), args.gate_patience
+            )
+            if gated
+            else None
+        )
+        policy = Hierarchy(
+            pipeline.load(schedule), [pipeline.load(c) for c in agents], gated, patience
+        )
         frames = {name: env_frames(meta) for name, meta in metas.items()}
         extra["env_frames"] = {**frames, "total": sum(frames.values())}
     elif method == "random":
@@ -822,14 +890,17 @@ def run_job(
             policy, args.env_id, env_kwargs, args.episodes, args.max_steps, args.eval_seed
         ),
     )
-    if method in HIERARCHIES and method != GATED:  # their Table 3 has the paper's five agents
+    # their Table 3 has the paper's five agents
+    if method in HIERARCHIES and method != "SEIHAI (7 agents)":
         result.update(table3(result["milestones"], result["scores"], paper=True))
     if method in HIERARCHIES:
         result["agent_steps"] = dict(zip(seihai.PHASES, policy.phase_steps.tolist()))
     # fresh agents: filming neither depends on nor changes the play
     if method in HIERARCHIES and args.capture_video:
         agents, schedule = HIERARCHIES[method]
-        filmed = Hierarchy(pipeline.load(schedule), [pipeline.load(c) for c in agents], gated)
+        filmed = Hierarchy(
+            pipeline.load(schedule), [pipeline.load(c) for c in agents], gated, patience
+        )
         result["videos"] = pipeline.stage(
             f"film {method} (seed {seed})",
             lambda: video.record_hierarchy_episodes(
@@ -841,9 +912,11 @@ def run_job(
                 args.eval_seed,
                 Path("videos")
                 / pipeline.run_prefix
-                / {"SEIHAI (paper)": "hierarchy_paper", GATED: "hierarchy_seven"}.get(
-                    method, "hierarchy"
-                ),
+                / {
+                    "SEIHAI (paper)": "hierarchy_paper",
+                    "SEIHAI (7 agents)": "hierarchy_seven",
+                    "SEIHAI (gated)": "hierarchy_gated",
+                }.get(method, "hierarchy"),
             ),
         )
     return {**result, **extra, "training_seed": seed, "stages": pipeline.stages}

@@ -289,16 +289,16 @@ def division_points(
 
 
 # The sparse rewards (value, times paid) that mark each later phase's division point, read online:
-# the first log, the wooden pickaxe, the first cobblestone, a stone tool, the first iron ore,
-# the iron pickaxe. A necessary condition of each point (the thresholds' counts are not in the
-# sparse stream; one stone tool, not both: holding envs without the furnace back in
-# CraftStonePickaxe cost iron ore on the tuning worlds, README). Past the paper, run_hierarchy's
-# "SEIHAI (7 agents)" never lets the scheduler pick a phase whose event the episode has not paid.
+# the first log, the wooden pickaxe, the first cobblestone, both stone tools (the pickaxe and the
+# furnace pay the same value), the first iron ore, the iron pickaxe. A necessary condition of each
+# point (the thresholds' counts are not in the sparse stream). Past the paper, run_hierarchy's
+# gated hierarchies never let the scheduler pick a phase whose event the episode has not paid,
+# unless the env has spent the demos' patience (phase_patience) in the phase before it.
 PHASE_GATES = (
     (LOG, 1),
     (WOODEN_PICKAXE, 1),
     (COBBLESTONE, 1),
-    (STONE_TOOL, 1),
+    (STONE_TOOL, 2),
     (IRON_ORE, 1),
     (IRON_PICKAXE, 1),
 )
@@ -404,6 +404,19 @@ class PhasedTransitions:
     changed: np.ndarray  # (T,) bool, obs vector at t+1 differs from t
     names: list[str]
     points: dict[str, list[int]]  # each demo's division points
+
+
+def phase_patience(data: PhasedTransitions, n_phases: int, quantile: float) -> np.ndarray:
+    """(n_phases,) steps: the ``quantile`` of each phase's length over the demos that have it (the
+    demos' pace, learned like the thresholds). run_hierarchy's gate lets an env that has spent this
+    long in a phase move on without the phase's reward event."""
+    patience = np.zeros(n_phases, dtype=np.int64)
+    for phase in range(n_phases):
+        mine = data.phase == phase
+        lengths = np.bincount(data.trajectory[mine], minlength=len(data.names))
+        lengths = lengths[lengths > 0]
+        patience[phase] = int(np.ceil(np.quantile(lengths, quantile))) if lengths.size else 0
+    return patience
 
 
 def inventory_changed(obs_vector: np.ndarray, next_obs_vector: np.ndarray) -> np.ndarray:
