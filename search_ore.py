@@ -79,6 +79,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="the search phase whose demos it learns and plays",
     )
     parser.add_argument(
+        "--before-goal",
+        type=cli.nonnegative_int,
+        default=0,
+        help="learn only from the phase's demo steps at most this many steps before one of its "
+        "goal rewards (+64 iron ore, +1024 diamond in the dense demos), where the demonstrator "
+        "walks to the ore and mines it; 0: every step of the phase",
+    )
+    parser.add_argument(
         "--margin", type=cli.positive_float, default=0.8, help="LarMI margin T (DigStone's)"
     )
     parser.add_argument(
@@ -191,16 +199,30 @@ def larmi_loss(q: torch.Tensor, demo_action: torch.Tensor, margins: torch.Tensor
 
 
 def phase_demos(
-    demos: seihai.Demos, codebooks: seihai.Codebooks, phase: int
+    demos: seihai.Demos, codebooks: seihai.Codebooks, phase: int, before_goal: int = 0
 ) -> dict[str, np.ndarray]:
-    """The ``phase`` steps of every ObtainDiamond demo (seven-phase split): ``frames`` (N, 1, 64,
-    64) uint8 grey povs, ``action`` (N,) codebook indices and ``trajectory`` (N,) demo indices. The
-    povs of the demos that reach the phase are read once each, and only the phase's are kept."""
+    """The ``phase`` steps of every ObtainDiamond demo (seven-phase split), or with
+    ``before_goal`` only those at most that many steps before one of the phase's goal rewards in
+    the dense demos: ``frames`` (N, 1, 64, 64) uint8 grey povs, ``action`` (N,) codebook indices
+    and ``trajectory`` (N,) demo indices. The povs of the demos that reach the phase are read once
+    each, and only the kept steps' are held."""
     thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
     data = seihai.phased_transitions(demos, *thresholds)
+    keep = data.phase == phase
+    if before_goal:
+        goal_bit = GOALS[seihai.PHASES[phase]]
+        near = np.zeros_like(keep)
+        for i, dense in enumerate(demos.dense_rewards):
+            goal_steps = np.flatnonzero((np.rint(dense).astype(np.int64) & goal_bit) > 0)
+            rows = np.flatnonzero(data.trajectory == i)
+            # steps to the next goal reward at or after each step
+            ahead = np.searchsorted(goal_steps, data.step[rows])
+            later = np.append(goal_steps, np.iinfo(np.int64).max)[ahead]
+            near[rows] = later - data.step[rows] <= before_goal
+        keep &= near
     frames, actions, trajectory = [], [], []
-    for i in np.unique(data.trajectory[data.phase == phase]):
-        rows = np.flatnonzero((data.trajectory == i) & (data.phase == phase))
+    for i in np.unique(data.trajectory[keep]):
+        rows = np.flatnonzero((data.trajectory == i) & keep)
         frames.append(
             seihai.grey(demos.pipe.load_trajectory(data.names[i]).pov[data.step[rows]])[:, None]
         )
@@ -357,7 +379,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     )
     phase = seihai.PHASES.index(args.phase)
     env_kwargs = dict(demos.env_kwargs)
-    phase_data = phase_demos(demos, codebooks, phase)
+    phase_data = phase_demos(demos, codebooks, phase, args.before_goal)
     is_val = seihai.split_trajectories(
         phase_data["n_trajectories"], args.validation_fraction, args.seed
     )[phase_data["trajectory"]]
