@@ -243,7 +243,12 @@ class Hierarchy:
     the rewards say which phases cannot have begun. ``patience`` (n_phases,) steps
     (seihai.phase_patience) opens a shut gate once an env has spent that long in the phase before
     it, so an agent that cannot pay the event (too few cobblestones for both stone tools) does not
-    hold its envs forever."""
+    hold its envs forever.
+
+    ``confidence`` (past the paper): an env leaves its phase only for one the scheduler gives at
+    least this probability (``scheduler.probabilities``). At a division point learned as a
+    threshold the classifier is sure on the threshold's side and unsure one short of it (11 and 10
+    cobblestones, README); a hand-over on an unsure step comes too early."""
 
     def __init__(
         self,
@@ -251,8 +256,10 @@ class Hierarchy:
         agents: list[Any],
         gated: bool = False,
         patience: np.ndarray | None = None,
+        confidence: float = 0.0,
     ):
         self.scheduler, self.agents, self.gated, self.patience = scheduler, agents, gated, patience
+        self.confidence = confidence
         # each env's phase at its last step (-1: none yet), its steps in that phase, its sparse
         # payments this episode and the furthest phase its patience opened
         self.memory = seihai.EnvMemory(
@@ -299,7 +306,16 @@ class Hierarchy:
         env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
         rows, _ = self.memory.rows(len(obs["vector"]), reset_mask, env_ids)
-        phase = self.scheduler.predict(obs)
+        if self.confidence > 0:
+            probabilities = self.scheduler.probabilities(obs)
+            phase = probabilities.argmax(axis=1)
+            current = self.memory["phase"][rows]
+            unsure = (current >= 0) & (
+                probabilities[np.arange(len(phase)), phase] < self.confidence
+            )
+            phase = np.where(unsure, current, phase)
+        else:
+            phase = self.scheduler.predict(obs)
         if self.gated:
             phase = np.minimum(phase, self.allowed_phase(rows, phase))
         # a new episode (phase -1) is handed to its first agent afresh

@@ -127,7 +127,7 @@ def scheduler_loss(
 
 class Scheduler:
     """``predict(obs)`` -> (B,) index into ``phases``: which agent to run on each env's
-    observation."""
+    observation; ``probabilities(obs)`` -> (B, n_phases), the classifier's softmax."""
 
     phases = seihai.PHASES
 
@@ -138,6 +138,11 @@ class Scheduler:
     def predict(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         vector = torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device)
         return self.model(vector).argmax(dim=1).cpu().numpy()
+
+    @torch.inference_mode()
+    def probabilities(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        vector = torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device)
+        return F.softmax(self.model(vector), dim=1).cpu().numpy()
 
 
 def load_policy(
