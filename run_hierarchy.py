@@ -8,16 +8,18 @@ printing each stage and its wall time, then plays ``--episodes`` vectorized, see
 episodes in which the scheduler picks the agent of every env at every step, and prints Table 3 for
 this run.
 
-Three hierarchies (``--methods``). ``SEIHAI`` (the default, the best measured) is the paper's five
-agents with RandomSearch's threshold rising to the end of the episode. ``SEIHAI (paper)`` is the
-paper's own last step: RandomSearch with the exploration threshold at one after the first iron ore
-(its scheduler divides the demos there, scheduler.py --phases 7 --iron-threshold 1); both have the
-paper's Table 3 rows. ``SEIHAI (7 agents)`` goes past the paper (issue #13): RandomSearch until the
-learned iron threshold of iron ores, then CraftIronPickaxe (craft_iron.py) until the iron pickaxe,
-then SearchDiamond (search_ore.py --phase SearchDiamond), its scheduler capped by the rewards paid
-(``--gate``).
+Four hierarchies (``--methods``). ``SEIHAI`` (the default) is the paper's five agents with
+RandomSearch's threshold rising to the end of the episode. ``SEIHAI (paper)`` is the paper's own
+last step: RandomSearch with the exploration threshold at one after the first iron ore (its
+scheduler divides the demos there, scheduler.py --phases 7 --iron-threshold 1); both have the
+paper's Table 3 rows. Past the paper (issue #13): ``SEIHAI (gated)`` is the same five agents with
+two hand-over rules, a hand-over only where the scheduler is sure (``--hand-over-confidence``) and a
+gate that holds an env in a phase until the sparse rewards pay its division event or the demos'
+patience runs out (``--gate``, ``--gate-patience``); ``SEIHAI (7 agents)`` is RandomSearch until
+the learned iron threshold of iron ores, then CraftIronPickaxe (craft_iron.py) until the iron
+pickaxe, then SearchDiamond (search_ore.py --phase SearchDiamond), behind the same gate.
 
-``--compare`` adds the other two hierarchies and the baselines, each trained on the same data:
+``--compare`` adds the other hierarchies and the baselines, each trained on the same data:
 uniformly random actions, flat behaviour cloning (feed-forward and with a GRU) and flat SQIL, each
 one policy for the whole task that acts over every phase's actions and sees the pov and the
 observation vector.
@@ -737,6 +739,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "phase in it (0: only the reward opens it)",
     )
     parser.add_argument(
+        "--hand-over-confidence",
+        type=cli.fraction,
+        default=0.9,
+        help="SEIHAI (gated) moves an env to another phase only when the scheduler gives it at "
+        "least this probability (0: on the argmax, as the other hierarchies)",
+    )
+    parser.add_argument(
         "--env-id",
         type=cli.env_id,
         default=seihai.ENV_ID,
@@ -883,8 +892,9 @@ def run_job(
             if gated
             else None
         )
+        confidence = args.hand_over_confidence if method == "SEIHAI (gated)" else 0.0
         policy = Hierarchy(
-            pipeline.load(schedule), [pipeline.load(c) for c in agents], gated, patience
+            pipeline.load(schedule), [pipeline.load(c) for c in agents], gated, patience, confidence
         )
         frames = {name: env_frames(meta) for name, meta in metas.items()}
         extra["env_frames"] = {**frames, "total": sum(frames.values())}
@@ -915,7 +925,7 @@ def run_job(
     if method in HIERARCHIES and args.capture_video:
         agents, schedule = HIERARCHIES[method]
         filmed = Hierarchy(
-            pipeline.load(schedule), [pipeline.load(c) for c in agents], gated, patience
+            pipeline.load(schedule), [pipeline.load(c) for c in agents], gated, patience, confidence
         )
         result["videos"] = pipeline.stage(
             f"film {method} (seed {seed})",

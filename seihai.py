@@ -648,6 +648,7 @@ class EnvMemory:
             for name, value in self.fields.items():
                 grown = np.empty((size, *value.shape[1:]), dtype=value.dtype)
                 grown[: len(value)] = value[:size]
+                grown[len(value) :] = self.start[name]
                 self.fields[name] = grown
         fresh = ~self.seen[rows]
         if reset_mask is not None:

@@ -389,3 +389,20 @@ def test_gradient_step_limit_is_a_positive_frame_rate(workdir, monkeypatch):
     before = torch.get_rng_state()
     limit = choptree.gradient_step_limit(args, steps=2)
     assert isinstance(limit, float) and limit > 0 and torch.equal(torch.get_rng_state(), before)
+
+
+def test_the_policy_holds_each_choice_for_frame_skip_frames_and_restarts_on_reset():
+    args = choptree.parse_args(["--channels", "4", "4", "4", "--hidden", "8", "--frame-skip", "3"])
+    actions = np.eye(5, 64, dtype=np.float32)
+    policy = choptree.ChopTreePolicy(
+        choptree.make_network(args, len(actions)), actions, 1, 3, 1.0, seed=0, device="cpu"
+    )
+    chose = []
+    choose = policy.choose
+    policy.choose = lambda frames, *rest: chose.append(len(frames)) or choose(frames, *rest)
+    obs = {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": np.zeros((2, 64), np.float32)}
+    acted = [policy.act(obs, np.array([t == 0, t == 0 or t == 4]), np.arange(2)) for t in range(6)]
+    # env 0 chooses at frames 0 and 3, env 1 at 0, 3 and on its new episode at 4
+    assert chose == [2, 2, 1]
+    assert all((acted[t][0] == acted[0][0]).all() for t in (1, 2))
+    assert (acted[5][1] == acted[4][1]).all()

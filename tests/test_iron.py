@@ -244,7 +244,7 @@ def test_gated_hierarchy_caps_the_scheduler_by_the_rewards_paid():
     }
     gated.observe_reward(np.array([sum(paid.values()), 1.0, 0.0], np.float32), rows)
     assert gated.act(obs, np.zeros(3, bool), rows)[:, 0].tolist() == [
-        seihai.RANDOM_SEARCH,  # one stone tool is enough: the paper-era pipeline went on too
+        seihai.CRAFT_STONE,  # one stone tool: the phase ends with both
         seihai.CRAFT_WOODEN,
         0,
     ]
@@ -257,3 +257,70 @@ def test_gated_hierarchy_caps_the_scheduler_by_the_rewards_paid():
     assert gated.act(obs, np.array([True, False, False]), rows)[:, 0].tolist() == [0, 1, 0]
     ungated = rh.Hierarchy(_Always(seihai.SEARCH_DIAMOND), agents)
     assert (ungated.act(obs, np.ones(3, bool), rows)[:, 0] == seihai.SEARCH_DIAMOND).all()
+
+
+def test_the_gate_opens_after_the_demos_patience_one_phase_at_a_time():
+    agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
+    obs = {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": np.zeros((2, 64), np.float32)}
+    patience = np.array([3, 100, 100, 100, 100])
+    gated = rh.Hierarchy(_Always(seihai.RANDOM_SEARCH), agents, gated=True, patience=patience)
+    rows = np.arange(2)
+    acted = [gated.act(obs, np.full(2, t == 0), rows)[:, 0].tolist() for t in range(5)]
+    # 3 steps in ChopTree without a log, then CraftWoodenPickaxe, whose own patience is 100
+    assert acted == [[0, 0], [0, 0], [0, 0], [1, 1], [1, 1]]
+    # a new episode starts shut again; the other env keeps what its patience opened
+    assert gated.act(obs, np.array([True, False]), rows)[:, 0].tolist() == [0, 1]
+    shut = rh.Hierarchy(_Always(seihai.RANDOM_SEARCH), agents, gated=True)
+    assert all((shut.act(obs, np.full(2, t == 0), rows)[:, 0] == 0).all() for t in range(5))
+
+
+class _Unsure:
+    """A scheduler whose softmax gives ``phase`` probability ``p`` and phase 0 the rest."""
+
+    def __init__(self, phase: int, p: np.ndarray):
+        self.phase, self.p = phase, p
+
+    def probabilities(self, obs):
+        probabilities = np.zeros((len(obs["vector"]), len(seihai.PAPER_PHASES)))
+        probabilities[:, self.phase] = self.p
+        probabilities[:, 0] += 1 - self.p
+        return probabilities
+
+    def predict(self, obs):
+        return self.probabilities(obs).argmax(axis=1)
+
+
+def test_a_hand_over_needs_the_schedulers_confidence():
+    agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
+    obs = {"pov": np.zeros((3, 64, 64, 3), np.uint8), "vector": np.zeros((3, 64), np.float32)}
+    rows = np.arange(3)
+    start = rh.Hierarchy(_Unsure(0, np.ones(3)), agents, confidence=0.9)
+    assert (start.act(obs, np.ones(3, bool), rows)[:, 0] == 0).all()
+    # sure, unsure (the argmax, but below 0.9), and the old phase winning
+    start.scheduler = _Unsure(seihai.DIG_STONE, np.array([0.95, 0.6, 0.3]))
+    assert start.act(obs, np.zeros(3, bool), rows)[:, 0].tolist() == [2, 0, 0]
+    # the argmax hierarchy hands over on the unsure step
+    argmax = rh.Hierarchy(_Unsure(seihai.DIG_STONE, np.array([0.95, 0.6, 0.3])), agents)
+    assert argmax.act(obs, np.ones(3, bool), rows)[:, 0].tolist() == [2, 2, 0]
+    # a new episode takes the argmax, however unsure
+    assert start.act(obs, np.array([False, True, False]), rows)[:, 0].tolist() == [2, 2, 0]
+
+
+def test_search_ore_before_goal_keeps_the_steps_that_lead_to_an_ore(workdir, tiny_dataset):
+    demos = seihai.load_demos(str(tiny_dataset))
+    codebooks = seihai.load_codebooks(workdir / "codebooks.npz")
+    whole = search_ore.phase_demos(demos, codebooks, seihai.RANDOM_SEARCH)
+    near = search_ore.phase_demos(demos, codebooks, seihai.RANDOM_SEARCH, before_goal=5)
+    assert 0 < len(near["action"]) < len(whole["action"])
+    # every kept step is at most 5 steps before an iron ore (+64) in its demo's dense rewards
+    data = seihai.phased_transitions(
+        demos, codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold
+    )
+    for i in np.unique(near["trajectory"]):
+        ores = np.flatnonzero((np.rint(demos.dense_rewards[i]).astype(int) & seihai.IRON_ORE) > 0)
+        rows = np.flatnonzero((data.trajectory == i) & (data.phase == seihai.RANDOM_SEARCH))
+        steps = data.step[rows]
+        kept = steps[
+            [(0 <= ores - s).any() and (ores - s)[ores - s >= 0].min() <= 5 for s in steps]
+        ]
+        assert (near["trajectory"] == i).sum() == len(kept)

@@ -261,3 +261,67 @@ def test_demo_rewards_that_are_not_item_values_are_refused_naming_the_file(
         data.DatasetError, match=rf"^{npz}: reward .* at step 4 is not a whole number >= 0"
     ):
         seihai.load_demos(str(tmp_path / "data"))
+
+
+def test_env_memory_grows_resets_and_starts_afresh_on_a_new_batch_size():
+    memory = seihai.EnvMemory(step=np.int64(7), state=np.zeros(2, np.float32))
+    rows, fresh = memory.rows(3)
+    assert rows.tolist() == [0, 1, 2] and fresh.all() and memory["step"].tolist() == [7, 7, 7]
+    memory["step"][rows] = [1, 2, 3]
+    # envs 1 and 4 of a larger set: 4 is new, 1 is not, and a reset flag restarts 1
+    rows, fresh = memory.rows(2, np.array([False, False]), np.array([1, 4]))
+    assert fresh.tolist() == [False, True] and memory["step"].tolist() == [1, 2, 3, 7, 7]
+    _, fresh = memory.rows(2, np.array([True, False]), np.array([1, 4]))
+    assert fresh.tolist() == [True, False] and memory["step"][1] == 7
+    assert memory["state"].shape == (5, 2)
+    # a call without env ids on a batch of another size starts every env afresh
+    rows, fresh = memory.rows(2)
+    assert fresh.all() and rows.tolist() == [0, 1]
+
+
+def test_goal_success_rates_count_every_goal_in_one_rollout_and_stop_when_all_are_met():
+    class Envs:
+        """Env i pays 1 at step i + 1 and 2 at step 2 (i + 1); episodes never end."""
+
+        num_envs = 3
+
+        def reset(self, seed):
+            self.t = 0
+            return {"vector": np.zeros((3, 64), np.float32)}, {}
+
+        def step(self, action):
+            self.t += 1
+            i = np.arange(3)
+            reward = (self.t == i + 1) * 1.0 + (self.t == 2 * (i + 1)) * 2.0
+            return {"vector": np.zeros((3, 64), np.float32)}, reward, *[np.zeros(3, bool)] * 2, {}
+
+    acted = []
+
+    class Policy:
+        def act(self, obs, reset_mask, env_ids):
+            acted.append(env_ids.tolist())
+            return np.zeros((len(env_ids), 64), np.float32)
+
+    rates = seihai.goal_success_rates(Policy(), Envs(), 0, 5, {"one": (1, 1), "two": (2, 1)})
+    assert rates["one"]["success_rate"] == 1.0 and rates["two"]["success_rate"] == 2 / 3
+    assert rates["two"]["mean_steps_to_success"] == 3.0  # steps 2 and 4
+    # env 0 is done after step 2, env 1 after step 4; env 2 plays the whole budget
+    assert acted == [[0, 1, 2], [0, 1, 2], [1, 2], [1, 2], [2]]
+    assert rates["env_steps"] == 3 + 3 + 2 + 2 + 1 and rates["batched_steps"] == 5
+
+
+def test_phase_patience_is_a_quantile_of_the_demos_phase_lengths():
+    # demo 0: phases 0, 0, 1; demo 1: phases 0, 1, 1, 1; no demo reaches phase 2
+    data = seihai.PhasedTransitions(
+        obs_vector=np.zeros((7, 64), np.float32),
+        action_vector=np.zeros((7, 64), np.float32),
+        next_obs_vector=np.zeros((7, 64), np.float32),
+        trajectory=np.array([0, 0, 0, 1, 1, 1, 1]),
+        step=np.array([0, 1, 2, 0, 1, 2, 3]),
+        phase=np.array([0, 0, 1, 0, 1, 1, 1]),
+        changed=np.zeros(7, bool),
+        names=["a", "b"],
+        points={},
+    )
+    assert seihai.phase_patience(data, 3, 1.0).tolist() == [2, 3, 0]
+    assert seihai.phase_patience(data, 3, 0.0).tolist() == [1, 1, 0]
