@@ -46,7 +46,7 @@ downstream of it.
     python run_hierarchy.py --quick
         # tiny sizes into data_quick/ and artifacts_quick/, minutes
     python run_hierarchy.py --compare
-        # random, flat BC, flat BC (GRU), flat SQIL and the three hierarchies
+        # random, flat BC, flat BC (GRU), flat SQIL and the four hierarchies
     python run_hierarchy.py --compare --seeds 1 2 3 --eval-seed reporting   # the README's headline
 """
 
@@ -278,12 +278,14 @@ class Hierarchy:
         after each step, after ``act`` for the same envs); only the gate reads them, so an ungated
         hierarchy keeps no count."""
         if self.gated:
-            self.memory["paid"][env_ids] += reward_counts(reward)
+            rows, _ = self.memory.rows(len(env_ids), None, env_ids)
+            self.memory["paid"][rows] += reward_counts(reward)
 
-    def allowed_phase(self, rows: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+    def open_gates(self, rows: np.ndarray, wanted: np.ndarray) -> np.ndarray:
         """(len(rows),) the furthest phase each env may be in: the one its payments so far allow,
-        or further where patience opened the gate; an env still ``wanted`` further by the
-        scheduler, that has spent its patience in the allowed phase, gets the next one."""
+        or further where patience opened the gate. An env the scheduler wants further (``wanted``,
+        after the confidence rule) that has spent its patience in the allowed phase since it entered
+        it gets the next one, and keeps it for the episode (``memory["opened"]``)."""
         memory = self.memory
         allowed = memory["opened"][rows]
         for phase, (column, times) in enumerate(GATE_COLUMNS, start=1):
@@ -319,7 +321,7 @@ class Hierarchy:
         else:
             phase = self.scheduler.predict(obs)
         if self.gated:
-            phase = np.minimum(phase, self.allowed_phase(rows, phase))
+            phase = np.minimum(phase, self.open_gates(rows, phase))
         # a new episode (phase -1) is handed to its first agent afresh
         handed_over = phase != self.memory["phase"][rows]
         self.memory["steps"][rows] = np.where(handed_over, 1, self.memory["steps"][rows] + 1)

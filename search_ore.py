@@ -358,8 +358,9 @@ def evaluate(
 
 
 def iron_threshold_of(args: argparse.Namespace, codebooks: seihai.Codebooks) -> int:
-    """The iron threshold this run divides the demos at: the one learned from them (run_hierarchy
-    asks, to check an artifact against its codebooks)."""
+    """The iron threshold this run divides the demos at: the one learned from them, whatever the
+    flags (``args`` is there for the interface scheduler.py shares; run_hierarchy asks it, to check
+    an artifact against its codebooks)."""
     return codebooks.iron_threshold
 
 

@@ -409,13 +409,15 @@ class PhasedTransitions:
 def phase_patience(data: PhasedTransitions, n_phases: int, quantile: float) -> np.ndarray:
     """(n_phases,) steps: the ``quantile`` of each phase's length over the demos that have it (the
     demos' pace, learned like the thresholds). run_hierarchy's gate lets an env that has spent this
-    long in a phase move on without the phase's reward event."""
-    patience = np.zeros(n_phases, dtype=np.int64)
+    long in a phase move on without the phase's reward event; a phase no demo reaches gets no
+    patience (the int64 maximum: only its event opens the gate)."""
+    patience = np.full(n_phases, np.iinfo(np.int64).max, dtype=np.int64)
     for phase in range(n_phases):
         mine = data.phase == phase
         lengths = np.bincount(data.trajectory[mine], minlength=len(data.names))
         lengths = lengths[lengths > 0]
-        patience[phase] = int(np.ceil(np.quantile(lengths, quantile))) if lengths.size else 0
+        if lengths.size:
+            patience[phase] = int(np.ceil(np.quantile(lengths, quantile)))
     return patience
 
 
@@ -619,11 +621,12 @@ class EnvMemory:
     """What a policy remembers of each env between ``act(obs, reset_mask, env_ids)`` calls: one
     array a field, indexed by env id, each row starting at the field's start value.
 
-    ``EnvMemory(step=np.int64(0))`` keeps one int per env; ``fields[name]`` is the array.
+    ``EnvMemory(step=np.int64(0))`` keeps one int per env; ``memory[name]`` is the array.
     ``rows(batch, reset_mask, env_ids)`` returns the env ids of this call's rows (``env_ids``, or
     all ``batch`` rows when None) and which rows start afresh: envs never seen before and rows
     flagged in ``reset_mask`` (new episodes); their fields are set back to the start values. A call
-    without ``env_ids`` whose batch has another size than the last starts every env afresh."""
+    without ``env_ids`` whose batch is not the number of envs the memory holds starts every env
+    afresh (a new evaluation)."""
 
     def __init__(self, **start: Any):
         self.start = {name: np.asarray(value) for name, value in start.items()}
@@ -674,8 +677,9 @@ def grey(pov: np.ndarray) -> np.ndarray:
 
 class FrameStack:
     """The last ``k`` grey frames of each env of a batch (an ``EnvMemory``). ``push`` takes the
-    frames of the envs ``env_ids`` (all rows when None); rows that start afresh (new episodes, envs
-    never pushed before) are filled with their first frame, as at the start."""
+    frames of the envs ``env_ids`` (all rows when None: a batch of another size starts afresh);
+    rows that start afresh (new episodes, envs never pushed before) are filled with their first
+    frame, as at the start."""
 
     def __init__(self, k: int):
         self.k = k
@@ -704,8 +708,10 @@ class RolloutStep(NamedTuple):
     obs: dict[str, np.ndarray]  # what the policy acted on
     info: dict[str, Any]  # the env's info about ``obs`` (the reset's, then the last step's)
     reward: np.ndarray  # (B,) what the step paid
-    ended: np.ndarray  # (B,) terminated | truncated: info["final_obs"] holds the last observations
-    live: np.ndarray  # (B,) the envs that acted; clear entries to stop an env early
+    ended: np.ndarray  # (B,) terminated | truncated: step_info["final_obs"] holds the last obs
+    # (B,) the envs that acted; clear entries to stop an env early. One array, updated in place
+    # after every step: a caller that keeps steps must copy it.
+    live: np.ndarray
     step_info: dict[str, Any]  # the step's info
 
 

@@ -254,9 +254,10 @@ def record_episodes(
     world of ``seed + i``, at most ``max_steps`` steps, from ``start_inventory``/``start_equipped``
     if given) into ``out_dir/episode-<i>.mp4``, through seihai's one rollout
     (``seihai.play_first_episodes``); every env frame is filmed. ``active_agent()``, called after
-    each act, names each env's acting agent: frames show it, and ``episode-<i>-handovers.png``
-    shows the frame where each agent first took over, and the last. Returns per episode its path,
-    frame count, return and the agents in the order they took over."""
+    each step, names the agent that acted on each env's frame: frames show it, and
+    ``episode-<i>-handovers.png`` shows the frame where each agent first took over, and the last.
+    Returns per episode its path, frame count, return and the agents in the order they took
+    over."""
     out_dir = Path(out_dir)
     envs = _make_envs(env_id, episodes, env_kwargs, max_steps, start_inventory, start_equipped)
     fmt = video_format()

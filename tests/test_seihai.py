@@ -323,5 +323,6 @@ def test_phase_patience_is_a_quantile_of_the_demos_phase_lengths():
         names=["a", "b"],
         points={},
     )
-    assert seihai.phase_patience(data, 3, 1.0).tolist() == [2, 3, 0]
-    assert seihai.phase_patience(data, 3, 0.0).tolist() == [1, 1, 0]
+    never = np.iinfo(np.int64).max  # no demo reaches phase 2: only its reward opens its gate
+    assert seihai.phase_patience(data, 3, 1.0).tolist() == [2, 3, never]
+    assert seihai.phase_patience(data, 3, 0.0).tolist() == [1, 1, never]

@@ -167,11 +167,10 @@ def test_every_evaluating_script_films_its_evaluation(
 
 
 class RandomActions:
-    """A stand-in agent: uniformly random action vectors, each repeated for ``frame_skip``
-    frames."""
+    """A stand-in agent: uniformly random action vectors."""
 
-    def __init__(self, frame_skip: int = 1):
-        self.rng, self.frame_skip = np.random.default_rng(0), frame_skip
+    def __init__(self):
+        self.rng = np.random.default_rng(0)
 
     def act(self, obs, reset_mask=None, env_ids=None):
         return self.rng.uniform(-1, 1, (len(obs["pov"]), 64)).astype(np.float32)
@@ -227,7 +226,7 @@ def test_video_has_a_frame_per_step_read_back_with_imageio(tmp_path):
     imageio = pytest.importorskip("imageio.v2", reason="imageio is in requirements-viz.txt")
     pytest.importorskip("imageio_ffmpeg", reason="imageio-ffmpeg is in requirements-viz.txt")
     recorded = video.record_episodes(
-        RandomActions(frame_skip=2),
+        RandomActions(),
         seihai.ENV_ID,
         {"obf_key": 0, "texture_key": 0},
         2,
@@ -238,7 +237,7 @@ def test_video_has_a_frame_per_step_read_back_with_imageio(tmp_path):
         start_inventory={"log": 3},
     )
     assert [Path(r["path"]).name for r in recorded] == ["episode-0.mp4", "episode-1.mp4"]
-    # 7 steps (actions repeated in pairs, every env frame filmed), the start frame included
+    # 7 steps (every env frame filmed), the start frame included
     for r in recorded:
         assert r["frames"] == 8 and "strip" not in r
         reader = imageio.get_reader(r["path"])
