@@ -483,21 +483,42 @@ EXTENDED_AGENTS = (
         flags=("--phase", "SearchDiamond"),
     ),
 )
-# SEIHAI, the default and the best measured (README): the paper's five agents, RandomSearch's
-# threshold rising to the end of the episode.
+# Past the paper ("SEIHAI (iron search)"): the seven agents with an iron-ore search of its own in
+# RandomSearch's place, LarMI on the demo steps that lead to an iron ore, sampled near-greedily
+# (chosen on the tuning worlds, README).
+SEARCH_IRON = Component(
+    "search_ore",
+    "search_iron.pt",
+    ("--epochs", "1", "--eval-episodes", "0"),
+    flags=(
+        "--phase",
+        "RandomSearch",
+        "--before-goal",
+        "30",
+        "--temperature",
+        "0.05",
+        "--epochs",
+        "24",
+    ),
+)
+IRON_SEARCH_AGENTS = (*EXTENDED_AGENTS[:4], SEARCH_IRON, *EXTENDED_AGENTS[5:])
+# SEIHAI, the default (README): the paper's five agents, RandomSearch's threshold rising to the end
+# of the episode.
 HIERARCHIES = {
     "SEIHAI (paper)": (
         PAPER_AGENTS + (RANDOM_SEARCH_AT_ONE, RANDOM_SEARCH_AT_ONE),
         PAPER_SCHEDULER,
     ),
     "SEIHAI (7 agents)": (EXTENDED_AGENTS, SEVEN_SCHEDULER),
+    "SEIHAI (iron search)": (IRON_SEARCH_AGENTS, SEVEN_SCHEDULER),
     # past the paper: the five agents, their scheduler capped by the rewards paid (Hierarchy's gate)
     "SEIHAI (gated)": (PAPER_AGENTS, SCHEDULER),
     "SEIHAI": (PAPER_AGENTS, SCHEDULER),
 }
 AGENTS = PAPER_AGENTS  # the default hierarchy's agents in PHASES order
 # the hierarchies whose scheduler is capped by the rewards (--gate)
-GATED = ("SEIHAI (7 agents)", "SEIHAI (gated)")
+GATED = ("SEIHAI (7 agents)", "SEIHAI (iron search)", "SEIHAI (gated)")
+SEVEN_AGENTS = ("SEIHAI (7 agents)", "SEIHAI (iron search)")  # their Table 3 has seven agents
 # The flat baselines: one policy for the whole task over every phase's actions (crafting included),
 # seeing the pov and the observation vector (flat_bc.py; choptree.py's SQIL without the hierarchy).
 FLAT_BC_QUICK_FLAGS = ("--max-epochs", "1", "--eval-episodes", "0")
@@ -532,6 +553,7 @@ METHODS = (
     "flat SQIL",
     "SEIHAI (paper)",
     "SEIHAI (7 agents)",
+    "SEIHAI (iron search)",
     "SEIHAI (gated)",
     "SEIHAI",
 )
@@ -919,7 +941,7 @@ def run_job(
         ),
     )
     # their Table 3 has the paper's five agents
-    if method in HIERARCHIES and method != "SEIHAI (7 agents)":
+    if method in HIERARCHIES and method not in SEVEN_AGENTS:
         result.update(table3(result["milestones"], result["scores"], paper=True))
     if method in HIERARCHIES:
         result["agent_steps"] = dict(zip(seihai.PHASES, policy.phase_steps.tolist()))
@@ -943,6 +965,7 @@ def run_job(
                 / {
                     "SEIHAI (paper)": "hierarchy_paper",
                     "SEIHAI (7 agents)": "hierarchy_seven",
+                    "SEIHAI (iron search)": "hierarchy_iron_search",
                     "SEIHAI (gated)": "hierarchy_gated",
                 }.get(method, "hierarchy"),
             ),
