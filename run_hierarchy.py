@@ -8,7 +8,7 @@ printing each stage and its wall time, then plays ``--episodes`` vectorized, see
 episodes in which the scheduler picks the agent of every env at every step, and prints Table 3 for
 this run.
 
-Four hierarchies (``--methods``). ``SEIHAI`` (the default) is the paper's five agents with
+Five hierarchies (``--methods``). ``SEIHAI`` (the default) is the paper's five agents with
 RandomSearch's threshold rising to the end of the episode. ``SEIHAI (paper)`` is the paper's own
 last step: RandomSearch with the exploration threshold at one after the first iron ore (its
 scheduler divides the demos there, scheduler.py --phases 7 --iron-threshold 1); both have the
@@ -17,7 +17,9 @@ two hand-over rules, a hand-over only where the scheduler is sure (``--hand-over
 gate that holds an env in a phase until the sparse rewards pay its division event or the demos'
 patience runs out (``--gate``, ``--gate-patience``); ``SEIHAI (7 agents)`` is RandomSearch until
 the learned iron threshold of iron ores, then CraftIronPickaxe (craft_iron.py) until the iron
-pickaxe, then SearchDiamond (search_ore.py --phase SearchDiamond), behind the same gate.
+pickaxe, then SearchDiamond (search_ore.py --phase SearchDiamond), behind the same gate;
+``SEIHAI (iron search)`` is those seven with an iron-ore search agent of its own (search_ore.py
+--phase RandomSearch --before-goal 30) in RandomSearch's place.
 
 ``--compare`` adds the other hierarchies and the baselines, each trained on the same data:
 uniformly random actions, flat behaviour cloning (feed-forward and with a GRU) and flat SQIL, each
@@ -46,7 +48,7 @@ downstream of it.
     python run_hierarchy.py --quick
         # tiny sizes into data_quick/ and artifacts_quick/, minutes
     python run_hierarchy.py --compare
-        # random, flat BC, flat BC (GRU), flat SQIL and the four hierarchies
+        # random, flat BC, flat BC (GRU), flat SQIL and the five hierarchies
     python run_hierarchy.py --compare --seeds 1 2 3 --eval-seed reporting   # the README's headline
 """
 
