@@ -754,8 +754,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--gate",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="past the paper: cap the scheduler of SEIHAI (7 agents) and SEIHAI (gated) at the "
-        "furthest phase whose division event the episode's sparse rewards have paid",
+        help="past the paper: cap the scheduler of SEIHAI (7 agents), SEIHAI (iron search) and "
+        "SEIHAI (gated) at the furthest phase whose division event the episode's sparse rewards "
+        "have paid",
     )
     parser.add_argument(
         "--gate-patience",

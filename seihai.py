@@ -773,7 +773,7 @@ def goal_success_rates(
         hits += live[:, None] & ((np.rint(step.reward).astype(np.int64)[:, None] & bits) > 0)
         reached = live[:, None] & (hits >= counts) & np.isnan(steps_to_goal)
         steps_to_goal[reached] = t
-        live &= ~(~np.isnan(steps_to_goal)).all(axis=1)  # every goal reached: leave the batch
+        live &= np.isnan(steps_to_goal).any(axis=1)  # every goal reached: leave the batch
     result: dict[str, Any] = {}
     for i, name in enumerate(goals):
         success = ~np.isnan(steps_to_goal[:, i])
