@@ -75,11 +75,7 @@ COMPONENTS = {
     c.name: c
     for c in (
         run_hierarchy.CODEBOOKS,
-        *(
-            c
-            for agents, schedule in run_hierarchy.HIERARCHIES.values()
-            for c in (*agents, schedule)
-        ),
+        *(c for spec in run_hierarchy.HIERARCHIES.values() for c in (*spec.agents, spec.scheduler)),
         *run_hierarchy.BASELINES.values(),
     )
 }
@@ -656,10 +652,10 @@ def evaluation_row(
     """An evaluation of run_hierarchy against one forward pass per env step of its acting networks
     plus the world."""
     if method in run_hierarchy.HIERARCHIES:
-        agents, schedule = run_hierarchy.HIERARCHIES[method]
-        networks = [(schedule.name, result["env_steps"])] + [
+        spec = run_hierarchy.HIERARCHIES[method]
+        networks = [(spec.scheduler.name, result["env_steps"])] + [
             (component.name, result["agent_steps"][phase])
-            for phase, component in zip(seihai.PHASES, agents)
+            for phase, component in zip(seihai.PHASES, spec.agents)
             if component.name != "craft_stone"
         ]  # it has no network
         note = "the scheduler on every step, each agent on its own: " + ", ".join(

@@ -7,12 +7,22 @@ fully connected network with two hidden layers of 64 learns observation vector -
 The pov is left out: what to craft next depends only on the inventory, which the observation vector
 carries (encoded).
 
-At the end it plays in mineworld from a reset holding the learned log threshold's logs (the phase's
-start) and reports the conditional success rate: the share of episodes that make the wooden pickaxe
+``--phase CraftStonePickaxe`` (past the paper, issue #13) clones the CraftStonePickaxe phase the
+same way, over that phase's codebook actions. The paper's agent for it (craft_stone.py) picks its
+crafting actions uniformly, since the stone pickaxe and the furnace "can be crafted in a random
+order"; but a uniform pick spends the cobblestones on a second stone pickaxe before the furnace
+(which needs 8 at once) and the planks on tables and sticks, while the demos make the furnace and
+the pickaxe and stop.
+
+At the end it plays in mineworld from a reset holding what the phase starts with (the learned log
+threshold's logs; for CraftStonePickaxe, seihai.phase_starts) and reports the conditional success
+rate: the share of episodes that make the wooden pickaxe (both the stone pickaxe and the furnace)
 within the budget.
 
     python craft_wooden.py --data-dir data
         # -> artifacts/craft_wooden.pt, runs/<run_name>/craft_wooden.json
+    python craft_wooden.py --data-dir data --phase CraftStonePickaxe
+        # -> artifacts/craft_stone_bc.pt
 """
 
 from __future__ import annotations
@@ -32,6 +42,16 @@ import video
 from mineworld import cli
 
 SCRIPT = "craft_wooden.py"
+# The crafting phases this script clones: (phase index, codebook action set, goal reward bit, how
+# many steps must pay it); CraftStonePickaxe's goal is both the stone pickaxe and the furnace (32).
+CRAFTING_PHASES = {
+    "CraftWoodenPickaxe": (seihai.CRAFT_WOODEN, "craft_wooden_actions", seihai.WOODEN_PICKAXE, 1),
+    "CraftStonePickaxe": (seihai.CRAFT_STONE, "craft_stone_actions", seihai.STONE_TOOL, 2),
+}
+DEFAULT_OUT = {
+    "CraftWoodenPickaxe": "artifacts/craft_wooden.pt",
+    "CraftStonePickaxe": "artifacts/craft_stone_bc.pt",
+}
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -41,8 +61,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     seihai.add_run_flags(
         parser,
         "craft_wooden",
-        "artifacts/craft_wooden.pt",
+        None,
         seeds="numpy, torch, the split and the envs",
+        out_help="where to write the agent (default: artifacts/craft_wooden.pt, or "
+        "artifacts/craft_stone_bc.pt for CraftStonePickaxe)",
+    )
+    parser.add_argument(
+        "--phase",
+        choices=tuple(CRAFTING_PHASES),
+        default="CraftWoodenPickaxe",
+        help="the crafting phase whose critical demo actions it clones and plays",
     )
     parser.add_argument(
         "--hidden",
@@ -75,14 +103,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--eval-logs",
         type=cli.nonnegative_int,
         default=None,
-        help="logs held at the evaluation's start (default: the learned log threshold, where the "
-        "phase starts; 3 is the recipes' minimum)",
+        help="CraftWoodenPickaxe: logs held at the evaluation's start (default: the learned log "
+        "threshold, where the phase starts; 3 is the recipes' minimum)",
     )
     video.add_capture_video_flag(parser)
     seihai.add_compute_flags(parser)
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     args.run_name = args.run_name or seihai.default_run_name("craft_wooden", args.seed)
+    args.out = args.out or DEFAULT_OUT[args.phase]
     return args
 
 
@@ -162,15 +191,19 @@ def load_policy(
 def evaluate(
     policy: CraftWoodenPolicy,
     env_kwargs: dict[str, Any],
+    phase: str,
     logs: int,
+    stone_threshold: int,
     episodes: int,
     max_steps: int,
     seed: int,
 ) -> dict[str, Any]:
-    """Conditional success rate: from a reset holding ``logs`` logs (the learned threshold is where
-    the phase starts), the share of episodes whose sparse reward pays for the wooden pickaxe within
+    """Conditional success rate: from a reset holding what ``phase`` starts with after ``logs``
+    logs and ``stone_threshold`` cobblestones (seihai.phase_starts; the learned thresholds are where
+    the phases start), the share of episodes whose sparse reward pays for the phase's goal within
     ``max_steps``."""
-    start_inventory, equipped = seihai.phase_starts(logs, 0)[seihai.CRAFT_WOODEN]
+    index, _, goal_reward, goal_count = CRAFTING_PHASES[phase]
+    start_inventory, equipped = seihai.phase_starts(logs, stone_threshold)[index]
     result = seihai.crafting_success_rate(
         policy,
         env_kwargs,
@@ -179,22 +212,24 @@ def evaluate(
         episodes,
         max_steps,
         seed,
-        goal_reward=seihai.WOODEN_PICKAXE,
+        goal_reward=goal_reward,
+        goal_count=goal_count,
     )
     return {**result, "start_inventory": start_inventory}
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
-    """Behaviour-clone the CraftWoodenPickaxe phase, save the agent and evaluate it online."""
+    """Behaviour-clone the crafting phase, save the agent and evaluate it online."""
     start = time.time()
     seihai.seed_everything(args.seed)
     demos = seihai.load_demos(args.data_dir)
     codebooks = seihai.load_codebooks(
         args.codebooks, expect={"data_fingerprint": demos.fingerprint}
     )
-    centroids = codebooks.craft_wooden_actions
+    phase, action_set, _, _ = CRAFTING_PHASES[args.phase]
+    centroids = getattr(codebooks, action_set)
     data = seihai.phased_transitions(demos, codebooks.log_threshold, codebooks.stone_threshold)
-    critical = (data.phase == seihai.CRAFT_WOODEN) & data.changed
+    critical = (data.phase == phase) & data.changed
     obs, labels = (
         data.obs_vector[critical],
         seihai.nearest_codebook_action(data.action_vector[critical], centroids),
@@ -204,7 +239,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     ]
     label_counts = np.bincount(labels, minlength=len(centroids)).tolist()
     print(
-        f"{critical.sum()} critical CraftWoodenPickaxe actions ({(~is_val).sum()} train / "
+        f"{critical.sum()} critical {args.phase} actions ({(~is_val).sum()} train / "
         f"{is_val.sum()} validation), {len(centroids)} crafting actions; label counts "
         f"{label_counts}"
     )
@@ -268,20 +303,23 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         metrics["eval"] = evaluate(
             policy,
             demos.env_kwargs,
+            args.phase,
             eval_logs,
+            codebooks.stone_threshold,
             args.eval_episodes,
             args.eval_max_steps,
             args.eval_seed,
         )
+        goal = "wooden pickaxe" if args.phase == "CraftWoodenPickaxe" else "both stone tools"
         print(
-            f"online: wooden pickaxe from {metrics['eval']['start_inventory']} within "
+            f"online: {goal} from {metrics['eval']['start_inventory']} within "
             f"{args.eval_max_steps} steps in {metrics['eval']['success_rate']:.1%} of "
             f"{args.eval_episodes} episodes"
         )
         writer.add_scalar("eval/success_rate", metrics["eval"]["success_rate"], updates)
     if args.capture_video:
         eval_logs = codebooks.log_threshold if args.eval_logs is None else args.eval_logs
-        start_inventory, equipped = seihai.phase_starts(eval_logs, 0)[seihai.CRAFT_WOODEN]
+        start_inventory, equipped = seihai.phase_starts(eval_logs, codebooks.stone_threshold)[phase]
         metrics["videos"] = video.record_episodes(
             load_policy(args.out, args.device),
             seihai.ENV_ID,
@@ -290,7 +328,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             args.eval_max_steps,
             args.eval_seed,
             Path("videos") / args.run_name,
-            title="CraftWoodenPickaxe",
+            title=args.phase,
             start_inventory=start_inventory,
             start_equipped=equipped,
         )

@@ -59,6 +59,7 @@ import concurrent.futures
 import multiprocessing
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -478,11 +479,22 @@ SEVEN_SCHEDULER = Component(
 EXTENDED_AGENTS = (
     *PAPER_AGENTS,
     Component("craft_iron", "craft_iron.pt", ("--eval-episodes", "0")),
+    # the iron search's recipe (SEARCH_IRON) on the steps before a diamond (chosen on the tuning
+    # worlds, README)
     Component(
         "search_ore",
         "search_diamond.pt",
         ("--epochs", "1", "--eval-episodes", "0"),
-        flags=("--phase", "SearchDiamond"),
+        flags=(
+            "--phase",
+            "SearchDiamond",
+            "--before-goal",
+            "30",
+            "--temperature",
+            "0.05",
+            "--epochs",
+            "24",
+        ),
     ),
 )
 # Past the paper ("SEIHAI (iron search)"): the seven agents with an iron-ore search of its own in
@@ -504,23 +516,48 @@ SEARCH_IRON = Component(
     ),
 )
 IRON_SEARCH_AGENTS = (*EXTENDED_AGENTS[:4], SEARCH_IRON, *EXTENDED_AGENTS[5:])
-# SEIHAI, the default (README): the paper's five agents, RandomSearch's threshold rising to the end
-# of the episode.
+
+
+@dataclass(frozen=True)
+class HierarchySpec:
+    """One hierarchy of ``--methods``: its agents in PHASES order (five: the paper's phases, or
+    seven), its scheduler, and its hand-over rules (Hierarchy): ``gated`` caps each env's phase by
+    the rewards paid (``--gate``, ``--gate-patience``), ``confident`` hands over only where the
+    scheduler is sure (``--hand-over-confidence``). ``seven_rows``: its Table 3 has a row for each
+    of seven agents (else the paper's five rows). ``films``: its videos' folder."""
+
+    agents: tuple[Component, ...]
+    scheduler: Component
+    gated: bool = False
+    confident: bool = False
+    seven_rows: bool = False
+    films: str = "hierarchy"
+
+
 HIERARCHIES = {
-    "SEIHAI (paper)": (
+    "SEIHAI (paper)": HierarchySpec(
         PAPER_AGENTS + (RANDOM_SEARCH_AT_ONE, RANDOM_SEARCH_AT_ONE),
         PAPER_SCHEDULER,
+        films="hierarchy_paper",
     ),
-    "SEIHAI (7 agents)": (EXTENDED_AGENTS, SEVEN_SCHEDULER),
-    "SEIHAI (iron search)": (IRON_SEARCH_AGENTS, SEVEN_SCHEDULER),
-    # past the paper: the five agents, their scheduler capped by the rewards paid (Hierarchy's gate)
-    "SEIHAI (gated)": (PAPER_AGENTS, SCHEDULER),
-    "SEIHAI": (PAPER_AGENTS, SCHEDULER),
+    "SEIHAI (7 agents)": HierarchySpec(
+        EXTENDED_AGENTS, SEVEN_SCHEDULER, gated=True, seven_rows=True, films="hierarchy_seven"
+    ),
+    "SEIHAI (iron search)": HierarchySpec(
+        IRON_SEARCH_AGENTS,
+        SEVEN_SCHEDULER,
+        gated=True,
+        seven_rows=True,
+        films="hierarchy_iron_search",
+    ),
+    "SEIHAI (gated)": HierarchySpec(
+        PAPER_AGENTS, SCHEDULER, gated=True, confident=True, films="hierarchy_gated"
+    ),
+    # the default (README): the paper's five agents, RandomSearch's threshold rising to the end of
+    # the episode
+    "SEIHAI": HierarchySpec(PAPER_AGENTS, SCHEDULER),
 }
 AGENTS = PAPER_AGENTS  # the default hierarchy's agents in PHASES order
-# the hierarchies whose scheduler is capped by the rewards (--gate)
-GATED = ("SEIHAI (7 agents)", "SEIHAI (iron search)", "SEIHAI (gated)")
-SEVEN_AGENTS = ("SEIHAI (7 agents)", "SEIHAI (iron search)")  # their Table 3 has seven agents
 # The flat baselines: one policy for the whole task over every phase's actions (crafting included),
 # seeing the pov and the observation vector (flat_bc.py; choptree.py's SQIL without the hierarchy).
 FLAT_BC_QUICK_FLAGS = ("--max-epochs", "1", "--eval-episodes", "0")
@@ -893,14 +930,44 @@ def gate_patience(
     return seihai.phase_patience(data, n_phases, quantile)
 
 
+def method_components(pipeline: Pipeline, method: str) -> list[tuple[Component, tuple[str, ...]]]:
+    """(component, extra flags) for each artifact a method plays: a hierarchy's agents and
+    scheduler, a baseline's network (flat SQIL on the env frames of this pipeline's ChopTree), none
+    for random actions."""
+    if method in HIERARCHIES:
+        spec = HIERARCHIES[method]
+        return [(c, ()) for c in (*spec.agents, spec.scheduler)]
+    if method == "random":
+        return []
+    component = BASELINES[method]
+    budget = ("--total-steps", str(pipeline.choptree_frames())) if component is FLAT_SQIL else ()
+    return [(component, budget)]
+
+
+def train_seed(
+    args: argparse.Namespace, seed: int, methods: tuple[str, ...], cwd: str | None = None
+) -> list[dict[str, Any]]:
+    """Make every artifact ``methods`` need for one training seed, one after another, and return the
+    stages. main runs one such job per seed before any evaluation, so no two processes ever train
+    the same artifact (every hierarchy of a seed shares its ChopTree)."""
+    if cwd is not None:
+        os.chdir(cwd)
+    pipeline = seed_pipeline(args, seed)
+    codebooks = pipeline.codebooks()
+    torch.set_num_threads(args.threads)
+    for method in methods:
+        for component, extra in method_components(pipeline, method):
+            pipeline.ensure(component, codebooks, *extra)
+    return pipeline.stages
+
+
 def run_job(
     args: argparse.Namespace, seed: int, method: str, cwd: str | None = None
 ) -> dict[str, Any]:
-    """One (seed, method) job: make the method's artifacts for this seed if missing, then evaluate
-    it on the evaluation worlds. Returns evaluate()'s result plus the env frames its training used
-    and the job's stages. Jobs are independent once the seed's codebooks exist (main makes them
-    first). ``cwd``: the directory the relative paths (data, artifacts, runs/) are relative to, for
-    a job running in another process."""
+    """One (seed, method) job: make the method's artifacts for this seed if missing (main has made
+    them with train_seed), then evaluate it on the evaluation worlds. Returns evaluate()'s result
+    plus the env frames its training used and the job's stages. ``cwd``: the directory the relative
+    paths (data, artifacts, runs/) are relative to, for a job running in another process."""
     if cwd is not None:
         os.chdir(cwd)
     pipeline = seed_pipeline(args, seed)
@@ -908,34 +975,44 @@ def run_job(
     torch.set_num_threads(args.threads)
     env_kwargs = codebooks.meta["env_kwargs"]
     extra: dict[str, Any] = {}
+    metas = {
+        c.name: pipeline.ensure(c, codebooks, *extra)
+        for c, extra in method_components(pipeline, method)
+    }
     if method in HIERARCHIES:
-        agents, schedule = HIERARCHIES[method]
-        metas = {c.name: pipeline.ensure(c, codebooks) for c in (*agents, schedule)}
-        gated = args.gate and method in GATED
+        spec = HIERARCHIES[method]
+        gated = args.gate and spec.gated
         patience = (
             gate_patience(
-                pipeline, codebooks, metas[schedule.name], len(agents), args.gate_patience
+                pipeline,
+                codebooks,
+                metas[spec.scheduler.name],
+                len(spec.agents),
+                args.gate_patience,
             )
             if gated
             else None
         )
-        confidence = args.hand_over_confidence if method == "SEIHAI (gated)" else 0.0
-        policy = Hierarchy(
-            pipeline.load(schedule), [pipeline.load(c) for c in agents], gated, patience, confidence
-        )
+        confidence = args.hand_over_confidence if spec.confident else 0.0
+
+        def hierarchy() -> Hierarchy:
+            return Hierarchy(
+                pipeline.load(spec.scheduler),
+                [pipeline.load(c) for c in spec.agents],
+                gated,
+                patience,
+                confidence,
+            )
+
+        policy = hierarchy()
         frames = {name: env_frames(meta) for name, meta in metas.items()}
         extra["env_frames"] = {**frames, "total": sum(frames.values())}
     elif method == "random":
         policy = seihai.RandomCodebookPolicy(codebooks.flat_actions, seed)
         extra["env_frames"] = {"total": 0}
     else:
-        component = BASELINES[method]
-        budget = (
-            ("--total-steps", str(pipeline.choptree_frames())) if component is FLAT_SQIL else ()
-        )
-        meta = pipeline.ensure(component, codebooks, *budget)
-        policy = pipeline.load(component)
-        extra["env_frames"] = {"total": env_frames(meta)}
+        policy = pipeline.load(BASELINES[method])
+        extra["env_frames"] = {"total": sum(env_frames(meta) for meta in metas.values())}
     seihai.seed_everything(seed)
     result = pipeline.stage(
         f"evaluate {method} (seed {seed})",
@@ -943,42 +1020,32 @@ def run_job(
             policy, args.env_id, env_kwargs, args.episodes, args.max_steps, args.eval_seed
         ),
     )
-    # their Table 3 has the paper's five agents
-    if method in HIERARCHIES and method not in SEVEN_AGENTS:
-        result.update(table3(result["milestones"], result["scores"], paper=True))
     if method in HIERARCHIES:
+        if not spec.seven_rows:
+            result.update(table3(result["milestones"], result["scores"], paper=True))
         result["agent_steps"] = dict(zip(seihai.PHASES, policy.phase_steps.tolist()))
     # fresh agents: filming neither depends on nor changes the play
     if method in HIERARCHIES and args.capture_video:
-        agents, schedule = HIERARCHIES[method]
-        filmed = Hierarchy(
-            pipeline.load(schedule), [pipeline.load(c) for c in agents], gated, patience, confidence
-        )
         result["videos"] = pipeline.stage(
             f"film {method} (seed {seed})",
             lambda: video.record_hierarchy_episodes(
-                filmed,
+                hierarchy(),
                 args.env_id,
                 env_kwargs,
                 video.EPISODES,
                 args.max_steps,
                 args.eval_seed,
-                Path("videos")
-                / pipeline.run_prefix
-                / {
-                    "SEIHAI (paper)": "hierarchy_paper",
-                    "SEIHAI (7 agents)": "hierarchy_seven",
-                    "SEIHAI (iron search)": "hierarchy_iron_search",
-                    "SEIHAI (gated)": "hierarchy_gated",
-                }.get(method, "hierarchy"),
+                Path("videos") / pipeline.run_prefix / spec.films,
             ),
         )
     return {**result, **extra, "training_seed": seed, "stages": pipeline.stages}
 
 
-def run_jobs(args: argparse.Namespace, jobs: list[tuple[int, str]]) -> list[dict[str, Any]]:
-    """Run the (seed, method) jobs here one after another, in ``--workers`` local processes, or as
-    Ray tasks."""
+def run_jobs(
+    args: argparse.Namespace, function: Callable[..., Any], jobs: list[tuple[Any, ...]]
+) -> list[Any]:
+    """``function(args, *job)`` for each job (train_seed's or run_job's), here one after another, in
+    ``--workers`` local processes, or as Ray tasks."""
     if args.ray_address:
         import ray  # optional: requirements-ray.txt
 
@@ -987,18 +1054,16 @@ def run_jobs(args: argparse.Namespace, jobs: list[tuple[int, str]]) -> list[dict
         # Each task imports this project and resolves paths as the driver does: on a cluster, every
         # node needs the project at the same path and the data and artifacts on a shared filesystem.
         here = str(Path(__file__).resolve().parent)
-        remote_job = ray.remote(run_job).options(
+        remote_job = ray.remote(function).options(
             num_cpus=args.threads, runtime_env={"env_vars": {"PYTHONPATH": here}}
         )
-        return ray.get(
-            [remote_job.remote(args, seed, method, os.getcwd()) for seed, method in jobs]
-        )
+        return ray.get([remote_job.remote(args, *job, os.getcwd()) for job in jobs])
     if args.workers > 1:
         # fresh interpreters: no forked torch thread pools
         context = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(args.workers, mp_context=context) as pool:
-            return list(pool.map(run_job, [args] * len(jobs), *zip(*jobs)))
-    return [run_job(args, seed, method) for seed, method in jobs]
+            return list(pool.map(function, [args] * len(jobs), *zip(*jobs)))
+    return [function(args, *job) for job in jobs]
 
 
 # ------------------------------------------------------------------------------------- statistics
@@ -1106,15 +1171,20 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
         if args.compare
         else ("SEIHAI",)
     )
-    # The hierarchies' jobs first: they are the longest (their agents and a scheduler to train), so
-    # --workers ends sooner; SEIHAI before SEIHAI (paper), which reuses its five agents.
+    # Every seed's artifacts first, one job per seed, so no two workers train the same one.
+    setup += [
+        stage
+        for stages in run_jobs(args, train_seed, [(seed, methods) for seed in args.seeds])
+        for stage in stages
+    ]
+    # Then the evaluations, the hierarchies' first: they are the longest, so --workers ends sooner.
     jobs = [
         (seed, method)
         for method in sorted(methods, key=lambda m: (m not in HIERARCHIES, m != "SEIHAI"))
         for seed in args.seeds
     ]
     per_seed: dict[int, dict[str, Any]] = {seed: {} for seed in args.seeds}
-    for (seed, method), result in zip(jobs, run_jobs(args, jobs)):
+    for (seed, method), result in zip(jobs, run_jobs(args, run_job, jobs)):
         per_seed[seed][method] = result
     for seed, method in [(seed, m) for m in methods if m in HIERARCHIES for seed in args.seeds]:
         table = per_seed[seed][method]

@@ -80,6 +80,25 @@ def test_craft_wooden_same_seed_same_result(workdir, tiny_dataset, monkeypatch):
     assert all(np.array_equal(weights[0][k], weights[1][k]) for k in weights[0])
 
 
+def test_craft_wooden_clones_the_stone_phase_over_its_actions(workdir, tiny_dataset, monkeypatch):
+    """--phase CraftStonePickaxe: trained on that phase's critical steps, it acts only through the
+    CraftStonePickaxe action set and is checked from that phase's start (11 cobblestones' worth)."""
+    monkeypatch.chdir(workdir)
+    args = craft_wooden.parse_args(
+        _flags(tiny_dataset, "csbc.pt", "--epochs", "5", "--phase", "CraftStonePickaxe")
+    )
+    metrics = craft_wooden.train(args)
+    codebooks = seihai.load_codebooks("codebooks.npz")
+    assert metrics["n_actions"] == len(codebooks.craft_stone_actions)
+    assert metrics["eval"]["start_inventory"]["cobblestone"] == codebooks.stone_threshold
+    actions = craft_wooden.load_policy("csbc.pt").act(_obs(6))
+    assert all(any(np.allclose(a, c) for c in codebooks.craft_stone_actions) for a in actions)
+    assert craft_wooden.parse_args(["--phase", "CraftStonePickaxe"]).out == (
+        "artifacts/craft_stone_bc.pt"
+    )
+    assert craft_wooden.parse_args([]).out == "artifacts/craft_wooden.pt"
+
+
 def test_craft_stone_trains_loads_and_acts(workdir, tiny_dataset, monkeypatch):
     monkeypatch.chdir(workdir)
     metrics = craft_stone.train(craft_stone.parse_args(_flags(tiny_dataset, "cs.pt")))

@@ -95,6 +95,8 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         "flat_bc_gru",
         "flat_sqil",
     } <= made
+    trained = [s["stage"] for s in result["stages"] if not s["stage"].startswith("evaluate")]
+    assert len(trained) == len(set(trained))  # shared artifacts (the five agents) made once
     written = json.loads((tmp_path / "out.json").read_text())
     assert set(written["summary"]) == set(rh.METHODS) and list(written["per_seed"]) == ["1"]
     for name in rh.METHODS:
@@ -252,15 +254,46 @@ def test_jobs_run_as_ray_tasks(tiny_dataset, tmp_path, monkeypatch):
         rh.seed_pipeline(args, seed).codebooks()  # what main does before it hands out the jobs
     ray.init(num_cpus=2, include_dashboard=False)
     try:
-        results = rh.run_jobs(args, [(1, "random"), (2, "random")])
+        results = rh.run_jobs(args, rh.run_job, [(1, "random"), (2, "random")])
     finally:
         ray.shutdown()
     assert [r["training_seed"] for r in results] == [1, 2]
     assert all(r["episodes"] == 2 and len(r["scores"]) == 2 for r in results)
     args.ray_address = None  # the same jobs in this process: seeded, so the same episodes
-    assert [r["scores"] for r in rh.run_jobs(args, [(1, "random"), (2, "random")])] == [
+    assert [r["scores"] for r in rh.run_jobs(args, rh.run_job, [(1, "random"), (2, "random")])] == [
         r["scores"] for r in results
     ]
+
+
+def test_each_seed_is_trained_in_one_job_before_any_evaluation(monkeypatch, tmp_path):
+    """Two --workers must never train the same artifact at once (every hierarchy of a seed shares
+    its ChopTree, 15 minutes of training): main hands out one training job per seed, for all the
+    methods, and only then the (seed, method) evaluations."""
+    calls = []
+
+    def record(args, function, jobs):
+        calls.append((function, jobs))
+        if function is rh.train_seed:
+            return [[] for _ in jobs]
+        table = rh.table3(np.zeros(1, dtype=np.int64), np.zeros(1))
+        return [{**table, "stages": [], "agent_steps": {}, "env_frames": {}} for _ in jobs]
+
+    monkeypatch.setattr(rh, "run_jobs", record)
+    monkeypatch.setattr(rh.Pipeline, "ensure_dataset", lambda self: None)
+    monkeypatch.setattr(rh.Pipeline, "codebooks", lambda self: None)
+    monkeypatch.setattr(rh, "summarize", lambda per_seed, samples: {})
+    monkeypatch.setattr(rh, "format_summary", lambda summary, seeds: "")
+    methods = ["SEIHAI (gated)", "random"]
+    args = rh.parse_args(
+        ["--artifacts", str(tmp_path), "--seeds", "1", "2", "--workers", "2", "--methods", *methods]
+    )
+    rh.main(args)
+    (train, train_jobs), (evaluate, evaluate_jobs) = calls
+    assert train is rh.train_seed and [seed for seed, _ in train_jobs] == [1, 2]
+    assert all(set(wanted) == set(methods) for _, wanted in train_jobs)
+    assert evaluate is rh.run_job and sorted(evaluate_jobs) == sorted(
+        (seed, m) for seed in (1, 2) for m in methods
+    )
 
 
 def test_threads_reach_every_script_that_takes_them():
