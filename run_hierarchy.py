@@ -956,8 +956,8 @@ def train_seed(
     codebooks = pipeline.codebooks()
     torch.set_num_threads(args.threads)
     for method in methods:
-        for component, extra in method_components(pipeline, method):
-            pipeline.ensure(component, codebooks, *extra)
+        for component, flags in method_components(pipeline, method):
+            pipeline.ensure(component, codebooks, *flags)
     return pipeline.stages
 
 
@@ -976,8 +976,8 @@ def run_job(
     env_kwargs = codebooks.meta["env_kwargs"]
     extra: dict[str, Any] = {}
     metas = {
-        c.name: pipeline.ensure(c, codebooks, *extra)
-        for c, extra in method_components(pipeline, method)
+        c.name: pipeline.ensure(c, codebooks, *flags)
+        for c, flags in method_components(pipeline, method)
     }
     if method in HIERARCHIES:
         spec = HIERARCHIES[method]
