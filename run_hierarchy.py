@@ -476,25 +476,18 @@ PAPER_SCHEDULER = Component(
 SEVEN_SCHEDULER = Component(
     "scheduler", "scheduler_seven.pt", ("--eval-episodes", "0"), flags=("--phases", "7")
 )
+# The search agents' recipe past the paper (search_ore.py): LarMI on a search phase's demo steps at
+# most 30 before its goal's reward, 24 epochs, sampled near-greedily; chosen for the iron ore and
+# applied unchanged to the diamond, on the tuning worlds (README).
+BEFORE_GOAL_SEARCH = ("--before-goal", "30", "--temperature", "0.05", "--epochs", "24")
 EXTENDED_AGENTS = (
     *PAPER_AGENTS,
     Component("craft_iron", "craft_iron.pt", ("--eval-episodes", "0")),
-    # the iron search's recipe (SEARCH_IRON) on the steps before a diamond (chosen on the tuning
-    # worlds, README)
     Component(
         "search_ore",
         "search_diamond.pt",
         ("--epochs", "1", "--eval-episodes", "0"),
-        flags=(
-            "--phase",
-            "SearchDiamond",
-            "--before-goal",
-            "30",
-            "--temperature",
-            "0.05",
-            "--epochs",
-            "24",
-        ),
+        flags=("--phase", "SearchDiamond", *BEFORE_GOAL_SEARCH),
     ),
 )
 # Past the paper ("SEIHAI (iron search)"): the seven agents with an iron-ore search of its own in
@@ -504,16 +497,7 @@ SEARCH_IRON = Component(
     "search_ore",
     "search_iron.pt",
     ("--epochs", "1", "--eval-episodes", "0"),
-    flags=(
-        "--phase",
-        "RandomSearch",
-        "--before-goal",
-        "30",
-        "--temperature",
-        "0.05",
-        "--epochs",
-        "24",
-    ),
+    flags=("--phase", "RandomSearch", *BEFORE_GOAL_SEARCH),
 )
 IRON_SEARCH_AGENTS = (*EXTENDED_AGENTS[:4], SEARCH_IRON, *EXTENDED_AGENTS[5:])
 
