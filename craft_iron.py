@@ -9,7 +9,9 @@ inventory-changing actions (placing the furnace, smelting, planks, the crafting 
 pickaxe; also the odd block mined for fuel) are clustered with a Dirichlet-process Gaussian mixture
 as discretize.py clusters the paper's two crafting phases, and a fully connected network with two
 hidden layers of 64 learns observation vector -> centroid index. What to do next depends only on the
-inventory; a station is always within reach right after it is placed, so the pov is left out. The
+inventory; a station is always within reach right after it is placed, so the pov is left out. It
+acts greedily, and where an action leaves the observation vector unchanged (it failed) it tries the
+next most likely one (``--retry``), so a state the demos never showed does not hold it. The
 action set lives in this agent's checkpoint, not in the shared codebooks: no other agent uses it,
 and the codebooks' fingerprint (which every artifact of the paper's five agents records) stays as it
 was.
@@ -91,6 +93,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "tuning worlds) acts greedily: sampled crafts waste the planks that are the fuel",
     )
     parser.add_argument(
+        "--retry",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="acting greedily, after a step that left the observation vector unchanged (the action "
+        "failed: no station within reach, no room to place one) take the next most likely action, "
+        "and so on down the ranking; --no-retry repeats the failed action",
+    )
+    parser.add_argument(
         "--validation-fraction",
         type=cli.fraction,
         default=0.2,
@@ -151,26 +161,32 @@ def bc_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
 
 class CraftIronPolicy:
     """The classifier's most likely action (``temperature`` 0), or one sampled from
-    softmax(logits / temperature): ``act(obs, reset_mask, env_ids)`` -> (B, 64) action vectors;
-    stateless, the last two are the common interface. Greedy repeats an action that failed (nothing
-    changes the observation); sampling instead spends the planks that are the fuel on extra tables
-    and sticks, which on the tuning worlds cost more (README)."""
+    softmax(logits / temperature): ``act(obs, reset_mask, env_ids)`` -> (B, 64) action vectors.
+    Sampling spends the planks that are the fuel on extra tables and sticks, which on the tuning
+    worlds cost more (README). Greedy with ``retry`` remembers each env's last observation vector:
+    while its actions leave the vector unchanged it takes the next most likely action each step,
+    down the ranking and round again, so a failed action (the table crafted but no room to place
+    it) is not repeated for the rest of the episode; any change starts again from the top."""
 
     def __init__(
         self,
         model: CraftClassifier,
         centroids: np.ndarray,
         temperature: float,
+        retry: bool,
         seed: int,
         device: str,
     ):
-        self.model, self.centroids, self.temperature, self.device = (
+        self.model, self.centroids, self.temperature, self.retry, self.device = (
             model.eval(),
             centroids,
             temperature,
+            retry,
             device,
         )
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
+        # per env: the observation vector it last acted on, and its steps since that changed
+        self.memory = seihai.EnvMemory(last_vector=np.zeros(64, np.float32), failed=np.int64(0))
 
     @torch.inference_mode()
     def act(
@@ -179,13 +195,21 @@ class CraftIronPolicy:
         reset_mask: np.ndarray | None = None,
         env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
-        logits = self.model(
-            torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device)
-        ).cpu()
-        if self.temperature == 0:
-            return self.centroids[logits.argmax(dim=1).numpy()]
-        probs = F.softmax(logits / self.temperature, dim=1)
-        return self.centroids[torch.multinomial(probs, 1, generator=self.generator)[:, 0].numpy()]
+        vector = np.asarray(obs["vector"], dtype=np.float32)
+        logits = self.model(torch.as_tensor(vector, device=self.device)).cpu()
+        if self.temperature > 0:
+            probs = F.softmax(logits / self.temperature, dim=1)
+            choice = torch.multinomial(probs, 1, generator=self.generator)[:, 0].numpy()
+            return self.centroids[choice]
+        rank = np.zeros(len(vector), dtype=np.int64)
+        if self.retry:
+            rows, fresh = self.memory.rows(len(vector), reset_mask, env_ids)
+            unchanged = ~fresh & ~seihai.inventory_changed(self.memory["last_vector"][rows], vector)
+            failed = np.where(unchanged, self.memory["failed"][rows] + 1, 0)
+            self.memory["failed"][rows], self.memory["last_vector"][rows] = failed, vector
+            rank = failed % len(self.centroids)
+        ranking = torch.argsort(logits, dim=1, descending=True, stable=True).numpy()
+        return self.centroids[ranking[np.arange(len(vector)), rank]]
 
 
 def load_policy(
@@ -198,8 +222,11 @@ def load_policy(
     )
     model = CraftClassifier(len(payload["centroids"]), meta["flags"]["hidden"]).to(device)
     model.load_state_dict(payload["model"])
+    flags = meta["flags"]
+    # (an artifact made before --retry existed acted without it)
+    retry = flags.get("retry", False)
     return CraftIronPolicy(
-        model, payload["centroids"], meta["flags"]["temperature"], meta["seed"], device
+        model, payload["centroids"], flags["temperature"], retry, meta["seed"], device
     )
 
 

@@ -19,7 +19,9 @@ patience runs out (``--gate``, ``--gate-patience``); ``SEIHAI (7 agents)`` is Ra
 the learned iron threshold of iron ores, then CraftIronPickaxe (craft_iron.py) until the iron
 pickaxe, then SearchDiamond (search_ore.py --phase SearchDiamond), behind the same gate;
 ``SEIHAI (iron search)`` is those seven with an iron-ore search agent of its own (search_ore.py
---phase RandomSearch --before-goal 30) in RandomSearch's place.
+--phase RandomSearch --before-goal 30) in RandomSearch's place and CraftStonePickaxe cloned
+(craft_wooden.py --phase CraftStonePickaxe), handing envs to CraftStonePickaxe and CraftIronPickaxe
+only where the scheduler is sure.
 
 ``--compare`` adds the other hierarchies and the baselines, each trained on the same data:
 uniformly random actions, flat behaviour cloning (feed-forward and with a GRU) and flat SQIL, each
@@ -250,10 +252,12 @@ class Hierarchy:
     it, so an agent that cannot pay the event (too few cobblestones for both stone tools) does not
     hold its envs forever.
 
-    ``confidence`` (past the paper): an env leaves its phase only for one the scheduler gives at
-    least this probability (``scheduler.probabilities``). At a division point learned as a
-    threshold the classifier is sure on the threshold's side and unsure one short of it (11 and 10
-    cobblestones, README); a hand-over on an unsure step comes too early."""
+    ``confidence`` (past the paper): an env enters a phase of ``confident_phases`` (default:
+    every phase) only where the scheduler gives it at least this probability
+    (``scheduler.probabilities``). At a division point learned as a threshold the classifier is
+    sure on the threshold's side and unsure one short of it (11 and 10 cobblestones, 3 and 2 iron
+    ores, README); a hand-over on an unsure step comes too early, and the gate cannot tell, since
+    the sparse rewards pay an item once."""
 
     def __init__(
         self,
@@ -262,9 +266,15 @@ class Hierarchy:
         gated: bool = False,
         patience: np.ndarray | None = None,
         confidence: float = 0.0,
+        confident_phases: tuple[int, ...] | None = None,
     ):
         self.scheduler, self.agents, self.gated, self.patience = scheduler, agents, gated, patience
         self.confidence = confidence
+        # (n_phases,) whether entering each phase needs the confidence
+        everywhere = range(len(agents))
+        self.needs_confidence = np.isin(
+            everywhere, list(everywhere if confident_phases is None else confident_phases)
+        )
         # each env's phase at its last step (-1: none yet), its steps in that phase, its sparse
         # payments this episode and the furthest phase its patience opened
         self.memory = seihai.EnvMemory(
@@ -317,8 +327,10 @@ class Hierarchy:
             probabilities = self.scheduler.probabilities(obs)
             phase = probabilities.argmax(axis=1)
             current = self.memory["phase"][rows]
-            unsure = (current >= 0) & (
-                probabilities[np.arange(len(phase)), phase] < self.confidence
+            unsure = (
+                (current >= 0)
+                & self.needs_confidence[phase]
+                & (probabilities[np.arange(len(phase)), phase] < self.confidence)
             )
             phase = np.where(unsure, current, phase)
         else:
@@ -491,29 +503,38 @@ EXTENDED_AGENTS = (
     ),
 )
 # Past the paper ("SEIHAI (iron search)"): the seven agents with an iron-ore search of its own in
-# RandomSearch's place, LarMI on the demo steps that lead to an iron ore, sampled near-greedily
-# (chosen on the tuning worlds, README).
+# RandomSearch's place, LarMI on the demo steps that lead to an iron ore, sampled near-greedily,
+# and the CraftStonePickaxe phase behaviour-cloned like CraftWoodenPickaxe in place of the paper's
+# uniform agent, which spends the furnace's cobblestones on stone pickaxes (chosen on the tuning
+# worlds, README).
 SEARCH_IRON = Component(
     "search_ore",
     "search_iron.pt",
     ("--epochs", "1", "--eval-episodes", "0"),
     flags=("--phase", "RandomSearch", *BEFORE_GOAL_SEARCH),
 )
-IRON_SEARCH_AGENTS = (*EXTENDED_AGENTS[:4], SEARCH_IRON, *EXTENDED_AGENTS[5:])
+CRAFT_STONE_CLONED = Component(
+    "craft_wooden",
+    "craft_stone_bc.pt",
+    ("--eval-episodes", "0"),
+    flags=("--phase", "CraftStonePickaxe"),
+)
+IRON_SEARCH_AGENTS = (*EXTENDED_AGENTS[:3], CRAFT_STONE_CLONED, SEARCH_IRON, *EXTENDED_AGENTS[5:])
 
 
 @dataclass(frozen=True)
 class HierarchySpec:
     """One hierarchy of ``--methods``: its agents in PHASES order (five: the paper's phases, or
     seven), its scheduler, and its hand-over rules (Hierarchy): ``gated`` caps each env's phase by
-    the rewards paid (``--gate``, ``--gate-patience``), ``confident`` hands over only where the
-    scheduler is sure (``--hand-over-confidence``). ``seven_rows``: its Table 3 has a row for each
-    of seven agents (else the paper's five rows). ``films``: its videos' folder."""
+    the rewards paid (``--gate``, ``--gate-patience``), an env enters a phase of ``confident``
+    only where the scheduler is sure of it (``--hand-over-confidence``). ``seven_rows``: its Table 3
+    has a row for each of seven agents (else the paper's five rows). ``films``: its videos'
+    folder."""
 
     agents: tuple[Component, ...]
     scheduler: Component
     gated: bool = False
-    confident: bool = False
+    confident: tuple[int, ...] = ()
     seven_rows: bool = False
     films: str = "hierarchy"
 
@@ -527,15 +548,22 @@ HIERARCHIES = {
     "SEIHAI (7 agents)": HierarchySpec(
         EXTENDED_AGENTS, SEVEN_SCHEDULER, gated=True, seven_rows=True, films="hierarchy_seven"
     ),
+    # Its hand-overs into the two phases that begin at a count the sparse rewards do not show (the
+    # stone threshold's cobblestones, the iron threshold's ores) wait for a sure scheduler.
     "SEIHAI (iron search)": HierarchySpec(
         IRON_SEARCH_AGENTS,
         SEVEN_SCHEDULER,
         gated=True,
+        confident=(seihai.CRAFT_STONE, seihai.CRAFT_IRON),
         seven_rows=True,
         films="hierarchy_iron_search",
     ),
     "SEIHAI (gated)": HierarchySpec(
-        PAPER_AGENTS, SCHEDULER, gated=True, confident=True, films="hierarchy_gated"
+        PAPER_AGENTS,
+        SCHEDULER,
+        gated=True,
+        confident=tuple(range(len(PAPER_AGENTS))),
+        films="hierarchy_gated",
     ),
     # the default (README): the paper's five agents, RandomSearch's threshold rising to the end of
     # the episode
@@ -790,8 +818,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--hand-over-confidence",
         type=cli.fraction,
         default=0.9,
-        help="SEIHAI (gated) moves an env to another phase only when the scheduler gives it at "
-        "least this probability (0: on the argmax, as the other hierarchies)",
+        help="SEIHAI (gated) moves an env to another phase, and SEIHAI (iron search) into "
+        "CraftStonePickaxe or CraftIronPickaxe, only when the scheduler gives that phase at least "
+        "this probability (0: on the argmax, as the other hierarchies)",
     )
     parser.add_argument(
         "--env-id",
@@ -986,6 +1015,7 @@ def run_job(
                 gated,
                 patience,
                 confidence,
+                spec.confident,
             )
 
         policy = hierarchy()

@@ -306,6 +306,55 @@ def test_a_hand_over_needs_the_schedulers_confidence():
     assert start.act(obs, np.array([False, True, False]), rows)[:, 0].tolist() == [2, 2, 0]
 
 
+def test_the_confidence_can_guard_only_some_phases():
+    agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
+    obs = {"pov": np.zeros((3, 64, 64, 3), np.uint8), "vector": np.zeros((3, 64), np.float32)}
+    rows, p = np.arange(3), np.array([0.95, 0.6, 0.3])
+    guarded = rh.Hierarchy(
+        _Unsure(0, np.ones(3)), agents, confidence=0.9, confident_phases=(seihai.DIG_STONE,)
+    )
+    guarded.act(obs, np.ones(3, bool), rows)
+    guarded.scheduler = _Unsure(seihai.CRAFT_WOODEN, p)
+    # an unguarded phase is entered on the argmax
+    assert guarded.act(obs, np.zeros(3, bool), rows)[:, 0].tolist() == [1, 1, 0]
+    guarded.scheduler = _Unsure(seihai.DIG_STONE, p)
+    # the guarded one only where the scheduler is sure; the others stay where they were
+    assert guarded.act(obs, np.zeros(3, bool), rows)[:, 0].tolist() == [2, 1, 0]
+
+
+def _ranked_craft_iron(retry: bool) -> craft_iron.CraftIronPolicy:
+    """A CraftIronPickaxe agent whose classifier ranks its 4 actions 0, 1, 2, 3 whatever it sees;
+    action i is the vector of i + 1."""
+    model = craft_iron.CraftClassifier(4, hidden=8)
+    with torch.no_grad():
+        for parameter in model.parameters():
+            parameter.zero_()
+        model.net[-1].bias.copy_(torch.tensor([3.0, 2.0, 1.0, 0.0]))
+    centroids = np.repeat(np.arange(1, 5, dtype=np.float32)[:, None], 64, axis=1)
+    return craft_iron.CraftIronPolicy(model, centroids, 0.0, retry, seed=0, device="cpu")
+
+
+def test_craft_iron_tries_the_next_action_while_the_observation_stays_the_same():
+    policy = _ranked_craft_iron(retry=True)
+    still = {"vector": np.zeros((2, 64), np.float32)}
+    moved = {"vector": np.stack([np.zeros(64), np.ones(64)]).astype(np.float32)}
+    rows = np.arange(2)
+
+    def chosen(obs, reset=(False, False)) -> list[float]:
+        return policy.act(obs, np.array(reset), rows)[:, 0].tolist()
+
+    assert chosen(still, (True, True)) == [1, 1]
+    # nothing changed: the next action down the ranking, and round again after the last
+    assert [chosen(still) for _ in range(4)] == [[2, 2], [3, 3], [4, 4], [1, 1]]
+    # env 1's observation changed (its action worked): back to the top, env 0 goes on
+    assert chosen(moved) == [2, 1]
+    # a new episode (or a hand-over) starts at the top
+    assert chosen(moved, (True, False)) == [1, 2]
+    # without retry the failed action is repeated
+    repeat = _ranked_craft_iron(retry=False)
+    assert all((repeat.act(still, np.ones(2, bool), rows)[:, 0] == 1).all() for _ in range(3))
+
+
 def test_search_ore_before_goal_keeps_the_steps_that_lead_to_an_ore(workdir, tiny_dataset):
     demos = seihai.load_demos(str(tiny_dataset))
     codebooks = seihai.load_codebooks(workdir / "codebooks.npz")
