@@ -12,7 +12,9 @@ same way, over that phase's codebook actions. The paper's agent for it (craft_st
 crafting actions uniformly, since the stone pickaxe and the furnace "can be crafted in a random
 order"; but a uniform pick spends the cobblestones on a second stone pickaxe before the furnace
 (which needs 8 at once) and the planks on tables and sticks, while the demos make the furnace and
-the pickaxe and stop.
+the pickaxe and stop. SEIHAI (iron search) plays it ``--greedy``: the most likely action, and
+where it leaves the observation vector unchanged the next one (``--retry``), which wastes no
+planks on sampled clicks (chosen on the tuning worlds, README).
 
 At the end it plays in mineworld from a reset holding what the phase starts with (the learned log
 threshold's logs; for CraftStonePickaxe, seihai.phase_starts) and reports the conditional success
@@ -98,6 +100,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="act by argmax; by default the action is sampled from the classifier, so an action "
         "that did not work (e.g. no room to place the table) is not repeated forever",
     )
+    parser.add_argument(
+        "--retry",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="with --greedy: after a step that left the observation vector unchanged (the action "
+        "failed) take the next most likely action, and so on down the ranking; --no-retry repeats "
+        "the failed action",
+    )
     seihai.add_eval_flags(parser, 32, 200)
     parser.add_argument(
         "--eval-logs",
@@ -140,19 +150,31 @@ def bc_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
 
 class CraftWoodenPolicy:
     """The trained classifier acting through the crafting centroids:
-    ``act(obs, reset_mask, env_ids)`` -> (B, 64) action vectors (stateless: the last two are
-    accepted for the common interface)."""
+    ``act(obs, reset_mask, env_ids)`` -> (B, 64) action vectors, sampled, or the most likely
+    (``greedy``). Greedy with ``retry`` remembers each env's last observation vector: while its
+    actions leave the vector unchanged it takes the next most likely action each step, down the
+    ranking and round again, so a failed action is not repeated forever and no craft is wasted on
+    a sampled click; any change starts again from the top."""
 
     def __init__(
-        self, model: CraftClassifier, centroids: np.ndarray, greedy: bool, seed: int, device: str
+        self,
+        model: CraftClassifier,
+        centroids: np.ndarray,
+        greedy: bool,
+        retry: bool,
+        seed: int,
+        device: str,
     ):
-        self.model, self.centroids, self.greedy, self.device = (
+        self.model, self.centroids, self.greedy, self.retry, self.device = (
             model.eval(),
             centroids,
             greedy,
+            retry,
             device,
         )
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
+        # per env: the observation vector it last acted on, and its steps since that changed
+        self.memory = seihai.EnvMemory(last_vector=np.zeros(64, np.float32), failed=np.int64(0))
 
     @torch.inference_mode()
     def act(
@@ -161,16 +183,20 @@ class CraftWoodenPolicy:
         reset_mask: np.ndarray | None = None,
         env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
-        logits = self.model(
-            torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32), device=self.device)
-        )
-        if self.greedy:
-            index = logits.argmax(dim=1).cpu()
-        else:
-            index = torch.multinomial(F.softmax(logits, dim=1).cpu(), 1, generator=self.generator)[
-                :, 0
-            ]
-        return self.centroids[index.numpy()]
+        vector = np.asarray(obs["vector"], dtype=np.float32)
+        logits = self.model(torch.as_tensor(vector, device=self.device)).cpu()
+        if not self.greedy:
+            index = torch.multinomial(F.softmax(logits, dim=1), 1, generator=self.generator)[:, 0]
+            return self.centroids[index.numpy()]
+        rank = np.zeros(len(vector), dtype=np.int64)
+        if self.retry:
+            rows, fresh = self.memory.rows(len(vector), reset_mask, env_ids)
+            unchanged = ~fresh & ~seihai.inventory_changed(self.memory["last_vector"][rows], vector)
+            failed = np.where(unchanged, self.memory["failed"][rows] + 1, 0)
+            self.memory["failed"][rows], self.memory["last_vector"][rows] = failed, vector
+            rank = failed % len(self.centroids)
+        ranking = torch.argsort(logits, dim=1, descending=True, stable=True).numpy()
+        return self.centroids[ranking[np.arange(len(vector)), rank]]
 
 
 def load_policy(
@@ -183,8 +209,11 @@ def load_policy(
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
     model = CraftClassifier(len(payload["centroids"]), meta["flags"]["hidden"]).to(device)
     model.load_state_dict(payload["model"])
+    flags = meta["flags"]
+    # (an artifact made before --retry existed acted without it)
+    retry = flags.get("retry", False)
     return CraftWoodenPolicy(
-        model, payload["centroids"], meta["flags"]["greedy"], meta["seed"], device
+        model, payload["centroids"], flags["greedy"], retry, meta["seed"], device
     )
 
 

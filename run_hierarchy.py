@@ -505,8 +505,8 @@ EXTENDED_AGENTS = (
 # Past the paper ("SEIHAI (iron search)"): the seven agents with an iron-ore search of its own in
 # RandomSearch's place, LarMI on the demo steps that lead to an iron ore, sampled near-greedily,
 # and the CraftStonePickaxe phase behaviour-cloned like CraftWoodenPickaxe in place of the paper's
-# uniform agent, which spends the furnace's cobblestones on stone pickaxes (chosen on the tuning
-# worlds, README).
+# uniform agent, which spends the furnace's cobblestones on stone pickaxes, acting greedily with
+# retries so that no planks go on sampled clicks (chosen on the tuning worlds, README).
 SEARCH_IRON = Component(
     "search_ore",
     "search_iron.pt",
@@ -517,7 +517,7 @@ CRAFT_STONE_CLONED = Component(
     "craft_wooden",
     "craft_stone_bc.pt",
     ("--eval-episodes", "0"),
-    flags=("--phase", "CraftStonePickaxe"),
+    flags=("--phase", "CraftStonePickaxe", "--greedy"),
 )
 IRON_SEARCH_AGENTS = (*EXTENDED_AGENTS[:3], CRAFT_STONE_CLONED, SEARCH_IRON, *EXTENDED_AGENTS[5:])
 

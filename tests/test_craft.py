@@ -5,6 +5,7 @@ import shutil
 
 import numpy as np
 import pytest
+import torch
 from conftest import codebooks_in
 
 import craft_stone
@@ -120,3 +121,21 @@ def test_codebooks_of_other_data_are_refused(workdir, tiny_dataset, tmp_path, mo
     with pytest.raises(seihai.ArtifactMismatchError, match="data_fingerprint"):
         craft_stone.train(craft_stone.parse_args(_flags(other, "refused.pt")))
     assert not (workdir / "refused.pt").exists()
+
+
+def test_craft_wooden_greedy_retries_down_its_ranking_while_nothing_changes():
+    """--greedy with --retry: the most likely action, then the next one each step the observation
+    vector stays the same, back to the top once it changes or a new episode starts."""
+    model = craft_wooden.CraftClassifier(3, hidden=8)
+    with torch.no_grad():
+        for parameter in model.parameters():
+            parameter.zero_()
+        model.net[-1].bias.copy_(torch.tensor([1.0, 3.0, 2.0]))  # ranking 1, 2, 0
+    centroids = np.repeat(np.arange(3, dtype=np.float32)[:, None], 64, axis=1)
+    policy = craft_wooden.CraftWoodenPolicy(model, centroids, True, True, seed=0, device="cpu")
+    still, rows = {"vector": np.zeros((1, 64), np.float32)}, np.arange(1)
+    acted = [policy.act(still, np.array([t == 0]), rows)[0, 0] for t in range(4)]
+    assert acted == [1, 2, 0, 1]
+    assert policy.act({"vector": np.ones((1, 64), np.float32)}, np.zeros(1, bool), rows)[0, 0] == 1
+    repeat = craft_wooden.CraftWoodenPolicy(model, centroids, True, False, seed=0, device="cpu")
+    assert [repeat.act(still, np.array([t == 0]), rows)[0, 0] for t in range(3)] == [1, 1, 1]
