@@ -86,6 +86,8 @@ NO_LIMIT = {
     "its check",
     "craft_stone": "no limit: nothing trained (uniform over its action set); the wall is its "
     "online check",
+    "craft_wooden_greedy": "no limit: a 64-64 MLP trained for seconds; the wall is reading the "
+    "demos and its check",
     "craft_stone_bc": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos "
     "and its check",
     "scheduler": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its "

@@ -12,9 +12,11 @@ same way, over that phase's codebook actions. The paper's agent for it (craft_st
 crafting actions uniformly, since the stone pickaxe and the furnace "can be crafted in a random
 order"; but a uniform pick spends the cobblestones on a second stone pickaxe before the furnace
 (which needs 8 at once) and the planks on tables and sticks, while the demos make the furnace and
-the pickaxe and stop. SEIHAI (iron search) plays it ``--greedy``: the most likely action, and
-where it leaves the observation vector unchanged the next one (``--retry``), which wastes no
-planks on sampled clicks (chosen on the tuning worlds, README).
+the pickaxe and stop.
+
+SEIHAI (iron search) plays both phases' agents ``--greedy``: the most likely action, and where it
+leaves the observation vector unchanged the next one (``--retry``), which wastes no planks on
+sampled clicks (chosen on the tuning worlds, README); the paper's hierarchies sample.
 
 At the end it plays in mineworld from a reset holding what the phase starts with (the learned log
 threshold's logs; for CraftStonePickaxe, seihai.phase_starts) and reports the conditional success

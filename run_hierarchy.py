@@ -20,8 +20,8 @@ the learned iron threshold of iron ores, then CraftIronPickaxe (craft_iron.py) u
 pickaxe, then SearchDiamond (search_ore.py --phase SearchDiamond), behind the same gate;
 ``SEIHAI (iron search)`` is those seven with an iron-ore search agent of its own (search_ore.py
 --phase RandomSearch --before-goal 30) in RandomSearch's place and CraftStonePickaxe cloned
-(craft_wooden.py --phase CraftStonePickaxe), handing envs to CraftStonePickaxe and CraftIronPickaxe
-only where the scheduler is sure.
+(craft_wooden.py --phase CraftStonePickaxe), both crafting agents acting greedily with retries,
+handing envs to CraftStonePickaxe and CraftIronPickaxe only where the scheduler is sure.
 
 ``--compare`` adds the other hierarchies and the baselines, each trained on the same data:
 uniformly random actions, flat behaviour cloning (feed-forward and with a GRU) and flat SQIL, each
@@ -505,13 +505,17 @@ EXTENDED_AGENTS = (
 # Past the paper ("SEIHAI (iron search)"): the seven agents with an iron-ore search of its own in
 # RandomSearch's place, LarMI on the demo steps that lead to an iron ore, sampled near-greedily,
 # and the CraftStonePickaxe phase behaviour-cloned like CraftWoodenPickaxe in place of the paper's
-# uniform agent, which spends the furnace's cobblestones on stone pickaxes, acting greedily with
-# retries so that no planks go on sampled clicks (chosen on the tuning worlds, README).
+# uniform agent, which spends the furnace's cobblestones on stone pickaxes; both crafting agents
+# act greedily with retries, so that no planks go on sampled clicks (chosen on the tuning worlds,
+# README).
 SEARCH_IRON = Component(
     "search_ore",
     "search_iron.pt",
     ("--epochs", "1", "--eval-episodes", "0"),
     flags=("--phase", "RandomSearch", *BEFORE_GOAL_SEARCH),
+)
+CRAFT_WOODEN_GREEDY = Component(
+    "craft_wooden", "craft_wooden_greedy.pt", ("--eval-episodes", "0"), flags=("--greedy",)
 )
 CRAFT_STONE_CLONED = Component(
     "craft_wooden",
@@ -519,7 +523,14 @@ CRAFT_STONE_CLONED = Component(
     ("--eval-episodes", "0"),
     flags=("--phase", "CraftStonePickaxe", "--greedy"),
 )
-IRON_SEARCH_AGENTS = (*EXTENDED_AGENTS[:3], CRAFT_STONE_CLONED, SEARCH_IRON, *EXTENDED_AGENTS[5:])
+IRON_SEARCH_AGENTS = (
+    EXTENDED_AGENTS[0],
+    CRAFT_WOODEN_GREEDY,
+    EXTENDED_AGENTS[2],
+    CRAFT_STONE_CLONED,
+    SEARCH_IRON,
+    *EXTENDED_AGENTS[5:],
+)
 
 
 @dataclass(frozen=True)
