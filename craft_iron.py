@@ -163,10 +163,9 @@ class CraftIronPolicy:
     """The classifier's most likely action (``temperature`` 0), or one sampled from
     softmax(logits / temperature): ``act(obs, reset_mask, env_ids)`` -> (B, 64) action vectors.
     Sampling spends the planks that are the fuel on extra tables and sticks, which on the tuning
-    worlds cost more (README). Greedy with ``retry`` remembers each env's last observation vector:
-    while its actions leave the vector unchanged it takes the next most likely action each step,
-    down the ranking and round again, so a failed action (the table crafted but no room to place
-    it) is not repeated for the rest of the episode; any change starts again from the top."""
+    worlds cost more (README). Greedy with ``retry`` (seihai.GreedyRetry) takes the next most
+    likely action while the observation vector stays unchanged, so a failed action (the table
+    crafted but no room to place it) is not repeated for the rest of the episode."""
 
     def __init__(
         self,
@@ -177,16 +176,14 @@ class CraftIronPolicy:
         seed: int,
         device: str,
     ):
-        self.model, self.centroids, self.temperature, self.retry, self.device = (
+        self.model, self.centroids, self.temperature, self.device = (
             model.eval(),
             centroids,
             temperature,
-            retry,
             device,
         )
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
-        # per env: the observation vector it last acted on, and its steps since that changed
-        self.memory = seihai.EnvMemory(last_vector=np.zeros(64, np.float32), failed=np.int64(0))
+        self.greedy_choice = seihai.GreedyRetry(retry)
 
     @torch.inference_mode()
     def act(
@@ -201,15 +198,7 @@ class CraftIronPolicy:
             probs = F.softmax(logits / self.temperature, dim=1)
             choice = torch.multinomial(probs, 1, generator=self.generator)[:, 0].numpy()
             return self.centroids[choice]
-        rank = np.zeros(len(vector), dtype=np.int64)
-        if self.retry:
-            rows, fresh = self.memory.rows(len(vector), reset_mask, env_ids)
-            unchanged = ~fresh & ~seihai.inventory_changed(self.memory["last_vector"][rows], vector)
-            failed = np.where(unchanged, self.memory["failed"][rows] + 1, 0)
-            self.memory["failed"][rows], self.memory["last_vector"][rows] = failed, vector
-            rank = failed % len(self.centroids)
-        ranking = torch.argsort(logits, dim=1, descending=True, stable=True).numpy()
-        return self.centroids[ranking[np.arange(len(vector)), rank]]
+        return self.centroids[self.greedy_choice.choose(logits, vector, reset_mask, env_ids)]
 
 
 def load_policy(

@@ -153,10 +153,9 @@ def bc_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
 class CraftWoodenPolicy:
     """The trained classifier acting through the crafting centroids:
     ``act(obs, reset_mask, env_ids)`` -> (B, 64) action vectors, sampled, or the most likely
-    (``greedy``). Greedy with ``retry`` remembers each env's last observation vector: while its
-    actions leave the vector unchanged it takes the next most likely action each step, down the
-    ranking and round again, so a failed action is not repeated forever and no craft is wasted on
-    a sampled click; any change starts again from the top."""
+    (``greedy``). Greedy with ``retry`` (seihai.GreedyRetry) takes the next most likely action
+    while the observation vector stays unchanged, so a failed action is not repeated forever and no
+    craft is wasted on a sampled click."""
 
     def __init__(
         self,
@@ -167,16 +166,10 @@ class CraftWoodenPolicy:
         seed: int,
         device: str,
     ):
-        self.model, self.centroids, self.greedy, self.retry, self.device = (
-            model.eval(),
-            centroids,
-            greedy,
-            retry,
-            device,
-        )
+        self.model, self.centroids, self.device = model.eval(), centroids, device
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
-        # per env: the observation vector it last acted on, and its steps since that changed
-        self.memory = seihai.EnvMemory(last_vector=np.zeros(64, np.float32), failed=np.int64(0))
+        # None: sampled
+        self.greedy_choice = seihai.GreedyRetry(retry) if greedy else None
 
     @torch.inference_mode()
     def act(
@@ -187,18 +180,10 @@ class CraftWoodenPolicy:
     ) -> np.ndarray:
         vector = np.asarray(obs["vector"], dtype=np.float32)
         logits = self.model(torch.as_tensor(vector, device=self.device)).cpu()
-        if not self.greedy:
+        if self.greedy_choice is None:
             index = torch.multinomial(F.softmax(logits, dim=1), 1, generator=self.generator)[:, 0]
             return self.centroids[index.numpy()]
-        rank = np.zeros(len(vector), dtype=np.int64)
-        if self.retry:
-            rows, fresh = self.memory.rows(len(vector), reset_mask, env_ids)
-            unchanged = ~fresh & ~seihai.inventory_changed(self.memory["last_vector"][rows], vector)
-            failed = np.where(unchanged, self.memory["failed"][rows] + 1, 0)
-            self.memory["failed"][rows], self.memory["last_vector"][rows] = failed, vector
-            rank = failed % len(self.centroids)
-        ranking = torch.argsort(logits, dim=1, descending=True, stable=True).numpy()
-        return self.centroids[ranking[np.arange(len(vector)), rank]]
+        return self.centroids[self.greedy_choice.choose(logits, vector, reset_mask, env_ids)]
 
 
 def load_policy(

@@ -1116,6 +1116,37 @@ def action_support(actions: np.ndarray, n_actions: int, min_share: float) -> np.
     return support
 
 
+class GreedyRetry:
+    """The greedy choice of a crafting classifier, per env: its most likely action, and with
+    ``retry``, while the env's observation vector stays unchanged (the last action failed: no
+    station within reach, no room to place one), the next most likely each step, down the ranking
+    and round again; any change, or a fresh env (``reset_mask``, a hand-over), starts again from the
+    top. Without ``retry``, the argmax every step."""
+
+    def __init__(self, retry: bool):
+        self.retry = retry
+        # per env: the observation vector it last acted on, and its steps since that changed
+        self.memory = EnvMemory(last_vector=np.zeros(64, np.float32), failed=np.int64(0))
+
+    def choose(
+        self,
+        logits: torch.Tensor,
+        vector: np.ndarray,
+        reset_mask: np.ndarray | None = None,
+        env_ids: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """(B,) action indices for the (B, K) ``logits`` of the observation vectors ``vector``."""
+        rank = np.zeros(len(vector), dtype=np.int64)
+        if self.retry:
+            rows, fresh = self.memory.rows(len(vector), reset_mask, env_ids)
+            unchanged = ~fresh & ~inventory_changed(self.memory["last_vector"][rows], vector)
+            failed = np.where(unchanged, self.memory["failed"][rows] + 1, 0)
+            self.memory["failed"][rows], self.memory["last_vector"][rows] = failed, vector
+            rank = failed % logits.shape[1]
+        ranking = torch.argsort(logits, dim=1, descending=True, stable=True).numpy()
+        return ranking[np.arange(len(vector)), rank]
+
+
 class RandomCodebookPolicy:
     """The untrained baseline of every codebook agent: uniformly random codebook actions."""
 
