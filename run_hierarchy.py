@@ -21,7 +21,8 @@ pickaxe, then SearchDiamond (search_ore.py --phase SearchDiamond), behind the sa
 ``SEIHAI (iron search)`` is those seven with an iron-ore search agent of its own (search_ore.py
 --phase RandomSearch --before-goal 30) in RandomSearch's place and CraftStonePickaxe cloned
 (craft_wooden.py --phase CraftStonePickaxe), both crafting agents acting greedily with retries,
-handing envs to CraftStonePickaxe and CraftIronPickaxe only where the scheduler is sure.
+handing envs to CraftStonePickaxe only where the scheduler is sure, its ChopTree acting only with
+the actions its demos take (choptree.demo_support).
 
 ``--compare`` adds the other hierarchies and the baselines, each trained on the same data:
 uniformly random actions, flat behaviour cloning (feed-forward and with a GRU) and flat SQIL, each
@@ -538,14 +539,16 @@ class HierarchySpec:
     """One hierarchy of ``--methods``: its agents in PHASES order (five: the paper's phases, or
     seven), its scheduler, and its hand-over rules (Hierarchy): ``gated`` caps each env's phase by
     the rewards paid (``--gate``, ``--gate-patience``), an env enters a phase of ``confident``
-    only where the scheduler is sure of it (``--hand-over-confidence``). ``seven_rows``: its Table 3
-    has a row for each of seven agents (else the paper's five rows). ``films``: its videos'
-    folder."""
+    only where the scheduler is sure of it (``--hand-over-confidence``), and its ChopTree acts only
+    with the actions its demos take where ``chop_within_support`` (choptree.demo_support).
+    ``seven_rows``: its Table 3 has a row for each of seven agents (else the paper's five rows).
+    ``films``: its videos' folder."""
 
     agents: tuple[Component, ...]
     scheduler: Component
     gated: bool = False
     confident: tuple[int, ...] = ()
+    chop_within_support: bool = False
     seven_rows: bool = False
     films: str = "hierarchy"
 
@@ -559,13 +562,15 @@ HIERARCHIES = {
     "SEIHAI (7 agents)": HierarchySpec(
         EXTENDED_AGENTS, SEVEN_SCHEDULER, gated=True, seven_rows=True, films="hierarchy_seven"
     ),
-    # Its hand-overs into the two phases that begin at a count the sparse rewards do not show (the
-    # stone threshold's cobblestones, the iron threshold's ores) wait for a sure scheduler.
+    # Its hand-over into CraftStonePickaxe, which begins at a count the sparse rewards do not show
+    # (the stone threshold's cobblestones), waits for a sure scheduler; its ChopTree takes only the
+    # actions its demos take, so that no log is crafted before the threshold (README, session 9).
     "SEIHAI (iron search)": HierarchySpec(
         IRON_SEARCH_AGENTS,
         SEVEN_SCHEDULER,
         gated=True,
-        confident=(seihai.CRAFT_STONE, seihai.CRAFT_IRON),
+        confident=(seihai.CRAFT_STONE,),
+        chop_within_support=True,
         seven_rows=True,
         films="hierarchy_iron_search",
     ),
@@ -830,8 +835,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=cli.fraction,
         default=0.9,
         help="SEIHAI (gated) moves an env to another phase, and SEIHAI (iron search) into "
-        "CraftStonePickaxe or CraftIronPickaxe, only when the scheduler gives that phase at least "
-        "this probability (0: on the argmax, as the other hierarchies)",
+        "CraftStonePickaxe, only when the scheduler gives that phase at least this probability "
+        "(0: on the argmax, as the other hierarchies)",
     )
     parser.add_argument(
         "--env-id",
@@ -1018,15 +1023,17 @@ def run_job(
             else None
         )
         confidence = args.hand_over_confidence if spec.confident else 0.0
+        chop_support = (
+            choptree.demo_support(str(pipeline.data_dir), pipeline.load(spec.agents[0]).actions)
+            if spec.chop_within_support
+            else None
+        )
 
         def hierarchy() -> Hierarchy:
+            agents = [pipeline.load(c) for c in spec.agents]
+            agents[0].support = chop_support
             return Hierarchy(
-                pipeline.load(spec.scheduler),
-                [pipeline.load(c) for c in spec.agents],
-                gated,
-                patience,
-                confidence,
-                spec.confident,
+                pipeline.load(spec.scheduler), agents, gated, patience, confidence, spec.confident
             )
 
         policy = hierarchy()

@@ -406,3 +406,41 @@ def test_the_policy_holds_each_choice_for_frame_skip_frames_and_restarts_on_rese
     assert chose == [2, 2, 1]
     assert all((acted[t][0] == acted[0][0]).all() for t in (1, 2))
     assert (acted[5][1] == acted[4][1]).all()
+
+
+def test_demo_support_marks_the_actions_nearest_to_its_demos_and_no_other(tiny_dataset):
+    pipes = {
+        env: mineworld.data.make(env, data_dir=tiny_dataset)
+        for env in (seihai.TREECHOP, seihai.OBTAIN_DIAMOND)
+    }
+    demo_actions = []
+    for env, pipe in pipes.items():
+        for name in pipe.get_trajectory_names():
+            traj = pipe.load_trajectory(name, include_pov=False)
+            stop = choptree.demo_stop(traj.reward, truncate_before_planks=env != seihai.TREECHOP)
+            demo_actions.append(traj.action_vector[:stop])
+    demo_actions = np.concatenate(demo_actions)
+    # a codebook of three demo actions and a far one no demo action is nearest to
+    far = np.full((1, 64), 50.0, np.float32)
+    codebook = np.concatenate([demo_actions[[0, len(demo_actions) // 2, -1]], far])
+    assert choptree.demo_support(str(tiny_dataset), codebook).tolist() == [
+        *(np.isin(np.arange(3), seihai.nearest_codebook_action(demo_actions, codebook))),
+        False,
+    ]
+
+
+def test_a_policy_with_a_support_never_takes_an_action_outside_it():
+    args = choptree.parse_args(["--channels", "4", "4", "4", "--hidden", "8", "--frame-skip", "1"])
+    actions = np.eye(6, 64, dtype=np.float32)
+    policy = choptree.ChopTreePolicy(
+        choptree.make_network(args, len(actions)), actions, 1, 1, 100.0, seed=0, device="cpu"
+    )
+    obs = {
+        "pov": np.random.default_rng(0).integers(0, 255, (64, 64, 64, 3), dtype=np.uint8),
+        "vector": np.zeros((64, 64), np.float32),
+    }
+    # at a high temperature the unmasked policy takes every action
+    assert len(np.unique(policy.act(obs, np.ones(64, bool)).argmax(1))) == 6
+    policy.support = np.array([False, True, False, True, False, False])
+    taken = np.concatenate([policy.act(obs).argmax(1) for _ in range(5)])
+    assert set(taken.tolist()) == {1, 3}

@@ -81,7 +81,16 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         "--bootstrap-samples",
         "200",
     ]
+    supports = []  # the ChopTree action masks the hierarchies asked for
+    demo_support = rh.choptree.demo_support
+    monkeypatch.setattr(
+        rh.choptree,
+        "demo_support",
+        lambda *a: supports.append(demo_support(*a)) or supports[-1],
+    )
     result = rh.main(rh.parse_args(flags + ["--compare", "--json", "out.json"]))
+    # only SEIHAI (iron search)'s ChopTree acts within its demos' actions, a part of its codebook
+    assert [len(s) for s in supports] == [60] and 0 < supports[0].sum() <= 60
     made = {s["stage"] for s in result["stages"]}
     assert {
         "discretize",
