@@ -474,13 +474,16 @@ def demo_stop(reward: np.ndarray, truncate_before_planks: bool) -> int:
 
 
 def demo_support(data_dir: str | None, actions: np.ndarray) -> np.ndarray:
-    """(len(actions),) bool: the actions nearest to at least one action of ChopTree's demos (the
-    Treechop demos and the ObtainDiamond demos before their first planks, as ``train`` reads them).
+    """(len(actions),) bool: the actions nearest to at least one action of ChopTree's demos (every
+    step of the Treechop demos and of the ObtainDiamond demos before their first planks: the steps
+    ``train`` learns from at ``--frame-skip 1``).
 
     Past the paper, for ``ChopTreePolicy.support``: the shared 60-action codebook also clusters the
     later phases' inventory-changing actions, and a ChopTree sampling all 60 now and then takes one
     its own demos never take. That crafting turns a log into planks before the log threshold, and
-    the scheduler, reading the demos' crafting inventory, hands over a log short."""
+    the scheduler, reading the demos' crafting inventory, hands over a log short. DigStone's
+    ``allowed`` (seihai.action_support, saved in its checkpoint) is the same idea learned in
+    training; this mask is computed from the demos when needed, so trained ChopTrees are reused."""
     used = np.zeros(len(actions), dtype=bool)
     for environment, truncate in ((seihai.TREECHOP, False), (seihai.OBTAIN_DIAMOND, True)):
         pipe = mineworld.data.make(environment, data_dir=data_dir)
