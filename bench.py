@@ -86,14 +86,16 @@ NO_LIMIT = {
     "its check",
     "craft_stone": "no limit: nothing trained (uniform over its action set); the wall is its "
     "online check",
-    "craft_wooden_greedy": "no limit: a 64-64 MLP trained for seconds; the wall is reading the "
-    "demos and its check",
-    "craft_stone_bc": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos "
-    "and its check",
+    "craft_wooden_ensemble": "no limit: five 64-64 MLPs trained for seconds; the wall is reading "
+    "the demos and its check",
+    "craft_stone_bc_ensemble": "no limit: five 64-64 MLPs trained for seconds; the wall is reading "
+    "the demos and its check",
     "scheduler": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its "
     "check",
     "scheduler_seven": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos "
     "and its check",
+    "scheduler_seven_ensemble": "no limit: five 64-64 MLPs trained for seconds; the wall is "
+    "reading the demos and its check",
     "scheduler_paper": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos "
     "and its check",
     "craft_iron": "no limit: a Dirichlet-process mixture and a 64-64 MLP trained for seconds; the "

@@ -16,7 +16,12 @@ the pickaxe and stop.
 
 SEIHAI (iron search) plays both phases' agents ``--greedy``: the most likely action, and where it
 leaves the observation vector unchanged the next one (``--retry``), which wastes no planks on
-sampled clicks (chosen on the tuning worlds, README); the paper's hierarchies sample.
+sampled clicks (chosen on the tuning worlds, README); the paper's hierarchies sample. Past the
+paper, ``--ensemble K`` trains K classifiers on the same demos, each from its own initialisation
+and minibatch order, and acts on their mean softmax (ensemble behaviour cloning): the greedy agent
+follows its network's ranking wherever the demos never went, and one training seed's ranking can
+loop where its peers' do not (README, session 10). The first member is the ``--ensemble 1``
+classifier of the same seed, weight for weight.
 
 At the end it plays in mineworld from a reset holding what the phase starts with (the learned log
 threshold's logs; for CraftStonePickaxe, seihai.phase_starts) and reports the conditional success
@@ -90,6 +95,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--learning-rate", type=cli.positive_float, default=1e-3, help="Adam learning rate"
     )
     parser.add_argument(
+        "--ensemble",
+        type=cli.positive_int,
+        default=1,
+        help="past the paper: classifiers to train and act on the mean of (1: the paper's one)",
+    )
+    parser.add_argument(
         "--validation-fraction",
         type=cli.fraction,
         default=0.2,
@@ -145,6 +156,26 @@ class CraftClassifier(nn.Module):
         return self.net(obs_vector)
 
 
+class ClassifierEnsemble(nn.Module):
+    """K CraftClassifiers; the log of their mean softmax, so that its argmax and ranking are the
+    ensemble's by probability and its softmax their mean."""
+
+    def __init__(self, members: list[CraftClassifier]):
+        super().__init__()
+        self.members = nn.ModuleList(members)
+
+    def forward(self, obs_vector: torch.Tensor) -> torch.Tensor:
+        probabilities = torch.stack([F.softmax(m(obs_vector), dim=1) for m in self.members])
+        return probabilities.mean(dim=0).log()
+
+
+def make_model(n_actions: int, hidden: int, ensemble: int) -> CraftClassifier | ClassifierEnsemble:
+    """The paper's classifier, or an ensemble of ``ensemble`` of them."""
+    if ensemble == 1:
+        return CraftClassifier(n_actions, hidden)
+    return ClassifierEnsemble([CraftClassifier(n_actions, hidden) for _ in range(ensemble)])
+
+
 def bc_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     """Behaviour cloning: cross-entropy of the demonstrator's (discretized) action."""
     return F.cross_entropy(logits, labels)
@@ -159,7 +190,7 @@ class CraftWoodenPolicy:
 
     def __init__(
         self,
-        model: CraftClassifier,
+        model: CraftClassifier | ClassifierEnsemble,
         centroids: np.ndarray,
         greedy: bool,
         retry: bool,
@@ -194,9 +225,10 @@ def load_policy(
     """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what
     made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
-    model = CraftClassifier(len(payload["centroids"]), meta["flags"]["hidden"]).to(device)
-    model.load_state_dict(payload["model"])
     flags = meta["flags"]
+    # (an artifact made before --ensemble existed is one classifier)
+    model = make_model(len(payload["centroids"]), flags["hidden"], flags.get("ensemble", 1))
+    model.to(device).load_state_dict(payload["model"])
     # (an artifact made before --retry existed acted without it)
     retry = flags.get("retry", False)
     return CraftWoodenPolicy(
@@ -261,44 +293,48 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     )
 
     device = torch.device(args.device)
-    model = CraftClassifier(len(centroids), args.hidden).to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
+    model = make_model(len(centroids), args.hidden, args.ensemble).to(device)
+    members = [model] if args.ensemble == 1 else list(model.members)
     x = torch.as_tensor(obs, device=device)
     y = torch.as_tensor(labels, device=device)
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    # one stream of minibatch orders, drawn on by each member in turn
     rng = np.random.default_rng(args.seed)
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
 
-    def accuracy(index: np.ndarray) -> float:
+    def accuracy(index: np.ndarray, net: nn.Module = model) -> float:
         if len(index) == 0:
             return float("nan")
         with torch.no_grad():
-            return float((model(x[index]).argmax(1) == y[index]).float().mean())
+            return float((net(x[index]).argmax(1) == y[index]).float().mean())
 
     updates = 0
-    for epoch in range(args.epochs):
-        model.train()
-        for batch in np.array_split(
-            rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)
-        ):
-            loss = bc_loss(model(x[batch]), y[batch])
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            updates += 1
-        for tag, value in (
-            ("losses/bc_loss", loss.item()),
-            ("charts/train_accuracy", accuracy(train_idx)),
-            ("charts/validation_accuracy", accuracy(val_idx)),
-        ):
-            # global_step: gradient updates (no env frames offline)
-            writer.add_scalar(tag, value, updates)
-        if epoch % max(1, args.epochs // 5) == 0 or epoch == args.epochs - 1:
-            model.eval()
-            print(
-                f"epoch {epoch:4d} loss {loss.item():.4f} train acc {accuracy(train_idx):.3f} "
-                f"val acc {accuracy(val_idx):.3f}"
-            )
+    for k, member in enumerate(members):
+        optimizer = torch.optim.Adam(member.parameters(), lr=args.learning_rate)
+        for epoch in range(args.epochs):
+            member.train()
+            for batch in np.array_split(
+                rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)
+            ):
+                loss = bc_loss(member(x[batch]), y[batch])
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                updates += 1
+            for tag, value in (
+                ("losses/bc_loss", loss.item()),
+                ("charts/train_accuracy", accuracy(train_idx, member)),
+                ("charts/validation_accuracy", accuracy(val_idx, member)),
+            ):
+                # global_step: gradient updates (no env frames offline), counted over the members
+                writer.add_scalar(tag, value, updates)
+            if epoch % max(1, args.epochs // 5) == 0 or epoch == args.epochs - 1:
+                member.eval()
+                which = f"member {k} " if args.ensemble > 1 else ""
+                print(
+                    f"{which}epoch {epoch:4d} loss {loss.item():.4f} train acc "
+                    f"{accuracy(train_idx, member):.3f} val acc {accuracy(val_idx, member):.3f}"
+                )
     model.eval()
     metrics: dict[str, Any] = {
         "train_accuracy": accuracy(train_idx),

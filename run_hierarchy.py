@@ -22,7 +22,9 @@ pickaxe, then SearchDiamond (search_ore.py --phase SearchDiamond), behind the sa
 --phase RandomSearch --before-goal 30) in RandomSearch's place and CraftStonePickaxe cloned
 (craft_wooden.py --phase CraftStonePickaxe), both crafting agents acting greedily with retries,
 handing envs to CraftStonePickaxe only where the scheduler is sure, its ChopTree acting only with
-the actions its demos take (choptree.demo_support).
+the actions its demos take (choptree.demo_support); its scheduler and both crafting agents are
+ensembles of five classifiers (--ensemble 5), and an env goes back to ChopTree only where the
+ensemble is sure.
 
 ``--compare`` adds the other hierarchies and the baselines, each trained on the same data:
 uniformly random actions, flat behaviour cloning (feed-forward and with a GRU) and flat SQIL, each
@@ -258,7 +260,9 @@ class Hierarchy:
     (``scheduler.probabilities``). At a division point learned as a threshold the classifier is
     sure on the threshold's side and unsure one short of it (11 and 10 cobblestones, 3 and 2 iron
     ores, README); a hand-over on an unsure step comes too early, and the gate cannot tell, since
-    the sparse rewards pay an item once."""
+    the sparse rewards pay an item once. An env enters the first phase (ChopTree) only by going back
+    to it; off the demos' inventories one classifier can be sure of it where an ensemble is not
+    (scheduler.py --ensemble, README session 10)."""
 
     def __init__(
         self,
@@ -515,20 +519,33 @@ SEARCH_IRON = Component(
     ("--epochs", "1", "--eval-episodes", "0"),
     flags=("--phase", "RandomSearch", *BEFORE_GOAL_SEARCH),
 )
-CRAFT_WOODEN_GREEDY = Component(
-    "craft_wooden", "craft_wooden_greedy.pt", ("--eval-episodes", "0"), flags=("--greedy",)
-)
-CRAFT_STONE_CLONED = Component(
+# Since session 10 its two crafting agents and its scheduler are each five classifiers averaged
+# (--ensemble): one training seed's greedy CraftWoodenPickaxe made the wooden pickaxe from its own
+# start in 11.5% of the tuning worlds, where its peers made it in 92% (README).
+ENSEMBLE = ("--ensemble", "5")
+CRAFT_WOODEN_ENSEMBLE = Component(
     "craft_wooden",
-    "craft_stone_bc.pt",
+    "craft_wooden_ensemble.pt",
     ("--eval-episodes", "0"),
-    flags=("--phase", "CraftStonePickaxe", "--greedy"),
+    flags=("--greedy", *ENSEMBLE),
+)
+CRAFT_STONE_ENSEMBLE = Component(
+    "craft_wooden",
+    "craft_stone_bc_ensemble.pt",
+    ("--eval-episodes", "0"),
+    flags=("--phase", "CraftStonePickaxe", "--greedy", *ENSEMBLE),
+)
+SEVEN_SCHEDULER_ENSEMBLE = Component(
+    "scheduler",
+    "scheduler_seven_ensemble.pt",
+    ("--eval-episodes", "0"),
+    flags=("--phases", "7", *ENSEMBLE),
 )
 IRON_SEARCH_AGENTS = (
     EXTENDED_AGENTS[0],
-    CRAFT_WOODEN_GREEDY,
+    CRAFT_WOODEN_ENSEMBLE,
     EXTENDED_AGENTS[2],
-    CRAFT_STONE_CLONED,
+    CRAFT_STONE_ENSEMBLE,
     SEARCH_IRON,
     *EXTENDED_AGENTS[5:],
 )
@@ -565,11 +582,15 @@ HIERARCHIES = {
     # Its hand-over into CraftStonePickaxe, which begins at a count the sparse rewards do not show
     # (the stone threshold's cobblestones), waits for a sure scheduler; its ChopTree takes only the
     # actions its demos take, so that no log is crafted before the threshold (README, session 9).
+    # Its scheduler is an ensemble, and an env goes back to ChopTree (the one phase entered only
+    # backwards) only where the ensemble agrees: off the demos' inventories its members disagree,
+    # and a lone sure member had sent envs from the crafting table back to the trees in a loop
+    # (README, session 10).
     "SEIHAI (iron search)": HierarchySpec(
         IRON_SEARCH_AGENTS,
-        SEVEN_SCHEDULER,
+        SEVEN_SCHEDULER_ENSEMBLE,
         gated=True,
-        confident=(seihai.CRAFT_STONE,),
+        confident=(seihai.CHOP_TREE, seihai.CRAFT_STONE),
         chop_within_support=True,
         seven_rows=True,
         films="hierarchy_iron_search",
@@ -835,8 +856,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=cli.fraction,
         default=0.9,
         help="SEIHAI (gated) moves an env to another phase, and SEIHAI (iron search) into "
-        "CraftStonePickaxe, only when the scheduler gives that phase at least this probability "
-        "(0: on the argmax, as the other hierarchies)",
+        "CraftStonePickaxe or back to ChopTree, only when the scheduler gives that phase at least "
+        "this probability (0: on the argmax, as the other hierarchies)",
     )
     parser.add_argument(
         "--env-id",

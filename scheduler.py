@@ -17,8 +17,16 @@ anyway.
 
 Phases are imbalanced (RandomSearch holds most steps), so the loss weights classes by inverse
 frequency and the report gives the confusion matrix and the balanced accuracy besides the plain one.
+
 Online it resets mineworld into each phase's start (seihai.phase_starts) and checks the phase it
 picks.
+
+Past the paper, ``--ensemble K`` trains K such classifiers on the same demos, each from its own
+initialisation and minibatch order, and the scheduler averages their softmax (ensemble behaviour
+cloning, as SEIHAI's successor JueWu-MC uses for its policies). The agents meet inventories no
+demo holds, where one classifier can be sure of a wrong phase; its peers seldom agree with it
+(README, session 10). The first member is the ``--ensemble 1`` classifier of the same seed,
+weight for weight.
 
     python scheduler.py --data-dir data
         # -> artifacts/scheduler.pt, runs/<run_name>/scheduler.json
@@ -79,6 +87,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--learning-rate", type=cli.positive_float, default=1e-3, help="Adam learning rate"
     )
     parser.add_argument(
+        "--ensemble",
+        type=cli.positive_int,
+        default=1,
+        help="past the paper: classifiers to train and average (1: the paper's single one)",
+    )
+    parser.add_argument(
         "--validation-fraction",
         type=cli.fraction,
         default=0.2,
@@ -118,6 +132,26 @@ class PhaseClassifier(nn.Module):
         return self.net(obs_vector)
 
 
+class PhaseEnsemble(nn.Module):
+    """K PhaseClassifiers; the log of their mean softmax, so that its argmax is the ensemble's vote
+    by probability and its softmax their mean."""
+
+    def __init__(self, members: list[PhaseClassifier]):
+        super().__init__()
+        self.members = nn.ModuleList(members)
+
+    def forward(self, obs_vector: torch.Tensor) -> torch.Tensor:
+        probabilities = torch.stack([F.softmax(m(obs_vector), dim=1) for m in self.members])
+        return probabilities.mean(dim=0).log()
+
+
+def make_model(hidden: int, n_phases: int, ensemble: int) -> PhaseClassifier | PhaseEnsemble:
+    """The paper's classifier, or an ensemble of ``ensemble`` of them."""
+    if ensemble == 1:
+        return PhaseClassifier(hidden, n_phases)
+    return PhaseEnsemble([PhaseClassifier(hidden, n_phases) for _ in range(ensemble)])
+
+
 def scheduler_loss(
     logits: torch.Tensor, labels: torch.Tensor, class_weights: torch.Tensor | None
 ) -> torch.Tensor:
@@ -131,7 +165,7 @@ class Scheduler:
 
     phases = seihai.PHASES
 
-    def __init__(self, model: PhaseClassifier, device: str):
+    def __init__(self, model: PhaseClassifier | PhaseEnsemble, device: str):
         self.model, self.device = model.eval(), device
 
     @torch.inference_mode()
@@ -151,9 +185,11 @@ def load_policy(
     """Load a trained scheduler; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what
     made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
-    # Schedulers from before issue #13 have the five phases and no "phases" flag.
-    n_phases = meta["flags"].get("phases", len(seihai.PAPER_PHASES))
-    model = PhaseClassifier(meta["flags"]["hidden"], n_phases).to(device)
+    # Schedulers from before issue #13 have the five phases and no "phases" flag, from before
+    # session 10 no "ensemble" flag.
+    flags = meta["flags"]
+    n_phases, k = flags.get("phases", len(seihai.PAPER_PHASES)), flags.get("ensemble", 1)
+    model = make_model(flags["hidden"], n_phases, k).to(device)
     try:
         model.load_state_dict(payload["model"])
     except RuntimeError as err:  # e.g. seven outputs saved by a version that had no --phases flag
@@ -244,8 +280,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     )
 
     device = torch.device(args.device)
-    model = PhaseClassifier(args.hidden, len(phases)).to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
+    model = make_model(args.hidden, len(phases), args.ensemble).to(device)
+    members = [model] if args.ensemble == 1 else list(model.members)
     x = torch.as_tensor(data.obs_vector, device=device)
     y = torch.as_tensor(data.phase, device=device)
     weights = None
@@ -254,43 +290,47 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         weights = torch.as_tensor(
             counts.sum() / (len(counts) * present), dtype=torch.float32, device=device
         )
+    # one stream of minibatch orders, drawn on by each member in turn
     rng = np.random.default_rng(args.seed)
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
 
-    def predict(index: np.ndarray) -> np.ndarray:
+    def predict(net: nn.Module, index: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            return model(x[index]).argmax(1).cpu().numpy()
+            return net(x[index]).argmax(1).cpu().numpy()
 
     updates = 0
-    for epoch in range(args.epochs):
-        model.train()
-        for batch in np.array_split(
-            rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)
-        ):
-            loss = scheduler_loss(model(x[batch]), y[batch], weights)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            updates += 1
-        model.eval()
-        train_acc = (predict(train_idx) == data.phase[train_idx]).mean()
-        val_acc = (predict(val_idx) == data.phase[val_idx]).mean()
-        print(
-            f"epoch {epoch:3d} loss {loss.item():.4f} train acc {train_acc:.3f} val acc "
-            f"{val_acc:.3f}"
-        )
-        for tag, value in (
-            ("losses/scheduler_loss", loss.item()),
-            ("charts/train_accuracy", train_acc),
-            ("charts/validation_accuracy", val_acc),
-        ):
-            # global_step: gradient updates (no env frames offline)
-            writer.add_scalar(tag, value, updates)
+    for k, member in enumerate(members):
+        optimizer = torch.optim.Adam(member.parameters(), lr=args.learning_rate)
+        for epoch in range(args.epochs):
+            member.train()
+            for batch in np.array_split(
+                rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)
+            ):
+                loss = scheduler_loss(member(x[batch]), y[batch], weights)
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                updates += 1
+            member.eval()
+            train_acc = (predict(member, train_idx) == data.phase[train_idx]).mean()
+            val_acc = (predict(member, val_idx) == data.phase[val_idx]).mean()
+            which = f"member {k} " if args.ensemble > 1 else ""
+            print(
+                f"{which}epoch {epoch:3d} loss {loss.item():.4f} train acc {train_acc:.3f} val "
+                f"acc {val_acc:.3f}"
+            )
+            for tag, value in (
+                ("losses/scheduler_loss", loss.item()),
+                ("charts/train_accuracy", train_acc),
+                ("charts/validation_accuracy", val_acc),
+            ):
+                # global_step: gradient updates (no env frames offline), counted over the members
+                writer.add_scalar(tag, value, updates)
 
     model.eval()
     metrics: dict[str, Any] = {}
     for split, index in (("train", train_idx), ("validation", val_idx)):
-        matrix = confusion_matrix(data.phase[index], predict(index), len(phases))
+        matrix = confusion_matrix(data.phase[index], predict(model, index), len(phases))
         recall = np.diag(matrix) / np.maximum(matrix.sum(1), 1)
         metrics[split] = {
             "accuracy": float(np.trace(matrix) / max(matrix.sum(), 1)),

@@ -139,3 +139,31 @@ def test_craft_wooden_greedy_retries_down_its_ranking_while_nothing_changes():
     assert policy.act({"vector": np.ones((1, 64), np.float32)}, np.zeros(1, bool), rows)[0, 0] == 1
     repeat = craft_wooden.CraftWoodenPolicy(model, centroids, True, False, seed=0, device="cpu")
     assert [repeat.act(still, np.array([t == 0]), rows)[0, 0] for t in range(3)] == [1, 1, 1]
+
+
+def test_craft_wooden_ensemble_acts_on_its_members_mean(workdir, tiny_dataset, monkeypatch):
+    """--ensemble K: K classifiers, the first the --ensemble 1 one of the same seed; the greedy
+    agent takes the most likely action of their mean softmax, where one member alone may differ."""
+    monkeypatch.chdir(workdir)
+    for out, k in (("one.pt", "1"), ("four.pt", "4")):
+        craft_wooden.train(
+            craft_wooden.parse_args(
+                _flags(tiny_dataset, out, "--epochs", "3", "--eval-episodes", "0")
+                + ["--greedy", "--no-retry", "--ensemble", k]
+            )
+        )
+    one, four = craft_wooden.load_policy("one.pt"), craft_wooden.load_policy("four.pt")
+    members = four.model.members
+    assert len(members) == 4
+    for name, weight in one.model.state_dict().items():
+        assert torch.equal(weight, members[0].state_dict()[name])
+    obs = _obs(64)
+    with torch.no_grad():
+        each = np.stack(
+            [torch.softmax(m(torch.as_tensor(obs["vector"])), 1).numpy() for m in members]
+        )
+    chosen = four.act(obs)
+    expected = four.centroids[each.mean(axis=0).argmax(axis=1)]
+    np.testing.assert_array_equal(chosen, expected)
+    # the single classifier is member 0 alone
+    np.testing.assert_array_equal(one.act(obs), four.centroids[each[0].argmax(axis=1)])

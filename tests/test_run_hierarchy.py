@@ -103,6 +103,10 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         "flat_bc",
         "flat_bc_gru",
         "flat_sqil",
+        # SEIHAI (iron search)'s classifiers, five each (session 10)
+        "scheduler_seven_ensemble",
+        "craft_wooden_ensemble",
+        "craft_stone_bc_ensemble",
     } <= made
     trained = [s["stage"] for s in result["stages"] if not s["stage"].startswith("evaluate")]
     assert len(trained) == len(set(trained))  # shared artifacts (the five agents) made once

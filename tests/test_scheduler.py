@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import torch
 from conftest import codebooks_in
 
 import scheduler
@@ -68,3 +69,28 @@ def test_iron_threshold_needs_the_seven_phases():
     with pytest.raises(SystemExit):
         scheduler.parse_args(["--iron-threshold", "1"])  # the five phases have no iron division
     assert scheduler.parse_args(["--phases", "7", "--iron-threshold", "1"]).iron_threshold == 1
+
+
+def test_an_ensemble_averages_its_members_and_its_first_is_the_single_classifier(
+    tiny_dataset, tiny_codebooks, tmp_path, monkeypatch
+):
+    monkeypatch.chdir(tmp_path)
+    codebooks_in(tmp_path, tiny_codebooks)
+    common = ["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz", "--phases", "7"]
+    common += ["--epochs", "2", "--eval-episodes", "0", "--seed", "4"]
+    for out, k in (("one.pt", "1"), ("three.pt", "3")):
+        scheduler.train(scheduler.parse_args([*common, "--out", out, "--ensemble", k]))
+    one, three = scheduler.load_policy("one.pt"), scheduler.load_policy("three.pt")
+    members = three.model.members
+    assert len(members) == 3
+    for name, weight in one.model.state_dict().items():
+        assert torch.equal(weight, members[0].state_dict()[name])
+    # the other members start elsewhere, so they are other classifiers
+    assert not torch.equal(members[0].net[0].weight, members[1].net[0].weight)
+    vectors = np.random.default_rng(0).normal(size=(32, 64)).astype(np.float32)
+    with torch.no_grad():
+        each = [torch.softmax(m(torch.as_tensor(vectors)), dim=1).numpy() for m in members]
+    mean = np.mean(each, axis=0)
+    obs = {"vector": vectors}
+    np.testing.assert_allclose(three.probabilities(obs), mean, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(three.predict(obs), mean.argmax(axis=1))
