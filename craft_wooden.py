@@ -157,8 +157,9 @@ class CraftClassifier(nn.Module):
 
 
 class ClassifierEnsemble(nn.Module):
-    """K CraftClassifiers; the log of their mean softmax, so that its argmax and ranking are the
-    ensemble's by probability and its softmax their mean."""
+    """K CraftClassifiers; the log of their mean softmax, so that its argmax and ranking are by mean
+    probability and its softmax their mean. (Actions every member gives an underflowed 0 tie at
+    -inf, last in the ranking, in index order.)"""
 
     def __init__(self, members: list[CraftClassifier]):
         super().__init__()

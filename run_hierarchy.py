@@ -260,9 +260,9 @@ class Hierarchy:
     (``scheduler.probabilities``). At a division point learned as a threshold the classifier is
     sure on the threshold's side and unsure one short of it (11 and 10 cobblestones, 3 and 2 iron
     ores, README); a hand-over on an unsure step comes too early, and the gate cannot tell, since
-    the sparse rewards pay an item once. An env enters the first phase (ChopTree) only by going back
-    to it; off the demos' inventories one classifier can be sure of it where an ensemble is not
-    (scheduler.py --ensemble, README session 10)."""
+    the sparse rewards pay an item once. Past an episode's first step, an env enters the first phase
+    (ChopTree) only by going back to it; off the demos' inventories one classifier can be sure of it
+    where an ensemble is not (scheduler.py --ensemble, README session 10)."""
 
     def __init__(
         self,
@@ -582,10 +582,10 @@ HIERARCHIES = {
     # Its hand-over into CraftStonePickaxe, which begins at a count the sparse rewards do not show
     # (the stone threshold's cobblestones), waits for a sure scheduler; its ChopTree takes only the
     # actions its demos take, so that no log is crafted before the threshold (README, session 9).
-    # Its scheduler is an ensemble, and an env goes back to ChopTree (the one phase entered only
-    # backwards) only where the ensemble agrees: off the demos' inventories its members disagree,
-    # and a lone sure member had sent envs from the crafting table back to the trees in a loop
-    # (README, session 10).
+    # Its scheduler is an ensemble, and an env goes back to ChopTree (past an episode's start, the
+    # one phase entered only backwards) only where the ensemble's mean probability is sure: off the
+    # demos' inventories its members disagree, and a lone sure classifier had sent envs from the
+    # crafting table back to the trees in a loop (README, session 10).
     "SEIHAI (iron search)": HierarchySpec(
         IRON_SEARCH_AGENTS,
         SEVEN_SCHEDULER_ENSEMBLE,

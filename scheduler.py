@@ -133,8 +133,9 @@ class PhaseClassifier(nn.Module):
 
 
 class PhaseEnsemble(nn.Module):
-    """K PhaseClassifiers; the log of their mean softmax, so that its argmax is the ensemble's vote
-    by probability and its softmax their mean."""
+    """K PhaseClassifiers; the log of their mean softmax, so that its argmax is the phase of the
+    highest mean probability and its softmax their mean. (A phase every member gives an underflowed
+    0 comes out as -inf.)"""
 
     def __init__(self, members: list[PhaseClassifier]):
         super().__init__()
@@ -161,7 +162,8 @@ def scheduler_loss(
 
 class Scheduler:
     """``predict(obs)`` -> (B,) index into ``phases``: which agent to run on each env's
-    observation; ``probabilities(obs)`` -> (B, n_phases), the classifier's softmax."""
+    observation; ``probabilities(obs)`` -> (B, n_phases), the classifier's softmax (an ensemble's:
+    its members' mean)."""
 
     phases = seihai.PHASES
 

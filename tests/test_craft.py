@@ -143,7 +143,7 @@ def test_craft_wooden_greedy_retries_down_its_ranking_while_nothing_changes():
 
 def test_craft_wooden_ensemble_acts_on_its_members_mean(workdir, tiny_dataset, monkeypatch):
     """--ensemble K: K classifiers, the first the --ensemble 1 one of the same seed; the greedy
-    agent takes the most likely action of their mean softmax, where one member alone may differ."""
+    agent takes the most likely action of their mean softmax."""
     monkeypatch.chdir(workdir)
     for out, k in (("one.pt", "1"), ("four.pt", "4")):
         craft_wooden.train(
@@ -157,13 +157,11 @@ def test_craft_wooden_ensemble_acts_on_its_members_mean(workdir, tiny_dataset, m
     assert len(members) == 4
     for name, weight in one.model.state_dict().items():
         assert torch.equal(weight, members[0].state_dict()[name])
+    # the other members start elsewhere, so they are other classifiers
+    assert not torch.equal(members[0].net[0].weight, members[1].net[0].weight)
     obs = _obs(64)
+    vectors = torch.as_tensor(obs["vector"])
     with torch.no_grad():
-        each = np.stack(
-            [torch.softmax(m(torch.as_tensor(obs["vector"])), 1).numpy() for m in members]
-        )
-    chosen = four.act(obs)
-    expected = four.centroids[each.mean(axis=0).argmax(axis=1)]
-    np.testing.assert_array_equal(chosen, expected)
-    # the single classifier is member 0 alone
-    np.testing.assert_array_equal(one.act(obs), four.centroids[each[0].argmax(axis=1)])
+        each = np.stack([torch.softmax(m(vectors), 1).numpy() for m in members])
+        np.testing.assert_allclose(four.model(vectors).exp().numpy(), each.mean(axis=0), atol=1e-6)
+    np.testing.assert_array_equal(four.act(obs), four.centroids[each.mean(axis=0).argmax(axis=1)])

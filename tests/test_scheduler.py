@@ -94,3 +94,9 @@ def test_an_ensemble_averages_its_members_and_its_first_is_the_single_classifier
     obs = {"vector": vectors}
     np.testing.assert_allclose(three.probabilities(obs), mean, rtol=1e-5, atol=1e-6)
     np.testing.assert_array_equal(three.predict(obs), mean.argmax(axis=1))
+    # a scheduler saved before --ensemble existed has no such flag: it loads as one classifier
+    payload, meta = seihai.load_artifact("one.pt")
+    del meta["flags"]["ensemble"]
+    seihai.save_artifact("old.pt", payload, meta)
+    old = scheduler.load_policy("old.pt")
+    np.testing.assert_array_equal(old.probabilities(obs), one.probabilities(obs))
