@@ -512,12 +512,14 @@ EXTENDED_AGENTS = (
 # and the CraftStonePickaxe phase behaviour-cloned like CraftWoodenPickaxe in place of the paper's
 # uniform agent, which spends the furnace's cobblestones on stone pickaxes; both crafting agents
 # act greedily with retries, so that no planks go on sampled clicks (chosen on the tuning worlds,
-# README).
+# README). Since session 11 its exploration threshold rises to one over 24000 steps, not
+# RandomSearch's 6000: the phase lasts about 2,400 steps of an episode, and the slower rise leaves
+# the network in charge for more of them (the same network, weight for weight; README).
 SEARCH_IRON = Component(
     "search_ore",
     "search_iron.pt",
     ("--epochs", "1", "--eval-episodes", "0"),
-    flags=("--phase", "RandomSearch", *BEFORE_GOAL_SEARCH),
+    flags=("--phase", "RandomSearch", *BEFORE_GOAL_SEARCH, "--steps-to-one", "24000"),
 )
 # Since session 10 its two crafting agents and its scheduler are each five classifiers averaged
 # (--ensemble): one training seed's greedy CraftWoodenPickaxe made the wooden pickaxe from its own
@@ -772,20 +774,43 @@ class Pipeline:
         self, component: Component, codebooks: seihai.Codebooks, *extra: str
     ) -> dict[str, Any]:
         """The component's artifact metadata, training it first if it is missing or made for other
-        codebooks (or, past the paper, for another iron threshold)."""
+        codebooks (or, past the paper, for another iron threshold), or with other values of the
+        flags the component always runs with (``Component.flags``)."""
         expect = {"codebook_fingerprint": codebooks.fingerprint}
+        args = component.script.parse_args(self.flags(component, *extra))
         if hasattr(component.script, "iron_threshold_of"):  # the scripts past the paper's phases
-            args = component.script.parse_args(self.flags(component, *extra))
             expect["iron_threshold"] = component.script.iron_threshold_of(args, codebooks)
         try:
             # the script's own loader: it knows every reason to refuse its file
             self.load(component, expect)
+            self.check_configuration(component, args)
         except (FileNotFoundError, seihai.ArtifactMismatchError) as why:
             print(f"{component.name} missing or unusable, rebuilding it: {why}")
             self.run_script(component, *extra)
         return seihai.load_artifact(self.path(component), expect, script=f"{component.module}.py")[
             1
         ]
+
+    def check_configuration(self, component: Component, args: argparse.Namespace) -> None:
+        """Refuse an artifact made with other values of the component's own flags than ``args``
+        (the configuration the pipeline trains it with): a changed default of the pipeline, such as
+        an agent's exploration schedule, must not run on a file made before it."""
+        path = self.path(component)
+        recorded = seihai.load_artifact(path, script=f"{component.module}.py")[1]["flags"]
+        wanted = vars(args)
+        wrong = []
+        for flag in (f for f in component.flags if f.startswith("--")):
+            dest = flag[2:].replace("-", "_")
+            if dest not in wanted:  # --no-x of a BooleanOptionalAction
+                dest = dest.removeprefix("no_")
+            if recorded.get(dest) != wanted[dest]:
+                wrong.append(
+                    f"{dest}: the file has {recorded.get(dest)!r}, expected {wanted[dest]!r}"
+                )
+        if wrong:
+            raise seihai.ArtifactMismatchError(
+                f"{path} was made with other flags ({'; '.join(wrong)})"
+            )
 
     def load(self, component: Component, expect: dict[str, Any] | None = None) -> Any:
         return component.script.load_policy(str(self.path(component)), self.device, expect=expect)

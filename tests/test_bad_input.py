@@ -374,6 +374,32 @@ def test_run_hierarchy_rebuilds_corrupt_artifacts_saying_why(
     assert seihai.load_codebooks(artifacts / "codebooks.npz").fingerprint == codebooks.fingerprint
 
 
+def test_run_hierarchy_rebuilds_an_artifact_made_with_other_flags_saying_which(
+    workdir, tiny_dataset, capsys, monkeypatch
+):
+    monkeypatch.chdir(workdir)
+    artifacts = workdir / "artifacts"
+    artifacts.mkdir()
+    shutil.copy(workdir / "codebooks.npz", artifacts / "codebooks.npz")
+    pipeline = rh.Pipeline(tiny_dataset, artifacts, quick=True, device="cpu")
+    sampled = rh.Component(
+        "craft_wooden", "crafting.pt", ("--eval-episodes", "0"), flags=("--no-greedy",)
+    )
+    greedy = rh.Component(
+        "craft_wooden", "crafting.pt", ("--eval-episodes", "0"), flags=("--greedy",)
+    )
+    assert pipeline.ensure(sampled, pipeline.codebooks())["flags"]["greedy"] is False
+    capsys.readouterr()
+    assert pipeline.ensure(sampled, pipeline.codebooks())["flags"]["greedy"] is False
+    assert "rebuilding" not in capsys.readouterr().out  # the same flags: used as it is
+
+    assert pipeline.ensure(greedy, pipeline.codebooks())["flags"]["greedy"] is True
+    assert (
+        f"crafting missing or unusable, rebuilding it: {artifacts / 'crafting.pt'} was made with "
+        "other flags (greedy: the file has False, expected True)" in capsys.readouterr().out
+    )
+
+
 def test_a_damaged_demo_is_blamed_on_the_demo_not_the_codebooks(
     workdir, tiny_dataset, tmp_path_factory
 ):
