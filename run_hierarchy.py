@@ -45,7 +45,8 @@ furthest milestone whose reward it was paid.
 
 An artifact is "missing" when its file is absent or refuses to load for the current data or
 codebooks (every artifact records what made it), so changing the dataset rebuilds everything
-downstream of it.
+downstream of it; it is rebuilt too when it was made with other values of the flags its component
+always runs with (``Component.flags``).
 
     python run_hierarchy.py                       # default pipeline, Table 3 of 200 episodes
     python run_hierarchy.py --methods "SEIHAI (paper)" "SEIHAI (7 agents)"
@@ -780,37 +781,19 @@ class Pipeline:
         args = component.script.parse_args(self.flags(component, *extra))
         if hasattr(component.script, "iron_threshold_of"):  # the scripts past the paper's phases
             expect["iron_threshold"] = component.script.iron_threshold_of(args, codebooks)
+        path = self.path(component)
         try:
             # the script's own loader: it knows every reason to refuse its file
             self.load(component, expect)
-            self.check_configuration(component, args)
+            meta = seihai.load_artifact(path, expect, script=f"{component.module}.py")[1]
+            wrong = other_flags(component, args, meta["flags"])
+            if not wrong:
+                return meta
+            raise seihai.ArtifactMismatchError(f"{path} was made with other flags ({wrong})")
         except (FileNotFoundError, seihai.ArtifactMismatchError) as why:
             print(f"{component.name} missing or unusable, rebuilding it: {why}")
             self.run_script(component, *extra)
-        return seihai.load_artifact(self.path(component), expect, script=f"{component.module}.py")[
-            1
-        ]
-
-    def check_configuration(self, component: Component, args: argparse.Namespace) -> None:
-        """Refuse an artifact made with other values of the component's own flags than ``args``
-        (the configuration the pipeline trains it with): a changed default of the pipeline, such as
-        an agent's exploration schedule, must not run on a file made before it."""
-        path = self.path(component)
-        recorded = seihai.load_artifact(path, script=f"{component.module}.py")[1]["flags"]
-        wanted = vars(args)
-        wrong = []
-        for flag in (f for f in component.flags if f.startswith("--")):
-            dest = flag[2:].replace("-", "_")
-            if dest not in wanted:  # --no-x of a BooleanOptionalAction
-                dest = dest.removeprefix("no_")
-            if recorded.get(dest) != wanted[dest]:
-                wrong.append(
-                    f"{dest}: the file has {recorded.get(dest)!r}, expected {wanted[dest]!r}"
-                )
-        if wrong:
-            raise seihai.ArtifactMismatchError(
-                f"{path} was made with other flags ({'; '.join(wrong)})"
-            )
+        return seihai.load_artifact(path, expect, script=f"{component.module}.py")[1]
 
     def load(self, component: Component, expect: dict[str, Any] | None = None) -> Any:
         return component.script.load_policy(str(self.path(component)), self.device, expect=expect)
@@ -819,6 +802,24 @@ class Pipeline:
         """The env frames the hierarchy's ChopTree trains on with this pipeline's flags (flat SQIL's
         budget)."""
         return choptree.parse_args(self.flags(AGENTS[0])).total_steps
+
+
+def other_flags(component: Component, args: argparse.Namespace, recorded: dict[str, Any]) -> str:
+    """The flags of ``component.flags`` whose values in ``recorded`` (an artifact's flags) differ
+    from ``args`` (what the pipeline trains it with), e.g. "steps_to_one: the file has 6000,
+    expected 24000"; empty where they agree. A changed configuration of the pipeline, such as an
+    agent's exploration schedule, must not run on a file made before it."""
+    wanted = vars(args)
+    wrong = []
+    for flag in (f for f in component.flags if f.startswith("--")):
+        dest = flag[2:].replace("-", "_")
+        if dest not in wanted:  # --no-x of a BooleanOptionalAction
+            dest = dest.removeprefix("no_")
+        if dest not in recorded:
+            wrong.append(f"{dest}: the file records no value, expected {wanted[dest]!r}")
+        elif recorded[dest] != wanted[dest]:
+            wrong.append(f"{dest}: the file has {recorded[dest]!r}, expected {wanted[dest]!r}")
+    return "; ".join(wrong)
 
 
 def env_frames(meta: dict[str, Any]) -> int:

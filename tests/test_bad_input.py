@@ -400,6 +400,29 @@ def test_run_hierarchy_rebuilds_an_artifact_made_with_other_flags_saying_which(
     )
 
 
+def test_every_components_own_flags_are_read_back_from_what_its_script_records(tmp_path):
+    # no training: each script's parsed flags stand in for the metadata it would record
+    pipeline = rh.Pipeline(tmp_path / "data", tmp_path / "artifacts", quick=False, device="cpu")
+    components = {
+        c.artifact: c for spec in rh.HIERARCHIES.values() for c in (*spec.agents, spec.scheduler)
+    } | {c.artifact: c for c in rh.BASELINES.values()}
+    with_flags = [c for c in components.values() if c.flags]
+    assert {"search_iron.pt", "scheduler_paper.pt", "flat_sqil.pt"} <= {
+        c.artifact for c in with_flags
+    }
+    for component in with_flags:
+        args = component.script.parse_args(pipeline.flags(component))
+        assert rh.other_flags(component, args, vars(args)) == "", component.artifact
+    search_iron = components["search_iron.pt"]
+    args = search_iron.script.parse_args(pipeline.flags(search_iron))
+    recorded = {**vars(args), "steps_to_one": 6000}
+    del recorded["before_goal"]
+    assert rh.other_flags(search_iron, args, recorded) == (
+        "before_goal: the file records no value, expected 30; "
+        "steps_to_one: the file has 6000, expected 24000"
+    )
+
+
 def test_a_damaged_demo_is_blamed_on_the_demo_not_the_codebooks(
     workdir, tiny_dataset, tmp_path_factory
 ):
