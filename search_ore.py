@@ -12,7 +12,9 @@ frames), on the demos of the phase it plays:
   (seihai.division_points with the codebooks' ``iron_threshold``): the demonstrators walking to and
   mining iron ore;
 * ``--phase SearchDiamond``: from the iron pickaxe to the end: equipping it, digging down to a
-  diamond.
+  diamond;
+* ``--phase DigStone``: the paper's DigStone phase (from the wooden pickaxe to the learned stone
+  threshold of cobblestones), for comparison with digstone.py; no hierarchy plays it yet.
 
 Each step is labelled with its nearest action of discretize.py's 60-action codebook, and the network
 (DigStone's: three convs, two fully connected layers with a dueling last layer, on the grey pov)
@@ -28,11 +30,13 @@ steps, RandomSearch's schedule).
 
 At the end it plays from a reset holding the phase's start (seihai.phase_starts) and reports the
 conditional success rate, counted from ObtainDiamondDense rewards: the iron threshold's iron ores
-(+64 each) or the diamond (+1024), beside the agent's own network at threshold 1 (pure random
-actions of its set) and, with ``--random-search``, the paper's RandomSearch from the same start.
+(+64 each), the diamond (+1024) or the stone threshold's cobblestones (+16 each), beside the
+agent's own network at threshold 1 (pure random actions of its set) and, with
+``--random-search``, the paper's RandomSearch from the same start.
 
     python search_ore.py --data-dir data                          # -> artifacts/search_iron.pt
     python search_ore.py --data-dir data --phase SearchDiamond    # -> artifacts/search_diamond.pt
+    python search_ore.py --data-dir data --phase DigStone         # -> artifacts/search_stone.pt
 """
 
 from __future__ import annotations
@@ -53,10 +57,15 @@ from mineworld import cli
 SCRIPT = "search_ore.py"
 OBTAIN_DIAMOND_DENSE_ENV = "mineworld/ObtainDiamondDenseVectorObf-v0"
 # The phases this agent can play, and the dense reward bit its success counts.
-GOALS = {"RandomSearch": seihai.IRON_ORE, "SearchDiamond": seihai.DIAMOND}
+GOALS = {
+    "RandomSearch": seihai.IRON_ORE,
+    "SearchDiamond": seihai.DIAMOND,
+    "DigStone": seihai.COBBLESTONE,
+}
 DEFAULT_OUT = {
     "RandomSearch": "artifacts/search_iron.pt",
     "SearchDiamond": "artifacts/search_diamond.pt",
+    "DigStone": "artifacts/search_stone.pt",
 }
 
 
@@ -69,14 +78,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "search_ore",
         None,
         seeds="numpy, torch, the split and the envs",
-        out_help="where to write the agent (default: artifacts/search_iron.pt or "
-        "artifacts/search_diamond.pt)",
+        out_help="where to write the agent (default: artifacts/search_iron.pt, "
+        "artifacts/search_diamond.pt or artifacts/search_stone.pt)",
     )
     parser.add_argument(
         "--phase",
         choices=tuple(GOALS),
         default="RandomSearch",
-        help="the search phase whose demos it learns and plays",
+        help="the phase whose demos it learns and plays (DigStone: to compare with digstone.py)",
     )
     parser.add_argument(
         "--before-goal",
@@ -335,10 +344,13 @@ def evaluate(
 ) -> dict[str, Any]:
     """Conditional success rate from ``phase``'s start (``thresholds``: log, stone and iron): the
     share of ObtainDiamondDense episodes whose rewards count the phase's goal (the iron threshold's
-    iron ores, or the diamond) within ``max_steps``, and the share that got at least one of it."""
+    iron ores, the diamond, or the stone threshold's cobblestones) within ``max_steps``, and the
+    share that got at least one of it."""
     start_inventory, equipped = seihai.phase_starts(*thresholds)[phase]
     goal_bit = GOALS[seihai.PHASES[phase]]
-    goal_count = thresholds[2] if phase == seihai.RANDOM_SEARCH else 1
+    goal_count = {seihai.RANDOM_SEARCH: thresholds[2], seihai.DIG_STONE: thresholds[1]}.get(
+        phase, 1
+    )
     envs = seihai.make_eval_envs(
         env_kwargs, episodes, start_inventory, equipped, max_steps, OBTAIN_DIAMOND_DENSE_ENV
     )
