@@ -7,6 +7,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+import torch
 
 from mineworld.demos import ALL_DATASETS, write_dataset
 
@@ -75,3 +76,16 @@ def codebooks_in(directory: Path, tiny_codebooks: Path) -> Path:
     look."""
     shutil.copy(tiny_codebooks, directory / "codebooks.npz")
     return directory
+
+
+def assert_first_member_is_the_single_classifier(
+    single: torch.nn.Module, ensemble: torch.nn.Module, k: int
+) -> None:
+    """``ensemble`` (an --ensemble K network) holds ``k`` members: the first is ``single`` (the
+    --ensemble 1 network of the same seed) weight for weight, and the second starts elsewhere, so
+    it is another classifier."""
+    members = ensemble.members
+    assert len(members) == k
+    for name, weight in single.state_dict().items():
+        assert torch.equal(weight, members[0].state_dict()[name])
+    assert not torch.equal(members[0].net[0].weight, members[1].net[0].weight)

@@ -346,14 +346,20 @@ def test_a_readable_file_that_is_no_checkpoint_is_refused(tmp_path):
         seihai.load_artifact(tmp_path / "list.pt")
 
 
+def _quick_pipeline(workdir: Path, tiny_dataset: Path) -> tuple[rh.Pipeline, Path]:
+    """A --quick pipeline on the tiny dataset, its artifacts under ``workdir`` holding only the
+    codebooks."""
+    artifacts = workdir / "artifacts"
+    artifacts.mkdir()
+    shutil.copy(workdir / "codebooks.npz", artifacts / "codebooks.npz")
+    return rh.Pipeline(tiny_dataset, artifacts, quick=True, device="cpu"), artifacts
+
+
 def test_run_hierarchy_rebuilds_corrupt_artifacts_saying_why(
     workdir, tiny_dataset, capsys, monkeypatch
 ):
     monkeypatch.chdir(workdir)
-    artifacts = workdir / "artifacts"
-    artifacts.mkdir()
-    shutil.copy(workdir / "codebooks.npz", artifacts / "codebooks.npz")
-    pipeline = rh.Pipeline(tiny_dataset, artifacts, quick=True, device="cpu")
+    pipeline, artifacts = _quick_pipeline(workdir, tiny_dataset)
     craft_stone = rh.AGENTS[seihai.CRAFT_STONE]
     (artifacts / craft_stone.artifact).write_bytes(b"")
     meta = pipeline.ensure(craft_stone, pipeline.codebooks())
@@ -378,10 +384,7 @@ def test_run_hierarchy_rebuilds_an_artifact_made_with_other_flags_saying_which(
     workdir, tiny_dataset, capsys, monkeypatch
 ):
     monkeypatch.chdir(workdir)
-    artifacts = workdir / "artifacts"
-    artifacts.mkdir()
-    shutil.copy(workdir / "codebooks.npz", artifacts / "codebooks.npz")
-    pipeline = rh.Pipeline(tiny_dataset, artifacts, quick=True, device="cpu")
+    pipeline, artifacts = _quick_pipeline(workdir, tiny_dataset)
     sampled = rh.Component(
         "craft_wooden", "crafting.pt", ("--eval-episodes", "0"), flags=("--no-greedy",)
     )

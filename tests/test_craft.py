@@ -6,7 +6,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
-from conftest import codebooks_in
+from conftest import assert_first_member_is_the_single_classifier, codebooks_in
 
 import craft_stone
 import craft_wooden
@@ -153,12 +153,8 @@ def test_craft_wooden_ensemble_acts_on_its_members_mean(workdir, tiny_dataset, m
             )
         )
     one, four = craft_wooden.load_policy("one.pt"), craft_wooden.load_policy("four.pt")
+    assert_first_member_is_the_single_classifier(one.model, four.model, 4)
     members = four.model.members
-    assert len(members) == 4
-    for name, weight in one.model.state_dict().items():
-        assert torch.equal(weight, members[0].state_dict()[name])
-    # the other members start elsewhere, so they are other classifiers
-    assert not torch.equal(members[0].net[0].weight, members[1].net[0].weight)
     obs = _obs(64)
     vectors = torch.as_tensor(obs["vector"])
     with torch.no_grad():

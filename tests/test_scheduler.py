@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch
-from conftest import codebooks_in
+from conftest import assert_first_member_is_the_single_classifier, codebooks_in
 
 import scheduler
 import seihai
@@ -81,12 +81,8 @@ def test_an_ensemble_averages_its_members_and_its_first_is_the_single_classifier
     for out, k in (("one.pt", "1"), ("three.pt", "3")):
         scheduler.train(scheduler.parse_args([*common, "--out", out, "--ensemble", k]))
     one, three = scheduler.load_policy("one.pt"), scheduler.load_policy("three.pt")
+    assert_first_member_is_the_single_classifier(one.model, three.model, 3)
     members = three.model.members
-    assert len(members) == 3
-    for name, weight in one.model.state_dict().items():
-        assert torch.equal(weight, members[0].state_dict()[name])
-    # the other members start elsewhere, so they are other classifiers
-    assert not torch.equal(members[0].net[0].weight, members[1].net[0].weight)
     vectors = np.random.default_rng(0).normal(size=(32, 64)).astype(np.float32)
     with torch.no_grad():
         each = [torch.softmax(m(torch.as_tensor(vectors)), dim=1).numpy() for m in members]
