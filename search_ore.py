@@ -13,8 +13,10 @@ frames), on the demos of the phase it plays:
   mining iron ore;
 * ``--phase SearchDiamond``: from the iron pickaxe to the end: equipping it, digging down to a
   diamond;
-* ``--phase DigStone``: the paper's DigStone phase (from the wooden pickaxe to the learned stone
-  threshold of cobblestones), for comparison with digstone.py; no hierarchy plays it yet.
+* ``--phase DigStone`` and ``--phase ChopTree``: the paper's DigStone phase (from the wooden
+  pickaxe to the learned stone threshold of cobblestones) and ChopTree phase (of the ObtainDiamond
+  demos, to the learned log threshold of logs), for comparison with digstone.py and choptree.py; no
+  hierarchy plays them (measured in the README, session 12).
 
 Each step is labelled with its nearest action of discretize.py's 60-action codebook, and the network
 (DigStone's: three convs, two fully connected layers with a dueling last layer, on the grey pov)
@@ -30,13 +32,15 @@ steps, RandomSearch's schedule).
 
 At the end it plays from a reset holding the phase's start (seihai.phase_starts) and reports the
 conditional success rate, counted from ObtainDiamondDense rewards: the iron threshold's iron ores
-(+64 each), the diamond (+1024) or the stone threshold's cobblestones (+16 each), beside the
+(+64 each), the diamond (+1024), the stone threshold's cobblestones (+16 each) or the log
+threshold's logs (+1 each), beside the
 agent's own network at threshold 1 (pure random actions of its set) and, with
 ``--random-search``, the paper's RandomSearch from the same start.
 
     python search_ore.py --data-dir data                          # -> artifacts/search_iron.pt
     python search_ore.py --data-dir data --phase SearchDiamond    # -> artifacts/search_diamond.pt
     python search_ore.py --data-dir data --phase DigStone         # -> artifacts/search_stone.pt
+    python search_ore.py --data-dir data --phase ChopTree         # -> artifacts/search_log.pt
 """
 
 from __future__ import annotations
@@ -61,11 +65,13 @@ GOALS = {
     "RandomSearch": seihai.IRON_ORE,
     "SearchDiamond": seihai.DIAMOND,
     "DigStone": seihai.COBBLESTONE,
+    "ChopTree": seihai.LOG,
 }
 DEFAULT_OUT = {
     "RandomSearch": "artifacts/search_iron.pt",
     "SearchDiamond": "artifacts/search_diamond.pt",
     "DigStone": "artifacts/search_stone.pt",
+    "ChopTree": "artifacts/search_log.pt",
 }
 
 
@@ -85,15 +91,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--phase",
         choices=tuple(GOALS),
         default="RandomSearch",
-        help="the phase whose demos it learns and plays (DigStone: to compare with digstone.py)",
+        help="the phase whose demos it learns and plays",
     )
     parser.add_argument(
         "--before-goal",
         type=cli.nonnegative_int,
         default=0,
         help="learn only from the phase's demo steps at most this many steps before one of its "
-        "goal rewards (+64 iron ore, +1024 diamond in the dense demos), where the demonstrator "
-        "walks to the ore and mines it; 0: every step of the phase",
+        "goal rewards in the dense demos (+64 iron ore, +1024 diamond, +16 cobblestone, +1 log), "
+        "where the demonstrator walks to the goal and mines it; 0: every step of the phase",
     )
     parser.add_argument(
         "--margin", type=cli.positive_float, default=0.8, help="LarMI margin T (DigStone's)"
@@ -344,13 +350,15 @@ def evaluate(
 ) -> dict[str, Any]:
     """Conditional success rate from ``phase``'s start (``thresholds``: log, stone and iron): the
     share of ObtainDiamondDense episodes whose rewards count the phase's goal (the iron threshold's
-    iron ores, the diamond, or the stone threshold's cobblestones) within ``max_steps``, and the
-    share that got at least one of it."""
+    iron ores, the diamond, the stone threshold's cobblestones or the log threshold's logs) within
+    ``max_steps``, and the share that got at least one of it."""
     start_inventory, equipped = seihai.phase_starts(*thresholds)[phase]
     goal_bit = GOALS[seihai.PHASES[phase]]
-    goal_count = {seihai.RANDOM_SEARCH: thresholds[2], seihai.DIG_STONE: thresholds[1]}.get(
-        phase, 1
-    )
+    goal_count = {
+        seihai.CHOP_TREE: thresholds[0],
+        seihai.DIG_STONE: thresholds[1],
+        seihai.RANDOM_SEARCH: thresholds[2],
+    }.get(phase, 1)
     envs = seihai.make_eval_envs(
         env_kwargs, episodes, start_inventory, equipped, max_steps, OBTAIN_DIAMOND_DENSE_ENV
     )

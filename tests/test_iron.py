@@ -132,7 +132,7 @@ def test_craft_iron_trains_saves_loads_and_acts(workdir, tiny_dataset, monkeypat
         )
 
 
-@pytest.mark.parametrize("phase", ["RandomSearch", "SearchDiamond", "DigStone"])
+@pytest.mark.parametrize("phase", ["RandomSearch", "SearchDiamond", "DigStone", "ChopTree"])
 def test_search_ore_trains_on_its_phase_and_acts_within_its_set(
     phase, workdir, tiny_dataset, monkeypatch
 ):
@@ -156,7 +156,11 @@ def test_search_ore_trains_on_its_phase_and_acts_within_its_set(
     assert metrics["env_frames"] == 0 and set(metrics["eval"]) == {"search_ore", "random_actions"}
     goal = metrics["eval"]["search_ore"]
     codebooks = seihai.load_codebooks("codebooks.npz")
-    thresholds = {"RandomSearch": codebooks.iron_threshold, "DigStone": codebooks.stone_threshold}
+    thresholds = {
+        "RandomSearch": codebooks.iron_threshold,
+        "DigStone": codebooks.stone_threshold,
+        "ChopTree": codebooks.log_threshold,
+    }
     assert goal["goal_count"] == thresholds.get(phase, 1)
     assert goal["success_rate"] <= goal["first_rate"]
     policy = search_ore.load_policy(out)
