@@ -19,7 +19,8 @@ patience runs out (``--gate``, ``--gate-patience``); ``SEIHAI (7 agents)`` is Ra
 the learned iron threshold of iron ores, then CraftIronPickaxe (craft_iron.py) until the iron
 pickaxe, then SearchDiamond (search_ore.py --phase SearchDiamond), behind the same gate;
 ``SEIHAI (iron search)`` is those seven with an iron-ore search agent of its own (search_ore.py
---phase RandomSearch --before-goal 30) in RandomSearch's place and CraftStonePickaxe cloned
+--phase RandomSearch --before-goal 30) in RandomSearch's place, the same recipe digging stone in
+DigStone's (search_ore.py --phase DigStone), CraftStonePickaxe cloned
 (craft_wooden.py --phase CraftStonePickaxe), both crafting agents acting greedily with retries,
 handing envs to CraftStonePickaxe only where the scheduler is sure, its ChopTree acting only with
 the actions its demos take (choptree.demo_support); its scheduler and both crafting agents are
@@ -544,10 +545,21 @@ SEVEN_SCHEDULER_ENSEMBLE = Component(
     ("--eval-episodes", "0"),
     flags=("--phases", "7", *ENSEMBLE),
 )
+# Since session 12 its DigStone phase is played by the search's recipe too, trained on the DigStone
+# phase's demo steps at most 30 before a cobblestone: from the phase's start it collects the stone
+# threshold's cobblestones in fewer steps than the paper's DigStone on both keys measured, and the
+# steps saved go to the iron search (README). At most 10 steps was faster on the default data but
+# did not find stone on the other key.
+SEARCH_STONE = Component(
+    "search_ore",
+    "search_stone.pt",
+    ("--epochs", "1", "--eval-episodes", "0"),
+    flags=("--phase", "DigStone", *BEFORE_GOAL_SEARCH),
+)
 IRON_SEARCH_AGENTS = (
     EXTENDED_AGENTS[0],
     CRAFT_WOODEN_ENSEMBLE,
-    EXTENDED_AGENTS[2],
+    SEARCH_STONE,
     CRAFT_STONE_ENSEMBLE,
     SEARCH_IRON,
     *EXTENDED_AGENTS[5:],

@@ -13,10 +13,11 @@ frames), on the demos of the phase it plays:
   mining iron ore;
 * ``--phase SearchDiamond``: from the iron pickaxe to the end: equipping it, digging down to a
   diamond;
-* ``--phase DigStone`` and ``--phase ChopTree``: the paper's DigStone phase (from the wooden
-  pickaxe to the learned stone threshold of cobblestones) and ChopTree phase (of the ObtainDiamond
-  demos, to the learned log threshold of logs), for comparison with digstone.py and choptree.py; no
-  hierarchy plays them (measured in the README, session 12).
+* ``--phase DigStone``: the paper's DigStone phase (from the wooden pickaxe to the learned stone
+  threshold of cobblestones); since session 12 run_hierarchy's "SEIHAI (iron search)" plays it in
+  digstone.py's place;
+* ``--phase ChopTree``: the paper's ChopTree phase of the ObtainDiamond demos (to the learned log
+  threshold of logs), for comparison with choptree.py; no hierarchy plays it (README, session 12).
 
 Each step is labelled with its nearest action of discretize.py's 60-action codebook, and the network
 (DigStone's: three convs, two fully connected layers with a dueling last layer, on the grey pov)

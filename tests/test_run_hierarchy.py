@@ -107,6 +107,8 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         "scheduler_seven_ensemble",
         "craft_wooden_ensemble",
         "craft_stone_bc_ensemble",
+        # its DigStone (session 12)
+        "search_stone",
     } <= made
     trained = [s["stage"] for s in result["stages"] if not s["stage"].startswith("evaluate")]
     assert len(trained) == len(set(trained))  # shared artifacts (the five agents) made once
