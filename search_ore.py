@@ -34,9 +34,8 @@ steps, RandomSearch's schedule).
 At the end it plays from a reset holding the phase's start (seihai.phase_starts) and reports the
 conditional success rate, counted from ObtainDiamondDense rewards: the iron threshold's iron ores
 (+64 each), the diamond (+1024), the stone threshold's cobblestones (+16 each) or the log
-threshold's logs (+1 each), beside the
-agent's own network at threshold 1 (pure random actions of its set) and, with
-``--random-search``, the paper's RandomSearch from the same start.
+threshold's logs (+1 each), beside the agent's own network at threshold 1 (pure random actions of
+its set) and, with ``--random-search``, the paper's RandomSearch from the same start.
 
     python search_ore.py --data-dir data                          # -> artifacts/search_iron.pt
     python search_ore.py --data-dir data --phase SearchDiamond    # -> artifacts/search_diamond.pt
@@ -85,8 +84,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "search_ore",
         None,
         seeds="numpy, torch, the split and the envs",
-        out_help="where to write the agent (default: artifacts/search_iron.pt, "
-        "artifacts/search_diamond.pt or artifacts/search_stone.pt)",
+        out_help="where to write the agent (default, by --phase: "
+        + ", ".join(f"{phase} {path}" for phase, path in DEFAULT_OUT.items())
+        + ")",
     )
     parser.add_argument(
         "--phase",
