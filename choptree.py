@@ -473,27 +473,6 @@ def demo_stop(reward: np.ndarray, truncate_before_planks: bool) -> int:
     return len(reward)
 
 
-def demo_support(data_dir: str | None, actions: np.ndarray) -> np.ndarray:
-    """(len(actions),) bool: the actions nearest to at least one action of ChopTree's demos (every
-    step of the Treechop demos and of the ObtainDiamond demos before their first planks: the steps
-    ``train`` learns from at ``--frame-skip 1``).
-
-    Past the paper, for ``ChopTreePolicy.support``: the shared 60-action codebook also clusters the
-    later phases' inventory-changing actions, and a ChopTree sampling all 60 now and then takes one
-    its own demos never take. That crafting turns a log into planks before the log threshold, and
-    the scheduler, reading the demos' crafting inventory, hands over a log short. DigStone's
-    ``allowed`` (seihai.action_support, saved in its checkpoint) is the same idea learned in
-    training; this mask is computed from the demos when needed, so trained ChopTrees are reused."""
-    used = np.zeros(len(actions), dtype=bool)
-    for environment, truncate in ((seihai.TREECHOP, False), (seihai.OBTAIN_DIAMOND, True)):
-        pipe = mineworld.data.make(environment, data_dir=data_dir)
-        for name in pipe.get_trajectory_names():
-            traj = pipe.load_trajectory(name, include_pov=False)
-            stop = demo_stop(traj.reward, truncate)
-            used[seihai.nearest_codebook_action(traj.action_vector[:stop], actions)] = True
-    return used
-
-
 def demo_transitions(
     pipe: Any, actions: np.ndarray, frame_stack: int, frame_skip: int, truncate_before_planks: bool
 ) -> Transitions:
@@ -544,8 +523,7 @@ def to_batch(
 
 class ChopTreePolicy:
     """Samples actions of its action set from softmax(Q / alpha) (``greedy``: argmax), each held for
-    ``frame_skip`` frames; ``support`` (None: all), a (n_actions,) bool mask such as demo_support,
-    limits the choice to those actions. Stateful (frame stack, previous action, the held action):
+    ``frame_skip`` frames. Stateful (frame stack, previous action, the held action):
     ``act(obs, reset_mask, env_ids)`` takes the rows that start a new episode and which envs of the
     batch the rows are (None: all of them; see seihai.EnvMemory)."""
 
@@ -568,7 +546,6 @@ class ChopTreePolicy:
             greedy,
         )
         self.stack, self.frame_skip = seihai.FrameStack(frame_stack), frame_skip
-        self.support: np.ndarray | None = None
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
         # each env's last chosen action (len(actions) at a start: --prev-action's start token)
         # and the frames it is still to be repeated for (--frame-skip)
@@ -590,8 +567,6 @@ class ChopTreePolicy:
             torch.as_tensor(vector, device=self.device),
             prev,
         ).cpu()
-        if self.support is not None:
-            q[:, ~torch.as_tensor(self.support)] = -torch.inf
         if self.greedy:
             return q.argmax(dim=1).numpy()
         return torch.multinomial(F.softmax(q / self.alpha, dim=1), 1, generator=self.generator)[

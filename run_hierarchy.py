@@ -20,12 +20,12 @@ the learned iron threshold of iron ores, then CraftIronPickaxe (craft_iron.py) u
 pickaxe, then SearchDiamond (search_ore.py --phase SearchDiamond), behind the same gate;
 ``SEIHAI (iron search)`` is those seven with an iron-ore search agent of its own (search_ore.py
 --phase RandomSearch --before-goal 30) in RandomSearch's place, the same recipe digging stone in
-DigStone's (search_ore.py --phase DigStone), CraftStonePickaxe cloned
-(craft_wooden.py --phase CraftStonePickaxe), both crafting agents acting greedily with retries,
-handing envs to CraftStonePickaxe only where the scheduler is sure, its ChopTree acting only with
-the actions its demos take (choptree.demo_support); its scheduler and both crafting agents are
-ensembles of five classifiers (--ensemble 5), and an env goes back to ChopTree only where the
-ensemble is sure.
+DigStone's (search_ore.py --phase DigStone) and chopping trees in ChopTree's (search_ore.py
+--phase ChopTree), CraftStonePickaxe cloned (craft_wooden.py --phase CraftStonePickaxe), both
+crafting agents acting greedily with retries, handing envs to CraftStonePickaxe only where the
+scheduler is sure and to SearchDiamond as soon as the iron pickaxe is paid; its scheduler and both
+crafting agents are ensembles of five classifiers (--ensemble 5), and an env goes back to ChopTree
+only where the ensemble is sure.
 
 ``--compare`` adds the other hierarchies and the baselines, each trained on the same data:
 uniformly random actions, flat behaviour cloning (feed-forward and with a GRU) and flat SQIL, each
@@ -211,26 +211,38 @@ def goal_rate(milestones: np.ndarray, goal: str) -> float:
     return float((np.asarray(milestones) >= index).mean()) if len(milestones) else float("nan")
 
 
+def median_milestone_steps(reached_at: np.ndarray) -> list[float]:
+    """Per milestone, the median step at which the episodes that reached it (or one beyond it) got
+    there, from (episodes, len(MILESTONES)) steps with -1 for never; nan where none did."""
+    reached_at = np.asarray(reached_at, dtype=np.float64)
+    return [
+        float(np.median(column[column >= 0])) if (column >= 0).any() else float("nan")
+        for column in reached_at.T
+    ]
+
+
 def _percent(x: float) -> str:
     return "  -   " if np.isnan(x) else f"{100 * x:5.1f}%"
 
 
 def format_table3(table: dict[str, Any]) -> str:
+    """The paper's Table 3, with a last column where the evaluation timed the milestones: the
+    median step of the episode at which they were reached."""
     rate = {a["agent"]: a for a in table["agents"]}
+    median_steps = table.get("median_steps")
     lines = [
         f"{'Agent':20s}{'Item':16s}{'Score':>7s}{'# Episode':>11s}{'Cond. Rate':>12s}{'Rate':>9s}"
+        + (f"{'Median step':>13s}" if median_steps else "")
     ]
     for i, row in enumerate(table["rows"]):
         first = i == 0 or table["rows"][i - 1]["agent"] != row["agent"]
         agent = rate[row["agent"]]
+        rates = f"{_percent(agent['conditional_rate']):>12s}{_percent(agent['rate']):>9s}"
         lines.append(
             f"{row['agent'] if first else '':20s}{row['item']:16s}"
             f"{row['score']:7d}{row['episodes']:11d}"
-            + (
-                f"{_percent(agent['conditional_rate']):>12s}{_percent(agent['rate']):>9s}"
-                if first
-                else ""
-            )
+            + (rates if first else " " * len(rates))
+            + (f"{median_steps[i]:13.0f}" if median_steps else "")
         )
     lines.append(
         f"mean score {table['mean_score']:.2f} +- {table['score_se']:.2f} (s.e.) over "
@@ -264,7 +276,14 @@ class Hierarchy:
     ores, README); a hand-over on an unsure step comes too early, and the gate cannot tell, since
     the sparse rewards pay an item once. Past an episode's first step, an env enters the first phase
     (ChopTree) only by going back to it; off the demos' inventories one classifier can be sure of it
-    where an ensemble is not (scheduler.py --ensemble, README session 10)."""
+    where an ensemble is not (scheduler.py --ensemble, README session 10).
+
+    ``pinned_phases`` (past the paper): an env whose sparse rewards have paid the division event
+    of one of these phases (seihai.PHASE_GATES) is in that phase or a later one, whatever the
+    scheduler says. For SearchDiamond the event, the iron pickaxe, is the division point itself,
+    and the demos never leave the last phase; the scheduler, which has seen no state past the
+    demos' diamonds, sent most envs holding an iron pickaxe back to the iron search (README session
+    13)."""
 
     def __init__(
         self,
@@ -274,9 +293,10 @@ class Hierarchy:
         patience: np.ndarray | None = None,
         confidence: float = 0.0,
         confident_phases: tuple[int, ...] | None = None,
+        pinned_phases: tuple[int, ...] = (),
     ):
         self.scheduler, self.agents, self.gated, self.patience = scheduler, agents, gated, patience
-        self.confidence = confidence
+        self.confidence, self.pinned_phases = confidence, pinned_phases
         # (n_phases,) whether entering each phase needs the confidence
         everywhere = range(len(agents))
         self.needs_confidence = np.isin(
@@ -295,9 +315,9 @@ class Hierarchy:
 
     def observe_reward(self, reward: np.ndarray, env_ids: np.ndarray) -> None:
         """Count the sparse rewards the envs ``env_ids`` were just paid (the rollout calls this
-        after each step, after ``act`` for the same envs); only the gate reads them, so an ungated
-        hierarchy keeps no count."""
-        if self.gated:
+        after each step, after ``act`` for the same envs); only the gate and the pins read them, so
+        a hierarchy with neither keeps no count."""
+        if self.gated or self.pinned_phases:
             rows, _ = self.memory.rows(len(env_ids), None, env_ids)
             self.memory["paid"][rows] += reward_counts(reward)
 
@@ -344,6 +364,11 @@ class Hierarchy:
             phase = self.scheduler.predict(obs)
         if self.gated:
             phase = np.minimum(phase, self.open_gates(rows, phase))
+        for pinned in self.pinned_phases:
+            column, times = GATE_COLUMNS[pinned - 1]
+            phase = np.where(
+                self.memory["paid"][rows, column] >= times, np.maximum(phase, pinned), phase
+            )
         # a new episode (phase -1) is handed to its first agent afresh
         handed_over = phase != self.memory["phase"][rows]
         self.memory["steps"][rows] = np.where(handed_over, 1, self.memory["steps"][rows] + 1)
@@ -360,20 +385,26 @@ class Hierarchy:
 
 def play_obtain_diamond(
     policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, max_steps: int, seed: int
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(episodes, len(REWARD_BITS)) reward values each env's first ObtainDiamond episode was paid
-    (sparse env ``env_id``, ``max_steps`` steps at most; env i plays the world of ``seed + i``), and
-    (episodes,) its steps. ``policy.act(obs, reset_mask, env_ids)`` acts only for the episodes still
-    running."""
+    (sparse env ``env_id``, ``max_steps`` steps at most; env i plays the world of ``seed + i``),
+    (episodes,) its steps, and (episodes, len(MILESTONES)) the step at which it first reached each
+    milestone or one beyond it (-1: never). ``policy.act(obs, reset_mask, env_ids)`` acts only for
+    the episodes still running."""
     envs = mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps)
     counts, steps = (
         np.zeros((episodes, len(REWARD_BITS)), dtype=np.int64),
         np.zeros(episodes, dtype=np.int64),
     )
+    reached_at = np.full((episodes, len(MILESTONES)), -1, dtype=np.int64)
+    reached_at[:, 0] = 0
     start = time.time()
     for t, step in enumerate(seihai.play_first_episodes(policy, envs, seed, max_steps), start=1):
         counts[step.live] += reward_counts(step.reward[step.live])
         steps += step.live
+        furthest = milestone_index(counts)
+        new = (reached_at < 0) & (np.arange(len(MILESTONES)) <= furthest[:, None])
+        reached_at[new] = t
         if t % PROGRESS_EVERY == 0:
             print(
                 f"  step {t}/{max_steps}: {int(step.live.sum())} of {episodes} episodes running, "
@@ -382,20 +413,29 @@ def play_obtain_diamond(
                 flush=True,
             )
     envs.close()
-    return counts, steps
+    return counts, steps, reached_at
 
 
 def evaluate(
     policy: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, max_steps: int, seed: int
 ) -> dict[str, Any]:
-    """Play, then Table 3 of the episodes (plus their raw per-episode scores and milestones)."""
+    """Play, then Table 3 of the episodes (plus their raw per-episode scores, milestones and the
+    steps at which they reached each milestone), the median step of each milestone, and how many
+    episodes ended before ``max_steps`` without the diamond (in mineworld: died in lava)."""
     start = time.time()
-    counts, steps = play_obtain_diamond(policy, env_id, env_kwargs, episodes, max_steps, seed)
+    counts, steps, reached_at = play_obtain_diamond(
+        policy, env_id, env_kwargs, episodes, max_steps, seed
+    )
     scores, milestones = counts @ REWARD_BITS, milestone_index(counts)
+    diamond = MILESTONES.index(("SearchDiamond", "diamond"))
     return {
         **table3(milestones, scores),
+        "median_steps": median_milestone_steps(reached_at),
+        "ended_early": int(((steps < max_steps) & (milestones < diamond)).sum()),
         "scores": scores.tolist(),
         "milestones": milestones.tolist(),
+        "milestone_steps": reached_at.tolist(),
+        "episode_steps": steps.tolist(),
         "max_steps": max_steps,
         "seed": seed,
         "env_steps": int(steps.sum()),
@@ -556,8 +596,18 @@ SEARCH_STONE = Component(
     ("--epochs", "1", "--eval-episodes", "0"),
     flags=("--phase", "DigStone", *BEFORE_GOAL_SEARCH),
 )
+# Since session 13 the same recipe chops the trees, on the ObtainDiamond demos' ChopTree steps at
+# most 30 before a log (0 env frames): from the episode's start it collects the log threshold's logs
+# in about half the steps of SQIL's ChopTree on both keys measured (README). At most 10 steps lost
+# on the other key, as the stone search did.
+SEARCH_LOG = Component(
+    "search_ore",
+    "search_log.pt",
+    ("--epochs", "1", "--eval-episodes", "0"),
+    flags=("--phase", "ChopTree", *BEFORE_GOAL_SEARCH),
+)
 IRON_SEARCH_AGENTS = (
-    EXTENDED_AGENTS[0],
+    SEARCH_LOG,
     CRAFT_WOODEN_ENSEMBLE,
     SEARCH_STONE,
     CRAFT_STONE_ENSEMBLE,
@@ -571,8 +621,8 @@ class HierarchySpec:
     """One hierarchy of ``--methods``: its agents in PHASES order (five: the paper's phases, or
     seven), its scheduler, and its hand-over rules (Hierarchy): ``gated`` caps each env's phase by
     the rewards paid (``--gate``, ``--gate-patience``), an env enters a phase of ``confident``
-    only where the scheduler is sure of it (``--hand-over-confidence``), and its ChopTree acts only
-    with the actions its demos take where ``chop_within_support`` (choptree.demo_support).
+    only where the scheduler is sure of it (``--hand-over-confidence``), and an env stays in a
+    phase of ``pinned`` or later once the rewards have paid its division event.
     ``seven_rows``: its Table 3 has a row for each of seven agents (else the paper's five rows).
     ``films``: its videos' folder."""
 
@@ -580,7 +630,7 @@ class HierarchySpec:
     scheduler: Component
     gated: bool = False
     confident: tuple[int, ...] = ()
-    chop_within_support: bool = False
+    pinned: tuple[int, ...] = ()
     seven_rows: bool = False
     films: str = "hierarchy"
 
@@ -595,18 +645,18 @@ HIERARCHIES = {
         EXTENDED_AGENTS, SEVEN_SCHEDULER, gated=True, seven_rows=True, films="hierarchy_seven"
     ),
     # Its hand-over into CraftStonePickaxe, which begins at a count the sparse rewards do not show
-    # (the stone threshold's cobblestones), waits for a sure scheduler; its ChopTree takes only the
-    # actions its demos take, so that no log is crafted before the threshold (README, session 9).
-    # Its scheduler is an ensemble, and an env goes back to ChopTree (past an episode's start, the
-    # one phase entered only backwards) only where the ensemble's mean probability is sure: off the
-    # demos' inventories its members disagree, and a lone sure classifier had sent envs from the
-    # crafting table back to the trees in a loop (README, session 10).
+    # (the stone threshold's cobblestones), waits for a sure scheduler. Its scheduler is an
+    # ensemble, and an env goes back to ChopTree (past an episode's start, the one phase entered
+    # only backwards) only where the ensemble's mean probability is sure: off the demos'
+    # inventories its members disagree, and a lone sure classifier had sent envs from the crafting
+    # table back to the trees in a loop (README, session 10). SearchDiamond begins where the iron
+    # pickaxe is paid: the scheduler had sent most such envs back to the iron search (session 13).
     "SEIHAI (iron search)": HierarchySpec(
         IRON_SEARCH_AGENTS,
         SEVEN_SCHEDULER_ENSEMBLE,
         gated=True,
         confident=(seihai.CHOP_TREE, seihai.CRAFT_STONE),
-        chop_within_support=True,
+        pinned=(seihai.SEARCH_DIAMOND,),
         seven_rows=True,
         films="hierarchy_iron_search",
     ),
@@ -1082,17 +1132,16 @@ def run_job(
             else None
         )
         confidence = args.hand_over_confidence if spec.confident else 0.0
-        chop_support = (
-            choptree.demo_support(str(pipeline.data_dir), pipeline.load(spec.agents[0]).actions)
-            if spec.chop_within_support
-            else None
-        )
 
         def hierarchy() -> Hierarchy:
-            agents = [pipeline.load(c) for c in spec.agents]
-            agents[0].support = chop_support
             return Hierarchy(
-                pipeline.load(spec.scheduler), agents, gated, patience, confidence, spec.confident
+                pipeline.load(spec.scheduler),
+                [pipeline.load(c) for c in spec.agents],
+                gated,
+                patience,
+                confidence,
+                spec.confident,
+                spec.pinned,
             )
 
         policy = hierarchy()
@@ -1284,6 +1333,10 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
             f"{args.max_steps} steps, worlds {args.eval_seed}+i):"
         )
         print(format_table3(table))
+        print(
+            f"{table['ended_early']} episodes ended before step {args.max_steps} without the "
+            "diamond (in mineworld: died in lava)"
+        )
         print(
             "steps each agent acted: "
             + ", ".join(f"{k} {v}" for k, v in table["agent_steps"].items())

@@ -1,5 +1,5 @@
-"""SearchIronOre / SearchDiamond agents (past the paper, issue #13): LarMI on a search phase's own
-demos.
+"""Search agents for the iron ore, the diamond, stone and logs (past the paper, issue #13): LarMI on
+a phase's own demos.
 
 The paper searches for iron ore (and, with the threshold at one, for everything after it) with
 RandomSearch: DigStone's network, trained on digging stone, mixed with random actions. Its future
@@ -17,7 +17,7 @@ frames), on the demos of the phase it plays:
   threshold of cobblestones); since session 12 run_hierarchy's "SEIHAI (iron search)" plays it in
   digstone.py's place;
 * ``--phase ChopTree``: the paper's ChopTree phase of the ObtainDiamond demos (to the learned log
-  threshold of logs), for comparison with choptree.py; no hierarchy plays it (README, session 12).
+  threshold of logs); since session 13 "SEIHAI (iron search)" plays it in choptree.py's place.
 
 Each step is labelled with its nearest action of discretize.py's 60-action codebook, and the network
 (DigStone's: three convs, two fully connected layers with a dueling last layer, on the grey pov)

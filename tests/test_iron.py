@@ -278,6 +278,25 @@ def test_the_gate_opens_after_the_demos_patience_one_phase_at_a_time():
     assert all((shut.act(obs, np.full(2, t == 0), rows)[:, 0] == 0).all() for t in range(5))
 
 
+def test_a_pinned_phase_holds_its_envs_once_its_event_is_paid_whatever_the_scheduler_says():
+    agents = [_Marker(p) for p in range(len(seihai.PHASES))]
+    obs = {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": np.zeros((2, 64), np.float32)}
+    rows = np.arange(2)
+    pinned = rh.Hierarchy(
+        _Always(seihai.RANDOM_SEARCH), agents, pinned_phases=(seihai.SEARCH_DIAMOND,)
+    )
+    assert (pinned.act(obs, np.ones(2, bool), rows)[:, 0] == seihai.RANDOM_SEARCH).all()
+    # env 0 is paid the iron pickaxe (with its ingot), env 1 only the ingot
+    pinned.observe_reward(np.array([128 + 256, 128], np.float32), rows)
+    assert pinned.act(obs, np.zeros(2, bool), rows)[:, 0].tolist() == [
+        seihai.SEARCH_DIAMOND,
+        seihai.RANDOM_SEARCH,
+    ]
+    # the pin lasts the episode, and a new episode starts unpinned
+    assert pinned.act(obs, np.zeros(2, bool), rows)[0, 0] == seihai.SEARCH_DIAMOND
+    assert pinned.act(obs, np.array([True, False]), rows)[0, 0] == seihai.RANDOM_SEARCH
+
+
 class _Unsure:
     """A scheduler whose softmax gives ``phase`` probability ``p`` and phase 0 the rest."""
 

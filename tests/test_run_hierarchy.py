@@ -66,6 +66,57 @@ def test_table3_arithmetic_on_the_papers_episodes():
     assert "64.0%" not in text and "63.8%" in text and "39.73 +-" in text  # 127 / 199, 7907 / 199
 
 
+def test_median_milestone_steps_count_only_the_episodes_that_got_there():
+    reached_at = np.array([[0, 5, 9, -1], [0, 7, -1, -1], [0, 3, 20, -1]])
+    medians = rh.median_milestone_steps(reached_at)
+    assert medians[:3] == [0.0, 5.0, 14.5] and np.isnan(medians[3])
+    ending = [0, 1, 2] + [0] * (len(rh.MILESTONES) - 3)
+    milestones = np.repeat(np.arange(len(ending)), ending)
+    table = rh.table3(milestones, rh.MILESTONE_SCORES[milestones])
+    table["median_steps"] = medians + [float("nan")] * (len(rh.MILESTONES) - 4)
+    lines = rh.format_table3(table).splitlines()
+    assert lines[0].endswith("Median step")
+    assert (
+        lines[2].split()[-1] == "5" and lines[3].split()[-1] == "14"
+    )  # planks: 14.5 rounds to even
+
+
+class _ScriptedEnvs:
+    """Two envs paying sparse rewards at fixed steps: env 0 is paid a log at step 3 and planks at
+    step 5 and its episode ends at step 7 (a death), env 1 a log at step 2 and runs to the limit."""
+
+    num_envs = 2
+
+    obs = {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": np.zeros((2, 64))}
+
+    def reset(self, seed=None):
+        self.t = 0
+        return self.obs, {}
+
+    def step(self, action):
+        self.t += 1
+        paid = {3: (1, 0), 5: (2, 0), 2: (0, 1)}.get(self.t, (0, 0))
+        terminated = np.array([self.t == 7, False])
+        return self.obs, np.array(paid, np.float32), terminated, np.zeros(2, bool), {}
+
+    def close(self):
+        pass
+
+
+class _NoOp:
+    def act(self, obs, reset_mask=None, env_ids=None):
+        return np.zeros((len(obs["vector"]), 64), np.float32)
+
+
+def test_evaluate_times_the_milestones_and_counts_early_ends(monkeypatch):
+    monkeypatch.setattr(rh.mineworld, "make_data_vec_env", lambda *a, **k: _ScriptedEnvs())
+    result = rh.evaluate(_NoOp(), "env", {}, episodes=2, max_steps=10, seed=0)
+    never = [-1] * (len(rh.MILESTONES) - 3)
+    assert result["milestone_steps"] == [[0, 3, 5, *never], [0, 2, -1, *never]]
+    assert result["episode_steps"] == [7, 10] and result["ended_early"] == 1
+    assert result["median_steps"][:3] == [0.0, 2.5, 5.0] and result["scores"] == [3, 1]
+
+
 def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # the scripts write runs/ under the working directory
     flags = [
@@ -81,16 +132,7 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         "--bootstrap-samples",
         "200",
     ]
-    supports = []  # the ChopTree action masks the hierarchies asked for
-    demo_support = rh.choptree.demo_support
-    monkeypatch.setattr(
-        rh.choptree,
-        "demo_support",
-        lambda *a: supports.append(demo_support(*a)) or supports[-1],
-    )
     result = rh.main(rh.parse_args(flags + ["--compare", "--json", "out.json"]))
-    # only SEIHAI (iron search)'s ChopTree acts within its demos' actions, a part of its codebook
-    assert [len(s) for s in supports] == [60] and 0 < supports[0].sum() <= 60
     made = {s["stage"] for s in result["stages"]}
     assert {
         "discretize",
@@ -107,8 +149,9 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         "scheduler_seven_ensemble",
         "craft_wooden_ensemble",
         "craft_stone_bc_ensemble",
-        # its DigStone (session 12)
+        # its DigStone (session 12) and ChopTree (session 13)
         "search_stone",
+        "search_log",
     } <= made
     trained = [s["stage"] for s in result["stages"] if not s["stage"].startswith("evaluate")]
     assert len(trained) == len(set(trained))  # shared artifacts (the five agents) made once
@@ -128,6 +171,14 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         assert np.all((milestones == 0) == (scores == 0))
         rates = [a["rate"] for a in table["agents"]]
         assert all(a >= b for a, b in zip(rates, rates[1:]))
+        # the clock: an episode reached every milestone up to its furthest, in order, in time
+        reached = np.array(table["milestone_steps"])
+        assert reached.shape == (4, len(rh.MILESTONES))
+        assert np.array_equal(reached >= 0, np.arange(len(rh.MILESTONES)) <= milestones[:, None])
+        assert np.all(np.diff(np.where(reached < 0, 101, reached), axis=1) >= 0)
+        steps = np.array(table["episode_steps"])
+        assert np.all(reached.max(axis=1) <= steps) and steps.max() <= 100
+        assert table["median_steps"][0] == 0 and 0 <= table["ended_early"] <= 4
         summary = written["summary"][name]
         assert summary["seed_means"] == [pytest.approx(np.mean(scores))]
         assert summary["ci95"][0] <= summary["mean"] <= summary["ci95"][1]
@@ -291,7 +342,8 @@ def test_each_seed_is_trained_in_one_job_before_any_evaluation(monkeypatch, tmp_
         if function is rh.train_seed:
             return [[] for _ in jobs]
         table = rh.table3(np.zeros(1, dtype=np.int64), np.zeros(1))
-        return [{**table, "stages": [], "agent_steps": {}, "env_frames": {}} for _ in jobs]
+        played = {"stages": [], "agent_steps": {}, "env_frames": {}, "ended_early": 0}
+        return [{**table, **played} for _ in jobs]
 
     monkeypatch.setattr(rh, "run_jobs", record)
     monkeypatch.setattr(rh.Pipeline, "ensure_dataset", lambda self: None)
