@@ -7,6 +7,7 @@ import os
 import shutil
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -14,7 +15,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 TINY_NETWORK = ["--channels", "4", "8", "8", "--hidden", "16", "--threads", "1"]
 EVAL = ["--eval-episodes", "1", "--eval-max-steps", "5"]
-# In pipeline order: each later script reads what the earlier ones wrote under artifacts/ (their
+# Each script's tiny flags; the later ones read what the earlier ones wrote under artifacts/ (their
 # defaults).
 SCRIPTS = {
     "discretize": ["--kmeans-n-init", "1", "--dp-n-init", "1", "--max-kmeans-samples", "2000"],
@@ -55,6 +56,34 @@ def _clean_env() -> dict[str, str]:
     return {**env, "PYTHONDONTWRITEBYTECODE": "1"}
 
 
+# The pipeline's order as waves: a script needs only what earlier waves wrote, and one wave's
+# scripts run side by side, two at a time (the CI machine's cores).
+WAVES = (
+    ("discretize",),
+    ("craft_wooden", "craft_stone", "scheduler", "digstone", "craft_iron", "choptree", "flat_bc"),
+    ("random_search",),
+    ("search_ore",),
+)
+
+
+def _run_alone(name: str, tiny_dataset: Path, tmp_path: Path) -> subprocess.CompletedProcess:
+    """Copy ``name``.py alone into a directory of its own, whose artifacts/ is the one every script
+    shares, and run it there."""
+    home = tmp_path / name
+    home.mkdir()
+    (home / "artifacts").symlink_to(tmp_path / "artifacts", target_is_directory=True)
+    shutil.copy(ROOT / f"{name}.py", home)
+    assert sorted(p.name for p in home.glob("*.py")) == [f"{name}.py"]  # alone
+    return subprocess.run(
+        [sys.executable, f"{name}.py", "--data-dir", str(tiny_dataset), *SCRIPTS[name]],
+        cwd=home,
+        env=_clean_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
 def test_every_agent_script_copied_alone_runs(tiny_dataset, tmp_path):
     found = subprocess.run(
         [sys.executable, "-c", "import seihai; print(seihai.__file__)"],
@@ -66,22 +95,15 @@ def test_every_agent_script_copied_alone_runs(tiny_dataset, tmp_path):
     assert found.returncode == 0, (
         "the project is not installed: run `pip install -e .` (see README)"
     )
-    for name, flags in SCRIPTS.items():
-        script = tmp_path / f"{name}.py"
-        shutil.copy(ROOT / f"{name}.py", script)
-        assert sorted(p.name for p in tmp_path.glob("*.py")) == [script.name]  # alone
-        run = subprocess.run(
-            [sys.executable, script.name, "--data-dir", str(tiny_dataset), *flags],
-            cwd=tmp_path,
-            env=_clean_env(),
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-        assert run.returncode == 0, (
-            f"{name}.py copied alone failed:\n{run.stdout[-2000:]}\n{run.stderr[-3000:]}"
-        )
-        script.unlink()
+    assert sorted(name for wave in WAVES for name in wave) == sorted(SCRIPTS)
+    (tmp_path / "artifacts").mkdir()
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        for wave in WAVES:
+            runs = pool.map(lambda name: _run_alone(name, tiny_dataset, tmp_path), wave)
+            for name, run in zip(wave, runs):
+                assert run.returncode == 0, (
+                    f"{name}.py copied alone failed:\n{run.stdout[-2000:]}\n{run.stderr[-3000:]}"
+                )
     made = {p.name for p in (tmp_path / "artifacts").iterdir()}
     assert {
         "codebooks.npz",
