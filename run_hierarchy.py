@@ -296,6 +296,11 @@ class Hierarchy:
         pinned_phases: tuple[int, ...] = (),
     ):
         self.scheduler, self.agents, self.gated, self.patience = scheduler, agents, gated, patience
+        if not all(1 <= phase < len(agents) for phase in pinned_phases):
+            raise ValueError(
+                f"pinned phases {pinned_phases}: only phases 1 to {len(agents) - 1} have a "
+                "division event to pin them by"
+            )
         self.confidence, self.pinned_phases = confidence, pinned_phases
         # (n_phases,) whether entering each phase needs the confidence
         everywhere = range(len(agents))
