@@ -140,7 +140,8 @@ def _milestone_requirements() -> list[tuple[int, int]]:
 
 
 MILESTONE_REQUIREMENTS = _milestone_requirements()
-# seihai.PHASE_GATES as (column of REWARD_BITS, times paid), for the gated hierarchy's step.
+# seihai.PHASE_GATES as (column of REWARD_BITS, times paid), for the gated or pinned hierarchy's
+# step.
 GATE_COLUMNS = tuple(
     (int(np.flatnonzero(REWARD_BITS == value)[0]), times) for value, times in seihai.PHASE_GATES
 )
@@ -241,7 +242,7 @@ def format_table3(table: dict[str, Any]) -> str:
         lines.append(
             f"{row['agent'] if first else '':20s}{row['item']:16s}"
             f"{row['score']:7d}{row['episodes']:11d}"
-            + (rates if first else " " * len(rates))
+            + (rates if first else " " * len(rates) if median_steps else "")
             + (f"{median_steps[i]:13.0f}" if median_steps else "")
         )
     lines.append(
@@ -1092,7 +1093,7 @@ def train_seed(
 ) -> list[dict[str, Any]]:
     """Make every artifact ``methods`` need for one training seed, one after another, and return the
     stages. main runs one such job per seed before any evaluation, so no two processes ever train
-    the same artifact (every hierarchy of a seed shares its ChopTree)."""
+    the same artifact (the hierarchies of a seed share agents, such as the paper's ChopTree)."""
     if cwd is not None:
         os.chdir(cwd)
     pipeline = seed_pipeline(args, seed)

@@ -724,9 +724,9 @@ def play_first_episodes(
     ``policy.act(obs, reset_mask, env_ids)`` is called only for the envs still in their first
     episode, with their rows of the observation: a finished episode leaves the batch and costs no
     network pass (its env goes on stepping a no-op vector, ignored). A policy that also reads the
-    rewards (run_hierarchy's gated hierarchy) has ``observe_reward(reward, env_ids)``, called with
-    those rows' rewards after every step. The caller may clear entries of the step's ``live`` to
-    stop an env early (its goal reached)."""
+    rewards (run_hierarchy's gated or pinned hierarchies) has ``observe_reward(reward, env_ids)``,
+    called with those rows' rewards after every step. The caller may clear entries of the step's
+    ``live`` to stop an env early (its goal reached)."""
     observe_reward = getattr(policy, "observe_reward", None)
     obs, info = envs.reset(seed=seed)
     live = np.ones(envs.num_envs, dtype=bool)

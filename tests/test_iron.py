@@ -296,8 +296,9 @@ def test_a_pinned_phase_holds_its_envs_once_its_event_is_paid_whatever_the_sched
     assert pinned.act(obs, np.zeros(2, bool), rows)[0, 0] == seihai.SEARCH_DIAMOND
     assert pinned.act(obs, np.array([True, False]), rows)[0, 0] == seihai.RANDOM_SEARCH
     # the first phase begins with the episode: it has no event to pin it by
-    with pytest.raises(ValueError, match="pinned phases"):
-        rh.Hierarchy(_Always(0), agents, pinned_phases=(seihai.CHOP_TREE,))
+    for outside in (seihai.CHOP_TREE, len(agents)):
+        with pytest.raises(ValueError, match="pinned phases"):
+            rh.Hierarchy(_Always(0), agents, pinned_phases=(outside,))
 
 
 class _Unsure:

@@ -76,6 +76,7 @@ def test_median_milestone_steps_count_only_the_episodes_that_got_there():
     table["median_steps"] = medians + [float("nan")] * (len(rh.MILESTONES) - 4)
     lines = rh.format_table3(table).splitlines()
     assert lines[0].endswith("Median step")
+    assert len({len(line) for line in lines[:-1]}) == 1  # every row fills every column
     assert (
         lines[2].split()[-1] == "5" and lines[3].split()[-1] == "14"
     )  # planks: 14.5 rounds to even
@@ -178,11 +179,16 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         assert np.all(np.diff(np.where(reached < 0, 101, reached), axis=1) >= 0)
         steps = np.array(table["episode_steps"])
         assert np.all(reached.max(axis=1) <= steps) and steps.max() <= 100
-        assert table["median_steps"][0] == 0 and 0 <= table["ended_early"] <= 4
+        diamond = rh.MILESTONES.index(("SearchDiamond", "diamond"))
+        assert table["ended_early"] == int(((steps < 100) & (milestones < diamond)).sum())
         summary = written["summary"][name]
         assert summary["seed_means"] == [pytest.approx(np.mean(scores))]
         assert summary["ci95"][0] <= summary["mean"] <= summary["ci95"][1]
     seihai_frames = written["per_seed"]["1"]["SEIHAI"]["env_frames"]
+    # every agent of SEIHAI (iron search) learns offline (session 13: its ChopTree is search_ore's)
+    iron_search_frames = written["per_seed"]["1"]["SEIHAI (iron search)"]["env_frames"]
+    assert "search_log" in iron_search_frames and "choptree" not in iron_search_frames
+    assert iron_search_frames["total"] == 0
     assert seihai_frames["total"] == seihai_frames["choptree"] > 0
     # The same --total-steps budget; each stage rounds it up to whole batched steps of 8 envs.
     assert written["per_seed"]["1"]["flat SQIL"]["env_frames"]["total"] == pytest.approx(
