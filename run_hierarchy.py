@@ -545,15 +545,23 @@ SEVEN_SCHEDULER = Component(
 # most 30 before its goal's reward, 24 epochs, sampled near-greedily; chosen for the iron ore and
 # applied unchanged to the diamond, on the tuning worlds (README).
 BEFORE_GOAL_SEARCH = ("--before-goal", "30", "--temperature", "0.05", "--epochs", "24")
+
+
+def search_component(artifact: str, phase: str, *extra_flags: str) -> Component:
+    """search_ore.py with the recipe (BEFORE_GOAL_SEARCH) on ``phase``'s demos, saved as
+    ``artifact``; ``extra_flags`` are the rest of the flags it always runs with."""
+    return Component(
+        "search_ore",
+        artifact,
+        ("--epochs", "1", "--eval-episodes", "0"),
+        flags=("--phase", phase, *BEFORE_GOAL_SEARCH, *extra_flags),
+    )
+
+
 EXTENDED_AGENTS = (
     *PAPER_AGENTS,
     Component("craft_iron", "craft_iron.pt", ("--eval-episodes", "0")),
-    Component(
-        "search_ore",
-        "search_diamond.pt",
-        ("--epochs", "1", "--eval-episodes", "0"),
-        flags=("--phase", "SearchDiamond", *BEFORE_GOAL_SEARCH),
-    ),
+    search_component("search_diamond.pt", "SearchDiamond"),
 )
 # Past the paper ("SEIHAI (iron search)"): the seven agents with an iron-ore search of its own in
 # RandomSearch's place, LarMI on the demo steps that lead to an iron ore, sampled near-greedily,
@@ -563,12 +571,7 @@ EXTENDED_AGENTS = (
 # README). Since session 11 its exploration threshold rises to one over 24000 steps, not
 # RandomSearch's 6000: the phase lasts about 2,400 steps of an episode, and the slower rise leaves
 # the network in charge for more of them (the same network, weight for weight; README).
-SEARCH_IRON = Component(
-    "search_ore",
-    "search_iron.pt",
-    ("--epochs", "1", "--eval-episodes", "0"),
-    flags=("--phase", "RandomSearch", *BEFORE_GOAL_SEARCH, "--steps-to-one", "24000"),
-)
+SEARCH_IRON = search_component("search_iron.pt", "RandomSearch", "--steps-to-one", "24000")
 # Since session 10 its two crafting agents and its scheduler are each five classifiers averaged
 # (--ensemble): one training seed's greedy CraftWoodenPickaxe made the wooden pickaxe from its own
 # start in 11.5% of the tuning worlds, where its peers made it in 92% (README).
@@ -596,22 +599,12 @@ SEVEN_SCHEDULER_ENSEMBLE = Component(
 # threshold's cobblestones in fewer steps than the paper's DigStone on both keys measured, and the
 # steps saved go to the iron search (README). At most 10 steps was faster on the default data but
 # did not find stone on the other key.
-SEARCH_STONE = Component(
-    "search_ore",
-    "search_stone.pt",
-    ("--epochs", "1", "--eval-episodes", "0"),
-    flags=("--phase", "DigStone", *BEFORE_GOAL_SEARCH),
-)
+SEARCH_STONE = search_component("search_stone.pt", "DigStone")
 # Since session 13 the same recipe chops the trees, on the ObtainDiamond demos' ChopTree steps at
 # most 30 before a log (0 env frames): from the episode's start it collects the log threshold's logs
 # in about half the steps of SQIL's ChopTree on both keys measured (README). At most 10 steps lost
 # on the other key, as the stone search did.
-SEARCH_LOG = Component(
-    "search_ore",
-    "search_log.pt",
-    ("--epochs", "1", "--eval-episodes", "0"),
-    flags=("--phase", "ChopTree", *BEFORE_GOAL_SEARCH),
-)
+SEARCH_LOG = search_component("search_log.pt", "ChopTree")
 IRON_SEARCH_AGENTS = (
     SEARCH_LOG,
     CRAFT_WOODEN_ENSEMBLE,
