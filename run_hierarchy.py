@@ -25,7 +25,10 @@ DigStone's (search_ore.py --phase DigStone) and chopping trees in ChopTree's (se
 crafting agents acting greedily with retries, handing envs to CraftStonePickaxe only where the
 scheduler is sure and to SearchDiamond as soon as the iron pickaxe is paid; its scheduler and both
 crafting agents are ensembles of five classifiers (--ensemble 5), and an env goes back to ChopTree
-only where the ensemble is sure.
+only where the ensemble is sure. It plays behind a shield (shield.py, ``--shield``): first this
+script records ``--shield-episodes`` of its episodes without the shield on training worlds
+(record_endings), then shield.py learns from them which actions end an episode unpaid, and the
+shield replaces those actions.
 
 ``--compare`` adds the other hierarchies and the baselines, each trained on the same data:
 uniformly random actions, flat behaviour cloning (feed-forward and with a GRU) and flat SQIL, each
@@ -63,6 +66,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import json
 import multiprocessing
 import os
 import time
@@ -87,6 +91,7 @@ import random_search
 import scheduler
 import search_ore
 import seihai
+import shield
 import video
 from mineworld import cli
 from mineworld.demos import write_dataset
@@ -284,7 +289,11 @@ class Hierarchy:
     scheduler says. For SearchDiamond the event, the iron pickaxe, is the division point itself,
     and the demos never leave the last phase; the scheduler, which has seen no state past the
     demos' diamonds, sent most envs holding an iron pickaxe back to the iron search (README session
-    13)."""
+    13).
+
+    ``shield`` (past the paper): ``shield(obs, action)`` may replace any agent's action, after the
+    agents have acted (shield.py: an action its critic, fitted to the hierarchy's own episodes,
+    expects to end the episode)."""
 
     def __init__(
         self,
@@ -295,8 +304,10 @@ class Hierarchy:
         confidence: float = 0.0,
         confident_phases: tuple[int, ...] | None = None,
         pinned_phases: tuple[int, ...] = (),
+        shield: Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray] | None = None,
     ):
         self.scheduler, self.agents, self.gated, self.patience = scheduler, agents, gated, patience
+        self.shield = shield
         if not all(1 <= phase < len(agents) for phase in pinned_phases):
             raise ValueError(
                 f"pinned phases {pinned_phases}: only phases 1 to {len(agents) - 1} have a "
@@ -386,7 +397,7 @@ class Hierarchy:
             )
         self.memory["phase"][rows] = phase
         self.phase_steps += np.bincount(phase, minlength=len(self.agents))
-        return action
+        return action if self.shield is None else self.shield(obs, action)
 
 
 def play_obtain_diamond(
@@ -448,6 +459,79 @@ def evaluate(
         "batched_steps": int(steps.max(initial=0)),
         "wall_seconds": time.time() - start,
     }
+
+
+ENDING_STEPS = 16  # steps kept before each episode's early end (shield.py's fatal row is the last)
+OTHER_STEP_SHARE = 0.004  # share of all the other steps kept, a sample of the ordinary ones
+
+
+def record_endings(
+    policy: Any,
+    codebook: np.ndarray,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    episodes: int,
+    max_steps: int,
+    seed: int,
+    path: Path,
+    meta: dict[str, Any],
+) -> dict[str, Any]:
+    """Play the first episode of ``episodes`` envs from ordinary resets (env i on the world of
+    ``seed + i``) and write shield.py's rollouts to ``path``: the last ENDING_STEPS steps of every
+    episode that ended by itself without being paid on its last step (``ended`` marks that step),
+    and a random OTHER_STEP_SHARE of the other steps. Each row holds the grey pov, the action's
+    nearest ``codebook`` index and the env (``episode``). Returns the file's meta: ``meta`` plus
+    the episodes, the env frames played and a fingerprint of the rows."""
+    rng = np.random.default_rng(seed)
+    frames = np.zeros((episodes, ENDING_STEPS, 64, 64), dtype=np.uint8)  # each env's last steps
+    actions = np.zeros((episodes, ENDING_STEPS), dtype=np.int64)
+    played = np.zeros(episodes, dtype=np.int64)
+    kept: dict[str, list[np.ndarray]] = {key: [] for key in shield.ROLLOUT_KEYS}
+
+    def keep(env: np.ndarray, frame: np.ndarray, action: np.ndarray, ended: np.ndarray) -> None:
+        for key, value in zip(shield.ROLLOUT_KEYS, (frame, action, ended, env)):
+            kept[key].append(value)
+
+    # no rows yet, with the arrays' shapes: a file without any is still readable
+    keep(
+        np.zeros(0, np.int64),
+        np.zeros((0, 64, 64), np.uint8),
+        np.zeros(0, np.int64),
+        np.zeros(0, bool),
+    )
+    envs = mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps)
+    start, endings = time.time(), 0
+    for t, step in enumerate(seihai.play_first_episodes(policy, envs, seed, max_steps), start=1):
+        rows = np.flatnonzero(step.live)
+        slot = played[rows] % ENDING_STEPS
+        frames[rows, slot] = seihai.grey(np.asarray(step.obs["pov"])[rows])
+        actions[rows, slot] = seihai.nearest_codebook_action(step.action[rows], codebook)
+        played[rows] += 1
+        fatal = step.terminated[rows] & (step.reward[rows] <= 0)
+        other = ~fatal & (rng.random(rows.size) < OTHER_STEP_SHARE)
+        sample, sample_slot = rows[other], slot[other]
+        keep(
+            sample,
+            frames[sample, sample_slot],
+            actions[sample, sample_slot],
+            np.zeros(sample.size, dtype=bool),
+        )
+        for env in rows[fatal]:  # a few envs a step at most
+            back = np.arange(min(ENDING_STEPS, played[env]))[::-1]  # oldest first
+            ring = (played[env] - 1 - back) % ENDING_STEPS
+            keep(np.full(back.size, env), frames[env, ring], actions[env, ring], back == 0)
+        endings += int(fatal.sum())
+        if t % PROGRESS_EVERY == 0:
+            print(
+                f"  step {t}/{max_steps}: {rows.size} of {episodes} episodes running, {endings} "
+                f"ended unpaid so far, SPS={int(played.sum() / (time.time() - start))}",
+                flush=True,
+            )
+    envs.close()
+    rows = {key: np.concatenate(value) for key, value in kept.items()}
+    return shield.save_rollouts(
+        path, rows, {**meta, "episodes": episodes, "env_frames": int(played.sum())}
+    )
 
 
 # ------------------------------------------------------------------------------------- the pipeline
@@ -605,6 +689,12 @@ SEARCH_STONE = search_component("search_stone.pt", "DigStone")
 # in about half the steps of SQIL's ChopTree on both keys measured (README). At most 10 steps lost
 # on the other key, as the stone search did.
 SEARCH_LOG = search_component("search_log.pt", "ChopTree")
+# The shield (shield.py), fitted to the rollouts ENDINGS the unshielded hierarchy recorded on its
+# training worlds (record_endings).
+ENDINGS = "endings.npz"
+SHIELD = Component(
+    "shield", "shield.pt", ("--epochs", "1"), inputs=(("--rollouts", ENDINGS),), minerl_flags=()
+)
 IRON_SEARCH_AGENTS = (
     SEARCH_LOG,
     CRAFT_WOODEN_ENSEMBLE,
@@ -621,7 +711,8 @@ class HierarchySpec:
     seven), its scheduler, and its hand-over rules (Hierarchy): ``gated`` caps each env's phase by
     the rewards paid (``--gate``, ``--gate-patience``), an env enters a phase of ``confident``
     only where the scheduler is sure of it (``--hand-over-confidence``), and an env stays in a
-    phase of ``pinned`` or later once the rewards have paid its division event.
+    phase of ``pinned`` or later once the rewards have paid its division event. ``shielded``: it
+    plays behind a shield fitted to its own episodes (``--shield``).
     ``seven_rows``: its Table 3 has a row for each of seven agents (else the paper's five rows).
     ``films``: its videos' folder."""
 
@@ -630,6 +721,7 @@ class HierarchySpec:
     gated: bool = False
     confident: tuple[int, ...] = ()
     pinned: tuple[int, ...] = ()
+    shielded: bool = False
     seven_rows: bool = False
     films: str = "hierarchy"
 
@@ -650,12 +742,15 @@ HIERARCHIES = {
     # inventories its members disagree, and a lone sure classifier had sent envs from the crafting
     # table back to the trees in a loop (README, session 10). SearchDiamond begins where the iron
     # pickaxe is paid: the scheduler had sent most such envs back to the iron search (session 13).
+    # Its shield stops the actions that its own episodes on training worlds show end an episode:
+    # about a third of them had ended in lava (session 14).
     "SEIHAI (iron search)": HierarchySpec(
         IRON_SEARCH_AGENTS,
         SEVEN_SCHEDULER_ENSEMBLE,
         gated=True,
         confident=(seihai.CHOP_TREE, seihai.CRAFT_STONE),
         pinned=(seihai.SEARCH_DIAMOND,),
+        shielded=True,
         seven_rows=True,
         films="hierarchy_iron_search",
     ),
@@ -725,12 +820,13 @@ SCRIPTS = {
         flat_bc,
         craft_iron,
         search_ore,
+        shield,
     )
 }
 # The scripts with a --threads flag: they get run_hierarchy's --threads, so that --workers N jobs of
 # T threads each never ask for more threads than cores (torch stalls badly when its threads
 # outnumber the idle cores).
-THREADED = ("choptree", "digstone", "flat_bc", "search_ore")
+THREADED = ("choptree", "digstone", "flat_bc", "search_ore", "shield")
 QUICK_DATASET = {"treechop": 6, "obtain_diamond": 8}
 
 
@@ -833,12 +929,17 @@ class Pipeline:
         self.stage(component.name, lambda: module.train(args))
 
     def ensure(
-        self, component: Component, codebooks: seihai.Codebooks, *extra: str
+        self,
+        component: Component,
+        codebooks: seihai.Codebooks,
+        *extra: str,
+        expect: dict[str, Any] | None = None,
     ) -> dict[str, Any]:
         """The component's artifact metadata, training it first if it is missing or made for other
         codebooks (or, past the paper, for another iron threshold), or with other values of the
-        flags the component always runs with (``Component.flags``)."""
-        expect = {"codebook_fingerprint": codebooks.fingerprint}
+        flags the component always runs with (``Component.flags``), or disagrees with ``expect``
+        (e.g. the shield's rollouts)."""
+        expect = {"codebook_fingerprint": codebooks.fingerprint, **(expect or {})}
         args = component.script.parse_args(self.flags(component, *extra))
         if hasattr(component.script, "iron_threshold_of"):  # the scripts past the paper's phases
             expect["iron_threshold"] = component.script.iron_threshold_of(args, codebooks)
@@ -947,6 +1048,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "this probability (0: on the argmax, as the other hierarchies)",
     )
     parser.add_argument(
+        "--shield",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="past the paper: SEIHAI (iron search) plays behind a shield (shield.py) fitted to "
+        "its own episodes on training worlds, which it records first (--shield-episodes)",
+    )
+    parser.add_argument(
+        "--shield-episodes",
+        type=cli.positive_int,
+        default=None,
+        help="episodes of the unshielded hierarchy recorded on training worlds for its shield "
+        "(default: 400, or 8 with --quick; their env frames count in the training budget)",
+    )
+    parser.add_argument(
         "--env-id",
         type=cli.env_id,
         default=seihai.ENV_ID,
@@ -1021,6 +1136,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.data_dir = args.data_dir or ("data_quick" if args.quick else "data")
     args.artifacts = args.artifacts or ("artifacts_quick" if args.quick else "artifacts")
     args.episodes = args.episodes if args.episodes is not None else (8 if args.quick else 200)
+    args.shield_episodes = args.shield_episodes or (8 if args.quick else 400)
     args.max_steps = (
         args.max_steps
         if args.max_steps is not None
@@ -1081,6 +1197,106 @@ def method_components(pipeline: Pipeline, method: str) -> list[tuple[Component, 
     return [(component, budget)]
 
 
+def shielded(args: argparse.Namespace, method: str) -> bool:
+    """Whether ``method`` plays behind its shield in this run."""
+    return method in HIERARCHIES and HIERARCHIES[method].shielded and args.shield
+
+
+def hierarchy_maker(
+    pipeline: Pipeline,
+    args: argparse.Namespace,
+    spec: HierarchySpec,
+    codebooks: seihai.Codebooks,
+    scheduler_meta: dict[str, Any],
+) -> Callable[..., Hierarchy]:
+    """``make(shield=None)``: a fresh Hierarchy of ``spec`` (agents loaded anew) with this run's
+    hand-over rules."""
+    gated = args.gate and spec.gated
+    patience = (
+        gate_patience(pipeline, codebooks, scheduler_meta, len(spec.agents), args.gate_patience)
+        if gated
+        else None
+    )
+    confidence = args.hand_over_confidence if spec.confident else 0.0
+
+    def make(shield: Any = None) -> Hierarchy:
+        return Hierarchy(
+            pipeline.load(spec.scheduler),
+            [pipeline.load(c) for c in spec.agents],
+            gated,
+            patience,
+            confidence,
+            spec.confident,
+            spec.pinned,
+            shield,
+        )
+
+    return make
+
+
+def ensure_shield(
+    pipeline: Pipeline,
+    args: argparse.Namespace,
+    method: str,
+    codebooks: seihai.Codebooks,
+    metas: dict[str, dict[str, Any]],
+) -> dict[str, Any]:
+    """The shield's metadata, making what is missing first: the rollouts (record_endings: the
+    unshielded hierarchy's ``--shield-episodes`` episodes on this seed's training worlds, recorded
+    again when its agents, the codebooks or the episodes' number or length change), then the
+    shield fitted to them."""
+    spec, path = HIERARCHIES[method], pipeline.artifacts / ENDINGS
+    wanted = {
+        "codebook_fingerprint": codebooks.fingerprint,
+        "method": method,
+        "agents_fingerprint": seihai.hash_strings(
+            [json.dumps(metas[c.name], sort_keys=True, default=str) for c in spec.agents]
+            + [json.dumps(metas[spec.scheduler.name], sort_keys=True, default=str)]
+        ),
+        "worlds": seihai.HIERARCHY_TRAINING_WORLDS + 10_000 * pipeline.seed,
+        "max_steps": args.max_steps,
+        "hand_over": [args.gate, args.gate_patience, args.hand_over_confidence],
+    }
+    try:
+        recorded = shield.load_rollouts(path)[1]
+        seihai.check_provenance(recorded, {**wanted, "episodes": args.shield_episodes}, path)
+    except (FileNotFoundError, seihai.ArtifactMismatchError) as why:
+        print(f"rollouts missing or unusable, recording them: {why}")
+        make = hierarchy_maker(pipeline, args, spec, codebooks, metas[spec.scheduler.name])
+        seihai.seed_everything(pipeline.seed)
+        recorded = pipeline.stage(
+            f"record {method} (seed {pipeline.seed}) on training worlds",
+            lambda: record_endings(
+                make(),
+                codebooks.discrete_actions,
+                args.env_id,
+                codebooks.meta["env_kwargs"],
+                args.shield_episodes,
+                args.max_steps,
+                wanted["worlds"],
+                path,
+                wanted,
+            ),
+        )
+    return pipeline.ensure(
+        SHIELD, codebooks, expect={"rollouts_fingerprint": recorded["fingerprint"]}
+    )
+
+
+def ensure_method(
+    pipeline: Pipeline, args: argparse.Namespace, method: str, codebooks: seihai.Codebooks
+) -> dict[str, dict[str, Any]]:
+    """The metadata of every artifact ``method`` plays (its shield's too, in a shielded run), by
+    component name, making the missing ones first."""
+    metas = {
+        c.name: pipeline.ensure(c, codebooks, *flags)
+        for c, flags in method_components(pipeline, method)
+    }
+    if shielded(args, method):
+        metas[SHIELD.name] = ensure_shield(pipeline, args, method, codebooks, metas)
+    return metas
+
+
 def train_seed(
     args: argparse.Namespace, seed: int, methods: tuple[str, ...], cwd: str | None = None
 ) -> list[dict[str, Any]]:
@@ -1093,8 +1309,7 @@ def train_seed(
     codebooks = pipeline.codebooks()
     torch.set_num_threads(args.threads)
     for method in methods:
-        for component, flags in method_components(pipeline, method):
-            pipeline.ensure(component, codebooks, *flags)
+        ensure_method(pipeline, args, method, codebooks)
     return pipeline.stages
 
 
@@ -1112,36 +1327,13 @@ def run_job(
     torch.set_num_threads(args.threads)
     env_kwargs = codebooks.meta["env_kwargs"]
     extra: dict[str, Any] = {}
-    metas = {
-        c.name: pipeline.ensure(c, codebooks, *flags)
-        for c, flags in method_components(pipeline, method)
-    }
+    metas = ensure_method(pipeline, args, method, codebooks)
     if method in HIERARCHIES:
         spec = HIERARCHIES[method]
-        gated = args.gate and spec.gated
-        patience = (
-            gate_patience(
-                pipeline,
-                codebooks,
-                metas[spec.scheduler.name],
-                len(spec.agents),
-                args.gate_patience,
-            )
-            if gated
-            else None
-        )
-        confidence = args.hand_over_confidence if spec.confident else 0.0
+        make = hierarchy_maker(pipeline, args, spec, codebooks, metas[spec.scheduler.name])
 
         def hierarchy() -> Hierarchy:
-            return Hierarchy(
-                pipeline.load(spec.scheduler),
-                [pipeline.load(c) for c in spec.agents],
-                gated,
-                patience,
-                confidence,
-                spec.confident,
-                spec.pinned,
-            )
+            return make(pipeline.load(SHIELD) if shielded(args, method) else None)
 
         policy = hierarchy()
         frames = {name: env_frames(meta) for name, meta in metas.items()}
@@ -1163,6 +1355,8 @@ def run_job(
         if not spec.seven_rows:
             result.update(table3(result["milestones"], result["scores"], paper=True))
         result["agent_steps"] = dict(zip(seihai.PHASES, policy.phase_steps.tolist()))
+        if policy.shield is not None:
+            result["shield_replaced"] = policy.shield.replaced
     # fresh agents: filming neither depends on nor changes the play
     if method in HIERARCHIES and args.capture_video:
         result["videos"] = pipeline.stage(
@@ -1336,6 +1530,8 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
             f"{table['ended_early']} episodes ended before step {args.max_steps} without the "
             "diamond (in mineworld: died in lava)"
         )
+        if "shield_replaced" in table:
+            print(f"the shield replaced {table['shield_replaced']} actions")
         print(
             "steps each agent acted: "
             + ", ".join(f"{k} {v}" for k, v in table["agent_steps"].items())

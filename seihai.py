@@ -73,6 +73,10 @@ assert REWARD_VALUES["furnace"] == STONE_TOOL
 # the README's headline figures come only from the reporting worlds, which no choice ever looked at.
 # Training envs use small seeds (--seed + i).
 EVAL_WORLDS = {"tuning": 1_000_000, "reporting": 2_000_000}
+# The hierarchy's own training episodes (run_hierarchy.record_endings, for shield.py): training
+# seed s plays the worlds HIERARCHY_TRAINING_WORLDS + 10_000 * s + i, apart from both evaluation
+# ranges.
+HIERARCHY_TRAINING_WORLDS = 3_000_000
 
 
 def eval_seed(text: str) -> int:
@@ -707,8 +711,11 @@ class RolloutStep(NamedTuple):
 
     obs: dict[str, np.ndarray]  # what the policy acted on
     info: dict[str, Any]  # the env's info about ``obs`` (the reset's, then the last step's)
+    # (B, 64) the actions taken (zeros where not live); one array, overwritten at every step
+    action: np.ndarray
     reward: np.ndarray  # (B,) what the step paid
     ended: np.ndarray  # (B,) terminated | truncated: step_info["final_obs"] holds the last obs
+    terminated: np.ndarray  # (B,) the episode ended by itself, not at the step limit
     # (B,) the envs that acted; clear entries to stop an env early. One array, updated in place
     # after every step: a caller that keeps steps must copy it.
     live: np.ndarray
@@ -742,7 +749,7 @@ def play_first_episodes(
         if observe_reward is not None:
             observe_reward(reward[rows], rows)
         ended = terminated | truncated
-        yield RolloutStep(obs, info, reward, ended, live, step_info)
+        yield RolloutStep(obs, info, action, reward, ended, terminated, live, step_info)
         live &= ~ended
         obs, info, reset_mask = next_obs, step_info, ended
 

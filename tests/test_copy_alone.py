@@ -10,6 +10,7 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,6 +49,7 @@ SCRIPTS = {
         *EVAL,
     ],
     "flat_bc": ["--max-epochs", "1", *TINY_NETWORK, *EVAL],
+    "shield": ["--epochs", "1", *TINY_NETWORK],  # reads artifacts/endings.npz (_write_rollouts)
 }
 
 
@@ -61,9 +63,26 @@ def _clean_env() -> dict[str, str]:
 WAVES = (
     ("discretize",),
     ("craft_wooden", "craft_stone", "scheduler", "digstone", "craft_iron", "choptree", "flat_bc"),
-    ("random_search",),
+    ("random_search", "shield"),
     ("search_ore",),
 )
+
+
+def _write_rollouts(artifacts: Path) -> None:
+    """The shield's input, which run_hierarchy records by playing the whole hierarchy: here a few
+    synthetic rows for the codebooks the first wave wrote."""
+    import seihai
+    import shield
+
+    codebooks = seihai.load_codebooks(artifacts / "codebooks.npz")
+    rows = {
+        "frames": np.zeros((8, 64, 64), np.uint8),
+        "action": np.arange(8) % 4,
+        "ended": np.arange(8) % 4 == 3,
+        "episode": np.arange(8) // 4,
+    }
+    meta = {"episodes": 2, "env_frames": 8, "codebook_fingerprint": codebooks.fingerprint}
+    shield.save_rollouts(artifacts / "endings.npz", rows, meta)
 
 
 def _run_alone(name: str, tiny_dataset: Path, tmp_path: Path) -> subprocess.CompletedProcess:
@@ -99,6 +118,8 @@ def test_every_agent_script_copied_alone_runs(tiny_dataset, tmp_path):
     (tmp_path / "artifacts").mkdir()
     with ThreadPoolExecutor(max_workers=2) as pool:
         for wave in WAVES:
+            if "shield" in wave:
+                _write_rollouts(tmp_path / "artifacts")
             runs = pool.map(lambda name: _run_alone(name, tiny_dataset, tmp_path), wave)
             for name, run in zip(wave, runs):
                 assert run.returncode == 0, (
@@ -116,6 +137,7 @@ def test_every_agent_script_copied_alone_runs(tiny_dataset, tmp_path):
         "flat_bc.pt",
         "craft_iron.pt",
         "search_iron.pt",
+        "shield.pt",
     } <= made
 
 

@@ -153,6 +153,9 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         # its DigStone (session 12) and ChopTree (session 13)
         "search_stone",
         "search_log",
+        # its shield, fitted to its own episodes on training worlds (session 14)
+        "record SEIHAI (iron search) (seed 1) on training worlds",
+        "shield",
     } <= made
     trained = [s["stage"] for s in result["stages"] if not s["stage"].startswith("evaluate")]
     assert len(trained) == len(set(trained))  # shared artifacts (the five agents) made once
@@ -185,10 +188,13 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         assert summary["seed_means"] == [pytest.approx(np.mean(scores))]
         assert summary["ci95"][0] <= summary["mean"] <= summary["ci95"][1]
     seihai_frames = written["per_seed"]["1"]["SEIHAI"]["env_frames"]
-    # every agent of SEIHAI (iron search) learns offline (session 13: its ChopTree is search_ore's)
-    iron_search_frames = written["per_seed"]["1"]["SEIHAI (iron search)"]["env_frames"]
+    # every agent of SEIHAI (iron search) learns offline (session 13: its ChopTree is search_ore's);
+    # its env frames are its shield's rollouts, 8 episodes (--quick) of at most 100 steps
+    iron_search = written["per_seed"]["1"]["SEIHAI (iron search)"]
+    iron_search_frames = iron_search["env_frames"]
     assert "search_log" in iron_search_frames and "choptree" not in iron_search_frames
-    assert iron_search_frames["total"] == 0
+    assert 0 < iron_search_frames["total"] == iron_search_frames["shield"] <= 8 * 100
+    assert 0 <= iron_search["shield_replaced"] <= iron_search["env_steps"]
     assert seihai_frames["total"] == seihai_frames["choptree"] > 0
     # The same --total-steps budget; each stage rounds it up to whole batched steps of 8 envs.
     assert written["per_seed"]["1"]["flat SQIL"]["env_frames"]["total"] == pytest.approx(
@@ -206,6 +212,10 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     again_seihai = again["per_seed"]["1"]["SEIHAI"]
     # seeded, filmed or not
     assert again_seihai["scores"] == written["per_seed"]["1"]["SEIHAI"]["scores"]
+    # the shield's rollouts and fit are reused as they are, and the shielded play is seeded
+    shielded = rh.main(rh.parse_args(flags + ["--methods", "SEIHAI (iron search)"]))
+    assert [s["stage"] for s in shielded["stages"]] == ["evaluate SEIHAI (iron search) (seed 1)"]
+    assert shielded["per_seed"]["1"]["SEIHAI (iron search)"]["scores"] == iron_search["scores"]
     if filming:
         assert [v["frames"] for v in again_seihai["videos"]] == [101] * 3  # 100 steps and the start
         videos = (
