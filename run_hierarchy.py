@@ -25,8 +25,8 @@ DigStone's (search_ore.py --phase DigStone) and chopping trees in ChopTree's (se
 crafting agents acting greedily with retries, handing envs to CraftStonePickaxe only where the
 scheduler is sure and to SearchDiamond as soon as the iron pickaxe is paid; its scheduler and both
 crafting agents are ensembles of five classifiers (--ensemble 5), and an env goes back to ChopTree
-only where the ensemble is sure. It plays behind a shield (shield.py, ``--shield``): first this
-script records ``--shield-episodes`` of its episodes without the shield on training worlds
+only where the ensemble is sure. With ``--shield`` it plays behind a shield (shield.py): first
+this script records ``--shield-episodes`` of its episodes without the shield on training worlds
 (record_endings), then shield.py learns from them which actions end an episode unpaid, and the
 shield replaces those actions.
 
@@ -742,8 +742,8 @@ HIERARCHIES = {
     # inventories its members disagree, and a lone sure classifier had sent envs from the crafting
     # table back to the trees in a loop (README, session 10). SearchDiamond begins where the iron
     # pickaxe is paid: the scheduler had sent most such envs back to the iron search (session 13).
-    # Its shield stops the actions that its own episodes on training worlds show end an episode:
-    # about a third of them had ended in lava (session 14).
+    # With --shield, a shield stops the actions that its own episodes on training worlds show end an
+    # episode: about a third of them had ended in lava (session 14).
     "SEIHAI (iron search)": HierarchySpec(
         IRON_SEARCH_AGENTS,
         SEVEN_SCHEDULER_ENSEMBLE,
@@ -1050,9 +1050,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--shield",
         action=argparse.BooleanOptionalAction,
-        default=True,
+        default=False,
         help="past the paper: SEIHAI (iron search) plays behind a shield (shield.py) fitted to "
-        "its own episodes on training worlds, which it records first (--shield-episodes)",
+        "its own episodes on training worlds, which it records first (--shield-episodes); off by "
+        "default: it cuts the deaths by 40%%, but its gain on the tuning worlds is within the "
+        "noise, and on the other key it replaced a fifth of all actions and lost 83 points "
+        "(README, session 14)",
     )
     parser.add_argument(
         "--shield-episodes",

@@ -26,8 +26,8 @@ At the end it reports, on the episodes held out whole (``--validation-fraction``
 fatal actions the shield would have stopped and the share of the other actions it would have
 replaced.
 
-    python run_hierarchy.py --methods "SEIHAI (iron search)"  # records endings.npz, fits this
-    python shield.py --rollouts artifacts/endings.npz          # the fit alone -> shield.pt
+    python run_hierarchy.py --methods "SEIHAI (iron search)" --shield  # records, then fits this
+    python shield.py --rollouts artifacts/endings.npz   # the fit alone -> artifacts/shield.pt
 """
 
 from __future__ import annotations

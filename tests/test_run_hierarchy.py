@@ -133,7 +133,7 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         "--bootstrap-samples",
         "200",
     ]
-    result = rh.main(rh.parse_args(flags + ["--compare", "--json", "out.json"]))
+    result = rh.main(rh.parse_args(flags + ["--compare", "--shield", "--json", "out.json"]))
     made = {s["stage"] for s in result["stages"]}
     assert {
         "discretize",
@@ -213,9 +213,12 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     # seeded, filmed or not
     assert again_seihai["scores"] == written["per_seed"]["1"]["SEIHAI"]["scores"]
     # the shield's rollouts and fit are reused as they are, and the shielded play is seeded
-    shielded = rh.main(rh.parse_args(flags + ["--methods", "SEIHAI (iron search)"]))
+    shielded = rh.main(rh.parse_args(flags + ["--methods", "SEIHAI (iron search)", "--shield"]))
     assert [s["stage"] for s in shielded["stages"]] == ["evaluate SEIHAI (iron search) (seed 1)"]
     assert shielded["per_seed"]["1"]["SEIHAI (iron search)"]["scores"] == iron_search["scores"]
+    # without --shield (the default) it plays session 13's composition, on no env frames
+    plain = rh.main(rh.parse_args(flags + ["--methods", "SEIHAI (iron search)"]))
+    assert plain["per_seed"]["1"]["SEIHAI (iron search)"]["env_frames"]["total"] == 0
     if filming:
         assert [v["frames"] for v in again_seihai["videos"]] == [101] * 3  # 100 steps and the start
         videos = (
