@@ -1102,11 +1102,15 @@ def load_codebooks(
     return Codebooks(**arrays, meta=meta)
 
 
+def codebook_distances(actions: np.ndarray, codebook: np.ndarray) -> np.ndarray:
+    """(N, K) squared Euclidean distance of each action vector to each codebook entry."""
+    return (actions**2).sum(1, keepdims=True) - 2 * actions @ codebook.T + (codebook**2).sum(1)
+
+
 def nearest_codebook_action(actions: np.ndarray, codebook: np.ndarray) -> np.ndarray:
     """(N,) index of each action vector's nearest codebook entry (Euclidean): its discrete
     action."""
-    dist = (actions**2).sum(1, keepdims=True) - 2 * actions @ codebook.T + (codebook**2).sum(1)
-    return dist.argmin(axis=1)
+    return codebook_distances(actions, codebook).argmin(axis=1)
 
 
 def action_support(actions: np.ndarray, n_actions: int, min_share: float) -> np.ndarray:

@@ -158,12 +158,12 @@ class Shield:
     def __call__(self, obs: dict[str, np.ndarray], action: np.ndarray) -> np.ndarray:
         frames = torch.as_tensor(seihai.grey(np.asarray(obs["pov"]))[:, None], device=self.device)
         unsafe = torch.sigmoid(self.model(frames)).cpu().numpy() > self.threshold  # (B, A)
-        index = seihai.nearest_codebook_action(action, self.codebook)
+        distance = seihai.codebook_distances(action, self.codebook)  # (B, A)
+        index = distance.argmin(axis=1)  # each row's action as the critic knows it
         stop = np.flatnonzero(unsafe[np.arange(len(index)), index] & ~unsafe.all(axis=1))
         if stop.size == 0:
             return action
-        distance = ((action[stop, None, :] - self.codebook[None]) ** 2).sum(-1)
-        distance[unsafe[stop]] = np.inf
+        distance = np.where(unsafe[stop], np.inf, distance[stop])
         action = action.copy()
         action[stop] = self.codebook[distance.argmin(axis=1)]
         self.replaced += stop.size
