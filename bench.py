@@ -211,7 +211,8 @@ def seconds_per_call(call: Callable[[], Any], calls: int) -> float:
 
 
 def random_frames(batch: int, frame_stack: int) -> torch.Tensor:
-    """(batch, frame_stack, 64, 64) uint8 grey frames, what the pixel networks take."""
+    """(batch, frame_stack, 64, 64) uint8 frames, what the pixel networks take (a stack of grey
+    frames, or search_ore.py --colour's three RGB planes)."""
     return torch.randint(0, 256, (batch, frame_stack, 64, 64), dtype=torch.uint8)
 
 
@@ -233,8 +234,8 @@ def larmi_step_seconds(
         margins = digstone.margin_matrix(codebook, flags["margin"], flags["margin_by_distance"])
         loss_of = digstone.larmi_loss
     else:
-        k = 1
-        model = search_ore.QNetwork(len(codebook), flags["channels"], flags["hidden"])
+        k = 3 if flags.get("colour") else 1
+        model = search_ore.QNetwork(len(codebook), flags["channels"], flags["hidden"], k)
         margins, loss_of = (
             search_ore.margin_matrix(codebook, flags["margin"]),
             search_ore.larmi_loss,
@@ -466,7 +467,8 @@ def acting_network(
         ]
         return mlp.load_policy(path).model, lambda batch: (random_vectors(batch),)
     if module == "search_ore":
-        return search_ore.load_policy(path).model, lambda batch: (random_frames(batch, 1),)
+        model = search_ore.load_policy(path).model
+        return model, lambda batch: (random_frames(batch, model.encoder[0].in_channels),)
     if module == "flat_bc":  # (B, 1, ...): sequences of one step
         policy = flat_bc.load_policy(path)
         return policy.model, lambda batch: (

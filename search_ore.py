@@ -20,8 +20,8 @@ frames), on the demos of the phase it plays:
   threshold of logs); since session 13 "SEIHAI (iron search)" plays it in choptree.py's place.
 
 Each step is labelled with its nearest action of discretize.py's 60-action codebook, and the network
-(DigStone's: three convs, two fully connected layers with a dueling last layer, on the grey pov)
-learns relative values with
+(DigStone's: three convs, two fully connected layers with a dueling last layer, on the grey pov, or
+with ``--colour`` on the RGB one) learns relative values with
 
     J(Q) = max_a [Q(s, a) + l(a_D, a)] - Q(s, a_D),
     l(a_D, a) = T * min(1, |a - a_D| / median distance).
@@ -37,10 +37,11 @@ conditional success rate, counted from ObtainDiamondDense rewards: the iron thre
 threshold's logs (+1 each), beside the agent's own network at threshold 1 (pure random actions of
 its set) and, with ``--random-search``, the paper's RandomSearch from the same start.
 
-    python search_ore.py --data-dir data                          # -> artifacts/search_iron.pt
-    python search_ore.py --data-dir data --phase SearchDiamond    # -> artifacts/search_diamond.pt
-    python search_ore.py --data-dir data --phase DigStone         # -> artifacts/search_stone.pt
-    python search_ore.py --data-dir data --phase ChopTree         # -> artifacts/search_log.pt
+    python search_ore.py --data-dir data                         # -> artifacts/search_iron.pt
+    python search_ore.py --data-dir data --phase SearchDiamond --colour
+                                                          # -> artifacts/search_diamond.pt
+    python search_ore.py --data-dir data --phase DigStone        # -> artifacts/search_stone.pt
+    python search_ore.py --data-dir data --phase ChopTree        # -> artifacts/search_log.pt
 """
 
 from __future__ import annotations
@@ -139,6 +140,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="widths of the three conv layers",
     )
     parser.add_argument(
+        "--colour",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="see the RGB pov (3 input channels) instead of DigStone's grey one",
+    )
+    parser.add_argument(
         "--hidden",
         type=cli.positive_int,
         default=256,
@@ -174,14 +181,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 class QNetwork(nn.Module):
-    """(B, 1, 64, 64) uint8 frames -> relative values over the codebook: DigStone's three convs and
-    two fully connected layers with a dueling last layer."""
+    """(B, 1 or 3, 64, 64) uint8 frames -> relative values over the codebook: DigStone's three
+    convs and two fully connected layers with a dueling last layer."""
 
-    def __init__(self, n_actions: int, channels: list[int], hidden: int):
+    def __init__(self, n_actions: int, channels: list[int], hidden: int, in_channels: int = 1):
         super().__init__()
         c1, c2, c3 = channels
         self.encoder = nn.Sequential(
-            nn.Conv2d(1, c1, 8, stride=4),
+            nn.Conv2d(in_channels, c1, 8, stride=4),
             nn.ReLU(),  # 64 -> 15
             nn.Conv2d(c1, c2, 4, stride=2),
             nn.ReLU(),  # -> 6
@@ -214,14 +221,24 @@ def larmi_loss(q: torch.Tensor, demo_action: torch.Tensor, margins: torch.Tensor
     ).mean()
 
 
+def frames_of(pov: np.ndarray, colour: bool) -> np.ndarray:
+    """(N, 64, 64, 3) uint8 povs -> the network's (N, C, 64, 64) uint8 input: RGB planes with
+    ``colour``, else the grey pov."""
+    return np.ascontiguousarray(pov.transpose(0, 3, 1, 2)) if colour else seihai.grey(pov)[:, None]
+
+
 def phase_demos(
-    demos: seihai.Demos, codebooks: seihai.Codebooks, phase: int, before_goal: int = 0
+    demos: seihai.Demos,
+    codebooks: seihai.Codebooks,
+    phase: int,
+    before_goal: int = 0,
+    colour: bool = False,
 ) -> dict[str, np.ndarray]:
     """The ``phase`` steps of every ObtainDiamond demo (seven-phase split), or with
     ``before_goal`` only those at most that many steps before one of the phase's goal rewards in
-    the dense demos: ``frames`` (N, 1, 64, 64) uint8 grey povs, ``action`` (N,) codebook indices
-    and ``trajectory`` (N,) demo indices. The povs of the demos that reach the phase are read once
-    each, and only the kept steps' are held."""
+    the dense demos: ``frames`` (N, C, 64, 64) uint8 povs (``frames_of``), ``action`` (N,)
+    codebook indices and ``trajectory`` (N,) demo indices. The povs of the demos that reach the
+    phase are read once each, and only the kept steps' are held."""
     thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
     data = seihai.phased_transitions(demos, *thresholds)
     keep = data.phase == phase
@@ -240,7 +257,7 @@ def phase_demos(
     for i in np.unique(data.trajectory[keep]):
         rows = np.flatnonzero((data.trajectory == i) & keep)
         frames.append(
-            seihai.grey(demos.pipe.load_trajectory(data.names[i]).pov[data.step[rows]])[:, None]
+            frames_of(demos.pipe.load_trajectory(data.names[i]).pov[data.step[rows]], colour)
         )
         actions.append(
             seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions)
@@ -283,6 +300,7 @@ class SearchPolicy:
             device,
         )
         self.temperature, self.start, self.steps_to_one = temperature, start, steps_to_one
+        self.colour = model.encoder[0].in_channels == 3  # an RGB network (--colour)
         self.rng = np.random.default_rng(seed)
         self.memory = seihai.EnvMemory(step=np.int64(0))  # each env's step in the phase
 
@@ -296,7 +314,7 @@ class SearchPolicy:
         batch = len(obs["pov"])
         rows, _ = self.memory.rows(batch, reset_mask, env_ids)
         step = self.memory["step"][rows]
-        frames = torch.as_tensor(seihai.grey(np.asarray(obs["pov"]))[:, None], device=self.device)
+        frames = torch.as_tensor(frames_of(np.asarray(obs["pov"]), self.colour), device=self.device)
         q = np.where(self.allowed, self.model(frames).cpu().numpy(), -np.inf)
         if self.temperature == 0:
             choice = q.argmax(axis=1)
@@ -326,7 +344,9 @@ def load_policy(
         path, expect, script=SCRIPT, payload_keys=("model", "codebook", "allowed")
     )
     flags = meta["flags"]
-    model = QNetwork(len(payload["codebook"]), flags["channels"], flags["hidden"]).to(device)
+    in_channels = 3 if flags.get("colour") else 1  # files from before --colour are grey
+    model = QNetwork(len(payload["codebook"]), flags["channels"], flags["hidden"], in_channels)
+    model.to(device)
     model.load_state_dict(payload["model"])
     return SearchPolicy(
         model,
@@ -401,7 +421,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     )
     phase = seihai.PHASES.index(args.phase)
     env_kwargs = dict(demos.env_kwargs)
-    phase_data = phase_demos(demos, codebooks, phase, args.before_goal)
+    phase_data = phase_demos(demos, codebooks, phase, args.before_goal, args.colour)
     is_val = seihai.split_trajectories(
         phase_data["n_trajectories"], args.validation_fraction, args.seed
     )[phase_data["trajectory"]]
@@ -416,7 +436,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     )
 
     device = torch.device(args.device)
-    model = QNetwork(len(codebooks.discrete_actions), args.channels, args.hidden).to(device)
+    model = QNetwork(
+        len(codebooks.discrete_actions), args.channels, args.hidden, 3 if args.colour else 1
+    ).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
     margins = margin_matrix(codebooks.discrete_actions, args.margin).to(device)
     frames, actions = torch.as_tensor(phase_data["frames"]), torch.as_tensor(phase_data["action"])

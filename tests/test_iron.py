@@ -151,6 +151,8 @@ def test_search_ore_trains_on_its_phase_and_acts_within_its_set(
         ]
         + ["--epochs", "1", "--channels", "4", "8", "8", "--hidden", "16", "--threads", "1"]
         + ["--eval-episodes", "2", "--eval-max-steps", "10"]
+        # the pipeline's SearchDiamond sees the RGB pov
+        + ["--colour"] * (phase == "SearchDiamond")
     )
     metrics = search_ore.train(args)
     assert metrics["env_frames"] == 0 and set(metrics["eval"]) == {"search_ore", "random_actions"}
@@ -164,6 +166,8 @@ def test_search_ore_trains_on_its_phase_and_acts_within_its_set(
     assert goal["goal_count"] == thresholds.get(phase, 1)
     assert goal["success_rate"] <= goal["first_rate"]
     policy = search_ore.load_policy(out)
+    assert policy.colour == (phase == "SearchDiamond")
+    assert policy.model.encoder[0].in_channels == (3 if phase == "SearchDiamond" else 1)
     rng = np.random.default_rng(1)
     obs = {
         "pov": rng.integers(0, 255, (4, 64, 64, 3), dtype=np.uint8),
@@ -189,6 +193,31 @@ def test_search_policy_exploration_rises_per_env():
     taken = [policy.act(obs, np.zeros(2, bool), np.arange(2)) for _ in range(30)]
     late = np.stack(taken[15:]).reshape(-1, 64)
     assert not (late == codebook[0]).all(axis=1).all()  # past --steps-to-one: uniform over the set
+
+
+def test_search_ore_colour_tells_apart_what_the_grey_pov_merges():
+    # a colour and the grey of the same luma (the luma weights sum to 256, so grey (L, L, L) has
+    # luma L): the demos take action 0 on the first, action 1 on the second
+    colour = np.array([200, 90, 40], dtype=np.uint8)
+    luma = int(seihai.grey(colour[None, None, None])[0, 0, 0])
+    grey = np.full(3, luma, dtype=np.uint8)
+    povs = np.stack([np.broadcast_to(c, (64, 64, 3)) for c in (colour, grey)] * 4)
+    assert np.array_equal(*search_ore.frames_of(povs[:2], colour=False))
+    demo_action = torch.tensor([0, 1] * 4)
+    margins = search_ore.margin_matrix(np.eye(2, 64, dtype=np.float32), 0.8)
+    accuracy = {}
+    for in_colour in (False, True):
+        torch.manual_seed(0)
+        frames = torch.as_tensor(search_ore.frames_of(povs, in_colour))
+        model = search_ore.QNetwork(2, [4, 8, 8], 16, in_channels=frames.shape[1])
+        optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
+        for _ in range(100):
+            loss = search_ore.larmi_loss(model(frames), demo_action, margins)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        accuracy[in_colour] = float((model(frames).argmax(1) == demo_action).float().mean())
+    assert accuracy == {False: 0.5, True: 1.0}
 
 
 def test_paper_table3_gives_randomsearch_every_item_after_the_stone_tools():
