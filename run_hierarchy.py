@@ -644,8 +644,8 @@ def search_component(artifact: str, phase: str, *extra_flags: str) -> Component:
 
 # Since session 15 SearchDiamond sees the pov's colours: on the default textures the grey luma of
 # a diamond ore's marks is within 6 of an iron ore's (190 against 184), and the grey network walked
-# past diamonds in view; from its phase's start the RGB one found a diamond 3.7 times as often
-# (README).
+# past diamonds in view; from its phase's start the RGB one found a diamond 2 to 3.7 times as
+# often (three training seeds, README).
 EXTENDED_AGENTS = (
     *PAPER_AGENTS,
     Component("craft_iron", "craft_iron.pt", ("--eval-episodes", "0")),
