@@ -234,7 +234,7 @@ def larmi_step_seconds(
         margins = digstone.margin_matrix(codebook, flags["margin"], flags["margin_by_distance"])
         loss_of = digstone.larmi_loss
     else:
-        k = 3 if flags.get("colour") else 1
+        k = search_ore.input_channels(flags)
         model = search_ore.QNetwork(len(codebook), flags["channels"], flags["hidden"], k)
         margins, loss_of = (
             search_ore.margin_matrix(codebook, flags["margin"]),

@@ -221,6 +221,12 @@ def larmi_loss(q: torch.Tensor, demo_action: torch.Tensor, margins: torch.Tensor
     ).mean()
 
 
+def input_channels(flags: dict[str, Any]) -> int:
+    """The network's input planes for a run's (or an artifact's recorded) flags: 3 with
+    ``--colour``, else 1 (files from before the flag are grey)."""
+    return 3 if flags.get("colour") else 1
+
+
 def frames_of(pov: np.ndarray, colour: bool) -> np.ndarray:
     """(N, 64, 64, 3) uint8 povs -> the network's (N, C, 64, 64) uint8 input: RGB planes with
     ``colour``, else the grey pov."""
@@ -344,9 +350,9 @@ def load_policy(
         path, expect, script=SCRIPT, payload_keys=("model", "codebook", "allowed")
     )
     flags = meta["flags"]
-    in_channels = 3 if flags.get("colour") else 1  # files from before --colour are grey
-    model = QNetwork(len(payload["codebook"]), flags["channels"], flags["hidden"], in_channels)
-    model.to(device)
+    model = QNetwork(
+        len(payload["codebook"]), flags["channels"], flags["hidden"], input_channels(flags)
+    ).to(device)
     model.load_state_dict(payload["model"])
     return SearchPolicy(
         model,
@@ -437,7 +443,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
 
     device = torch.device(args.device)
     model = QNetwork(
-        len(codebooks.discrete_actions), args.channels, args.hidden, 3 if args.colour else 1
+        len(codebooks.discrete_actions), args.channels, args.hidden, input_channels(vars(args))
     ).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
     margins = margin_matrix(codebooks.discrete_actions, args.margin).to(device)
