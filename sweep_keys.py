@@ -1,0 +1,420 @@
+"""Development and report over many keys (paper: Experiments; the competition's retraining rule).
+
+The MineRL competition retrained every finalist from nothing on data re-rendered with new textures
+and a new obfuscation, so a method is only as good as it is on a key nobody tuned on. This tool
+retrains methods from nothing on the datasets of many key triples (obfuscation key, texture key,
+dataset seed), plays each on worlds of its own, and prints a robustness table per method.
+
+    python sweep_keys.py --methods "SEIHAI (iron search)" SEIHAI --seeds 1 2 --workers 2
+    python sweep_keys.py --keys report --report-seed S --seeds 1 2 3 --episodes 200  # the headline
+
+``--keys dev`` (the default) is the development list DEV_KEYS: every choice is made on its table.
+``--keys report`` draws three fresh triples and their worlds from ``--report-seed`` by the same
+rule (draw_keys), run once after every choice is frozen. Each (key, training seed) job is one
+``run_hierarchy.py`` run in a process of its own (``--workers`` at a time), writing
+``<out>/<key>/seed<s>.json``; a job whose file exists with the same settings is not run again, so an
+interrupted sweep resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import run_hierarchy
+import seihai
+from mineworld import cli
+from mineworld.demos import write_dataset
+
+# ------------------------------------------------------------------------------------- the keys
+# A drawn triple's worlds start here or above, apart from the tuning, reporting and training ranges
+DRAWN_WORLDS = (10_000_000, 2**32 - 1_000_000)
+# The seed of the development list's drawn triples; a report seed must differ from it
+DEVELOPMENT_DRAW_SEED = 1
+REPORT_KEYS = 3
+
+
+@dataclass(frozen=True)
+class KeyTriple:
+    """One dataset and the worlds its methods are played on: env i of an evaluation plays world
+    ``worlds + i``."""
+
+    name: str
+    obf_key: int
+    texture_key: int
+    dataset_seed: int
+    worlds: int
+
+
+def draw_keys(draw_seed: int, n: int, prefix: str) -> list[KeyTriple]:
+    """``n`` triples drawn from ``draw_seed``: obfuscation key, texture key and dataset seed uniform
+    in [1, 2**31), then a world range uniform in DRAWN_WORLDS; named ``<prefix>-<i>``."""
+    rng = np.random.default_rng(draw_seed)
+    triples = []
+    for i in range(1, n + 1):
+        obf_key, texture_key, dataset_seed = (int(k) for k in rng.integers(1, 2**31, size=3))
+        worlds = int(rng.integers(*DRAWN_WORLDS))
+        triples.append(KeyTriple(f"{prefix}-{i}", obf_key, texture_key, dataset_seed, worlds))
+    return triples
+
+
+# The development list: the default data (played on the tuning worlds), the other key every earlier
+# result used (played on the former reporting worlds, so its layouts differ from the default's),
+# and six drawn triples.
+DEV_KEYS = (
+    KeyTriple("default", 0, 0, 0, seihai.EVAL_WORLDS["tuning"]),
+    KeyTriple("other", 5, 3, 7, seihai.EVAL_WORLDS["reporting"]),
+    *draw_keys(DEVELOPMENT_DRAW_SEED, 6, "dev"),
+)
+
+
+def report_keys(report_seed: int) -> list[KeyTriple]:
+    """The frozen protocol's triples: REPORT_KEYS drawn from ``report_seed``."""
+    if report_seed == DEVELOPMENT_DRAW_SEED:
+        raise ValueError(
+            f"--report-seed {report_seed} is the development list's draw seed; pick a fresh one"
+        )
+    return draw_keys(report_seed, REPORT_KEYS, f"report{report_seed}")
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--keys",
+        choices=("dev", "report"),
+        default="dev",
+        help="dev: the development list DEV_KEYS; report: three triples drawn from --report-seed",
+    )
+    parser.add_argument(
+        "--only",
+        nargs="+",
+        default=None,
+        help="run only the keys of these names (default: every key of the list)",
+    )
+    parser.add_argument(
+        "--report-seed",
+        type=cli.seed,
+        default=None,
+        help="with --keys report: the seed the three triples are drawn from (never the "
+        f"development draw seed, {DEVELOPMENT_DRAW_SEED})",
+    )
+    parser.add_argument(
+        "--methods",
+        nargs="+",
+        choices=run_hierarchy.METHODS,
+        default=["SEIHAI (iron search)", "SEIHAI"],
+        help="the methods retrained and played on every key",
+    )
+    parser.add_argument(
+        "--seeds", type=cli.seed, nargs="+", default=[1, 2], help="training seeds on every key"
+    )
+    parser.add_argument(
+        "--episodes",
+        type=cli.positive_int,
+        default=100,
+        help="ObtainDiamond episodes of each (key, seed, method) run",
+    )
+    parser.add_argument(
+        "--max-steps",
+        type=cli.positive_int,
+        default=None,
+        help="step limit of each episode (default: the env's 6000)",
+    )
+    parser.add_argument(
+        "--hierarchy-flags",
+        type=str,
+        default="",
+        help="more flags passed to every run_hierarchy.py run, as one string (e.g. "
+        "'--gate-patience 0.9')",
+    )
+    parser.add_argument(
+        "--out",
+        type=cli.output_dir,
+        default="sweeps/dev",
+        help="each key's data, artifacts and results go to <out>/<key>/",
+    )
+    parser.add_argument(
+        "--results-name",
+        type=str,
+        default="results",
+        help="results of a job go to <out>/<key>/<name>_seed<s>.json: another name keeps the "
+        "artifacts and plays the methods again (e.g. with other --hierarchy-flags)",
+    )
+    parser.add_argument(
+        "--workers", type=cli.positive_int, default=2, help="(key, seed) jobs run at once"
+    )
+    parser.add_argument(
+        "--threads", type=cli.positive_int, default=1, help="torch CPU threads of each job"
+    )
+    parser.add_argument(
+        "--json", type=cli.output_file, default=None, help="also write the tables as JSON here"
+    )
+    parser.add_argument(
+        "--table-only",
+        action="store_true",
+        help="run nothing: print the table of the results already under --out",
+    )
+    cli.add_debug_flag(parser)
+    args = parser.parse_args(argv)
+    if args.keys == "report" and args.report_seed is None:
+        parser.error("--keys report needs --report-seed")
+    return args
+
+
+def key_list(args: argparse.Namespace) -> list[KeyTriple]:
+    keys = list(DEV_KEYS) if args.keys == "dev" else report_keys(args.report_seed)
+    if args.only:
+        unknown = sorted(set(args.only) - {k.name for k in keys})
+        if unknown:
+            raise ValueError(f"--only {unknown}: not in the list ({[k.name for k in keys]})")
+        keys = [k for k in keys if k.name in args.only]
+    return keys
+
+
+# ------------------------------------------------------------------------------------- jobs
+def ensure_dataset(key: KeyTriple, out: Path, workers: int) -> Path:
+    """The key's dataset under ``out/<key>/data``, written or completed where parts are missing."""
+    data = out / key.name / "data"
+    marker = data / "sweep_keys.json"
+    if marker.exists() and json.loads(marker.read_text()) == asdict(key):
+        return data
+    write_dataset(
+        data,
+        seed=key.dataset_seed,
+        obf_key=key.obf_key,
+        texture_key=key.texture_key,
+        workers=workers,
+    )
+    seihai.write_json(marker, asdict(key))
+    return data
+
+
+def job_command(
+    args: argparse.Namespace, key: KeyTriple, seed: int, data: Path, result: Path
+) -> list[str]:
+    """The run_hierarchy.py command line of one (key, seed) job."""
+    command = [
+        sys.executable,
+        str(Path(__file__).resolve().parent / "run_hierarchy.py"),
+        "--data-dir",
+        str(data),
+        "--artifacts",
+        str(Path(args.out) / key.name / f"seed{seed}"),
+        "--seeds",
+        str(seed),
+        "--methods",
+        *args.methods,
+        "--eval-seed",
+        str(key.worlds),
+        "--episodes",
+        str(args.episodes),
+        "--threads",
+        str(args.threads),
+        "--json",
+        str(result),
+    ]
+    if args.max_steps:
+        command += ["--max-steps", str(args.max_steps)]
+    return command + args.hierarchy_flags.split()
+
+
+def run_job(command: list[str], result: Path) -> tuple[Path, float, int]:
+    """Run one job's command with its output in ``<result>.log``; (result, seconds, exit status)."""
+    start = time.time()
+    with open(result.with_suffix(".log"), "w") as log:
+        status = subprocess.call(command, stdout=log, stderr=subprocess.STDOUT)
+    return result, time.time() - start, status
+
+
+def done(result: Path, command: list[str]) -> bool:
+    """Whether ``result`` holds the results of exactly this command."""
+    try:
+        return json.loads(result.read_text()).get("sweep_command") == command
+    except (FileNotFoundError, json.JSONDecodeError):
+        return False
+
+
+def run_sweep(args: argparse.Namespace, keys: list[KeyTriple]) -> None:
+    out = Path(args.out)
+    datasets = {}
+    for key in keys:  # every key's dataset first: jobs of one key share it
+        datasets[key.name] = ensure_dataset(key, out, args.workers)
+    jobs = []
+    for seed in args.seeds:
+        for key in keys:
+            result = out / key.name / f"{args.results_name}_seed{seed}.json"
+            command = job_command(args, key, seed, datasets[key.name], result)
+            if not done(result, command):
+                jobs.append((command, result))
+    print(f"{len(jobs)} (key, seed) jobs to run, {args.workers} at a time", flush=True)
+    with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
+        futures = {pool.submit(run_job, command, result): command for command, result in jobs}
+        for future in concurrent.futures.as_completed(futures):
+            result, seconds, status = future.result()
+            if status != 0:
+                print(f"FAILED ({status}) in {seconds:.0f}s: {result.with_suffix('.log')}")
+                continue
+            record = json.loads(result.read_text())
+            record["sweep_command"] = futures[future]
+            seihai.write_json(result, record)
+            print(f"done in {seconds:.0f}s: {result}", flush=True)
+
+
+# ------------------------------------------------------------------------------------- the table
+def load_runs(args: argparse.Namespace, keys: list[KeyTriple]) -> list[dict[str, Any]]:
+    """One record per (key, seed, method) result found under --out."""
+    runs = []
+    for key in keys:
+        for seed in args.seeds:
+            path = Path(args.out) / key.name / f"{args.results_name}_seed{seed}.json"
+            if not path.exists():
+                continue
+            per_seed = json.loads(path.read_text())["per_seed"][str(seed)]
+            for method, result in per_seed.items():
+                milestones = np.asarray(result["milestones"])
+                runs.append(
+                    {
+                        "key": key.name,
+                        "seed": seed,
+                        "method": method,
+                        "scores": np.asarray(result["scores"], dtype=np.float64),
+                        "rates": {
+                            goal: run_hierarchy.goal_rate(milestones, goal)
+                            for goal in run_hierarchy.AGENT_GOALS.values()
+                        },
+                        "agent_steps": result.get("agent_steps", {}),
+                    }
+                )
+    return runs
+
+
+def mean_ci(scores: np.ndarray, samples: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """95% bootstrap interval of the mean over one run's episodes."""
+    rng = np.random.default_rng(seed)
+    means = scores[rng.integers(len(scores), size=(samples, len(scores)))].mean(axis=1)
+    low, high = np.percentile(means, [2.5, 97.5])
+    return float(low), float(high)
+
+
+def robustness(runs: list[dict[str, Any]], default_key: str = "default") -> dict[str, Any]:
+    """Per method: every run's mean [CI], the worst run, how many runs collapsed (a mean under half
+    the method's median run), per milestone on how many runs its rate is at least 80% of the default
+    key's (mean over its seeds), and, paired on the same worlds, every run against the paper's
+    SEIHAI where both were played."""
+    table: dict[str, Any] = {}
+    by = {(r["method"], r["key"], r["seed"]): r for r in runs}
+    for method in dict.fromkeys(r["method"] for r in runs):
+        mine = [r for r in runs if r["method"] == method]
+        means = np.array([r["scores"].mean() for r in mine])
+        median = float(np.median(means))
+        defaults = [r for r in mine if r["key"] == default_key]
+        goals = list(run_hierarchy.AGENT_GOALS.values())
+        default_rates = {g: float(np.mean([r["rates"][g] for r in defaults])) for g in goals}
+        rows = []
+        for r, m in zip(mine, means):
+            row = {
+                "key": r["key"],
+                "seed": r["seed"],
+                "mean": float(m),
+                "ci95": mean_ci(r["scores"]),
+                "rates": r["rates"],
+                "collapsed": bool(m < 0.5 * median),
+            }
+            paper = by.get(("SEIHAI", r["key"], r["seed"]))
+            if paper is not None and method != "SEIHAI":
+                diff = r["scores"] - paper["scores"]
+                row["minus_seihai"] = (float(diff.mean()), mean_ci(diff))
+            rows.append(row)
+        worst = rows[int(np.argmin(means))]
+        table[method] = {
+            "runs": rows,
+            "mean_of_runs": float(means.mean()),
+            "worst": {"key": worst["key"], "seed": worst["seed"], "mean": worst["mean"]},
+            "collapsed": int(sum(row["collapsed"] for row in rows)),
+            "below_seihai": int(
+                sum(row["minus_seihai"][1][1] < 0 for row in rows if "minus_seihai" in row)
+            ),
+            "default_rates": default_rates if defaults else None,
+            "at_least_80_percent_of_default": {
+                g: int(sum(row["rates"][g] >= 0.8 * default_rates[g] for row in rows))
+                for g in goals
+                if defaults and default_rates[g] > 0
+            },
+        }
+    return table
+
+
+def format_robustness(table: dict[str, Any]) -> str:
+    goals = list(run_hierarchy.AGENT_GOALS.values())
+    lines = []
+    for method, t in table.items():
+        lines.append(f"\n{method}:")
+        lines.append(
+            f"{'key':12s}{'seed':>5s}{'mean [95% CI]':>26s}"
+            + "".join(f"{g[:12]:>13s}" for g in goals)
+            + f"{'- SEIHAI [95% CI]':>28s}"
+        )
+        for row in t["runs"]:
+            paired = row.get("minus_seihai")
+            lines.append(
+                f"{row['key']:12s}{row['seed']:5d}{row['mean']:9.2f} "
+                f"[{row['ci95'][0]:7.2f}, {row['ci95'][1]:7.2f}]"
+                + "".join(f"{100 * row['rates'][g]:12.1f}%" for g in goals)
+                + (
+                    f"{paired[0]:+10.2f} [{paired[1][0]:+7.2f}, {paired[1][1]:+7.2f}]"
+                    if paired
+                    else f"{'':28s}"
+                )
+                + ("  COLLAPSED" if row["collapsed"] else "")
+            )
+        lines.append(
+            f"{len(t['runs'])} runs, mean of runs {t['mean_of_runs']:.2f}; worst "
+            f"{t['worst']['key']} seed {t['worst']['seed']} ({t['worst']['mean']:.2f}); "
+            f"{t['collapsed']} collapsed (mean under half the median run); "
+            f"{t['below_seihai']} below SEIHAI on the same worlds"
+        )
+        if t["at_least_80_percent_of_default"]:
+            lines.append(
+                "runs with a rate at least 80% of the default key's: "
+                + ", ".join(
+                    f"{g} {n}/{len(t['runs'])}"
+                    for g, n in t["at_least_80_percent_of_default"].items()
+                )
+            )
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> dict[str, Any]:
+    start = time.time()
+    keys = key_list(args)
+    for key in keys:
+        print(
+            f"key {key.name}: --obf-key {key.obf_key} --texture-key {key.texture_key} --seed "
+            f"{key.dataset_seed}, worlds {key.worlds}+i"
+        )
+    if not args.table_only:
+        run_sweep(args, keys)
+    table = robustness(load_runs(args, keys))
+    print(format_robustness(table))
+    print(f"\nwall time {time.time() - start:.0f}s")
+    if args.json:
+        seihai.write_json(
+            args.json, {"keys": [asdict(k) for k in keys], "table": table, "args": vars(args)}
+        )
+    return table
+
+
+if __name__ == "__main__":
+    cli.run(main, parse_args())
