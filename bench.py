@@ -1,4 +1,4 @@
-"""Pipeline benchmark (issue #11): each stage's wall time and throughput beside the limit of the
+"""Pipeline benchmark: each stage's wall time and throughput beside the limit of the
 same computation, measured in the same run on the same machine.
 
 ``python bench.py`` runs the default pipeline from nothing (``run_hierarchy.main`` with
@@ -40,7 +40,6 @@ import math
 import os
 import platform
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -172,20 +171,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 # -------------------------------------------------------------------------------------- the machine
-def cpu_model() -> str:
-    """lscpu's "Model name" (platform.processor() where there is no lscpu)."""
-    try:
-        lines = subprocess.run(
-            ["lscpu"], capture_output=True, text=True, check=True
-        ).stdout.splitlines()
-    except (OSError, subprocess.CalledProcessError):
-        return platform.processor() or "unknown"
-    return next(
-        (line.split(":", 1)[1].strip() for line in lines if line.startswith("Model name")),
-        "unknown",
-    )
-
-
 def cores() -> int:
     """The cores this process may run on (nproc)."""
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
@@ -718,7 +703,7 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     """Run the pipeline (from nothing by default), measure every stage's limit, print and return the
     table."""
     machine = {
-        "cpu_model": cpu_model(),
+        "cpu_model": seihai.cpu_model(),
         "nproc": cores(),
         "torch": torch.__version__,
         "python": platform.python_version(),

@@ -1,4 +1,4 @@
-"""CraftIronPickaxe agent (past the paper, issue #13): behaviour cloning of the smelting and
+"""CraftIronPickaxe agent (past the paper): behaviour cloning of the smelting and
 crafting phase.
 
 The paper stops at RandomSearch and names this as future work ("If we design specific agents to
@@ -163,7 +163,7 @@ class CraftIronPolicy:
     """The classifier's most likely action (``temperature`` 0), or one sampled from
     softmax(logits / temperature): ``act(obs, reset_mask, env_ids)`` -> (B, 64) action vectors.
     Sampling spends the planks that are the fuel on extra tables and sticks, which on the tuning
-    worlds cost more (README). Greedy with ``retry`` (seihai.GreedyRetry) takes the next most
+    worlds cost more. Greedy with ``retry`` (seihai.GreedyRetry) takes the next most
     likely action while the observation vector stays unchanged, so a failed action (the table
     crafted but no room to place it) is not repeated for the rest of the episode."""
 

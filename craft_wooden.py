@@ -7,7 +7,7 @@ fully connected network with two hidden layers of 64 learns observation vector -
 The pov is left out: what to craft next depends only on the inventory, which the observation vector
 carries (encoded).
 
-``--phase CraftStonePickaxe`` (past the paper, issue #13) clones the CraftStonePickaxe phase the
+``--phase CraftStonePickaxe`` (past the paper) clones the CraftStonePickaxe phase the
 same way, over that phase's codebook actions. The paper's agent for it (craft_stone.py) picks its
 crafting actions uniformly, since the stone pickaxe and the furnace "can be crafted in a random
 order"; but a uniform pick spends the cobblestones on a second stone pickaxe before the furnace
@@ -16,11 +16,11 @@ the pickaxe and stop.
 
 SEIHAI (iron search) plays both phases' agents ``--greedy``: the most likely action, and where it
 leaves the observation vector unchanged the next one (``--retry``), which wastes no planks on
-sampled clicks (chosen on the tuning worlds, README); the paper's hierarchies sample. Past the
+sampled clicks; the paper's hierarchies sample. Past the
 paper, ``--ensemble K`` trains K classifiers on the same demos, each from its own initialisation
 and minibatch order, and acts on their mean softmax (ensemble behaviour cloning): the greedy agent
 follows its network's ranking wherever the demos never went, and one training seed's ranking can
-loop where its peers' do not (README, session 10). The first member is the ``--ensemble 1``
+loop where its peers' do not (docs/findings.md). The first member is the ``--ensemble 1``
 classifier of the same seed, weight for weight.
 
 At the end it plays in mineworld from a reset holding what the phase starts with (the learned log

@@ -12,7 +12,7 @@ Five hierarchies (``--methods``). ``SEIHAI`` (the default) is the paper's five a
 RandomSearch's threshold rising to the end of the episode. ``SEIHAI (paper)`` is the paper's own
 last step: RandomSearch with the exploration threshold at one after the first iron ore (its
 scheduler divides the demos there, scheduler.py --phases 7 --iron-threshold 1); both have the
-paper's Table 3 rows. Past the paper (issue #13): ``SEIHAI (gated)`` is the same five agents with
+paper's Table 3 rows. Past the paper: ``SEIHAI (gated)`` is the same five agents with
 two hand-over rules, a hand-over only where the scheduler is sure (``--hand-over-confidence``) and a
 gate that holds an env in a phase until the sparse rewards pay its division event or the demos'
 patience runs out (``--gate``, ``--gate-patience``); ``SEIHAI (7 agents)`` is RandomSearch until
@@ -59,7 +59,7 @@ always runs with (``Component.flags``).
         # tiny sizes into data_quick/ and artifacts_quick/, minutes
     python run_hierarchy.py --compare
         # random, flat BC, flat BC (GRU), flat SQIL and the five hierarchies
-    python run_hierarchy.py --compare --seeds 1 2 3 --eval-seed reporting   # the README's headline
+    python run_hierarchy.py --compare --seeds 1 2 3 --eval-seed reporting   # a multi-seed table
 """
 
 from __future__ import annotations
@@ -76,6 +76,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.stats
 import torch
 
 import choptree
@@ -99,7 +100,7 @@ from mineworld.items import REWARD_VALUES
 from mineworld.rules import TASKS
 
 # ------------------------------------------------------------------------------------- milestones
-# Table 3's rows in the paper's order, extended past the paper (issue #13): (agent whose phase the
+# Table 3's rows in the paper's order, extended past the paper: (agent whose phase the
 # item belongs to, item). In the paper-faithful hierarchy RandomSearch plays everything after the
 # stone tools (PAPER_AGENT_OF).
 MILESTONES = (
@@ -259,6 +260,16 @@ def format_table3(table: dict[str, Any]) -> str:
 
 
 # ------------------------------------------------------------------------------------- playing
+@dataclass(frozen=True)
+class ReturnRule:
+    """The demos' measure of each phase (each (n_phases,)), learned like the thresholds: ``steps``
+    its length and ``changes`` how often the observation vector changes in it, each the same
+    quantile over the demos (seihai.phase_patience, seihai.phase_changes)."""
+
+    steps: np.ndarray
+    changes: np.ndarray
+
+
 class Hierarchy:
     """SEIHAI's composition: the scheduler picks each env's phase from its observation and that
     phase's agent acts, on its own envs' rows only (one network pass per env step). Agents keep
@@ -279,21 +290,29 @@ class Hierarchy:
     every phase) only where the scheduler gives it at least this probability
     (``scheduler.probabilities``). At a division point learned as a threshold the classifier is
     sure on the threshold's side and unsure one short of it (11 and 10 cobblestones, 3 and 2 iron
-    ores, README); a hand-over on an unsure step comes too early, and the gate cannot tell, since
+    ores); a hand-over on an unsure step comes too early, and the gate cannot tell, since
     the sparse rewards pay an item once. Past an episode's first step, an env enters the first phase
     (ChopTree) only by going back to it; off the demos' inventories one classifier can be sure of it
-    where an ensemble is not (scheduler.py --ensemble, README session 10).
+    where an ensemble is not (scheduler.py --ensemble).
 
     ``pinned_phases`` (past the paper): an env whose sparse rewards have paid the division event
     of one of these phases (seihai.PHASE_GATES) is in that phase or a later one, whatever the
     scheduler says. For SearchDiamond the event, the iron pickaxe, is the division point itself,
     and the demos never leave the last phase; the scheduler, which has seen no state past the
-    demos' diamonds, sent most envs holding an iron pickaxe back to the iron search (README session
-    13).
+    demos' diamonds, sends envs holding an iron pickaxe back to the iron search.
 
     ``shield`` (past the paper): ``shield(obs, action)`` may replace any agent's action, after the
     agents have acted (shield.py: an action its critic, fitted to the hierarchy's own episodes,
-    expects to end the episode)."""
+    expects to end the episode).
+
+    ``returns`` (past the paper): the demos only ever move forward, so a step back (the scheduler
+    sending an env from the furthest phase it has played to an earlier one, e.g. back to ChopTree
+    for more logs) is a visit with the demos' measure of that phase: it ends once the env has spent
+    the phase's patience in it or changed its observation vector as often as the demos do there
+    (ReturnRule), and the env goes back to its furthest phase and stays there or beyond for that
+    phase's patience before the scheduler may send it back again. Without it, an inventory no
+    demo holds (a crafting table and fresh logs) can keep the scheduler sure of the earlier phase
+    for the rest of the episode."""
 
     def __init__(
         self,
@@ -305,9 +324,10 @@ class Hierarchy:
         confident_phases: tuple[int, ...] | None = None,
         pinned_phases: tuple[int, ...] = (),
         shield: Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray] | None = None,
+        returns: ReturnRule | None = None,
     ):
         self.scheduler, self.agents, self.gated, self.patience = scheduler, agents, gated, patience
-        self.shield = shield
+        self.shield, self.returns = shield, returns
         if not all(1 <= phase < len(agents) for phase in pinned_phases):
             raise ValueError(
                 f"pinned phases {pinned_phases}: only phases 1 to {len(agents) - 1} have a "
@@ -326,6 +346,15 @@ class Hierarchy:
             steps=np.int64(0),
             paid=np.zeros(len(REWARD_BITS), dtype=np.int64),
             opened=np.int64(0),
+        )
+        # with ``returns``: each env's furthest phase, its observation vector changes in its
+        # current phase, the vector it last acted on, and the steps it is still held at or past
+        # its furthest phase
+        self.visits = seihai.EnvMemory(
+            furthest=np.int64(-1),
+            changes=np.int64(0),
+            vector=np.zeros(64, np.float32),
+            held=np.int64(0),
         )
         # env steps each agent acted (diagnostic)
         self.phase_steps = np.zeros(len(agents), dtype=np.int64)
@@ -360,6 +389,39 @@ class Hierarchy:
             memory["opened"][rows[waited]] = allowed[waited]
         return allowed
 
+    def end_visits(
+        self,
+        rows: np.ndarray,
+        phase: np.ndarray,
+        vector: np.ndarray,
+        reset_mask: np.ndarray | None,
+        env_ids: np.ndarray | None,
+    ) -> np.ndarray:
+        """``phase`` with the ReturnRule applied: an env whose visit to an earlier phase than its
+        furthest has run its course goes back to the furthest and is held there or beyond."""
+        rule, visits = self.returns, self.visits
+        _, fresh = visits.rows(len(rows), reset_mask, env_ids)
+        current = self.memory["phase"][rows]
+        changed = ~fresh & seihai.inventory_changed(visits["vector"][rows], vector)
+        visits["vector"][rows] = vector
+        visits["changes"][rows] += changed
+        furthest = visits["furthest"][rows]
+        was = np.maximum(current, 0)
+        spent = (
+            (current >= 0)
+            & (current < furthest)
+            & (
+                (self.memory["steps"][rows] >= rule.steps[was])
+                | (visits["changes"][rows] >= rule.changes[was])
+            )
+        )
+        visits["held"][rows[spent]] = rule.steps[furthest[spent]]
+        held = visits["held"][rows] > 0
+        phase = np.where(held, np.maximum(phase, furthest), phase)
+        visits["held"][rows] = np.maximum(visits["held"][rows] - 1, 0)
+        visits["furthest"][rows] = np.maximum(furthest, phase)
+        return phase
+
     def act(
         self,
         obs: dict[str, np.ndarray],
@@ -386,9 +448,14 @@ class Hierarchy:
             phase = np.where(
                 self.memory["paid"][rows, column] >= times, np.maximum(phase, pinned), phase
             )
+        if self.returns is not None:
+            phase = self.end_visits(rows, phase, obs["vector"], reset_mask, env_ids)
         # a new episode (phase -1) is handed to its first agent afresh
         handed_over = phase != self.memory["phase"][rows]
         self.memory["steps"][rows] = np.where(handed_over, 1, self.memory["steps"][rows] + 1)
+        if self.returns is not None:
+            changes = self.visits["changes"]
+            changes[rows] = np.where(handed_over, 0, changes[rows])
         action = np.zeros((len(phase), 64), dtype=np.float32)
         for p in np.unique(phase):
             mine = np.flatnonzero(phase == p)
@@ -619,7 +686,7 @@ PAPER_SCHEDULER = Component(
     ("--eval-episodes", "0"),
     flags=("--phases", "7", "--iron-threshold", "1"),
 )
-# Past the paper (issue #13, "SEIHAI (7 agents)"): RandomSearch until the learned iron threshold of
+# Past the paper ("SEIHAI (7 agents)"): RandomSearch until the learned iron threshold of
 # iron ores, then the smelting and crafting agent, then the diamond search trained on its phase's
 # demos; its scheduler is capped by the rewards paid (Hierarchy's gate).
 SEVEN_SCHEDULER = Component(
@@ -627,7 +694,7 @@ SEVEN_SCHEDULER = Component(
 )
 # The search agents' recipe past the paper (search_ore.py): LarMI on a search phase's demo steps at
 # most 30 before its goal's reward, 24 epochs, sampled near-greedily; chosen for the iron ore and
-# applied unchanged to the diamond, on the tuning worlds (README).
+# applied unchanged to the diamond (docs/findings.md).
 BEFORE_GOAL_SEARCH = ("--before-goal", "30", "--temperature", "0.05", "--epochs", "24")
 
 
@@ -642,10 +709,9 @@ def search_component(artifact: str, phase: str, *extra_flags: str) -> Component:
     )
 
 
-# Since session 15 SearchDiamond sees the pov's colours: on the default textures the grey luma of
-# a diamond ore's marks is within 6 of an iron ore's (190 against 184), and the grey network walked
-# past diamonds in view; from its phase's start the RGB one found a diamond 2 to 3.7 times as
-# often (three training seeds, README).
+# SearchDiamond sees the pov's colours: on the default textures the grey luma of a diamond ore's
+# marks is within 6 of an iron ore's (190 against 184), and a grey network walks past diamonds in
+# view.
 EXTENDED_AGENTS = (
     *PAPER_AGENTS,
     Component("craft_iron", "craft_iron.pt", ("--eval-episodes", "0")),
@@ -655,14 +721,12 @@ EXTENDED_AGENTS = (
 # RandomSearch's place, LarMI on the demo steps that lead to an iron ore, sampled near-greedily,
 # and the CraftStonePickaxe phase behaviour-cloned like CraftWoodenPickaxe in place of the paper's
 # uniform agent, which spends the furnace's cobblestones on stone pickaxes; both crafting agents
-# act greedily with retries, so that no planks go on sampled clicks (chosen on the tuning worlds,
-# README). Since session 11 its exploration threshold rises to one over 24000 steps, not
-# RandomSearch's 6000: the phase lasts about 2,400 steps of an episode, and the slower rise leaves
-# the network in charge for more of them (the same network, weight for weight; README).
+# act greedily with retries, so that no planks go on sampled clicks. Its exploration threshold
+# rises to one over 24000 steps, not RandomSearch's 6000: the phase lasts about 2,400 steps of an
+# episode, and the slower rise leaves the network in charge for more of them.
 SEARCH_IRON = search_component("search_iron.pt", "RandomSearch", "--steps-to-one", "24000")
-# Since session 10 its two crafting agents and its scheduler are each five classifiers averaged
-# (--ensemble): one training seed's greedy CraftWoodenPickaxe made the wooden pickaxe from its own
-# start in 11.5% of the tuning worlds, where its peers made it in 92% (README).
+# Its two crafting agents and its scheduler are each five classifiers averaged (--ensemble): one
+# training seed's greedy classifier can loop where its peers do not.
 ENSEMBLE = ("--ensemble", "5")
 CRAFT_WOODEN_ENSEMBLE = Component(
     "craft_wooden",
@@ -682,16 +746,13 @@ SEVEN_SCHEDULER_ENSEMBLE = Component(
     ("--eval-episodes", "0"),
     flags=("--phases", "7", *ENSEMBLE),
 )
-# Since session 12 its DigStone phase is played by the search's recipe too, trained on the DigStone
-# phase's demo steps at most 30 before a cobblestone: from the phase's start it collects the stone
-# threshold's cobblestones in fewer steps than the paper's DigStone on both keys measured, and the
-# steps saved go to the iron search (README). At most 10 steps was faster on the default data but
-# did not find stone on the other key.
+# Its DigStone phase is played by the search's recipe too, trained on the DigStone phase's demo
+# steps at most 30 before a cobblestone: it collects the stone threshold's cobblestones in fewer
+# steps than the paper's DigStone, and the steps saved go to the iron search.
 SEARCH_STONE = search_component("search_stone.pt", "DigStone")
-# Since session 13 the same recipe chops the trees, on the ObtainDiamond demos' ChopTree steps at
-# most 30 before a log (0 env frames): from the episode's start it collects the log threshold's logs
-# in about half the steps of SQIL's ChopTree on both keys measured (README). At most 10 steps lost
-# on the other key, as the stone search did.
+# The same recipe chops the trees, on the ObtainDiamond demos' ChopTree steps at most 30 before a
+# log (0 env frames): it collects the log threshold's logs in about half the steps of SQIL's
+# ChopTree.
 SEARCH_LOG = search_component("search_log.pt", "ChopTree")
 # The shield (shield.py), fitted to the rollouts ENDINGS the unshielded hierarchy recorded on its
 # training worlds (record_endings).
@@ -715,8 +776,10 @@ class HierarchySpec:
     seven), its scheduler, and its hand-over rules (Hierarchy): ``gated`` caps each env's phase by
     the rewards paid (``--gate``, ``--gate-patience``), an env enters a phase of ``confident``
     only where the scheduler is sure of it (``--hand-over-confidence``), and an env stays in a
-    phase of ``pinned`` or later once the rewards have paid its division event. ``shielded``: it
-    plays behind a shield fitted to its own episodes (``--shield``).
+    phase of ``pinned`` or later once the rewards have paid its division event. ``returns``: its
+    steps back to an earlier phase are bounded by the demos' measure of that phase
+    (``--return-patience``, ReturnRule). ``shielded``: it plays behind a shield fitted to its own
+    episodes (``--shield``).
     ``seven_rows``: its Table 3 has a row for each of seven agents (else the paper's five rows).
     ``films``: its videos' folder."""
 
@@ -725,6 +788,7 @@ class HierarchySpec:
     gated: bool = False
     confident: tuple[int, ...] = ()
     pinned: tuple[int, ...] = ()
+    returns: bool = False
     shielded: bool = False
     seven_rows: bool = False
     films: str = "hierarchy"
@@ -743,11 +807,9 @@ HIERARCHIES = {
     # (the stone threshold's cobblestones), waits for a sure scheduler. Its scheduler is an
     # ensemble, and an env goes back to ChopTree (past an episode's start, the one phase entered
     # only backwards) only where the ensemble's mean probability is sure: off the demos'
-    # inventories its members disagree, and a lone sure classifier had sent envs from the crafting
-    # table back to the trees in a loop (README, session 10). SearchDiamond begins where the iron
-    # pickaxe is paid: the scheduler had sent most such envs back to the iron search (session 13).
-    # With --shield, a shield stops the actions that its own episodes on training worlds show end an
-    # episode: about a third of them had ended in lava (session 14).
+    # inventories its members disagree, where a lone classifier can be sure. SearchDiamond begins
+    # where the iron pickaxe is paid, whatever the scheduler says. With --shield, a shield stops
+    # the actions that its own episodes on training worlds show end an episode (lava).
     "SEIHAI (iron search)": HierarchySpec(
         IRON_SEARCH_AGENTS,
         SEVEN_SCHEDULER_ENSEMBLE,
@@ -758,6 +820,18 @@ HIERARCHIES = {
         seven_rows=True,
         films="hierarchy_iron_search",
     ),
+    # SEIHAI (iron search) with bounded returns (Hierarchy's ``returns``): a step back to an
+    # earlier phase lasts as long as the demos' measure of that phase, then the env goes back on.
+    "SEIHAI (extended)": HierarchySpec(
+        IRON_SEARCH_AGENTS,
+        SEVEN_SCHEDULER_ENSEMBLE,
+        gated=True,
+        confident=(seihai.CHOP_TREE, seihai.CRAFT_STONE),
+        pinned=(seihai.SEARCH_DIAMOND,),
+        returns=True,
+        seven_rows=True,
+        films="hierarchy_extended",
+    ),
     "SEIHAI (gated)": HierarchySpec(
         PAPER_AGENTS,
         SCHEDULER,
@@ -765,7 +839,7 @@ HIERARCHIES = {
         confident=tuple(range(len(PAPER_AGENTS))),
         films="hierarchy_gated",
     ),
-    # the default (README): the paper's five agents, RandomSearch's threshold rising to the end of
+    # the default: the paper's five agents, RandomSearch's threshold rising to the end of
     # the episode
     "SEIHAI": HierarchySpec(PAPER_AGENTS, SCHEDULER),
 }
@@ -805,6 +879,7 @@ METHODS = (
     "SEIHAI (paper)",
     "SEIHAI (7 agents)",
     "SEIHAI (iron search)",
+    "SEIHAI (extended)",
     "SEIHAI (gated)",
     "SEIHAI",
 )
@@ -894,7 +969,7 @@ class Pipeline:
         expect = {"data_fingerprint": seihai.demos_fingerprint(str(self.data_dir))}
         try:
             codebooks = seihai.load_codebooks(self.path(CODEBOOKS), expect=expect)
-            # codebooks older than issue #13 lack it and are rebuilt
+            # codebooks without an iron threshold are rebuilt
             codebooks.iron_threshold  # noqa: B018
             return codebooks
         except (FileNotFoundError, seihai.ArtifactMismatchError) as why:
@@ -1052,14 +1127,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "this probability (0: on the argmax, as the other hierarchies)",
     )
     parser.add_argument(
+        "--return-patience",
+        type=cli.fraction,
+        default=0.95,
+        help="a hierarchy with bounded returns (ReturnRule) ends a step back to an earlier phase "
+        "after this quantile of the demos' length of that phase or of their observation vector "
+        "changes in it, and holds the env in its furthest phase for that phase's quantile (0: "
+        "steps back are unbounded)",
+    )
+    parser.add_argument(
         "--shield",
         action=argparse.BooleanOptionalAction,
         default=False,
-        help="past the paper: SEIHAI (iron search) plays behind a shield (shield.py) fitted to "
-        "its own episodes on training worlds, which it records first (--shield-episodes); off by "
-        "default: it cuts the deaths by 40%%, but its gain on the tuning worlds is within the "
-        "noise, and on the other key it replaced a fifth of all actions and lost 83 points "
-        "(README, session 14)",
+        help="past the paper: SEIHAI (iron search) plays behind a shield (shield.py) fitted to its "
+        "own episodes on training worlds, which it records first (--shield-episodes); off by "
+        "default",
     )
     parser.add_argument(
         "--shield-episodes",
@@ -1170,24 +1252,31 @@ def seed_pipeline(args: argparse.Namespace, seed: int) -> Pipeline:
     )
 
 
-def gate_patience(
-    pipeline: Pipeline,
-    codebooks: seihai.Codebooks,
-    scheduler_meta: dict[str, Any],
-    n_phases: int,
-    quantile: float,
-) -> np.ndarray | None:
-    """The gate's patience (seihai.phase_patience) on the demos divided as the hierarchy's
-    scheduler divided them; None (no patience) at quantile 0."""
-    if quantile == 0:
-        return None
-    data = seihai.phased_transitions(
+def scheduler_phases(
+    pipeline: Pipeline, codebooks: seihai.Codebooks, scheduler_meta: dict[str, Any]
+) -> seihai.PhasedTransitions:
+    """The demos divided into phases as the hierarchy's scheduler divided them."""
+    return seihai.phased_transitions(
         seihai.load_demos(str(pipeline.data_dir)),
         codebooks.log_threshold,
         codebooks.stone_threshold,
         scheduler_meta.get("iron_threshold"),
     )
-    return seihai.phase_patience(data, n_phases, quantile)
+
+
+def gate_patience(
+    data: seihai.PhasedTransitions, n_phases: int, quantile: float
+) -> np.ndarray | None:
+    """The gate's patience (seihai.phase_patience); None (no patience) at quantile 0."""
+    return None if quantile == 0 else seihai.phase_patience(data, n_phases, quantile)
+
+
+def return_rule(data: seihai.PhasedTransitions, n_phases: int, quantile: float) -> ReturnRule:
+    """The ReturnRule of the demos ``data`` at ``quantile``."""
+    return ReturnRule(
+        seihai.phase_patience(data, n_phases, quantile),
+        seihai.phase_changes(data, n_phases, quantile),
+    )
 
 
 def method_components(pipeline: Pipeline, method: str) -> list[tuple[Component, tuple[str, ...]]]:
@@ -1202,6 +1291,22 @@ def method_components(pipeline: Pipeline, method: str) -> list[tuple[Component, 
     component = BASELINES[method]
     budget = ("--total-steps", str(pipeline.choptree_frames())) if component is FLAT_SQIL else ()
     return [(component, budget)]
+
+
+def method_definition(method: str, args: argparse.Namespace) -> dict[str, str]:
+    """What ``method`` means in this run, for its results file: its HierarchySpec (or baseline
+    component) and the hand-over flags, and a hash of both, so that one name never hides two
+    compositions."""
+    spec = HIERARCHIES.get(method, BASELINES.get(method, method))
+    rules = {
+        "gate": args.gate,
+        "gate_patience": args.gate_patience,
+        "hand_over_confidence": args.hand_over_confidence,
+        "return_patience": args.return_patience,
+        "shield": args.shield,
+    }
+    definition = f"{spec!r} {rules!r}"
+    return {"definition": definition, "hash": seihai.hash_strings([definition])[:12]}
 
 
 def shielded(args: argparse.Namespace, method: str) -> bool:
@@ -1219,11 +1324,11 @@ def hierarchy_maker(
     """``make(shield=None)``: a fresh Hierarchy of ``spec`` (agents loaded anew) with this run's
     hand-over rules."""
     gated = args.gate and spec.gated
-    patience = (
-        gate_patience(pipeline, codebooks, scheduler_meta, len(spec.agents), args.gate_patience)
-        if gated
-        else None
-    )
+    bounded = spec.returns and args.return_patience > 0
+    data = scheduler_phases(pipeline, codebooks, scheduler_meta) if gated or bounded else None
+    n_phases = len(spec.agents)
+    patience = gate_patience(data, n_phases, args.gate_patience) if gated else None
+    returns = return_rule(data, n_phases, args.return_patience) if bounded else None
     confidence = args.hand_over_confidence if spec.confident else 0.0
 
     def make(shield: Any = None) -> Hierarchy:
@@ -1236,6 +1341,7 @@ def hierarchy_maker(
             spec.confident,
             spec.pinned,
             shield,
+            returns,
         )
 
     return make
@@ -1262,7 +1368,8 @@ def ensure_shield(
         ),
         "worlds": seihai.HIERARCHY_TRAINING_WORLDS + 10_000 * pipeline.seed,
         "max_steps": args.max_steps,
-        "hand_over": [args.gate, args.gate_patience, args.hand_over_confidence],
+        "hand_over": [args.gate, args.gate_patience, args.hand_over_confidence]
+        + ([args.return_patience] if spec.returns else []),
     }
     try:
         recorded = shield.load_rollouts(path)[1]
@@ -1410,9 +1517,7 @@ def run_jobs(
 def interquartile_mean(scores: np.ndarray) -> float:
     """The mean of the middle half of the scores (rliable's IQM: a quarter trimmed from each
     end)."""
-    scores = np.sort(np.asarray(scores, dtype=np.float64))
-    cut = int(0.25 * len(scores))
-    return float(scores[cut : len(scores) - cut].mean())
+    return float(scipy.stats.trim_mean(np.asarray(scores, dtype=np.float64), 0.25))
 
 
 def bootstrap_ci(
@@ -1423,7 +1528,8 @@ def bootstrap_ci(
 ) -> tuple[float, float]:
     """95% percentile interval of ``statistic`` (of the pooled episode scores) under a two-level
     bootstrap: resample the training seeds, then each drawn seed's episodes, so the interval holds
-    both the seed-to-seed and the world-to-world variation."""
+    both the seed-to-seed and the world-to-world variation (scipy.stats.bootstrap resamples one
+    level only)."""
     values = np.empty(samples)
     for b in range(samples):
         seeds = rng.integers(len(per_seed), size=len(per_seed))
@@ -1555,7 +1661,13 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
         for r in results.values()
         for stage in r.pop("stages")
     ]
+    env_kwargs = seed_pipeline(args, args.seeds[0]).codebooks().meta["env_kwargs"]
     result = {
+        "record": {
+            **seihai.run_record(args.threads),
+            "data": {"data_dir": str(args.data_dir), **env_kwargs},
+            "methods": {m: method_definition(m, args) for m in methods},
+        },
         "summary": summary,
         "per_seed": {str(k): v for k, v in per_seed.items()},
         "seeds": args.seeds,

@@ -4,7 +4,7 @@ to run.
 Each ObtainDiamond demo is split into phases at its division points (seihai.division_points, from
 the dense and sparse rewards, with the thresholds discretize.py learned), and every observation is
 labelled with its phase. A fully connected network (two hidden layers of 64) learns
-observation -> phase. Past the paper (issue #13), ``--phases 7`` splits the demos into seven: the
+observation -> phase. Past the paper, ``--phases 7`` splits the demos into seven: the
 paper's five, then CraftIronPickaxe once the learned iron threshold of iron ores is held and
 SearchDiamond once the iron pickaxe is made; ``--iron-threshold 1`` splits at the first iron ore
 instead, where the paper's RandomSearch turns fully random (run_hierarchy.py's "SEIHAI (paper)").
@@ -25,7 +25,7 @@ Past the paper, ``--ensemble K`` trains K such classifiers on the same demos, ea
 initialisation and minibatch order, and the scheduler averages their softmax (ensemble behaviour
 cloning, as SEIHAI's successor JueWu-MC uses for its policies). The agents meet inventories no
 demo holds, where one classifier can be sure of a wrong phase; its peers seldom agree with it
-(README, session 10). The first member is the ``--ensemble 1`` classifier of the same seed,
+(docs/findings.md). The first member is the ``--ensemble 1`` classifier of the same seed,
 weight for weight.
 
     python scheduler.py --data-dir data
@@ -187,8 +187,8 @@ def load_policy(
     """Load a trained scheduler; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what
     made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
-    # Schedulers from before issue #13 have the five phases and no "phases" flag, from before
-    # session 10 no "ensemble" flag.
+    # A file without a "phases" flag has the paper's five phases, one without "ensemble" one
+    # classifier.
     flags = meta["flags"]
     n_phases, k = flags.get("phases", len(seihai.PAPER_PHASES)), flags.get("ensemble", 1)
     model = make_model(flags["hidden"], n_phases, k).to(device)

@@ -1,4 +1,4 @@
-"""Search agents for the iron ore, the diamond, stone and logs (past the paper, issue #13): LarMI on
+"""Search agents for the iron ore, the diamond, stone and logs (past the paper): LarMI on
 a phase's own demos.
 
 The paper searches for iron ore (and, with the threshold at one, for everything after it) with
@@ -14,10 +14,10 @@ frames), on the demos of the phase it plays:
 * ``--phase SearchDiamond``: from the iron pickaxe to the end: equipping it, digging down to a
   diamond;
 * ``--phase DigStone``: the paper's DigStone phase (from the wooden pickaxe to the learned stone
-  threshold of cobblestones); since session 12 run_hierarchy's "SEIHAI (iron search)" plays it in
-  digstone.py's place;
+  threshold of cobblestones); run_hierarchy's extended hierarchies play it in digstone.py's
+  place;
 * ``--phase ChopTree``: the paper's ChopTree phase of the ObtainDiamond demos (to the learned log
-  threshold of logs); since session 13 "SEIHAI (iron search)" plays it in choptree.py's place.
+  threshold of logs); the extended hierarchies play it in choptree.py's place.
 
 Each step is labelled with its nearest action of discretize.py's 60-action codebook, and the network
 (DigStone's: three convs, two fully connected layers with a dueling last layer, on the grey pov, or

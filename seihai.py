@@ -23,7 +23,10 @@ import itertools
 import json
 import math
 import os
+import platform
 import random
+import subprocess
+import sys
 import time
 import zipfile
 import zlib
@@ -41,7 +44,7 @@ from mineworld import cli
 from mineworld.data import atomic_write
 from mineworld.items import REWARD_VALUES
 
-# The paper's five phases, then two past the paper (issue #13): smelting and crafting the iron
+# The paper's five phases, then two past the paper: smelting and crafting the iron
 # pickaxe once the learned iron threshold of iron ore is held, and the diamond search once the iron
 # pickaxe is made. Dividing a demo without an iron threshold gives the paper's five (RandomSearch to
 # the end).
@@ -70,7 +73,8 @@ assert REWARD_VALUES["furnace"] == STONE_TOOL
 
 # Evaluation worlds: env i of an evaluation plays the world seeded ``TUNING_WORLDS + i`` or
 # ``REPORTING_WORLDS + i``. Every default, flag value and ablation is chosen on the tuning worlds;
-# the README's headline figures come only from the reporting worlds, which no choice ever looked at.
+# the reporting worlds are development worlds too now; headline figures come from sweep_keys.py's
+# report protocol (fresh keys and worlds).
 # Training envs use small seeds (--seed + i).
 EVAL_WORLDS = {"tuning": 1_000_000, "reporting": 2_000_000}
 # The hierarchy's own training episodes (run_hierarchy.record_endings, for shield.py): training
@@ -423,6 +427,23 @@ def phase_patience(data: PhasedTransitions, n_phases: int, quantile: float) -> n
         if lengths.size:
             patience[phase] = int(np.ceil(np.quantile(lengths, quantile)))
     return patience
+
+
+def phase_changes(data: PhasedTransitions, n_phases: int, quantile: float) -> np.ndarray:
+    """(n_phases,) the ``quantile`` of how many times the observation vector changed in each phase,
+    over the demos that have it: how much a phase's agent gathers or crafts before the demos move
+    on (ChopTree: about the log threshold's logs). A phase no demo reaches gets the int64
+    maximum."""
+    changes = np.full(n_phases, np.iinfo(np.int64).max, dtype=np.int64)
+    for phase in range(n_phases):
+        mine = data.phase == phase
+        present = np.bincount(data.trajectory[mine], minlength=len(data.names)) > 0
+        counts = np.bincount(
+            data.trajectory[mine], weights=data.changed[mine], minlength=len(data.names)
+        )[present]
+        if counts.size:
+            changes[phase] = max(1, int(np.ceil(np.quantile(counts, quantile))))
+    return changes
 
 
 def inventory_changed(obs_vector: np.ndarray, next_obs_vector: np.ndarray) -> np.ndarray:
@@ -1036,7 +1057,7 @@ class Codebooks:
         the agents past the paper record it."""
         if "iron_threshold" not in self.meta:
             raise ArtifactMismatchError(
-                "these codebooks predate the iron threshold (issue #13); rerun `python "
+                "these codebooks record no iron threshold; rerun `python "
                 "discretize.py` (the same data gives the same centroids and fingerprint, so no "
                 "other artifact is rebuilt)"
             )
@@ -1222,6 +1243,60 @@ def load_artifact(
             f"{path} lacks {missing}: an older {meta.get('script')} made it; rerun it"
         )
     return blob["payload"], meta
+
+
+def cpu_model() -> str:
+    """lscpu's "Model name" (platform.processor() where there is no lscpu)."""
+    try:
+        lines = subprocess.run(
+            ["lscpu"], capture_output=True, text=True, check=True
+        ).stdout.splitlines()
+    except (OSError, subprocess.CalledProcessError):
+        return platform.processor() or "unknown"
+    return next(
+        (line.split(":", 1)[1].strip() for line in lines if line.startswith("Model name")),
+        "unknown",
+    )
+
+
+def git_commit() -> str:
+    """The project's commit, with ``+changes`` where tracked files differ from it ("unknown"
+    outside a git checkout)."""
+    here = str(Path(__file__).resolve().parent)
+    try:
+        commit = subprocess.run(
+            ["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", here, "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return commit + ("+changes" if dirty else "")
+
+
+def run_record(threads: int) -> dict[str, Any]:
+    """What a results file records of its run: the commit, the full command, the CPU model, the
+    torch threads and the package versions."""
+    import sklearn  # only for its version
+
+    return {
+        "commit": git_commit(),
+        "command": " ".join([os.path.basename(sys.executable), *sys.argv]),
+        "cpu_model": cpu_model(),
+        "nproc": os.cpu_count(),
+        "threads": threads,
+        "versions": {
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "numpy": np.__version__,
+            "gymnasium": gymnasium.__version__,
+            "scikit-learn": sklearn.__version__,
+        },
+    }
 
 
 def provenance(

@@ -1,10 +1,10 @@
 """A learned shield: which actions end an episode without reward, learned from the hierarchy's own
-episodes (past the paper, issue #13).
+episodes (past the paper).
 
 The paper's agents learn only from demonstrations, and the demonstrators never die. In mineworld an
 episode ends early where the agent walks into lava (MineRL's episodes end at death too), and the
 search agents past the paper, which roam the deep stone where the lava is, lose about a third of
-their episodes that way (README, session 13). Nothing in the demos says which steps are fatal; the
+their episodes that way (docs/findings.md). Nothing in the demos says which steps are fatal; the
 hierarchy's own episodes do: every episode that ends before its step limit without being paid ends
 on a fatal action.
 
@@ -72,8 +72,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=cli.fraction,
         default=0.9,
         help="the shield replaces an action whose probability of ending the episode is above this "
-        "(0.9: chosen on the tuning worlds, where 0.5 replaced six times as many actions and lost "
-        "more score than the deaths it saved; README, session 14)",
+        "(default 0.9)",
     )
     parser.add_argument(
         "--channels",

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import json
-import os
 import subprocess
 import sys
 import time
@@ -30,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.stats
 
 import run_hierarchy
 import seihai
@@ -301,11 +301,13 @@ def load_runs(args: argparse.Namespace, keys: list[KeyTriple]) -> list[dict[str,
 
 
 def mean_ci(scores: np.ndarray, samples: int = 2000, seed: int = 0) -> tuple[float, float]:
-    """95% bootstrap interval of the mean over one run's episodes."""
-    rng = np.random.default_rng(seed)
-    means = scores[rng.integers(len(scores), size=(samples, len(scores)))].mean(axis=1)
-    low, high = np.percentile(means, [2.5, 97.5])
-    return float(low), float(high)
+    """95% percentile bootstrap interval of the mean over one run's episodes."""
+    if np.ptp(scores) == 0:  # every episode alike: nothing to resample
+        return float(scores[0]), float(scores[0])
+    interval = scipy.stats.bootstrap(
+        (scores,), np.mean, n_resamples=samples, method="percentile", rng=seed
+    ).confidence_interval
+    return float(interval.low), float(interval.high)
 
 
 def robustness(runs: list[dict[str, Any]], default_key: str = "default") -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""Past the paper (issue #13): the seven-phase split, the learned iron threshold, the phase starts'
+"""Past the paper: the seven-phase split, the learned iron threshold, the phase starts'
 arithmetic, the CraftIronPickaxe and search agents, and the paper-faithful hierarchy's Table 3."""
 
 import numpy as np
@@ -429,3 +429,87 @@ def test_search_ore_before_goal_keeps_the_steps_that_lead_to_an_ore(workdir, tin
             [(0 <= ores - s).any() and (ores - s)[ores - s >= 0].min() <= 5 for s in steps]
         ]
         assert (near["trajectory"] == i).sum() == len(kept)
+
+
+class _Script:
+    """A scheduler that picks ``phases[t]`` at its t-th call, for every env."""
+
+    def __init__(self, phases: list[int]):
+        self.phases, self.t = phases, 0
+
+    def predict(self, obs):
+        self.t += 1
+        return np.full(len(obs["vector"]), self.phases[self.t - 1])
+
+
+def test_a_step_back_lasts_the_demos_measure_of_the_phase_then_the_env_goes_back_on():
+    agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
+    rows = np.arange(2)
+    # ChopTree: 3 steps or 2 vector changes; CraftWoodenPickaxe: 2 steps
+    rule = rh.ReturnRule(steps=np.array([3, 2, 9, 9, 9]), changes=np.array([2, 9, 9, 9, 9]))
+    # the scheduler wants ChopTree after one step of CraftWoodenPickaxe, for good
+    scheduler = _Script([0, 1] + [0] * 10)
+    hierarchy = rh.Hierarchy(scheduler, agents, returns=rule)
+    vectors = np.zeros((12, 2, 64), np.float32)
+    vectors[4:, 1, 0] = 1.0  # env 1's vector changes twice while it is back in ChopTree
+    vectors[5:, 1, 1] = 1.0
+    acted = []
+    for t in range(8):
+        obs = {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": vectors[t]}
+        acted.append(hierarchy.act(obs, np.full(2, t == 0), rows)[:, 0].astype(int).tolist())
+    # env 0: back to ChopTree at t=2 for its 3 steps, then CraftWoodenPickaxe held for 2 steps,
+    # then back again; env 1 goes back on after its second change (seen at t=5)
+    assert [a[0] for a in acted] == [0, 1, 0, 0, 0, 1, 1, 0]
+    assert [a[1] for a in acted] == [0, 1, 0, 0, 0, 1, 1, 0]
+    # without the rule the env stays back for good
+    unbounded = rh.Hierarchy(_Script([0, 1] + [0] * 10), agents)
+    plays = [
+        unbounded.act({"pov": vectors[t], "vector": vectors[t]}, np.full(2, t == 0), rows)[0, 0]
+        for t in range(8)
+    ]
+    assert plays == [0, 1, 0, 0, 0, 0, 0, 0]
+
+
+def test_a_step_back_ends_on_the_phases_vector_changes_before_its_steps():
+    agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
+    rows = np.arange(2)
+    rule = rh.ReturnRule(steps=np.array([50, 4, 9, 9, 9]), changes=np.array([2, 9, 9, 9, 9]))
+    hierarchy = rh.Hierarchy(_Script([0, 1] + [0] * 10), agents, returns=rule)
+    vectors = np.zeros((8, 2, 64), np.float32)
+    vectors[3:, 1, 0] = 1.0  # env 1 changes its vector at t=3 and t=4, env 0 never
+    vectors[4:, 1, 1] = 1.0
+    acted = [
+        hierarchy.act(
+            {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": vectors[t]},
+            np.full(2, t == 0),
+            rows,
+        )[:, 0]
+        .astype(int)
+        .tolist()
+        for t in range(8)
+    ]
+    assert [a[0] for a in acted] == [0, 1, 0, 0, 0, 0, 0, 0]  # its 50 steps are not spent
+    assert [a[1] for a in acted] == [0, 1, 0, 0, 1, 1, 1, 1]  # two changes: back on, held 4
+    # a new episode forgets the furthest phase
+    again = hierarchy.act(
+        {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": vectors[0]},
+        np.array([False, True]),
+        rows,
+    )
+    assert again[1, 0] == 0
+
+
+def test_phase_changes_count_the_vector_changes_in_each_phase_of_each_demo():
+    data = seihai.PhasedTransitions(
+        obs_vector=np.zeros((7, 64), np.float32),
+        action_vector=np.zeros((7, 64), np.float32),
+        next_obs_vector=np.zeros((7, 64), np.float32),
+        trajectory=np.array([0, 0, 0, 0, 1, 1, 1]),
+        step=np.array([0, 1, 2, 3, 0, 1, 2]),
+        phase=np.array([0, 0, 0, 1, 0, 1, 1]),
+        changed=np.array([True, False, True, True, True, True, True]),
+        names=["a", "b"],
+        points={},
+    )
+    assert seihai.phase_changes(data, 3, 1.0).tolist() == [2, 2, np.iinfo(np.int64).max]
+    assert seihai.phase_changes(data, 3, 0.0).tolist() == [1, 1, np.iinfo(np.int64).max]

@@ -1,7 +1,7 @@
 """The game's rules one by one, on small hand-edited scenes stepped through ``WorldBatch.step``.
 
 Expected numbers (recipe yields, reward values, episode lengths) are written out from the spec
-(issue #2) rather than read from ``mineworld.items``, so a wrong table fails here.
+rather than read from ``mineworld.items``, so a wrong table fails here.
 """
 
 from __future__ import annotations

@@ -146,14 +146,14 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         "flat_bc",
         "flat_bc_gru",
         "flat_sqil",
-        # SEIHAI (iron search)'s classifiers, five each (session 10)
+        # SEIHAI (iron search)'s classifiers, five each
         "scheduler_seven_ensemble",
         "craft_wooden_ensemble",
         "craft_stone_bc_ensemble",
-        # its DigStone (session 12) and ChopTree (session 13)
+        # its DigStone and ChopTree
         "search_stone",
         "search_log",
-        # its shield, fitted to its own episodes on training worlds (session 14)
+        # its shield, fitted to its own episodes on training worlds
         "record SEIHAI (iron search) (seed 1) on training worlds",
         "shield",
     } <= made
@@ -161,6 +161,13 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     assert len(trained) == len(set(trained))  # shared artifacts (the five agents) made once
     written = json.loads((tmp_path / "out.json").read_text())
     assert set(written["summary"]) == set(rh.METHODS) and list(written["per_seed"]) == ["1"]
+    # the file says what made it: commit, command, machine, packages, data and every definition
+    record = written["record"]
+    assert {"commit", "command", "cpu_model", "threads", "versions"} <= set(record)
+    assert record["versions"]["torch"] == rh.torch.__version__
+    assert {"obf_key", "texture_key"} <= set(record["data"])
+    hashes = {m: d["hash"] for m, d in record["methods"].items()}
+    assert set(hashes) == set(rh.METHODS) and len(set(hashes.values())) == len(hashes)
     for name in rh.METHODS:
         table = written["per_seed"]["1"][name]
         assert sum(r["episodes"] for r in table["rows"]) == table["episodes"] == 4
@@ -188,7 +195,7 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         assert summary["seed_means"] == [pytest.approx(np.mean(scores))]
         assert summary["ci95"][0] <= summary["mean"] <= summary["ci95"][1]
     seihai_frames = written["per_seed"]["1"]["SEIHAI"]["env_frames"]
-    # every agent of SEIHAI (iron search) learns offline (session 13: its ChopTree is search_ore's);
+    # every agent of SEIHAI (iron search) learns offline (its ChopTree is search_ore's);
     # its env frames are its shield's rollouts, 8 episodes (--quick) of at most 100 steps
     iron_search = written["per_seed"]["1"]["SEIHAI (iron search)"]
     iron_search_frames = iron_search["env_frames"]
@@ -216,7 +223,7 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     shielded = rh.main(rh.parse_args(flags + ["--methods", "SEIHAI (iron search)", "--shield"]))
     assert [s["stage"] for s in shielded["stages"]] == ["evaluate SEIHAI (iron search) (seed 1)"]
     assert shielded["per_seed"]["1"]["SEIHAI (iron search)"]["scores"] == iron_search["scores"]
-    # without --shield (the default) it plays session 13's composition, on no env frames
+    # without --shield (the default) it plays its unshielded composition, on no env frames
     plain = rh.main(rh.parse_args(flags + ["--methods", "SEIHAI (iron search)"]))
     assert plain["per_seed"]["1"]["SEIHAI (iron search)"]["env_frames"]["total"] == 0
     if filming:
