@@ -1,7 +1,7 @@
 """Flat behaviour cloning baselines (no hierarchy): one policy for all of ObtainDiamond, cloned from
 every demo step.
 
-The baselines SEIHAI is measured against in ``run_hierarchy.py --compare`` (issue: an honest
+The baselines SEIHAI is measured against in ``run_hierarchy.py --compare`` (for an honest
 headline). A careful flat baseline must be able to play the whole task, so it acts over every
 phase's actions in one set (the 60 move/mine centroids of discretize.py plus both crafting phases'
 Dirichlet-process actions: ``--action-set flat``) and sees what SEIHAI's agents see together: the

@@ -162,6 +162,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--json", type=cli.output_file, default=None, help="also write the tables as JSON here"
     )
     parser.add_argument(
+        "--paired-with",
+        choices=run_hierarchy.METHODS,
+        default="SEIHAI",
+        help="the table pairs every other method with this one on the same worlds, where both were "
+        "played",
+    )
+    parser.add_argument(
         "--table-only",
         action="store_true",
         help="run nothing: print the table of the results already under --out",
@@ -310,14 +317,20 @@ def mean_ci(scores: np.ndarray, samples: int = 2000, seed: int = 0) -> tuple[flo
     return float(interval.low), float(interval.high)
 
 
-def robustness(runs: list[dict[str, Any]], default_key: str = "default") -> dict[str, Any]:
-    """Per method: every run's mean [CI], the worst run, how many runs collapsed (a mean under half
-    the method's median run), per milestone on how many runs its rate is at least 80% of the default
-    key's (mean over its seeds), and, paired on the same worlds, every run against the paper's
-    SEIHAI where both were played."""
+def robustness(
+    runs: list[dict[str, Any]],
+    methods: list[str],
+    paired_with: str = "SEIHAI",
+    default_key: str = "default",
+) -> dict[str, Any]:
+    """Per method of ``methods`` that has runs: every run's mean [CI], the worst run, how many runs
+    collapsed (a mean under half the method's median run), per milestone on how many runs its rate
+    is at least 80% of the default key's (mean over its seeds), and, paired on the same worlds,
+    every run against ``paired_with`` where both were played (how many are below it: the paired
+    interval under 0)."""
     table: dict[str, Any] = {}
     by = {(r["method"], r["key"], r["seed"]): r for r in runs}
-    for method in dict.fromkeys(r["method"] for r in runs):
+    for method in [m for m in methods if any(r["method"] == m for r in runs)]:
         mine = [r for r in runs if r["method"] == method]
         means = np.array([r["scores"].mean() for r in mine])
         median = float(np.median(means))
@@ -334,10 +347,10 @@ def robustness(runs: list[dict[str, Any]], default_key: str = "default") -> dict
                 "rates": r["rates"],
                 "collapsed": bool(m < 0.5 * median),
             }
-            paper = by.get(("SEIHAI", r["key"], r["seed"]))
-            if paper is not None and method != "SEIHAI":
-                diff = r["scores"] - paper["scores"]
-                row["minus_seihai"] = (float(diff.mean()), mean_ci(diff))
+            other = by.get((paired_with, r["key"], r["seed"]))
+            if other is not None and method != paired_with:
+                diff = r["scores"] - other["scores"]
+                row["paired"] = (float(diff.mean()), mean_ci(diff))
             rows.append(row)
         worst = rows[int(np.argmin(means))]
         table[method] = {
@@ -345,9 +358,8 @@ def robustness(runs: list[dict[str, Any]], default_key: str = "default") -> dict
             "mean_of_runs": float(means.mean()),
             "worst": {"key": worst["key"], "seed": worst["seed"], "mean": worst["mean"]},
             "collapsed": int(sum(row["collapsed"] for row in rows)),
-            "below_seihai": int(
-                sum(row["minus_seihai"][1][1] < 0 for row in rows if "minus_seihai" in row)
-            ),
+            "paired_with": paired_with,
+            "below_paired": int(sum(row["paired"][1][1] < 0 for row in rows if "paired" in row)),
             "default_rates": default_rates if defaults else None,
             "at_least_80_percent_of_default": {
                 g: int(sum(row["rates"][g] >= 0.8 * default_rates[g] for row in rows))
@@ -366,18 +378,18 @@ def format_robustness(table: dict[str, Any]) -> str:
         lines.append(
             f"{'key':12s}{'seed':>5s}{'mean [95% CI]':>26s}"
             + "".join(f"{g[:12]:>13s}" for g in goals)
-            + f"{'- SEIHAI [95% CI]':>28s}"
+            + f"{'- ' + t['paired_with'] + ' [95% CI]':>40s}"
         )
         for row in t["runs"]:
-            paired = row.get("minus_seihai")
+            paired = row.get("paired")
             lines.append(
                 f"{row['key']:12s}{row['seed']:5d}{row['mean']:9.2f} "
                 f"[{row['ci95'][0]:7.2f}, {row['ci95'][1]:7.2f}]"
                 + "".join(f"{100 * row['rates'][g]:12.1f}%" for g in goals)
                 + (
-                    f"{paired[0]:+10.2f} [{paired[1][0]:+7.2f}, {paired[1][1]:+7.2f}]"
+                    f"{paired[0]:+22.2f} [{paired[1][0]:+7.2f}, {paired[1][1]:+7.2f}]"
                     if paired
-                    else f"{'':28s}"
+                    else f"{'':40s}"
                 )
                 + ("  COLLAPSED" if row["collapsed"] else "")
             )
@@ -385,7 +397,7 @@ def format_robustness(table: dict[str, Any]) -> str:
             f"{len(t['runs'])} runs, mean of runs {t['mean_of_runs']:.2f}; worst "
             f"{t['worst']['key']} seed {t['worst']['seed']} ({t['worst']['mean']:.2f}); "
             f"{t['collapsed']} collapsed (mean under half the median run); "
-            f"{t['below_seihai']} below SEIHAI on the same worlds"
+            f"{t['below_paired']} below {t['paired_with']} on the same worlds"
         )
         if t["at_least_80_percent_of_default"]:
             lines.append(
@@ -408,7 +420,7 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
         )
     if not args.table_only:
         run_sweep(args, keys)
-    table = robustness(load_runs(args, keys))
+    table = robustness(load_runs(args, keys), args.methods, args.paired_with)
     print(format_robustness(table))
     print(f"\nwall time {time.time() - start:.0f}s")
     if args.json:

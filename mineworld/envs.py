@@ -134,6 +134,17 @@ class MineBatch:
         n = self.world.num_worlds
         if seed is None or isinstance(seed, (int, np.integer)):
             seed = [None if seed is None else int(seed) + i for i in range(n)]
+        if isinstance(seed, (str, bytes)) or not isinstance(seed, (Sequence, np.ndarray)):
+            raise TypeError(
+                f"reset(seed={seed!r}): a seed is an int, None or a list of one per env, not a "
+                f"{type(seed).__name__}"
+            )
+        for s in seed:
+            if s is not None and not isinstance(s, (int, np.integer)):
+                raise TypeError(
+                    f"reset(seed=[..., {s!r}, ...]): each env's seed is an int or None, not a "
+                    f"{type(s).__name__}"
+                )
         if len(seed) != n:
             raise ValueError(
                 f"reset(seed=[...]) needs one seed per env: {len(seed)} seeds for num_envs={n}"
@@ -282,6 +293,8 @@ class MineVectorEnv(VectorEnv):
         return self._obs, self._info()
 
     def step(self, actions: dict[str, Any]):
+        if self._obs is None:  # as the single env's OrderEnforcing does
+            raise gymnasium.error.ResetNeeded("step() before reset(): call reset(seed=...) first")
         check_action(actions, self.core.obfuscated, (self.num_envs,))
         core = self.core
         reward, terminated, truncated = core.world.step(core.raw_actions(actions))

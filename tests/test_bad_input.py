@@ -84,7 +84,7 @@ def test_every_numeric_flag_is_range_checked_and_every_flag_has_help(module):
     assert "--debug" in _parser(module)._option_string_actions
 
 
-BAD_FLAGS = [  # (module, flag, value, what the error shows): each the or one of its kind
+BAD_FLAGS = [  # (module, flag, value, what the error shows): each a reported one or one of its kind
     ("choptree", "--num-envs", "0"),
     ("choptree", "--train-frequency", "0"),
     ("choptree", "--frame-skip", "0"),

@@ -429,3 +429,16 @@ def test_pictures_write_png_reads_back(tmp_path):
     with image_module.open(tmp_path / "x.png") as png:
         assert png.format == "PNG" and np.array_equal(np.asarray(png), image)
     assert [p.name for p in tmp_path.iterdir()] == ["x.png"]  # no temp file left
+
+
+def test_the_vector_env_refuses_a_step_before_reset_and_a_seed_of_the_wrong_type():
+    envs = gymnasium.make_vec("mineworld/TreechopVectorObf-v0", num_envs=3)
+    with pytest.raises(gymnasium.error.ResetNeeded, match="before reset"):
+        envs.step({"vector": np.zeros((3, 64), np.float32)})
+    with pytest.raises(TypeError, match="'abc'.*not a str"):
+        envs.reset(seed="abc")
+    with pytest.raises(TypeError, match="1.5.*not a float"):
+        envs.reset(seed=[0, 1.5, 2])
+    obs, _ = envs.reset(seed=[0, 1, 2])
+    envs.step({"vector": np.zeros((3, 64), np.float32)})
+    envs.close()

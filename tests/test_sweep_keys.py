@@ -1,0 +1,86 @@
+"""sweep_keys.py: the key lists, the resumable (key, seed) jobs and the robustness table."""
+
+import json
+
+import numpy as np
+import pytest
+
+import sweep_keys
+
+
+def test_the_drawn_triples_follow_the_stated_rule():
+    drawn = sweep_keys.draw_keys(5, 3, "x")
+    again = sweep_keys.draw_keys(5, 3, "x")
+    assert drawn == again and [k.name for k in drawn] == ["x-1", "x-2", "x-3"]
+    rng = np.random.default_rng(5)
+    obf, texture, dataset = rng.integers(1, 2**31, size=3)
+    first = drawn[0]
+    assert (first.obf_key, first.texture_key, first.dataset_seed) == (obf, texture, dataset)
+    assert drawn[0].worlds == rng.integers(*sweep_keys.DRAWN_WORLDS)
+    # the development list: eight triples, the default and the other key among them, every one
+    # with worlds of its own and apart from the training worlds
+    keys = sweep_keys.DEV_KEYS
+    assert len(keys) >= 8 and len({k.name for k in keys}) == len(keys)
+    triples = [(k.obf_key, k.texture_key, k.dataset_seed) for k in keys]
+    assert triples[0] == (0, 0, 0) and triples[1] == (5, 3, 7)
+    starts = sorted(k.worlds for k in keys)
+    assert all(b - a >= 1000 for a, b in zip(starts, starts[1:]))
+
+
+def test_the_report_keys_are_fresh_and_refuse_the_development_seed():
+    report = sweep_keys.report_keys(20261221)
+    assert len(report) == sweep_keys.REPORT_KEYS
+
+    def triples(keys):
+        return {(k.obf_key, k.texture_key, k.dataset_seed) for k in keys}
+
+    assert not triples(sweep_keys.DEV_KEYS) & triples(report)
+    with pytest.raises(ValueError, match="development"):
+        sweep_keys.report_keys(sweep_keys.DEVELOPMENT_DRAW_SEED)
+    with pytest.raises(SystemExit):
+        sweep_keys.parse_args(["--keys", "report"])  # needs --report-seed
+
+
+def _result(method_scores: dict[str, list[float]], seed: int) -> dict:
+    per_method = {
+        method: {"scores": scores, "milestones": [12 if s > 100 else 5 for s in scores]}
+        for method, scores in method_scores.items()
+    }
+    return {"per_seed": {str(seed): per_method}}
+
+
+def test_jobs_run_once_and_the_table_finds_the_collapsed_run(tmp_path, monkeypatch):
+    keys = sweep_keys.draw_keys(3, 3, "t")
+    default = sweep_keys.KeyTriple("default", 0, 0, 0, 1)
+    monkeypatch.setattr(sweep_keys, "DEV_KEYS", (default, *keys))
+    monkeypatch.setattr(sweep_keys, "ensure_dataset", lambda key, out, workers: out / key.name)
+    ran = []
+
+    def fake_job(command, result):
+        key, seed = result.parent.name, int(result.stem.split("seed")[1])
+        ran.append((key, seed))
+        good = [300.0, 200.0, 100.0, 0.0] if key != "t-2" or seed != 2 else [11.0] * 4
+        result.parent.mkdir(parents=True, exist_ok=True)
+        result.write_text(
+            json.dumps(_result({"SEIHAI (extended)": good, "SEIHAI": [75.0] * 4}, seed))
+        )
+        return result, 1.0, 0
+
+    monkeypatch.setattr(sweep_keys, "run_job", fake_job)
+    argv = ["--out", str(tmp_path), "--methods", "SEIHAI (extended)", "SEIHAI", "--seeds", "1", "2"]
+    args = sweep_keys.parse_args(argv + ["--workers", "1"])
+    table = sweep_keys.main(args)
+    assert sorted(ran) == sorted((k, s) for k in ["default", "t-1", "t-2", "t-3"] for s in (1, 2))
+    extended = table["SEIHAI (extended)"]
+    assert extended["collapsed"] == 1
+    assert extended["worst"] == {"key": "t-2", "seed": 2, "mean": 11.0}
+    collapsed = [r for r in extended["runs"] if r["collapsed"]]
+    assert collapsed[0]["paired"][0] == 11.0 - 75.0 and extended["below_paired"] == 1
+    assert extended["at_least_80_percent_of_default"]["diamond"] == 7
+    # a second run finds every job done and runs nothing
+    ran.clear()
+    sweep_keys.main(sweep_keys.parse_args(argv + ["--workers", "1"]))
+    assert ran == []
+    # other flags are other jobs
+    sweep_keys.main(sweep_keys.parse_args(argv + ["--episodes", "7"]))
+    assert len(ran) == 8
