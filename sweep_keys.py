@@ -346,6 +346,7 @@ def robustness(
                 "ci95": mean_ci(r["scores"]),
                 "rates": r["rates"],
                 "collapsed": bool(m < 0.5 * median),
+                "agent_steps": r["agent_steps"],
             }
             other = by.get((paired_with, r["key"], r["seed"]))
             if other is not None and method != paired_with:
@@ -370,6 +371,14 @@ def robustness(
     return table
 
 
+def busiest(agent_steps: dict[str, int]) -> str:
+    """'  (most steps: <agent> <share>)' for a run's agent steps; empty without them."""
+    if not agent_steps:
+        return ""
+    agent = max(agent_steps, key=agent_steps.get)
+    return f"  (most steps: {agent} {100 * agent_steps[agent] / sum(agent_steps.values()):.0f}%)"
+
+
 def format_robustness(table: dict[str, Any]) -> str:
     goals = list(run_hierarchy.AGENT_GOALS.values())
     lines = []
@@ -392,6 +401,7 @@ def format_robustness(table: dict[str, Any]) -> str:
                     else f"{'':40s}"
                 )
                 + ("  COLLAPSED" if row["collapsed"] else "")
+                + busiest(row["agent_steps"])
             )
         lines.append(
             f"{len(t['runs'])} runs, mean of runs {t['mean_of_runs']:.2f}; worst "
@@ -425,7 +435,13 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     print(f"\nwall time {time.time() - start:.0f}s")
     if args.json:
         seihai.write_json(
-            args.json, {"keys": [asdict(k) for k in keys], "table": table, "args": vars(args)}
+            args.json,
+            {
+                "record": seihai.run_record(args.threads),
+                "keys": [asdict(k) for k in keys],
+                "table": table,
+                "args": vars(args),
+            },
         )
     return table
 

@@ -14,7 +14,8 @@ status 1; ``--debug`` or ``SEIHAI_DEBUG=1`` re-raises it with its traceback. Kno
 errors that describe bad input: ``ValueError`` (and so ``mineworld.data.DatasetError``, the artifact
 loaders' mismatch errors, JSON decode errors), ``OSError`` (missing files, a full disk, a path
 through a file), gymnasium's errors and a missing optional package. Anything else is a bug and keeps
-its traceback.
+its traceback. Ctrl-C prints one line saying that the finished files are kept and exits with 130,
+the shell's status for an interrupt.
 """
 
 from __future__ import annotations
@@ -164,6 +165,17 @@ def run(
     exit status 1, unless ``args.debug`` or $SEIHAI_DEBUG asks for the traceback."""
     try:
         return main(args)
+    except KeyboardInterrupt:
+        if debugging(args):
+            raise
+        # every dataset, checkpoint and results file is written to a temporary name and renamed
+        # when whole, so an interrupt leaves the finished files and no half-written one
+        print(
+            f"\n{prog or os.path.basename(sys.argv[0])}: interrupted; every file it finished is "
+            "kept, and none is left half-written (rerun the same command to go on)",
+            file=sys.stderr,
+        )
+        raise SystemExit(130) from None
     except KNOWN_FAILURES as error:
         if debugging(args):
             raise

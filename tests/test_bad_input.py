@@ -239,6 +239,17 @@ def test_a_known_failure_is_one_line_naming_the_file(capsys, monkeypatch):
         )
 
 
+def test_ctrl_c_is_one_line_and_exit_status_130(capsys, monkeypatch):
+    monkeypatch.delenv(cli.DEBUG_ENV, raising=False)
+    with pytest.raises(SystemExit) as stop:
+        cli.run(_fails(KeyboardInterrupt()), argparse.Namespace(debug=False), prog="tool.py")
+    err = capsys.readouterr().err.strip()
+    assert stop.value.code == 130 and err.count("\n") == 0
+    assert err.startswith("tool.py: interrupted;") and "kept" in err
+    with pytest.raises(KeyboardInterrupt):
+        cli.run(_fails(KeyboardInterrupt()), argparse.Namespace(debug=True))
+
+
 def test_debug_flag_or_env_var_keeps_the_traceback_and_bugs_always_do(monkeypatch):
     monkeypatch.delenv(cli.DEBUG_ENV, raising=False)
     with pytest.raises(data.DatasetError):

@@ -8,7 +8,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 # a work period or a tracker issue followed by its number, in prose or in a file name
-HISTORY = re.compile(r"\b[Ss]ession[s-]?\s*\d|\b[Ii]ssue\s*#?\s*\d|\bissue\d")
+HISTORY = re.compile(r"\b[Ss]ession[s-]?\s*\d|\b[Ii]ssue\s*#?\s*\d|\bissue\d|\(#\d+\)")
 
 
 def tracked_files() -> list[Path]:
@@ -39,3 +39,33 @@ def test_no_work_period_or_issue_number_is_named_in_the_project():
                 if HISTORY.search(line):
                     named.append(f"{relative}:{number}: {line.strip()[:80]}")
     assert not named, "\n".join(named[:20])
+
+
+def _anchor(heading: str) -> str:
+    """A code host's anchor of a Markdown heading: lower case, punctuation dropped, spaces to
+    hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def test_every_link_of_the_readme_and_the_docs_leads_somewhere():
+    pages = [ROOT / "README.md", *(ROOT / "docs").rglob("*.md")]
+    anchors = {
+        page: {
+            _anchor(line.lstrip("#"))
+            for line in page.read_text().splitlines()
+            if line.startswith("#")
+        }
+        for page in pages
+    }
+    broken = []
+    for page in pages:
+        for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):
+            if re.match(r"[a-z]+://", target):
+                continue
+            path, _, anchor = target.partition("#")
+            linked = (page.parent / path).resolve() if path else page
+            if not linked.exists():
+                broken.append(f"{page.relative_to(ROOT)}: {target} (no such file)")
+            elif anchor and linked.suffix == ".md" and anchor not in anchors.get(linked, set()):
+                broken.append(f"{page.relative_to(ROOT)}: {target} (no such heading)")
+    assert not broken, "\n".join(broken)
