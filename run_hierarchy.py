@@ -263,11 +263,13 @@ def format_table3(table: dict[str, Any]) -> str:
 @dataclass(frozen=True)
 class ReturnRule:
     """The demos' measure of each phase (each (n_phases,)), learned like the thresholds: ``steps``
-    its length and ``changes`` how often the observation vector changes in it, each the same
-    quantile over the demos (seihai.phase_patience, seihai.phase_changes)."""
+    its length, ``changes`` how often the observation vector changes in it and ``stalls`` its
+    longest run of steps without a change, each the same quantile over the demos
+    (seihai.phase_patience, seihai.phase_changes, seihai.phase_stalls)."""
 
     steps: np.ndarray
     changes: np.ndarray
+    stalls: np.ndarray  # each phase's longest run of steps without a vector change (phase_stalls)
 
 
 class Hierarchy:
@@ -306,13 +308,14 @@ class Hierarchy:
     expects to end the episode).
 
     ``returns`` (past the paper): the demos only ever move forward, so a step back (the scheduler
-    sending an env from the furthest phase it has played to an earlier one, e.g. back to ChopTree
-    for more logs) is a visit with the demos' measure of that phase: it ends once the env has spent
-    the phase's patience in it or changed its observation vector as often as the demos do there
-    (ReturnRule), and the env goes back to its furthest phase and stays there or beyond for that
-    phase's patience before the scheduler may send it back again. Without it, an inventory no
-    demo holds (a crafting table and fresh logs) can keep the scheduler sure of the earlier phase
-    for the rest of the episode."""
+    sending an env to an earlier phase, e.g. back to ChopTree for more logs) is what no demo shows,
+    and the ReturnRule holds it to the demos' measure of the phases. A step back waits until the
+    env's current phase has stalled: its observation vector unchanged for as long as the demos
+    ever go without a change there (a phase still gathering or crafting is not left). A visit to
+    an earlier phase than the env's furthest ends once the env has spent that phase's patience in
+    it or changed its vector as often as the demos do there, and the env goes back to its
+    furthest phase. Without it, an inventory no demo holds (a crafting table, sticks and a few
+    logs) can keep the scheduler sure of ChopTree for the rest of the episode."""
 
     def __init__(
         self,
@@ -348,13 +351,12 @@ class Hierarchy:
             opened=np.int64(0),
         )
         # with ``returns``: each env's furthest phase, its observation vector changes in its
-        # current phase, the vector it last acted on, and the steps it is still held at or past
-        # its furthest phase
+        # current phase, its steps since the vector last changed, and the vector it last acted on
         self.visits = seihai.EnvMemory(
             furthest=np.int64(-1),
             changes=np.int64(0),
+            stalled=np.int64(0),
             vector=np.zeros(64, np.float32),
-            held=np.int64(0),
         )
         # env steps each agent acted (diagnostic)
         self.phase_steps = np.zeros(len(agents), dtype=np.int64)
@@ -397,16 +399,20 @@ class Hierarchy:
         reset_mask: np.ndarray | None,
         env_ids: np.ndarray | None,
     ) -> np.ndarray:
-        """``phase`` with the ReturnRule applied: an env whose visit to an earlier phase than its
-        furthest has run its course goes back to the furthest and is held there or beyond."""
+        """``phase`` with the ReturnRule applied: a step back waits for the current phase to
+        stall, and a visit to an earlier phase than the env's furthest that has run its course
+        goes back to the furthest."""
         rule, visits = self.returns, self.visits
         _, fresh = visits.rows(len(rows), reset_mask, env_ids)
         current = self.memory["phase"][rows]
         changed = ~fresh & seihai.inventory_changed(visits["vector"][rows], vector)
         visits["vector"][rows] = vector
         visits["changes"][rows] += changed
-        furthest = visits["furthest"][rows]
+        visits["stalled"][rows] = np.where(changed, 0, visits["stalled"][rows] + 1)
         was = np.maximum(current, 0)
+        busy = (current >= 0) & (phase < current) & (visits["stalled"][rows] < rule.stalls[was])
+        phase = np.where(busy, current, phase)
+        furthest = visits["furthest"][rows]
         spent = (
             (current >= 0)
             & (current < furthest)
@@ -415,10 +421,7 @@ class Hierarchy:
                 | (visits["changes"][rows] >= rule.changes[was])
             )
         )
-        visits["held"][rows[spent]] = rule.steps[furthest[spent]]
-        held = visits["held"][rows] > 0
-        phase = np.where(held, np.maximum(phase, furthest), phase)
-        visits["held"][rows] = np.maximum(visits["held"][rows] - 1, 0)
+        phase = np.where(spent, np.maximum(phase, furthest), phase)
         visits["furthest"][rows] = np.maximum(furthest, phase)
         return phase
 
@@ -454,8 +457,8 @@ class Hierarchy:
         handed_over = phase != self.memory["phase"][rows]
         self.memory["steps"][rows] = np.where(handed_over, 1, self.memory["steps"][rows] + 1)
         if self.returns is not None:
-            changes = self.visits["changes"]
-            changes[rows] = np.where(handed_over, 0, changes[rows])
+            for counter in (self.visits["changes"], self.visits["stalled"]):
+                counter[rows] = np.where(handed_over, 0, counter[rows])
         action = np.zeros((len(phase), 64), dtype=np.float32)
         for p in np.unique(phase):
             mine = np.flatnonzero(phase == p)
@@ -820,8 +823,8 @@ HIERARCHIES = {
         seven_rows=True,
         films="hierarchy_iron_search",
     ),
-    # SEIHAI (iron search) with bounded returns (Hierarchy's ``returns``): a step back to an
-    # earlier phase lasts as long as the demos' measure of that phase, then the env goes back on.
+    # An ablation: SEIHAI (iron search) with bounded returns (Hierarchy's ``returns``), a step
+    # back to an earlier phase lasting as long as the demos' measure of that phase.
     "SEIHAI (extended)": HierarchySpec(
         IRON_SEARCH_AGENTS,
         SEVEN_SCHEDULER_ENSEMBLE,
@@ -1276,6 +1279,7 @@ def return_rule(data: seihai.PhasedTransitions, n_phases: int, quantile: float) 
     return ReturnRule(
         seihai.phase_patience(data, n_phases, quantile),
         seihai.phase_changes(data, n_phases, quantile),
+        seihai.phase_stalls(data, n_phases, quantile),
     )
 
 

@@ -446,6 +446,27 @@ def phase_changes(data: PhasedTransitions, n_phases: int, quantile: float) -> np
     return changes
 
 
+def phase_stalls(data: PhasedTransitions, n_phases: int, quantile: float) -> np.ndarray:
+    """(n_phases,) the ``quantile`` over the demos of each phase's longest run of steps without an
+    observation vector change: how long a demonstrator goes on in a phase without gathering or
+    crafting anything. A phase no demo reaches gets the int64 maximum."""
+    longest: list[list[int]] = [[] for _ in range(n_phases)]
+    for trajectory in range(len(data.names)):
+        mine = data.trajectory == trajectory
+        phases, changed = data.phase[mine], data.changed[mine]
+        for phase in np.unique(phases):
+            unchanged = ~changed[phases == phase]
+            # lengths of the runs of consecutive unchanged steps
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], unchanged.astype(np.int8), [0]])))
+            runs = edges[1::2] - edges[::2]
+            longest[phase].append(int(runs.max(initial=0)))
+    stalls = np.full(n_phases, np.iinfo(np.int64).max, dtype=np.int64)
+    for phase, values in enumerate(longest):
+        if values:
+            stalls[phase] = max(1, int(np.ceil(np.quantile(values, quantile))))
+    return stalls
+
+
 def inventory_changed(obs_vector: np.ndarray, next_obs_vector: np.ndarray) -> np.ndarray:
     """(T,) whether the observation vector changed between t and t+1 (the paper's inventory-changing
     set)."""

@@ -442,59 +442,60 @@ class _Script:
         return np.full(len(obs["vector"]), self.phases[self.t - 1])
 
 
-def test_a_step_back_lasts_the_demos_measure_of_the_phase_then_the_env_goes_back_on():
-    agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
-    rows = np.arange(2)
-    # ChopTree: 3 steps or 2 vector changes; CraftWoodenPickaxe: 2 steps
-    rule = rh.ReturnRule(steps=np.array([3, 2, 9, 9, 9]), changes=np.array([2, 9, 9, 9, 9]))
-    # the scheduler wants ChopTree after one step of CraftWoodenPickaxe, for good
-    scheduler = _Script([0, 1] + [0] * 10)
-    hierarchy = rh.Hierarchy(scheduler, agents, returns=rule)
-    vectors = np.zeros((12, 2, 64), np.float32)
-    vectors[4:, 1, 0] = 1.0  # env 1's vector changes twice while it is back in ChopTree
-    vectors[5:, 1, 1] = 1.0
-    acted = []
-    for t in range(8):
-        obs = {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": vectors[t]}
-        acted.append(hierarchy.act(obs, np.full(2, t == 0), rows)[:, 0].astype(int).tolist())
-    # env 0: back to ChopTree at t=2 for its 3 steps, then CraftWoodenPickaxe held for 2 steps,
-    # then back again; env 1 goes back on after its second change (seen at t=5)
-    assert [a[0] for a in acted] == [0, 1, 0, 0, 0, 1, 1, 0]
-    assert [a[1] for a in acted] == [0, 1, 0, 0, 0, 1, 1, 0]
-    # without the rule the env stays back for good
-    unbounded = rh.Hierarchy(_Script([0, 1] + [0] * 10), agents)
-    plays = [
-        unbounded.act({"pov": vectors[t], "vector": vectors[t]}, np.full(2, t == 0), rows)[0, 0]
-        for t in range(8)
-    ]
-    assert plays == [0, 1, 0, 0, 0, 0, 0, 0]
-
-
-def test_a_step_back_ends_on_the_phases_vector_changes_before_its_steps():
-    agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
-    rows = np.arange(2)
-    rule = rh.ReturnRule(steps=np.array([50, 4, 9, 9, 9]), changes=np.array([2, 9, 9, 9, 9]))
-    hierarchy = rh.Hierarchy(_Script([0, 1] + [0] * 10), agents, returns=rule)
-    vectors = np.zeros((8, 2, 64), np.float32)
-    vectors[3:, 1, 0] = 1.0  # env 1 changes its vector at t=3 and t=4, env 0 never
-    vectors[4:, 1, 1] = 1.0
-    acted = [
+def _play(hierarchy, vectors, steps):
+    """Each step's acting phase of the two envs of ``vectors`` (steps, 2, 64)."""
+    return [
         hierarchy.act(
             {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": vectors[t]},
             np.full(2, t == 0),
-            rows,
+            np.arange(2),
         )[:, 0]
         .astype(int)
         .tolist()
-        for t in range(8)
+        for t in range(steps)
     ]
-    assert [a[0] for a in acted] == [0, 1, 0, 0, 0, 0, 0, 0]  # its 50 steps are not spent
-    assert [a[1] for a in acted] == [0, 1, 0, 0, 1, 1, 1, 1]  # two changes: back on, held 4
+
+
+def test_a_step_back_waits_until_the_current_phase_stalls():
+    agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
+    big = np.full(5, 99)
+    rule = rh.ReturnRule(steps=big, changes=big, stalls=np.array([9, 2, 9, 9, 9]))
+    # the scheduler wants ChopTree again after one step of CraftWoodenPickaxe
+    hierarchy = rh.Hierarchy(_Script([0, 1] + [0] * 10), agents, returns=rule)
+    vectors = np.zeros((8, 2, 64), np.float32)
+    vectors[2:, 1, 0] = 1.0  # env 1 goes on changing its vector at t=2 and t=3
+    vectors[3:, 1, 1] = 1.0
+    acted = _play(hierarchy, vectors, 8)
+    # env 0 stalls for 2 steps in CraftWoodenPickaxe, then goes back; env 1 is still crafting
+    assert [a[0] for a in acted] == [0, 1, 1, 0, 0, 0, 0, 0]
+    assert [a[1] for a in acted] == [0, 1, 1, 1, 1, 0, 0, 0]
+    # without the rule the env goes back at once, and stays back for good
+    unbounded = _play(rh.Hierarchy(_Script([0, 1] + [0] * 10), agents), vectors, 8)
+    assert [a[0] for a in unbounded] == [0, 1, 0, 0, 0, 0, 0, 0]
+
+
+def test_a_visit_back_lasts_the_demos_measure_of_the_phase_then_the_env_goes_back_on():
+    agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
+    # ChopTree: 3 steps or 2 vector changes; every phase stalls after one unchanged step
+    rule = rh.ReturnRule(
+        steps=np.array([3, 99, 99, 99, 99]),
+        changes=np.array([2, 99, 99, 99, 99]),
+        stalls=np.ones(5, dtype=np.int64),
+    )
+    hierarchy = rh.Hierarchy(_Script([0, 1] + [0] * 10), agents, returns=rule)
+    vectors = np.zeros((8, 2, 64), np.float32)
+    vectors[3:, 1, 0] = 1.0  # env 1 changes its vector at t=3 and t=4, back in ChopTree
+    vectors[4:, 1, 1] = 1.0
+    acted = _play(hierarchy, vectors, 8)
+    # env 0 spends ChopTree's 3 steps back, then goes on; stalled again, it goes back once more
+    assert [a[0] for a in acted] == [0, 1, 0, 0, 0, 1, 0, 0]
+    # env 1 goes on after its second change
+    assert [a[1] for a in acted] == [0, 1, 0, 0, 1, 0, 0, 0]
     # a new episode forgets the furthest phase
     again = hierarchy.act(
         {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": vectors[0]},
         np.array([False, True]),
-        rows,
+        np.arange(2),
     )
     assert again[1, 0] == 0
 
@@ -513,3 +514,20 @@ def test_phase_changes_count_the_vector_changes_in_each_phase_of_each_demo():
     )
     assert seihai.phase_changes(data, 3, 1.0).tolist() == [2, 2, np.iinfo(np.int64).max]
     assert seihai.phase_changes(data, 3, 0.0).tolist() == [1, 1, np.iinfo(np.int64).max]
+
+
+def test_phase_stalls_are_the_longest_unchanged_runs_of_each_phase():
+    data = seihai.PhasedTransitions(
+        obs_vector=np.zeros((9, 64), np.float32),
+        action_vector=np.zeros((9, 64), np.float32),
+        next_obs_vector=np.zeros((9, 64), np.float32),
+        trajectory=np.array([0, 0, 0, 0, 0, 1, 1, 1, 1]),
+        step=np.array([0, 1, 2, 3, 4, 0, 1, 2, 3]),
+        phase=np.array([0, 0, 0, 0, 1, 0, 0, 1, 1]),
+        changed=np.array([False, False, True, False, True, True, True, False, False]),
+        names=["a", "b"],
+        points={},
+    )
+    # demo a: ChopTree runs 2 and 1, CraftWoodenPickaxe 0 (at least 1); demo b: 0, then 2
+    assert seihai.phase_stalls(data, 3, 1.0).tolist() == [2, 2, np.iinfo(np.int64).max]
+    assert seihai.phase_stalls(data, 3, 0.0).tolist() == [1, 1, np.iinfo(np.int64).max]
