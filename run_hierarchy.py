@@ -1612,7 +1612,7 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     for seed in args.seeds:  # the dataset, then each seed's codebooks: every job builds on them
         pipeline = seed_pipeline(args, seed)
         pipeline.ensure_dataset()
-        pipeline.codebooks()
+        codebooks = pipeline.codebooks()
         setup += pipeline.stages
     methods = (
         tuple(m for m in METHODS if m in args.methods)
@@ -1665,11 +1665,10 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
         for r in results.values()
         for stage in r.pop("stages")
     ]
-    env_kwargs = seed_pipeline(args, args.seeds[0]).codebooks().meta["env_kwargs"]
     result = {
         "record": {
             **seihai.run_record(args.threads),
-            "data": {"data_dir": str(args.data_dir), **env_kwargs},
+            "data": {"data_dir": str(args.data_dir), **codebooks.meta["env_kwargs"]},
             "methods": {m: method_definition(m, args) for m in methods},
         },
         "summary": summary,

@@ -5,6 +5,7 @@ reuses them."""
 import importlib.util
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -373,7 +374,9 @@ def test_each_seed_is_trained_in_one_job_before_any_evaluation(monkeypatch, tmp_
 
     monkeypatch.setattr(rh, "run_jobs", record)
     monkeypatch.setattr(rh.Pipeline, "ensure_dataset", lambda self: None)
-    monkeypatch.setattr(rh.Pipeline, "codebooks", lambda self: None)
+    monkeypatch.setattr(
+        rh.Pipeline, "codebooks", lambda self: SimpleNamespace(meta={"env_kwargs": {}})
+    )
     monkeypatch.setattr(rh, "summarize", lambda per_seed, samples: {})
     monkeypatch.setattr(rh, "format_summary", lambda summary, seeds: "")
     methods = ["SEIHAI (gated)", "random"]
