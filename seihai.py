@@ -30,7 +30,7 @@ import sys
 import time
 import zipfile
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -414,19 +414,40 @@ class PhasedTransitions:
     points: dict[str, list[int]]  # each demo's division points
 
 
+def _phase_quantiles(
+    data: PhasedTransitions,
+    n_phases: int,
+    quantile: float,
+    measure: Callable[[np.ndarray], int],
+    at_least: int = 0,
+) -> np.ndarray:
+    """(n_phases,) the ``quantile``, over the demos that reach each phase, of ``measure`` of that
+    demo's steps in the phase (given their ``changed`` flags, in order), rounded up and at least
+    ``at_least``; the int64 maximum for a phase no demo reaches."""
+    quantiles = np.full(n_phases, np.iinfo(np.int64).max, dtype=np.int64)
+    for phase in range(n_phases):
+        mine = np.flatnonzero(data.phase == phase)
+        if not mine.size:
+            continue
+        mine = mine[np.argsort(data.trajectory[mine], kind="stable")]  # each demo's steps in order
+        starts = np.flatnonzero(np.diff(data.trajectory[mine])) + 1
+        values = [measure(changed) for changed in np.split(data.changed[mine], starts)]
+        quantiles[phase] = max(at_least, int(np.ceil(np.quantile(values, quantile))))
+    return quantiles
+
+
+def _longest_unchanged_run(changed: np.ndarray) -> int:
+    """The most consecutive steps without an observation vector change."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], (~changed).astype(np.int8), [0]])))
+    return int((edges[1::2] - edges[::2]).max(initial=0))
+
+
 def phase_patience(data: PhasedTransitions, n_phases: int, quantile: float) -> np.ndarray:
     """(n_phases,) steps: the ``quantile`` of each phase's length over the demos that have it (the
     demos' pace, learned like the thresholds). run_hierarchy's gate lets an env that has spent this
     long in a phase move on without the phase's reward event; a phase no demo reaches gets no
     patience (the int64 maximum: only its event opens the gate)."""
-    patience = np.full(n_phases, np.iinfo(np.int64).max, dtype=np.int64)
-    for phase in range(n_phases):
-        mine = data.phase == phase
-        lengths = np.bincount(data.trajectory[mine], minlength=len(data.names))
-        lengths = lengths[lengths > 0]
-        if lengths.size:
-            patience[phase] = int(np.ceil(np.quantile(lengths, quantile)))
-    return patience
+    return _phase_quantiles(data, n_phases, quantile, len)
 
 
 def phase_changes(data: PhasedTransitions, n_phases: int, quantile: float) -> np.ndarray:
@@ -434,37 +455,14 @@ def phase_changes(data: PhasedTransitions, n_phases: int, quantile: float) -> np
     over the demos that have it: how much a phase's agent gathers or crafts before the demos move
     on (ChopTree: about the log threshold's logs). A phase no demo reaches gets the int64
     maximum."""
-    changes = np.full(n_phases, np.iinfo(np.int64).max, dtype=np.int64)
-    for phase in range(n_phases):
-        mine = data.phase == phase
-        present = np.bincount(data.trajectory[mine], minlength=len(data.names)) > 0
-        counts = np.bincount(
-            data.trajectory[mine], weights=data.changed[mine], minlength=len(data.names)
-        )[present]
-        if counts.size:
-            changes[phase] = max(1, int(np.ceil(np.quantile(counts, quantile))))
-    return changes
+    return _phase_quantiles(data, n_phases, quantile, lambda changed: int(changed.sum()), 1)
 
 
 def phase_stalls(data: PhasedTransitions, n_phases: int, quantile: float) -> np.ndarray:
     """(n_phases,) the ``quantile`` over the demos of each phase's longest run of steps without an
     observation vector change: how long a demonstrator goes on in a phase without gathering or
     crafting anything. A phase no demo reaches gets the int64 maximum."""
-    longest: list[list[int]] = [[] for _ in range(n_phases)]
-    for trajectory in range(len(data.names)):
-        mine = data.trajectory == trajectory
-        phases, changed = data.phase[mine], data.changed[mine]
-        for phase in np.unique(phases):
-            unchanged = ~changed[phases == phase]
-            # lengths of the runs of consecutive unchanged steps
-            edges = np.flatnonzero(np.diff(np.concatenate([[0], unchanged.astype(np.int8), [0]])))
-            runs = edges[1::2] - edges[::2]
-            longest[phase].append(int(runs.max(initial=0)))
-    stalls = np.full(n_phases, np.iinfo(np.int64).max, dtype=np.int64)
-    for phase, values in enumerate(longest):
-        if values:
-            stalls[phase] = max(1, int(np.ceil(np.quantile(values, quantile))))
-    return stalls
+    return _phase_quantiles(data, n_phases, quantile, _longest_unchanged_run, 1)
 
 
 def inventory_changed(obs_vector: np.ndarray, next_obs_vector: np.ndarray) -> np.ndarray:

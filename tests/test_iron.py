@@ -498,36 +498,3 @@ def test_a_visit_back_lasts_the_demos_measure_of_the_phase_then_the_env_goes_bac
         np.arange(2),
     )
     assert again[1, 0] == 0
-
-
-def test_phase_changes_count_the_vector_changes_in_each_phase_of_each_demo():
-    data = seihai.PhasedTransitions(
-        obs_vector=np.zeros((7, 64), np.float32),
-        action_vector=np.zeros((7, 64), np.float32),
-        next_obs_vector=np.zeros((7, 64), np.float32),
-        trajectory=np.array([0, 0, 0, 0, 1, 1, 1]),
-        step=np.array([0, 1, 2, 3, 0, 1, 2]),
-        phase=np.array([0, 0, 0, 1, 0, 1, 1]),
-        changed=np.array([True, False, True, True, True, True, True]),
-        names=["a", "b"],
-        points={},
-    )
-    assert seihai.phase_changes(data, 3, 1.0).tolist() == [2, 2, np.iinfo(np.int64).max]
-    assert seihai.phase_changes(data, 3, 0.0).tolist() == [1, 1, np.iinfo(np.int64).max]
-
-
-def test_phase_stalls_are_the_longest_unchanged_runs_of_each_phase():
-    data = seihai.PhasedTransitions(
-        obs_vector=np.zeros((9, 64), np.float32),
-        action_vector=np.zeros((9, 64), np.float32),
-        next_obs_vector=np.zeros((9, 64), np.float32),
-        trajectory=np.array([0, 0, 0, 0, 0, 1, 1, 1, 1]),
-        step=np.array([0, 1, 2, 3, 4, 0, 1, 2, 3]),
-        phase=np.array([0, 0, 0, 0, 1, 0, 0, 1, 1]),
-        changed=np.array([False, False, True, False, True, True, True, False, False]),
-        names=["a", "b"],
-        points={},
-    )
-    # demo a: ChopTree runs 2 and 1, CraftWoodenPickaxe 0 (at least 1); demo b: 0, then 2
-    assert seihai.phase_stalls(data, 3, 1.0).tolist() == [2, 2, np.iinfo(np.int64).max]
-    assert seihai.phase_stalls(data, 3, 0.0).tolist() == [1, 1, np.iinfo(np.int64).max]

@@ -310,19 +310,46 @@ def test_goal_success_rates_count_every_goal_in_one_rollout_and_stop_when_all_ar
     assert rates["env_steps"] == 3 + 3 + 2 + 2 + 1 and rates["batched_steps"] == 5
 
 
-def test_phase_patience_is_a_quantile_of_the_demos_phase_lengths():
-    # demo 0: phases 0, 0, 1; demo 1: phases 0, 1, 1, 1; no demo reaches phase 2
-    data = seihai.PhasedTransitions(
-        obs_vector=np.zeros((7, 64), np.float32),
-        action_vector=np.zeros((7, 64), np.float32),
-        next_obs_vector=np.zeros((7, 64), np.float32),
-        trajectory=np.array([0, 0, 0, 1, 1, 1, 1]),
-        step=np.array([0, 1, 2, 0, 1, 2, 3]),
-        phase=np.array([0, 0, 1, 0, 1, 1, 1]),
-        changed=np.zeros(7, bool),
+def _phased(
+    trajectory: list[int], phase: list[int], changed: list[bool]
+) -> seihai.PhasedTransitions:
+    """Demo transitions of two demos, "a" and "b", with these phases and vector changes."""
+    n, trajectory = len(trajectory), np.array(trajectory)
+    return seihai.PhasedTransitions(
+        obs_vector=np.zeros((n, 64), np.float32),
+        action_vector=np.zeros((n, 64), np.float32),
+        next_obs_vector=np.zeros((n, 64), np.float32),
+        trajectory=trajectory,
+        step=np.concatenate([np.arange((trajectory == t).sum()) for t in (0, 1)]),
+        phase=np.array(phase),
+        changed=np.array(changed),
         names=["a", "b"],
         points={},
     )
+
+
+def test_phase_patience_is_a_quantile_of_the_demos_phase_lengths():
+    # demo 0: phases 0, 0, 1; demo 1: phases 0, 1, 1, 1; no demo reaches phase 2
+    data = _phased([0, 0, 0, 1, 1, 1, 1], [0, 0, 1, 0, 1, 1, 1], [False] * 7)
     never = np.iinfo(np.int64).max  # no demo reaches phase 2: only its reward opens its gate
     assert seihai.phase_patience(data, 3, 1.0).tolist() == [2, 3, never]
     assert seihai.phase_patience(data, 3, 0.0).tolist() == [1, 1, never]
+
+
+def test_phase_changes_count_the_vector_changes_in_each_phase_of_each_demo():
+    data = _phased(
+        [0, 0, 0, 0, 1, 1, 1], [0, 0, 0, 1, 0, 1, 1], [True, False, True, True, True, True, True]
+    )
+    assert seihai.phase_changes(data, 3, 1.0).tolist() == [2, 2, np.iinfo(np.int64).max]
+    assert seihai.phase_changes(data, 3, 0.0).tolist() == [1, 1, np.iinfo(np.int64).max]
+
+
+def test_phase_stalls_are_the_longest_unchanged_runs_of_each_phase():
+    data = _phased(
+        [0, 0, 0, 0, 0, 1, 1, 1, 1],
+        [0, 0, 0, 0, 1, 0, 0, 1, 1],
+        [False, False, True, False, True, True, True, False, False],
+    )
+    # demo a: ChopTree runs 2 and 1, CraftWoodenPickaxe 0 (at least 1); demo b: 0, then 2
+    assert seihai.phase_stalls(data, 3, 1.0).tolist() == [2, 2, np.iinfo(np.int64).max]
+    assert seihai.phase_stalls(data, 3, 0.0).tolist() == [1, 1, np.iinfo(np.int64).max]
