@@ -66,6 +66,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import dataclasses
 import json
 import multiprocessing
 import os
@@ -797,6 +798,23 @@ class HierarchySpec:
     films: str = "hierarchy"
 
 
+# Past the paper. Its hand-over into CraftStonePickaxe, which begins at a count the sparse rewards
+# do not show (the stone threshold's cobblestones), waits for a sure scheduler. Its scheduler is an
+# ensemble, and an env goes back to ChopTree (past an episode's start, the one phase entered only
+# backwards) only where the ensemble's mean probability is sure: off the demos' inventories its
+# members disagree, where a lone classifier can be sure. SearchDiamond begins where the iron
+# pickaxe is paid, whatever the scheduler says. With --shield, a shield stops the actions that its
+# own episodes on training worlds show end an episode (lava).
+IRON_SEARCH = HierarchySpec(
+    IRON_SEARCH_AGENTS,
+    SEVEN_SCHEDULER_ENSEMBLE,
+    gated=True,
+    confident=(seihai.CHOP_TREE, seihai.CRAFT_STONE),
+    pinned=(seihai.SEARCH_DIAMOND,),
+    shielded=True,
+    seven_rows=True,
+    films="hierarchy_iron_search",
+)
 HIERARCHIES = {
     "SEIHAI (paper)": HierarchySpec(
         PAPER_AGENTS + (RANDOM_SEARCH_AT_ONE, RANDOM_SEARCH_AT_ONE),
@@ -806,34 +824,12 @@ HIERARCHIES = {
     "SEIHAI (7 agents)": HierarchySpec(
         EXTENDED_AGENTS, SEVEN_SCHEDULER, gated=True, seven_rows=True, films="hierarchy_seven"
     ),
-    # Its hand-over into CraftStonePickaxe, which begins at a count the sparse rewards do not show
-    # (the stone threshold's cobblestones), waits for a sure scheduler. Its scheduler is an
-    # ensemble, and an env goes back to ChopTree (past an episode's start, the one phase entered
-    # only backwards) only where the ensemble's mean probability is sure: off the demos'
-    # inventories its members disagree, where a lone classifier can be sure. SearchDiamond begins
-    # where the iron pickaxe is paid, whatever the scheduler says. With --shield, a shield stops
-    # the actions that its own episodes on training worlds show end an episode (lava).
-    "SEIHAI (iron search)": HierarchySpec(
-        IRON_SEARCH_AGENTS,
-        SEVEN_SCHEDULER_ENSEMBLE,
-        gated=True,
-        confident=(seihai.CHOP_TREE, seihai.CRAFT_STONE),
-        pinned=(seihai.SEARCH_DIAMOND,),
-        shielded=True,
-        seven_rows=True,
-        films="hierarchy_iron_search",
-    ),
-    # An ablation: SEIHAI (iron search) with bounded returns (Hierarchy's ``returns``), a step
-    # back to an earlier phase lasting as long as the demos' measure of that phase.
-    "SEIHAI (extended)": HierarchySpec(
-        IRON_SEARCH_AGENTS,
-        SEVEN_SCHEDULER_ENSEMBLE,
-        gated=True,
-        confident=(seihai.CHOP_TREE, seihai.CRAFT_STONE),
-        pinned=(seihai.SEARCH_DIAMOND,),
-        returns=True,
-        seven_rows=True,
-        films="hierarchy_extended",
+    "SEIHAI (iron search)": IRON_SEARCH,
+    # SEIHAI (iron search) with bounded returns (Hierarchy's ``returns``): a step back to an
+    # earlier phase waits until the current phase stalls, and a visit back lasts the demos'
+    # measure of that phase. It plays without the shield.
+    "SEIHAI (extended)": dataclasses.replace(
+        IRON_SEARCH, returns=True, shielded=False, films="hierarchy_extended"
     ),
     "SEIHAI (gated)": HierarchySpec(
         PAPER_AGENTS,
@@ -1133,10 +1129,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--return-patience",
         type=cli.fraction,
         default=0.95,
-        help="a hierarchy with bounded returns (ReturnRule) ends a step back to an earlier phase "
-        "after this quantile of the demos' length of that phase or of their observation vector "
-        "changes in it, and holds the env in its furthest phase for that phase's quantile (0: "
-        "steps back are unbounded)",
+        help="the quantile over the demos of a hierarchy with bounded returns (ReturnRule): a "
+        "step back waits until the current phase stalls this long, and a visit back ends after "
+        "this quantile of the phase's length or vector changes (default 0.95; 0: steps back are "
+        "unbounded)",
     )
     parser.add_argument(
         "--shield",
