@@ -17,6 +17,7 @@ import time
 
 import gymnasium
 import numpy as np
+from gymnasium.vector import AutoresetMode
 
 import mineworld  # noqa: F401 - registers the ids
 from mineworld import cli
@@ -51,7 +52,7 @@ def bench_single(steps: int, seed: int = 0) -> tuple[float, int]:
 def bench_vector(steps: int, num_envs: int = 64, seed: int = 0) -> tuple[float, int]:
     """Env-steps/s of the native vector env over ``steps`` batched steps, and how many episodes
     ended."""
-    envs = gymnasium.make_vec(ENV_ID, num_envs=num_envs)
+    envs = gymnasium.make_vec(ENV_ID, num_envs=num_envs, autoreset_mode=AutoresetMode.SAME_STEP)
     actions = _actions(np.random.default_rng(seed), num_envs)
     ended = 0
     start = time.perf_counter()

@@ -18,6 +18,7 @@ import sys
 
 import gymnasium
 import numpy as np
+from gymnasium.vector import AutoresetMode
 
 import mineworld  # noqa: F401 - registers the ids
 from mineworld import cli
@@ -39,7 +40,9 @@ def random_episodes(episodes: int, seed: int, num_envs: int = 64) -> tuple[np.nd
     """
     num_envs = min(num_envs, episodes)
     quota = np.full(num_envs, episodes // num_envs) + (np.arange(num_envs) < episodes % num_envs)
-    envs = gymnasium.make_vec(ENV_ID, num_envs=num_envs, info_state=True)
+    envs = gymnasium.make_vec(
+        ENV_ID, num_envs=num_envs, info_state=True, autoreset_mode=AutoresetMode.SAME_STEP
+    )
     rng = np.random.default_rng(seed)
     _, info = envs.reset(seed=seed)
     score = np.zeros(num_envs)

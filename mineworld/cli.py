@@ -16,6 +16,10 @@ loaders' mismatch errors, JSON decode errors), ``OSError`` (missing files, a ful
 through a file), gymnasium's errors and a missing optional package. Anything else is a bug and keeps
 its traceback. Ctrl-C prints one line saying that the finished files are kept and exits with 130,
 the shell's status for an interrupt.
+
+Long work (datasets, training loops, evaluations, sweeps) shows a progress bar with its rate and
+time left (``progress``, through tqdm) when stderr is a terminal; in a log file or under pytest
+there is no bar, and the scripts' own periodic lines are the record.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import argparse
 import math
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path, PurePath
 from typing import Any
 
@@ -152,6 +156,43 @@ def describe(error: BaseException) -> str:
     else:
         text = str(error) or type(error).__name__
     return " ".join(text.split())
+
+
+class _NoBar:
+    """What ``progress`` gives where no bar is drawn: the same calls, doing nothing."""
+
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> _NoBar:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+
+def progress(total: int, desc: str, unit: str = "step") -> Any:
+    """A progress bar on stderr over ``total`` ``unit``s, with rate and time left (tqdm), where
+    stderr is a terminal and tqdm is installed (requirements.txt); elsewhere one that draws
+    nothing. ``update(n)``, ``close()``, or use it as a context manager."""
+    if not sys.stderr.isatty():
+        return _NoBar()
+    try:
+        from tqdm import tqdm
+    except ModuleNotFoundError:
+        return _NoBar()
+    return tqdm(total=total, desc=desc, unit=unit, leave=False, dynamic_ncols=True)
+
+
+def progress_range(n: int, desc: str, unit: str = "epoch") -> Iterator[int]:
+    """``range(n)`` with a ``progress`` bar."""
+    with progress(n, desc, unit) as bar:
+        for i in range(n):
+            yield i
+            bar.update()
 
 
 def debugging(args: argparse.Namespace | None = None) -> bool:

@@ -179,8 +179,9 @@ def write_dataset(
             f"demonstrations to {out} with {workers or os.cpu_count()} workers (obf_key={obf_key}, "
             f"texture_key={texture_key}, seed={seed})"
         )
-        with Pool(workers) as pool:
+        with Pool(workers) as pool, cli.progress(len(todo), "demonstrations", "demo") as bar:
             for done, row in enumerate(pool.imap_unordered(_run_job, todo), 1):
+                bar.update()
                 log(
                     f"[{done}/{len(todo)}] {row['task']} {row['name']}: {row['steps']} steps, "
                     f"success={row['success']}, {row['seconds']:.1f}s "

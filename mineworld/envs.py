@@ -1,7 +1,8 @@
 """gymnasium environments over ``rules.WorldBatch``: one batched implementation, served two ways.
 
 ``MineVectorEnv`` is the native vector env (``gymnasium.make_vec``): B worlds stepped by array ops,
-with same-step autoreset. ``MineEnv`` is the single env (``gymnasium.make``): the batch of one, not
+with gymnasium's three autoreset modes (next-step by default, as gymnasium's own vector envs).
+``MineEnv`` is the single env (``gymnasium.make``): the batch of one, not
 a copy. Observations are MineRL's raw dicts or, with ``obfuscated=True``, VectorObf's
 ``{"pov", "vector"}``.
 
@@ -127,10 +128,12 @@ class MineBatch:
         self.start_inventory, self.start_equipped = start_inventory, start_equipped
         self.seed_rngs = [np.random.default_rng() for _ in range(num_envs)]
 
-    def reseed(self, seed: int | Sequence[int | None] | None) -> None:
+    def reseed(
+        self, seed: int | Sequence[int | None] | None, index: np.ndarray | None = None
+    ) -> None:
         """Env i's episodes draw their world seeds from a generator seeded with ``seed + i``, or
         with ``seed[i]`` for a list (``SyncVectorEnv``'s convention: ``[s, s + 1, ...]`` is the same
-        as ``s``; None is random)."""
+        as ``s``; None is random); only the envs ``index`` when given."""
         n = self.world.num_worlds
         if seed is None or isinstance(seed, (int, np.integer)):
             seed = [None if seed is None else int(seed) + i for i in range(n)]
@@ -149,7 +152,8 @@ class MineBatch:
             raise ValueError(
                 f"reset(seed=[...]) needs one seed per env: {len(seed)} seeds for num_envs={n}"
             )
-        self.seed_rngs = [np.random.default_rng(s) for s in seed]
+        for i in range(n) if index is None else index:
+            self.seed_rngs[i] = np.random.default_rng(seed[i])
 
     def reset(self, index: np.ndarray, options: dict[str, Any] | None = None) -> None:
         options = options or {}
@@ -230,14 +234,23 @@ def _enum_values(key: str, value: Any, batch: int) -> np.ndarray:
 
 
 class MineVectorEnv(VectorEnv):
-    """Native vector env. Same-step autoreset: when an episode ends, the returned observation is the
-    next episode's first, and ``info["final_obs"]`` is, as in ``SyncVectorEnv``, an object array
-    holding each finished episode's last observation (None elsewhere; ``info["_final_obs"]`` marks
-    the finished ones). ``reset`` takes an int seed (env i gets ``seed + i``) or a list of one seed
-    per env. ``info_state=True`` adds the raw state to info, for logging only;
+    """Native vector env, with gymnasium's autoreset modes (``autoreset_mode``, declared in
+    ``metadata``, as ``SyncVectorEnv`` has them):
+
+    - ``NextStep`` (the default, gymnasium's): the step after an episode ends resets that env,
+      ignoring its action, and returns the new episode's first observation with reward 0.
+    - ``SameStep``: when an episode ends, the returned observation is already the next episode's
+      first; ``info["final_obs"]`` is an object array holding each finished episode's last
+      observation (None elsewhere; ``info["_final_obs"]`` marks the finished ones). The project's
+      own rollouts use this mode (mineworld.make_vec_env).
+    - ``Disabled``: nothing resets by itself; ``reset(options={"reset_mask": mask})`` resets the
+      envs of a (num_envs,) bool mask, and stepping an ended env before that is refused.
+
+    ``reset`` takes an int seed (env i gets ``seed + i``) or a list of one seed per env.
+    ``info_state=True`` adds the raw state to info, for logging only; in same-step mode
     ``info["final_info"]`` then holds the ended episodes' last state, batched."""
 
-    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"]}
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"]}
 
     def __init__(
         self,
@@ -251,7 +264,16 @@ class MineVectorEnv(VectorEnv):
         start_equipped: str | None = None,
         info_state: bool = False,
         render_mode: str | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     ):
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(
+                f"autoreset_mode={autoreset_mode!r}: one of "
+                f"{[mode.value for mode in AutoresetMode]} (gymnasium.vector.AutoresetMode)"
+            ) from None
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         self.core = MineBatch(
             num_envs,
             task,
@@ -273,6 +295,8 @@ class MineVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._all = np.arange(num_envs)
         self._obs: dict[str, Any] | None = None
+        # the envs whose episode ended at the last step (next-step and disabled modes)
+        self._ended = np.zeros(num_envs, dtype=bool)
 
     def reset(
         self,
@@ -280,6 +304,10 @@ class MineVectorEnv(VectorEnv):
         seed: int | Sequence[int | None] | None = None,
         options: dict[str, Any] | None = None,
     ):
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if mask is not None:
+            return self._reset_rows(self._reset_rows_of(mask), seed, options)
         if seed is not None:
             self.core.reseed(seed)
         first = seed[0] if isinstance(seed, Sequence) else seed  # [s, s + 1, ...] is the same as s
@@ -290,19 +318,61 @@ class MineVectorEnv(VectorEnv):
             self.action_space.seed(first)
         self.core.reset(self._all, options)
         self._obs = self.core.observe()
+        self._ended[:] = False
         return self._obs, self._info()
+
+    def _reset_rows_of(self, mask: Any) -> np.ndarray:
+        """The env indices of ``options["reset_mask"]``, checked as ``SyncVectorEnv`` checks it."""
+        if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_):
+            raise TypeError(
+                f"options['reset_mask'] must be a numpy bool array, got {type(mask).__name__}"
+                + (f" of {mask.dtype}" if isinstance(mask, np.ndarray) else "")
+            )
+        if mask.shape != (self.num_envs,) or not mask.any():
+            raise ValueError(
+                f"options['reset_mask'] must be ({self.num_envs},) with at least one True, got "
+                f"{mask.tolist()}"
+            )
+        return np.flatnonzero(mask)
+
+    def _reset_rows(self, rows: np.ndarray, seed: Any, options: dict[str, Any]):
+        """Reset the envs ``rows`` only (their seeds from ``seed`` as a full reset reads it)."""
+        if self._obs is None:
+            raise gymnasium.error.ResetNeeded(
+                "reset(options={'reset_mask': ...}) before the first reset(): reset every env first"
+            )
+        if seed is not None:
+            self.core.reseed(seed, rows)
+        self.core.reset(rows, options)
+        obs = _copy_tree(self._obs)
+        _assign_rows(obs, rows, self.core.observe(rows))
+        self._obs, self._ended[rows] = obs, False
+        return obs, self._info()
 
     def step(self, actions: dict[str, Any]):
         if self._obs is None:  # as the single env's OrderEnforcing does
             raise gymnasium.error.ResetNeeded("step() before reset(): call reset(seed=...) first")
+        mode = self.autoreset_mode
+        if mode == AutoresetMode.DISABLED and self._ended.any():
+            raise gymnasium.error.ResetNeeded(
+                f"envs {np.flatnonzero(self._ended).tolist()} ended and autoreset_mode is "
+                "Disabled: "
+                "reset them first with reset(options={'reset_mask': mask})"
+            )
         check_action(actions, self.core.obfuscated, (self.num_envs,))
         core = self.core
         reward, terminated, truncated = core.world.step(core.raw_actions(actions))
+        if mode == AutoresetMode.NEXT_STEP and self._ended.any():
+            # the envs that ended at the last step start their next episode instead (their
+            # worlds' step is discarded: the world seeds come from the env's own generator)
+            starting = np.flatnonzero(self._ended)
+            core.reset(starting)
+            reward[starting], terminated[starting], truncated[starting] = 0, False, False
         obs = core.observe()
         info = self._info()
         ended = terminated | truncated
         done = np.flatnonzero(ended)
-        if done.size:
+        if mode == AutoresetMode.SAME_STEP and done.size:
             # gymnasium's same-step convention: obs and info describe the new episodes' starts (as
             # reset() would) and final_obs / final_info the ended episodes' last step.
             final_obs = np.full(self.num_envs, None, dtype=object)
@@ -318,6 +388,8 @@ class MineVectorEnv(VectorEnv):
             core.reset(done)
             _assign_rows(obs, done, core.observe(done))
             info = {**self._info(), **final}
+        elif mode != AutoresetMode.SAME_STEP:
+            self._ended = ended
         self._obs = obs
         return obs, reward, terminated, truncated, info
 

@@ -52,7 +52,11 @@ def make_vec_env(env_id: str, num_envs: int, **kwargs: Any) -> VectorEnv:
         raise ValueError(f"num_envs={num_envs!r}: an env batch needs a whole number of envs >= 1")
     if not is_minerl_id(env_id):
         return gymnasium.make_vec(
-            env_id, num_envs, vectorization_mode="vector_entry_point", **kwargs
+            env_id,
+            num_envs,
+            vectorization_mode="vector_entry_point",
+            autoreset_mode=AutoresetMode.SAME_STEP,
+            **kwargs,
         )
     make_one = functools.partial(make_env, env_id, **kwargs)
     return AsyncVectorEnv([make_one] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP)

@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import errno
 import importlib
+import io
 import os
+import re
 import runpy
 import shutil
 import sys
@@ -492,3 +494,21 @@ def test_pipelines_with_different_artifacts_use_different_runs(tmp_path):
     )
     assert a.run_prefix != b.run_prefix and a.run_prefix == same.run_prefix
     assert a.run_prefix.startswith("artifacts-")
+
+
+def test_progress_bars_only_on_a_terminal(capsys, monkeypatch):
+    # under pytest (or in a log file) stderr is no terminal: no bar, nothing written
+    assert list(cli.progress_range(3, "quiet")) == [0, 1, 2]
+    assert capsys.readouterr() == ("", "")
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    terminal = Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    assert list(cli.progress_range(4, "craft_wooden training")) == [0, 1, 2, 3]
+    drawn = terminal.getvalue()
+    # tqdm's bar (drawn at most every 0.1 s): its count of 4, its rate and time left
+    assert re.search(r"craft_wooden training: .*\| \d/4 \[.*<.*epoch/s\]", drawn), drawn
+    assert drawn.endswith("\r")  # and cleared when done

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode
+from gymnasium.wrappers import vector as vector_wrappers
 from gymnasium.wrappers.vector import RecordEpisodeStatistics
 
 import mineworld
@@ -60,7 +61,7 @@ def test_check_env(env_id):
 def test_make_vec_is_the_native_batched_env(env_id):
     envs = gymnasium.make_vec(env_id, num_envs=64)
     assert isinstance(envs.unwrapped, MineVectorEnv)
-    assert envs.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    assert envs.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
     obs, _ = envs.reset(seed=0)
     assert obs["pov"].shape == (64, 64, 64, 3) and obs["vector"].shape == (64, 64)
     assert envs.observation_space.contains(obs)
@@ -89,36 +90,99 @@ def _row(tree, i: int):
     )
 
 
+@pytest.mark.parametrize("mode", list(AutoresetMode))
 @pytest.mark.parametrize("env_id", [OBF, RAW])
-def test_vector_env_agrees_with_single_envs_step_for_step(env_id):
-    """Vector env i seeded seed+i == single env seeded seed+i, through several same-step
-    autoresets."""
+def test_vector_env_agrees_with_sync_vector_env_step_for_step(env_id, mode):
+    """In each autoreset mode, the native vector env == gymnasium's SyncVectorEnv of single envs
+    (env i seeded seed + i in both): the same observations, rewards, ends and final observations,
+    step for step, through several episode ends."""
     n, seed, limit = 3, 11, 15
-    vec = gymnasium.make_vec(env_id, num_envs=n, max_episode_steps=limit)
-    singles = [gymnasium.make(env_id, max_episode_steps=limit) for _ in range(n)]
-    vobs, _ = vec.reset(seed=seed)
-    for i, env in enumerate(singles):
-        sobs, _ = env.reset(seed=seed + i)
-        _assert_tree_equal(_row(vobs, i), sobs, f"reset[{i}]")
-    vec.action_space.seed(seed)
+    native = gymnasium.make_vec(env_id, num_envs=n, max_episode_steps=limit, autoreset_mode=mode)
+    sync = gymnasium.make_vec(
+        env_id,
+        num_envs=n,
+        max_episode_steps=limit,
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": mode},
+    )
+    assert native.metadata["autoreset_mode"] == sync.metadata["autoreset_mode"] == mode
+    nobs, _ = native.reset(seed=seed)
+    sobs, _ = sync.reset(seed=seed)
+    _assert_tree_equal(nobs, sobs, "reset")
+    native.action_space.seed(seed)
     ends = 0
     for t in range(2 * limit + 5):
-        actions = vec.action_space.sample()
-        vobs, vrew, vterm, vtrunc, vinfo = vec.step(actions)
-        for i, env in enumerate(singles):
-            sobs, srew, sterm, strunc, _ = env.step(_row(actions, i))
-            assert (vrew[i], vterm[i], vtrunc[i]) == (srew, sterm, strunc), (t, i)
-            if sterm or strunc:
-                ends += 1
-                assert vinfo["_final_obs"][i]
-                _assert_tree_equal(vinfo["final_obs"][i], sobs, f"final_obs[{t}, {i}]")
-                sobs, _ = env.reset()  # the next world seed from the same per-env stream
-            else:
-                assert "final_obs" not in vinfo or (
-                    not vinfo["_final_obs"][i] and vinfo["final_obs"][i] is None
-                )
-            _assert_tree_equal(_row(vobs, i), sobs, f"obs[{t}, {i}]")
-    assert ends == 2 * n
+        actions = native.action_space.sample()
+        nobs, nrew, nterm, ntrunc, ninfo = native.step(actions)
+        sobs, srew, sterm, strunc, sinfo = sync.step(actions)
+        _assert_tree_equal(nobs, sobs, f"obs[{t}]")
+        for mine, theirs in ((nrew, srew), (nterm, sterm), (ntrunc, strunc)):
+            assert np.array_equal(mine, theirs), t
+        assert (
+            ("_final_obs" in ninfo)
+            == ("_final_obs" in sinfo)
+            == (mode == AutoresetMode.SAME_STEP and bool((sterm | strunc).any()))
+        )
+        for i in np.flatnonzero(sinfo.get("_final_obs", [])):
+            _assert_tree_equal(ninfo["final_obs"][i], sinfo["final_obs"][i], f"final_obs[{t}]")
+        ended = nterm | ntrunc
+        ends += int(ended.sum())
+        if mode == AutoresetMode.DISABLED and ended.any():
+            with pytest.raises(gymnasium.error.ResetNeeded, match="reset_mask"):
+                native.step(actions)
+            nobs, _ = native.reset(options={"reset_mask": ended})
+            sobs, _ = sync.reset(options={"reset_mask": ended})
+            _assert_tree_equal(nobs, sobs, f"reset_mask[{t}]")
+    assert ends >= 2 * n  # every env ended at least twice
+
+
+def test_autoreset_mode_is_gymnasiums_default_unless_asked_and_a_bad_one_is_named():
+    assert gymnasium.make_vec(OBF, num_envs=2).metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    same = gymnasium.make_vec(OBF, num_envs=2, autoreset_mode="SameStep")
+    assert same.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    # the class's own metadata is not changed by an instance's mode
+    assert MineVectorEnv.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    with pytest.raises(ValueError, match="autoreset_mode='same'.*NextStep"):
+        MineVectorEnv(num_envs=2, autoreset_mode="same")
+    envs = MineVectorEnv(num_envs=2)
+    with pytest.raises(gymnasium.error.ResetNeeded, match="first reset"):
+        envs.reset(options={"reset_mask": np.array([True, False])})
+    envs.reset(seed=0)
+    with pytest.raises(TypeError, match="numpy bool array, got list"):
+        envs.reset(options={"reset_mask": [True, False]})
+    with pytest.raises(ValueError, match="at least one True"):
+        envs.reset(options={"reset_mask": np.zeros(2, bool)})
+
+
+def test_gymnasium_vector_wrappers_take_the_native_env_as_they_take_sync_vector_env():
+    """The wrappers that refuse same-step autoreset work on the native env in its default mode,
+    with SyncVectorEnv's results."""
+
+    def wrapped(vectorization_mode: str) -> gymnasium.vector.VectorEnv:
+        envs = gymnasium.make_vec(
+            OBF, num_envs=2, max_episode_steps=4, vectorization_mode=vectorization_mode
+        )
+        envs = vector_wrappers.TransformObservation(
+            envs, lambda obs: {**obs, "vector": obs["vector"] * 2}, envs.observation_space
+        )
+        envs = vector_wrappers.VectorizeTransformObservation(
+            envs, gymnasium.wrappers.FilterObservation, filter_keys=["vector", "pov"]
+        )
+        return vector_wrappers.RecordEpisodeStatistics(
+            vector_wrappers.FilterObservation(envs, ["vector"])
+        )
+
+    native, sync = wrapped("vector_entry_point"), wrapped("sync")
+    for envs in (native, sync):
+        obs, _ = envs.reset(seed=5)
+        assert set(obs) == {"vector"}
+    actions = {"vector": np.full((2, 64), 0.3, np.float32)}
+    for t in range(10):
+        nobs, nrew, *_, ninfo = native.step(actions)
+        sobs, srew, *_, sinfo = sync.step(actions)
+        _assert_tree_equal(nobs, sobs, f"obs[{t}]")
+        assert np.array_equal(nrew, srew) and ("episode" in ninfo) == ("episode" in sinfo)
+    assert list(native.length_queue) == list(sync.length_queue) == [4, 4, 4, 4]
 
 
 def _craft_vectors(envs, rng: np.random.Generator) -> np.ndarray:
@@ -140,6 +204,7 @@ def test_record_episode_statistics_and_final_obs_under_same_step_autoreset():
             max_episode_steps=limit,
             start_inventory={"log": 40},
             info_state=True,
+            autoreset_mode="SameStep",
         )
     )
     obs, info = envs.reset(seed=3)

@@ -385,7 +385,7 @@ def _sync(env_id: str, n: int) -> SyncVectorEnv:
 )
 def test_native_vector_env_matches_sync_vector_env_final_obs_and_list_seeds(env_id):
     n = 3
-    native = gymnasium.make_vec(env_id, num_envs=n, max_episode_steps=7)
+    native = gymnasium.make_vec(env_id, num_envs=n, max_episode_steps=7, autoreset_mode="SameStep")
     sync = _sync(env_id, n)
     seeds = [5, 40, 7]
     obs, infos = native.reset(seed=seeds)
