@@ -767,6 +767,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     episodes: list[dict[str, Any]] = []
     losses: list[dict[str, float]] = []
     global_step, last_target = 0, 0
+    bar = cli.progress(sum(stage[-1] for stage in stages), "choptree env frames", "frame")
     for stage_index, (stage, env_id, pipe, truncate, frames_budget) in enumerate(stages):
         if frames_budget <= 0:
             continue
@@ -796,6 +797,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 envs, actions[action], args.frame_skip, env_id
             )
             global_step += args.num_envs * args.frame_skip
+            bar.update(args.num_envs * args.frame_skip)
             stack = agent.add_step(
                 stack, action, next_obs, terminated.astype(np.float32), obs, ended, prev_action
             )
@@ -846,6 +848,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 last_target = global_step
                 target_network.load_state_dict(q_network.state_dict())
         envs.close()
+    bar.close()
     q_network.eval()
     train_seconds = time.time() - start
     meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=env_kwargs, env_frames=global_step)

@@ -200,6 +200,13 @@ class CraftIronPolicy:
             return self.centroids[choice]
         return self.centroids[self.greedy_choice.choose(logits, vector, reset_mask, env_ids)]
 
+    def cap_uses(self, caps: np.ndarray) -> None:
+        """Choose no crafting action more than ``caps`` (K,) times a visit
+        (seihai.crafting_caps); the greedy agent only."""
+        if self.temperature > 0:
+            raise ValueError("a sampling crafting agent has no greedy choice to cap")
+        self.greedy_choice = seihai.GreedyRetry(self.greedy_choice.retry, caps)
+
 
 def load_policy(
     path: str = "artifacts/craft_iron.pt", device: str = "cpu", expect: dict[str, Any] | None = None
@@ -300,7 +307,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             return float((model(x[index]).argmax(1) == y[index]).float().mean())
 
     updates = 0
-    for epoch in range(args.epochs):
+    for epoch in cli.progress_range(args.epochs, "craft_iron training"):
         model.train()
         for batch in np.array_split(
             rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)

@@ -217,6 +217,13 @@ class CraftWoodenPolicy:
             return self.centroids[index.numpy()]
         return self.centroids[self.greedy_choice.choose(logits, vector, reset_mask, env_ids)]
 
+    def cap_uses(self, caps: np.ndarray) -> None:
+        """Choose no crafting action more than ``caps`` (K,) times a visit
+        (seihai.crafting_caps); the greedy agent only."""
+        if self.greedy_choice is None:
+            raise ValueError("a sampling crafting agent has no greedy choice to cap")
+        self.greedy_choice = seihai.GreedyRetry(self.greedy_choice.retry, caps)
+
 
 def load_policy(
     path: str = "artifacts/craft_wooden.pt",
@@ -312,7 +319,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     updates = 0
     for k, member in enumerate(members):
         optimizer = torch.optim.Adam(member.parameters(), lr=args.learning_rate)
-        for epoch in range(args.epochs):
+        for epoch in cli.progress_range(args.epochs, "craft_wooden training"):
             member.train()
             for batch in np.array_split(
                 rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)

@@ -365,7 +365,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         return loss / len(index), hits / len(index)
 
     history, updates = [], 0
-    for epoch in range(args.epochs):
+    for epoch in cli.progress_range(args.epochs, "digstone training"):
         model.train()
         for batch in np.array_split(
             rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)

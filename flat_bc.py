@@ -4,7 +4,9 @@ every demo step.
 The baselines SEIHAI is measured against in ``run_hierarchy.py --compare`` (for an honest
 headline). A careful flat baseline must be able to play the whole task, so it acts over every
 phase's actions in one set (the 60 move/mine centroids of discretize.py plus both crafting phases'
-Dirichlet-process actions: ``--action-set flat``) and sees what SEIHAI's agents see together: the
+Dirichlet-process actions: ``--action-set flat``; ``--action-set iron`` adds the smelting and
+iron-crafting actions of craft_iron.py's checkpoint, the baseline of the hierarchies that reach
+iron) and sees what SEIHAI's agents see together: the
 grey pov (``--frame-stack`` frames) and the 64-d observation vector (where the inventory lives), and
 the set action it took at the previous step (``--prev-action``: the demos hold attack for the
 consecutive steps a block needs and pause for runs of steps, so a policy of the frame alone puts the
@@ -29,6 +31,8 @@ The old, handicapped baseline (pov only, the 60 move/mine actions, one epoch) is
     python flat_bc.py --data-dir data
         # -> artifacts/flat_bc.pt, runs/<run_name>/flat_bc.json
     python flat_bc.py --data-dir data --memory gru --out artifacts/flat_bc_gru.pt
+    python flat_bc.py --data-dir data --action-set iron --out artifacts/flat_bc_iron.pt
+        # past the paper: the flat set and craft_iron.py's actions (needs artifacts/craft_iron.pt)
 """
 
 from __future__ import annotations
@@ -62,10 +66,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--action-set",
-        choices=("flat", "codebook"),
+        choices=("flat", "iron", "codebook"),
         default="flat",
-        help="flat: every phase's actions, crafting included; codebook: the 60 move/mine actions "
-        "only (the old handicapped baseline, which cannot craft a pickaxe)",
+        help="flat: every phase's actions, crafting included; iron: those and the smelting and "
+        "iron-crafting actions of the --craft-iron checkpoint, so that it can make an iron "
+        "pickaxe; codebook: the 60 move/mine actions only (the old handicapped baseline, which "
+        "cannot craft a pickaxe)",
+    )
+    parser.add_argument(
+        "--craft-iron",
+        type=str,
+        default="artifacts/craft_iron.pt",
+        help="with --action-set iron: the craft_iron.py checkpoint whose action set (the "
+        "CraftIronPickaxe phase's clustered actions) joins the flat set",
     )
     parser.add_argument(
         "--obs-vector",
@@ -415,6 +428,22 @@ def evaluate(
     }
 
 
+def action_set(args: argparse.Namespace, codebooks: seihai.Codebooks) -> np.ndarray:
+    """(K, 64) the actions of ``--action-set``."""
+    if args.action_set == "codebook":
+        return codebooks.discrete_actions
+    if args.action_set == "flat":
+        return codebooks.flat_actions
+    # the iron vocabulary lives in craft_iron.py's checkpoint (no other agent uses it)
+    payload = seihai.load_artifact(
+        args.craft_iron,
+        {"codebook_fingerprint": codebooks.fingerprint},
+        script="craft_iron.py",
+        payload_keys=("centroids",),
+    )[0]
+    return np.concatenate([codebooks.flat_actions, payload["centroids"]]).astype(np.float32)
+
+
 def train(args: argparse.Namespace) -> dict[str, Any]:
     """Clone every ObtainDiamond demo step, stop at the lowest validation loss, save and evaluate
     the agent."""
@@ -425,7 +454,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     codebooks = seihai.load_codebooks(
         args.codebooks, expect={"data_fingerprint": seihai.demos_fingerprint(args.data_dir)}
     )
-    actions = codebooks.flat_actions if args.action_set == "flat" else codebooks.discrete_actions
+    actions = action_set(args, codebooks)
     data = DemoSteps(pipe, actions)
     is_val = seihai.split_trajectories(len(data.lengths), args.validation_fraction, args.seed)
     train_demos, val_demos = np.flatnonzero(~is_val), np.flatnonzero(is_val)
@@ -507,7 +536,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         return loss_sum / max(count, 1), hits / max(count, 1)
 
     best_loss, best_state, best_epoch, history, updates = float("inf"), None, -1, [], 0
-    for epoch in range(args.max_epochs):
+    for epoch in cli.progress_range(args.max_epochs, "flat_bc training"):
         model.train()
         state = zero_state(per_batch)
         for batch, first in minibatches(train_demos, shuffle=True, n_streams=per_batch):

@@ -696,9 +696,10 @@ PAPER_SCHEDULER = Component(
 SEVEN_SCHEDULER = Component(
     "scheduler", "scheduler_seven.pt", ("--eval-episodes", "0"), flags=("--phases", "7")
 )
-# The search agents' recipe past the paper (search_ore.py): LarMI on a search phase's demo steps at
-# most 30 before its goal's reward, 24 epochs, sampled near-greedily; chosen for the iron ore and
-# applied unchanged to the diamond (docs/findings.md).
+# The search agents' recipe past the paper (search_ore.py's defaults, written out so that a change
+# of default cannot change a hierarchy unseen): LarMI on a search phase's demo steps at most 30
+# before its goal's reward, 24 epochs, sampled near-greedily; chosen for the iron ore and applied
+# unchanged to the diamond (docs/findings.md).
 BEFORE_GOAL_SEARCH = ("--before-goal", "30", "--temperature", "0.05", "--epochs", "24")
 
 
@@ -716,9 +717,10 @@ def search_component(artifact: str, phase: str, *extra_flags: str) -> Component:
 # SearchDiamond sees the pov's colours: on the default textures the grey luma of a diamond ore's
 # marks is within 6 of an iron ore's (190 against 184), and a grey network walks past diamonds in
 # view.
+CRAFT_IRON = Component("craft_iron", "craft_iron.pt", ("--eval-episodes", "0"))
 EXTENDED_AGENTS = (
     *PAPER_AGENTS,
-    Component("craft_iron", "craft_iron.pt", ("--eval-episodes", "0")),
+    CRAFT_IRON,
     search_component("search_diamond.pt", "SearchDiamond", "--colour"),
 )
 # Past the paper ("SEIHAI (iron search)"): the seven agents with an iron-ore search of its own in
@@ -782,8 +784,10 @@ class HierarchySpec:
     only where the scheduler is sure of it (``--hand-over-confidence``), and an env stays in a
     phase of ``pinned`` or later once the rewards have paid its division event. ``returns``: its
     steps back to an earlier phase are bounded by the demos' measure of that phase
-    (``--return-patience``, ReturnRule). ``shielded``: it plays behind a shield fitted to its own
-    episodes (``--shield``).
+    (``--return-patience``, ReturnRule). ``capped``: the agents of these phases (greedy crafting
+    agents) use each craft at most as often a visit as the demos do in that phase
+    (``--craft-cap-quantile``, seihai.crafting_caps). ``shielded``: it plays behind a shield
+    fitted to its own episodes (``--shield``).
     ``seven_rows``: its Table 3 has a row for each of seven agents (else the paper's five rows).
     ``films``: its videos' folder."""
 
@@ -793,6 +797,7 @@ class HierarchySpec:
     confident: tuple[int, ...] = ()
     pinned: tuple[int, ...] = ()
     returns: bool = False
+    capped: tuple[int, ...] = ()
     shielded: bool = False
     seven_rows: bool = False
     films: str = "hierarchy"
@@ -827,9 +832,15 @@ HIERARCHIES = {
     "SEIHAI (iron search)": IRON_SEARCH,
     # SEIHAI (iron search) with bounded returns (Hierarchy's ``returns``): a step back to an
     # earlier phase waits until the current phase stalls, and a visit back lasts the demos'
-    # measure of that phase. It plays without the shield.
+    # measure of that phase; and CraftWoodenPickaxe makes no craft more often a visit than any
+    # demo does there (a classifier looping on a second table spends the planks the pickaxe
+    # needs). It plays without the shield.
     "SEIHAI (extended)": dataclasses.replace(
-        IRON_SEARCH, returns=True, shielded=False, films="hierarchy_extended"
+        IRON_SEARCH,
+        returns=True,
+        capped=(seihai.CRAFT_WOODEN,),
+        shielded=False,
+        films="hierarchy_extended",
     ),
     "SEIHAI (gated)": HierarchySpec(
         PAPER_AGENTS,
@@ -874,6 +885,7 @@ METHODS = (
     "random",
     "flat BC",
     "flat BC (GRU)",
+    "flat BC (iron)",
     "flat SQIL",
     "SEIHAI (paper)",
     "SEIHAI (7 agents)",
@@ -882,7 +894,22 @@ METHODS = (
     "SEIHAI (gated)",
     "SEIHAI",
 )
-BASELINES = {"flat BC": FLAT_BC, "flat BC (GRU)": FLAT_BC_GRU, "flat SQIL": FLAT_SQIL}
+# Past the paper, for the hierarchies that reach iron: flat BC whose action set also holds the
+# CraftIronPickaxe phase's smelting and crafting actions (craft_iron.py's set), so that it can make
+# an iron pickaxe.
+FLAT_BC_IRON = Component(
+    "flat_bc",
+    "flat_bc_iron.pt",
+    FLAT_BC_QUICK_FLAGS,
+    inputs=(("--craft-iron", "craft_iron.pt"),),
+    flags=("--action-set", "iron"),
+)
+BASELINES = {
+    "flat BC": FLAT_BC,
+    "flat BC (GRU)": FLAT_BC_GRU,
+    "flat BC (iron)": FLAT_BC_IRON,
+    "flat SQIL": FLAT_SQIL,
+}
 # Every component script by module name, so that the dependencies are imports a reader and a tool
 # can see.
 SCRIPTS = {
@@ -1093,7 +1120,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--compare",
         action="store_true",
         help="also evaluate random actions and the flat baselines (flat BC, flat BC with a GRU, "
-        "flat SQIL; made if missing) and print one table",
+        "flat BC with the iron vocabulary, flat SQIL; made if missing) and print one table",
     )
     parser.add_argument(
         "--methods",
@@ -1133,6 +1160,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "step back waits until the current phase stalls this long, and a visit back ends after "
         "this quantile of the phase's length or vector changes (default 0.95; 0: steps back are "
         "unbounded)",
+    )
+    parser.add_argument(
+        "--craft-cap-quantile",
+        type=cli.fraction,
+        default=1.0,
+        help="the quantile over the demos of a hierarchy with capped crafts "
+        "(seihai.crafting_caps): a greedy crafting agent takes each craft at most this quantile "
+        "of the demos' uses of it in the phase, per visit (default 1: as often as any demo; 0: "
+        "uncapped)",
     )
     parser.add_argument(
         "--shield",
@@ -1290,7 +1326,9 @@ def method_components(pipeline: Pipeline, method: str) -> list[tuple[Component, 
         return []
     component = BASELINES[method]
     budget = ("--total-steps", str(pipeline.choptree_frames())) if component is FLAT_SQIL else ()
-    return [(component, budget)]
+    # flat BC (iron) takes its iron vocabulary from craft_iron.pt, made first
+    first = [(CRAFT_IRON, ())] if component is FLAT_BC_IRON else []
+    return [*first, (component, budget)]
 
 
 def method_definition(method: str, args: argparse.Namespace) -> dict[str, str]:
@@ -1303,6 +1341,7 @@ def method_definition(method: str, args: argparse.Namespace) -> dict[str, str]:
         "gate_patience": args.gate_patience,
         "hand_over_confidence": args.hand_over_confidence,
         "return_patience": args.return_patience,
+        "craft_cap_quantile": args.craft_cap_quantile,
         "shield": args.shield,
     }
     definition = f"{spec!r} {rules!r}"
@@ -1325,16 +1364,30 @@ def hierarchy_maker(
     hand-over rules."""
     gated = args.gate and spec.gated
     bounded = spec.returns and args.return_patience > 0
-    data = scheduler_phases(pipeline, codebooks, scheduler_meta) if gated or bounded else None
+    capped = bool(spec.capped) and args.craft_cap_quantile > 0
+    data = (
+        scheduler_phases(pipeline, codebooks, scheduler_meta)
+        if gated or bounded or capped
+        else None
+    )
     n_phases = len(spec.agents)
     patience = gate_patience(data, n_phases, args.gate_patience) if gated else None
     returns = return_rule(data, n_phases, args.return_patience) if bounded else None
     confidence = args.hand_over_confidence if spec.confident else 0.0
 
+    def load_agents() -> list[Any]:
+        agents = [pipeline.load(c) for c in spec.agents]
+        for phase in spec.capped if capped else ():
+            quantile = args.craft_cap_quantile
+            agents[phase].cap_uses(
+                seihai.crafting_caps(data, phase, agents[phase].centroids, quantile)
+            )
+        return agents
+
     def make(shield: Any = None) -> Hierarchy:
         return Hierarchy(
             pipeline.load(spec.scheduler),
-            [pipeline.load(c) for c in spec.agents],
+            load_agents(),
             gated,
             patience,
             confidence,
@@ -1369,7 +1422,8 @@ def ensure_shield(
         "worlds": seihai.HIERARCHY_TRAINING_WORLDS + 10_000 * pipeline.seed,
         "max_steps": args.max_steps,
         "hand_over": [args.gate, args.gate_patience, args.hand_over_confidence]
-        + ([args.return_patience] if spec.returns else []),
+        + ([args.return_patience] if spec.returns else [])
+        + ([args.craft_cap_quantile] if spec.capped else []),
     }
     try:
         recorded = shield.load_rollouts(path)[1]

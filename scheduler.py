@@ -303,7 +303,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     updates = 0
     for k, member in enumerate(members):
         optimizer = torch.optim.Adam(member.parameters(), lr=args.learning_rate)
-        for epoch in range(args.epochs):
+        for epoch in cli.progress_range(args.epochs, "scheduler training"):
             member.train()
             for batch in np.array_split(
                 rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)

@@ -37,9 +37,10 @@ conditional success rate, counted from ObtainDiamondDense rewards: the iron thre
 threshold's logs (+1 each), beside the agent's own network at threshold 1 (pure random actions of
 its set) and, with ``--random-search``, the paper's RandomSearch from the same start.
 
+Its defaults are the recipe run_hierarchy.py trains every search agent with.
+
     python search_ore.py --data-dir data                         # -> artifacts/search_iron.pt
-    python search_ore.py --data-dir data --phase SearchDiamond --colour
-                                                          # -> artifacts/search_diamond.pt
+    python search_ore.py --data-dir data --phase SearchDiamond   # -> artifacts/search_diamond.pt
     python search_ore.py --data-dir data --phase DigStone        # -> artifacts/search_stone.pt
     python search_ore.py --data-dir data --phase ChopTree        # -> artifacts/search_log.pt
 """
@@ -98,7 +99,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--before-goal",
         type=cli.nonnegative_int,
-        default=0,
+        default=30,
         help="learn only from the phase's demo steps at most this many steps before one of its "
         "goal rewards in the dense demos (+64 iron ore, +1024 diamond, +16 cobblestone, +1 log), "
         "where the demonstrator walks to the goal and mines it; 0: every step of the phase",
@@ -109,7 +110,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--temperature",
         type=cli.nonnegative_float,
-        default=0.2,
+        default=0.05,
         help="the agent samples softmax(Q / temperature); 0 acts greedily (argmax)",
     )
     parser.add_argument(
@@ -129,8 +130,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--steps-to-one",
         type=cli.positive_int,
-        default=6000,
-        help="steps over which the threshold rises linearly to 1 (RandomSearch's default schedule)",
+        default=None,
+        help="steps over which the threshold rises linearly to 1 (default: 24000 for the "
+        "RandomSearch phase, which lasts about 2,400 steps of an episode, so that the network "
+        "leads for more of them; 6000, RandomSearch's schedule, for the others)",
     )
     parser.add_argument(
         "--channels",
@@ -142,8 +145,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--colour",
         action=argparse.BooleanOptionalAction,
-        default=False,
-        help="see the RGB pov (3 input channels) instead of DigStone's grey one",
+        default=None,
+        help="see the RGB pov (3 input channels) instead of DigStone's grey one (default: for "
+        "SearchDiamond only: a diamond ore's marks are within 6 grey levels of an iron ore's)",
     )
     parser.add_argument(
         "--hidden",
@@ -152,7 +156,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="width of the first fully connected layer",
     )
     parser.add_argument(
-        "--epochs", type=cli.positive_int, default=8, help="passes over the training set"
+        "--epochs", type=cli.positive_int, default=24, help="passes over the training set"
     )
     parser.add_argument("--batch-size", type=cli.positive_int, default=64, help="minibatch size")
     parser.add_argument(
@@ -176,6 +180,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     args.out = args.out or DEFAULT_OUT[args.phase]
+    if args.steps_to_one is None:
+        args.steps_to_one = 24000 if args.phase == "RandomSearch" else 6000
+    if args.colour is None:
+        args.colour = args.phase == "SearchDiamond"
     args.run_name = args.run_name or seihai.default_run_name("search_ore", args.seed)
     return args
 
@@ -464,7 +472,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         return loss / len(index), hits / len(index)
 
     history, updates = [], 0
-    for epoch in range(args.epochs):
+    for epoch in cli.progress_range(args.epochs, "search_ore training"):
         model.train()
         for batch in np.array_split(
             rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)

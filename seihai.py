@@ -779,19 +779,21 @@ def play_first_episodes(
     live = np.ones(envs.num_envs, dtype=bool)
     reset_mask = np.ones(envs.num_envs, dtype=bool)
     action = np.zeros((envs.num_envs, 64), dtype=np.float32)
-    for _ in range(max_steps):
-        rows = np.flatnonzero(live)
-        if rows.size == 0:
-            return
-        action[:] = 0.0
-        action[rows] = policy.act(take_rows(obs, rows), reset_mask[rows], rows)
-        next_obs, reward, terminated, truncated, step_info = envs.step({"vector": action})
-        if observe_reward is not None:
-            observe_reward(reward[rows], rows)
-        ended = terminated | truncated
-        yield RolloutStep(obs, info, action, reward, ended, terminated, live, step_info)
-        live &= ~ended
-        obs, info, reset_mask = next_obs, step_info, ended
+    with cli.progress(max_steps, f"{envs.num_envs} episodes", unit="step") as bar:
+        for _ in range(max_steps):
+            rows = np.flatnonzero(live)
+            if rows.size == 0:
+                return
+            action[:] = 0.0
+            action[rows] = policy.act(take_rows(obs, rows), reset_mask[rows], rows)
+            next_obs, reward, terminated, truncated, step_info = envs.step({"vector": action})
+            if observe_reward is not None:
+                observe_reward(reward[rows], rows)
+            ended = terminated | truncated
+            yield RolloutStep(obs, info, action, reward, ended, terminated, live, step_info)
+            live &= ~ended
+            obs, info, reset_mask = next_obs, step_info, ended
+            bar.update()
 
 
 def goal_success_rates(
@@ -1172,12 +1174,23 @@ class GreedyRetry:
     ``retry``, while the env's observation vector stays unchanged (the last action failed: no
     station within reach, no room to place one), the next most likely each step, down the ranking
     and round again; any change, or a fresh env (``reset_mask``, a hand-over), starts again from the
-    top. Without ``retry``, the argmax every step."""
+    top. Without ``retry``, the argmax every step.
 
-    def __init__(self, retry: bool):
-        self.retry = retry
-        # per env: the observation vector it last acted on, and its steps since that changed
-        self.memory = EnvMemory(last_vector=np.zeros(64, np.float32), failed=np.int64(0))
+    ``caps`` (K,) (crafting_caps): an action whose step changed the observation vector that many
+    times since the env was handed over is not chosen again, so a classifier that ranks a second
+    crafting table first off the demos' inventories cannot spend the planks on it over and over.
+    An env with every action capped gets the plain ranking."""
+
+    def __init__(self, retry: bool, caps: np.ndarray | None = None):
+        self.retry, self.caps = retry, caps
+        # per env: the observation vector it last acted on, its steps since that changed, the
+        # action it took, and with caps the uses of each action that changed the vector
+        self.memory = EnvMemory(
+            last_vector=np.zeros(64, np.float32),
+            failed=np.int64(0),
+            last_action=np.int64(-1),
+            uses=np.zeros(0 if caps is None else len(caps), np.int64),
+        )
 
     def choose(
         self,
@@ -1187,15 +1200,44 @@ class GreedyRetry:
         env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
         """(B,) action indices for the (B, K) ``logits`` of the observation vectors ``vector``."""
+        memory, batch = self.memory, np.arange(len(vector))
+        rows, fresh = memory.rows(len(vector), reset_mask, env_ids)
+        changed = ~fresh & inventory_changed(memory["last_vector"][rows], vector)
+        memory["last_vector"][rows] = vector
+        ranking = torch.argsort(logits, dim=1, descending=True, stable=True).numpy()
+        allowed = np.ones(ranking.shape, dtype=bool)
+        if self.caps is not None:
+            paid = changed & (memory["last_action"][rows] >= 0)
+            memory["uses"][rows[paid], memory["last_action"][rows[paid]]] += 1
+            allowed = memory["uses"][rows[:, None], ranking] < self.caps[ranking]
+            allowed[~allowed.any(axis=1)] = True
+            # the allowed actions first, each part in the classifier's order
+            ranking = np.take_along_axis(ranking, np.argsort(~allowed, axis=1, stable=True), 1)
         rank = np.zeros(len(vector), dtype=np.int64)
         if self.retry:
-            rows, fresh = self.memory.rows(len(vector), reset_mask, env_ids)
-            unchanged = ~fresh & ~inventory_changed(self.memory["last_vector"][rows], vector)
-            failed = np.where(unchanged, self.memory["failed"][rows] + 1, 0)
-            self.memory["failed"][rows], self.memory["last_vector"][rows] = failed, vector
-            rank = failed % logits.shape[1]
-        ranking = torch.argsort(logits, dim=1, descending=True, stable=True).numpy()
-        return ranking[np.arange(len(vector)), rank]
+            failed = np.where(~fresh & ~changed, memory["failed"][rows] + 1, 0)
+            memory["failed"][rows] = failed
+            rank = failed % allowed.sum(axis=1)
+        choice = ranking[batch, rank]
+        memory["last_action"][rows] = choice
+        return choice
+
+
+def crafting_caps(
+    data: PhasedTransitions, phase: int, centroids: np.ndarray, quantile: float
+) -> np.ndarray:
+    """(K,) the ``quantile``, over the demos that reach ``phase``, of how many of that demo's steps
+    in the phase changed the observation vector with each crafting action (its nearest of
+    ``centroids``, as the crafting agents are trained), rounded up: how often the demos ever use
+    each craft in the phase (GreedyRetry's caps)."""
+    mine = (data.phase == phase) & data.changed
+    demos = np.unique(data.trajectory[data.phase == phase])
+    if not demos.size:
+        raise ValueError(f"no demo reaches phase {PHASES[phase]}: its crafts have no caps")
+    counts = np.zeros((len(demos), len(centroids)), dtype=np.int64)
+    labels = nearest_codebook_action(data.action_vector[mine], centroids)
+    np.add.at(counts, (np.searchsorted(demos, data.trajectory[mine]), labels), 1)
+    return np.ceil(np.quantile(counts, quantile, axis=0)).astype(np.int64)
 
 
 class RandomCodebookPolicy:

@@ -253,7 +253,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     rng = np.random.default_rng(args.seed)
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
     history, updates = [], 0
-    for epoch in range(args.epochs):
+    for epoch in cli.progress_range(args.epochs, "shield training"):
         model.train()
         for batch in np.array_split(
             rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)

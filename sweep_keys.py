@@ -148,9 +148,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--results-name",
         type=str,
-        default="results",
+        nargs="+",
+        default=["results"],
         help="results of a job go to <out>/<key>/<name>_seed<s>.json: another name keeps the "
-        "artifacts and plays the methods again (e.g. with other --hierarchy-flags)",
+        "artifacts and plays the methods again (e.g. with other --hierarchy-flags). With several "
+        "names, jobs write to the first, and the table takes each (key, seed, method) from the "
+        "first name that has it (one method replayed beside the others' earlier files, on the "
+        "same worlds)",
     )
     parser.add_argument(
         "--workers", type=cli.positive_int, default=2, help="(key, seed) jobs run at once"
@@ -261,15 +265,19 @@ def run_sweep(args: argparse.Namespace, keys: list[KeyTriple]) -> None:
     jobs = []
     for seed in args.seeds:
         for key in keys:
-            result = out / key.name / f"{args.results_name}_seed{seed}.json"
+            result = out / key.name / f"{args.results_name[0]}_seed{seed}.json"
             command = job_command(args, key, seed, datasets[key.name], result)
             if not done(result, command):
                 jobs.append((command, result))
     print(f"{len(jobs)} (key, seed) jobs to run, {args.workers} at a time", flush=True)
-    with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
+    with (
+        concurrent.futures.ThreadPoolExecutor(args.workers) as pool,
+        cli.progress(len(jobs), "sweep", "job") as bar,
+    ):
         futures = {pool.submit(run_job, command, result): command for command, result in jobs}
         for future in concurrent.futures.as_completed(futures):
             result, seconds, status = future.result()
+            bar.update()
             if status != 0:
                 print(f"FAILED ({status}) in {seconds:.0f}s: {result.with_suffix('.log')}")
                 continue
@@ -281,15 +289,29 @@ def run_sweep(args: argparse.Namespace, keys: list[KeyTriple]) -> None:
 
 # ------------------------------------------------------------------------------------- the table
 def load_runs(args: argparse.Namespace, keys: list[KeyTriple]) -> list[dict[str, Any]]:
-    """One record per (key, seed, method) result found under --out."""
+    """One record per (key, seed, method) result found under --out, each from the first of
+    ``--results-name`` that has it. The files of one (key, seed) must have played the same worlds
+    (eval seed, episodes, step limit), or their methods could not be paired."""
     runs = []
     for key in keys:
         for seed in args.seeds:
-            path = Path(args.out) / key.name / f"{args.results_name}_seed{seed}.json"
-            if not path.exists():
-                continue
-            per_seed = json.loads(path.read_text())["per_seed"][str(seed)]
-            for method, result in per_seed.items():
+            taken: dict[str, Any] = {}
+            worlds: dict[tuple[Any, ...], Path] = {}
+            for name in args.results_name:
+                path = Path(args.out) / key.name / f"{name}_seed{seed}.json"
+                if not path.exists():
+                    continue
+                record = json.loads(path.read_text())
+                worlds[(record["eval_seed"], record["episodes"], record["max_steps"])] = path
+                for method, result in record["per_seed"][str(seed)].items():
+                    taken.setdefault(method, result)
+            if len(worlds) > 1:
+                raise ValueError(
+                    f"{key.name}, seed {seed}: the results files played other worlds (eval seed, "
+                    f"episodes, step limit): "
+                    + "; ".join(f"{path}: {w}" for w, path in worlds.items())
+                )
+            for method, result in taken.items():
                 milestones = np.asarray(result["milestones"])
                 runs.append(
                     {

@@ -156,3 +156,24 @@ def test_agent_scripts_import_no_sibling_but_to_load_its_checkpoint(name):
     assert siblings == {"random_search": {"digstone"}, "search_ore": {"random_search"}}.get(
         name, set()
     ), siblings
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        "seihai.py",
+        "video.py",
+        *sorted(f"mineworld/{p.name}" for p in (ROOT / "mineworld").glob("*.py")),
+    ],
+)
+def test_shared_infrastructure_imports_no_script(path):
+    """Imports point down only: the world and the shared helpers import no top-level script,
+    not even inside a function (run_hierarchy imports every agent script)."""
+    text = (ROOT / path).read_text()
+    scripts = {p.stem for p in ROOT.glob("*.py")} - {"seihai", "video"}
+    imported = {
+        line.split()[1].split(".")[0]
+        for line in map(str.strip, text.splitlines())
+        if line.startswith(("import ", "from ")) and not line.startswith("from __future__")
+    }
+    assert not imported & scripts, imported & scripts

@@ -411,6 +411,39 @@ def test_craft_iron_tries_the_next_action_while_the_observation_stays_the_same()
     assert all((repeat.act(still, np.ones(2, bool), rows)[:, 0] == 1).all() for _ in range(3))
 
 
+def test_a_capped_craft_is_not_chosen_again_once_it_has_worked_that_often():
+    policy = _ranked_craft_iron(retry=True)
+    policy.cap_uses(np.array([2, 1, 0, 5]))
+    rows = np.arange(2)
+    vectors = iter(np.arange(1, 100, dtype=np.float32))
+
+    def chosen(changed: tuple[bool, bool], reset: bool = False) -> list[float]:
+        # env 0's observation changes where ``changed`` says, env 1's never does
+        vector = np.zeros((2, 64), np.float32)
+        vector[0] = next(vectors) if changed[0] else chosen.last
+        chosen.last = vector[0].copy()
+        return policy.act({"vector": vector}, np.array([reset, reset]), rows)[:, 0].tolist()
+
+    chosen.last = np.zeros(64, np.float32)
+    assert chosen((False, False), reset=True) == [1, 1]
+    # action 1 worked twice for env 0 (its cap): then action 2 (cap 1), then past the capped-out
+    # action 3 (cap 0, never) to 4; env 1's actions never work, so it retries down the ranking
+    # of the actions its caps allow (1, 2, 4)
+    assert [chosen((True, False)) for _ in range(5)] == [
+        [1, 2],
+        [2, 4],
+        [4, 1],
+        [4, 2],
+        [4, 4],
+    ]
+    # a hand-over starts the counts again
+    assert chosen((True, False), reset=True) == [1, 1]
+    with pytest.raises(ValueError, match="sampling"):
+        craft_iron.CraftIronPolicy(
+            policy.model, policy.centroids, 1.0, True, seed=0, device="cpu"
+        ).cap_uses(np.ones(4, np.int64))
+
+
 def test_search_ore_before_goal_keeps_the_steps_that_lead_to_an_ore(workdir, tiny_dataset):
     demos = seihai.load_demos(str(tiny_dataset))
     codebooks = seihai.load_codebooks(workdir / "codebooks.npz")

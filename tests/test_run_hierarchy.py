@@ -10,8 +10,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+import film_hierarchy
 import run_hierarchy as rh
-import video
 
 
 def _milestone(*step_rewards: float) -> tuple[str, int]:
@@ -146,6 +146,8 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         "scheduler",
         "flat_bc",
         "flat_bc_gru",
+        "flat_bc_iron",
+        "craft_iron",
         "flat_sqil",
         # SEIHAI (iron search)'s classifiers, five each
         "scheduler_seven_ensemble",
@@ -208,6 +210,15 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     assert written["per_seed"]["1"]["flat SQIL"]["env_frames"]["total"] == pytest.approx(
         seihai_frames["choptree"], abs=8
     )
+    # flat BC (iron) acts over the flat set and craft_iron.py's smelting and crafting actions
+    flat_sets = {
+        name: len(rh.flat_bc.load_policy(str(tmp_path / "artifacts" / f"{name}.pt")).actions)
+        for name in ("flat_bc", "flat_bc_iron")
+    }
+    iron_actions = len(
+        rh.craft_iron.load_policy(str(tmp_path / "artifacts" / "craft_iron.pt")).centroids
+    )
+    assert flat_sets["flat_bc_iron"] == flat_sets["flat_bc"] + iron_actions
     seihai_steps = written["per_seed"]["1"]["SEIHAI"]
     assert sum(seihai_steps["agent_steps"].values()) == seihai_steps["env_steps"] > 0
 
@@ -227,6 +238,22 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     # without --shield (the default) it plays its unshielded composition, on no env frames
     plain = rh.main(rh.parse_args(flags + ["--methods", "SEIHAI (iron search)"]))
     assert plain["per_seed"]["1"]["SEIHAI (iron search)"]["env_frames"]["total"] == 0
+    # the extended hierarchy's CraftWoodenPickaxe takes each craft at most as often as a demo
+    extended_args = rh.parse_args(flags + ["--methods", "SEIHAI (extended)"])
+    pipeline = rh.seed_pipeline(extended_args, 1)
+    codebooks = pipeline.codebooks()
+    spec = rh.HIERARCHIES["SEIHAI (extended)"]
+    metas = rh.ensure_method(pipeline, extended_args, "SEIHAI (extended)", codebooks)
+    agents = rh.hierarchy_maker(
+        pipeline, extended_args, spec, codebooks, metas[spec.scheduler.name]
+    )().agents
+    capped = {
+        phase: agent.greedy_choice.caps
+        for phase, agent in enumerate(agents)
+        if getattr(getattr(agent, "greedy_choice", None), "caps", None) is not None
+    }
+    assert list(capped) == [rh.seihai.CRAFT_WOODEN]
+    assert len(capped[rh.seihai.CRAFT_WOODEN]) == len(agents[rh.seihai.CRAFT_WOODEN].centroids)
     if filming:
         assert [v["frames"] for v in again_seihai["videos"]] == [101] * 3  # 100 steps and the start
         videos = (
@@ -236,9 +263,9 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
             Path(v["path"]).resolve().parent == videos and Path(v["strip"]).exists()
             for v in again_seihai["videos"]
         )
-        # video.py films the same artifacts from a phase's start, without the pipeline.
-        filmed = video.main(
-            video.parse_args(
+        # film_hierarchy.py films the same artifacts from a phase's start, without the pipeline.
+        filmed = film_hierarchy.main(
+            film_hierarchy.parse_args(
                 [
                     "--artifacts",
                     str(tmp_path / "artifacts"),

@@ -328,6 +328,23 @@ def _phased(
     )
 
 
+def test_crafting_caps_are_a_quantile_of_each_demos_uses_of_each_craft():
+    # demo a crafts 0, 0, 1 in phase 1 (and a 0 in phase 0); demo b crafts 1 once; one of b's
+    # steps with craft 0 changes nothing and is not a use
+    data = _phased(
+        [0, 0, 0, 0, 1, 1, 1],
+        [0, 1, 1, 1, 1, 1, 1],
+        [True, True, True, True, True, False, False],
+    )
+    centroids = np.stack([np.zeros(64), np.ones(64)]).astype(np.float32)
+    data.action_vector[[0, 1, 2, 5]] = 0.0
+    data.action_vector[[3, 4]] = 1.0
+    assert seihai.crafting_caps(data, 1, centroids, 1.0).tolist() == [2, 1]
+    assert seihai.crafting_caps(data, 1, centroids, 0.0).tolist() == [0, 1]
+    with pytest.raises(ValueError, match="no demo reaches phase DigStone"):
+        seihai.crafting_caps(data, seihai.DIG_STONE, centroids, 1.0)
+
+
 def test_phase_patience_is_a_quantile_of_the_demos_phase_lengths():
     # demo 0: phases 0, 0, 1; demo 1: phases 0, 1, 1, 1; no demo reaches phase 2
     data = _phased([0, 0, 0, 1, 1, 1, 1], [0, 0, 1, 0, 1, 1, 1], [False] * 7)

@@ -46,7 +46,12 @@ def _result(method_scores: dict[str, list[float]], seed: int) -> dict:
         method: {"scores": scores, "milestones": [12 if s > 100 else 5 for s in scores]}
         for method, scores in method_scores.items()
     }
-    return {"per_seed": {str(seed): per_method}}
+    return {
+        "per_seed": {str(seed): per_method},
+        "eval_seed": 1000,
+        "episodes": len(next(iter(method_scores.values()))),
+        "max_steps": 6000,
+    }
 
 
 def test_jobs_run_once_and_the_table_finds_the_collapsed_run(tmp_path, monkeypatch):
@@ -84,3 +89,24 @@ def test_jobs_run_once_and_the_table_finds_the_collapsed_run(tmp_path, monkeypat
     # other flags are other jobs
     sweep_keys.main(sweep_keys.parse_args(argv + ["--episodes", "7"]))
     assert len(ran) == 8
+
+
+def test_the_table_takes_a_replayed_method_from_the_first_results_name(tmp_path, monkeypatch):
+    default = sweep_keys.KeyTriple("default", 0, 0, 0, 1)
+    monkeypatch.setattr(sweep_keys, "DEV_KEYS", (default,))
+    (tmp_path / "default").mkdir()
+    first = _result({"SEIHAI (extended)": [100.0, 200.0], "SEIHAI": [75.0, 75.0]}, 1)
+    (tmp_path / "default" / "table_seed1.json").write_text(json.dumps(first))
+    replayed = _result({"SEIHAI (extended)": [300.0, 200.0]}, 1)
+    (tmp_path / "default" / "replay_seed1.json").write_text(json.dumps(replayed))
+    argv = ["--out", str(tmp_path), "--methods", "SEIHAI (extended)", "SEIHAI", "--seeds", "1"]
+    args = sweep_keys.parse_args(argv + ["--table-only", "--results-name", "replay", "table"])
+    table = sweep_keys.main(args)
+    run = table["SEIHAI (extended)"]["runs"][0]
+    assert run["mean"] == 250.0 and run["paired"][0] == 250.0 - 75.0
+    assert table["SEIHAI"]["runs"][0]["mean"] == 75.0
+    # files that played other worlds cannot be paired
+    replayed["episodes"] = 3
+    (tmp_path / "default" / "replay_seed1.json").write_text(json.dumps(replayed))
+    with pytest.raises(ValueError, match="default, seed 1: the results files played other worlds"):
+        sweep_keys.main(args)
