@@ -8,7 +8,7 @@ printing each stage and its wall time, then plays ``--episodes`` vectorized, see
 episodes in which the scheduler picks the agent of every env at every step, and prints Table 3 for
 this run.
 
-Five hierarchies (``--methods``). ``SEIHAI`` (the default) is the paper's five agents with
+Six hierarchies (``--methods``). ``SEIHAI`` (the default) is the paper's five agents with
 RandomSearch's threshold rising to the end of the episode. ``SEIHAI (paper)`` is the paper's own
 last step: RandomSearch with the exploration threshold at one after the first iron ore (its
 scheduler divides the demos there, scheduler.py --phases 7 --iron-threshold 1); both have the
@@ -28,12 +28,16 @@ crafting agents are ensembles of five classifiers (--ensemble 5), and an env goe
 only where the ensemble is sure. With ``--shield`` it plays behind a shield (shield.py): first
 this script records ``--shield-episodes`` of its episodes without the shield on training worlds
 (record_endings), then shield.py learns from them which actions end an episode unpaid, and the
-shield replaces those actions.
+shield replaces those actions. ``SEIHAI (extended)``, the one the README puts forward, is the iron
+search without the shield, with bounded returns (a step back to an earlier phase waits until the
+current phase stalls, a visit back lasts the demos' measure of that phase: ``--return-patience``)
+and capped crafts (CraftWoodenPickaxe makes no craft more often a visit than any demo does there:
+``--craft-cap-quantile``).
 
 ``--compare`` adds the other hierarchies and the baselines, each trained on the same data:
-uniformly random actions, flat behaviour cloning (feed-forward and with a GRU) and flat SQIL, each
-one policy for the whole task that acts over every phase's actions and sees the pov and the
-observation vector.
+uniformly random actions, flat behaviour cloning (feed-forward, with a GRU, and with the iron
+vocabulary) and flat SQIL, each one policy for the whole task that acts over every phase's actions
+and sees the pov and the observation vector.
 ``--seeds`` trains and evaluates every method once per training seed (jobs run here, in
 ``--workers`` processes or as Ray tasks) and prints per method the mean score over seeds and the
 interquartile mean over all episodes, each with a 95% bootstrap interval. Evaluation worlds are
