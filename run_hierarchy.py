@@ -1382,10 +1382,10 @@ def hierarchy_maker(
     def load_agents() -> list[Any]:
         agents = [pipeline.load(c) for c in spec.agents]
         for phase in spec.capped if capped else ():
-            quantile = args.craft_cap_quantile
-            agents[phase].cap_uses(
-                seihai.crafting_caps(data, phase, agents[phase].centroids, quantile)
+            caps = seihai.crafting_caps(
+                data, phase, agents[phase].centroids, args.craft_cap_quantile
             )
+            agents[phase].cap_uses(caps)
         return agents
 
     def make(shield: Any = None) -> Hierarchy:

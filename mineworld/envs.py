@@ -343,11 +343,18 @@ class MineVectorEnv(VectorEnv):
             )
         if seed is not None:
             self.core.reseed(seed, rows)
+        self._obs, self._ended[rows] = self._restarted(self._obs, rows, options), False
+        return self._obs, self._info()
+
+    def _restarted(
+        self, obs: dict[str, Any], rows: np.ndarray, options: dict[str, Any] | None = None
+    ) -> dict[str, Any]:
+        """A copy of ``obs`` whose rows ``rows`` are those envs' first observations after a reset
+        (a copy: an observation already handed out must not change)."""
+        restarted = _copy_tree(obs)
         self.core.reset(rows, options)
-        obs = _copy_tree(self._obs)
-        _assign_rows(obs, rows, self.core.observe(rows))
-        self._obs, self._ended[rows] = obs, False
-        return obs, self._info()
+        _assign_rows(restarted, rows, self.core.observe(rows))
+        return restarted
 
     def step(self, actions: dict[str, Any]):
         if self._obs is None:  # as the single env's OrderEnforcing does
@@ -356,8 +363,7 @@ class MineVectorEnv(VectorEnv):
         if mode == AutoresetMode.DISABLED and self._ended.any():
             raise gymnasium.error.ResetNeeded(
                 f"envs {np.flatnonzero(self._ended).tolist()} ended and autoreset_mode is "
-                "Disabled: "
-                "reset them first with reset(options={'reset_mask': mask})"
+                "Disabled: reset them first with reset(options={'reset_mask': mask})"
             )
         check_action(actions, self.core.obfuscated, (self.num_envs,))
         core = self.core
@@ -384,9 +390,7 @@ class MineVectorEnv(VectorEnv):
                 "final_info": info,
                 "_final_info": ended,
             }
-            obs = _copy_tree(obs)
-            core.reset(done)
-            _assign_rows(obs, done, core.observe(done))
+            obs = self._restarted(obs, done)
             info = {**self._info(), **final}
         elif mode != AutoresetMode.SAME_STEP:
             self._ended = ended
