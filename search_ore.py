@@ -474,16 +474,22 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     history, updates = [], 0
     for epoch in cli.progress_range(args.epochs, "search_ore training"):
         model.train()
+        # train metrics are the epoch's own minibatches' (a second pass would cost a third of it)
+        loss_sum, hits = 0.0, 0
         for batch in np.array_split(
             rng.permutation(train_idx), max(1, len(train_idx) // args.batch_size)
         ):
-            loss = larmi_loss(model(frames[batch].to(device)), actions[batch].to(device), margins)
+            q = model(frames[batch].to(device))
+            loss = larmi_loss(q, actions[batch].to(device), margins)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
             updates += 1
+            loss_sum += loss.item() * len(batch)
+            hits += int((q.detach().argmax(1).cpu() == actions[batch]).sum())
         model.eval()
-        (train_loss, train_acc), (val_loss, val_acc) = score(train_idx), score(val_idx)
+        train_loss, train_acc = loss_sum / len(train_idx), hits / len(train_idx)
+        val_loss, val_acc = score(val_idx)
         history.append(
             {
                 "epoch": epoch,
