@@ -10,7 +10,7 @@ what it cannot beat on this machine:
   gradient steps per second of its network alone (the script's network class and loss, Adam, random
   tensors of the batch shape its flags give), times the env frames (SQIL: ``--train-frequency``) or
   demo samples (LarMI, BC: the batch) per step;
-* an evaluation (run_hierarchy.evaluate of SEIHAI and of each baseline; random_search.py's own): one
+* an evaluation (evaluate of SEIHAI and of each baseline; random_search.py's own): one
   forward pass of the acting network per env step played (time per row at the evaluation's batch
   size; in SEIHAI the scheduler on every step and each phase's agent on its own steps), plus the
   world's own cost at that batch size (a batched reset, then batched steps of random action vectors,
@@ -62,6 +62,9 @@ import run_hierarchy
 import scheduler
 import search_ore
 import seihai
+from hierarchy.components import BASELINES, CODEBOOKS, HIERARCHIES
+from hierarchy.jobs import seed_pipeline
+from hierarchy.pipeline import Pipeline
 from mineworld import cli
 from mineworld.data import DATASET_FILE, METADATA_FILE
 from mineworld.demonstrator import play_episode
@@ -73,9 +76,9 @@ DEMONSTRATIONS = {"Treechop": seihai.TREECHOP, "ObtainDiamond": seihai.OBTAIN_DI
 COMPONENTS = {
     c.name: c
     for c in (
-        run_hierarchy.CODEBOOKS,
-        *(c for spec in run_hierarchy.HIERARCHIES.values() for c in (*spec.agents, spec.scheduler)),
-        *run_hierarchy.BASELINES.values(),
+        CODEBOOKS,
+        *(c for spec in HIERARCHIES.values() for c in (*spec.agents, spec.scheduler)),
+        *BASELINES.values(),
     )
 }
 # Stages given their wall time only, and why they have no limit.
@@ -486,16 +489,14 @@ class Limits:
     artifacts and metrics are), each measured once and kept (raw) for the JSON: a component's
     network per row at a batch size, the world at a batch size."""
 
-    def __init__(self, pipeline: run_hierarchy.Pipeline, env_id: str, args: argparse.Namespace):
+    def __init__(self, pipeline: Pipeline, env_id: str, args: argparse.Namespace):
         self.artifacts, self.run_prefix, self.env_id, self.args = (
             pipeline.artifacts,
             pipeline.run_prefix,
             env_id,
             args,
         )
-        self.env_kwargs = seihai.load_codebooks(pipeline.path(run_hierarchy.CODEBOOKS)).meta[
-            "env_kwargs"
-        ]
+        self.env_kwargs = seihai.load_codebooks(pipeline.path(CODEBOOKS)).meta["env_kwargs"]
         self.raw: dict[str, Any] = {}
 
     def per_row(self, name: str, batch: int) -> float:
@@ -644,8 +645,8 @@ def evaluation_row(
 ) -> dict[str, Any]:
     """An evaluation of run_hierarchy against one forward pass per env step of its acting networks
     plus the world."""
-    if method in run_hierarchy.HIERARCHIES:
-        spec = run_hierarchy.HIERARCHIES[method]
+    if method in HIERARCHIES:
+        spec = HIERARCHIES[method]
         networks = [(spec.scheduler.name, result["env_steps"])] + [
             (component.name, result["agent_steps"][phase])
             for phase, component in zip(seihai.PHASES, spec.agents)
@@ -657,7 +658,7 @@ def evaluation_row(
     elif method == "random":
         networks, note = [], "no network (uniform actions): the limit is the world alone"
     else:
-        component = run_hierarchy.BASELINES[method]
+        component = BASELINES[method]
         networks, note = (
             [(component.name, result["env_steps"])],
             f"{component.module}.py's network on every step",
@@ -733,7 +734,7 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
         result = run_hierarchy.main(pipeline_args)
         limits_start = time.time()
         limits = Limits(
-            run_hierarchy.seed_pipeline(pipeline_args, pipeline_args.seeds[0]),
+            seed_pipeline(pipeline_args, pipeline_args.seeds[0]),
             pipeline_args.env_id,
             args,
         )

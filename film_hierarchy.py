@@ -13,9 +13,10 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-import run_hierarchy
 import seihai
 import video
+from hierarchy.components import AGENTS, CODEBOOKS, SCHEDULER
+from hierarchy.policy import Hierarchy
 from mineworld import cli, items
 
 
@@ -97,7 +98,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(args: argparse.Namespace) -> list[dict[str, Any]]:
     """Film the hierarchy that run_hierarchy.py made under ``--artifacts``."""
     artifacts = Path(args.artifacts)
-    codebooks = seihai.load_codebooks(artifacts / run_hierarchy.CODEBOOKS.artifact)
+    codebooks = seihai.load_codebooks(artifacts / CODEBOOKS.artifact)
     expect = {"codebook_fingerprint": codebooks.fingerprint}
 
     def load(component: Any) -> Any:
@@ -105,9 +106,7 @@ def main(args: argparse.Namespace) -> list[dict[str, Any]]:
             str(artifacts / component.artifact), args.device, expect=expect
         )
 
-    hierarchy = run_hierarchy.Hierarchy(
-        load(run_hierarchy.SCHEDULER), [load(c) for c in run_hierarchy.AGENTS]
-    )
+    hierarchy = Hierarchy(load(SCHEDULER), [load(c) for c in AGENTS])
     return video.record_hierarchy_episodes(
         hierarchy,
         args.env_id,

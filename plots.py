@@ -24,6 +24,7 @@ import numpy as np
 
 import seihai
 from mineworld import cli
+from mineworld.data import atomic_write
 
 # The paper's Table 3 (seihai.tex, tab:AgentEvaluation; 200 episodes): each agent's conditional rate
 # and rate, and the episodes ending at each milestone (scores 0, 1, 3, 7, 11, 19, 35, 67, 99, 163,
@@ -81,7 +82,7 @@ def _pyplot() -> Any:
 
 def _save(fig: Any, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    seihai.atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
     _pyplot().close(fig)
     return path
 

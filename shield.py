@@ -185,7 +185,7 @@ def save_rollouts(
 
 
 def load_rollouts(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """(rows, meta) of a rollouts file (save_rollouts; run_hierarchy.record_endings)."""
+    """(rows, meta) of a rollouts file (save_rollouts; hierarchy.play.record_endings)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(
@@ -197,7 +197,7 @@ def load_rollouts(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, An
             meta = json.loads(str(blob["meta"]))
     except (KeyError, ValueError, OSError) as err:
         raise seihai.CorruptArtifactError(
-            f"{path}: not a rollouts file of run_hierarchy.record_endings ({err})"
+            f"{path}: not a rollouts file of hierarchy.play.record_endings ({err})"
         ) from err
     return rows, meta
 

@@ -31,8 +31,9 @@ from typing import Any
 import numpy as np
 import scipy.stats
 
-import run_hierarchy
 import seihai
+from hierarchy.components import METHODS
+from hierarchy.milestones import AGENT_GOALS, goal_rate
 from mineworld import cli
 from mineworld.demos import write_dataset
 
@@ -113,7 +114,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--methods",
         nargs="+",
-        choices=run_hierarchy.METHODS,
+        choices=METHODS,
         default=["SEIHAI (iron search)", "SEIHAI"],
         help="the methods retrained and played on every key",
     )
@@ -167,7 +168,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--paired-with",
-        choices=run_hierarchy.METHODS,
+        choices=METHODS,
         default="SEIHAI",
         help="the table pairs every other method with this one on the same worlds, where both were "
         "played",
@@ -320,8 +321,7 @@ def load_runs(args: argparse.Namespace, keys: list[KeyTriple]) -> list[dict[str,
                         "method": method,
                         "scores": np.asarray(result["scores"], dtype=np.float64),
                         "rates": {
-                            goal: run_hierarchy.goal_rate(milestones, goal)
-                            for goal in run_hierarchy.AGENT_GOALS.values()
+                            goal: goal_rate(milestones, goal) for goal in AGENT_GOALS.values()
                         },
                         "agent_steps": result.get("agent_steps", {}),
                     }
@@ -357,7 +357,7 @@ def robustness(
         means = np.array([r["scores"].mean() for r in mine])
         median = float(np.median(means))
         defaults = [r for r in mine if r["key"] == default_key]
-        goals = list(run_hierarchy.AGENT_GOALS.values())
+        goals = list(AGENT_GOALS.values())
         default_rates = {g: float(np.mean([r["rates"][g] for r in defaults])) for g in goals}
         rows = []
         for r, m in zip(mine, means):
@@ -402,7 +402,7 @@ def busiest(agent_steps: dict[str, int]) -> str:
 
 
 def format_robustness(table: dict[str, Any]) -> str:
-    goals = list(run_hierarchy.AGENT_GOALS.values())
+    goals = list(AGENT_GOALS.values())
     lines = []
     for method, t in table.items():
         lines.append(f"\n{method}:")

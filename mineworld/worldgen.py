@@ -121,8 +121,7 @@ def generate(seed: int, params: WorldParams) -> tuple[np.ndarray, np.ndarray, tu
     diamonds = deep & (ore < params.diamond_rate * 4) & (roll > 0.75)
     # at least one diamond per world: at the deep stone tile of the lowest ore noise, the
     if not diamonds.any():
-        # likeliest diamond spot, far from the lava (the highest ore noise), which used to wall some
-        # in
+        # likeliest diamond spot, far from the lava (the highest ore noise), which walls some in
         pool = deep if deep.any() else stone & (depth == depth[stone].max())
         diamonds.flat[np.flatnonzero(pool)[ore[pool].argmin()]] = True
     tiles[diamonds] = BLOCK["diamond_ore"]

@@ -24,6 +24,8 @@ from conftest import codebooks_in
 
 import run_hierarchy as rh
 import seihai
+from hierarchy.components import AGENTS, BASELINES, HIERARCHIES, Component
+from hierarchy.pipeline import Pipeline, other_flags
 from mineworld import cli, data, demos
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -359,13 +361,13 @@ def test_a_readable_file_that_is_no_checkpoint_is_refused(tmp_path):
         seihai.load_artifact(tmp_path / "list.pt")
 
 
-def _quick_pipeline(workdir: Path, tiny_dataset: Path) -> tuple[rh.Pipeline, Path]:
+def _quick_pipeline(workdir: Path, tiny_dataset: Path) -> tuple[Pipeline, Path]:
     """A --quick pipeline on the tiny dataset, its artifacts under ``workdir`` holding only the
     codebooks."""
     artifacts = workdir / "artifacts"
     artifacts.mkdir()
     shutil.copy(workdir / "codebooks.npz", artifacts / "codebooks.npz")
-    return rh.Pipeline(tiny_dataset, artifacts, quick=True, device="cpu"), artifacts
+    return Pipeline(tiny_dataset, artifacts, quick=True, device="cpu"), artifacts
 
 
 def test_run_hierarchy_rebuilds_corrupt_artifacts_saying_why(
@@ -373,7 +375,7 @@ def test_run_hierarchy_rebuilds_corrupt_artifacts_saying_why(
 ):
     monkeypatch.chdir(workdir)
     pipeline, artifacts = _quick_pipeline(workdir, tiny_dataset)
-    craft_stone = rh.AGENTS[seihai.CRAFT_STONE]
+    craft_stone = AGENTS[seihai.CRAFT_STONE]
     (artifacts / craft_stone.artifact).write_bytes(b"")
     meta = pipeline.ensure(craft_stone, pipeline.codebooks())
     out = capsys.readouterr().out
@@ -398,12 +400,10 @@ def test_run_hierarchy_rebuilds_an_artifact_made_with_other_flags_saying_which(
 ):
     monkeypatch.chdir(workdir)
     pipeline, artifacts = _quick_pipeline(workdir, tiny_dataset)
-    sampled = rh.Component(
+    sampled = Component(
         "craft_wooden", "crafting.pt", ("--eval-episodes", "0"), flags=("--no-greedy",)
     )
-    greedy = rh.Component(
-        "craft_wooden", "crafting.pt", ("--eval-episodes", "0"), flags=("--greedy",)
-    )
+    greedy = Component("craft_wooden", "crafting.pt", ("--eval-episodes", "0"), flags=("--greedy",))
     assert pipeline.ensure(sampled, pipeline.codebooks())["flags"]["greedy"] is False
     capsys.readouterr()
     assert pipeline.ensure(sampled, pipeline.codebooks())["flags"]["greedy"] is False
@@ -418,22 +418,22 @@ def test_run_hierarchy_rebuilds_an_artifact_made_with_other_flags_saying_which(
 
 def test_every_components_own_flags_are_read_back_from_what_its_script_records(tmp_path):
     # no training: each script's parsed flags stand in for the metadata it would record
-    pipeline = rh.Pipeline(tmp_path / "data", tmp_path / "artifacts", quick=False, device="cpu")
+    pipeline = Pipeline(tmp_path / "data", tmp_path / "artifacts", quick=False, device="cpu")
     components = {
-        c.artifact: c for spec in rh.HIERARCHIES.values() for c in (*spec.agents, spec.scheduler)
-    } | {c.artifact: c for c in rh.BASELINES.values()}
+        c.artifact: c for spec in HIERARCHIES.values() for c in (*spec.agents, spec.scheduler)
+    } | {c.artifact: c for c in BASELINES.values()}
     with_flags = [c for c in components.values() if c.flags]
     assert {"search_iron.pt", "scheduler_paper.pt", "flat_sqil.pt"} <= {
         c.artifact for c in with_flags
     }
     for component in with_flags:
         args = component.script.parse_args(pipeline.flags(component))
-        assert rh.other_flags(component, args, vars(args)) == "", component.artifact
+        assert other_flags(component, args, vars(args)) == "", component.artifact
     search_iron = components["search_iron.pt"]
     args = search_iron.script.parse_args(pipeline.flags(search_iron))
     recorded = {**vars(args), "steps_to_one": 6000}
     del recorded["before_goal"]
-    assert rh.other_flags(search_iron, args, recorded) == (
+    assert other_flags(search_iron, args, recorded) == (
         "before_goal: the file records no value, expected 30; "
         "steps_to_one: the file has 6000, expected 24000"
     )
@@ -466,7 +466,7 @@ def test_a_damaged_demo_is_blamed_on_the_demo_not_the_codebooks(
         with pytest.raises(data.DatasetError, match=rf"^{npz}: damaged \({len(blob) - 100} bytes"):
             script.train(script.parse_args(flags))
     with pytest.raises(data.DatasetError, match=rf"^{npz}: damaged"):
-        rh.Pipeline(copy, workdir, quick=True, device="cpu").codebooks()
+        Pipeline(copy, workdir, quick=True, device="cpu").codebooks()
     flipped = bytearray(blob)
     flipped[len(blob) // 2] ^= 1  # inside observation$pov: same size, same fingerprint, other bytes
     npz.write_bytes(bytes(flipped))
@@ -487,9 +487,9 @@ def test_default_run_names_are_unique_within_a_second():
 
 
 def test_pipelines_with_different_artifacts_use_different_runs(tmp_path):
-    a = rh.Pipeline(tmp_path / "data", tmp_path / "a" / "artifacts", quick=True, device="cpu")
-    b = rh.Pipeline(tmp_path / "data", tmp_path / "b" / "artifacts", quick=True, device="cpu")
-    same = rh.Pipeline(
+    a = Pipeline(tmp_path / "data", tmp_path / "a" / "artifacts", quick=True, device="cpu")
+    b = Pipeline(tmp_path / "data", tmp_path / "b" / "artifacts", quick=True, device="cpu")
+    same = Pipeline(
         tmp_path / "data", tmp_path / "a" / "x" / ".." / "artifacts", quick=True, device="cpu"
     )
     assert a.run_prefix != b.run_prefix and a.run_prefix == same.run_prefix

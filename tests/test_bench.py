@@ -11,9 +11,9 @@ import bench
 import choptree
 import digstone
 import flat_bc
-import run_hierarchy
 import search_ore
 import seihai
+from hierarchy.play import evaluate
 
 TINY_NETWORK = ["--channels", "4", "4", "4", "--hidden", "8", "--batch-size", "4", "--threads", "1"]
 ENV_KWARGS = {"env_id": seihai.ENV_ID, "obf_key": 0, "texture_key": 0}
@@ -77,9 +77,7 @@ class _CountingPolicy(seihai.RandomCodebookPolicy):
 
 def test_evaluations_count_the_steps_they_acted():
     policy = _CountingPolicy()
-    result = run_hierarchy.evaluate(
-        policy, seihai.ENV_ID, ENV_KWARGS, episodes=3, max_steps=6, seed=0
-    )
+    result = evaluate(policy, seihai.ENV_ID, ENV_KWARGS, episodes=3, max_steps=6, seed=0)
     assert result["env_steps"] == policy.rows and result["batched_steps"] == 6
     policy = _CountingPolicy()
     crafted = seihai.crafting_success_rate(

@@ -161,7 +161,7 @@ def test_agent_scripts_import_no_sibling_but_to_load_its_checkpoint(name):
 @pytest.mark.parametrize(
     "path",
     [
-        "seihai.py",
+        *sorted(f"seihai/{p.name}" for p in (ROOT / "seihai").glob("*.py")),
         "video.py",
         *sorted(f"mineworld/{p.name}" for p in (ROOT / "mineworld").glob("*.py")),
     ],

@@ -7,9 +7,10 @@ import torch
 from conftest import codebooks_in
 
 import craft_iron
-import run_hierarchy as rh
 import search_ore
 import seihai
+from hierarchy.milestones import MILESTONE_SCORES, MILESTONES, table3
+from hierarchy.policy import Hierarchy, ReturnRule
 from mineworld import items as T
 from mineworld.rules import TASKS, RawActions, WorldBatch
 
@@ -221,13 +222,13 @@ def test_search_ore_colour_tells_apart_what_the_grey_pov_merges():
 
 
 def test_paper_table3_gives_randomsearch_every_item_after_the_stone_tools():
-    items = [item for _, item in rh.MILESTONES]
+    items = [item for _, item in MILESTONES]
     milestones = np.array(
         [items.index("iron_pickaxe"), items.index("stone_pickaxe"), items.index("diamond"), 0]
     )
-    scores = rh.MILESTONE_SCORES[milestones].astype(float)
-    paper = rh.table3(milestones, scores, paper=True)
-    extended = rh.table3(milestones, scores)
+    scores = MILESTONE_SCORES[milestones].astype(float)
+    paper = table3(milestones, scores, paper=True)
+    extended = table3(milestones, scores)
     assert [a["agent"] for a in paper["agents"]] == list(seihai.PAPER_PHASES)
     assert [a["agent"] for a in extended["agents"]] == list(seihai.PHASES)
     assert {r["agent"] for r in paper["rows"][9:]} == {"RandomSearch"}
@@ -263,7 +264,7 @@ class _Marker:
 def test_gated_hierarchy_caps_the_scheduler_by_the_rewards_paid():
     agents = [_Marker(p) for p in range(len(seihai.PHASES))]
     obs = {"pov": np.zeros((3, 64, 64, 3), np.uint8), "vector": np.zeros((3, 64), np.float32)}
-    gated = rh.Hierarchy(_Always(seihai.SEARCH_DIAMOND), agents, gated=True)
+    gated = Hierarchy(_Always(seihai.SEARCH_DIAMOND), agents, gated=True)
     rows = np.arange(3)
     # nothing paid yet
     assert (gated.act(obs, np.ones(3, bool), rows)[:, 0] == seihai.CHOP_TREE).all()
@@ -288,7 +289,7 @@ def test_gated_hierarchy_caps_the_scheduler_by_the_rewards_paid():
     assert gated.act(obs, np.zeros(3, bool), rows)[0, 0] == seihai.SEARCH_DIAMOND
     # a new episode: unpaid
     assert gated.act(obs, np.array([True, False, False]), rows)[:, 0].tolist() == [0, 1, 0]
-    ungated = rh.Hierarchy(_Always(seihai.SEARCH_DIAMOND), agents)
+    ungated = Hierarchy(_Always(seihai.SEARCH_DIAMOND), agents)
     assert (ungated.act(obs, np.ones(3, bool), rows)[:, 0] == seihai.SEARCH_DIAMOND).all()
 
 
@@ -296,14 +297,14 @@ def test_the_gate_opens_after_the_demos_patience_one_phase_at_a_time():
     agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
     obs = {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": np.zeros((2, 64), np.float32)}
     patience = np.array([3, 100, 100, 100, 100])
-    gated = rh.Hierarchy(_Always(seihai.RANDOM_SEARCH), agents, gated=True, patience=patience)
+    gated = Hierarchy(_Always(seihai.RANDOM_SEARCH), agents, gated=True, patience=patience)
     rows = np.arange(2)
     acted = [gated.act(obs, np.full(2, t == 0), rows)[:, 0].tolist() for t in range(5)]
     # 3 steps in ChopTree without a log, then CraftWoodenPickaxe, whose own patience is 100
     assert acted == [[0, 0], [0, 0], [0, 0], [1, 1], [1, 1]]
     # a new episode starts shut again; the other env keeps what its patience opened
     assert gated.act(obs, np.array([True, False]), rows)[:, 0].tolist() == [0, 1]
-    shut = rh.Hierarchy(_Always(seihai.RANDOM_SEARCH), agents, gated=True)
+    shut = Hierarchy(_Always(seihai.RANDOM_SEARCH), agents, gated=True)
     assert all((shut.act(obs, np.full(2, t == 0), rows)[:, 0] == 0).all() for t in range(5))
 
 
@@ -311,7 +312,7 @@ def test_a_pinned_phase_holds_its_envs_once_its_event_is_paid_whatever_the_sched
     agents = [_Marker(p) for p in range(len(seihai.PHASES))]
     obs = {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": np.zeros((2, 64), np.float32)}
     rows = np.arange(2)
-    pinned = rh.Hierarchy(
+    pinned = Hierarchy(
         _Always(seihai.RANDOM_SEARCH), agents, pinned_phases=(seihai.SEARCH_DIAMOND,)
     )
     assert (pinned.act(obs, np.ones(2, bool), rows)[:, 0] == seihai.RANDOM_SEARCH).all()
@@ -327,7 +328,7 @@ def test_a_pinned_phase_holds_its_envs_once_its_event_is_paid_whatever_the_sched
     # the first phase begins with the episode: it has no event to pin it by
     for outside in (seihai.CHOP_TREE, len(agents)):
         with pytest.raises(ValueError, match="pinned phases"):
-            rh.Hierarchy(_Always(0), agents, pinned_phases=(outside,))
+            Hierarchy(_Always(0), agents, pinned_phases=(outside,))
 
 
 class _Unsure:
@@ -350,13 +351,13 @@ def test_a_hand_over_needs_the_schedulers_confidence():
     agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
     obs = {"pov": np.zeros((3, 64, 64, 3), np.uint8), "vector": np.zeros((3, 64), np.float32)}
     rows = np.arange(3)
-    start = rh.Hierarchy(_Unsure(0, np.ones(3)), agents, confidence=0.9)
+    start = Hierarchy(_Unsure(0, np.ones(3)), agents, confidence=0.9)
     assert (start.act(obs, np.ones(3, bool), rows)[:, 0] == 0).all()
     # sure, unsure (the argmax, but below 0.9), and the old phase winning
     start.scheduler = _Unsure(seihai.DIG_STONE, np.array([0.95, 0.6, 0.3]))
     assert start.act(obs, np.zeros(3, bool), rows)[:, 0].tolist() == [2, 0, 0]
     # the argmax hierarchy hands over on the unsure step
-    argmax = rh.Hierarchy(_Unsure(seihai.DIG_STONE, np.array([0.95, 0.6, 0.3])), agents)
+    argmax = Hierarchy(_Unsure(seihai.DIG_STONE, np.array([0.95, 0.6, 0.3])), agents)
     assert argmax.act(obs, np.ones(3, bool), rows)[:, 0].tolist() == [2, 2, 0]
     # a new episode takes the argmax, however unsure
     assert start.act(obs, np.array([False, True, False]), rows)[:, 0].tolist() == [2, 2, 0]
@@ -366,7 +367,7 @@ def test_the_confidence_can_guard_only_some_phases():
     agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
     obs = {"pov": np.zeros((3, 64, 64, 3), np.uint8), "vector": np.zeros((3, 64), np.float32)}
     rows, p = np.arange(3), np.array([0.95, 0.6, 0.3])
-    guarded = rh.Hierarchy(
+    guarded = Hierarchy(
         _Unsure(0, np.ones(3)), agents, confidence=0.9, confident_phases=(seihai.DIG_STONE,)
     )
     guarded.act(obs, np.ones(3, bool), rows)
@@ -492,9 +493,9 @@ def _play(hierarchy, vectors, steps):
 def test_a_step_back_waits_until_the_current_phase_stalls():
     agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
     big = np.full(5, 99)
-    rule = rh.ReturnRule(steps=big, changes=big, stalls=np.array([9, 2, 9, 9, 9]))
+    rule = ReturnRule(steps=big, changes=big, stalls=np.array([9, 2, 9, 9, 9]))
     # the scheduler wants ChopTree again after one step of CraftWoodenPickaxe
-    hierarchy = rh.Hierarchy(_Script([0, 1] + [0] * 10), agents, returns=rule)
+    hierarchy = Hierarchy(_Script([0, 1] + [0] * 10), agents, returns=rule)
     vectors = np.zeros((8, 2, 64), np.float32)
     vectors[2:, 1, 0] = 1.0  # env 1 goes on changing its vector at t=2 and t=3
     vectors[3:, 1, 1] = 1.0
@@ -503,19 +504,19 @@ def test_a_step_back_waits_until_the_current_phase_stalls():
     assert [a[0] for a in acted] == [0, 1, 1, 0, 0, 0, 0, 0]
     assert [a[1] for a in acted] == [0, 1, 1, 1, 1, 0, 0, 0]
     # without the rule the env goes back at once, and stays back for good
-    unbounded = _play(rh.Hierarchy(_Script([0, 1] + [0] * 10), agents), vectors, 8)
+    unbounded = _play(Hierarchy(_Script([0, 1] + [0] * 10), agents), vectors, 8)
     assert [a[0] for a in unbounded] == [0, 1, 0, 0, 0, 0, 0, 0]
 
 
 def test_a_visit_back_lasts_the_demos_measure_of_the_phase_then_the_env_goes_back_on():
     agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
     # ChopTree: 3 steps or 2 vector changes; every phase stalls after one unchanged step
-    rule = rh.ReturnRule(
+    rule = ReturnRule(
         steps=np.array([3, 99, 99, 99, 99]),
         changes=np.array([2, 99, 99, 99, 99]),
         stalls=np.ones(5, dtype=np.int64),
     )
-    hierarchy = rh.Hierarchy(_Script([0, 1] + [0] * 10), agents, returns=rule)
+    hierarchy = Hierarchy(_Script([0, 1] + [0] * 10), agents, returns=rule)
     vectors = np.zeros((8, 2, 64), np.float32)
     vectors[3:, 1, 0] = 1.0  # env 1 changes its vector at t=3 and t=4, back in ChopTree
     vectors[4:, 1, 1] = 1.0

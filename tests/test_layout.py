@@ -69,3 +69,54 @@ def test_every_link_of_the_readme_and_the_docs_leads_somewhere():
             elif anchor and linked.suffix == ".md" and anchor not in anchors.get(linked, set()):
                 broken.append(f"{page.relative_to(ROOT)}: {target} (no such heading)")
     assert not broken, "\n".join(broken)
+
+
+# The layers, lowest first: a module imports from its own layer or below, never above.
+LAYERS = (
+    ("mineworld",),
+    ("seihai", "video"),
+    (
+        "discretize",
+        "choptree",
+        "craft_wooden",
+        "digstone",
+        "craft_stone",
+        "random_search",
+        "scheduler",
+        "flat_bc",
+        "craft_iron",
+        "search_ore",
+        "shield",
+    ),
+    ("hierarchy",),
+    ("run_hierarchy", "sweep_keys", "bench", "film_hierarchy", "plots"),
+)
+LAYER = {name: level for level, names in enumerate(LAYERS) for name in names}
+
+
+def _imported(path: Path) -> set[str]:
+    """The top-level names a file imports, inside functions too."""
+    return {
+        line.split()[1].split(".")[0]
+        for line in map(str.strip, path.read_text().splitlines())
+        if line.startswith(("import ", "from ")) and not line.startswith("from __future__")
+    }
+
+
+def test_imports_point_down():
+    files = [
+        *ROOT.glob("*.py"),
+        *(ROOT / "mineworld").glob("*.py"),
+        *(ROOT / "hierarchy").glob("*.py"),
+    ]
+    unplaced, upward = [], []
+    for path in files:
+        own = path.parent.name if path.parent != ROOT else path.stem
+        if own not in LAYER:
+            unplaced.append(str(path.relative_to(ROOT)))
+            continue
+        for name in _imported(path) & set(LAYER):
+            if LAYER[name] > LAYER[own]:
+                upward.append(f"{path.relative_to(ROOT)} imports {name}")
+    assert not unplaced, f"modules in no layer: {unplaced}"
+    assert not upward, upward

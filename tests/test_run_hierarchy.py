@@ -9,22 +9,41 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import scipy.stats
+import torch
 
+import craft_iron
 import film_hierarchy
+import flat_bc
+import mineworld
 import run_hierarchy as rh
+import seihai
+from hierarchy.components import AGENTS, BASELINES, CODEBOOKS, HIERARCHIES, METHODS, SCHEDULER
+from hierarchy.jobs import run_job, run_jobs, seed_pipeline, train_seed
+from hierarchy.milestones import (
+    MILESTONE_SCORES,
+    MILESTONES,
+    REWARD_BITS,
+    format_table3,
+    median_milestone_steps,
+    milestone_index,
+    reward_counts,
+    table3,
+)
+from hierarchy.pipeline import THREADED, Pipeline, ensure_method, hierarchy_maker
+from hierarchy.play import evaluate
+from hierarchy.stats import bootstrap_ci, format_summary, interquartile_mean, summarize
 
 
 def _milestone(*step_rewards: float) -> tuple[str, int]:
     counts = (
-        rh.reward_counts(np.array(step_rewards, dtype=np.float32))
-        .reshape(-1, len(rh.REWARD_BITS))
-        .sum(0)
+        reward_counts(np.array(step_rewards, dtype=np.float32)).reshape(-1, len(REWARD_BITS)).sum(0)
     )
-    return rh.MILESTONES[int(rh.milestone_index(counts))][1], int(counts @ rh.REWARD_BITS)
+    return MILESTONES[int(milestone_index(counts))][1], int(counts @ REWARD_BITS)
 
 
 def test_milestone_scores_are_the_papers_column():
-    assert rh.MILESTONE_SCORES.tolist() == [0, 1, 3, 7, 11, 19, 35, 67, 99, 163, 291, 547, 1571]
+    assert MILESTONE_SCORES.tolist() == [0, 1, 3, 7, 11, 19, 35, 67, 99, 163, 291, 547, 1571]
 
 
 def test_milestones_from_sparse_rewards():
@@ -49,8 +68,8 @@ def test_table3_arithmetic_on_the_papers_episodes():
     # 200).
     ending = [72, 11, 15, 3, 6, 20, 9, 2, 47, 14, 0, 0, 0]
     milestones = np.repeat(np.arange(len(ending)), ending)
-    scores = rh.MILESTONE_SCORES[milestones]
-    table = rh.table3(milestones, scores, paper=True)  # the paper's five agents
+    scores = MILESTONE_SCORES[milestones]
+    table = table3(milestones, scores, paper=True)  # the paper's five agents
     assert [r["episodes"] for r in table["rows"]] == ending and table["episodes"] == 199
     rates = [a["rate"] for a in table["agents"]]
     # episodes at or past log, wooden pickaxe, cobblestone, stone pickaxe, iron ore
@@ -63,19 +82,19 @@ def test_table3_arithmetic_on_the_papers_episodes():
     assert (
         table["score_distribution"]["99"] == 47 and sum(table["score_distribution"].values()) == 199
     )
-    text = rh.format_table3(table)
+    text = format_table3(table)
     assert "64.0%" not in text and "63.8%" in text and "39.73 +-" in text  # 127 / 199, 7907 / 199
 
 
 def test_median_milestone_steps_count_only_the_episodes_that_got_there():
     reached_at = np.array([[0, 5, 9, -1], [0, 7, -1, -1], [0, 3, 20, -1]])
-    medians = rh.median_milestone_steps(reached_at)
+    medians = median_milestone_steps(reached_at)
     assert medians[:3] == [0.0, 5.0, 14.5] and np.isnan(medians[3])
-    ending = [0, 1, 2] + [0] * (len(rh.MILESTONES) - 3)
+    ending = [0, 1, 2] + [0] * (len(MILESTONES) - 3)
     milestones = np.repeat(np.arange(len(ending)), ending)
-    table = rh.table3(milestones, rh.MILESTONE_SCORES[milestones])
-    table["median_steps"] = medians + [float("nan")] * (len(rh.MILESTONES) - 4)
-    lines = rh.format_table3(table).splitlines()
+    table = table3(milestones, MILESTONE_SCORES[milestones])
+    table["median_steps"] = medians + [float("nan")] * (len(MILESTONES) - 4)
+    lines = format_table3(table).splitlines()
     assert lines[0].endswith("Median step")
     assert len({len(line) for line in lines[:-1]}) == 1  # every row fills every column
     assert (
@@ -111,9 +130,9 @@ class _NoOp:
 
 
 def test_evaluate_times_the_milestones_and_counts_early_ends(monkeypatch):
-    monkeypatch.setattr(rh.mineworld, "make_data_vec_env", lambda *a, **k: _ScriptedEnvs())
-    result = rh.evaluate(_NoOp(), "env", {}, episodes=2, max_steps=10, seed=0)
-    never = [-1] * (len(rh.MILESTONES) - 3)
+    monkeypatch.setattr(mineworld, "make_data_vec_env", lambda *a, **k: _ScriptedEnvs())
+    result = evaluate(_NoOp(), "env", {}, episodes=2, max_steps=10, seed=0)
+    never = [-1] * (len(MILESTONES) - 3)
     assert result["milestone_steps"] == [[0, 3, 5, *never], [0, 2, -1, *never]]
     assert result["episode_steps"] == [7, 10] and result["ended_early"] == 1
     assert result["median_steps"][:3] == [0.0, 2.5, 5.0] and result["scores"] == [3, 1]
@@ -163,36 +182,36 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     trained = [s["stage"] for s in result["stages"] if not s["stage"].startswith("evaluate")]
     assert len(trained) == len(set(trained))  # shared artifacts (the five agents) made once
     written = json.loads((tmp_path / "out.json").read_text())
-    assert set(written["summary"]) == set(rh.METHODS) and list(written["per_seed"]) == ["1"]
+    assert set(written["summary"]) == set(METHODS) and list(written["per_seed"]) == ["1"]
     # the file says what made it: commit, command, machine, packages, data and every definition
     record = written["record"]
     assert {"commit", "command", "cpu_model", "threads", "versions"} <= set(record)
-    assert record["versions"]["torch"] == rh.torch.__version__
+    assert record["versions"]["torch"] == torch.__version__
     assert {"obf_key", "texture_key"} <= set(record["data"])
     hashes = {m: d["hash"] for m, d in record["methods"].items()}
-    assert set(hashes) == set(rh.METHODS) and len(set(hashes.values())) == len(hashes)
-    for name in rh.METHODS:
+    assert set(hashes) == set(METHODS) and len(set(hashes.values())) == len(hashes)
+    for name in METHODS:
         table = written["per_seed"]["1"][name]
         assert sum(r["episodes"] for r in table["rows"]) == table["episodes"] == 4
         assert sum(table["score_distribution"].values()) == 4
-        assert table["seed"] == rh.seihai.EVAL_WORLDS["tuning"]  # the default evaluation worlds
+        assert table["seed"] == seihai.EVAL_WORLDS["tuning"]  # the default evaluation worlds
         milestones, scores = np.array(table["milestones"]), np.array(table["scores"])
         # Every episode's milestone needs at least the rewards of its item and is no further than
         # its score.
         assert np.all(
-            rh.MILESTONE_SCORES[milestones] <= np.maximum(scores, rh.MILESTONE_SCORES[milestones])
+            MILESTONE_SCORES[milestones] <= np.maximum(scores, MILESTONE_SCORES[milestones])
         )
         assert np.all((milestones == 0) == (scores == 0))
         rates = [a["rate"] for a in table["agents"]]
         assert all(a >= b for a, b in zip(rates, rates[1:]))
         # the clock: an episode reached every milestone up to its furthest, in order, in time
         reached = np.array(table["milestone_steps"])
-        assert reached.shape == (4, len(rh.MILESTONES))
-        assert np.array_equal(reached >= 0, np.arange(len(rh.MILESTONES)) <= milestones[:, None])
+        assert reached.shape == (4, len(MILESTONES))
+        assert np.array_equal(reached >= 0, np.arange(len(MILESTONES)) <= milestones[:, None])
         assert np.all(np.diff(np.where(reached < 0, 101, reached), axis=1) >= 0)
         steps = np.array(table["episode_steps"])
         assert np.all(reached.max(axis=1) <= steps) and steps.max() <= 100
-        diamond = rh.MILESTONES.index(("SearchDiamond", "diamond"))
+        diamond = MILESTONES.index(("SearchDiamond", "diamond"))
         assert table["ended_early"] == int(((steps < 100) & (milestones < diamond)).sum())
         summary = written["summary"][name]
         assert summary["seed_means"] == [pytest.approx(np.mean(scores))]
@@ -212,11 +231,11 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     )
     # flat BC (iron) acts over the flat set and craft_iron.py's smelting and crafting actions
     flat_sets = {
-        name: len(rh.flat_bc.load_policy(str(tmp_path / "artifacts" / f"{name}.pt")).actions)
+        name: len(flat_bc.load_policy(str(tmp_path / "artifacts" / f"{name}.pt")).actions)
         for name in ("flat_bc", "flat_bc_iron")
     }
     iron_actions = len(
-        rh.craft_iron.load_policy(str(tmp_path / "artifacts" / "craft_iron.pt")).centroids
+        craft_iron.load_policy(str(tmp_path / "artifacts" / "craft_iron.pt")).centroids
     )
     assert flat_sets["flat_bc_iron"] == flat_sets["flat_bc"] + iron_actions
     seihai_steps = written["per_seed"]["1"]["SEIHAI"]
@@ -240,11 +259,11 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     assert plain["per_seed"]["1"]["SEIHAI (iron search)"]["env_frames"]["total"] == 0
     # the extended hierarchy's CraftWoodenPickaxe takes each craft at most as often as a demo
     extended_args = rh.parse_args(flags + ["--methods", "SEIHAI (extended)"])
-    pipeline = rh.seed_pipeline(extended_args, 1)
+    pipeline = seed_pipeline(extended_args, 1)
     codebooks = pipeline.codebooks()
-    spec = rh.HIERARCHIES["SEIHAI (extended)"]
-    metas = rh.ensure_method(pipeline, extended_args, "SEIHAI (extended)", codebooks)
-    agents = rh.hierarchy_maker(
+    spec = HIERARCHIES["SEIHAI (extended)"]
+    metas = ensure_method(pipeline, extended_args, "SEIHAI (extended)", codebooks)
+    agents = hierarchy_maker(
         pipeline, extended_args, spec, codebooks, metas[spec.scheduler.name]
     )().agents
     capped = {
@@ -252,12 +271,12 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         for phase, agent in enumerate(agents)
         if getattr(getattr(agent, "greedy_choice", None), "caps", None) is not None
     }
-    assert list(capped) == [rh.seihai.CRAFT_WOODEN]
-    assert len(capped[rh.seihai.CRAFT_WOODEN]) == len(agents[rh.seihai.CRAFT_WOODEN].centroids)
+    assert list(capped) == [seihai.CRAFT_WOODEN]
+    assert len(capped[seihai.CRAFT_WOODEN]) == len(agents[seihai.CRAFT_WOODEN].centroids)
     if filming:
         assert [v["frames"] for v in again_seihai["videos"]] == [101] * 3  # 100 steps and the start
         videos = (
-            tmp_path / "videos" / rh.seed_pipeline(rh.parse_args(flags), 1).run_prefix / "hierarchy"
+            tmp_path / "videos" / seed_pipeline(rh.parse_args(flags), 1).run_prefix / "hierarchy"
         )
         assert all(
             Path(v["path"]).resolve().parent == videos and Path(v["strip"]).exists()
@@ -285,8 +304,8 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
 
 def test_interquartile_mean_trims_a_quarter_from_each_end():
     # mean of 2..5
-    assert rh.interquartile_mean(np.array([0, 1, 2, 3, 4, 5, 6, 100])) == pytest.approx(3.5)
-    assert rh.interquartile_mean(np.array([7.0])) == 7.0
+    assert interquartile_mean(np.array([0, 1, 2, 3, 4, 5, 6, 100])) == pytest.approx(3.5)
+    assert interquartile_mean(np.array([7.0])) == 7.0
 
 
 def test_two_level_bootstrap_holds_the_seed_to_seed_spread():
@@ -294,19 +313,37 @@ def test_two_level_bootstrap_holds_the_seed_to_seed_spread():
     # Three seeds whose episodes agree within a seed but not across seeds: the interval must span
     # the seeds.
     per_seed = [np.full(100, 10.0), np.full(100, 20.0), np.full(100, 30.0)]
-    low, high = rh.bootstrap_ci(per_seed, np.mean, 2000, rng)
+    low, high = bootstrap_ci(per_seed, np.mean, 2000, rng)
     assert low < 15 and high > 25
     # One seed of identical episodes: nothing varies.
-    assert rh.bootstrap_ci([np.full(50, 4.0)], np.mean, 100, rng) == (4.0, 4.0)
+    assert bootstrap_ci([np.full(50, 4.0)], np.mean, 100, rng) == (4.0, 4.0)
+
+
+def test_one_seed_bootstrap_is_scipys_percentile_bootstrap():
+    # With one training seed the two-level bootstrap is the ordinary one: scipy.stats.bootstrap's
+    # percentile interval, within its Monte Carlo error, for the mean and the IQM alike.
+    scores = np.random.default_rng(3).gamma(2.0, 50.0, size=200)
+    for statistic in (np.mean, interquartile_mean):
+        ours = bootstrap_ci([scores], statistic, 4000, np.random.default_rng(0))
+        scipys = scipy.stats.bootstrap(
+            (scores,),
+            statistic,
+            n_resamples=4000,
+            method="percentile",
+            vectorized=False,
+            random_state=np.random.default_rng(1),
+        ).confidence_interval
+        width = scipys.high - scipys.low
+        assert ours == pytest.approx((scipys.low, scipys.high), abs=0.05 * width)
 
 
 def test_summary_of_two_seeds():
     def result(scores):
-        milestones = rh.milestone_index(
-            np.stack([rh.reward_counts(np.array([s], np.float32))[0] for s in scores])
+        milestones = milestone_index(
+            np.stack([reward_counts(np.array([s], np.float32))[0] for s in scores])
         )
         return {
-            **rh.table3(milestones, np.array(scores)),
+            **table3(milestones, np.array(scores)),
             "scores": scores,
             "milestones": milestones.tolist(),
             "env_frames": {"total": 5},
@@ -316,13 +353,13 @@ def test_summary_of_two_seeds():
         1: {"SEIHAI": result([0, 1, 3]), "random": result([0, 0, 1])},
         2: {"SEIHAI": result([1, 1, 1]), "random": result([0, 0, 0])},
     }
-    summary = rh.summarize(per_seed, samples=500)
+    summary = summarize(per_seed, samples=500)
     assert list(summary) == ["random", "SEIHAI"]  # METHODS' order
     assert summary["SEIHAI"]["seed_means"] == [pytest.approx(4 / 3), 1.0]
     assert summary["SEIHAI"]["mean"] == pytest.approx((4 / 3 + 1) / 2)
     assert summary["SEIHAI"]["rates"]["log"] == pytest.approx((2 / 3 + 1) / 2)
     assert summary["random"]["episodes"] == 6 and summary["random"]["env_frames"] == 5
-    assert "SEIHAI" in rh.format_summary(summary, [1, 2])
+    assert "SEIHAI" in format_summary(summary, [1, 2])
 
 
 def test_minerl_env_id_never_writes_a_dataset(tmp_path):
@@ -339,12 +376,12 @@ def test_minerl_env_id_never_writes_a_dataset(tmp_path):
     with pytest.raises(FileNotFoundError, match="no MineRL dataset"):
         rh.main(args)
     assert not (tmp_path / "minerl").exists()
-    choptree_flags = dict(zip(rh.AGENTS[0].minerl_flags[::2], rh.AGENTS[0].minerl_flags[1::2]))
+    choptree_flags = dict(zip(AGENTS[0].minerl_flags[::2], AGENTS[0].minerl_flags[1::2]))
     assert choptree_flags == {
         "--treechop-env-id": "MineRLTreechopVectorObf-v0",
         "--env-id": "MineRLObtainDiamondDenseVectorObf-v0",
     }
-    assert all(c.minerl_flags == ("--eval-episodes", "0") for c in (*rh.AGENTS[1:], rh.SCHEDULER))
+    assert all(c.minerl_flags == ("--eval-episodes", "0") for c in (*AGENTS[1:], SCHEDULER))
 
 
 def test_jobs_run_as_ray_tasks(tiny_dataset, tmp_path, monkeypatch):
@@ -371,16 +408,16 @@ def test_jobs_run_as_ray_tasks(tiny_dataset, tmp_path, monkeypatch):
         ]
     )
     for seed in args.seeds:
-        rh.seed_pipeline(args, seed).codebooks()  # what main does before it hands out the jobs
+        seed_pipeline(args, seed).codebooks()  # what main does before it hands out the jobs
     ray.init(num_cpus=2, include_dashboard=False)
     try:
-        results = rh.run_jobs(args, rh.run_job, [(1, "random"), (2, "random")])
+        results = run_jobs(args, run_job, [(1, "random"), (2, "random")])
     finally:
         ray.shutdown()
     assert [r["training_seed"] for r in results] == [1, 2]
     assert all(r["episodes"] == 2 and len(r["scores"]) == 2 for r in results)
     args.ray_address = None  # the same jobs in this process: seeded, so the same episodes
-    assert [r["scores"] for r in rh.run_jobs(args, rh.run_job, [(1, "random"), (2, "random")])] == [
+    assert [r["scores"] for r in run_jobs(args, run_job, [(1, "random"), (2, "random")])] == [
         r["scores"] for r in results
     ]
 
@@ -393,16 +430,16 @@ def test_each_seed_is_trained_in_one_job_before_any_evaluation(monkeypatch, tmp_
 
     def record(args, function, jobs):
         calls.append((function, jobs))
-        if function is rh.train_seed:
+        if function is train_seed:
             return [[] for _ in jobs]
-        table = rh.table3(np.zeros(1, dtype=np.int64), np.zeros(1))
+        table = table3(np.zeros(1, dtype=np.int64), np.zeros(1))
         played = {"stages": [], "agent_steps": {}, "env_frames": {}, "ended_early": 0}
         return [{**table, **played} for _ in jobs]
 
     monkeypatch.setattr(rh, "run_jobs", record)
-    monkeypatch.setattr(rh.Pipeline, "ensure_dataset", lambda self: None)
+    monkeypatch.setattr(Pipeline, "ensure_dataset", lambda self: None)
     monkeypatch.setattr(
-        rh.Pipeline, "codebooks", lambda self: SimpleNamespace(meta={"env_kwargs": {}})
+        Pipeline, "codebooks", lambda self: SimpleNamespace(meta={"env_kwargs": {}})
     )
     monkeypatch.setattr(rh, "summarize", lambda per_seed, samples: {})
     monkeypatch.setattr(rh, "format_summary", lambda summary, seeds: "")
@@ -412,9 +449,9 @@ def test_each_seed_is_trained_in_one_job_before_any_evaluation(monkeypatch, tmp_
     )
     rh.main(args)
     (train, train_jobs), (evaluate, evaluate_jobs) = calls
-    assert train is rh.train_seed and [seed for seed, _ in train_jobs] == [1, 2]
+    assert train is train_seed and [seed for seed, _ in train_jobs] == [1, 2]
     assert all(set(wanted) == set(methods) for _, wanted in train_jobs)
-    assert evaluate is rh.run_job and sorted(evaluate_jobs) == sorted(
+    assert evaluate is run_job and sorted(evaluate_jobs) == sorted(
         (seed, m) for seed in (1, 2) for m in methods
     )
 
@@ -423,11 +460,11 @@ def test_threads_reach_every_script_that_takes_them():
     """--workers N jobs of --threads T must not each train at the scripts' default threads
     (oversubscribed cores stall torch); every script in THREADED has the flag, and the others do
     not."""
-    pipeline = rh.seed_pipeline(rh.parse_args(["--threads", "1"]), seed=1)
-    for component in (*rh.AGENTS, rh.SCHEDULER, rh.CODEBOOKS, *rh.BASELINES.values()):
+    pipeline = seed_pipeline(rh.parse_args(["--threads", "1"]), seed=1)
+    for component in (*AGENTS, SCHEDULER, CODEBOOKS, *BASELINES.values()):
         flags = pipeline.flags(component)
         takes = hasattr(component.script.parse_args([]), "threads")
-        assert (component.module in rh.THREADED) == takes, component.module
+        assert (component.module in THREADED) == takes, component.module
         if takes:
             assert (
                 flags[flags.index("--threads") + 1] == "1"

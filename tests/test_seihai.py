@@ -1,11 +1,12 @@
-"""Unit tests of seihai.py: phase division on synthetic rewards with known answers, codebook and
-artifact I/O."""
+"""Unit tests of the seihai package: phase division on synthetic rewards with known answers,
+codebook and artifact I/O."""
 
 import argparse
 
 import numpy as np
 import pytest
 
+import mineworld.data
 import seihai
 
 
@@ -151,7 +152,7 @@ def test_atomic_write_leaves_old_file_on_failure(tmp_path):
         raise RuntimeError("boom")
 
     with pytest.raises(RuntimeError):
-        seihai.atomic_write(path, fail)
+        mineworld.data.atomic_write(path, fail)
     assert path.read_text().strip().startswith("{") and len(list(tmp_path.iterdir())) == 1
 
 

@@ -4,9 +4,12 @@ import numpy as np
 import pytest
 import torch
 
-import run_hierarchy as rh
+import hierarchy.play
+import mineworld
 import seihai
 import shield
+from hierarchy.play import record_endings
+from hierarchy.policy import Hierarchy
 from tests.conftest import codebooks_in
 
 
@@ -73,10 +76,10 @@ class _ActionOne:
 
 
 def test_record_endings_keeps_each_early_ends_last_steps_in_order(tmp_path, monkeypatch):
-    monkeypatch.setattr(rh.mineworld, "make_data_vec_env", lambda *a, **k: _DeathAtSeven())
-    monkeypatch.setattr(rh, "OTHER_STEP_SHARE", 0.0)
+    monkeypatch.setattr(mineworld, "make_data_vec_env", lambda *a, **k: _DeathAtSeven())
+    monkeypatch.setattr(hierarchy.play, "OTHER_STEP_SHARE", 0.0)
     codebook = np.stack([np.zeros(64), np.ones(64)]).astype(np.float32)
-    meta = rh.record_endings(
+    meta = record_endings(
         _ActionOne(), codebook, "env", {}, 2, 20, 0, tmp_path / "endings.npz", {"method": "x"}
     )
     rows, written = shield.load_rollouts(tmp_path / "endings.npz")
@@ -171,6 +174,6 @@ def test_the_hierarchy_plays_every_agents_action_through_its_shield():
         action[0] /= 2
         return action
 
-    hierarchy = rh.Hierarchy(_Always(), [_Marker()], shield=halve_the_first)
+    hierarchy = Hierarchy(_Always(), [_Marker()], shield=halve_the_first)
     out = hierarchy.act(_obs([0, 0]), np.ones(2, bool), np.arange(2))
     assert (seen[0] == 7.0).all() and (out[0] == 3.5).all() and (out[1] == 7.0).all()

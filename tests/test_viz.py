@@ -17,9 +17,10 @@ import digstone
 import flat_bc
 import plots
 import random_search
-import run_hierarchy as rh
 import seihai
 import video
+from hierarchy.milestones import AGENT_GOALS, MILESTONE_SCORES, MILESTONES, table3
+from hierarchy.policy import Hierarchy
 
 # The paper's source, in the shared/ folder in or beside (or above) the checkout, where there is
 # one.
@@ -176,8 +177,8 @@ class RandomActions:
         return self.rng.uniform(-1, 1, (len(obs["pov"]), 64)).astype(np.float32)
 
 
-class TwoPhaseHierarchy(rh.Hierarchy):
-    """rh.Hierarchy with a scheduler that hands every env from ChopTree to CraftWoodenPickaxe at
+class TwoPhaseHierarchy(Hierarchy):
+    """Hierarchy with a scheduler that hands every env from ChopTree to CraftWoodenPickaxe at
     step 3."""
 
     def __init__(self):
@@ -267,14 +268,14 @@ def test_hierarchy_video_names_the_agents_and_strips_the_handovers(tmp_path, mon
 def _evaluation(rng: np.random.Generator, reach: list[float], episodes: int) -> dict:
     """An evaluate() result whose episodes reach each agent's goal with the chained probabilities
     ``reach``."""
-    goals = [rh.MILESTONES.index((agent, goal)) for agent, goal in rh.AGENT_GOALS.items()]
+    goals = [MILESTONES.index((agent, goal)) for agent, goal in AGENT_GOALS.items()]
     draws = rng.random(episodes)
     milestones = np.zeros(episodes, dtype=np.int64)
     for goal, share in zip(goals, reach):
         milestones = np.where(draws < share, goal, milestones)
-    scores = rh.MILESTONE_SCORES[milestones]
+    scores = MILESTONE_SCORES[milestones]
     return {
-        **rh.table3(milestones, scores),
+        **table3(milestones, scores),
         "scores": scores.tolist(),
         "milestones": milestones.tolist(),
     }

@@ -1,0 +1,385 @@
+"""Making what a method plays: the dataset, the codebooks and each component's artifact, by running
+the component script's ``train(parse_args([...]))``; then loading them into a Hierarchy.
+
+An artifact is "missing" when its file is absent or refuses to load for the current data or
+codebooks (every artifact records what made it), so changing the dataset rebuilds everything
+downstream of it; it is rebuilt too when it was made with other values of the flags its component
+always runs with (``Component.flags``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import choptree
+import mineworld
+import mineworld.data
+import seihai
+import shield
+from hierarchy.components import (
+    AGENTS,
+    BASELINES,
+    CODEBOOKS,
+    CRAFT_IRON,
+    ENDINGS,
+    FLAT_BC_IRON,
+    FLAT_SQIL,
+    HIERARCHIES,
+    SHIELD,
+    Component,
+    HierarchySpec,
+)
+from hierarchy.play import record_endings
+from hierarchy.policy import Hierarchy, ReturnRule
+from mineworld.demos import write_dataset
+
+# The scripts with a --threads flag: they get run_hierarchy's --threads, so that --workers N jobs of
+# T threads each never ask for more threads than cores (torch stalls badly when its threads
+# outnumber the idle cores).
+THREADED = ("choptree", "digstone", "flat_bc", "search_ore", "shield")
+QUICK_DATASET = {"treechop": 6, "obtain_diamond": 8}
+
+
+@dataclass
+class Pipeline:
+    """Where things are, how big they are made and with which training seed; ``stages`` records each
+    stage's wall time."""
+
+    data_dir: Path
+    artifacts: Path
+    quick: bool
+    device: str
+    # real MineRL data and envs: never write a dataset, pass the components MineRL flags
+    minerl: bool = False
+    seed: int = 1  # every component is trained with --seed seed
+    # torch CPU threads of the scripts that take --threads (the pixel agents, flat BC)
+    threads: int = 2
+    stages: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def run_prefix(self) -> str:
+        """``runs/`` subdirectory of this pipeline's metrics: the artifacts directory's name and a
+        hash of its full path, so two pipelines with different --artifacts never write to the same
+        run."""
+        return f"{self.artifacts.name}-{seihai.hash_strings([str(self.artifacts.resolve())])[:8]}"
+
+    def path(self, component: Component) -> Path:
+        return self.artifacts / component.artifact
+
+    def stage(self, name: str, run: Any) -> Any:
+        print(f"== stage {name} ...", flush=True)
+        start = time.time()
+        result = run()
+        self.stages.append({"stage": name, "wall_seconds": time.time() - start})
+        print(f"== stage {name} done in {time.time() - start:.1f}s", flush=True)
+        return result
+
+    def ensure_dataset(self) -> None:
+        """Write the dataset if any of its three parts is absent or empty (an interrupted write is
+        completed); a dataset already there is used as it is, whatever its size."""
+        envs = (seihai.TREECHOP, seihai.OBTAIN_DIAMOND, seihai.OBTAIN_DIAMOND_DENSE)
+        try:
+            have = {
+                env: len(mineworld.data.make(env, data_dir=self.data_dir).get_trajectory_names())
+                for env in envs
+            }
+        except mineworld.data.DatasetError:
+            have = {env: 0 for env in envs}
+        if min(have.values()) > 0:
+            print(f"dataset {self.data_dir}: {have} trajectories")
+            return
+        if self.minerl:
+            raise FileNotFoundError(
+                f"{self.data_dir}: no MineRL dataset ({have} trajectories); download it there "
+                f"(minerl.data.download) or pass --data-dir"
+            )
+        sizes = QUICK_DATASET if self.quick else {}  # {}: mineworld.demos' defaults
+        self.stage("dataset", lambda: write_dataset(self.data_dir, **sizes))
+
+    def codebooks(self) -> seihai.Codebooks:
+        expect = {"data_fingerprint": seihai.demos_fingerprint(str(self.data_dir))}
+        try:
+            codebooks = seihai.load_codebooks(self.path(CODEBOOKS), expect=expect)
+            # codebooks without an iron threshold are rebuilt
+            codebooks.iron_threshold  # noqa: B018
+            return codebooks
+        except (FileNotFoundError, seihai.ArtifactMismatchError) as why:
+            print(f"codebooks missing or unusable, rebuilding them: {why}")
+        self.run_script(CODEBOOKS)
+        return seihai.load_codebooks(self.path(CODEBOOKS), expect=expect)
+
+    def flags(self, component: Component, *extra: str) -> list[str]:
+        """The command line the pipeline runs ``component``'s script with."""
+        flags = [
+            "--data-dir",
+            str(self.data_dir),
+            "--out",
+            str(self.path(component)),
+            "--seed",
+            str(self.seed),
+            "--run-name",
+            f"{self.run_prefix}/{component.name}",
+            *component.flags,
+        ]
+        if component.needs_codebooks:
+            flags += ["--codebooks", str(self.path(CODEBOOKS))]
+        for flag, artifact in component.inputs:
+            flags += [flag, str(self.artifacts / artifact)]
+        if component.module in THREADED:
+            flags += ["--threads", str(self.threads)]
+        if self.quick:
+            flags += list(component.quick_flags)
+        if self.minerl:
+            flags += list(component.minerl_flags)
+        return flags + list(extra)
+
+    def run_script(self, component: Component, *extra: str) -> None:
+        module = component.script
+        args = module.parse_args(self.flags(component, *extra))
+        self.stage(component.name, lambda: module.train(args))
+
+    def ensure(
+        self,
+        component: Component,
+        codebooks: seihai.Codebooks,
+        *extra: str,
+        expect: dict[str, Any] | None = None,
+    ) -> dict[str, Any]:
+        """The component's artifact metadata, training it first if it is missing or made for other
+        codebooks (or, past the paper, for another iron threshold), or with other values of the
+        flags the component always runs with (``Component.flags``), or disagrees with ``expect``
+        (e.g. the shield's rollouts)."""
+        expect = {"codebook_fingerprint": codebooks.fingerprint, **(expect or {})}
+        args = component.script.parse_args(self.flags(component, *extra))
+        if hasattr(component.script, "iron_threshold_of"):  # the scripts past the paper's phases
+            expect["iron_threshold"] = component.script.iron_threshold_of(args, codebooks)
+        path = self.path(component)
+        try:
+            # the script's own loader: it knows every reason to refuse its file
+            self.load(component, expect)
+            meta = seihai.load_artifact(path, expect, script=f"{component.module}.py")[1]
+            wrong = other_flags(component, args, meta["flags"])
+            if not wrong:
+                return meta
+            raise seihai.ArtifactMismatchError(f"{path} was made with other flags ({wrong})")
+        except (FileNotFoundError, seihai.ArtifactMismatchError) as why:
+            print(f"{component.name} missing or unusable, rebuilding it: {why}")
+            self.run_script(component, *extra)
+        return seihai.load_artifact(path, expect, script=f"{component.module}.py")[1]
+
+    def load(self, component: Component, expect: dict[str, Any] | None = None) -> Any:
+        return component.script.load_policy(str(self.path(component)), self.device, expect=expect)
+
+    def choptree_frames(self) -> int:
+        """The env frames the hierarchy's ChopTree trains on with this pipeline's flags (flat SQIL's
+        budget)."""
+        return choptree.parse_args(self.flags(AGENTS[0])).total_steps
+
+
+def other_flags(component: Component, args: argparse.Namespace, recorded: dict[str, Any]) -> str:
+    """The flags of ``component.flags`` whose values in ``recorded`` (an artifact's flags) differ
+    from ``args`` (what the pipeline trains it with), e.g. "steps_to_one: the file has 6000,
+    expected 24000"; empty where they agree. A changed configuration of the pipeline, such as an
+    agent's exploration schedule, must not run on a file made before it."""
+    wanted = vars(args)
+    wrong = []
+    for flag in (f for f in component.flags if f.startswith("--")):
+        dest = flag[2:].replace("-", "_")
+        if dest not in wanted:  # --no-x of a BooleanOptionalAction
+            dest = dest.removeprefix("no_")
+        if dest not in recorded:
+            wrong.append(f"{dest}: the file records no value, expected {wanted[dest]!r}")
+        elif recorded[dest] != wanted[dest]:
+            wrong.append(f"{dest}: the file has {recorded[dest]!r}, expected {wanted[dest]!r}")
+    return "; ".join(wrong)
+
+
+def env_frames(meta: dict[str, Any]) -> int:
+    """Env frames an artifact's training used (offline components record none)."""
+    return int(meta.get("env_frames", 0))
+
+
+def scheduler_phases(
+    pipeline: Pipeline, codebooks: seihai.Codebooks, scheduler_meta: dict[str, Any]
+) -> seihai.PhasedTransitions:
+    """The demos divided into phases as the hierarchy's scheduler divided them."""
+    return seihai.phased_transitions(
+        seihai.load_demos(str(pipeline.data_dir)),
+        codebooks.log_threshold,
+        codebooks.stone_threshold,
+        scheduler_meta.get("iron_threshold"),
+    )
+
+
+def gate_patience(
+    data: seihai.PhasedTransitions, n_phases: int, quantile: float
+) -> np.ndarray | None:
+    """The gate's patience (seihai.phase_patience); None (no patience) at quantile 0."""
+    return None if quantile == 0 else seihai.phase_patience(data, n_phases, quantile)
+
+
+def return_rule(data: seihai.PhasedTransitions, n_phases: int, quantile: float) -> ReturnRule:
+    """The ReturnRule of the demos ``data`` at ``quantile``."""
+    return ReturnRule(
+        seihai.phase_patience(data, n_phases, quantile),
+        seihai.phase_changes(data, n_phases, quantile),
+        seihai.phase_stalls(data, n_phases, quantile),
+    )
+
+
+def method_components(pipeline: Pipeline, method: str) -> list[tuple[Component, tuple[str, ...]]]:
+    """(component, extra flags) for each artifact a method plays: a hierarchy's agents and
+    scheduler, a baseline's network (flat SQIL on the env frames of this pipeline's ChopTree), none
+    for random actions."""
+    if method in HIERARCHIES:
+        spec = HIERARCHIES[method]
+        return [(c, ()) for c in (*spec.agents, spec.scheduler)]
+    if method == "random":
+        return []
+    component = BASELINES[method]
+    budget = ("--total-steps", str(pipeline.choptree_frames())) if component is FLAT_SQIL else ()
+    # flat BC (iron) takes its iron vocabulary from craft_iron.pt, made first
+    first = [(CRAFT_IRON, ())] if component is FLAT_BC_IRON else []
+    return [*first, (component, budget)]
+
+
+def method_definition(method: str, args: argparse.Namespace) -> dict[str, str]:
+    """What ``method`` means in this run, for its results file: its HierarchySpec (or baseline
+    component) and the hand-over flags, and a hash of both, so that one name never hides two
+    compositions."""
+    spec = HIERARCHIES.get(method, BASELINES.get(method, method))
+    rules = {
+        "gate": args.gate,
+        "gate_patience": args.gate_patience,
+        "hand_over_confidence": args.hand_over_confidence,
+        "return_patience": args.return_patience,
+        "craft_cap_quantile": args.craft_cap_quantile,
+        "shield": args.shield,
+    }
+    definition = f"{spec!r} {rules!r}"
+    return {"definition": definition, "hash": seihai.hash_strings([definition])[:12]}
+
+
+def shielded(args: argparse.Namespace, method: str) -> bool:
+    """Whether ``method`` plays behind its shield in this run."""
+    return method in HIERARCHIES and HIERARCHIES[method].shielded and args.shield
+
+
+def hierarchy_maker(
+    pipeline: Pipeline,
+    args: argparse.Namespace,
+    spec: HierarchySpec,
+    codebooks: seihai.Codebooks,
+    scheduler_meta: dict[str, Any],
+) -> Callable[..., Hierarchy]:
+    """``make(shield=None)``: a fresh Hierarchy of ``spec`` (agents loaded anew) with this run's
+    hand-over rules."""
+    gated = args.gate and spec.gated
+    bounded = spec.returns and args.return_patience > 0
+    capped = bool(spec.capped) and args.craft_cap_quantile > 0
+    data = (
+        scheduler_phases(pipeline, codebooks, scheduler_meta)
+        if gated or bounded or capped
+        else None
+    )
+    n_phases = len(spec.agents)
+    patience = gate_patience(data, n_phases, args.gate_patience) if gated else None
+    returns = return_rule(data, n_phases, args.return_patience) if bounded else None
+    confidence = args.hand_over_confidence if spec.confident else 0.0
+
+    def load_agents() -> list[Any]:
+        agents = [pipeline.load(c) for c in spec.agents]
+        for phase in spec.capped if capped else ():
+            caps = seihai.crafting_caps(
+                data, phase, agents[phase].centroids, args.craft_cap_quantile
+            )
+            agents[phase].cap_uses(caps)
+        return agents
+
+    def make(shield: Any = None) -> Hierarchy:
+        return Hierarchy(
+            pipeline.load(spec.scheduler),
+            load_agents(),
+            gated,
+            patience,
+            confidence,
+            spec.confident,
+            spec.pinned,
+            shield,
+            returns,
+        )
+
+    return make
+
+
+def ensure_shield(
+    pipeline: Pipeline,
+    args: argparse.Namespace,
+    method: str,
+    codebooks: seihai.Codebooks,
+    metas: dict[str, dict[str, Any]],
+) -> dict[str, Any]:
+    """The shield's metadata, making what is missing first: the rollouts (record_endings: the
+    unshielded hierarchy's ``--shield-episodes`` episodes on this seed's training worlds, recorded
+    again when its agents, the codebooks or the episodes' number or length change), then the
+    shield fitted to them."""
+    spec, path = HIERARCHIES[method], pipeline.artifacts / ENDINGS
+    wanted = {
+        "codebook_fingerprint": codebooks.fingerprint,
+        "method": method,
+        "agents_fingerprint": seihai.hash_strings(
+            [json.dumps(metas[c.name], sort_keys=True, default=str) for c in spec.agents]
+            + [json.dumps(metas[spec.scheduler.name], sort_keys=True, default=str)]
+        ),
+        "worlds": seihai.HIERARCHY_TRAINING_WORLDS + 10_000 * pipeline.seed,
+        "max_steps": args.max_steps,
+        "hand_over": [args.gate, args.gate_patience, args.hand_over_confidence]
+        + ([args.return_patience] if spec.returns else [])
+        + ([args.craft_cap_quantile] if spec.capped else []),
+    }
+    try:
+        recorded = shield.load_rollouts(path)[1]
+        seihai.check_provenance(recorded, {**wanted, "episodes": args.shield_episodes}, path)
+    except (FileNotFoundError, seihai.ArtifactMismatchError) as why:
+        print(f"rollouts missing or unusable, recording them: {why}")
+        make = hierarchy_maker(pipeline, args, spec, codebooks, metas[spec.scheduler.name])
+        seihai.seed_everything(pipeline.seed)
+        recorded = pipeline.stage(
+            f"record {method} (seed {pipeline.seed}) on training worlds",
+            lambda: record_endings(
+                make(),
+                codebooks.discrete_actions,
+                args.env_id,
+                codebooks.meta["env_kwargs"],
+                args.shield_episodes,
+                args.max_steps,
+                wanted["worlds"],
+                path,
+                wanted,
+            ),
+        )
+    return pipeline.ensure(
+        SHIELD, codebooks, expect={"rollouts_fingerprint": recorded["fingerprint"]}
+    )
+
+
+def ensure_method(
+    pipeline: Pipeline, args: argparse.Namespace, method: str, codebooks: seihai.Codebooks
+) -> dict[str, dict[str, Any]]:
+    """The metadata of every artifact ``method`` plays (its shield's too, in a shielded run), by
+    component name, making the missing ones first."""
+    metas = {
+        c.name: pipeline.ensure(c, codebooks, *flags)
+        for c, flags in method_components(pipeline, method)
+    }
+    if shielded(args, method):
+        metas[SHIELD.name] = ensure_shield(pipeline, args, method, codebooks, metas)
+    return metas

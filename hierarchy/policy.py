@@ -1,0 +1,224 @@
+"""The hierarchy's policy (paper: Method): the scheduler picks each env's phase from its observation
+and that phase's agent acts; past the paper, the hand-over rules that hold the scheduler to what
+the rewards and the demos show."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+import seihai
+from hierarchy.milestones import GATE_COLUMNS, REWARD_BITS, reward_counts
+
+
+@dataclass(frozen=True)
+class ReturnRule:
+    """The demos' measure of each phase (each (n_phases,)), learned like the thresholds: ``steps``
+    its length, ``changes`` how often the observation vector changes in it and ``stalls`` its
+    longest run of steps without a change, each the same quantile over the demos
+    (seihai.phase_patience, seihai.phase_changes, seihai.phase_stalls)."""
+
+    steps: np.ndarray
+    changes: np.ndarray
+    stalls: np.ndarray  # each phase's longest run of steps without a vector change (phase_stalls)
+
+
+class Hierarchy:
+    """SEIHAI's composition: the scheduler picks each env's phase from its observation and that
+    phase's agent acts, on its own envs' rows only (one network pass per env step). Agents keep
+    per-env state (frame stacks, exploration schedules) by env index (``env_ids``); an env handed to
+    an agent this step (or starting an episode) is flagged in the agent's ``reset_mask``, so the
+    agent starts it afresh.
+
+    ``gated`` (past the paper): the scheduler's phase is capped at the furthest phase whose division
+    event (seihai.PHASE_GATES) the episode's sparse rewards have paid, read through
+    ``observe_reward``. The scheduler sees only the obfuscated vector, and off the demos'
+    distribution it sends envs ahead, e.g. to RandomSearch with the stone pickaxe but no furnace;
+    the rewards say which phases cannot have begun. ``patience`` (n_phases,) steps
+    (seihai.phase_patience) opens a shut gate once an env has spent that long in the phase before
+    it, so an agent that cannot pay the event (too few cobblestones for both stone tools) does not
+    hold its envs forever.
+
+    ``confidence`` (past the paper): an env enters a phase of ``confident_phases`` (default:
+    every phase) only where the scheduler gives it at least this probability
+    (``scheduler.probabilities``). At a division point learned as a threshold the classifier is
+    sure on the threshold's side and unsure one short of it (11 and 10 cobblestones, 3 and 2 iron
+    ores); a hand-over on an unsure step comes too early, and the gate cannot tell, since
+    the sparse rewards pay an item once. Past an episode's first step, an env enters the first phase
+    (ChopTree) only by going back to it; off the demos' inventories one classifier can be sure of it
+    where an ensemble is not (scheduler.py --ensemble).
+
+    ``pinned_phases`` (past the paper): an env whose sparse rewards have paid the division event
+    of one of these phases (seihai.PHASE_GATES) is in that phase or a later one, whatever the
+    scheduler says. For SearchDiamond the event, the iron pickaxe, is the division point itself,
+    and the demos never leave the last phase; the scheduler, which has seen no state past the
+    demos' diamonds, sends envs holding an iron pickaxe back to the iron search.
+
+    ``shield`` (past the paper): ``shield(obs, action)`` may replace any agent's action, after the
+    agents have acted (shield.py: an action its critic, fitted to the hierarchy's own episodes,
+    expects to end the episode).
+
+    ``returns`` (past the paper): the demos only ever move forward, so a step back (the scheduler
+    sending an env to an earlier phase, e.g. back to ChopTree for more logs) is what no demo shows,
+    and the ReturnRule holds it to the demos' measure of the phases. A step back waits until the
+    env's current phase has stalled: its observation vector unchanged for as long as the demos
+    ever go without a change there (a phase still gathering or crafting is not left). A visit to
+    an earlier phase than the env's furthest ends once the env has spent that phase's patience in
+    it or changed its vector as often as the demos do there, and the env goes back to its
+    furthest phase. Without it, an inventory no demo holds (a crafting table, sticks and a few
+    logs) can keep the scheduler sure of ChopTree for the rest of the episode."""
+
+    def __init__(
+        self,
+        scheduler: Any,
+        agents: list[Any],
+        gated: bool = False,
+        patience: np.ndarray | None = None,
+        confidence: float = 0.0,
+        confident_phases: tuple[int, ...] | None = None,
+        pinned_phases: tuple[int, ...] = (),
+        shield: Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray] | None = None,
+        returns: ReturnRule | None = None,
+    ):
+        self.scheduler, self.agents, self.gated, self.patience = scheduler, agents, gated, patience
+        self.shield, self.returns = shield, returns
+        if not all(1 <= phase < len(agents) for phase in pinned_phases):
+            raise ValueError(
+                f"pinned phases {pinned_phases}: only phases 1 to {len(agents) - 1} have a "
+                "division event to pin them by"
+            )
+        self.confidence, self.pinned_phases = confidence, pinned_phases
+        # (n_phases,) whether entering each phase needs the confidence
+        everywhere = range(len(agents))
+        self.needs_confidence = np.isin(
+            everywhere, list(everywhere if confident_phases is None else confident_phases)
+        )
+        # each env's phase at its last step (-1: none yet), its steps in that phase, its sparse
+        # payments this episode and the furthest phase its patience opened
+        self.memory = seihai.EnvMemory(
+            phase=np.int64(-1),
+            steps=np.int64(0),
+            paid=np.zeros(len(REWARD_BITS), dtype=np.int64),
+            opened=np.int64(0),
+        )
+        # with ``returns``: each env's furthest phase, its observation vector changes in its
+        # current phase, its steps since the vector last changed, and the vector it last acted on
+        self.visits = seihai.EnvMemory(
+            furthest=np.int64(-1),
+            changes=np.int64(0),
+            stalled=np.int64(0),
+            vector=np.zeros(64, np.float32),
+        )
+        # env steps each agent acted (diagnostic)
+        self.phase_steps = np.zeros(len(agents), dtype=np.int64)
+
+    def observe_reward(self, reward: np.ndarray, env_ids: np.ndarray) -> None:
+        """Count the sparse rewards the envs ``env_ids`` were just paid (the rollout calls this
+        after each step, after ``act`` for the same envs); only the gate and the pins read them, so
+        a hierarchy with neither keeps no count."""
+        if self.gated or self.pinned_phases:
+            rows, _ = self.memory.rows(len(env_ids), None, env_ids)
+            self.memory["paid"][rows] += reward_counts(reward)
+
+    def open_gates(self, rows: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+        """(len(rows),) the furthest phase each env may be in: the one its payments so far allow,
+        or further where patience opened the gate. An env the scheduler wants further (``wanted``,
+        after the confidence rule) that has spent its patience in the allowed phase since it entered
+        it gets the next one, and keeps it for the episode (``memory["opened"]``)."""
+        memory = self.memory
+        allowed = memory["opened"][rows]
+        for phase, (column, times) in enumerate(GATE_COLUMNS, start=1):
+            allowed = np.where(
+                memory["paid"][rows, column] >= times, np.maximum(phase, allowed), allowed
+            )
+        if self.patience is not None:
+            current = memory["phase"][rows]
+            waited = (
+                (current == allowed)
+                & (wanted > allowed)
+                & (memory["steps"][rows] >= self.patience[np.maximum(current, 0)])
+            )
+            allowed = np.where(waited, allowed + 1, allowed)
+            memory["opened"][rows[waited]] = allowed[waited]
+        return allowed
+
+    def end_visits(
+        self,
+        rows: np.ndarray,
+        phase: np.ndarray,
+        vector: np.ndarray,
+        reset_mask: np.ndarray | None,
+        env_ids: np.ndarray | None,
+    ) -> np.ndarray:
+        """``phase`` with the ReturnRule applied: a step back waits for the current phase to
+        stall, and a visit to an earlier phase than the env's furthest that has run its course
+        goes back to the furthest."""
+        rule, visits = self.returns, self.visits
+        _, fresh = visits.rows(len(rows), reset_mask, env_ids)
+        current = self.memory["phase"][rows]
+        changed = ~fresh & seihai.inventory_changed(visits["vector"][rows], vector)
+        visits["vector"][rows] = vector
+        visits["changes"][rows] += changed
+        visits["stalled"][rows] = np.where(changed, 0, visits["stalled"][rows] + 1)
+        was = np.maximum(current, 0)
+        busy = (current >= 0) & (phase < current) & (visits["stalled"][rows] < rule.stalls[was])
+        phase = np.where(busy, current, phase)
+        furthest = visits["furthest"][rows]
+        spent = (
+            (current >= 0)
+            & (current < furthest)
+            & (
+                (self.memory["steps"][rows] >= rule.steps[was])
+                | (visits["changes"][rows] >= rule.changes[was])
+            )
+        )
+        phase = np.where(spent, np.maximum(phase, furthest), phase)
+        visits["furthest"][rows] = np.maximum(furthest, phase)
+        return phase
+
+    def act(
+        self,
+        obs: dict[str, np.ndarray],
+        reset_mask: np.ndarray | None = None,
+        env_ids: np.ndarray | None = None,
+    ) -> np.ndarray:
+        rows, _ = self.memory.rows(len(obs["vector"]), reset_mask, env_ids)
+        if self.confidence > 0:
+            probabilities = self.scheduler.probabilities(obs)
+            phase = probabilities.argmax(axis=1)
+            current = self.memory["phase"][rows]
+            unsure = (
+                (current >= 0)
+                & self.needs_confidence[phase]
+                & (probabilities[np.arange(len(phase)), phase] < self.confidence)
+            )
+            phase = np.where(unsure, current, phase)
+        else:
+            phase = self.scheduler.predict(obs)
+        if self.gated:
+            phase = np.minimum(phase, self.open_gates(rows, phase))
+        for pinned in self.pinned_phases:
+            column, times = GATE_COLUMNS[pinned - 1]
+            phase = np.where(
+                self.memory["paid"][rows, column] >= times, np.maximum(phase, pinned), phase
+            )
+        if self.returns is not None:
+            phase = self.end_visits(rows, phase, obs["vector"], reset_mask, env_ids)
+        # a new episode (phase -1) is handed to its first agent afresh
+        handed_over = phase != self.memory["phase"][rows]
+        self.memory["steps"][rows] = np.where(handed_over, 1, self.memory["steps"][rows] + 1)
+        if self.returns is not None:
+            for counter in (self.visits["changes"], self.visits["stalled"]):
+                counter[rows] = np.where(handed_over, 0, counter[rows])
+        action = np.zeros((len(phase), 64), dtype=np.float32)
+        for p in np.unique(phase):
+            mine = np.flatnonzero(phase == p)
+            action[mine] = self.agents[p].act(
+                seihai.take_rows(obs, mine), handed_over[mine], rows[mine]
+            )
+        self.memory["phase"][rows] = phase
+        self.phase_steps += np.bincount(phase, minlength=len(self.agents))
+        return action if self.shield is None else self.shield(obs, action)

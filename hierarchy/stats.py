@@ -1,0 +1,98 @@
+"""The score distribution over training seeds: per method the mean over seeds and the interquartile
+mean over all episodes (rliable's IQM), each with a two-level 95% bootstrap interval."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.stats
+
+from hierarchy.components import METHODS
+from hierarchy.milestones import AGENT_GOALS, goal_rate, percent
+
+
+def interquartile_mean(scores: np.ndarray) -> float:
+    """The mean of the middle half of the scores (rliable's IQM: a quarter trimmed from each
+    end)."""
+    return float(scipy.stats.trim_mean(np.asarray(scores, dtype=np.float64), 0.25))
+
+
+def bootstrap_ci(
+    per_seed: list[np.ndarray],
+    statistic: Any,
+    samples: int,
+    rng: np.random.Generator,
+) -> tuple[float, float]:
+    """95% percentile interval of ``statistic`` (of the pooled episode scores) under a two-level
+    bootstrap: resample the training seeds, then each drawn seed's episodes, so the interval holds
+    both the seed-to-seed and the world-to-world variation (scipy.stats.bootstrap resamples one
+    level only)."""
+    values = np.empty(samples)
+    for b in range(samples):
+        seeds = rng.integers(len(per_seed), size=len(per_seed))
+        values[b] = statistic(
+            np.concatenate(
+                [per_seed[s][rng.integers(len(per_seed[s]), size=len(per_seed[s]))] for s in seeds]
+            )
+        )
+    low, high = np.percentile(values, [2.5, 97.5])
+    return float(low), float(high)
+
+
+def summarize(per_seed: dict[int, dict[str, Any]], samples: int, seed: int = 0) -> dict[str, Any]:
+    """Per method: each seed's mean score, the mean over seeds and the IQM over all episodes, each
+    with a 95% bootstrap interval, and the mean over seeds of each agent's rate."""
+    rng = np.random.default_rng(seed)
+    summary = {}
+    methods = [m for m in METHODS if all(m in results for results in per_seed.values())]
+    for method in methods:
+        scores = [
+            np.asarray(results[method]["scores"], dtype=np.float64) for results in per_seed.values()
+        ]
+        rates = {
+            goal: float(
+                np.mean(
+                    [
+                        goal_rate(results[method]["milestones"], goal)
+                        for results in per_seed.values()
+                    ]
+                )
+            )
+            for goal in AGENT_GOALS.values()
+        }
+        summary[method] = {
+            "seed_means": [float(s.mean()) for s in scores],
+            "mean": float(np.mean([s.mean() for s in scores])),
+            "ci95": bootstrap_ci(scores, np.mean, samples, rng),
+            "iqm": interquartile_mean(np.concatenate(scores)),
+            "iqm_ci95": bootstrap_ci(scores, interquartile_mean, samples, rng),
+            "rates": rates,
+            "episodes": int(sum(len(s) for s in scores)),
+            "env_frames": int(
+                np.mean([results[method]["env_frames"]["total"] for results in per_seed.values()])
+            ),
+        }
+    return summary
+
+
+def format_summary(summary: dict[str, Any], seeds: list[int]) -> str:
+    goals = list(AGENT_GOALS.values())
+    lines = [
+        f"{'Method':15s}{'Mean score [95% CI]':>26s}{'IQM [95% CI]':>24s}"
+        + "".join(f"{g:>15s}" for g in goals)
+        + f"{'Train frames':>14s}"
+    ]
+    for method, s in summary.items():
+        lines.append(
+            f"{method:15s}{s['mean']:9.2f} [{s['ci95'][0]:7.2f}, {s['ci95'][1]:7.2f}]"
+            f"{s['iqm']:8.2f} [{s['iqm_ci95'][0]:6.2f}, {s['iqm_ci95'][1]:6.2f}]"
+            + "".join(f"{percent(s['rates'][g]):>15s}" for g in goals)
+            + f"{s['env_frames']:14d}"
+        )
+    lines.append(
+        f"{len(seeds)} training seed(s) {seeds}, "
+        f"{summary[next(iter(summary))]['episodes'] // len(seeds)} episodes each; rates are means "
+        "over seeds"
+    )
+    return "\n".join(lines)

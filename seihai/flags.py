@@ -1,0 +1,109 @@
+"""The command-line flags every component script shares: the run's seed, output and name, the
+phase-start evaluation, the device and threads."""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import time
+
+import torch
+
+from mineworld import cli
+from seihai.codebooks import DEFAULT_CODEBOOKS
+from seihai.phases import eval_seed
+
+
+def torch_device(text: str) -> str:
+    """argparse type of ``--device``: a device torch knows and this machine has (``cpu``, ``cuda``,
+    ``cuda:1``)."""
+    try:
+        device = torch.device(text)
+    except RuntimeError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a torch device (cpu, cuda, cuda:N, mps)"
+        ) from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise argparse.ArgumentTypeError(f"{text!r}: this torch has no CUDA device (use cpu)")
+    return text
+
+
+def add_run_flags(
+    parser: argparse.ArgumentParser,
+    script: str,
+    out: str | None,
+    seeds: str,
+    out_help: str = "where to write the agent",
+    codebooks: bool = True,
+) -> None:
+    """The flags every component script opens with: ``--data-dir``, ``--codebooks`` (unless
+    ``codebooks`` is False), ``--out`` (default ``out``), ``--seed`` (``seeds`` says what it seeds)
+    and ``--run-name`` (default ``<script>__<seed>__...``)."""
+    parser.add_argument(
+        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
+    )
+    if codebooks:
+        parser.add_argument(
+            "--codebooks",
+            type=str,
+            default=DEFAULT_CODEBOOKS,
+            help="codebooks written by discretize.py (actions and the learned thresholds)",
+        )
+    parser.add_argument(
+        "--out",
+        type=cli.output_file,
+        default=out,
+        help=out_help,
+    )
+    parser.add_argument("--seed", type=cli.seed, default=1, help=f"seed of {seeds}")
+    parser.add_argument(
+        "--run-name",
+        type=cli.run_name,
+        default=None,
+        help=f"metrics go to runs/<run_name>/ (default: {script}__<seed>__<time>__<pid>-<n>)",
+    )
+
+
+def add_eval_flags(
+    parser: argparse.ArgumentParser,
+    episodes: int,
+    max_steps: int | None,
+    what: str = "online evaluation episodes",
+) -> None:
+    """``--eval-episodes`` (``what``; 0 skips the evaluation), ``--eval-seed`` and, unless
+    ``max_steps`` is None, ``--eval-max-steps``."""
+    parser.add_argument(
+        "--eval-episodes", type=cli.nonnegative_int, default=episodes, help=f"{what} (0: skip)"
+    )
+    parser.add_argument(
+        "--eval-seed",
+        type=eval_seed,
+        default="tuning",
+        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
+        "world seed (env i plays eval-seed + i)",
+    )
+    if max_steps is not None:
+        parser.add_argument(
+            "--eval-max-steps",
+            type=cli.positive_int,
+            default=max_steps,
+            help="step budget of each evaluation episode",
+        )
+
+
+def add_compute_flags(parser: argparse.ArgumentParser, threads: bool = False) -> None:
+    """``--device`` and, for scripts whose training is torch-bound, ``--threads``."""
+    if threads:
+        parser.add_argument("--threads", type=cli.positive_int, default=2, help="torch CPU threads")
+    parser.add_argument("--device", type=torch_device, default="cpu", help="torch device")
+
+
+_RUNS = itertools.count()
+
+
+def default_run_name(script: str, seed: int) -> str:
+    """``<script>__<seed>__<unix time>`` as CleanRL names runs, plus the process id and a
+    per-process count, so two runs started in the same second (in one process or several) never
+    share ``runs/<run_name>/``."""
+    return f"{script}__{seed}__{int(time.time())}__{os.getpid()}-{next(_RUNS)}"
