@@ -227,8 +227,9 @@ class HierarchySpec:
     steps back to an earlier phase are bounded by the demos' measure of that phase
     (``--return-patience``, ReturnRule). ``capped``: the agents of these phases (greedy crafting
     agents) use each craft at most as often a visit as the demos do in that phase
-    (``--craft-cap-quantile``, seihai.crafting_caps). ``shielded``: it plays behind a shield
-    fitted to its own episodes (``--shield``).
+    (``--craft-cap-quantile``, seihai.crafting_caps). ``stall_returns``: with ``returns``, an env
+    that stalls in one of these phases goes back to the phase before it for a visit (Hierarchy).
+    ``shielded``: it plays behind a shield fitted to its own episodes (``--shield``).
     ``seven_rows``: its Table 3 has a row for each of seven agents (else the paper's five rows).
     ``films``: its videos' folder."""
 
@@ -239,9 +240,20 @@ class HierarchySpec:
     pinned: tuple[int, ...] = ()
     returns: bool = False
     capped: tuple[int, ...] = ()
+    stall_returns: tuple[int, ...] = ()
     shielded: bool = False
     seven_rows: bool = False
     films: str = "hierarchy"
+
+    def __repr__(self) -> str:
+        # stall_returns is left out where empty, so that the hierarchies without it keep the
+        # definitions (and hashes) their results files record
+        fields = [
+            f"{f.name}={getattr(self, f.name)!r}"
+            for f in dataclasses.fields(self)
+            if f.name != "stall_returns" or self.stall_returns
+        ]
+        return f"HierarchySpec({', '.join(fields)})"
 
 
 # Past the paper. Its hand-over into CraftStonePickaxe, which begins at a count the sparse rewards
@@ -282,6 +294,16 @@ HIERARCHIES = {
         capped=(seihai.CRAFT_WOODEN,),
         shielded=False,
         films="hierarchy_extended",
+    ),
+    # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
+    # of iron ores, stalled there, goes back to the iron search for a visit.
+    "SEIHAI (extended, stall returns)": dataclasses.replace(
+        IRON_SEARCH,
+        returns=True,
+        capped=(seihai.CRAFT_WOODEN,),
+        stall_returns=(seihai.CRAFT_IRON,),
+        shielded=False,
+        films="hierarchy_extended_stall_returns",
     ),
     "SEIHAI (gated)": HierarchySpec(
         PAPER_AGENTS,
@@ -332,6 +354,7 @@ METHODS = (
     "SEIHAI (7 agents)",
     "SEIHAI (iron search)",
     "SEIHAI (extended)",
+    "SEIHAI (extended, stall returns)",
     "SEIHAI (gated)",
     "SEIHAI",
 )

@@ -315,6 +315,7 @@ def hierarchy_maker(
             spec.pinned,
             shield,
             returns,
+            spec.stall_returns if bounded else (),
         )
 
     return make

@@ -69,7 +69,14 @@ class Hierarchy:
     an earlier phase than the env's furthest ends once the env has spent that phase's patience in
     it or changed its vector as often as the demos do there, and the env goes back to its
     furthest phase. Without it, an inventory no demo holds (a crafting table, sticks and a few
-    logs) can keep the scheduler sure of ChopTree for the rest of the episode."""
+    logs) can keep the scheduler sure of ChopTree for the rest of the episode.
+
+    ``stall_returns`` (past the paper, with ``returns``): an env that stalls in one of these phases
+    (its vector unchanged for as long as the demos ever go without a change there) goes back to the
+    phase before it for a visit, whatever the scheduler says, and the visit ends as any visit back
+    does. Off the demos' inventories the scheduler can hand an env to a crafting phase one
+    material short (CraftIronPickaxe with two iron ores of the three), and the crafting agent
+    cannot make up for it; the phase before it gathers the material."""
 
     def __init__(
         self,
@@ -82,9 +89,15 @@ class Hierarchy:
         pinned_phases: tuple[int, ...] = (),
         shield: Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray] | None = None,
         returns: ReturnRule | None = None,
+        stall_returns: tuple[int, ...] = (),
     ):
         self.scheduler, self.agents, self.gated, self.patience = scheduler, agents, gated, patience
         self.shield, self.returns = shield, returns
+        if stall_returns and (returns is None or not all(p >= 1 for p in stall_returns)):
+            raise ValueError(
+                f"stall returns {stall_returns}: need the ReturnRule, and a phase before each"
+            )
+        self.stall_returns = np.isin(np.arange(len(agents)), stall_returns)
         if not all(1 <= phase < len(agents) for phase in pinned_phases):
             raise ValueError(
                 f"pinned phases {pinned_phases}: only phases 1 to {len(agents) - 1} have a "
@@ -105,12 +118,14 @@ class Hierarchy:
             opened=np.int64(0),
         )
         # with ``returns``: each env's furthest phase, its observation vector changes in its
-        # current phase, its steps since the vector last changed, and the vector it last acted on
+        # current phase, its steps since the vector last changed, the vector it last acted on, and
+        # the phase a stall sent it back to (-1: none)
         self.visits = seihai.EnvMemory(
             furthest=np.int64(-1),
             changes=np.int64(0),
             stalled=np.int64(0),
             vector=np.zeros(64, np.float32),
+            sent_back=np.int64(-1),
         )
         # env steps each agent acted (diagnostic)
         self.phase_steps = np.zeros(len(agents), dtype=np.int64)
@@ -176,6 +191,17 @@ class Hierarchy:
             )
         )
         phase = np.where(spent, np.maximum(phase, furthest), phase)
+        if self.stall_returns.any():
+            sent_back = np.where(spent, -1, visits["sent_back"][rows])
+            stuck = (
+                (current >= 0)
+                & self.stall_returns[was]
+                & (sent_back < 0)
+                & (visits["stalled"][rows] >= rule.stalls[was])
+            )
+            sent_back = np.where(stuck, current - 1, sent_back)
+            visits["sent_back"][rows] = sent_back
+            phase = np.where(sent_back >= 0, sent_back, phase)
         visits["furthest"][rows] = np.maximum(furthest, phase)
         return phase
 

@@ -532,3 +532,26 @@ def test_a_visit_back_lasts_the_demos_measure_of_the_phase_then_the_env_goes_bac
         np.arange(2),
     )
     assert again[1, 0] == 0
+
+
+def test_a_stalled_phase_of_stall_returns_goes_back_a_phase_for_a_visit():
+    agents = [_Marker(p) for p in range(len(seihai.PAPER_PHASES))]
+    # ChopTree's visit lasts 3 steps; CraftWoodenPickaxe stalls after two unchanged steps
+    rule = ReturnRule(
+        steps=np.array([3, 99, 99, 99, 99]),
+        changes=np.full(5, 99),
+        stalls=np.array([99, 2, 99, 99, 99]),
+    )
+    # the scheduler wants CraftWoodenPickaxe from the second step on, for both envs
+    vectors = np.zeros((9, 2, 64), np.float32)
+    vectors[:, 1, 0] = np.arange(9)  # env 1 changes its vector every step: it never stalls
+    hierarchy = Hierarchy(_Script([0] + [1] * 10), agents, returns=rule, stall_returns=(1,))
+    acted = _play(hierarchy, vectors, 9)
+    # env 0 stalls for two steps, spends ChopTree's 3 steps back, goes on, stalls again
+    assert [a[0] for a in acted] == [0, 1, 1, 0, 0, 0, 1, 1, 0]
+    assert [a[1] for a in acted] == [0] + [1] * 8
+    # without stall returns the stalled env stays where the scheduler puts it
+    plain = _play(Hierarchy(_Script([0] + [1] * 10), agents, returns=rule), vectors, 9)
+    assert [a[0] for a in plain] == [0] + [1] * 8
+    with pytest.raises(ValueError, match="stall returns"):
+        Hierarchy(_Script([0]), agents, stall_returns=(1,))
