@@ -14,7 +14,7 @@ frames), on the demos of the phase it plays:
 * ``--phase SearchDiamond``: from the iron pickaxe to the end: equipping it, digging down to a
   diamond;
 * ``--phase DigStone``: the paper's DigStone phase (from the wooden pickaxe to the learned stone
-  threshold of cobblestones); run_hierarchy's extended hierarchies play it in digstone.py's
+  threshold of cobblestones); the extended hierarchies play it in digstone.py's
   place;
 * ``--phase ChopTree``: the paper's ChopTree phase of the ObtainDiamond demos (to the learned log
   threshold of logs); the extended hierarchies play it in choptree.py's place.

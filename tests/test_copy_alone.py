@@ -168,7 +168,7 @@ def test_agent_scripts_import_no_sibling_but_to_load_its_checkpoint(name):
 )
 def test_shared_infrastructure_imports_no_script(path):
     """Imports point down only: the world and the shared helpers import no top-level script,
-    not even inside a function (run_hierarchy imports every agent script)."""
+    not even inside a function (hierarchy/components.py imports every agent script)."""
     text = (ROOT / path).read_text()
     scripts = {p.stem for p in ROOT.glob("*.py")} - {"seihai", "video"}
     imported = {

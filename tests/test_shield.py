@@ -1,4 +1,4 @@
-"""The shield (shield.py) and the rollouts it learns from (run_hierarchy.record_endings)."""
+"""The shield (shield.py) and the rollouts it learns from (hierarchy.play.record_endings)."""
 
 import numpy as np
 import pytest
