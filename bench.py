@@ -28,6 +28,7 @@ the ratio (even past 100%); compare ratios from idle runs.
 
     python bench.py                     # the default pipeline from nothing, then the table
     python bench.py --quick             # run_hierarchy's --quick sizes: every row, at tiny sizes
+    python bench.py --methods "SEIHAI (extended)"   # only that hierarchy's pipeline
     python bench.py --json bench.json   # also write the rows, the machine and the raw limits
 """
 
@@ -62,7 +63,7 @@ import run_hierarchy
 import scheduler
 import search_ore
 import seihai
-from hierarchy.components import BASELINES, CODEBOOKS, HIERARCHIES
+from hierarchy.components import BASELINES, CODEBOOKS, HIERARCHIES, METHODS
 from hierarchy.jobs import seed_pipeline
 from hierarchy.pipeline import Pipeline
 from mineworld import cli
@@ -130,6 +131,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=None,
         help="directory of codebooks and checkpoints (default: a fresh temp dir, removed at the "
         "end, so every stage runs from nothing); the scripts' metrics go to runs/<its name>/",
+    )
+    parser.add_argument(
+        "--methods",
+        nargs="+",
+        choices=METHODS,
+        default=None,
+        help='benchmark the pipeline of only these methods, e.g. "SEIHAI (extended)" (default: '
+        "run_hierarchy's --compare, every method)",
     )
     parser.add_argument(
         "--episodes",
@@ -593,7 +602,7 @@ def training_row(name: str, wall: float, limits: Limits) -> dict[str, Any]:
         what = (
             f"LarMI, batch {flags['batch_size']}, {epochs} epoch{'s' * (epochs != 1)} of "
             f"{metrics['n_train']:,} demo frames; its time includes reading the demos and scoring "
-            "every epoch"
+            "the validation split every epoch"
         )
     else:
         step = bc_step_seconds(flags, len(payload["actions"]), calls)
@@ -700,6 +709,21 @@ def stage_rows(result: dict[str, Any], data_dir: Path, limits: Limits) -> list[d
     return rows
 
 
+def pipeline_flags(args: argparse.Namespace, data_dir: Path, artifacts: Path) -> list[str]:
+    """The run_hierarchy.py flags of the benchmarked pipeline: ``--methods`` or every method."""
+    flags = [
+        *(["--methods", *args.methods] if args.methods else ["--compare"]),
+        "--data-dir",
+        str(data_dir),
+        "--artifacts",
+        str(artifacts),
+        "--threads",
+        str(args.threads),
+    ]
+    flags += ["--quick"] if args.quick else []
+    return flags + (["--episodes", str(args.episodes)] if args.episodes else [])
+
+
 def main(args: argparse.Namespace) -> dict[str, Any]:
     """Run the pipeline (from nothing by default), measure every stage's limit, print and return the
     table."""
@@ -719,17 +743,7 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     artifacts = Path(args.artifacts or tempfile.mkdtemp(prefix="bench_"))
     data_dir = Path(args.data_dir) if args.data_dir else artifacts / "data"
     try:
-        flags = [
-            "--compare",
-            "--data-dir",
-            str(data_dir),
-            "--artifacts",
-            str(artifacts),
-            "--threads",
-            str(args.threads),
-        ]
-        flags += ["--quick"] if args.quick else []
-        flags += ["--episodes", str(args.episodes)] if args.episodes else []
+        flags = pipeline_flags(args, data_dir, artifacts)
         pipeline_args = run_hierarchy.parse_args(flags)
         result = run_hierarchy.main(pipeline_args)
         limits_start = time.time()

@@ -3,6 +3,7 @@ multiplied by, and the table arithmetic on synthetic stages (the whole benchmark
 itself: too long for a test)."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ import bench
 import choptree
 import digstone
 import flat_bc
+import run_hierarchy
 import search_ore
 import seihai
 from hierarchy.play import evaluate
@@ -119,3 +121,13 @@ def test_table_of_synthetic_stages():
     )
     assert "| n/a | n/a | no limit: K-means |" in table[3] and "75%" in table[4]
     assert table[-1].startswith("| **total** | **20.0 s** |") and "**57%**" in table[-1]
+
+
+def test_methods_pick_the_benchmarked_pipeline():
+    every = bench.pipeline_flags(bench.parse_args([]), Path("d"), Path("a"))
+    assert every[0] == "--compare"
+    extended = bench.pipeline_flags(
+        bench.parse_args(["--methods", "SEIHAI (extended)", "--quick"]), Path("d"), Path("a")
+    )
+    parsed = run_hierarchy.parse_args(extended)
+    assert parsed.methods == ["SEIHAI (extended)"] and not parsed.compare and parsed.quick
