@@ -382,6 +382,7 @@ def robustness(
             "worst": {"key": worst["key"], "seed": worst["seed"], "mean": worst["mean"]},
             "collapsed": int(sum(row["collapsed"] for row in rows)),
             "paired_with": paired_with,
+            "paired_runs": int(sum("paired" in row for row in rows)),
             "below_paired": int(sum(row["paired"][1][1] < 0 for row in rows if "paired" in row)),
             "default_rates": default_rates if defaults else None,
             "at_least_80_percent_of_default": {
@@ -429,7 +430,12 @@ def format_robustness(table: dict[str, Any]) -> str:
             f"{len(t['runs'])} runs, mean of runs {t['mean_of_runs']:.2f}; worst "
             f"{t['worst']['key']} seed {t['worst']['seed']} ({t['worst']['mean']:.2f}); "
             f"{t['collapsed']} collapsed (mean under half the median run); "
-            f"{t['below_paired']} below {t['paired_with']} on the same worlds"
+            + (
+                f"{t['below_paired']} of {t['paired_runs']} below {t['paired_with']} on the same "
+                "worlds"
+                if t["paired_runs"]
+                else f"{t['paired_with']} not played on these runs"
+            )
         )
         if t["at_least_80_percent_of_default"]:
             lines.append(

@@ -81,6 +81,7 @@ def test_jobs_run_once_and_the_table_finds_the_collapsed_run(tmp_path, monkeypat
     assert extended["worst"] == {"key": "t-2", "seed": 2, "mean": 11.0}
     collapsed = [r for r in extended["runs"] if r["collapsed"]]
     assert collapsed[0]["paired"][0] == 11.0 - 75.0 and extended["below_paired"] == 1
+    assert extended["paired_runs"] == 8
     assert extended["at_least_80_percent_of_default"]["diamond"] == 7
     # a second run finds every job done and runs nothing
     ran.clear()
