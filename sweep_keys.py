@@ -339,6 +339,44 @@ def mean_ci(scores: np.ndarray, samples: int = 2000, seed: int = 0) -> tuple[flo
     return float(interval.low), float(interval.high)
 
 
+def headline(runs: list[dict[str, Any]], samples: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """The report's figure over one method's runs: the mean over every run's episodes with a 95%
+    three-level percentile bootstrap (resample the keys, then each drawn key's training seeds, then
+    each drawn run's episodes, so the interval holds the key-to-key, the seed-to-seed and the
+    world-to-world variation), the IQM over all episodes, the mean rate of each milestone over the
+    runs, the worst key (the mean over its seeds) and the worst training seed (the mean over the
+    keys)."""
+    keys = sorted({r["key"] for r in runs})
+    seeds = sorted({r["seed"] for r in runs})
+    by_key = {k: [r["scores"] for r in runs if r["key"] == k] for k in keys}
+    rng = np.random.default_rng(seed)
+    values = np.empty(samples)
+    for b in range(samples):
+        drawn = [
+            by_key[keys[k]][s]
+            for k in rng.integers(len(keys), size=len(keys))
+            for s in rng.integers(len(by_key[keys[k]]), size=len(by_key[keys[k]]))
+        ]
+        values[b] = np.concatenate([x[rng.integers(len(x), size=len(x))] for x in drawn]).mean()
+    low, high = np.percentile(values, [2.5, 97.5])
+    key_means = {k: float(np.mean([x.mean() for x in by_key[k]])) for k in keys}
+    seed_means = {
+        s: float(np.mean([r["scores"].mean() for r in runs if r["seed"] == s])) for s in seeds
+    }
+    worst_key, worst_seed = min(key_means, key=key_means.get), min(seed_means, key=seed_means.get)
+    pooled = np.concatenate([r["scores"] for r in runs])
+    return {
+        "mean": float(pooled.mean()),
+        "ci95": (float(low), float(high)),
+        "iqm": float(scipy.stats.trim_mean(pooled, 0.25)),
+        "rates": {g: float(np.mean([r["rates"][g] for r in runs])) for g in runs[0]["rates"]},
+        "key_means": key_means,
+        "seed_means": {str(s): m for s, m in seed_means.items()},
+        "worst_key": {"key": worst_key, "mean": key_means[worst_key]},
+        "worst_seed": {"seed": worst_seed, "mean": seed_means[worst_seed]},
+    }
+
+
 def robustness(
     runs: list[dict[str, Any]],
     methods: list[str],
@@ -377,6 +415,7 @@ def robustness(
             rows.append(row)
         worst = rows[int(np.argmin(means))]
         table[method] = {
+            "headline": headline(mine),
             "runs": rows,
             "mean_of_runs": float(means.mean()),
             "worst": {"key": worst["key"], "seed": worst["seed"], "mean": worst["mean"]},
@@ -436,6 +475,14 @@ def format_robustness(table: dict[str, Any]) -> str:
                 if t["paired_runs"]
                 else f"{t['paired_with']} not played on these runs"
             )
+        )
+        h = t["headline"]
+        lines.append(
+            f"over all runs: mean {h['mean']:.2f} [{h['ci95'][0]:.2f}, {h['ci95'][1]:.2f}] (keys, "
+            f"seeds and episodes resampled), IQM {h['iqm']:.2f}; worst key {h['worst_key']['key']} "
+            f"({h['worst_key']['mean']:.2f} over its seeds), worst training seed "
+            f"{h['worst_seed']['seed']} ({h['worst_seed']['mean']:.2f} over the keys); "
+            + ", ".join(f"{g} {100 * r:.1f}%" for g, r in h["rates"].items())
         )
         if t["at_least_80_percent_of_default"]:
             lines.append(

@@ -82,6 +82,12 @@ def test_jobs_run_once_and_the_table_finds_the_collapsed_run(tmp_path, monkeypat
     collapsed = [r for r in extended["runs"] if r["collapsed"]]
     assert collapsed[0]["paired"][0] == 11.0 - 75.0 and extended["below_paired"] == 1
     assert extended["paired_runs"] == 8
+    headline = extended["headline"]
+    assert headline["mean"] == pytest.approx((150.0 * 7 + 11.0) / 8)
+    assert headline["worst_key"] == {"key": "t-2", "mean": pytest.approx((150.0 + 11.0) / 2)}
+    assert headline["worst_seed"] == {"seed": 2, "mean": pytest.approx((150.0 * 3 + 11.0) / 4)}
+    low, high = headline["ci95"]
+    assert low < headline["mean"] < high
     assert extended["at_least_80_percent_of_default"]["diamond"] == 7
     # a second run finds every job done and runs nothing
     ran.clear()
