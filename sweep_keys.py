@@ -34,6 +34,7 @@ import scipy.stats
 import seihai
 from hierarchy.components import METHODS
 from hierarchy.milestones import AGENT_GOALS, goal_rate
+from hierarchy.stats import bootstrap_ci
 from mineworld import cli
 from mineworld.demos import write_dataset
 
@@ -349,16 +350,9 @@ def headline(runs: list[dict[str, Any]], samples: int = 2000, seed: int = 0) -> 
     keys = sorted({r["key"] for r in runs})
     seeds = sorted({r["seed"] for r in runs})
     by_key = {k: [r["scores"] for r in runs if r["key"] == k] for k in keys}
-    rng = np.random.default_rng(seed)
-    values = np.empty(samples)
-    for b in range(samples):
-        drawn = [
-            by_key[keys[k]][s]
-            for k in rng.integers(len(keys), size=len(keys))
-            for s in rng.integers(len(by_key[keys[k]]), size=len(by_key[keys[k]]))
-        ]
-        values[b] = np.concatenate([x[rng.integers(len(x), size=len(x))] for x in drawn]).mean()
-    low, high = np.percentile(values, [2.5, 97.5])
+    low, high = bootstrap_ci(
+        [by_key[k] for k in keys], np.mean, samples, np.random.default_rng(seed)
+    )
     key_means = {k: float(np.mean([x.mean() for x in by_key[k]])) for k in keys}
     seed_means = {
         s: float(np.mean([r["scores"].mean() for r in runs if r["seed"] == s])) for s in seeds

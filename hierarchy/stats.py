@@ -19,23 +19,22 @@ def interquartile_mean(scores: np.ndarray) -> float:
 
 
 def bootstrap_ci(
-    per_seed: list[np.ndarray],
+    groups: list[Any],
     statistic: Any,
     samples: int,
     rng: np.random.Generator,
 ) -> tuple[float, float]:
-    """95% percentile interval of ``statistic`` (of the pooled episode scores) under a two-level
-    bootstrap: resample the training seeds, then each drawn seed's episodes, so the interval holds
-    both the seed-to-seed and the world-to-world variation (scipy.stats.bootstrap resamples one
-    level only)."""
+    """95% percentile interval of ``statistic`` (of the pooled episode scores) under a bootstrap
+    that resamples every level of ``groups`` in turn: a list of per-seed score arrays resamples the
+    training seeds, then each drawn seed's episodes, so the interval holds both the seed-to-seed
+    and the world-to-world variation (scipy.stats.bootstrap resamples one level only); a list of
+    such lists (keys, each its seeds) resamples the keys first."""
     values = np.empty(samples)
     for b in range(samples):
-        seeds = rng.integers(len(per_seed), size=len(per_seed))
-        values[b] = statistic(
-            np.concatenate(
-                [per_seed[s][rng.integers(len(per_seed[s]), size=len(per_seed[s]))] for s in seeds]
-            )
-        )
+        drawn = [groups[i] for i in rng.integers(len(groups), size=len(groups))]
+        while not isinstance(drawn[0], np.ndarray):  # one level down, each group in turn
+            drawn = [group[i] for group in drawn for i in rng.integers(len(group), size=len(group))]
+        values[b] = statistic(np.concatenate([x[rng.integers(len(x), size=len(x))] for x in drawn]))
     low, high = np.percentile(values, [2.5, 97.5])
     return float(low), float(high)
 
