@@ -35,53 +35,34 @@ the ratio (even past 100%); compare ratios from idle runs.
 from __future__ import annotations
 
 import argparse
-import itertools
-import json
-import math
 import os
 import platform
 import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
-import choptree
-import craft_iron
-import craft_wooden
-import digstone
-import flat_bc
-import mineworld
-import mineworld.data
-import random_search
 import run_hierarchy
-import scheduler
-import search_ore
 import seihai
-from hierarchy.components import BASELINES, CODEBOOKS, HIERARCHIES, METHODS
+from hierarchy.components import BASELINES, HIERARCHIES, METHODS
 from hierarchy.jobs import seed_pipeline
-from hierarchy.pipeline import Pipeline
+from hierarchy.limits import (
+    COMPONENTS,
+    DEMONSTRATIONS,
+    Limits,
+    bc_sequences,
+    bc_step_seconds,
+    dataset_steps,
+    demonstrator_steps_per_second,
+    larmi_step_seconds,
+    sqil_step_seconds,
+)
 from mineworld import cli
-from mineworld.data import DATASET_FILE, METADATA_FILE
-from mineworld.demonstrator import play_episode
-from mineworld.demos import episode_seeds
-from mineworld.obfuscation import ACTION_HIGH, ACTION_LOW
 
-# task -> its dataset
-DEMONSTRATIONS = {"Treechop": seihai.TREECHOP, "ObtainDiamond": seihai.OBTAIN_DIAMOND}
-COMPONENTS = {
-    c.name: c
-    for c in (
-        CODEBOOKS,
-        *(c for spec in HIERARCHIES.values() for c in (*spec.agents, spec.scheduler)),
-        *BASELINES.values(),
-    )
-}
 # Stages given their wall time only, and why they have no limit.
 NO_LIMIT = {
     "discretize": "no limit: K-means and a Dirichlet-process mixture, no network",
@@ -106,7 +87,6 @@ NO_LIMIT = {
     "random_search_one": "no limit: nothing trained, and no evaluation (its actions are "
     "random_search's random_actions variant)",
 }
-TIMED_BLOCKS = 5
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -192,184 +172,6 @@ def load_average() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-# -------------------------------------------------------------------------------------- limits
-def seconds_per_call(call: Callable[[], Any], calls: int) -> float:
-    """Seconds per call of ``call``: the fastest of TIMED_BLOCKS timed blocks of
-    ``calls / TIMED_BLOCKS`` calls, after one untimed warm-up call (the limit is what the machine
-    can do, so the least disturbed block counts)."""
-    call()
-    per_block, best = max(1, calls // TIMED_BLOCKS), math.inf
-    for _ in range(TIMED_BLOCKS):
-        start = time.perf_counter()
-        for _ in range(per_block):
-            call()
-        best = min(best, (time.perf_counter() - start) / per_block)
-    return best
-
-
-def random_frames(batch: int, frame_stack: int) -> torch.Tensor:
-    """(batch, frame_stack, 64, 64) uint8 frames, what the pixel networks take (a stack of grey
-    frames, or search_ore.py --colour's three RGB planes)."""
-    return torch.randint(0, 256, (batch, frame_stack, 64, 64), dtype=torch.uint8)
-
-
-def random_vectors(batch: int) -> torch.Tensor:
-    """(batch, 64) float32 observation vectors in the VectorObf box, what the MLPs take."""
-    return torch.empty(batch, 64).uniform_(-1.2, 1.2)
-
-
-def larmi_step_seconds(
-    module: str, flags: dict[str, Any], codebook: np.ndarray, calls: int
-) -> float:
-    """Seconds per gradient step of a LarMI script's update alone (digstone.py's or search_ore.py's
-    own network, margins and loss, Adam) at its flags' batch shape."""
-    torch.set_num_threads(flags["threads"])
-    batch = flags["batch_size"]
-    if module == "digstone":
-        k = flags["frame_stack"]
-        model = digstone.QNetwork(k, len(codebook), flags["channels"], flags["hidden"])
-        margins = digstone.margin_matrix(codebook, flags["margin"], flags["margin_by_distance"])
-        loss_of = digstone.larmi_loss
-    else:
-        k = search_ore.input_channels(flags)
-        model = search_ore.QNetwork(len(codebook), flags["channels"], flags["hidden"], k)
-        margins, loss_of = (
-            search_ore.margin_matrix(codebook, flags["margin"]),
-            search_ore.larmi_loss,
-        )
-    optimizer = torch.optim.Adam(model.parameters(), lr=flags["learning_rate"])
-    frames, actions = random_frames(batch, k), torch.randint(len(codebook), (batch,))
-
-    def step() -> None:
-        loss = loss_of(model(frames), actions, margins)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-
-    return seconds_per_call(step, calls)
-
-
-def bc_sequences(flags: dict[str, Any]) -> tuple[int, int]:
-    """(sequences, steps per sequence) of one flat_bc.py minibatch: single steps, or --seq-len
-    windows (GRU)."""
-    if flags["memory"] == "gru":
-        return flags["streams"], flags["seq_len"]
-    return flags["batch_size"], 1
-
-
-def bc_step_seconds(flags: dict[str, Any], n_actions: int, calls: int) -> float:
-    """Seconds per gradient step of flat_bc.py's update alone (its PolicyNetwork on frames and
-    vectors, the masked cross-entropy, Adam) at its flags' batch shape."""
-    torch.set_num_threads(flags["threads"])
-    (sequences, seq_len), k = bc_sequences(flags), flags["frame_stack"]
-    model = flat_bc.PolicyNetwork(
-        k,
-        n_actions,
-        flags["channels"],
-        flags["hidden"],
-        flags["vector_hidden"] if flags["obs_vector"] else 0,
-        flags["memory"],
-        flags["prev_action_dim"] if flags["prev_action"] else 0,
-    )
-    optimizer = torch.optim.Adam(model.parameters(), lr=flags["learning_rate"])
-    frames = random_frames(sequences * seq_len, k).view(sequences, seq_len, k, 64, 64)
-    vectors, mask = (
-        random_vectors(sequences * seq_len).view(sequences, seq_len, 64),
-        torch.ones(sequences, seq_len),
-    )
-    labels = torch.randint(n_actions, (sequences, seq_len))
-    prev_actions = torch.randint(n_actions + 1, (sequences, seq_len))
-
-    def step() -> None:
-        loss = flat_bc.bc_loss(model(frames, vectors, prev_actions)[0], labels, mask)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-
-    return seconds_per_call(step, calls)
-
-
-def forward_seconds_per_row(
-    model: torch.nn.Module, inputs: tuple[torch.Tensor, ...], threads: int, calls: int
-) -> float:
-    """Seconds per row of one forward pass of ``model`` on the batch ``inputs``, under
-    inference_mode."""
-    torch.set_num_threads(threads)
-    model.eval()
-    with torch.inference_mode():
-        return seconds_per_call(lambda: model(*inputs), calls) / len(inputs[0])
-
-
-def world_seconds(
-    env_id: str, env_kwargs: dict[str, Any], batch: int, steps: int, seed: int = 0
-) -> dict[str, float]:
-    """The world's own cost at ``batch`` envs: seconds of one batched reset and per batched step of
-    uniformly random action vectors (pov rendering, obfuscation both ways and autoresets
-    included)."""
-    envs = mineworld.make_data_vec_env(env_id, batch, env_kwargs)
-    actions = (
-        np.random.default_rng(seed)
-        .uniform(ACTION_LOW, ACTION_HIGH, (16, batch, 64))
-        .astype(np.float32)
-    )
-    start = time.perf_counter()
-    envs.reset(seed=seed)
-    reset = time.perf_counter() - start
-    turn = itertools.count()
-    step = seconds_per_call(
-        lambda: envs.step({"vector": actions[next(turn) % len(actions)]}), steps
-    )
-    envs.close()
-    return {"reset_seconds": reset, "step_seconds": step}
-
-
-def evaluation_limit_seconds(
-    network_steps: list[tuple[int, float]], batched_steps: int, resets: int, world: dict[str, float]
-) -> float:
-    """Seconds an evaluation cannot beat: each (env steps, seconds per row) network's forward
-    passes, plus the world's ``resets`` batched resets and ``batched_steps`` batched steps."""
-    return (
-        sum(steps * per_row for steps, per_row in network_steps)
-        + resets * world["reset_seconds"]
-        + batched_steps * world["step_seconds"]
-    )
-
-
-def dataset_steps(data_dir: str | Path) -> tuple[int, int]:
-    """(demonstrations, steps) of the Treechop and ObtainDiamond datasets under ``data_dir``, from
-    each trajectory's metadata (the Dense dataset holds the ObtainDiamond episodes again)."""
-    demonstrations, steps = 0, 0
-    for dataset in DEMONSTRATIONS.values():
-        pipe = mineworld.data.make(dataset, data_dir=data_dir)
-        for name in pipe.get_trajectory_names():
-            demonstrations += 1
-            steps += json.loads((Path(pipe.data_dir) / name / METADATA_FILE).read_text())[
-                "duration_steps"
-            ]
-    return demonstrations, steps
-
-
-def demonstrator_steps_per_second(data_dir: str | Path, episodes_per_task: int) -> float:
-    """Steps/s of the scripted demonstrator playing in the world in one process (its policy, the
-    world's step and the pov), over the first episodes of each task of the dataset (its seed and
-    keys, from dataset.json)."""
-    steps, start = 0, time.perf_counter()
-    for task, dataset in DEMONSTRATIONS.items():
-        info = json.loads(
-            (
-                Path(mineworld.data.make(dataset, data_dir=data_dir).data_dir) / DATASET_FILE
-            ).read_text()
-        )
-        for index in range(episodes_per_task):
-            world_seed, skill_seed = episode_seeds(info["made_with"]["seed"], task, index)
-            steps += len(
-                play_episode(
-                    task, world_seed, skill_seed, info["obf_key"], info["texture_key"]
-                ).action_vector
-            )
-    return steps / (time.perf_counter() - start)
-
-
 # -------------------------------------------------------------------------------------- the table
 def stage_row(
     stage: str,
@@ -452,100 +254,6 @@ def format_table(rows: list[dict[str, Any]], total: dict[str, Any]) -> str:
 
 
 # -------------------------------------------------------------------------------------- the stages
-def acting_network(
-    name: str, artifacts: Path
-) -> tuple[torch.nn.Module, Callable[[int], tuple[torch.Tensor, ...]]]:
-    """The network the policy of component ``name`` runs on the rows it acts on, loaded from its
-    artifact with the script's own loader, and a maker of its input batches."""
-    path, module = str(artifacts / COMPONENTS[name].artifact), COMPONENTS[name].module
-    if module in ("craft_wooden", "scheduler", "craft_iron"):
-        mlp = {"craft_wooden": craft_wooden, "scheduler": scheduler, "craft_iron": craft_iron}[
-            module
-        ]
-        return mlp.load_policy(path).model, lambda batch: (random_vectors(batch),)
-    if module == "search_ore":
-        model = search_ore.load_policy(path).model
-        return model, lambda batch: (random_frames(batch, model.encoder[0].in_channels),)
-    if module == "flat_bc":  # (B, 1, ...): sequences of one step
-        policy = flat_bc.load_policy(path)
-        return policy.model, lambda batch: (
-            random_frames(batch, policy.stack.k)[:, None],
-            random_vectors(batch)[:, None],
-            torch.randint(len(policy.actions) + 1, (batch, 1)),
-        )
-    if module == "choptree":
-        policy = choptree.load_policy(path)
-        # --obs-vector: the network also takes the vector
-        vector = policy.model.vector_branch is not None
-        return (
-            policy.model,
-            lambda batch: (
-                (random_frames(batch, policy.stack.k), random_vectors(batch))
-                if vector
-                else (random_frames(batch, policy.stack.k),)
-            ),
-        )
-    policy = (
-        random_search.load_policy(path).dig_stone
-        if module == "random_search"
-        else digstone.load_policy(path)
-    )
-    return policy.model, lambda batch: (random_frames(batch, policy.stack.k),)
-
-
-class Limits:
-    """The microbenchmarks of one pipeline run (``pipeline``: run_hierarchy's, which knows where its
-    artifacts and metrics are), each measured once and kept (raw) for the JSON: a component's
-    network per row at a batch size, the world at a batch size."""
-
-    def __init__(self, pipeline: Pipeline, env_id: str, args: argparse.Namespace):
-        self.artifacts, self.run_prefix, self.env_id, self.args = (
-            pipeline.artifacts,
-            pipeline.run_prefix,
-            env_id,
-            args,
-        )
-        self.env_kwargs = seihai.load_codebooks(pipeline.path(CODEBOOKS)).meta["env_kwargs"]
-        self.raw: dict[str, Any] = {}
-
-    def per_row(self, name: str, batch: int) -> float:
-        key = f"forward seconds per row: {name} at batch {batch}"
-        if key not in self.raw:
-            model, inputs = acting_network(name, self.artifacts)
-            self.raw[key] = forward_seconds_per_row(
-                model, inputs(batch), self.args.threads, self.args.limit_calls
-            )
-        return self.raw[key]
-
-    def world(self, batch: int) -> dict[str, float]:
-        key = f"world seconds: {self.env_id} at batch {batch}"
-        if key not in self.raw:
-            self.raw[key] = world_seconds(
-                self.env_id, self.env_kwargs, batch, self.args.world_steps
-            )
-        return self.raw[key]
-
-    def evaluation(self, networks: list[tuple[str, int]], batch: int, batched_steps: int) -> float:
-        """Limit seconds of one evaluation: ``networks`` (component, env steps it acted) at
-        ``batch`` rows."""
-        return evaluation_limit_seconds(
-            [(steps, self.per_row(name, batch)) for name, steps in networks if steps],
-            batched_steps,
-            1,
-            self.world(batch),
-        )
-
-    def artifact(self, name: str) -> tuple[dict[str, Any], dict[str, Any]]:
-        return seihai.load_artifact(self.artifacts / COMPONENTS[name].artifact)
-
-    def metrics(self, name: str) -> dict[str, Any]:
-        """What the component's script wrote to runs/<run_name>/<script>.json (run_hierarchy's run
-        names)."""
-        component = COMPONENTS[name]
-        path = Path("runs") / self.run_prefix / component.name / f"{component.module}.json"
-        return json.loads(path.read_text())
-
-
 def dataset_row(wall: float, data_dir: Path, limits: Limits) -> dict[str, Any]:
     demonstrations, steps = dataset_steps(data_dir)
     rate = demonstrator_steps_per_second(data_dir, limits.args.demo_episodes)
@@ -577,10 +285,8 @@ def training_row(name: str, wall: float, limits: Limits) -> dict[str, Any]:
     )
     module = COMPONENTS[name].module
     if module == "choptree":
-        n_actions = len(payload["codebook"])
-        frames_per_second = choptree.gradient_step_limit(
-            argparse.Namespace(**flags), n_actions, calls
-        )
+        step = sqil_step_seconds(flags, len(payload["codebook"]), calls)
+        frames_per_second = flags["train_frequency"] / step
         limits.raw[f"gradient steps, frames per second: {name}"] = frames_per_second
         frames = metrics["env_frames"]
         return stage_row(

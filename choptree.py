@@ -33,10 +33,10 @@ from __future__ import annotations
 
 import argparse
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import gymnasium
 import numpy as np
 import torch
 import torch.nn as nn
@@ -250,8 +250,8 @@ class QNetwork(nn.Module):
             nn.ReLU(),  # -> 16
             nn.ConvTranspose2d(c1, 1, 4, stride=2, padding=1),
         )  # -> 32
-        # Made last, so that a pov-only network draws the same initial weights as before the branch
-        # existed.
+        # Made after the pov layers, so that a pov-only network and one with the branch draw the
+        # same initial weights for the layers they share.
         self.vector_branch = (
             nn.Sequential(nn.Linear(vector_size, VECTOR_FEATURES), nn.ReLU())
             if vector_size
@@ -361,108 +361,6 @@ def gradient_step(
     return td_loss, recon_loss, q
 
 
-class Transitions:
-    """Replay of (stack, action, next stack, done), a stack being ``frame_stack`` indices into a
-    store of single observations (a grey frame and the observation vector; a stack's vector is its
-    newest observation's). Consecutive stacks share frames, so each frame is stored once, not once
-    per stack it is in. Both are fixed-capacity rings; the observation ring must outlast the
-    transitions pointing into it."""
-
-    def __init__(self, capacity: int, observation_capacity: int, frame_stack: int):
-        # zeros: pages are touched as filled
-        self.frames = np.zeros((observation_capacity, 64, 64), dtype=np.uint8)
-        self.vectors = np.zeros((observation_capacity, OBS_VECTOR_SIZE), dtype=np.float32)
-        self.obs = np.zeros((capacity, frame_stack), dtype=np.int64)
-        self.next_obs = np.zeros_like(self.obs)
-        self.action = np.zeros(capacity, dtype=np.int64)
-        self.prev_action = np.zeros(capacity, dtype=np.int64)  # the action before each transition's
-        self.done = np.zeros(capacity, dtype=np.float32)
-        self.capacity, self.size, self.cursor, self.observation_cursor = capacity, 0, 0, 0
-
-    def add_observations(self, frames: np.ndarray, vectors: np.ndarray) -> np.ndarray:
-        """Store (n, 64, 64) grey frames with their (n, 64) observation vectors; returns their (n,)
-        indices."""
-        index = (self.observation_cursor + np.arange(len(frames))) % len(self.frames)
-        self.frames[index], self.vectors[index] = frames, vectors
-        self.observation_cursor = (self.observation_cursor + len(frames)) % len(self.frames)
-        return index
-
-    def add(
-        self,
-        obs: np.ndarray,
-        action: np.ndarray,
-        next_obs: np.ndarray,
-        done: np.ndarray,
-        prev_action: np.ndarray,
-    ) -> None:
-        """Append n transitions in row order; ``obs`` and ``next_obs`` are (n, frame_stack)
-        observation indices."""
-        index = (self.cursor + np.arange(len(action))) % self.capacity
-        self.obs[index], self.action[index], self.next_obs[index], self.done[index] = (
-            obs,
-            action,
-            next_obs,
-            done,
-        )
-        self.prev_action[index] = prev_action
-        self.cursor, self.size = (
-            (self.cursor + len(action)) % self.capacity,
-            min(self.size + len(action), self.capacity),
-        )
-
-    def first_stacks(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """Store the observations of envs starting an episode; returns their stacks: the first one,
-        repeated."""
-        first = self.add_observations(seihai.grey(obs["pov"]), obs["vector"])
-        return np.repeat(first[:, None], self.obs.shape[1], axis=1)
-
-    def add_step(
-        self,
-        stack: np.ndarray,
-        action: np.ndarray,
-        next_obs: dict[str, np.ndarray],
-        done: np.ndarray,
-        obs: dict[str, np.ndarray],
-        ended: np.ndarray,
-        prev_action: np.ndarray,
-    ) -> np.ndarray:
-        """Add one batched env step, each env's (stack, action, next stack, done, the action
-        before), and return the stacks to act on
-        next: a next stack ends with its own episode's last observation (``next_obs``), never the
-        new episode's; rows that ``ended`` start afresh at ``obs``."""
-        newest = self.add_observations(seihai.grey(next_obs["pov"]), next_obs["vector"])
-        next_stack = np.concatenate([stack[:, 1:], newest[:, None]], axis=1)
-        self.add(stack, action, next_stack, done, prev_action)
-        if ended.any():
-            next_stack[ended] = self.first_stacks(seihai.take_rows(obs, np.flatnonzero(ended)))
-        return next_stack
-
-    def stacks(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(frames (n, k, 64, 64), newest vectors (n, 64)) of the stacks given as (n, k) observation
-        indices."""
-        return self.frames[index], self.vectors[index[:, -1]]
-
-    def sample(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
-        """n uniform transitions: (frames, vector, action, next frames, next vector, done, previous
-        action)."""
-        index = rng.integers(self.size, size=n)
-        return (
-            *self.stacks(self.obs[index]),
-            self.action[index],
-            *self.stacks(self.next_obs[index]),
-            self.done[index],
-            self.prev_action[index],
-        )
-
-
-def agent_observation_capacity(buffer_size: int, num_envs: int, frame_stack: int) -> int:
-    """Observations the agent's transitions can point to: a step stores one per env, plus the first
-    observation of every episode that ends, and a transition's stack reaches ``frame_stack`` steps
-    back."""
-    steps = -(-buffer_size // num_envs) + frame_stack + 1
-    return 2 * num_envs * steps
-
-
 def demo_stop(reward: np.ndarray, truncate_before_planks: bool) -> int:
     """How many steps of a demo ChopTree learns from: all, or those before its first planks
     reward."""
@@ -475,39 +373,12 @@ def demo_stop(reward: np.ndarray, truncate_before_planks: bool) -> int:
 
 def demo_transitions(
     pipe: Any, actions: np.ndarray, frame_stack: int, frame_skip: int, truncate_before_planks: bool
-) -> Transitions:
-    """Every demo step t (every ``frame_skip``-th) as (stack at t, nearest action of ``actions`` at
-    t, stack at t + skip), never done (a demo's end is bootstrapped like any state); ObtainDiamond
-    demos are cut before their first planks reward, where the ChopTree phase is certainly over. Only
-    every skip-th observation is kept."""
-    names = pipe.get_trajectory_names()
-    counts = []  # transitions per demo, from its rewards alone, so the store is allocated once
-    for name in names:
-        stop = demo_stop(
-            pipe.load_trajectory(name, include_pov=False).reward, truncate_before_planks
-        )
-        counts.append(len(range(0, stop - frame_skip + 1, frame_skip)))
-    demos = Transitions(sum(counts), sum(counts) + len(names), frame_stack)
-    for name, count in zip(names, counts):
-        if count == 0:
-            continue
-        traj = pipe.load_trajectory(name)
-        # the observations at the steps and the last step's next
-        kept = frame_skip * np.arange(count + 1)
-        first = demos.add_observations(seihai.grey(traj.pov[kept]), traj.obs_vector[kept])[0]
-        # (n, k)
-        history = first + np.clip(
-            np.arange(count)[:, None] + np.arange(1 - frame_stack, 1), 0, None
-        )
-        labels = seihai.nearest_codebook_action(traj.action_vector[kept[:-1]], actions)
-        demos.add(
-            history,
-            labels,
-            history + 1,
-            np.zeros(count),
-            np.concatenate([[len(actions)], labels[:-1]]),
-        )
-    return demos
+) -> seihai.FrameStackReplay:
+    """The demos' transitions SQIL learns from (seihai.demo_replay); ObtainDiamond demos are cut
+    before their first planks reward, where the ChopTree phase is certainly over."""
+    return seihai.demo_replay(
+        pipe, actions, frame_stack, frame_skip, lambda r: demo_stop(r, truncate_before_planks)
+    )
 
 
 def to_batch(
@@ -609,87 +480,12 @@ def load_policy(
     )
 
 
-def gradient_step_limit(
-    args: argparse.Namespace, n_actions: int | None = None, steps: int = 30
-) -> float:
-    """The env frames per second training could reach if only its network cost time:
-    ``--train-frequency`` over the seconds of one gradient step (target forward on the next stacks,
-    forward, reconstruction, backward, Adam) of the networks ``args`` describe, on random batches of
-    ``--batch-size``, timed over ``steps`` steps after a warm-up. ``n_actions`` defaults to the size
-    of the action set in ``--codebooks``. Global RNGs are untouched."""
-    if n_actions is None:
-        n_actions = len(action_set(seihai.load_codebooks(args.codebooks), args.action_set))
-    device = torch.device(args.device)
-    torch.set_num_threads(args.threads)
-    with torch.random.fork_rng(devices=[]):
-        q_network, target_network = (
-            make_network(args, n_actions).to(device),
-            make_network(args, n_actions).to(device),
-        )
-        optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate)
-        b, k = args.batch_size, args.frame_stack
-        batch = Batch(
-            torch.randint(0, 256, (b, k, 64, 64), dtype=torch.uint8, device=device),
-            torch.randn(b, OBS_VECTOR_SIZE, device=device),
-            torch.randint(0, n_actions, (b,), device=device),
-            (torch.arange(b, device=device) < b // 2).float(),
-            torch.randint(0, 256, (b, k, 64, 64), dtype=torch.uint8, device=device),
-            torch.randn(b, OBS_VECTOR_SIZE, device=device),
-            torch.zeros(b, device=device),
-            torch.randint(0, n_actions + 1, (b,), device=device),
-        )
-        for _ in range(3):
-            gradient_step(q_network, target_network, optimizer, batch, args)
-        start = time.perf_counter()
-        for _ in range(steps):
-            td_loss, _, _ = gradient_step(q_network, target_network, optimizer, batch, args)
-        td_loss.item()  # waits for the device
-        seconds_per_step = (time.perf_counter() - start) / steps
-    return args.train_frequency / seconds_per_step
-
-
 def logs_in(env_id: str, reward: np.ndarray) -> np.ndarray:
     """Logs a step collected: Treechop pays +1 per log; in ObtainDiamondDense a log is the only odd
     reward."""
     if "Treechop" in env_id:
         return np.rint(reward).astype(np.int64)
     return np.rint(reward).astype(np.int64) & seihai.LOG
-
-
-def step_skipped(
-    envs: gymnasium.vector.VectorEnv, action: np.ndarray, frame_skip: int, env_id: str
-):
-    """Repeat ``action`` for ``frame_skip`` frames. A row whose episode ends on a sub-step keeps its
-    final observation as its transition's end (the rest of the repeats play in its next episode,
-    counted there). Returns (obs, logs of the ended/continuing episode, logs of new episodes, next
-    obs of the transition (a dict like obs), terminated, ended)."""
-    n = len(action)
-    logs, new_logs = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
-    terminated, ended = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-    final_obs = None
-    for _ in range(frame_skip):
-        obs, reward, term, trunc, info = envs.step({"vector": action})
-        got = logs_in(env_id, reward)
-        logs += np.where(ended, 0, got)
-        new_logs += np.where(ended, got, 0)
-        newly = (term | trunc) & ~ended
-        if newly.any():
-            final_obs = (
-                {key: value.copy() for key, value in obs.items()}
-                if final_obs is None
-                else final_obs
-            )
-            for i in np.flatnonzero(newly):
-                for key in final_obs:
-                    final_obs[key][i] = info["final_obs"][i][key]
-            terminated |= term & newly
-            ended |= newly
-    next_obs = obs
-    if final_obs is not None:  # the ended rows' last observations, the others' current ones
-        next_obs = final_obs
-        for key in next_obs:
-            next_obs[key][~ended] = obs[key][~ended]
-    return obs, logs, new_logs, next_obs, terminated, ended
 
 
 def evaluate(
@@ -773,9 +569,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             continue
         demos = demo_transitions(pipe, actions, args.frame_stack, args.frame_skip, truncate)
         # Each stage's agent data is its own env's.
-        agent = Transitions(
+        agent = seihai.FrameStackReplay(
             args.buffer_size,
-            agent_observation_capacity(args.buffer_size, args.num_envs, args.frame_stack),
+            seihai.agent_observation_capacity(args.buffer_size, args.num_envs, args.frame_stack),
             args.frame_stack,
         )
         print(
@@ -793,8 +589,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         q_network.train()
         while global_step - stage_start < frames_budget:
             action = policy.choose(*agent.stacks(stack), prev_action)
-            obs, logs, new_logs, next_obs, terminated, ended = step_skipped(
-                envs, actions[action], args.frame_skip, env_id
+            obs, logs, new_logs, next_obs, terminated, ended = seihai.step_repeated(
+                envs, actions[action], args.frame_skip, partial(logs_in, env_id)
             )
             global_step += args.num_envs * args.frame_skip
             bar.update(args.num_envs * args.frame_skip)
@@ -865,22 +661,14 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             {"frames_up_to": (b + 1) * bucket, "episodes": len(v), "mean_logs": float(np.mean(v))}
             for b, v in sorted(logs_by_bucket.items())
         ]
-    # measured now, beside the run, on the same machine
-    limit = gradient_step_limit(args, len(actions))
     metrics: dict[str, Any] = {
         "env_frames": global_step,
         "train_seconds": train_seconds,
         "sps": global_step / train_seconds,
-        "limit_sps": limit,
-        "share_of_limit": global_step / train_seconds / limit,
         "curve": curve,
         "losses": losses,
         "episodes": episodes,
     }
-    print(
-        f"SPS={int(metrics['sps'])}, {metrics['share_of_limit']:.0%} of the network's limit "
-        f"({int(limit)} SPS: {args.train_frequency} frames per gradient step)"
-    )
     if args.eval_episodes > 0:
         trained = load_policy(
             args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint}

@@ -251,65 +251,8 @@ def bc_loss(logits: torch.Tensor, labels: torch.Tensor, mask: torch.Tensor) -> t
     return (losses * mask.flatten()).sum() / mask.sum().clamp(min=1)
 
 
-class DemoSteps:
-    """Every ObtainDiamond demo step, read once: grey frames, observation vectors, nearest set
-    actions (and the one before each step, ``len(actions)`` at a demo's start), and where each demo
-    starts, so that frame stacks and sequences are cut on the fly without copying the data k
-    times."""
-
-    def __init__(self, pipe: mineworld.data.DataPipeline, actions: np.ndarray):
-        frames, vectors, labels, lengths = [], [], [], []
-        for name in pipe.get_trajectory_names():
-            traj = pipe.load_trajectory(name)
-            frames.append(seihai.grey(traj.pov[:-1]))
-            vectors.append(np.asarray(traj.obs_vector[:-1], dtype=np.float32))
-            labels.append(seihai.nearest_codebook_action(traj.action_vector, actions))
-            lengths.append(len(traj))
-        self.frames, self.vectors = np.concatenate(frames), np.concatenate(vectors)
-        self.labels = np.concatenate(labels)
-        self.lengths = np.array(lengths)
-        self.starts = np.concatenate([[0], np.cumsum(self.lengths)[:-1]])
-        self.prev_labels = np.concatenate([[len(actions)], self.labels[:-1]])
-        self.prev_labels[self.starts] = len(actions)
-        self.demo = np.repeat(np.arange(len(lengths)), self.lengths)
-
-    def stacks(self, index: np.ndarray, k: int) -> np.ndarray:
-        """(*index.shape, k, 64, 64) the k frames up to each step, the demo's first frame repeated
-        before it."""
-        history = index[..., None] + np.arange(1 - k, 1)
-        return self.frames[np.maximum(history, self.starts[self.demo[index]][..., None])]
-
-    def streams(
-        self, demos: np.ndarray, n_streams: int, seq_len: int
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Lay ``demos`` (in the order given) end to end on ``n_streams`` parallel streams, each
-        demo padded to whole ``seq_len`` windows: (S, W, seq_len) step indices (-1 pads) and (S, W)
-        flags of the windows that start a demo. A recurrent state carried from window to window
-        along a stream and zeroed where a demo starts sees each demo from its first step on, as the
-        policy's state runs through a whole episode."""
-        windows = -(-self.lengths // seq_len)
-        assigned: list[list[int]] = [[] for _ in range(n_streams)]
-        load = np.zeros(n_streams, dtype=np.int64)
-        for d in demos:  # each demo to the stream with the fewest windows so far
-            stream = int(load.argmin())
-            assigned[stream].append(d)
-            load[stream] += windows[d]
-        index = np.full((n_streams, int(load.max()), seq_len), -1, dtype=np.int64)
-        first = np.zeros(index.shape[:2], dtype=bool)
-        for stream, stream_demos in enumerate(assigned):
-            w = 0
-            for d in stream_demos:
-                steps = np.arange(windows[d] * seq_len)
-                index[stream, w : w + windows[d]] = np.where(
-                    steps < self.lengths[d], self.starts[d] + steps, -1
-                ).reshape(-1, seq_len)
-                first[stream, w] = True
-                w += windows[d]
-        return index, first
-
-
 def batch_tensors(
-    data: DemoSteps, index: np.ndarray, k: int, device: torch.device
+    data: seihai.DemoSteps, index: np.ndarray, k: int, device: torch.device
 ) -> tuple[torch.Tensor, ...]:
     """(frames, vectors, previous actions, labels, mask) of an (S, T) array of step indices, -1 for
     padding."""
@@ -455,7 +398,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         args.codebooks, expect={"data_fingerprint": seihai.demos_fingerprint(args.data_dir)}
     )
     actions = action_set(args, codebooks)
-    data = DemoSteps(pipe, actions)
+    data = seihai.DemoSteps(pipe, actions)
     is_val = seihai.split_trajectories(len(data.lengths), args.validation_fraction, args.seed)
     train_demos, val_demos = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     print(
@@ -485,7 +428,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         """(step indices (S, T), windows starting a demo (S,)): shuffled single steps for a
         feed-forward policy; for the GRU, consecutive windows of ``n_streams`` streams of whole
-        demos (see DemoSteps.streams)."""
+        demos (see seihai.DemoSteps.streams)."""
         if seq_len == 1:
             steps = np.concatenate([data.starts[d] + np.arange(data.lengths[d]) for d in demos])
             steps = rng.permutation(steps) if shuffle else steps

@@ -70,9 +70,8 @@ def draw_keys(draw_seed: int, n: int, prefix: str) -> list[KeyTriple]:
     return triples
 
 
-# The development list: the default data (played on the tuning worlds), the other key every earlier
-# result used (played on the former reporting worlds, so its layouts differ from the default's),
-# and six drawn triples.
+# The development list: the default data (played on the tuning worlds), the other key (played on
+# the reporting worlds, so its layouts differ from the default's), and six drawn triples.
 DEV_KEYS = (
     KeyTriple("default", 0, 0, 0, seihai.EVAL_WORLDS["tuning"]),
     KeyTriple("other", 5, 3, 7, seihai.EVAL_WORLDS["reporting"]),

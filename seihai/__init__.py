@@ -5,6 +5,7 @@ re-exported here, so a script reads ``seihai.load_demos`` whichever module holds
 * ``phases``: the phases, their reward events and division points, the learned thresholds;
 * ``demos``: the demos joined with their phase labels as flat transition arrays;
 * ``rollout``: the one evaluation rollout every policy plays through, and per-env memory;
+* ``replay``: the replay an online learner samples from, and the demos' steps read once;
 * ``codebooks``: the action codebooks, their I/O and the nearest codebook action;
 * ``artifacts``: provenance, atomic writes, the run record every file carries;
 * ``metrics``: the run metrics every script streams (CleanRL's ``add_scalar``);
@@ -102,6 +103,13 @@ from seihai.phases import (
     phase_labels,
     reward_events,
 )
+from seihai.replay import (
+    DemoSteps,
+    FrameStackReplay,
+    agent_observation_capacity,
+    demo_replay,
+    step_repeated,
+)
 from seihai.rollout import (
     GREY,
     EnvMemory,
@@ -193,6 +201,11 @@ __all__ = [
     "learn_thresholds",
     "phase_labels",
     "reward_events",
+    "DemoSteps",
+    "FrameStackReplay",
+    "agent_observation_capacity",
+    "demo_replay",
+    "step_repeated",
     "GREY",
     "EnvMemory",
     "FrameStack",

@@ -1,12 +1,13 @@
-"""bench.py: the limit microbenchmarks on tiny shapes, the evaluations' step counters they are
-multiplied by, and the table arithmetic on synthetic stages (the whole benchmark is the pipeline
-itself: too long for a test)."""
+"""bench.py and hierarchy/limits.py: the limit microbenchmarks on tiny shapes, the evaluations'
+step counters they are multiplied by, and the table arithmetic on synthetic stages (the whole
+benchmark is the pipeline itself: too long for a test)."""
 
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import bench
 import choptree
@@ -15,6 +16,7 @@ import flat_bc
 import run_hierarchy
 import search_ore
 import seihai
+from hierarchy import limits
 from hierarchy.play import evaluate
 
 TINY_NETWORK = ["--channels", "4", "4", "4", "--hidden", "8", "--batch-size", "4", "--threads", "1"]
@@ -26,18 +28,23 @@ def _positive_finite(x: float) -> bool:
 
 
 def test_gradient_step_limits_on_tiny_networks():
+    before = torch.get_rng_state()
+    sqil = limits.sqil_step_seconds(vars(choptree.parse_args(TINY_NETWORK)), 5, calls=3)
+    assert torch.equal(torch.get_rng_state(), before)  # the training's draws are untouched
     codebook = np.random.default_rng(0).uniform(-1, 1, (5, 64)).astype(np.float32)
     steps = [
-        choptree.parse_args(TINY_NETWORK).train_frequency
-        / choptree.gradient_step_limit(choptree.parse_args(TINY_NETWORK), 5, steps=3),
-        bench.larmi_step_seconds(
+        sqil,
+        limits.sqil_step_seconds(
+            vars(choptree.parse_args(TINY_NETWORK + ["--obs-vector", "--prev-action"])), 5, calls=3
+        ),
+        limits.larmi_step_seconds(
             "digstone", vars(digstone.parse_args(TINY_NETWORK)), codebook, calls=3
         ),
-        bench.larmi_step_seconds(
+        limits.larmi_step_seconds(
             "search_ore", vars(search_ore.parse_args(TINY_NETWORK)), codebook, calls=3
         ),
-        bench.bc_step_seconds(vars(flat_bc.parse_args(TINY_NETWORK)), 5, calls=3),
-        bench.bc_step_seconds(
+        limits.bc_step_seconds(vars(flat_bc.parse_args(TINY_NETWORK)), 5, calls=3),
+        limits.bc_step_seconds(
             vars(flat_bc.parse_args(TINY_NETWORK + ["--memory", "gru", "--seq-len", "2"])),
             5,
             calls=3,
@@ -48,8 +55,10 @@ def test_gradient_step_limits_on_tiny_networks():
 
 def test_forward_and_world_limits():
     model = choptree.QNetwork(1, 5, [4, 4, 4], 8)
-    per_row = bench.forward_seconds_per_row(model, (bench.random_frames(6, 1),), threads=1, calls=3)
-    world = bench.world_seconds(seihai.ENV_ID, ENV_KWARGS, batch=2, steps=3)
+    per_row = limits.forward_seconds_per_row(
+        model, (limits.random_frames(6, 1),), threads=1, calls=3
+    )
+    world = limits.world_seconds(seihai.ENV_ID, ENV_KWARGS, batch=2, steps=3)
     assert _positive_finite(per_row) and all(_positive_finite(v) for v in world.values()), (
         per_row,
         world,
@@ -59,10 +68,10 @@ def test_forward_and_world_limits():
 
 def test_evaluation_limit_adds_network_rows_and_world_steps():
     world = {"reset_seconds": 2.0, "step_seconds": 0.5}
-    assert bench.evaluation_limit_seconds([(10, 0.1), (5, 0.2)], 3, 1, world) == pytest.approx(
+    assert limits.evaluation_limit_seconds([(10, 0.1), (5, 0.2)], 3, 1, world) == pytest.approx(
         1 + 1 + 2 + 1.5
     )
-    assert bench.evaluation_limit_seconds([], 4, 2, world) == pytest.approx(4 + 2)
+    assert limits.evaluation_limit_seconds([], 4, 2, world) == pytest.approx(4 + 2)
 
 
 class _CountingPolicy(seihai.RandomCodebookPolicy):
@@ -99,8 +108,8 @@ def test_dataset_counts_and_demonstrator_rate(tiny_dataset):
         for env in (seihai.TREECHOP, seihai.OBTAIN_DIAMOND)
         for name in mineworld.data.make(env, data_dir=tiny_dataset).get_trajectory_names()
     )
-    assert bench.dataset_steps(tiny_dataset) == (6, expected) and expected > 0
-    assert _positive_finite(bench.demonstrator_steps_per_second(tiny_dataset, episodes_per_task=1))
+    assert limits.dataset_steps(tiny_dataset) == (6, expected) and expected > 0
+    assert _positive_finite(limits.demonstrator_steps_per_second(tiny_dataset, episodes_per_task=1))
 
 
 def test_table_of_synthetic_stages():

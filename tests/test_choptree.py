@@ -263,7 +263,7 @@ def test_agent_replay_stacks_match_the_frame_stack_through_resets_and_wraparound
     in the ring keeps its own frames after both rings wrapped around several times."""
     rng = np.random.default_rng(0)
     n, k, capacity = 3, 3, 10
-    agent = choptree.Transitions(capacity, choptree.agent_observation_capacity(capacity, n, k), k)
+    agent = seihai.FrameStackReplay(capacity, seihai.agent_observation_capacity(capacity, n, k), k)
     reference = seihai.FrameStack(k)
 
     def observe():
@@ -339,7 +339,6 @@ def test_flat_sqil_with_obs_vector_trains_loads_and_acts_on_row_subsets(
         "0",
     )
     assert {e["stage"] for e in metrics["episodes"]} == {"obtain_diamond"} and metrics["losses"]
-    assert metrics["limit_sps"] > 0 and metrics["share_of_limit"] > 0
     codebooks = seihai.load_codebooks("codebooks.npz")
     policy = choptree.load_policy("flat.pt", expect={"codebook_fingerprint": codebooks.fingerprint})
     assert np.array_equal(policy.actions, codebooks.flat_actions) and len(policy.actions) > 60
@@ -379,16 +378,6 @@ def test_flat_sqil_with_obs_vector_trains_loads_and_acts_on_row_subsets(
     got = subset.act(seihai.take_rows(steps[1], rows), np.zeros(2, bool), rows)
     assert np.array_equal(got, expected)
     assert all(any(np.array_equal(a, c) for c in codebooks.flat_actions) for a in got)
-
-
-def test_gradient_step_limit_is_a_positive_frame_rate(workdir, monkeypatch):
-    monkeypatch.chdir(workdir)
-    args = choptree.parse_args(
-        ["--codebooks", "codebooks.npz", *TINY_FLAGS, "--obs-vector", "--action-set", "flat"]
-    )
-    before = torch.get_rng_state()
-    limit = choptree.gradient_step_limit(args, steps=2)
-    assert isinstance(limit, float) and limit > 0 and torch.equal(torch.get_rng_state(), before)
 
 
 def test_the_policy_holds_each_choice_for_frame_skip_frames_and_restarts_on_reset():

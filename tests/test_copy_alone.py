@@ -11,7 +11,6 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_NETWORK = ["--channels", "4", "8", "8", "--hidden", "16", "--threads", "1"]
@@ -139,41 +138,3 @@ def test_every_agent_script_copied_alone_runs(tiny_dataset, tmp_path):
         "search_iron.pt",
         "shield.pt",
     } <= made
-
-
-@pytest.mark.parametrize("name", list(SCRIPTS))
-def test_agent_scripts_import_no_sibling_but_to_load_its_checkpoint(name):
-    """The rule of the layout: a script imports mineworld, seihai and video (shared infrastructure),
-    and another agent script only to load that sibling's checkpoint (random_search: digstone;
-    search_ore: random_search, the baseline it is compared with)."""
-    text = (ROOT / f"{name}.py").read_text()
-    imported = {
-        line.split()[1].split(".")[0]
-        for line in text.splitlines()
-        if line.startswith(("import ", "from ")) and not line.startswith("from __future__")
-    }
-    siblings = imported & set(SCRIPTS) - {name}
-    assert siblings == {"random_search": {"digstone"}, "search_ore": {"random_search"}}.get(
-        name, set()
-    ), siblings
-
-
-@pytest.mark.parametrize(
-    "path",
-    [
-        *sorted(f"seihai/{p.name}" for p in (ROOT / "seihai").glob("*.py")),
-        "video.py",
-        *sorted(f"mineworld/{p.name}" for p in (ROOT / "mineworld").glob("*.py")),
-    ],
-)
-def test_shared_infrastructure_imports_no_script(path):
-    """Imports point down only: the world and the shared helpers import no top-level script,
-    not even inside a function (hierarchy/components.py imports every agent script)."""
-    text = (ROOT / path).read_text()
-    scripts = {p.stem for p in ROOT.glob("*.py")} - {"seihai", "video"}
-    imported = {
-        line.split()[1].split(".")[0]
-        for line in map(str.strip, text.splitlines())
-        if line.startswith(("import ", "from ")) and not line.startswith("from __future__")
-    }
-    assert not imported & scripts, imported & scripts

@@ -98,7 +98,7 @@ def test_demo_steps_previous_action_is_the_last_label_and_a_start_token_at_each_
     import mineworld.data
 
     actions = seihai.load_codebooks(tiny_codebooks).flat_actions
-    data = flat_bc.DemoSteps(
+    data = seihai.DemoSteps(
         mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=str(tiny_dataset)), actions
     )
     start = len(actions)
@@ -166,7 +166,7 @@ def test_gru_state_is_kept_per_env_and_reset_by_the_mask():
 
 
 def test_frame_stacks_never_cross_a_demo_boundary():
-    data = flat_bc.DemoSteps.__new__(flat_bc.DemoSteps)
+    data = seihai.DemoSteps.__new__(seihai.DemoSteps)
     data.frames = np.arange(5, dtype=np.uint8)[:, None, None] * np.ones((1, 64, 64), np.uint8)
     data.lengths, data.starts, data.demo = (
         np.array([2, 3]),

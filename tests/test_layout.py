@@ -107,6 +107,7 @@ def test_imports_point_down():
     files = [
         *ROOT.glob("*.py"),
         *(ROOT / "mineworld").glob("*.py"),
+        *(ROOT / "seihai").glob("*.py"),
         *(ROOT / "hierarchy").glob("*.py"),
     ]
     unplaced, upward = [], []
@@ -120,3 +121,14 @@ def test_imports_point_down():
                 upward.append(f"{path.relative_to(ROOT)} imports {name}")
     assert not unplaced, f"modules in no layer: {unplaced}"
     assert not upward, upward
+
+
+def test_agent_scripts_import_no_sibling_but_to_load_its_checkpoint():
+    """Within the agents' layer, a script imports another only to load that sibling's checkpoint
+    (random_search: digstone; search_ore: random_search, the baseline it is compared with)."""
+    agents = set(LAYERS[2])
+    siblings = {name: _imported(ROOT / f"{name}.py") & agents - {name} for name in agents}
+    assert {name: s for name, s in siblings.items() if s} == {
+        "random_search": {"digstone"},
+        "search_ore": {"random_search"},
+    }
