@@ -371,3 +371,38 @@ def test_phase_stalls_are_the_longest_unchanged_runs_of_each_phase():
     # demo a: ChopTree runs 2 and 1, CraftWoodenPickaxe 0 (at least 1); demo b: 0, then 2
     assert seihai.phase_stalls(data, 3, 1.0).tolist() == [2, 2, np.iinfo(np.int64).max]
     assert seihai.phase_stalls(data, 3, 0.0).tolist() == [1, 1, np.iinfo(np.int64).max]
+
+
+class _CountdownEnvs:
+    """A batched env whose row i ends its episode after ``lengths[i]`` steps, paying 1 a step; its
+    observation is the step count within the episode (a new episode's first is 0), its final
+    observation in info["final_obs"] as gymnasium's same-step autoreset gives it."""
+
+    def __init__(self, lengths: list[int]):
+        self.lengths, self.t = np.array(lengths), np.zeros(len(lengths), dtype=np.int64)
+
+    def obs(self) -> dict[str, np.ndarray]:
+        return {"vector": self.t[:, None].astype(np.float32).repeat(2, axis=1)}
+
+    def step(self, action: dict[str, np.ndarray]):
+        self.t += 1
+        ended = self.t >= self.lengths
+        final = [
+            {"vector": np.full(2, t, np.float32)} if e else None for t, e in zip(self.t, ended)
+        ]
+        self.t[ended] = 0
+        reward = np.ones(len(self.t))
+        return self.obs(), reward, ended, np.zeros_like(ended), {"final_obs": final}
+
+
+def test_step_repeated_ends_a_transition_at_its_episodes_last_observation():
+    """Row 0 ends on the second of three repeats: its transition ends at that episode's last
+    observation, its count splits 2 (the ended episode) and 1 (the next); row 1 plays on."""
+    envs = _CountdownEnvs([2, 10])
+    obs, counts, new_counts, next_obs, terminated, ended = seihai.step_repeated(
+        envs, np.zeros((2, 64)), 3, lambda r: np.rint(r).astype(np.int64)
+    )
+    assert ended.tolist() == [True, False] and terminated.tolist() == [True, False]
+    assert counts.tolist() == [2, 3] and new_counts.tolist() == [1, 0]
+    assert next_obs["vector"][:, 0].tolist() == [2, 3]  # the ended episode's last, the others' now
+    assert obs["vector"][:, 0].tolist() == [1, 3]  # where the rows are now: row 0 one step in
