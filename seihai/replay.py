@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from mineworld.data import DataPipeline
 from seihai.codebooks import nearest_codebook_action
 from seihai.rollout import grey, take_rows
 
@@ -110,13 +111,21 @@ class FrameStackReplay:
         )
 
 
+def agent_observation_capacity(buffer_size: int, num_envs: int, frame_stack: int) -> int:
+    """Observations the agent's transitions can point to: a step stores one per env, plus the first
+    observation of every episode that ends, and a transition's stack reaches ``frame_stack`` steps
+    back."""
+    steps = -(-buffer_size // num_envs) + frame_stack + 1
+    return 2 * num_envs * steps
+
+
 class DemoSteps:
-    """Every ObtainDiamond demo step, read once: grey frames, observation vectors, nearest set
+    """Every step of a dataset's demos, read once: grey frames, observation vectors, nearest set
     actions (and the one before each step, ``len(actions)`` at a demo's start), and where each demo
     starts, so that frame stacks and sequences are cut on the fly without copying the data k
     times."""
 
-    def __init__(self, pipe: Any, actions: np.ndarray):
+    def __init__(self, pipe: DataPipeline, actions: np.ndarray):
         frames, vectors, labels, lengths = [], [], [], []
         for name in pipe.get_trajectory_names():
             traj = pipe.load_trajectory(name)
@@ -167,16 +176,8 @@ class DemoSteps:
         return index, first
 
 
-def agent_observation_capacity(buffer_size: int, num_envs: int, frame_stack: int) -> int:
-    """Observations the agent's transitions can point to: a step stores one per env, plus the first
-    observation of every episode that ends, and a transition's stack reaches ``frame_stack`` steps
-    back."""
-    steps = -(-buffer_size // num_envs) + frame_stack + 1
-    return 2 * num_envs * steps
-
-
 def demo_replay(
-    pipe: Any,
+    pipe: DataPipeline,
     actions: np.ndarray,
     frame_stack: int,
     frame_skip: int,
