@@ -53,7 +53,6 @@ TREECHOP_ENV = "mineworld/TreechopVectorObf-v0"  # on real MineRL: MineRLTreecho
 # MineRLObtainDiamondDenseVectorObf-v0
 OBTAIN_DIAMOND_DENSE_ENV = "mineworld/ObtainDiamondDenseVectorObf-v0"
 PLANKS = 2  # ObtainDiamond sparse reward of the first planks
-OBS_VECTOR_SIZE = 64  # the VectorObf observation vector
 VECTOR_FEATURES = 64  # width of the Q-network's observation-vector branch
 
 
@@ -296,7 +295,7 @@ def make_network(args: argparse.Namespace, n_actions: int) -> QNetwork:
         n_actions,
         args.channels,
         args.hidden,
-        OBS_VECTOR_SIZE if args.obs_vector else 0,
+        seihai.OBS_VECTOR_SIZE if args.obs_vector else 0,
         args.prev_action_dim if args.prev_action else 0,
     )
 
@@ -464,14 +463,19 @@ class ChopTreePolicy:
         return self.actions[action[rows]]
 
 
+def recorded_flags(flags: dict[str, Any]) -> argparse.Namespace:
+    """An artifact's recorded flags as ``make_network`` takes them; a file that records no
+    --obs-vector or --prev-action was made without those inputs."""
+    return argparse.Namespace(**{"obs_vector": False, "prev_action": False, **flags})
+
+
 def load_policy(
     path: str = "artifacts/choptree.pt", device: str = "cpu", expect: dict[str, Any] | None = None
 ) -> ChopTreePolicy:
     """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what
     made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
-    # Made before --obs-vector or --prev-action: without those inputs.
-    flags = argparse.Namespace(**{"obs_vector": False, "prev_action": False, **meta["flags"]})
+    flags = recorded_flags(meta["flags"])
     actions = payload["codebook"]  # the action set, whichever --action-set chose
     model = make_network(flags, len(actions)).to(device)
     model.load_state_dict(payload["model"])

@@ -34,7 +34,7 @@ import scipy.stats
 import seihai
 from hierarchy.components import METHODS
 from hierarchy.milestones import AGENT_GOALS, goal_rate
-from hierarchy.stats import bootstrap_ci
+from hierarchy.stats import bootstrap_ci, interquartile_mean
 from mineworld import cli
 from mineworld.demos import write_dataset
 
@@ -361,7 +361,7 @@ def headline(runs: list[dict[str, Any]], samples: int = 2000, seed: int = 0) -> 
     return {
         "mean": float(pooled.mean()),
         "ci95": (float(low), float(high)),
-        "iqm": float(scipy.stats.trim_mean(pooled, 0.25)),
+        "iqm": interquartile_mean(pooled),
         "rates": {g: float(np.mean([r["rates"][g] for r in runs])) for g in runs[0]["rates"]},
         "key_means": key_means,
         "seed_means": {str(s): m for s, m in seed_means.items()},

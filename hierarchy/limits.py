@@ -110,7 +110,7 @@ def sqil_step_seconds(flags: dict[str, Any], n_actions: int, calls: int) -> floa
     stacks, forward, reconstruction, backward, Adam) at its flags' batch shape; global RNGs are
     untouched."""
     torch.set_num_threads(flags["threads"])
-    args = argparse.Namespace(**{"obs_vector": False, "prev_action": False, **flags})
+    args = choptree.recorded_flags(flags)
     with torch.random.fork_rng(devices=[]):
         q_network, target_network = (
             choptree.make_network(args, n_actions),

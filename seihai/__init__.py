@@ -104,6 +104,7 @@ from seihai.phases import (
     reward_events,
 )
 from seihai.replay import (
+    OBS_VECTOR_SIZE,
     DemoSteps,
     FrameStackReplay,
     agent_observation_capacity,
@@ -201,6 +202,7 @@ __all__ = [
     "learn_thresholds",
     "phase_labels",
     "reward_events",
+    "OBS_VECTOR_SIZE",
     "DemoSteps",
     "FrameStackReplay",
     "agent_observation_capacity",
