@@ -198,6 +198,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "requirements-viz.txt)",
     )
     parser.add_argument(
+        "--component-evals",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="run each component script's own evaluation after training it, as the script alone "
+        "does (a diagnostic in its runs/ file; the hierarchy reads none of them)",
+    )
+    parser.add_argument(
         "--threads", type=cli.positive_int, default=2, help="torch CPU threads of each job"
     )
     parser.add_argument(

@@ -172,6 +172,11 @@ EXTENDED_AGENTS = (
 # rises to one over 24000 steps, not RandomSearch's 6000: the phase lasts about 2,400 steps of an
 # episode, and the slower rise leaves the network in charge for more of them.
 SEARCH_IRON = search_component("search_iron.pt", "RandomSearch", "--steps-to-one", "24000")
+# The same iron search on the pov's colours: on some texture keys the iron ore and the stone
+# around it are close in grey (docs/findings.md), and a grey network cannot tell them apart there.
+SEARCH_IRON_COLOUR = search_component(
+    "search_iron_colour.pt", "RandomSearch", "--steps-to-one", "24000", "--colour"
+)
 # Its two crafting agents and its scheduler are each five classifiers averaged (--ensemble): one
 # training seed's greedy classifier can loop where its peers do not.
 ENSEMBLE = ("--ensemble", "5")
@@ -295,6 +300,15 @@ HIERARCHIES = {
         shielded=False,
         films="hierarchy_extended",
     ),
+    # SEIHAI (extended) with its iron search on the pov's colours.
+    "SEIHAI (extended, colour iron)": dataclasses.replace(
+        IRON_SEARCH,
+        agents=(*IRON_SEARCH_AGENTS[:4], SEARCH_IRON_COLOUR, *IRON_SEARCH_AGENTS[5:]),
+        returns=True,
+        capped=(seihai.CRAFT_WOODEN,),
+        shielded=False,
+        films="hierarchy_extended_colour_iron",
+    ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
     "SEIHAI (extended, stall returns)": dataclasses.replace(
@@ -354,6 +368,7 @@ METHODS = (
     "SEIHAI (7 agents)",
     "SEIHAI (iron search)",
     "SEIHAI (extended)",
+    "SEIHAI (extended, colour iron)",
     "SEIHAI (extended, stall returns)",
     "SEIHAI (gated)",
     "SEIHAI",

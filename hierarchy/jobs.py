@@ -38,6 +38,7 @@ def seed_pipeline(args: argparse.Namespace, seed: int) -> Pipeline:
         mineworld.minerl_compat.is_minerl_id(args.env_id),
         seed,
         args.threads,
+        args.component_evals,
     )
 
 

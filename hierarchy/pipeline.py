@@ -45,6 +45,20 @@ from mineworld.demos import write_dataset
 # T threads each never ask for more threads than cores (torch stalls badly when its threads
 # outnumber the idle cores).
 THREADED = ("choptree", "digstone", "flat_bc", "search_ore", "shield")
+# The scripts with their own evaluation after training (--eval-episodes). A pipeline passes them
+# --eval-episodes 0 unless asked for the evaluations: the hierarchy reads none of them, and the
+# artifact is saved before its script evaluates it, so they cost minutes and change no weight.
+EVALUATED = (
+    "choptree",
+    "craft_wooden",
+    "digstone",
+    "craft_stone",
+    "random_search",
+    "scheduler",
+    "flat_bc",
+    "craft_iron",
+    "search_ore",
+)
 QUICK_DATASET = {"treechop": 6, "obtain_diamond": 8}
 
 
@@ -62,6 +76,8 @@ class Pipeline:
     seed: int = 1  # every component is trained with --seed seed
     # torch CPU threads of the scripts that take --threads (the pixel agents, flat BC)
     threads: int = 2
+    # run each component script's own evaluation after its training (a diagnostic in its runs/ file)
+    component_evals: bool = False
     stages: list[dict[str, Any]] = field(default_factory=list)
 
     @property
@@ -137,6 +153,8 @@ class Pipeline:
             flags += ["--threads", str(self.threads)]
         if self.quick:
             flags += list(component.quick_flags)
+        if component.module in EVALUATED and not self.component_evals:
+            flags += ["--eval-episodes", "0"]
         if self.minerl:
             flags += list(component.minerl_flags)
         return flags + list(extra)
