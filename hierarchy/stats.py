@@ -12,10 +12,11 @@ from hierarchy.components import METHODS
 from hierarchy.milestones import AGENT_GOALS, goal_rate, percent
 
 
-def interquartile_mean(scores: np.ndarray) -> float:
-    """The mean of the middle half of the scores (rliable's IQM: a quarter trimmed from each
-    end)."""
-    return float(scipy.stats.trim_mean(np.asarray(scores, dtype=np.float64), 0.25))
+def interquartile_mean(scores: np.ndarray, axis: int | None = None) -> Any:
+    """The mean of the middle half of the scores (rliable's IQM: a quarter trimmed from each end):
+    of all of them, or of each slice along ``axis`` (an array of them)."""
+    iqm = scipy.stats.trim_mean(np.asarray(scores, dtype=np.float64), 0.25, axis=axis)
+    return float(iqm) if axis is None else iqm
 
 
 def bootstrap_ci(
@@ -28,13 +29,19 @@ def bootstrap_ci(
     that resamples every level of ``groups`` in turn: a list of per-seed score arrays resamples the
     training seeds, then each drawn seed's episodes, so the interval holds both the seed-to-seed
     and the world-to-world variation (scipy.stats.bootstrap resamples one level only); a list of
-    such lists (keys, each its seeds) resamples the keys first."""
-    values = np.empty(samples)
-    for b in range(samples):
+    such lists (keys, each its seeds) resamples the keys first. ``statistic`` takes NumPy's
+    ``axis`` (np.mean, interquartile_mean): where every resample has the same size, one call
+    scores them all, one per row."""
+    resamples = []
+    for _ in range(samples):
         drawn = [groups[i] for i in rng.integers(len(groups), size=len(groups))]
         while not isinstance(drawn[0], np.ndarray):  # one level down, each group in turn
             drawn = [group[i] for group in drawn for i in rng.integers(len(group), size=len(group))]
-        values[b] = statistic(np.concatenate([x[rng.integers(len(x), size=len(x))] for x in drawn]))
+        resamples.append(np.concatenate([x[rng.integers(len(x), size=len(x))] for x in drawn]))
+    if len({len(r) for r in resamples}) == 1:
+        values = statistic(np.stack(resamples), axis=1)
+    else:
+        values = np.array([statistic(r) for r in resamples])
     low, high = np.percentile(values, [2.5, 97.5])
     return float(low), float(high)
 

@@ -57,6 +57,8 @@ def test_flat_bc_trains_stops_early_loads_and_acts(
                 memory,
                 "--seq-len",
                 "16",
+                "--streams",
+                "4",
                 "--frame-stack",
                 "2",
                 "--max-epochs",

@@ -138,8 +138,20 @@ def test_evaluate_times_the_milestones_and_counts_early_ends(monkeypatch):
     assert result["median_steps"][:3] == [0.0, 2.5, 5.0] and result["scores"] == [3, 1]
 
 
+# ChopTree's and flat SQIL's SQIL on fewer, smaller gradient steps than --quick's: the pipeline's
+# plumbing is under test here, not the training, and these two stages were most of its time.
+SMALLER_SQIL = ("--total-steps", "400", "--learning-starts", "40", "--batch-size", "16")
+
+
 def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # the scripts write runs/ under the working directory
+    quick_flags = Pipeline.flags
+
+    def smaller_sqil(self, component, *extra):
+        flags = quick_flags(self, component, *extra)
+        return flags + list(SMALLER_SQIL) if component.module == "choptree" else flags
+
+    monkeypatch.setattr(Pipeline, "flags", smaller_sqil)
     flags = [
         "--quick",
         "--data-dir",
@@ -317,6 +329,24 @@ def test_two_level_bootstrap_holds_the_seed_to_seed_spread():
     assert low < 15 and high > 25
     # One seed of identical episodes: nothing varies.
     assert bootstrap_ci([np.full(50, 4.0)], np.mean, 100, rng) == (4.0, 4.0)
+
+
+def test_bootstrap_scores_every_resample_in_one_call_as_each_alone():
+    groups = [np.random.default_rng(s).gamma(2.0, 50.0, size=200) for s in (1, 2)]
+    shapes = []
+
+    def counted_iqm(scores, axis=None):
+        shapes.append(np.shape(scores))
+        return interquartile_mean(scores, axis)
+
+    def iqm_row_by_row(scores, axis=None):
+        if axis is None:
+            return interquartile_mean(scores)
+        return np.array([interquartile_mean(row) for row in scores])
+
+    together = bootstrap_ci(groups, counted_iqm, 500, np.random.default_rng(4))
+    assert shapes == [(500, 400)]  # one call, a resample per row
+    assert bootstrap_ci(groups, iqm_row_by_row, 500, np.random.default_rng(4)) == together
 
 
 def test_one_seed_bootstrap_is_scipys_percentile_bootstrap():
