@@ -159,10 +159,11 @@ class Pipeline:
             flags += list(component.minerl_flags)
         return flags + list(extra)
 
-    def run_script(self, component: Component, *extra: str) -> None:
+    def run_script(self, component: Component, *extra: str) -> dict[str, Any]:
+        """Train ``component`` with the pipeline's flags; its script's metrics."""
         module = component.script
         args = module.parse_args(self.flags(component, *extra))
-        self.stage(component.name, lambda: module.train(args))
+        return self.stage(component.name, lambda: module.train(args))
 
     def ensure(
         self,

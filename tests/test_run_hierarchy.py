@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import scipy.stats
 import torch
+from conftest import codebooks_in
 
 import craft_iron
 import film_hierarchy
@@ -30,7 +31,7 @@ from hierarchy.milestones import (
     reward_counts,
     table3,
 )
-from hierarchy.pipeline import THREADED, Pipeline, ensure_method, hierarchy_maker
+from hierarchy.pipeline import EVALUATED, THREADED, Pipeline, ensure_method, hierarchy_maker
 from hierarchy.play import evaluate
 from hierarchy.stats import bootstrap_ci, format_summary, interquartile_mean, summarize
 
@@ -520,3 +521,36 @@ def test_methods_evaluates_only_those_and_needs_no_seihai(tiny_dataset, tmp_path
     assert all(set(per) == {"random"} for per in result["per_seed"].values())
     # nothing else was trained
     assert not (tmp_path / "artifacts" / "seed1" / "choptree.pt").exists()
+
+
+def test_a_pipeline_skips_each_scripts_own_evaluation_unless_asked(
+    tiny_dataset, tiny_codebooks, tmp_path, monkeypatch
+):
+    monkeypatch.chdir(tmp_path)
+    components = {
+        c.artifact: c for spec in HIERARCHIES.values() for c in (*spec.agents, spec.scheduler)
+    } | {c.artifact: c for c in BASELINES.values()}
+    evaluating = {
+        c.module for c in components.values() if hasattr(c.script.parse_args([]), "eval_episodes")
+    }
+    assert evaluating == set(EVALUATED)  # no script with an evaluation is left out
+    weights = {}
+    for evals in (False, True):
+        artifacts = tmp_path / f"evals_{evals}"
+        artifacts.mkdir()
+        codebooks_in(artifacts, tiny_codebooks)
+        pipeline = Pipeline(
+            tiny_dataset, artifacts, quick=False, device="cpu", component_evals=evals
+        )
+        for component in components.values():
+            args = component.script.parse_args(pipeline.flags(component))
+            default = component.script.parse_args(list(component.flags)).eval_episodes
+            assert args.eval_episodes == (default if evals else 0), component.artifact
+        # the artifact is saved before the script evaluates it: the same weights either way
+        craft_wooden = AGENTS[seihai.CRAFT_WOODEN]
+        metrics = pipeline.run_script(craft_wooden, "--epochs", "2", "--eval-max-steps", "20")
+        assert ("eval" in metrics) == evals
+        weights[evals] = seihai.load_artifact(artifacts / craft_wooden.artifact)[0]["model"]
+    assert weights[False].keys() == weights[True].keys()
+    for name, tensor in weights[False].items():
+        assert torch.equal(tensor, weights[True][name]), name
