@@ -127,6 +127,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "default",
     )
     parser.add_argument(
+        "--choice-episodes",
+        type=cli.positive_int,
+        default=None,
+        help="episodes each candidate of a hierarchy with alternatives (SEIHAI (extended, chosen "
+        "iron)) plays on training worlds before the best is kept (default: 100, or 8 with "
+        "--quick; their env frames count in the training budget)",
+    )
+    parser.add_argument(
         "--shield-episodes",
         type=cli.positive_int,
         default=None,
@@ -216,6 +224,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.artifacts = args.artifacts or ("artifacts_quick" if args.quick else "artifacts")
     args.episodes = args.episodes if args.episodes is not None else (8 if args.quick else 200)
     args.shield_episodes = args.shield_episodes or (8 if args.quick else 400)
+    args.choice_episodes = args.choice_episodes or (8 if args.quick else 100)
     args.max_steps = (
         args.max_steps
         if args.max_steps is not None

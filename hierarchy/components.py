@@ -234,6 +234,9 @@ class HierarchySpec:
     agents) use each craft at most as often a visit as the demos do in that phase
     (``--craft-cap-quantile``, seihai.crafting_caps). ``stall_returns``: with ``returns``, an env
     that stalls in one of these phases goes back to the phase before it for a visit (Hierarchy).
+    ``alternatives``: (phase, component) pairs, each a candidate hierarchy with that phase's agent
+    replaced; the pipeline plays this hierarchy and every candidate on training worlds and keeps the
+    one whose episodes score highest (``--choice-episodes``, pipeline.ensure_choice).
     ``shielded``: it plays behind a shield fitted to its own episodes (``--shield``).
     ``seven_rows``: its Table 3 has a row for each of seven agents (else the paper's five rows).
     ``films``: its videos' folder."""
@@ -246,19 +249,31 @@ class HierarchySpec:
     returns: bool = False
     capped: tuple[int, ...] = ()
     stall_returns: tuple[int, ...] = ()
+    alternatives: tuple[tuple[int, Component], ...] = ()
     shielded: bool = False
     seven_rows: bool = False
     films: str = "hierarchy"
 
     def __repr__(self) -> str:
-        # stall_returns is left out where empty, so that the hierarchies without it keep the
-        # definitions (and hashes) their results files record
+        # the fields added since the first results files are left out where empty, so that the
+        # hierarchies without them keep the definitions (and hashes) those files record
         fields = [
             f"{f.name}={getattr(self, f.name)!r}"
             for f in dataclasses.fields(self)
-            if f.name != "stall_returns" or self.stall_returns
+            if f.name not in ("stall_returns", "alternatives") or getattr(self, f.name)
         ]
         return f"HierarchySpec({', '.join(fields)})"
+
+    def candidates(self) -> list[HierarchySpec]:
+        """The hierarchies a choice is made among: this one, then one per alternative (its phase's
+        agent replaced); none of them has alternatives of its own."""
+        base = dataclasses.replace(self, alternatives=())
+        return [base] + [
+            dataclasses.replace(
+                base, agents=tuple(alt if i == phase else c for i, c in enumerate(self.agents))
+            )
+            for phase, alt in self.alternatives
+        ]
 
 
 # Past the paper. Its hand-over into CraftStonePickaxe, which begins at a count the sparse rewards
@@ -308,6 +323,17 @@ HIERARCHIES = {
         capped=(seihai.CRAFT_WOODEN,),
         shielded=False,
         films="hierarchy_extended_colour_iron",
+    ),
+    # SEIHAI (extended) with its iron search grey or in colour, whichever hierarchy scores higher on
+    # training worlds: colour is far ahead on keys whose iron ore and stone are close in grey, and
+    # behind on others (docs/findings.md), and nothing in the demos tells the two apart.
+    "SEIHAI (extended, chosen iron)": dataclasses.replace(
+        IRON_SEARCH,
+        returns=True,
+        capped=(seihai.CRAFT_WOODEN,),
+        alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
+        shielded=False,
+        films="hierarchy_extended_chosen_iron",
     ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
@@ -369,6 +395,7 @@ METHODS = (
     "SEIHAI (iron search)",
     "SEIHAI (extended)",
     "SEIHAI (extended, colour iron)",
+    "SEIHAI (extended, chosen iron)",
     "SEIHAI (extended, stall returns)",
     "SEIHAI (gated)",
     "SEIHAI",

@@ -19,7 +19,15 @@ import seihai
 import video
 from hierarchy.components import BASELINES, HIERARCHIES, SHIELD
 from hierarchy.milestones import table3
-from hierarchy.pipeline import Pipeline, ensure_method, env_frames, hierarchy_maker, shielded
+from hierarchy.pipeline import (
+    CHOICE,
+    Pipeline,
+    ensure_method,
+    env_frames,
+    hierarchy_maker,
+    method_spec,
+    shielded,
+)
 from hierarchy.play import evaluate
 from hierarchy.policy import Hierarchy
 
@@ -74,7 +82,9 @@ def run_job(
     extra: dict[str, Any] = {}
     metas = ensure_method(pipeline, args, method, codebooks)
     if method in HIERARCHIES:
-        spec = HIERARCHIES[method]
+        spec = method_spec(method, metas)
+        if CHOICE in metas:
+            extra["choice"] = {k: metas[CHOICE][k] for k in ("mean_scores", "chosen", "candidates")}
         make = hierarchy_maker(pipeline, args, spec, codebooks, metas[spec.scheduler.name])
 
         def hierarchy() -> Hierarchy:

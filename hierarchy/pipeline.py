@@ -37,7 +37,7 @@ from hierarchy.components import (
     Component,
     HierarchySpec,
 )
-from hierarchy.play import record_endings
+from hierarchy.play import evaluate, record_endings
 from hierarchy.policy import Hierarchy, ReturnRule
 from mineworld.demos import write_dataset
 
@@ -60,6 +60,7 @@ EVALUATED = (
     "search_ore",
 )
 QUICK_DATASET = {"treechop": 6, "obtain_diamond": 8}
+CHOICE = "choice"  # the metadata key of a hierarchy's choice among its candidates (ensure_choice)
 
 
 @dataclass
@@ -260,7 +261,8 @@ def method_components(pipeline: Pipeline, method: str) -> list[tuple[Component, 
     for random actions."""
     if method in HIERARCHIES:
         spec = HIERARCHIES[method]
-        return [(c, ()) for c in (*spec.agents, spec.scheduler)]
+        alternatives = [c for _, c in spec.alternatives]
+        return [(c, ()) for c in (*spec.agents, *alternatives, spec.scheduler)]
     if method == "random":
         return []
     component = BASELINES[method]
@@ -283,6 +285,8 @@ def method_definition(method: str, args: argparse.Namespace) -> dict[str, str]:
         "craft_cap_quantile": args.craft_cap_quantile,
         "shield": args.shield,
     }
+    if getattr(spec, "alternatives", ()):
+        rules["choice_episodes"] = args.choice_episodes
     definition = f"{spec!r} {rules!r}"
     return {"definition": definition, "hash": seihai.hash_strings([definition])[:12]}
 
@@ -391,6 +395,79 @@ def ensure_shield(
     )
 
 
+def ensure_choice(
+    pipeline: Pipeline,
+    args: argparse.Namespace,
+    method: str,
+    codebooks: seihai.Codebooks,
+    metas: dict[str, dict[str, Any]],
+) -> dict[str, Any]:
+    """Which of ``method``'s candidate hierarchies (HierarchySpec.candidates) it plays: each played
+    for ``--choice-episodes`` episodes on this seed's training worlds (the shield's), the one with
+    the highest mean score kept (the first on a tie). Recorded in the artifacts as
+    choice_<method>.json, and played again only when an agent, the codebooks or the episodes'
+    number, length or hand-over flags change; its ``env_frames`` count in the training budget."""
+    spec = HIERARCHIES[method]
+    path = pipeline.artifacts / f"choice_{seihai.hash_strings([method])[:8]}.json"
+    candidates = spec.candidates()
+    wanted = {
+        "codebook_fingerprint": codebooks.fingerprint,
+        "method": method,
+        "candidates": [
+            [c.name for c in (*candidate.agents, candidate.scheduler)] for candidate in candidates
+        ],
+        "agents_fingerprint": seihai.hash_strings(
+            [
+                json.dumps(metas[c.name], sort_keys=True, default=str)
+                for candidate in candidates
+                for c in (*candidate.agents, candidate.scheduler)
+            ]
+        ),
+        "worlds": seihai.HIERARCHY_TRAINING_WORLDS + 10_000 * pipeline.seed,
+        "episodes": args.choice_episodes,
+        "max_steps": args.max_steps,
+        "hand_over": [args.gate, args.gate_patience, args.hand_over_confidence]
+        + ([args.return_patience] if spec.returns else [])
+        + ([args.craft_cap_quantile] if spec.capped else []),
+    }
+    try:
+        recorded = json.loads(path.read_text())
+        seihai.check_provenance(recorded, wanted, path)
+        return recorded
+    except (FileNotFoundError, json.JSONDecodeError, seihai.ArtifactMismatchError) as why:
+        print(f"choice missing or unusable, playing the candidates: {why}")
+    means, frames = [], 0
+    for k, candidate in enumerate(candidates):
+        make = hierarchy_maker(
+            pipeline, args, candidate, codebooks, metas[candidate.scheduler.name]
+        )
+        seihai.seed_everything(pipeline.seed)
+        result = pipeline.stage(
+            f"choose {method} (seed {pipeline.seed}): candidate {k} on training worlds",
+            lambda make=make: evaluate(
+                make(),
+                args.env_id,
+                codebooks.meta["env_kwargs"],
+                args.choice_episodes,
+                args.max_steps,
+                wanted["worlds"],
+            ),
+        )
+        means.append(float(np.mean(result["scores"])))
+        frames += result["env_steps"]
+    chosen = int(np.argmax(means))
+    print(f"{method}: candidate mean scores on training worlds {means}; playing candidate {chosen}")
+    choice = {**wanted, "mean_scores": means, "chosen": chosen, "env_frames": frames}
+    seihai.write_json(path, choice)
+    return choice
+
+
+def method_spec(method: str, metas: dict[str, dict[str, Any]]) -> HierarchySpec:
+    """The hierarchy ``method`` plays: its spec, or the candidate its choice kept."""
+    spec = HIERARCHIES[method]
+    return spec.candidates()[metas[CHOICE]["chosen"]] if spec.alternatives else spec
+
+
 def ensure_method(
     pipeline: Pipeline, args: argparse.Namespace, method: str, codebooks: seihai.Codebooks
 ) -> dict[str, dict[str, Any]]:
@@ -402,4 +479,6 @@ def ensure_method(
     }
     if shielded(args, method):
         metas[SHIELD.name] = ensure_shield(pipeline, args, method, codebooks, metas)
+    if method in HIERARCHIES and HIERARCHIES[method].alternatives:
+        metas[CHOICE] = ensure_choice(pipeline, args, method, codebooks, metas)
     return metas
