@@ -2,6 +2,7 @@
 end to end on the tiny dataset (quick sizes): it makes every artifact, plays, and a second run
 reuses them."""
 
+import dataclasses
 import importlib.util
 import json
 from pathlib import Path
@@ -229,6 +230,15 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         summary = written["summary"][name]
         assert summary["seed_means"] == [pytest.approx(np.mean(scores))]
         assert summary["ci95"][0] <= summary["mean"] <= summary["ci95"][1]
+    # the chosen iron search: both candidates played on training worlds, the higher kept, and the
+    # kept one's play on the evaluation worlds is that candidate's own (same artifacts, seeded)
+    chosen = written["per_seed"]["1"]["SEIHAI (extended, chosen iron)"]
+    means = chosen["choice"]["mean_scores"]
+    assert len(means) == 2 and chosen["choice"]["chosen"] == int(np.argmax(means))
+    played = ("SEIHAI (extended)", "SEIHAI (extended, colour iron)")[chosen["choice"]["chosen"]]
+    assert chosen["scores"] == written["per_seed"]["1"][played]["scores"]
+    # 8 episodes (--quick) of at most 100 steps per candidate
+    assert 0 < chosen["env_frames"]["choice"] == chosen["env_frames"]["total"] <= 2 * 8 * 100
     seihai_frames = written["per_seed"]["1"]["SEIHAI"]["env_frames"]
     # every agent of SEIHAI (iron search) learns offline (its ChopTree is search_ore's);
     # its env frames are its shield's rollouts, 8 episodes (--quick) of at most 100 steps
@@ -267,6 +277,15 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     shielded = rh.main(rh.parse_args(flags + ["--methods", "SEIHAI (iron search)", "--shield"]))
     assert [s["stage"] for s in shielded["stages"]] == ["evaluate SEIHAI (iron search) (seed 1)"]
     assert shielded["per_seed"]["1"]["SEIHAI (iron search)"]["scores"] == iron_search["scores"]
+    # the choice is read back, not played again
+    again_chosen = rh.main(rh.parse_args(flags + ["--methods", "SEIHAI (extended, chosen iron)"]))
+    assert [s["stage"] for s in again_chosen["stages"]] == [
+        "evaluate SEIHAI (extended, chosen iron) (seed 1)"
+    ]
+    assert (
+        again_chosen["per_seed"]["1"]["SEIHAI (extended, chosen iron)"]["scores"]
+        == (chosen["scores"])
+    )
     # without --shield (the default) it plays its unshielded composition, on no env frames
     plain = rh.main(rh.parse_args(flags + ["--methods", "SEIHAI (iron search)"]))
     assert plain["per_seed"]["1"]["SEIHAI (iron search)"]["env_frames"]["total"] == 0
@@ -554,3 +573,18 @@ def test_a_pipeline_skips_each_scripts_own_evaluation_unless_asked(
     assert weights[False].keys() == weights[True].keys()
     for name, tensor in weights[False].items():
         assert torch.equal(tensor, weights[True][name]), name
+
+
+def test_a_choice_is_among_the_hierarchy_and_one_candidate_per_alternative():
+    spec = HIERARCHIES["SEIHAI (extended, chosen iron)"]
+    grey, colour = spec.candidates()
+    assert grey.agents == HIERARCHIES["SEIHAI (extended)"].agents
+    assert colour.agents == HIERARCHIES["SEIHAI (extended, colour iron)"].agents
+    assert grey.alternatives == colour.alternatives == ()
+    # the rules are the extended hierarchy's in both
+    assert dataclasses.replace(grey, films="x") == dataclasses.replace(
+        HIERARCHIES["SEIHAI (extended)"], films="x"
+    )
+    # fields a hierarchy leaves empty stay out of its definition (and its hash)
+    assert "alternatives" in repr(spec) and "alternatives" not in repr(grey)
+    assert "stall_returns" not in repr(grey)
