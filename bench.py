@@ -66,24 +66,24 @@ from mineworld import cli
 # Stages given their wall time only, and why they have no limit.
 NO_LIMIT = {
     "discretize": "no limit: K-means and a Dirichlet-process mixture, no network",
-    "craft_wooden": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and "
-    "its check",
-    "craft_stone": "no limit: nothing trained (uniform over its action set); the wall is its "
-    "online check",
-    "craft_wooden_ensemble": "no limit: five 64-64 MLPs trained for seconds; the wall is reading "
-    "the demos and its check",
-    "craft_stone_bc_ensemble": "no limit: five 64-64 MLPs trained for seconds; the wall is reading "
-    "the demos and its check",
-    "scheduler": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos and its "
-    "check",
-    "scheduler_seven": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos "
-    "and its check",
-    "scheduler_seven_ensemble": "no limit: five 64-64 MLPs trained for seconds; the wall is "
-    "reading the demos and its check",
-    "scheduler_paper": "no limit: a 64-64 MLP trained for seconds; the wall is reading the demos "
-    "and its check",
-    "craft_iron": "no limit: a Dirichlet-process mixture and a 64-64 MLP trained for seconds; the "
-    "wall is reading the demos and its check",
+    "craft_wooden": "no limit: a 64-64 MLP on the observation vector; the wall is reading the "
+    "demos and training it",
+    "craft_stone": "no limit: nothing trained (uniform over its action set); the wall is reading "
+    "the demos",
+    "craft_wooden_ensemble": "no limit: five 64-64 MLPs on the observation vector; the wall is "
+    "reading the demos and training them",
+    "craft_stone_bc_ensemble": "no limit: five 64-64 MLPs on the observation vector; the wall is "
+    "reading the demos and training them",
+    "scheduler": "no limit: a 64-64 MLP on the observation vector; the wall is reading the demos "
+    "and training it",
+    "scheduler_seven": "no limit: a 64-64 MLP on the observation vector; the wall is reading the "
+    "demos and training it",
+    "scheduler_seven_ensemble": "no limit: five 64-64 MLPs on the observation vector; the wall is "
+    "reading the demos and training them",
+    "scheduler_paper": "no limit: a 64-64 MLP on the observation vector; the wall is reading the "
+    "demos and training it",
+    "craft_iron": "no limit: a Dirichlet-process mixture and a 64-64 MLP; the wall is reading the "
+    "demos and training them",
     "random_search_one": "no limit: nothing trained, and no evaluation (its actions are "
     "random_search's random_actions variant)",
 }
@@ -405,6 +405,15 @@ def stage_rows(result: dict[str, Any], data_dir: Path, limits: Limits) -> list[d
             rows.append(stage_row(name, wall, note=NO_LIMIT[name]))
         elif name == "random_search":
             rows.append(random_search_row(wall, limits))
+        elif name.startswith("choose "):
+            rows.append(
+                stage_row(
+                    name,
+                    wall,
+                    note="no limit of its own: a candidate hierarchy's play on training worlds, "
+                    "which the choice scores (its cost per step is the evaluation's)",
+                )
+            )
         elif name in evaluations:
             method = evaluations[name]
             rows.append(
