@@ -293,6 +293,18 @@ IRON_SEARCH = HierarchySpec(
     seven_rows=True,
     films="hierarchy_iron_search",
 )
+# SEIHAI (iron search) with bounded returns (Hierarchy's ``returns``): a step back to an earlier
+# phase waits until the current phase stalls, and a visit back lasts the demos' measure of that
+# phase; and CraftWoodenPickaxe makes no craft more often a visit than any demo does there (a
+# classifier looping on a second table spends the planks the pickaxe needs). It plays without the
+# shield.
+EXTENDED = dataclasses.replace(
+    IRON_SEARCH,
+    returns=True,
+    capped=(seihai.CRAFT_WOODEN,),
+    shielded=False,
+    films="hierarchy_extended",
+)
 HIERARCHIES = {
     "SEIHAI (paper)": HierarchySpec(
         PAPER_AGENTS + (RANDOM_SEARCH_AT_ONE, RANDOM_SEARCH_AT_ONE),
@@ -303,46 +315,26 @@ HIERARCHIES = {
         EXTENDED_AGENTS, SEVEN_SCHEDULER, gated=True, seven_rows=True, films="hierarchy_seven"
     ),
     "SEIHAI (iron search)": IRON_SEARCH,
-    # SEIHAI (iron search) with bounded returns (Hierarchy's ``returns``): a step back to an
-    # earlier phase waits until the current phase stalls, and a visit back lasts the demos'
-    # measure of that phase; and CraftWoodenPickaxe makes no craft more often a visit than any
-    # demo does there (a classifier looping on a second table spends the planks the pickaxe
-    # needs). It plays without the shield.
-    "SEIHAI (extended)": dataclasses.replace(
-        IRON_SEARCH,
-        returns=True,
-        capped=(seihai.CRAFT_WOODEN,),
-        shielded=False,
-        films="hierarchy_extended",
-    ),
+    "SEIHAI (extended)": EXTENDED,
     # SEIHAI (extended) with its iron search on the pov's colours.
     "SEIHAI (extended, colour iron)": dataclasses.replace(
-        IRON_SEARCH,
+        EXTENDED,
         agents=(*IRON_SEARCH_AGENTS[:4], SEARCH_IRON_COLOUR, *IRON_SEARCH_AGENTS[5:]),
-        returns=True,
-        capped=(seihai.CRAFT_WOODEN,),
-        shielded=False,
         films="hierarchy_extended_colour_iron",
     ),
     # SEIHAI (extended) with its iron search grey or in colour, whichever hierarchy scores higher on
     # training worlds: colour is far ahead on keys whose iron ore and stone are close in grey, and
     # behind on others (docs/findings.md), and nothing in the demos tells the two apart.
     "SEIHAI (extended, chosen iron)": dataclasses.replace(
-        IRON_SEARCH,
-        returns=True,
-        capped=(seihai.CRAFT_WOODEN,),
+        EXTENDED,
         alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
-        shielded=False,
         films="hierarchy_extended_chosen_iron",
     ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
     "SEIHAI (extended, stall returns)": dataclasses.replace(
-        IRON_SEARCH,
-        returns=True,
-        capped=(seihai.CRAFT_WOODEN,),
+        EXTENDED,
         stall_returns=(seihai.CRAFT_IRON,),
-        shielded=False,
         films="hierarchy_extended_stall_returns",
     ),
     "SEIHAI (gated)": HierarchySpec(

@@ -344,6 +344,32 @@ def hierarchy_maker(
     return make
 
 
+def training_play_provenance(
+    pipeline: Pipeline,
+    args: argparse.Namespace,
+    method: str,
+    codebooks: seihai.Codebooks,
+    metas: dict[str, dict[str, Any]],
+    components: tuple[Component, ...],
+) -> dict[str, Any]:
+    """What a play of ``method`` on this seed's training worlds depends on (the shield's rollouts,
+    a choice among candidates): the codebooks, the artifacts of ``components``, the worlds, the
+    episodes' length and the hand-over flags its rules read."""
+    spec = HIERARCHIES[method]
+    return {
+        "codebook_fingerprint": codebooks.fingerprint,
+        "method": method,
+        "agents_fingerprint": seihai.hash_strings(
+            [json.dumps(metas[c.name], sort_keys=True, default=str) for c in components]
+        ),
+        "worlds": seihai.HIERARCHY_TRAINING_WORLDS + 10_000 * pipeline.seed,
+        "max_steps": args.max_steps,
+        "hand_over": [args.gate, args.gate_patience, args.hand_over_confidence]
+        + ([args.return_patience] if spec.returns else [])
+        + ([args.craft_cap_quantile] if spec.capped else []),
+    }
+
+
 def ensure_shield(
     pipeline: Pipeline,
     args: argparse.Namespace,
@@ -356,19 +382,9 @@ def ensure_shield(
     again when its agents, the codebooks or the episodes' number or length change), then the
     shield fitted to them."""
     spec, path = HIERARCHIES[method], pipeline.artifacts / ENDINGS
-    wanted = {
-        "codebook_fingerprint": codebooks.fingerprint,
-        "method": method,
-        "agents_fingerprint": seihai.hash_strings(
-            [json.dumps(metas[c.name], sort_keys=True, default=str) for c in spec.agents]
-            + [json.dumps(metas[spec.scheduler.name], sort_keys=True, default=str)]
-        ),
-        "worlds": seihai.HIERARCHY_TRAINING_WORLDS + 10_000 * pipeline.seed,
-        "max_steps": args.max_steps,
-        "hand_over": [args.gate, args.gate_patience, args.hand_over_confidence]
-        + ([args.return_patience] if spec.returns else [])
-        + ([args.craft_cap_quantile] if spec.capped else []),
-    }
+    wanted = training_play_provenance(
+        pipeline, args, method, codebooks, metas, (*spec.agents, spec.scheduler)
+    )
     try:
         recorded = shield.load_rollouts(path)[1]
         seihai.check_provenance(recorded, {**wanted, "episodes": args.shield_episodes}, path)
@@ -410,25 +426,13 @@ def ensure_choice(
     spec = HIERARCHIES[method]
     path = pipeline.artifacts / f"choice_{seihai.hash_strings([method])[:8]}.json"
     candidates = spec.candidates()
+    members = tuple(c for candidate in candidates for c in (*candidate.agents, candidate.scheduler))
     wanted = {
-        "codebook_fingerprint": codebooks.fingerprint,
-        "method": method,
+        **training_play_provenance(pipeline, args, method, codebooks, metas, members),
         "candidates": [
             [c.name for c in (*candidate.agents, candidate.scheduler)] for candidate in candidates
         ],
-        "agents_fingerprint": seihai.hash_strings(
-            [
-                json.dumps(metas[c.name], sort_keys=True, default=str)
-                for candidate in candidates
-                for c in (*candidate.agents, candidate.scheduler)
-            ]
-        ),
-        "worlds": seihai.HIERARCHY_TRAINING_WORLDS + 10_000 * pipeline.seed,
         "episodes": args.choice_episodes,
-        "max_steps": args.max_steps,
-        "hand_over": [args.gate, args.gate_patience, args.hand_over_confidence]
-        + ([args.return_patience] if spec.returns else [])
-        + ([args.craft_cap_quantile] if spec.capped else []),
     }
     try:
         recorded = json.loads(path.read_text())
