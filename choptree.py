@@ -111,19 +111,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "pov-only ChopTree agent",
     )
     parser.add_argument(
-        "--prev-action",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="also feed the action taken at the previous step (an embedding; a start token at an "
-        "episode's first step), as flat_bc.py's does; off: the paper's agent",
-    )
-    parser.add_argument(
-        "--prev-action-dim",
-        type=cli.positive_int,
-        default=32,
-        help="--prev-action: width of its embedding",
-    )
-    parser.add_argument(
         "--num-envs", type=cli.positive_int, default=16, help="parallel envs of the batched env"
     )
     parser.add_argument(
@@ -227,7 +214,6 @@ class QNetwork(nn.Module):
         channels: list[int],
         hidden: int,
         vector_size: int = 0,
-        prev_action_dim: int = 0,
     ):
         super().__init__()
         c1, c2, c3 = channels
@@ -239,7 +225,7 @@ class QNetwork(nn.Module):
             nn.Conv2d(c2, c3, 3, stride=1),
             nn.ReLU(),
         )  # -> 4
-        joined = c3 * 4 * 4 + (VECTOR_FEATURES if vector_size else 0) + prev_action_dim
+        joined = c3 * 4 * 4 + (VECTOR_FEATURES if vector_size else 0)
         self.fc = nn.Sequential(nn.Flatten(), nn.Linear(joined, hidden), nn.ReLU())
         self.value, self.advantage = nn.Linear(hidden, 1), nn.Linear(hidden, n_actions)
         self.reconstruction_head = nn.Sequential(
@@ -256,24 +242,17 @@ class QNetwork(nn.Module):
             if vector_size
             else None
         )
-        # Index n_actions is the start token (no action before an episode's first step).
-        self.prev_action = nn.Embedding(n_actions + 1, prev_action_dim) if prev_action_dim else None
 
     def forward(
         self,
         frames: torch.Tensor,
         vector: torch.Tensor | None = None,
-        prev_action: torch.Tensor | None = None,
         reconstruct: bool = False,
     ):
-        """``prev_action`` (B,) int64, with --prev-action: the action before each step (n_actions at
-        a start)."""
         features = self.encoder(frames.float() / 255.0)
         joined = [features.flatten(1)]
         if self.vector_branch is not None:
             joined.append(self.vector_branch(vector))
-        if self.prev_action is not None:
-            joined.append(self.prev_action(prev_action))
         joined = torch.cat(joined, dim=1) if len(joined) > 1 else joined[0]
         hidden = self.fc(joined)
         advantage = self.advantage(hidden)
@@ -288,15 +267,14 @@ def action_set(codebooks: seihai.Codebooks, name: str) -> np.ndarray:
 
 
 def make_network(args: argparse.Namespace, n_actions: int) -> QNetwork:
-    """The Q-network ``args`` describe (frame stack, widths, the vector and previous-action inputs)
-    over ``n_actions`` actions."""
+    """The Q-network ``args`` describe (frame stack, widths, the vector input) over ``n_actions``
+    actions."""
     return QNetwork(
         args.frame_stack,
         n_actions,
         args.channels,
         args.hidden,
         seihai.OBS_VECTOR_SIZE if args.obs_vector else 0,
-        args.prev_action_dim if args.prev_action else 0,
     )
 
 
@@ -329,8 +307,6 @@ class Batch(NamedTuple):
     next_obs: torch.Tensor
     next_vector: torch.Tensor
     done: torch.Tensor
-    # the action before each step (--prev-action); the next step's is ``action``
-    prev_action: torch.Tensor
 
 
 def gradient_step(
@@ -344,13 +320,13 @@ def gradient_step(
     recon_loss, q)."""
     with torch.no_grad():
         target = sqil_target(
-            target_network(batch.next_obs, batch.next_vector, batch.action),
+            target_network(batch.next_obs, batch.next_vector),
             batch.reward,
             batch.done,
             args.gamma,
             args.alpha,
         )
-    q, reconstruction = q_network(batch.obs, batch.vector, batch.prev_action, reconstruct=True)
+    q, reconstruction = q_network(batch.obs, batch.vector, reconstruct=True)
     td_loss = F.mse_loss(q.gather(1, batch.action[:, None])[:, 0], target)
     recon_loss = F.mse_loss(reconstruction, reconstruction_target(batch.obs))
     loss = td_loss + args.recon_weight * recon_loss
@@ -384,16 +360,16 @@ def to_batch(
     demo: tuple[np.ndarray, ...], agent: tuple[np.ndarray, ...], device: torch.device
 ) -> Batch:
     """A minibatch of demo samples (reward 1) followed by agent samples (reward 0)."""
-    obs, vector, action, next_obs, next_vector, done, prev_action = (
+    obs, vector, action, next_obs, next_vector, done = (
         torch.as_tensor(np.concatenate([d, a]), device=device) for d, a in zip(demo, agent)
     )
     reward = torch.cat([torch.ones(len(demo[2])), torch.zeros(len(agent[2]))]).to(device)
-    return Batch(obs, vector, action, reward, next_obs, next_vector, done, prev_action)
+    return Batch(obs, vector, action, reward, next_obs, next_vector, done)
 
 
 class ChopTreePolicy:
     """Samples actions of its action set from softmax(Q / alpha) (``greedy``: argmax), each held for
-    ``frame_skip`` frames. Stateful (frame stack, previous action, the held action):
+    ``frame_skip`` frames. Stateful (frame stack, the held action):
     ``act(obs, reset_mask, env_ids)`` takes the rows that start a new episode and which envs of the
     batch the rows are (None: all of them; see seihai.EnvMemory)."""
 
@@ -417,25 +393,14 @@ class ChopTreePolicy:
         )
         self.stack, self.frame_skip = seihai.FrameStack(frame_stack), frame_skip
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
-        # each env's last chosen action (len(actions) at a start: --prev-action's start token)
-        # and the frames it is still to be repeated for (--frame-skip)
-        self.memory = seihai.EnvMemory(action=np.int64(len(actions)), repeats=np.int64(0))
+        # each env's last chosen action and the frames it is still to be repeated for (--frame-skip)
+        self.memory = seihai.EnvMemory(action=np.int64(0), repeats=np.int64(0))
 
     @torch.inference_mode()
-    def choose(
-        self, frames: np.ndarray, vector: np.ndarray, prev_action: np.ndarray | None = None
-    ) -> np.ndarray:
-        """Action indices for (B, k, 64, 64) frame stacks, their (B, 64) observation vectors and
-        (--prev-action) the (B,) actions taken before them."""
-        prev = (
-            None
-            if self.model.prev_action is None
-            else torch.as_tensor(prev_action, device=self.device)
-        )
+    def choose(self, frames: np.ndarray, vector: np.ndarray) -> np.ndarray:
+        """Action indices for (B, k, 64, 64) frame stacks and their (B, 64) observation vectors."""
         q = self.model(
-            torch.as_tensor(frames, device=self.device),
-            torch.as_tensor(vector, device=self.device),
-            prev,
+            torch.as_tensor(frames, device=self.device), torch.as_tensor(vector, device=self.device)
         ).cpu()
         if self.greedy:
             return q.argmax(dim=1).numpy()
@@ -457,7 +422,7 @@ class ChopTreePolicy:
         if choosing.size:
             mine = rows[choosing]
             frames = self.stack.push(obs["pov"][choosing], fresh[choosing], mine)
-            action[mine] = self.choose(frames, obs["vector"][choosing], action[mine])
+            action[mine] = self.choose(frames, obs["vector"][choosing])
             repeats[mine] = self.frame_skip
         repeats[rows] -= 1
         return self.actions[action[rows]]
@@ -465,8 +430,8 @@ class ChopTreePolicy:
 
 def recorded_flags(flags: dict[str, Any]) -> argparse.Namespace:
     """An artifact's recorded flags as ``make_network`` takes them; a file that records no
-    --obs-vector or --prev-action was made without those inputs."""
-    return argparse.Namespace(**{"obs_vector": False, "prev_action": False, **flags})
+    --obs-vector was made without that input."""
+    return argparse.Namespace(**{"obs_vector": False, **flags})
 
 
 def load_policy(
@@ -587,21 +552,19 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         obs, _ = envs.reset(seed=args.seed + 1_000 * stage_index)  # env i plays worlds of seed + i
         # each env's current stack, as indices into the agent's observations
         stack = agent.first_stacks(obs)
-        prev_action = np.full(args.num_envs, len(actions), dtype=np.int64)  # the start token
         episode_logs = np.zeros(args.num_envs, dtype=np.int64)
         stage_start, last_train = global_step, global_step
         q_network.train()
         while global_step - stage_start < frames_budget:
-            action = policy.choose(*agent.stacks(stack), prev_action)
+            action = policy.choose(*agent.stacks(stack))
             obs, logs, new_logs, next_obs, terminated, ended = seihai.step_repeated(
                 envs, actions[action], args.frame_skip, partial(logs_in, env_id)
             )
             global_step += args.num_envs * args.frame_skip
             bar.update(args.num_envs * args.frame_skip)
             stack = agent.add_step(
-                stack, action, next_obs, terminated.astype(np.float32), obs, ended, prev_action
+                stack, action, next_obs, terminated.astype(np.float32), obs, ended
             )
-            prev_action = np.where(ended, len(actions), action)
             episode_logs += logs
             for i in np.flatnonzero(ended):
                 episodes.append(
@@ -655,16 +618,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     seihai.save_artifact(args.out, {"model": q_network.state_dict(), "codebook": actions}, meta)
 
     bucket = 10_000
-    curve = {}
-    for stage, *_ in stages:
-        logs_by_bucket: dict[int, list[int]] = {}
-        for e in episodes:
-            if e["stage"] == stage:
-                logs_by_bucket.setdefault((e["global_step"] - 1) // bucket, []).append(e["logs"])
-        curve[stage] = [
-            {"frames_up_to": (b + 1) * bucket, "episodes": len(v), "mean_logs": float(np.mean(v))}
-            for b, v in sorted(logs_by_bucket.items())
-        ]
+    curve = {
+        stage: seihai.binned_curve([e for e in episodes if e["stage"] == stage], "logs", bucket)
+        for stage, *_ in stages
+    }
     metrics: dict[str, Any] = {
         "env_frames": global_step,
         "train_seconds": train_seconds,
@@ -673,12 +630,13 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         "losses": losses,
         "episodes": episodes,
     }
+    tasks = {"treechop": args.treechop_env_id, "obtain_diamond": args.env_id}
     if args.eval_episodes > 0:
         trained = load_policy(
             args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint}
         )
         metrics["eval"] = {}
-        for name, env_id in (("treechop", args.treechop_env_id), ("obtain_diamond", args.env_id)):
+        for name, env_id in tasks.items():
             baseline = seihai.RandomCodebookPolicy(actions, args.seed)
             for label, acting in (("choptree", trained), ("random_codebook", baseline)):
                 result = evaluate(
@@ -714,10 +672,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 Path("videos") / args.run_name / name,
                 title="ChopTree",
             )
-            for name, env_id in (
-                ("treechop", args.treechop_env_id),
-                ("obtain_diamond", args.env_id),
-            )
+            for name, env_id in tasks.items()
         }
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "choptree.json", metrics)

@@ -126,7 +126,6 @@ def sqil_step_seconds(flags: dict[str, Any], n_actions: int, calls: int) -> floa
             random_frames(b, k),
             random_vectors(b),
             torch.zeros(b),
-            torch.randint(0, n_actions + 1, (b,)),
         )
         return seconds_per_call(
             lambda: choptree.gradient_step(q_network, target_network, optimizer, batch, args),

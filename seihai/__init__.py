@@ -67,6 +67,7 @@ from seihai.flags import (
 from seihai.metrics import (
     METRICS_FILE,
     MetricsWriter,
+    binned_curve,
     read_metrics,
 )
 from seihai.phases import (
@@ -169,6 +170,7 @@ __all__ = [
     "torch_device",
     "METRICS_FILE",
     "MetricsWriter",
+    "binned_curve",
     "read_metrics",
     "CHOP_TREE",
     "COBBLESTONE",

@@ -1,5 +1,5 @@
 """The run metrics every script streams while it runs (``MetricsWriter``: CleanRL's
-``add_scalar``), and their reader."""
+``add_scalar``), their reader, and a learning curve of episodes binned by env frames."""
 
 from __future__ import annotations
 
@@ -101,3 +101,18 @@ def read_metrics(path: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         )
         for tag, points in scalars.items()
     }
+
+
+def binned_curve(
+    episodes: list[dict[str, Any]], value: str, bucket: int
+) -> list[dict[str, float | int]]:
+    """The mean ``value`` of the episodes (dicts with ``global_step`` and ``value``) that ended in
+    each ``bucket`` env frames, as [{"frames_up_to", "episodes", "mean_<value>"}] in order; a bucket
+    in which no episode ended is left out."""
+    by_bucket: dict[int, list[float]] = {}
+    for episode in episodes:
+        by_bucket.setdefault((episode["global_step"] - 1) // bucket, []).append(episode[value])
+    return [
+        {"frames_up_to": (b + 1) * bucket, "episodes": len(v), f"mean_{value}": float(np.mean(v))}
+        for b, v in sorted(by_bucket.items())
+    ]

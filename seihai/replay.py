@@ -31,7 +31,6 @@ class FrameStackReplay:
         self.obs = np.zeros((capacity, frame_stack), dtype=np.int64)
         self.next_obs = np.zeros_like(self.obs)
         self.action = np.zeros(capacity, dtype=np.int64)
-        self.prev_action = np.zeros(capacity, dtype=np.int64)  # the action before each transition's
         self.done = np.zeros(capacity, dtype=np.float32)
         self.capacity, self.size, self.cursor, self.observation_cursor = capacity, 0, 0, 0
 
@@ -49,7 +48,6 @@ class FrameStackReplay:
         action: np.ndarray,
         next_obs: np.ndarray,
         done: np.ndarray,
-        prev_action: np.ndarray,
     ) -> None:
         """Append n transitions in row order; ``obs`` and ``next_obs`` are (n, frame_stack)
         observation indices."""
@@ -60,7 +58,6 @@ class FrameStackReplay:
             next_obs,
             done,
         )
-        self.prev_action[index] = prev_action
         self.cursor, self.size = (
             (self.cursor + len(action)) % self.capacity,
             min(self.size + len(action), self.capacity),
@@ -80,15 +77,13 @@ class FrameStackReplay:
         done: np.ndarray,
         obs: dict[str, np.ndarray],
         ended: np.ndarray,
-        prev_action: np.ndarray,
     ) -> np.ndarray:
-        """Add one batched env step, each env's (stack, action, next stack, done, the action
-        before), and return the stacks to act on
-        next: a next stack ends with its own episode's last observation (``next_obs``), never the
-        new episode's; rows that ``ended`` start afresh at ``obs``."""
+        """Add one batched env step, each env's (stack, action, next stack, done), and return the
+        stacks to act on next: a next stack ends with its own episode's last observation
+        (``next_obs``), never the new episode's; rows that ``ended`` start afresh at ``obs``."""
         newest = self.add_observations(grey(next_obs["pov"]), next_obs["vector"])
         next_stack = np.concatenate([stack[:, 1:], newest[:, None]], axis=1)
-        self.add(stack, action, next_stack, done, prev_action)
+        self.add(stack, action, next_stack, done)
         if ended.any():
             next_stack[ended] = self.first_stacks(take_rows(obs, np.flatnonzero(ended)))
         return next_stack
@@ -99,15 +94,13 @@ class FrameStackReplay:
         return self.frames[index], self.vectors[index[:, -1]]
 
     def sample(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
-        """n uniform transitions: (frames, vector, action, next frames, next vector, done, previous
-        action)."""
+        """n uniform transitions: (frames, vector, action, next frames, next vector, done)."""
         index = rng.integers(self.size, size=n)
         return (
             *self.stacks(self.obs[index]),
             self.action[index],
             *self.stacks(self.next_obs[index]),
             self.done[index],
-            self.prev_action[index],
         )
 
 
@@ -185,8 +178,7 @@ def demo_replay(
 ) -> FrameStackReplay:
     """Every demo step t (every ``frame_skip``-th) before ``stop(reward)`` as (stack at t, nearest
     action of ``actions`` at t, stack at t + skip), never done (a demo's end is bootstrapped like
-    any state), the action before it a start token (``len(actions)``) at a demo's first step. Only
-    every skip-th observation is kept."""
+    any state). Only every skip-th observation is kept."""
     names = pipe.get_trajectory_names()
     counts = []  # transitions per demo, from its rewards alone, so the store is allocated once
     for name in names:
@@ -205,13 +197,7 @@ def demo_replay(
             np.arange(count)[:, None] + np.arange(1 - frame_stack, 1), 0, None
         )
         labels = nearest_codebook_action(traj.action_vector[kept[:-1]], actions)
-        demos.add(
-            history,
-            labels,
-            history + 1,
-            np.zeros(count),
-            np.concatenate([[len(actions)], labels[:-1]]),
-        )
+        demos.add(history, labels, history + 1, np.zeros(count))
     return demos
 
 

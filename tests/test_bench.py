@@ -35,7 +35,7 @@ def test_gradient_step_limits_on_tiny_networks():
     steps = [
         sqil,
         limits.sqil_step_seconds(
-            vars(choptree.parse_args(TINY_NETWORK + ["--obs-vector", "--prev-action"])), 5, calls=3
+            vars(choptree.parse_args(TINY_NETWORK + ["--obs-vector"])), 5, calls=3
         ),
         limits.larmi_step_seconds(
             "digstone", vars(digstone.parse_args(TINY_NETWORK)), codebook, calls=3

@@ -291,9 +291,7 @@ def test_agent_replay_stacks_match_the_frame_stack_through_resets_and_wraparound
                 expected_next[row],
                 next_obs["vector"][row],
             )
-        stack = agent.add_step(
-            stack, np.arange(n), next_obs, ended.astype(np.float32), obs, ended, np.arange(n) + 5
-        )
+        stack = agent.add_step(stack, np.arange(n), next_obs, ended.astype(np.float32), obs, ended)
         expected_stack, expected_vector = reference.push(obs["pov"], ended), obs["vector"]
         for j, (obs_frames, next_frames, next_vector) in kept.items():
             assert np.array_equal(agent.stacks(agent.obs[j : j + 1])[0][0], obs_frames)
@@ -301,28 +299,11 @@ def test_agent_replay_stacks_match_the_frame_stack_through_resets_and_wraparound
             assert np.array_equal(stored_next[0], next_frames) and np.array_equal(
                 stored_vector[0], next_vector
             )
-    assert agent.size == capacity and (agent.prev_action == agent.action + 5).all()
+    assert agent.size == capacity
 
 
-def test_demo_transitions_previous_action_is_the_last_label_and_a_start_token_at_each_demo(
-    workdir, tiny_dataset
-):
-    import mineworld.data
-
-    actions = seihai.load_codebooks(workdir / "codebooks.npz").flat_actions
-    pipe = mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=str(tiny_dataset))
-    demos = choptree.demo_transitions(
-        pipe, actions, frame_stack=2, frame_skip=1, truncate_before_planks=False
-    )
-    starts = np.flatnonzero(demos.prev_action[: demos.size] == len(actions))
-    assert starts.tolist()[0] == 0 and len(starts) == len(pipe.get_trajectory_names())
-    inside = np.setdiff1d(np.arange(demos.size), starts)
-    assert (demos.prev_action[inside] == demos.action[inside - 1]).all()
-
-
-@pytest.mark.parametrize("prev_action", [False, True])
 def test_flat_sqil_with_obs_vector_trains_loads_and_acts_on_row_subsets(
-    prev_action, workdir, tiny_dataset, monkeypatch
+    workdir, tiny_dataset, monkeypatch
 ):
     monkeypatch.chdir(workdir)
     metrics = _train(
@@ -334,7 +315,6 @@ def test_flat_sqil_with_obs_vector_trains_loads_and_acts_on_row_subsets(
         "--action-set",
         "flat",
         "--obs-vector",
-        "--prev-action" if prev_action else "--no-prev-action",
         "--eval-episodes",
         "0",
     )
@@ -342,10 +322,7 @@ def test_flat_sqil_with_obs_vector_trains_loads_and_acts_on_row_subsets(
     codebooks = seihai.load_codebooks("codebooks.npz")
     policy = choptree.load_policy("flat.pt", expect={"codebook_fingerprint": codebooks.fingerprint})
     assert np.array_equal(policy.actions, codebooks.flat_actions) and len(policy.actions) > 60
-    assert (
-        policy.model.vector_branch is not None
-        and (policy.model.prev_action is not None) == prev_action
-    )
+    assert policy.model.vector_branch is not None
     rng = np.random.default_rng(0)
     steps = [
         {
@@ -356,17 +333,11 @@ def test_flat_sqil_with_obs_vector_trains_loads_and_acts_on_row_subsets(
     ]
     # The vector is an input: other vectors, other values.
     frames = policy.stack.push(steps[0]["pov"])
-    start = torch.full((5,), len(policy.actions)) if prev_action else None
     q = [
-        policy.model(torch.as_tensor(frames), torch.as_tensor(v), start)
+        policy.model(torch.as_tensor(frames), torch.as_tensor(v))
         for v in (steps[0]["vector"], -steps[0]["vector"])
     ]
     assert not torch.allclose(q[0], q[1])
-    if prev_action:  # the previous action is an input too
-        other = policy.model(
-            torch.as_tensor(frames), torch.as_tensor(steps[0]["vector"]), torch.zeros(5, dtype=int)
-        )
-        assert not torch.allclose(q[0], other)
     # Acting for rows 1 and 3 alone (env_ids) gives what acting for all five gives them: per-env
     # frame stacks.
     whole, subset = (choptree.load_policy("flat.pt") for _ in range(2))
