@@ -11,6 +11,7 @@ per one-hot group) to a valid raw action.
 from __future__ import annotations
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from mineworld import items as T
 from mineworld.rules import RawActions
@@ -22,6 +23,16 @@ STATE_FEATURES = T.N_INVENTORY + len(T.MAINHAND) + 3  # 30
 _COUNT_SCALE = np.log1p(64.0)  # a stack of 64 maps to 1
 _DAMAGE_SCALE = 250.0  # the largest maxDamage
 _SQUASH = 0.5  # keeps tanh away from saturation, so decoding stays precise
+# numpy's BLAS, which runs the mixing products. They are small (envs x 64 by 64 x 64), yet from
+# about 130 envs on BLAS splits them over threads of its own, which then wait for the cores the
+# caller's torch threads hold; on one thread the product is the same, bit for bit.
+_NUMPY_BLAS = ThreadpoolController().select(user_api="blas")
+
+
+def _one_thread_product(features: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """``features @ matrix`` on one BLAS thread."""
+    with _NUMPY_BLAS.limit(limits=1):
+        return features @ matrix
 
 
 def _mixing(obf_key: int, features: int, salt: int) -> np.ndarray:
@@ -58,13 +69,15 @@ class Obfuscator:
 
     def encode_action(self, act: RawActions) -> np.ndarray:
         """Raw actions -> (B, 64) float32 vectors in [-1.05, 1.05]."""
-        mixed = self.action_features(act) @ self.action_matrix.T
+        mixed = _one_thread_product(self.action_features(act), self.action_matrix.T)
         return (ACTION_HIGH * np.tanh(_SQUASH * mixed)).astype(np.float32)
 
     def decode_action(self, vector: np.ndarray) -> RawActions:
         """(B, 64) vectors anywhere in the box (clipped to it) -> valid raw actions."""
         v = np.clip(np.asarray(vector, dtype=np.float64), ACTION_LOW, ACTION_HIGH) / ACTION_HIGH
-        f = (np.arctanh(np.clip(v, -1 + 1e-7, 1 - 1e-7)) / _SQUASH) @ self.action_matrix
+        f = _one_thread_product(
+            np.arctanh(np.clip(v, -1 + 1e-7, 1 - 1e-7)) / _SQUASH, self.action_matrix
+        )
         n = len(T.KEYS)
         keys = f[:, 1 : 2 * n : 2] > f[:, 0 : 2 * n : 2]
         camera = np.clip(f[:, 2 * n : 2 * n + 2] * 180.0, -180, 180).astype(np.float32)
@@ -93,14 +106,16 @@ class Obfuscator:
     ) -> np.ndarray:
         """Inventory (B, >=18) counts, mainhand type (B,), its damage (B,) -> (B, 64) float32 in
         [-1.2, 1.2]."""
-        mixed = self.state_features(inventory, mainhand, damage) @ self.state_matrix.T
+        mixed = _one_thread_product(
+            self.state_features(inventory, mainhand, damage), self.state_matrix.T
+        )
         return (OBS_HIGH * np.tanh(_SQUASH * mixed)).astype(np.float32)
 
     def decode_state(self, vector: np.ndarray) -> dict[str, np.ndarray]:
         """Inverse of ``encode_state`` (diagnostics and tests): inventory (B, 18), mainhand, damage,
         maxDamage."""
         v = np.clip(np.asarray(vector, dtype=np.float64) / OBS_HIGH, -1 + 1e-7, 1 - 1e-7)
-        f = (np.arctanh(v) / _SQUASH) @ self.state_matrix
+        f = _one_thread_product(np.arctanh(v) / _SQUASH, self.state_matrix)
         inventory = np.rint(np.expm1(np.maximum(f[:, : T.N_INVENTORY], 0) * _COUNT_SCALE)).astype(
             np.int64
         )

@@ -149,3 +149,29 @@ def test_texture_key_remaps_the_palette_but_not_the_layout():
     same0 = (tile0[:, :, None] == tile0[:, None]).all(-1)
     same1 = (tile1[:, :, None] == tile1[:, None]).all(-1)
     assert np.array_equal(same0, same1)  # equal tiles stay equal and distinct ones distinct
+
+
+def test_a_large_batch_encodes_as_its_small_batches_do_and_leaves_numpys_threads_alone():
+    """The mixing products run on one BLAS thread (batches of hundreds of envs are where numpy would
+    split them over threads): the vectors of 400 envs are those of the same envs in batches of 50,
+    bit for bit, and numpy's own thread setting is as it was."""
+    from dataclasses import fields
+
+    from threadpoolctl import threadpool_info
+
+    before = [lib["num_threads"] for lib in threadpool_info()]
+    obf, rng, n = Obfuscator(7), np.random.default_rng(4), 400
+    raw = random_raw(rng, n)
+    inventory = rng.integers(0, 65, (n, T.N_INVENTORY))
+    mainhand = rng.integers(0, len(T.MAINHAND), n)
+    damage = rng.integers(0, 250, n)
+    actions, states = obf.encode_action(raw), obf.encode_state(inventory, mainhand, damage)
+    decoded = obf.decode_action(actions)
+    for rows in np.split(np.arange(n), n // 50):
+        part = RawActions(**{f.name: getattr(raw, f.name)[rows] for f in fields(RawActions)})
+        assert np.array_equal(obf.encode_action(part), actions[rows])
+        assert np.array_equal(
+            obf.encode_state(inventory[rows], mainhand[rows], damage[rows]), states[rows]
+        )
+        assert np.array_equal(obf.decode_action(actions[rows]).camera, decoded.camera[rows])
+    assert [lib["num_threads"] for lib in threadpool_info()] == before
