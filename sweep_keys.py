@@ -178,6 +178,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         action="store_true",
         help="run nothing: print the table of the results already under --out",
     )
+    parser.add_argument(
+        "--runs-from",
+        type=cli.input_file,
+        nargs="+",
+        default=[],
+        help="also take runs from these earlier --json files (their per-episode records), for a "
+        "(key, seed, method) that --out does not hold",
+    )
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     if args.keys == "report" and args.report_seed is None:
@@ -312,21 +320,55 @@ def load_runs(args: argparse.Namespace, keys: list[KeyTriple]) -> list[dict[str,
                     f"episodes, step limit): "
                     + "; ".join(f"{path}: {w}" for w, path in worlds.items())
                 )
-            for method, result in taken.items():
-                milestones = np.asarray(result["milestones"])
-                runs.append(
-                    {
-                        "key": key.name,
-                        "seed": seed,
-                        "method": method,
-                        "scores": np.asarray(result["scores"], dtype=np.float64),
-                        "rates": {
-                            goal: goal_rate(milestones, goal) for goal in AGENT_GOALS.values()
-                        },
-                        "agent_steps": result.get("agent_steps", {}),
-                    }
-                )
+            runs.extend(
+                run_record(key.name, seed, method, result) for method, result in taken.items()
+            )
     return runs
+
+
+def run_record(key: str, seed: int, method: str, result: dict[str, Any]) -> dict[str, Any]:
+    """What the table needs of one (key, seed, method) result: its per-episode scores and
+    milestones, each milestone's rate, and its agents' steps."""
+    milestones = np.asarray(result["milestones"], dtype=np.int64)
+    return {
+        "key": key,
+        "seed": seed,
+        "method": method,
+        "scores": np.asarray(result["scores"], dtype=np.float64),
+        "milestones": milestones,
+        "rates": {goal: goal_rate(milestones, goal) for goal in AGENT_GOALS.values()},
+        "agent_steps": result.get("agent_steps", {}),
+    }
+
+
+def runs_from_json(
+    paths: list[str], keys: list[KeyTriple], seeds: list[int]
+) -> list[dict[str, Any]]:
+    """The runs recorded in earlier ``--json`` files (``episodes``), of these keys and seeds; a
+    file written before the records were kept has none, and says so."""
+    names, runs = {key.name for key in keys}, []
+    for path in paths:
+        recorded = json.loads(Path(path).read_text())
+        if "episodes" not in recorded:
+            raise ValueError(f"{path}: holds no per-episode records (a table written without them)")
+        runs.extend(
+            run_record(e["key"], e["seed"], e["method"], e)
+            for e in recorded["episodes"]
+            if e["key"] in names and e["seed"] in seeds
+        )
+    return runs
+
+
+def merged_runs(args: argparse.Namespace, keys: list[KeyTriple]) -> list[dict[str, Any]]:
+    """The runs under --out, then those of --runs-from that --out does not hold."""
+    runs = load_runs(args, keys)
+    held = {(r["key"], r["seed"], r["method"]) for r in runs}
+    for run in runs_from_json(args.runs_from, keys, args.seeds):
+        if (run["key"], run["seed"], run["method"]) not in held:
+            held.add((run["key"], run["seed"], run["method"]))
+            runs.append(run)
+    order = {key.name: i for i, key in enumerate(keys)}
+    return sorted(runs, key=lambda r: (order[r["key"]], r["seed"]))
 
 
 def mean_ci(scores: np.ndarray, samples: int = 2000, seed: int = 0) -> tuple[float, float]:
@@ -498,7 +540,8 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
         )
     if not args.table_only:
         run_sweep(args, keys)
-    table = robustness(load_runs(args, keys), args.methods, args.paired_with)
+    runs = merged_runs(args, keys)
+    table = robustness(runs, args.methods, args.paired_with)
     print(format_robustness(table))
     print(f"\nwall time {time.time() - start:.0f}s")
     if args.json:
@@ -509,6 +552,19 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
                 "keys": [asdict(k) for k in keys],
                 "table": table,
                 "args": vars(args),
+                # every run's episodes, so that a later table can take them (--runs-from)
+                "episodes": [
+                    {
+                        "key": r["key"],
+                        "seed": r["seed"],
+                        "method": r["method"],
+                        "scores": r["scores"].tolist(),
+                        "milestones": r["milestones"].tolist(),
+                        "agent_steps": r["agent_steps"],
+                    }
+                    for r in runs
+                    if r["method"] in table
+                ],
             },
         )
     return table

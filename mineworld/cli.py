@@ -127,6 +127,15 @@ def output_dir(text: str) -> str:
     return text
 
 
+def input_file(text: str) -> str:
+    """A file to read: it exists and is not a directory."""
+    path = Path(text)
+    if not path.is_file():
+        why = "is a directory" if path.is_dir() else "does not exist"
+        raise argparse.ArgumentTypeError(f"{text!r}: cannot read it: {path} {why}")
+    return text
+
+
 def env_id(text: str) -> str:
     """A registered gymnasium id (``import mineworld`` registers mineworld's) or a real
     ``MineRL...`` id, which needs minerl only when the env is built."""

@@ -117,3 +117,48 @@ def test_the_table_takes_a_replayed_method_from_the_first_results_name(tmp_path,
     (tmp_path / "default" / "replay_seed1.json").write_text(json.dumps(replayed))
     with pytest.raises(ValueError, match="default, seed 1: the results files played other worlds"):
         sweep_keys.main(args)
+
+
+def test_a_table_written_as_json_rebuilds_with_runs_held_elsewhere(tmp_path, monkeypatch):
+    """--json keeps every run's episodes; --runs-from takes the (key, seed, method) runs that --out
+    lacks from such a file, and the table over both is the table of the same files together."""
+    default = sweep_keys.KeyTriple("default", 0, 0, 0, 1)
+    monkeypatch.setattr(sweep_keys, "DEV_KEYS", (default,))
+    methods = ["--methods", "SEIHAI (extended)", "SEIHAI"]
+    seed_runs = {
+        1: {"SEIHAI (extended)": [100.0, 300.0], "SEIHAI": [75.0, 70.0]},
+        2: {"SEIHAI (extended)": [20.0, 40.0], "SEIHAI": [60.0, 65.0]},
+    }
+    both, first, second = (tmp_path / name for name in ("both", "first", "second"))
+    for out, seeds in ((both, (1, 2)), (first, (1,)), (second, (2,))):
+        (out / "default").mkdir(parents=True)
+        for seed in seeds:
+            path = out / "default" / f"results_seed{seed}.json"
+            path.write_text(json.dumps(_result(seed_runs[seed], seed)))
+    table_args = ["--table-only", "--seeds", "1", "2", *methods]
+    together = sweep_keys.main(sweep_keys.parse_args(["--out", str(both), *table_args]))
+    sweep_keys.main(
+        sweep_keys.parse_args(
+            ["--out", str(first), *table_args, "--json", str(tmp_path / "first.json")]
+        )
+    )
+    recorded = json.loads((tmp_path / "first.json").read_text())["episodes"]
+    assert {(e["seed"], e["method"]) for e in recorded} == {
+        (1, "SEIHAI (extended)"),
+        (1, "SEIHAI"),
+    }
+    rebuilt = sweep_keys.main(
+        sweep_keys.parse_args(
+            ["--out", str(second), *table_args, "--runs-from", str(tmp_path / "first.json")]
+        )
+    )
+    assert rebuilt == together
+    assert [r["seed"] for r in rebuilt["SEIHAI (extended)"]["runs"]] == [1, 2]
+    # a file without the records says so
+    (tmp_path / "old.json").write_text(json.dumps({"table": {}}))
+    with pytest.raises(ValueError, match="old.json: holds no per-episode records"):
+        sweep_keys.main(
+            sweep_keys.parse_args(
+                ["--out", str(second), *table_args, "--runs-from", str(tmp_path / "old.json")]
+            )
+        )
