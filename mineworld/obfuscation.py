@@ -23,8 +23,8 @@ STATE_FEATURES = T.N_INVENTORY + len(T.MAINHAND) + 3  # 30
 _COUNT_SCALE = np.log1p(64.0)  # a stack of 64 maps to 1
 _DAMAGE_SCALE = 250.0  # the largest maxDamage
 _SQUASH = 0.5  # keeps tanh away from saturation, so decoding stays precise
-# numpy's BLAS, which runs the mixing products. They are small (envs x 64 by 64 x 64), yet from
-# about 130 envs on BLAS splits them over threads of its own, which then wait for the cores the
+# numpy's BLAS, which runs the mixing products. They are small (envs x 64 by 64 x 64), yet at the
+# evaluations' 200 envs BLAS splits them over threads of its own, which then wait for the cores the
 # caller's torch threads hold; on one thread the product is the same, bit for bit.
 _NUMPY_BLAS = ThreadpoolController().select(user_api="blas")
 
