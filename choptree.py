@@ -76,10 +76,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="env of stage 2 (a mineworld id, or MineRLObtainDiamondDenseVectorObf-v0)",
     )
     parser.add_argument(
-        "--total-steps",
-        type=cli.positive_int,
-        default=100_000,
-        help="env frames of both stages together",
+        "--total-steps", type=cli.positive_int, default=100_000, help="env frames of both stages"
     )
     parser.add_argument(
         "--treechop-fraction",
@@ -117,13 +114,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--max-episode-steps",
         type=cli.positive_int,
         default=500,
-        help="step limit of each training episode",
+        help="training episodes' step limit",
     )
     parser.add_argument(
-        "--frame-stack",
-        type=cli.positive_int,
-        default=1,
-        help="grey frames stacked as the network's channels",
+        "--frame-stack", type=cli.positive_int, default=1, help="grey frames stacked as channels"
     )
     parser.add_argument(
         "--frame-skip",
@@ -139,38 +133,26 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="widths of the three conv layers",
     )
     parser.add_argument(
-        "--hidden",
-        type=cli.positive_int,
-        default=256,
-        help="width of the first fully connected layer",
+        "--hidden", type=cli.positive_int, default=256, help="width of the first linear layer"
     )
     parser.add_argument(
-        "--buffer-size",
-        type=cli.positive_int,
-        default=100_000,
-        help="agent replay buffer capacity (transitions)",
+        "--buffer-size", type=cli.positive_int, default=100_000, help="agent replay capacity"
     )
     parser.add_argument(
         "--batch-size",
         type=cli.positive_int,
         default=64,
-        help="minibatch size, half demo and half agent",
+        help="minibatch size (half demo, half agent)",
     )
     parser.add_argument(
         "--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate"
     )
     parser.add_argument("--gamma", type=cli.fraction, default=0.99, help="discount factor")
     parser.add_argument(
-        "--alpha",
-        type=cli.positive_float,
-        default=0.2,
-        help="soft Q temperature (target and acting policy)",
+        "--alpha", type=cli.positive_float, default=0.2, help="soft Q temperature (target, acting)"
     )
     parser.add_argument(
-        "--recon-weight",
-        type=cli.nonnegative_float,
-        default=1.0,
-        help="weight of the pixel-reconstruction loss",
+        "--recon-weight", type=cli.nonnegative_float, default=1.0, help="reconstruction loss weight"
     )
     parser.add_argument(
         "--learning-starts",
@@ -260,12 +242,6 @@ class QNetwork(nn.Module):
         return (q, self.reconstruction_head(features)[:, 0]) if reconstruct else q
 
 
-def action_set(codebooks: seihai.Codebooks, name: str) -> np.ndarray:
-    """The actions ``--action-set name`` chooses among: the 60 codebook actions, or the flat set
-    with crafting."""
-    return codebooks.flat_actions if name == "flat" else codebooks.discrete_actions
-
-
 def make_network(args: argparse.Namespace, n_actions: int) -> QNetwork:
     """The Q-network ``args`` describe (frame stack, widths, the vector input) over ``n_actions``
     actions."""
@@ -336,24 +312,18 @@ def gradient_step(
     return td_loss, recon_loss, q
 
 
-def demo_stop(reward: np.ndarray, truncate_before_planks: bool) -> int:
-    """How many steps of a demo ChopTree learns from: all, or those before its first planks
-    reward."""
-    if truncate_before_planks:
-        planks = np.flatnonzero((np.rint(reward).astype(np.int64) & PLANKS) > 0)
-        if planks.size:
-            return int(planks[0])
-    return len(reward)
-
-
 def demo_transitions(
     pipe: Any, actions: np.ndarray, frame_stack: int, frame_skip: int, truncate_before_planks: bool
 ) -> seihai.FrameStackReplay:
-    """The demos' transitions SQIL learns from (seihai.demo_replay); ObtainDiamond demos are cut
-    before their first planks reward, where the ChopTree phase is certainly over."""
-    return seihai.demo_replay(
-        pipe, actions, frame_stack, frame_skip, lambda r: demo_stop(r, truncate_before_planks)
-    )
+    """The demos' transitions SQIL learns from (seihai.demo_replay); with
+    ``truncate_before_planks`` each demo stops before its first planks reward, where the ChopTree
+    phase is certainly over."""
+
+    def stop(reward: np.ndarray) -> int:
+        planks = np.flatnonzero((np.rint(reward).astype(np.int64) & PLANKS) > 0)
+        return int(planks[0]) if truncate_before_planks and planks.size else len(reward)
+
+    return seihai.demo_replay(pipe, actions, frame_stack, frame_skip, stop)
 
 
 def to_batch(
@@ -384,13 +354,8 @@ class ChopTreePolicy:
         device: str,
         greedy: bool = False,
     ):
-        self.model, self.actions, self.alpha, self.device, self.greedy = (
-            model.eval(),
-            actions,
-            alpha,
-            device,
-            greedy,
-        )
+        self.model, self.actions, self.alpha = model.eval(), actions, alpha
+        self.device, self.greedy = device, greedy
         self.stack, self.frame_skip = seihai.FrameStack(frame_stack), frame_skip
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
         # each env's last chosen action and the frames it is still to be repeated for (--frame-skip)
@@ -507,7 +472,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         args.treechop_env_id, env_kwargs.get("obf_key"), env_kwargs.get("texture_key")
     )
     diamond_pipe.check_env_kwargs(args.env_id)
-    actions = action_set(codebooks, args.action_set)
+    actions = codebooks.flat_actions if args.action_set == "flat" else codebooks.discrete_actions
     device = torch.device(args.device)
     q_network = make_network(args, len(actions)).to(device)
     target_network = make_network(args, len(actions)).to(device)
@@ -588,25 +553,19 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                     q_network, target_network, optimizer, batch, args
                 )
                 if not losses or last_train - losses[-1]["global_step"] >= 2_000:
+                    logged = {
+                        "td_loss": td_loss.item(),
+                        "recon_loss": recon_loss.item(),
+                        "q_demo": q[:half].mean().item(),
+                        "q_agent": q[half:].mean().item(),
+                    }
+                    for key, value in logged.items():
+                        writer.add_scalar(f"losses/{key}", value, last_train)
                     sps = int(global_step / (time.time() - start))
-                    losses.append(
-                        {
-                            "global_step": last_train,
-                            "td_loss": td_loss.item(),
-                            "recon_loss": recon_loss.item(),
-                            "q_demo": q[:half].mean().item(),
-                            "q_agent": q[half:].mean().item(),
-                            "sps": sps,
-                        }
-                    )
-                    print(
-                        f"global_step={global_step}, td_loss={td_loss.item():.4f}, "
-                        f"recon_loss={recon_loss.item():.4f}, q_demo={losses[-1]['q_demo']:.2f}, "
-                        f"q_agent={losses[-1]['q_agent']:.2f}, SPS={sps}"
-                    )
-                    for key in ("td_loss", "recon_loss", "q_demo", "q_agent"):
-                        writer.add_scalar(f"losses/{key}", losses[-1][key], last_train)
                     writer.add_scalar("charts/SPS", sps, last_train)
+                    values = ", ".join(f"{key}={value:.4f}" for key, value in logged.items())
+                    print(f"global_step={global_step}, {values}, SPS={sps}")
+                    losses.append({"global_step": last_train, **logged, "sps": sps})
             if global_step - last_target >= args.target_network_frequency:
                 last_target = global_step
                 target_network.load_state_dict(q_network.state_dict())
@@ -662,16 +621,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     if args.capture_video:
         trained = load_policy(args.out, args.device)
         metrics["videos"] = {
-            name: video.record_episodes(
-                trained,
-                env_id,
-                env_kwargs,
-                video.EPISODES,
-                args.eval_max_steps,
-                args.eval_seed,
-                Path("videos") / args.run_name / name,
-                title="ChopTree",
-            )
+            name: video.film_evaluation(trained, env_id, env_kwargs, args, "ChopTree", name)
             for name, env_id in tasks.items()
         }
     metrics["wall_seconds"] = time.time() - start

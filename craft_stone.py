@@ -166,17 +166,13 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         )
         writer.add_scalar("eval/success_rate", metrics["eval"]["success_rate"], 0)
     if args.capture_video:
-        metrics["videos"] = video.record_episodes(
+        metrics["videos"] = video.film_evaluation(
             load_policy(args.out),
             seihai.ENV_ID,
             codebooks.meta["env_kwargs"],
-            video.EPISODES,
-            args.eval_max_steps,
-            args.eval_seed,
-            Path("videos") / args.run_name,
-            title="CraftStonePickaxe",
-            start_inventory=start_inventory,
-            start_equipped="wooden_pickaxe",
+            args,
+            "CraftStonePickaxe",
+            start=(start_inventory, "wooden_pickaxe"),
         )
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "craft_stone.json", metrics)

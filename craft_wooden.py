@@ -379,18 +379,13 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         writer.add_scalar("eval/success_rate", metrics["eval"]["success_rate"], updates)
     if args.capture_video:
         eval_logs = codebooks.log_threshold if args.eval_logs is None else args.eval_logs
-        start_inventory, equipped = seihai.phase_starts(eval_logs, codebooks.stone_threshold)[phase]
-        metrics["videos"] = video.record_episodes(
+        metrics["videos"] = video.film_evaluation(
             load_policy(args.out, args.device),
             seihai.ENV_ID,
             demos.env_kwargs,
-            video.EPISODES,
-            args.eval_max_steps,
-            args.eval_seed,
-            Path("videos") / args.run_name,
-            title=args.phase,
-            start_inventory=start_inventory,
-            start_equipped=equipped,
+            args,
+            args.phase,
+            start=seihai.phase_starts(eval_logs, codebooks.stone_threshold)[phase],
         )
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "craft_wooden.json", metrics)

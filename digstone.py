@@ -448,20 +448,14 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 f"eval/{label}/mean_cobblestones", result["mean_cobblestones"], updates
             )
     if args.capture_video:
-        start_inventory, equipped = seihai.phase_starts(
-            codebooks.log_threshold, codebooks.stone_threshold
-        )[seihai.DIG_STONE]
-        metrics["videos"] = video.record_episodes(
+        phase_start = seihai.phase_starts(codebooks.log_threshold, codebooks.stone_threshold)
+        metrics["videos"] = video.film_evaluation(
             load_policy(args.out, args.device),
             OBTAIN_DIAMOND_DENSE_ENV,
             env_kwargs,
-            video.EPISODES,
-            args.eval_max_steps,
-            args.eval_seed,
-            Path("videos") / args.run_name,
-            title="DigStone",
-            start_inventory=start_inventory,
-            start_equipped=equipped,
+            args,
+            "DigStone",
+            start=phase_start[seihai.DIG_STONE],
         )
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "digstone.json", metrics)

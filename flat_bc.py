@@ -549,15 +549,12 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         )
         writer.add_scalar("eval/mean_score", metrics["eval"]["mean_score"], updates)
     if args.capture_video:
-        metrics["videos"] = video.record_episodes(
+        metrics["videos"] = video.film_evaluation(
             load_policy(args.out, args.device),
             ENV_ID,
             dict(pipe.env_kwargs),
-            video.EPISODES,
-            args.eval_max_steps,
-            args.eval_seed,
-            Path("videos") / args.run_name,
-            title="flat BC",
+            args,
+            "flat BC",
         )
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "flat_bc.json", metrics)

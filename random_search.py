@@ -260,20 +260,14 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             )
             writer.add_scalar(f"eval/{label}/success_rate", result["success_rate"], 0)
     if args.capture_video:
-        start_inventory, equipped = seihai.phase_starts(
-            codebooks.log_threshold, codebooks.stone_threshold
-        )[seihai.RANDOM_SEARCH]
-        metrics["videos"] = video.record_episodes(
+        phase_start = seihai.phase_starts(codebooks.log_threshold, codebooks.stone_threshold)
+        metrics["videos"] = video.film_evaluation(
             load_policy(args.out, args.device),
             seihai.ENV_ID,
             env_kwargs,
-            video.EPISODES,
-            args.eval_max_steps,
-            args.eval_seed,
-            Path("videos") / args.run_name,
-            title="RandomSearch",
-            start_inventory=start_inventory,
-            start_equipped=equipped,
+            args,
+            "RandomSearch",
+            start=phase_start[seihai.RANDOM_SEARCH],
         )
     metrics["wall_seconds"] = time.time() - start
     seihai.write_json(Path("runs") / args.run_name / "random_search.json", metrics)

@@ -207,6 +207,32 @@ def add_capture_video_flag(parser: argparse.ArgumentParser, per_env: bool = Fals
     )
 
 
+def film_evaluation(
+    policy: Any,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    args: argparse.Namespace,
+    title: str,
+    subdir: str = "",
+    start: tuple[dict[str, int] | None, str | None] = (None, None),
+) -> list[dict[str, Any]]:
+    """What ``--capture-video`` films: ``record_episodes`` of ``EPISODES`` of a script's evaluation
+    worlds (``args.eval_seed``, ``args.eval_max_steps``) into videos/<run_name>/<subdir>, from
+    ``start`` (inventory, equipped item)."""
+    return record_episodes(
+        policy,
+        env_id,
+        env_kwargs,
+        EPISODES,
+        args.eval_max_steps,
+        args.eval_seed,
+        Path("videos") / args.run_name / subdir,
+        title=title,
+        start_inventory=start[0],
+        start_equipped=start[1],
+    )
+
+
 def _make_envs(
     env_id: str,
     episodes: int,
