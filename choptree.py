@@ -57,9 +57,7 @@ VECTOR_FEATURES = 64  # width of the Q-network's observation-vector branch
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=cli.HelpFormatter)
     seihai.add_run_flags(
         parser, "choptree", "artifacts/choptree.pt", seeds="numpy, torch and the envs"
     )

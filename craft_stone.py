@@ -33,9 +33,7 @@ SCRIPT = "craft_stone.py"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=cli.HelpFormatter)
     seihai.add_run_flags(
         parser, "craft_stone", "artifacts/craft_stone.pt", seeds="the action sampling and the envs"
     )

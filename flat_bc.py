@@ -25,8 +25,8 @@ weights are kept, training stops after ``--patience`` epochs without improvement
 samples softmax(logits / ``--temperature``). No env frames are used in training.
 
 The old, handicapped baseline (pov only, the 60 move/mine actions, one epoch) is
-``--action-set codebook --no-obs-vector --frame-stack 1 --max-epochs
-1``: it cannot craft a wooden pickaxe, so it cannot pass 11 points.
+``--action-set codebook --no-obs-vector --no-prev-action --frame-stack 1
+--max-epochs 1``: it cannot craft a wooden pickaxe, so it cannot pass 11 points.
 
     python flat_bc.py --data-dir data
         # -> artifacts/flat_bc.pt, runs/<run_name>/flat_bc.json
@@ -58,9 +58,7 @@ ENV_ID = "mineworld/ObtainDiamondVectorObf-v0"  # sparse rewards: the score is t
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=cli.HelpFormatter)
     seihai.add_run_flags(
         parser, "flat_bc", "artifacts/flat_bc.pt", seeds="numpy, torch, the split and the sampling"
     )

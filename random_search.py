@@ -41,9 +41,7 @@ SCRIPT = "random_search.py"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=cli.HelpFormatter)
     seihai.add_run_flags(
         parser,
         "random_search",
@@ -70,8 +68,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--steps-to-one",
         type=cli.positive_int,
         default=6000,
-        help="steps over which the threshold rises linearly from the start value to 1 (default: "
-        "ObtainDiamond's episode limit, so it is fully random only at the very end)",
+        help="steps after the agent takes an env over in which the threshold rises linearly from "
+        "the start value to 1 (the default is ObtainDiamond's episode limit)",
     )
     seihai.add_eval_flags(parser, 64, 3000)
     video.add_capture_video_flag(parser)

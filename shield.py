@@ -51,9 +51,7 @@ ROLLOUT_KEYS = ("frames", "action", "ended", "episode")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=cli.HelpFormatter)
     seihai.add_run_flags(
         parser,
         "shield",

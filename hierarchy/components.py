@@ -344,8 +344,7 @@ HIERARCHIES = {
         confident=tuple(range(len(PAPER_AGENTS))),
         films="hierarchy_gated",
     ),
-    # the default: the paper's five agents, RandomSearch's threshold rising to the end of
-    # the episode
+    # the default: the paper's five agents
     "SEIHAI": HierarchySpec(PAPER_AGENTS, SCHEDULER),
 }
 AGENTS = PAPER_AGENTS  # the default hierarchy's agents in PHASES order

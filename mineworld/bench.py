@@ -69,7 +69,9 @@ PROG = "python -m mineworld.bench"
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog=PROG, description=__doc__.split("\n\n")[0], formatter_class=cli.HelpFormatter
+    )
     parser.add_argument(
         "--steps",
         type=cli.positive_int,

@@ -102,7 +102,9 @@ PROG = "python -m mineworld.calibrate"
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog=PROG, description=__doc__.split("\n\n")[0], formatter_class=cli.HelpFormatter
+    )
     parser.add_argument(
         "--episodes",
         type=cli.positive_int,

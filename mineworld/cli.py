@@ -39,6 +39,21 @@ KNOWN_FAILURES = (ValueError, OSError, gymnasium.error.Error, ModuleNotFoundErro
 MAX_SEED = 2**32 - 1  # np.random.seed's limit
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Every script's ``--help``: its docstring as written, and after each flag's help its default,
+    where the flag has one and the help does not already say it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if (
+            not action.option_strings
+            or "default" in text
+            or any(action.default is none for none in (None, False, argparse.SUPPRESS))
+        ):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 # ----------------------------------------------------------------------------------- argparse types
 def _parsed(
     text: str, convert: Callable[[str], Any], valid: Callable[[Any], bool], what: str

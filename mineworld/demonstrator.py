@@ -666,7 +666,9 @@ PROG = "python -m mineworld.demonstrator"
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
-        prog=PROG, description="Play scripted demonstrations and print how they went."
+        prog=PROG,
+        description="Play scripted demonstrations and print how they went.",
+        formatter_class=cli.HelpFormatter,
     )
     parser.add_argument(
         "--task",

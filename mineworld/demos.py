@@ -682,7 +682,9 @@ PROG = "python -m mineworld.demos"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog=PROG, description=__doc__.split("\n\n")[0], formatter_class=cli.HelpFormatter
+    )
     parser.add_argument(
         "--out",
         type=cli.output_dir,

@@ -106,7 +106,9 @@ PROG = "python -m mineworld.pictures"
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog=PROG, description=__doc__.split("\n\n")[0], formatter_class=cli.HelpFormatter
+    )
     parser.add_argument(
         "--out", type=cli.output_dir, default="docs", help="output folder (default: %(default)s)"
     )

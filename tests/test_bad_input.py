@@ -88,6 +88,28 @@ def test_every_numeric_flag_is_range_checked_and_every_flag_has_help(module):
     assert "--debug" in _parser(module)._option_string_actions
 
 
+@pytest.mark.parametrize("module", SCRIPTS + TOOLS)
+def test_every_flag_with_a_default_says_it_in_its_help(module):
+    parser = _parser(module)
+    formatter = parser._get_formatter()
+    for action in parser._actions:
+        if not action.option_strings or any(
+            action.default is none for none in (None, False, argparse.SUPPRESS)
+        ):
+            continue
+        assert "default" in formatter._get_help_string(action), (
+            f"{module} {action.option_strings}: its help does not show its default"
+        )
+
+
+def test_help_shows_defaults_of_zero_and_not_of_none():
+    demos_help = " ".join(_parser("mineworld.demos").format_help().split())
+    assert "key of observations and actions (default: 0)" in demos_help
+    choptree_help = " ".join(_parser("choptree").format_help().split())
+    assert "parallel envs of the batched env (default: 16)" in choptree_help
+    assert "(default: None)" not in choptree_help
+
+
 BAD_FLAGS = [  # (module, flag, value, what the error shows): each a reported one or one of its kind
     ("choptree", "--num-envs", "0"),
     ("choptree", "--train-frequency", "0"),
