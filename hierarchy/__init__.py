@@ -2,6 +2,7 @@
 
 * ``milestones``: Table 3, read from an episode's sparse rewards;
 * ``policy``: the Hierarchy (the scheduler picks each env's agent) and its hand-over rules;
+* ``events``: which changes of the observation vector are an item's pickup, learned from the demos;
 * ``play``: playing a policy on ObtainDiamond, and the rollouts a shield learns from;
 * ``components``: each artifact as a component script's run, and every method of ``--methods``;
 * ``pipeline``: making what is missing, and loading a method's artifacts into a policy;

@@ -234,6 +234,9 @@ class HierarchySpec:
     agents) use each craft at most as often a visit as the demos do in that phase
     (``--craft-cap-quantile``, seihai.crafting_caps). ``stall_returns``: with ``returns``, an env
     that stalls in one of these phases goes back to the phase before it for a visit (Hierarchy).
+    ``counted``: an env the scheduler keeps in the phase before one of these is handed to it once
+    its episode has counted the phase's threshold of events (the iron threshold's iron ores for
+    CraftIronPickaxe, Hierarchy's ``counted``, hierarchy.events).
     ``alternatives``: (phase, component) pairs, each a candidate hierarchy with that phase's agent
     replaced; the pipeline plays this hierarchy and every candidate on training worlds and keeps the
     one whose episodes score highest (``--choice-episodes``, pipeline.ensure_choice).
@@ -249,6 +252,7 @@ class HierarchySpec:
     returns: bool = False
     capped: tuple[int, ...] = ()
     stall_returns: tuple[int, ...] = ()
+    counted: tuple[int, ...] = ()
     alternatives: tuple[tuple[int, Component], ...] = ()
     shielded: bool = False
     seven_rows: bool = False
@@ -260,7 +264,7 @@ class HierarchySpec:
         fields = [
             f"{f.name}={getattr(self, f.name)!r}"
             for f in dataclasses.fields(self)
-            if f.name not in ("stall_returns", "alternatives") or getattr(self, f.name)
+            if f.name not in ("stall_returns", "counted", "alternatives") or getattr(self, f.name)
         ]
         return f"HierarchySpec({', '.join(fields)})"
 
@@ -330,6 +334,14 @@ HIERARCHIES = {
         alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
         films="hierarchy_extended_chosen_iron",
     ),
+    # SEIHAI (extended, chosen iron) whose envs go to CraftIronPickaxe once they have counted the
+    # iron threshold's iron ores, whatever the scheduler says.
+    "SEIHAI (extended, chosen iron, ore count)": dataclasses.replace(
+        EXTENDED,
+        counted=(seihai.CRAFT_IRON,),
+        alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
+        films="hierarchy_extended_ore_count",
+    ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
     "SEIHAI (extended, stall returns)": dataclasses.replace(
@@ -387,6 +399,7 @@ METHODS = (
     "SEIHAI (extended)",
     "SEIHAI (extended, colour iron)",
     "SEIHAI (extended, chosen iron)",
+    "SEIHAI (extended, chosen iron, ore count)",
     "SEIHAI (extended, stall returns)",
     "SEIHAI (gated)",
     "SEIHAI",

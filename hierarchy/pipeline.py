@@ -37,6 +37,7 @@ from hierarchy.components import (
     Component,
     HierarchySpec,
 )
+from hierarchy.events import EventDetector, learn_event_detector
 from hierarchy.play import evaluate, record_endings
 from hierarchy.policy import Hierarchy, ReturnRule
 from mineworld.demos import write_dataset
@@ -239,6 +240,17 @@ def scheduler_phases(
     )
 
 
+def counted_event(
+    data: seihai.PhasedTransitions, phase: int, scheduler_meta: dict[str, Any]
+) -> tuple[EventDetector, int]:
+    """The event that begins ``phase`` where the sparse rewards cannot tell, learned from the
+    demos, and its threshold: for CraftIronPickaxe an iron ore's pickup (dense +64) and the
+    scheduler's iron threshold."""
+    if phase != seihai.CRAFT_IRON:
+        raise ValueError(f"no counted event begins phase {seihai.PHASES[phase]}")
+    return learn_event_detector(data, seihai.IRON_ORE), int(scheduler_meta["iron_threshold"])
+
+
 def gate_patience(
     data: seihai.PhasedTransitions, n_phases: int, quantile: float
 ) -> np.ndarray | None:
@@ -310,13 +322,14 @@ def hierarchy_maker(
     capped = bool(spec.capped) and args.craft_cap_quantile > 0
     data = (
         scheduler_phases(pipeline, codebooks, scheduler_meta)
-        if gated or bounded or capped
+        if gated or bounded or capped or spec.counted
         else None
     )
     n_phases = len(spec.agents)
     patience = gate_patience(data, n_phases, args.gate_patience) if gated else None
     returns = return_rule(data, n_phases, args.return_patience) if bounded else None
     confidence = args.hand_over_confidence if spec.confident else 0.0
+    counted = tuple((phase, *counted_event(data, phase, scheduler_meta)) for phase in spec.counted)
 
     def load_agents() -> list[Any]:
         agents = [pipeline.load(c) for c in spec.agents]
@@ -339,6 +352,7 @@ def hierarchy_maker(
             shield,
             returns,
             spec.stall_returns if bounded else (),
+            counted,
         )
 
     return make

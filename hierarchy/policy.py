@@ -76,7 +76,17 @@ class Hierarchy:
     phase before it for a visit, whatever the scheduler says, and the visit ends as any visit back
     does. Off the demos' inventories the scheduler can hand an env to a crafting phase one
     material short (CraftIronPickaxe with two iron ores of the three), and the crafting agent
-    cannot make up for it; the phase before it gathers the material."""
+    cannot make up for it; the phase before it gathers the material.
+
+    ``counted`` (past the paper): (phase, detector, threshold) triples. The phase begins where a
+    count of events reaches a learned threshold that the sparse rewards do not show
+    (CraftIronPickaxe at the iron threshold's iron ores: they pay the first ore only).
+    ``detector(previous, current)`` says which of an env's steps were such an event
+    (hierarchy.events, learned from the dense demos), and an env the scheduler keeps in the phase
+    before it, once its episode has counted ``threshold`` events, is handed to the phase. Off the
+    demos' inventories (over a hundred cobblestones, where the default data's demonstrators carry at
+    most 40 in the iron search) the scheduler can keep an env that holds the threshold's ores in
+    the iron search for the rest of its episode."""
 
     def __init__(
         self,
@@ -90,6 +100,7 @@ class Hierarchy:
         shield: Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray] | None = None,
         returns: ReturnRule | None = None,
         stall_returns: tuple[int, ...] = (),
+        counted: tuple[tuple[int, Callable[[np.ndarray, np.ndarray], np.ndarray], int], ...] = (),
     ):
         self.scheduler, self.agents, self.gated, self.patience = scheduler, agents, gated, patience
         self.shield, self.returns = shield, returns
@@ -127,6 +138,15 @@ class Hierarchy:
             vector=np.zeros(64, np.float32),
             sent_back=np.int64(-1),
         )
+        if not all(1 <= phase < len(agents) for phase, _, _ in counted):
+            raise ValueError(
+                f"counted phases {[c[0] for c in counted]}: each needs a phase before it"
+            )
+        self.counted = counted
+        # with ``counted``: each env's observation vector at its last step and its events so far
+        self.counts = seihai.EnvMemory(
+            vector=np.zeros(64, np.float32), events=np.zeros(len(counted), dtype=np.int64)
+        )
         # env steps each agent acted (diagnostic)
         self.phase_steps = np.zeros(len(agents), dtype=np.int64)
 
@@ -159,6 +179,27 @@ class Hierarchy:
             allowed = np.where(waited, allowed + 1, allowed)
             memory["opened"][rows[waited]] = allowed[waited]
         return allowed
+
+    def count_events(
+        self,
+        rows: np.ndarray,
+        phase: np.ndarray,
+        vector: np.ndarray,
+        reset_mask: np.ndarray | None,
+        env_ids: np.ndarray | None,
+    ) -> np.ndarray:
+        """``phase`` with the counted hand-overs: each env's events since its episode began are
+        counted, and an env wanted in the phase before a counted phase whose count has reached its
+        threshold goes to the counted phase."""
+        counts = self.counts
+        _, fresh = counts.rows(len(rows), reset_mask, env_ids)
+        previous = counts["vector"][rows]
+        counts["vector"][rows] = vector
+        for k, (counted_phase, detector, threshold) in enumerate(self.counted):
+            counts["events"][rows, k] += ~fresh & detector(previous, vector)
+            reached = (phase == counted_phase - 1) & (counts["events"][rows, k] >= threshold)
+            phase = np.where(reached, counted_phase, phase)
+        return phase
 
     def end_visits(
         self,
@@ -231,6 +272,8 @@ class Hierarchy:
             phase = np.where(
                 self.memory["paid"][rows, column] >= times, np.maximum(phase, pinned), phase
             )
+        if self.counted:
+            phase = self.count_events(rows, phase, obs["vector"], reset_mask, env_ids)
         if self.returns is not None:
             phase = self.end_visits(rows, phase, obs["vector"], reset_mask, env_ids)
         # a new episode (phase -1) is handed to its first agent afresh

@@ -36,6 +36,7 @@ class PhasedTransitions:
     step: np.ndarray  # (T,) int
     phase: np.ndarray  # (T,) int, index into PHASES
     changed: np.ndarray  # (T,) bool, obs vector at t+1 differs from t
+    dense_reward: np.ndarray  # (T,) int64, the dense reward of the step (its items' values)
     names: list[str]
     points: dict[str, list[int]]  # each demo's division points
 
@@ -191,6 +192,7 @@ def phased_transitions(
     of all seven ``PHASES`` with an ``iron_threshold`` (see division_points)."""
     tr = demos.transitions
     phase = np.zeros(len(tr["step"]), dtype=np.int64)
+    dense = np.zeros(len(tr["step"]), dtype=np.int64)
     points = {}
     for i, name in enumerate(demos.names):
         where = np.flatnonzero(tr["trajectory"] == i)
@@ -203,6 +205,7 @@ def phased_transitions(
         )
         points[name] = traj_points.tolist()
         phase[where] = phase_labels(traj_points, len(demos.dense_rewards[i]))[tr["step"][where]]
+        dense[where] = np.rint(demos.dense_rewards[i][tr["step"][where]])
     return PhasedTransitions(
         obs_vector=np.asarray(tr["obs_vector"], dtype=np.float32),
         action_vector=np.asarray(tr["action_vector"], dtype=np.float32),
@@ -211,6 +214,7 @@ def phased_transitions(
         step=np.asarray(tr["step"], dtype=np.int64),
         phase=phase,
         changed=inventory_changed(tr["obs_vector"], tr["next_obs_vector"]),
+        dense_reward=dense,
         names=demos.names,
         points=points,
     )

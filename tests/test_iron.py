@@ -1,6 +1,8 @@
 """Past the paper: the seven-phase split, the learned iron threshold, the phase starts'
 arithmetic, the CraftIronPickaxe and search agents, and the paper-faithful hierarchy's Table 3."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -555,3 +557,85 @@ def test_a_stalled_phase_of_stall_returns_goes_back_a_phase_for_a_visit():
     assert [a[0] for a in plain] == [0] + [1] * 8
     with pytest.raises(ValueError, match="stall returns"):
         Hierarchy(_Script([0]), agents, stall_returns=(1,))
+
+
+def _encoded_steps(obfuscator, rng, n: int, big: bool):
+    """(previous, next, dense reward) of ``n`` random steps of a seven-phase inventory: an iron
+    ore's pickup (+64), a cobblestone (+16), a coal (+0 here), a crafted plank or the pickaxe's wear
+    alone; ``big`` inventories carry far more cobblestone and dirt than the first ones."""
+    names = ("iron_ore", "cobblestone", "coal", "planks", "dirt", "stick", "stone_pickaxe")
+    cols = [T.INVENTORY_ITEMS.index(name) for name in names]
+    inventory = np.zeros((n, T.N_INVENTORY), np.int64)
+    inventory[:, cols] = rng.integers(0, 4, (n, len(cols)))
+    inventory[:, cols[1]] = rng.integers(100, 300, n) if big else rng.integers(5, 20, n)
+    inventory[:, cols[4]] = rng.integers(30, 90, n) if big else rng.integers(0, 8, n)
+    mainhand = np.full(n, T.MAINHAND.index("stone_pickaxe"))
+    damage = rng.integers(0, 100, n)
+    kind = rng.integers(0, 5, n)  # which change each step is
+    after = inventory.copy()
+    after[np.arange(n), np.array(cols)[np.minimum(kind, 3)]] += kind < 4
+    reward = np.select([kind == 0, kind == 1], [seihai.IRON_ORE, seihai.COBBLESTONE], 0)
+    return (
+        obfuscator.encode_state(inventory, mainhand, damage),
+        obfuscator.encode_state(after, mainhand, damage + 1),
+        reward,
+    )
+
+
+def test_the_event_detector_learned_from_demos_finds_pickups_off_the_demos_inventories():
+    from hierarchy.events import learn_event_detector
+    from mineworld.obfuscation import Obfuscator
+
+    obfuscator, rng = Obfuscator(1234), np.random.default_rng(0)
+    before, after, reward = _encoded_steps(obfuscator, rng, 3000, big=False)
+    data = seihai.PhasedTransitions(
+        obs_vector=before,
+        action_vector=np.zeros_like(before),
+        next_obs_vector=after,
+        trajectory=np.zeros(len(before), np.int64),
+        step=np.arange(len(before)),
+        phase=np.full(len(before), seihai.RANDOM_SEARCH),
+        changed=seihai.inventory_changed(before, after),
+        dense_reward=reward,
+        names=["demo"],
+        points={},
+    )
+    detector = learn_event_detector(data, seihai.IRON_ORE)
+    # inventories no demo holds: a few hundred cobblestones and dozens of dirt
+    before, after, reward = _encoded_steps(obfuscator, rng, 1000, big=True)
+    found = detector(before, after)
+    assert np.array_equal(found, reward == seihai.IRON_ORE)
+    assert not detector(after, after).any()  # no change, no event
+    # demos without the event give a detector that never fires
+    quiet = dataclasses.replace(data, dense_reward=np.zeros_like(data.dense_reward))
+    assert not learn_event_detector(quiet, seihai.IRON_ORE)(before, after).any()
+
+
+class _OnFirstDimension:
+    """An event detector that fires where the vector's first dimension rose."""
+
+    def __call__(self, previous, current):
+        return current[:, 0] > previous[:, 0]
+
+
+def test_a_counted_phase_begins_where_its_events_reach_the_threshold():
+    agents = [_Marker(p) for p in range(len(seihai.PHASES))]
+    iron_search, craft_iron_phase = seihai.RANDOM_SEARCH, seihai.CRAFT_IRON
+    # the scheduler keeps env 0 in the iron search and env 1 in ChopTree for the whole episode
+    scheduler = _Always(iron_search)
+    scheduler.predict = lambda obs: np.array([iron_search, seihai.CHOP_TREE])
+    hierarchy = Hierarchy(scheduler, agents, counted=((craft_iron_phase, _OnFirstDimension(), 3),))
+    vectors = np.zeros((7, 2, 64), np.float32)
+    vectors[:, :, 0] = np.array([0, 1, 1, 2, 2, 3, 3])[:, None]  # events at t = 1, 3 and 5
+    acted = _play(hierarchy, vectors, 7)
+    assert [a[0] for a in acted] == [iron_search] * 5 + [craft_iron_phase] * 2
+    assert [a[1] for a in acted] == [seihai.CHOP_TREE] * 7  # only from the phase before it
+    # a new episode counts from nothing
+    again = hierarchy.act(
+        {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": vectors[-1]},
+        np.array([True, False]),
+        np.arange(2),
+    )
+    assert again[0, 0] == iron_search
+    with pytest.raises(ValueError, match="counted phases"):
+        Hierarchy(scheduler, agents, counted=((0, _OnFirstDimension(), 3),))

@@ -324,6 +324,7 @@ def _phased(
         step=np.concatenate([np.arange((trajectory == t).sum()) for t in (0, 1)]),
         phase=np.array(phase),
         changed=np.array(changed),
+        dense_reward=np.zeros(n, np.int64),
         names=["a", "b"],
         points={},
     )

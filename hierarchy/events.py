@@ -1,0 +1,53 @@
+"""Which changes of the observation vector are one reward event (past the paper): a detector learned
+from the dense demos, where every pickup of an item is paid.
+
+The sparse rewards the hierarchy plays with pay an item once, so they cannot say when the iron
+threshold's third iron ore comes in. The dense demos pay every pickup (+64 an iron ore), and a
+pickup moves the obfuscated vector the same way whatever else the inventory holds, so a linear
+classifier of the vector's change, fitted to the demos' vector-changing steps, tells a pickup from
+every other change (a cobblestone, a crafted item, the pickaxe's wear)."""
+
+from __future__ import annotations
+
+import numpy as np
+from sklearn.linear_model import LogisticRegression
+from sklearn.pipeline import Pipeline, make_pipeline
+from sklearn.preprocessing import StandardScaler
+
+import seihai
+
+# Logistic regression on the standardised change: the change's scale is tiny beside the vector's,
+# and a pickup is one step in a hundred of the changing ones (balanced class weights).
+DETECTOR_C = 10.0
+
+
+class EventDetector:
+    """``detector(previous, current)`` -> (B,) bool: whether each step from ``previous`` to
+    ``current`` observation vectors (each (B, 64)) is the event. A detector learned from demos
+    without the event (``model`` None) never fires."""
+
+    def __init__(self, model: Pipeline | None):
+        self.model = model
+
+    def __call__(self, previous: np.ndarray, current: np.ndarray) -> np.ndarray:
+        fired = seihai.inventory_changed(previous, current)
+        if self.model is None or not fired.any():
+            return np.zeros(len(current), dtype=bool)
+        change = np.asarray(current, np.float64)[fired] - np.asarray(previous, np.float64)[fired]
+        fired[fired] = self.model.predict(change).astype(bool)
+        return fired
+
+
+def learn_event_detector(data: seihai.PhasedTransitions, reward_bit: int) -> EventDetector:
+    """The detector of the steps whose dense reward holds ``reward_bit`` (MineRL's item values are
+    powers of two: 64 is an iron ore), fitted to the demos' vector-changing transitions."""
+    changed = data.changed
+    label = (data.dense_reward[changed] & reward_bit) > 0
+    if not label.any() or label.all():
+        return EventDetector(None)
+    change = data.next_obs_vector[changed].astype(np.float64) - data.obs_vector[changed]
+    model = make_pipeline(
+        StandardScaler(),
+        LogisticRegression(C=DETECTOR_C, class_weight="balanced", max_iter=3000),
+    )
+    return EventDetector(model.fit(change, label))
