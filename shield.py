@@ -58,6 +58,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "artifacts/shield.pt",
         seeds="numpy, torch and the split",
         out_help="where to write the shield",
+        data=False,  # it learns from the hierarchy's own episodes, not the demos
     )
     parser.add_argument(
         "--rollouts",

@@ -46,6 +46,8 @@ from mineworld.demos import write_dataset
 # T threads each never ask for more threads than cores (torch stalls badly when its threads
 # outnumber the idle cores).
 THREADED = ("choptree", "digstone", "flat_bc", "search_ore", "shield")
+# The scripts that read no dataset (no --data-dir): the shield fits the hierarchy's own episodes.
+WITHOUT_DATA = ("shield",)
 # The scripts with their own evaluation after training (--eval-episodes). A pipeline passes them
 # --eval-episodes 0 unless asked for the evaluations: the hierarchy reads none of them, and the
 # artifact is saved before its script evaluates it, so they cost minutes and change no weight.
@@ -136,9 +138,8 @@ class Pipeline:
 
     def flags(self, component: Component, *extra: str) -> list[str]:
         """The command line the pipeline runs ``component``'s script with."""
-        flags = [
-            "--data-dir",
-            str(self.data_dir),
+        flags = [] if component.module in WITHOUT_DATA else ["--data-dir", str(self.data_dir)]
+        flags += [
             "--out",
             str(self.path(component)),
             "--seed",

@@ -120,32 +120,27 @@ class Hierarchy:
         self.needs_confidence = np.isin(
             everywhere, list(everywhere if confident_phases is None else confident_phases)
         )
-        # each env's phase at its last step (-1: none yet), its steps in that phase, its sparse
-        # payments this episode and the furthest phase its patience opened
-        self.memory = seihai.EnvMemory(
-            phase=np.int64(-1),
-            steps=np.int64(0),
-            paid=np.zeros(len(REWARD_BITS), dtype=np.int64),
-            opened=np.int64(0),
-        )
-        # with ``returns``: each env's furthest phase, its observation vector changes in its
-        # current phase, its steps since the vector last changed, the vector it last acted on, and
-        # the phase a stall sent it back to (-1: none)
-        self.visits = seihai.EnvMemory(
-            furthest=np.int64(-1),
-            changes=np.int64(0),
-            stalled=np.int64(0),
-            vector=np.zeros(64, np.float32),
-            sent_back=np.int64(-1),
-        )
         if not all(1 <= phase < len(agents) for phase, _, _ in counted):
             raise ValueError(
                 f"counted phases {[c[0] for c in counted]}: each needs a phase before it"
             )
         self.counted = counted
-        # with ``counted``: each env's observation vector at its last step and its events so far
-        self.counts = seihai.EnvMemory(
-            vector=np.zeros(64, np.float32), events=np.zeros(len(counted), dtype=np.int64)
+        # each env's phase at its last step (-1: none yet), its steps in that phase, its sparse
+        # payments this episode, the furthest phase its patience opened and the observation vector
+        # it last acted on; with ``returns``: its furthest phase, its vector changes in its current
+        # phase, its steps since the vector last changed and the phase a stall sent it back to (-1:
+        # none); with ``counted``: its events so far
+        self.memory = seihai.EnvMemory(
+            phase=np.int64(-1),
+            steps=np.int64(0),
+            paid=np.zeros(len(REWARD_BITS), dtype=np.int64),
+            opened=np.int64(0),
+            vector=np.zeros(64, np.float32),
+            furthest=np.int64(-1),
+            changes=np.int64(0),
+            stalled=np.int64(0),
+            sent_back=np.int64(-1),
+            events=np.zeros(len(counted), dtype=np.int64),
         )
         # env steps each agent acted (diagnostic)
         self.phase_steps = np.zeros(len(agents), dtype=np.int64)
@@ -181,69 +176,54 @@ class Hierarchy:
         return allowed
 
     def count_events(
-        self,
-        rows: np.ndarray,
-        phase: np.ndarray,
-        vector: np.ndarray,
-        reset_mask: np.ndarray | None,
-        env_ids: np.ndarray | None,
+        self, rows: np.ndarray, fresh: np.ndarray, phase: np.ndarray, vector: np.ndarray
     ) -> np.ndarray:
         """``phase`` with the counted hand-overs: each env's events since its episode began are
         counted, and an env wanted in the phase before a counted phase whose count has reached its
         threshold goes to the counted phase."""
-        counts = self.counts
-        _, fresh = counts.rows(len(rows), reset_mask, env_ids)
-        previous = counts["vector"][rows]
-        counts["vector"][rows] = vector
+        events, previous = self.memory["events"], self.memory["vector"][rows]
         for k, (counted_phase, detector, threshold) in enumerate(self.counted):
-            counts["events"][rows, k] += ~fresh & detector(previous, vector)
-            reached = (phase == counted_phase - 1) & (counts["events"][rows, k] >= threshold)
+            events[rows, k] += ~fresh & detector(previous, vector)
+            reached = (phase == counted_phase - 1) & (events[rows, k] >= threshold)
             phase = np.where(reached, counted_phase, phase)
         return phase
 
     def end_visits(
-        self,
-        rows: np.ndarray,
-        phase: np.ndarray,
-        vector: np.ndarray,
-        reset_mask: np.ndarray | None,
-        env_ids: np.ndarray | None,
+        self, rows: np.ndarray, fresh: np.ndarray, phase: np.ndarray, vector: np.ndarray
     ) -> np.ndarray:
         """``phase`` with the ReturnRule applied: a step back waits for the current phase to
         stall, and a visit to an earlier phase than the env's furthest that has run its course
         goes back to the furthest."""
-        rule, visits = self.returns, self.visits
-        _, fresh = visits.rows(len(rows), reset_mask, env_ids)
-        current = self.memory["phase"][rows]
-        changed = ~fresh & seihai.inventory_changed(visits["vector"][rows], vector)
-        visits["vector"][rows] = vector
-        visits["changes"][rows] += changed
-        visits["stalled"][rows] = np.where(changed, 0, visits["stalled"][rows] + 1)
+        rule, memory = self.returns, self.memory
+        current = memory["phase"][rows]
+        changed = ~fresh & seihai.inventory_changed(memory["vector"][rows], vector)
+        memory["changes"][rows] += changed
+        memory["stalled"][rows] = np.where(changed, 0, memory["stalled"][rows] + 1)
         was = np.maximum(current, 0)
-        busy = (current >= 0) & (phase < current) & (visits["stalled"][rows] < rule.stalls[was])
+        busy = (current >= 0) & (phase < current) & (memory["stalled"][rows] < rule.stalls[was])
         phase = np.where(busy, current, phase)
-        furthest = visits["furthest"][rows]
+        furthest = memory["furthest"][rows]
         spent = (
             (current >= 0)
             & (current < furthest)
             & (
-                (self.memory["steps"][rows] >= rule.steps[was])
-                | (visits["changes"][rows] >= rule.changes[was])
+                (memory["steps"][rows] >= rule.steps[was])
+                | (memory["changes"][rows] >= rule.changes[was])
             )
         )
         phase = np.where(spent, np.maximum(phase, furthest), phase)
         if self.stall_returns.any():
-            sent_back = np.where(spent, -1, visits["sent_back"][rows])
+            sent_back = np.where(spent, -1, memory["sent_back"][rows])
             stuck = (
                 (current >= 0)
                 & self.stall_returns[was]
                 & (sent_back < 0)
-                & (visits["stalled"][rows] >= rule.stalls[was])
+                & (memory["stalled"][rows] >= rule.stalls[was])
             )
             sent_back = np.where(stuck, current - 1, sent_back)
-            visits["sent_back"][rows] = sent_back
+            memory["sent_back"][rows] = sent_back
             phase = np.where(sent_back >= 0, sent_back, phase)
-        visits["furthest"][rows] = np.maximum(furthest, phase)
+        memory["furthest"][rows] = np.maximum(furthest, phase)
         return phase
 
     def act(
@@ -252,7 +232,7 @@ class Hierarchy:
         reset_mask: np.ndarray | None = None,
         env_ids: np.ndarray | None = None,
     ) -> np.ndarray:
-        rows, _ = self.memory.rows(len(obs["vector"]), reset_mask, env_ids)
+        rows, fresh = self.memory.rows(len(obs["vector"]), reset_mask, env_ids)
         if self.confidence > 0:
             probabilities = self.scheduler.probabilities(obs)
             phase = probabilities.argmax(axis=1)
@@ -273,14 +253,15 @@ class Hierarchy:
                 self.memory["paid"][rows, column] >= times, np.maximum(phase, pinned), phase
             )
         if self.counted:
-            phase = self.count_events(rows, phase, obs["vector"], reset_mask, env_ids)
+            phase = self.count_events(rows, fresh, phase, obs["vector"])
         if self.returns is not None:
-            phase = self.end_visits(rows, phase, obs["vector"], reset_mask, env_ids)
+            phase = self.end_visits(rows, fresh, phase, obs["vector"])
+        self.memory["vector"][rows] = obs["vector"]
         # a new episode (phase -1) is handed to its first agent afresh
         handed_over = phase != self.memory["phase"][rows]
         self.memory["steps"][rows] = np.where(handed_over, 1, self.memory["steps"][rows] + 1)
         if self.returns is not None:
-            for counter in (self.visits["changes"], self.visits["stalled"]):
+            for counter in (self.memory["changes"], self.memory["stalled"]):
                 counter[rows] = np.where(handed_over, 0, counter[rows])
         action = np.zeros((len(phase), 64), dtype=np.float32)
         for p in np.unique(phase):

@@ -36,13 +36,15 @@ def add_run_flags(
     seeds: str,
     out_help: str = "where to write the agent",
     codebooks: bool = True,
+    data: bool = True,
 ) -> None:
-    """The flags every component script opens with: ``--data-dir``, ``--codebooks`` (unless
-    ``codebooks`` is False), ``--out`` (default ``out``), ``--seed`` (``seeds`` says what it seeds)
-    and ``--run-name`` (default ``<script>__<seed>__...``)."""
-    parser.add_argument(
-        "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
-    )
+    """The flags every component script opens with: ``--data-dir`` (unless ``data`` is False),
+    ``--codebooks`` (unless ``codebooks`` is False), ``--out`` (default ``out``), ``--seed``
+    (``seeds`` says what it seeds) and ``--run-name`` (default ``<script>__<seed>__...``)."""
+    if data:
+        parser.add_argument(
+            "--data-dir", type=str, default="data", help="dataset root (python -m mineworld.demos)"
+        )
     if codebooks:
         parser.add_argument(
             "--codebooks",

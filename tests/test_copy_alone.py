@@ -92,8 +92,9 @@ def _run_alone(name: str, tiny_dataset: Path, tmp_path: Path) -> subprocess.Comp
     (home / "artifacts").symlink_to(tmp_path / "artifacts", target_is_directory=True)
     shutil.copy(ROOT / f"{name}.py", home)
     assert sorted(p.name for p in home.glob("*.py")) == [f"{name}.py"]  # alone
+    data = [] if name == "shield" else ["--data-dir", str(tiny_dataset)]  # it reads rollouts
     return subprocess.run(
-        [sys.executable, f"{name}.py", "--data-dir", str(tiny_dataset), *SCRIPTS[name]],
+        [sys.executable, f"{name}.py", *data, *SCRIPTS[name]],
         cwd=home,
         env=_clean_env(),
         capture_output=True,
