@@ -23,11 +23,11 @@ DETECTOR_C = 10.0
 
 class EventDetector:
     """``detector(previous, current)`` -> (B,) bool: whether each step from ``previous`` to
-    ``current`` observation vectors (each (B, 64)) is the event. A detector learned from demos
-    without the event (``model`` None) never fires."""
+    ``current`` observation vectors (each (B, 64)) is the event, the dense reward ``reward_bit``. A
+    detector learned from demos without the event (``model`` None) never fires."""
 
-    def __init__(self, model: Pipeline | None):
-        self.model = model
+    def __init__(self, model: Pipeline | None, reward_bit: int):
+        self.model, self.reward_bit = model, reward_bit
 
     def __call__(self, previous: np.ndarray, current: np.ndarray) -> np.ndarray:
         fired = seihai.inventory_changed(previous, current)
@@ -44,10 +44,10 @@ def learn_event_detector(data: seihai.PhasedTransitions, reward_bit: int) -> Eve
     changed = data.changed
     label = (data.dense_reward[changed] & reward_bit) > 0
     if not label.any() or label.all():
-        return EventDetector(None)
+        return EventDetector(None, reward_bit)
     change = data.next_obs_vector[changed].astype(np.float64) - data.obs_vector[changed]
     model = make_pipeline(
         StandardScaler(),
         LogisticRegression(C=DETECTOR_C, class_weight="balanced", max_iter=3000),
     )
-    return EventDetector(model.fit(change, label))
+    return EventDetector(model.fit(change, label), reward_bit)

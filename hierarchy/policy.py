@@ -86,7 +86,10 @@ class Hierarchy:
     before it, once its episode has counted ``threshold`` events, is handed to the phase. Off the
     demos' inventories (over a hundred cobblestones, where the default data's demonstrators carry at
     most 40 in the iron search) the scheduler can keep an env that holds the threshold's ores in
-    the iron search for the rest of its episode."""
+    the iron search for the rest of its episode. The count begins on the step the sparse rewards
+    pay the event (``detector.reward_bit``) for the first time: off the demos a change no demo
+    shows (a pickaxe taken in hand from an empty one) can look like the event to the detector, and
+    before that payment no step is one."""
 
     def __init__(
         self,
@@ -125,6 +128,10 @@ class Hierarchy:
                 f"counted phases {[c[0] for c in counted]}: each needs a phase before it"
             )
         self.counted = counted
+        # (len(counted),) the column of ``memory["paid"]`` of each counted event's reward
+        self.counted_columns = np.array(
+            [int(np.flatnonzero(REWARD_BITS == d.reward_bit)[0]) for _, d, _ in counted], np.int64
+        )
         # each env's phase at its last step (-1: none yet), its steps in that phase, its sparse
         # payments this episode, the furthest phase its patience opened and the observation vector
         # it last acted on; with ``returns``: its furthest phase, its vector changes in its current
@@ -147,9 +154,9 @@ class Hierarchy:
 
     def observe_reward(self, reward: np.ndarray, env_ids: np.ndarray) -> None:
         """Count the sparse rewards the envs ``env_ids`` were just paid (the rollout calls this
-        after each step, after ``act`` for the same envs); only the gate and the pins read them, so
-        a hierarchy with neither keeps no count."""
-        if self.gated or self.pinned_phases:
+        after each step, after ``act`` for the same envs); only the gate, the pins and the counted
+        hand-overs read them, so a hierarchy with none of them keeps no count."""
+        if self.gated or self.pinned_phases or self.counted:
             rows, _ = self.memory.rows(len(env_ids), None, env_ids)
             self.memory["paid"][rows] += reward_counts(reward)
 
@@ -178,12 +185,13 @@ class Hierarchy:
     def count_events(
         self, rows: np.ndarray, fresh: np.ndarray, phase: np.ndarray, vector: np.ndarray
     ) -> np.ndarray:
-        """``phase`` with the counted hand-overs: each env's events since its episode began are
-        counted, and an env wanted in the phase before a counted phase whose count has reached its
-        threshold goes to the counted phase."""
+        """``phase`` with the counted hand-overs: each env's events since the sparse rewards first
+        paid one are counted, and an env wanted in the phase before a counted phase whose count has
+        reached its threshold goes to the counted phase."""
         events, previous = self.memory["events"], self.memory["vector"][rows]
+        paid = self.memory["paid"][rows][:, self.counted_columns] > 0
         for k, (counted_phase, detector, threshold) in enumerate(self.counted):
-            events[rows, k] += ~fresh & detector(previous, vector)
+            events[rows, k] += ~fresh & paid[:, k] & detector(previous, vector)
             reached = (phase == counted_phase - 1) & (events[rows, k] >= threshold)
             phase = np.where(reached, counted_phase, phase)
         return phase

@@ -612,25 +612,34 @@ def test_the_event_detector_learned_from_demos_finds_pickups_off_the_demos_inven
 
 
 class _OnFirstDimension:
-    """An event detector that fires where the vector's first dimension rose."""
+    """An event detector that fires where the vector's first dimension rose (an iron ore's)."""
+
+    reward_bit = seihai.IRON_ORE
 
     def __call__(self, previous, current):
         return current[:, 0] > previous[:, 0]
 
 
-def test_a_counted_phase_begins_where_its_events_reach_the_threshold():
+def test_a_counted_phase_begins_where_its_paid_events_reach_the_threshold():
     agents = [_Marker(p) for p in range(len(seihai.PHASES))]
     iron_search, craft_iron_phase = seihai.RANDOM_SEARCH, seihai.CRAFT_IRON
     # the scheduler keeps env 0 in the iron search and env 1 in ChopTree for the whole episode
     scheduler = _Always(iron_search)
     scheduler.predict = lambda obs: np.array([iron_search, seihai.CHOP_TREE])
     hierarchy = Hierarchy(scheduler, agents, counted=((craft_iron_phase, _OnFirstDimension(), 3),))
-    vectors = np.zeros((7, 2, 64), np.float32)
-    vectors[:, :, 0] = np.array([0, 1, 1, 2, 2, 3, 3])[:, None]  # events at t = 1, 3 and 5
-    acted = _play(hierarchy, vectors, 7)
-    assert [a[0] for a in acted] == [iron_search] * 5 + [craft_iron_phase] * 2
-    assert [a[1] for a in acted] == [seihai.CHOP_TREE] * 7  # only from the phase before it
-    # a new episode counts from nothing
+    vectors = np.zeros((9, 2, 64), np.float32)
+    vectors[:, :, 0] = np.array([0, 1, 1, 2, 2, 3, 3, 4, 4])[:, None]  # events at t = 1, 3, 5, 7
+    # the sparse rewards first pay the event on the step into t = 3: the one at t = 1 is no event
+    paying = np.zeros(9)
+    paying[2] = seihai.IRON_ORE
+    acted = []
+    for t in range(9):
+        obs = {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": vectors[t]}
+        acted.append(hierarchy.act(obs, np.full(2, t == 0), np.arange(2))[:, 0].astype(int))
+        hierarchy.observe_reward(np.full(2, paying[t]), np.arange(2))
+    assert [a[0] for a in acted] == [iron_search] * 7 + [craft_iron_phase] * 2
+    assert [a[1] for a in acted] == [seihai.CHOP_TREE] * 9  # only from the phase before it
+    # a new episode counts from nothing, and waits for the payment again
     again = hierarchy.act(
         {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": vectors[-1]},
         np.array([True, False]),
