@@ -342,6 +342,17 @@ HIERARCHIES = {
         alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
         films="hierarchy_extended_ore_count",
     ),
+    # SEIHAI (extended, chosen iron, ore count) whose three crafting agents each make no craft
+    # more often a visit than any demo does in their phase: off the demos' inventories a
+    # CraftStonePickaxe classifier can loop on planks and crafting tables as CraftWoodenPickaxe's
+    # does.
+    "SEIHAI (extended, chosen iron, ore count, every craft capped)": dataclasses.replace(
+        EXTENDED,
+        capped=(seihai.CRAFT_WOODEN, seihai.CRAFT_STONE, seihai.CRAFT_IRON),
+        counted=(seihai.CRAFT_IRON,),
+        alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
+        films="hierarchy_extended_capped",
+    ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
     "SEIHAI (extended, stall returns)": dataclasses.replace(
@@ -400,6 +411,7 @@ METHODS = (
     "SEIHAI (extended, colour iron)",
     "SEIHAI (extended, chosen iron)",
     "SEIHAI (extended, chosen iron, ore count)",
+    "SEIHAI (extended, chosen iron, ore count, every craft capped)",
     "SEIHAI (extended, stall returns)",
     "SEIHAI (gated)",
     "SEIHAI",
