@@ -1,7 +1,9 @@
-"""The project's shape: every top-level script is installed, and nothing in the project names a
-work period or a tracker issue (comments say why in the present tense; history lives in
-docs/findings.md by topic)."""
+"""The project's shape: every top-level script is installed, every component page lists its
+script's flags, and nothing in the project names a work period or a tracker issue (comments say
+why in the present tense; history lives in docs/findings.md by topic)."""
 
+import argparse
+import importlib
 import re
 import subprocess
 from pathlib import Path
@@ -132,3 +134,43 @@ def test_agent_scripts_import_no_sibling_but_to_load_its_checkpoint():
         "random_search": {"digstone"},
         "search_ore": {"random_search"},
     }
+
+
+class _Parsed(Exception):
+    """Raised in place of parsing, carrying the parser a script built."""
+
+    def __init__(self, parser: argparse.ArgumentParser):
+        self.parser = parser
+
+
+def _script_flags(name: str, monkeypatch) -> set[str]:
+    """The long flags of ``name``.py's parse_args, from the parser it builds."""
+
+    def capture(parser, *args, **kwargs):
+        raise _Parsed(parser)
+
+    module = importlib.import_module(name)
+    with monkeypatch.context() as patched:
+        patched.setattr(argparse.ArgumentParser, "parse_args", capture)
+        try:
+            module.parse_args([])
+        except _Parsed as parsed:
+            actions = parsed.parser._actions
+    return {flag for a in actions for flag in a.option_strings if flag.startswith("--")} - {
+        "--help"
+    }
+
+
+def test_every_component_page_lists_its_script_flags(monkeypatch):
+    pages = sorted((ROOT / "docs" / "components").glob("*.md"))
+    assert pages
+    for page in pages:
+        rows = [line for line in page.read_text().splitlines() if line.startswith("| `--")]
+        documented = {
+            flag for row in rows for flag in re.findall(r"`(--[\w-]+)", row.split("|")[1])
+        }
+        flags = _script_flags(page.stem, monkeypatch)
+        assert documented == flags, (
+            f"{page.relative_to(ROOT)}: not in the script {sorted(documented - flags)}, "
+            f"not on the page {sorted(flags - documented)}"
+        )
