@@ -342,16 +342,18 @@ HIERARCHIES = {
         alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
         films="hierarchy_extended_ore_count",
     ),
-    # SEIHAI (extended, chosen iron, ore count) whose three crafting agents each make no craft
-    # more often a visit than any demo does in their phase: off the demos' inventories a
-    # CraftStonePickaxe classifier can loop on planks and crafting tables as CraftWoodenPickaxe's
-    # does.
-    "SEIHAI (extended, chosen iron, ore count, every craft capped)": dataclasses.replace(
+    # SEIHAI (extended, chosen iron, ore count) whose envs, stalled in CraftStonePickaxe, go back to
+    # DigStone for a visit: off the demos' inventories the scheduler can hand an env to it short of
+    # the cobblestones for the furnace and the pickaxe both, and its crafting agent, capped as
+    # CraftWoodenPickaxe's is, then stops changing the vector instead of looping on planks and
+    # crafting tables.
+    "SEIHAI (extended, chosen iron, ore count, stone returns)": dataclasses.replace(
         EXTENDED,
-        capped=(seihai.CRAFT_WOODEN, seihai.CRAFT_STONE, seihai.CRAFT_IRON),
+        capped=(seihai.CRAFT_WOODEN, seihai.CRAFT_STONE),
+        stall_returns=(seihai.CRAFT_STONE,),
         counted=(seihai.CRAFT_IRON,),
         alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
-        films="hierarchy_extended_capped",
+        films="hierarchy_extended_stone_returns",
     ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
@@ -411,7 +413,7 @@ METHODS = (
     "SEIHAI (extended, colour iron)",
     "SEIHAI (extended, chosen iron)",
     "SEIHAI (extended, chosen iron, ore count)",
-    "SEIHAI (extended, chosen iron, ore count, every craft capped)",
+    "SEIHAI (extended, chosen iron, ore count, stone returns)",
     "SEIHAI (extended, stall returns)",
     "SEIHAI (gated)",
     "SEIHAI",
