@@ -50,6 +50,11 @@ AGENT_GOALS = {
 REWARD_BITS = np.array(sorted(set(REWARD_VALUES.values())), dtype=np.int64)
 
 
+def reward_column(value: int) -> int:
+    """The column of REWARD_BITS (of reward_counts' counts) that counts the reward ``value``."""
+    return int(np.flatnonzero(REWARD_BITS == value)[0])
+
+
 def _milestone_requirements() -> list[tuple[int, int]]:
     """(reward value, times paid) each milestone needs: the second item paying a shared value needs
     it twice."""
@@ -64,9 +69,7 @@ def _milestone_requirements() -> list[tuple[int, int]]:
 MILESTONE_REQUIREMENTS = _milestone_requirements()
 # seihai.PHASE_GATES as (column of REWARD_BITS, times paid), for the gated or pinned hierarchy's
 # step.
-GATE_COLUMNS = tuple(
-    (int(np.flatnonzero(REWARD_BITS == value)[0]), times) for value, times in seihai.PHASE_GATES
-)
+GATE_COLUMNS = tuple((reward_column(value), times) for value, times in seihai.PHASE_GATES)
 # 0, 1, 3, 7, 11, 19, 35, ...
 MILESTONE_SCORES = np.cumsum([value for value, _ in MILESTONE_REQUIREMENTS])
 
@@ -85,7 +88,7 @@ def milestone_index(counts: np.ndarray) -> np.ndarray:
     counts = np.asarray(counts)
     reached = np.zeros(counts.shape[:-1], dtype=np.int64)
     for index, (value, times) in enumerate(MILESTONE_REQUIREMENTS[1:], start=1):
-        paid = counts[..., int(np.flatnonzero(REWARD_BITS == value)[0])] >= times
+        paid = counts[..., reward_column(value)] >= times
         reached = np.where(paid, index, reached)
     return reached
 

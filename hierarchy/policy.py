@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 import seihai
-from hierarchy.milestones import GATE_COLUMNS, REWARD_BITS, reward_counts
+from hierarchy.milestones import GATE_COLUMNS, REWARD_BITS, reward_column, reward_counts
 
 
 @dataclass(frozen=True)
@@ -130,7 +130,7 @@ class Hierarchy:
         self.counted = counted
         # (len(counted),) the column of ``memory["paid"]`` of each counted event's reward
         self.counted_columns = np.array(
-            [int(np.flatnonzero(REWARD_BITS == d.reward_bit)[0]) for _, d, _ in counted], np.int64
+            [reward_column(detector.reward_bit) for _, detector, _ in counted], np.int64
         )
         # each env's phase at its last step (-1: none yet), its steps in that phase, its sparse
         # payments this episode, the furthest phase its patience opened and the observation vector
