@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hierarchy.pipeline import WITHOUT_DATA
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY_NETWORK = ["--channels", "4", "8", "8", "--hidden", "16", "--threads", "1"]
 EVAL = ["--eval-episodes", "1", "--eval-max-steps", "5"]
@@ -92,7 +94,7 @@ def _run_alone(name: str, tiny_dataset: Path, tmp_path: Path) -> subprocess.Comp
     (home / "artifacts").symlink_to(tmp_path / "artifacts", target_is_directory=True)
     shutil.copy(ROOT / f"{name}.py", home)
     assert sorted(p.name for p in home.glob("*.py")) == [f"{name}.py"]  # alone
-    data = [] if name == "shield" else ["--data-dir", str(tiny_dataset)]  # it reads rollouts
+    data = [] if name in WITHOUT_DATA else ["--data-dir", str(tiny_dataset)]
     return subprocess.run(
         [sys.executable, f"{name}.py", *data, *SCRIPTS[name]],
         cwd=home,
