@@ -481,16 +481,11 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     )
     writer = seihai.MetricsWriter(Path("runs") / args.run_name, vars(args))
     half = args.batch_size // 2
-    stage_frames = int(args.total_steps * args.treechop_fraction)
-    stages = [
-        ("treechop", args.treechop_env_id, treechop_pipe, False, stage_frames),
-        (
-            "obtain_diamond",
-            args.env_id,
-            diamond_pipe,
-            args.truncate_demos,
-            args.total_steps - stage_frames,
-        ),
+    treechop_frames = int(args.total_steps * args.treechop_fraction)
+    diamond_frames = args.total_steps - treechop_frames
+    stages = [  # (name, env, demos, demos cut before their first planks, env frames)
+        ("treechop", args.treechop_env_id, treechop_pipe, False, treechop_frames),
+        ("obtain_diamond", args.env_id, diamond_pipe, args.truncate_demos, diamond_frames),
     ]
     episodes: list[dict[str, Any]] = []
     losses: list[dict[str, float]] = []
@@ -593,19 +588,19 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             args.out, args.device, expect={"codebook_fingerprint": codebooks.fingerprint}
         )
         metrics["eval"] = {}
+        # worlds training never saw, the same for the agent and the random baseline
+        in_eval_worlds = partial(
+            evaluate,
+            env_kwargs=env_kwargs,
+            episodes=args.eval_episodes,
+            max_steps=args.eval_max_steps,
+            seed=args.eval_seed,
+            log_threshold=codebooks.log_threshold,
+        )
         for name, env_id in tasks.items():
             baseline = seihai.RandomCodebookPolicy(actions, args.seed)
             for label, acting in (("choptree", trained), ("random_codebook", baseline)):
-                result = evaluate(
-                    acting,
-                    env_id,
-                    env_kwargs,
-                    args.eval_episodes,
-                    args.eval_max_steps,
-                    args.eval_seed,
-                    codebooks.log_threshold,
-                )  # worlds training never saw
-                metrics["eval"][f"{name}/{label}"] = result
+                result = metrics["eval"][f"{name}/{label}"] = in_eval_worlds(acting, env_id)
                 print(
                     f"eval {name} {label}: {result['mean_logs']:.2f} logs per episode of "
                     f"{args.eval_max_steps} steps; a log in {result['share_with_a_log']:.1%}, "

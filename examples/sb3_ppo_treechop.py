@@ -13,12 +13,14 @@ runs, not that PPO learns Treechop (the paper's point: it needs the demonstratio
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
 
 import mineworld
 from mineworld import cli
@@ -79,6 +81,10 @@ def train(args: argparse.Namespace) -> dict[str, float]:
     model = PPO(
         "MultiInputPolicy", envs, n_steps=args.n_steps, batch_size=64, seed=args.seed, verbose=1
     )
+    # SB3's progress to stdout and runs/<run name>/progress.csv (without a logger of its own, SB3
+    # makes an empty folder in the temp directory on every run)
+    run_dir = os.path.join("runs", f"sb3_ppo_treechop__{args.seed}__{int(time.time())}")
+    model.set_logger(configure(run_dir, ["stdout", "csv"]))
     start = time.time()
     model.learn(total_timesteps=args.total_timesteps)
     sps = args.total_timesteps / (time.time() - start)

@@ -65,3 +65,5 @@ def test_stable_baselines3_checks_and_trains_ppo_through_box_action(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "PPO on mineworld/TreechopVectorObf-v0: 64 steps" in result.stdout
     assert "2 episodes of the trained policy" in result.stdout
+    (progress,) = (tmp_path / "runs").glob("sb3_ppo_treechop__1__*/progress.csv")
+    assert "time/total_timesteps" in progress.read_text()
