@@ -326,7 +326,8 @@ def load_runs(args: argparse.Namespace, keys: list[KeyTriple]) -> list[dict[str,
 
 def run_record(key: str, seed: int, method: str, result: dict[str, Any]) -> dict[str, Any]:
     """What the table needs of one (key, seed, method) result: its per-episode scores and
-    milestones, each milestone's rate, and its agents' steps."""
+    milestones, each milestone's rate, its agents' steps and, for a hierarchy that chooses among
+    candidates, its choice (None otherwise)."""
     milestones = np.asarray(result["milestones"], dtype=np.int64)
     return {
         "key": key,
@@ -336,6 +337,7 @@ def run_record(key: str, seed: int, method: str, result: dict[str, Any]) -> dict
         "milestones": milestones,
         "rates": {goal: goal_rate(milestones, goal) for goal in AGENT_GOALS.values()},
         "agent_steps": result.get("agent_steps", {}),
+        "choice": result.get("choice"),
     }
 
 
@@ -440,6 +442,7 @@ def robustness(
                 "rates": r["rates"],
                 "collapsed": bool(m < 0.5 * median),
                 "agent_steps": r["agent_steps"],
+                "choice": r["choice"],
             }
             other = by.get((paired_with, r["key"], r["seed"]))
             if other is not None and method != paired_with:
@@ -474,6 +477,17 @@ def busiest(agent_steps: dict[str, int]) -> str:
     return f"  (most steps: {agent} {100 * agent_steps[agent] / sum(agent_steps.values()):.0f}%)"
 
 
+def kept(choice: dict[str, Any] | None) -> str:
+    """'  (kept candidate <k>: <its mean> against <the others'>)' for a run's choice among its
+    candidates on training worlds; empty for a hierarchy that chooses nothing. A near tie there
+    is where a run's choice is a coin toss."""
+    if not choice:
+        return ""
+    means, k = choice["mean_scores"], choice["chosen"]
+    others = ", ".join(f"{m:.2f}" for i, m in enumerate(means) if i != k)
+    return f"  (kept candidate {k}: {means[k]:.2f} against {others} on training worlds)"
+
+
 def format_robustness(table: dict[str, Any]) -> str:
     goals = list(AGENT_GOALS.values())
     lines = []
@@ -497,6 +511,7 @@ def format_robustness(table: dict[str, Any]) -> str:
                 )
                 + ("  COLLAPSED" if row["collapsed"] else "")
                 + busiest(row["agent_steps"])
+                + kept(row["choice"])
             )
         lines.append(
             f"{len(t['runs'])} runs, mean of runs {t['mean_of_runs']:.2f}; worst "
@@ -559,6 +574,7 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
                         "scores": r["scores"].tolist(),
                         "milestones": r["milestones"].tolist(),
                         "agent_steps": r["agent_steps"],
+                        "choice": r["choice"],
                     }
                     for r in runs
                     if r["method"] in table

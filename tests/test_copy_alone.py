@@ -7,7 +7,7 @@ import os
 import shutil
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from pathlib import Path
 
 import numpy as np
@@ -59,14 +59,22 @@ def _clean_env() -> dict[str, str]:
     return {**env, "PYTHONDONTWRITEBYTECODE": "1"}
 
 
-# The pipeline's order as waves: a script needs only what earlier waves wrote, and one wave's
-# scripts run side by side, two at a time (the CI machine's cores).
-WAVES = (
-    ("discretize",),
-    ("craft_wooden", "craft_stone", "scheduler", "digstone", "craft_iron", "choptree", "flat_bc"),
-    ("random_search", "shield"),
-    ("search_ore",),
-)
+# What each script reads that another wrote under artifacts/, in the order they are started: a
+# script starts once those are written, two at a time (the CI machine's cores), the longest chain
+# (discretize, digstone, random_search, search_ore) first.
+NEEDS = {
+    "discretize": (),
+    "digstone": ("discretize",),
+    "craft_iron": ("discretize",),
+    "random_search": ("digstone",),
+    "search_ore": ("random_search",),
+    "choptree": ("discretize",),
+    "flat_bc": ("discretize",),
+    "craft_wooden": ("discretize",),
+    "scheduler": ("discretize",),
+    "shield": ("discretize",),
+    "craft_stone": ("discretize",),
+}
 
 
 def _write_rollouts(artifacts: Path) -> None:
@@ -116,17 +124,28 @@ def test_every_agent_script_copied_alone_runs(tiny_dataset, tmp_path):
     assert found.returncode == 0, (
         "the project is not installed: run `pip install -e .` (see README)"
     )
-    assert sorted(name for wave in WAVES for name in wave) == sorted(SCRIPTS)
+    assert sorted(NEEDS) == sorted(SCRIPTS)
     (tmp_path / "artifacts").mkdir()
+    done: set[str] = set()
+    running: dict[Future, str] = {}
     with ThreadPoolExecutor(max_workers=2) as pool:
-        for wave in WAVES:
-            if "shield" in wave:
-                _write_rollouts(tmp_path / "artifacts")
-            runs = pool.map(lambda name: _run_alone(name, tiny_dataset, tmp_path), wave)
-            for name, run in zip(wave, runs):
+        while len(done) < len(NEEDS):
+            ready = [
+                name
+                for name, needs in NEEDS.items()
+                if name not in done and name not in running.values() and set(needs) <= done
+            ]
+            for name in ready[: 2 - len(running)]:
+                running[pool.submit(_run_alone, name, tiny_dataset, tmp_path)] = name
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in finished:
+                name, run = running.pop(future), future.result()
                 assert run.returncode == 0, (
                     f"{name}.py copied alone failed:\n{run.stdout[-2000:]}\n{run.stderr[-3000:]}"
                 )
+                done.add(name)
+                if name == "discretize":
+                    _write_rollouts(tmp_path / "artifacts")
     made = {p.name for p in (tmp_path / "artifacts").iterdir()}
     assert {
         "codebooks.npz",

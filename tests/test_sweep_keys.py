@@ -1,6 +1,7 @@
 """sweep_keys.py: the key lists, the resumable (key, seed) jobs and the robustness table."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -162,3 +163,29 @@ def test_a_table_written_as_json_rebuilds_with_runs_held_elsewhere(tmp_path, mon
                 ["--out", str(second), *table_args, "--runs-from", str(tmp_path / "old.json")]
             )
         )
+
+
+def test_the_table_says_which_candidate_each_run_kept(tmp_path, monkeypatch, capsys):
+    """A hierarchy that chooses among candidates on training worlds shows, run by run, the one it
+    kept and the means it chose on, in the printed table and in --json (so a near tie is seen)."""
+    default = sweep_keys.KeyTriple("default", 0, 0, 0, 1)
+    monkeypatch.setattr(sweep_keys, "DEV_KEYS", (default,))
+    result = _result({"SEIHAI (extended, chosen iron)": [300.0, 200.0], "SEIHAI": [75.0, 70.0]}, 1)
+    choice = {"mean_scores": [338.31, 342.15], "chosen": 1, "candidates": [["a"], ["b"]]}
+    result["per_seed"]["1"]["SEIHAI (extended, chosen iron)"]["choice"] = choice
+    (tmp_path / "default").mkdir()
+    (tmp_path / "default" / "results_seed1.json").write_text(json.dumps(result))
+    argv = ["--out", str(tmp_path), "--table-only", "--seeds", "1", "--json", "t.json"]
+    monkeypatch.chdir(tmp_path)
+    table = sweep_keys.main(
+        sweep_keys.parse_args(argv + ["--methods", "SEIHAI (extended, chosen iron)", "SEIHAI"])
+    )
+    assert table["SEIHAI (extended, chosen iron)"]["runs"][0]["choice"] == choice
+    assert table["SEIHAI"]["runs"][0]["choice"] is None
+    printed = capsys.readouterr().out
+    assert "(kept candidate 1: 342.15 against 338.31 on training worlds)" in printed
+    assert printed.count("kept candidate") == 1
+    (chosen,) = [
+        e for e in json.loads(Path("t.json").read_text())["episodes"] if e["method"] != "SEIHAI"
+    ]
+    assert chosen["choice"] == choice
