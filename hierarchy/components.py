@@ -236,7 +236,8 @@ class HierarchySpec:
     that stalls in one of these phases goes back to the phase before it for a visit (Hierarchy).
     ``counted``: an env the scheduler keeps in the phase before one of these is handed to it once
     its episode has counted the phase's threshold of events (the iron threshold's iron ores for
-    CraftIronPickaxe, Hierarchy's ``counted``, hierarchy.events).
+    CraftIronPickaxe, Hierarchy's ``counted``, hierarchy.events). ``held``: counted phases an env
+    enters at its count and not before (Hierarchy's ``held``).
     ``alternatives``: (phase, component) pairs, each a candidate hierarchy with that phase's agent
     replaced; the pipeline plays this hierarchy and every candidate on training worlds and keeps the
     one whose episodes score highest (``--choice-episodes``, pipeline.ensure_choice).
@@ -253,6 +254,7 @@ class HierarchySpec:
     capped: tuple[int, ...] = ()
     stall_returns: tuple[int, ...] = ()
     counted: tuple[int, ...] = ()
+    held: tuple[int, ...] = ()
     alternatives: tuple[tuple[int, Component], ...] = ()
     shielded: bool = False
     seven_rows: bool = False
@@ -264,7 +266,8 @@ class HierarchySpec:
         fields = [
             f"{f.name}={getattr(self, f.name)!r}"
             for f in dataclasses.fields(self)
-            if f.name not in ("stall_returns", "counted", "alternatives") or getattr(self, f.name)
+            if f.name not in ("stall_returns", "counted", "held", "alternatives")
+            or getattr(self, f.name)
         ]
         return f"HierarchySpec({', '.join(fields)})"
 
@@ -355,6 +358,18 @@ HIERARCHIES = {
         alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
         films="hierarchy_extended_stone_returns",
     ),
+    # SEIHAI (extended, chosen iron, ore count, stone returns) whose envs enter CraftIronPickaxe at
+    # the ore count and not before: the scheduler can hand an env on with one or two iron ores of
+    # the iron threshold's, and the crafting agent then stalls for the rest of the episode.
+    "SEIHAI (extended, chosen iron, ore count held, stone returns)": dataclasses.replace(
+        EXTENDED,
+        capped=(seihai.CRAFT_WOODEN, seihai.CRAFT_STONE),
+        stall_returns=(seihai.CRAFT_STONE,),
+        counted=(seihai.CRAFT_IRON,),
+        held=(seihai.CRAFT_IRON,),
+        alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
+        films="hierarchy_extended_ore_held",
+    ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
     "SEIHAI (extended, stall returns)": dataclasses.replace(
@@ -414,6 +429,7 @@ METHODS = (
     "SEIHAI (extended, chosen iron)",
     "SEIHAI (extended, chosen iron, ore count)",
     "SEIHAI (extended, chosen iron, ore count, stone returns)",
+    "SEIHAI (extended, chosen iron, ore count held, stone returns)",
     "SEIHAI (extended, stall returns)",
     "SEIHAI (gated)",
     "SEIHAI",

@@ -354,6 +354,7 @@ def hierarchy_maker(
             returns,
             spec.stall_returns if bounded else (),
             counted,
+            spec.held,
         )
 
     return make

@@ -89,7 +89,10 @@ class Hierarchy:
     the iron search for the rest of its episode. The count begins on the step the sparse rewards
     pay the event (``detector.reward_bit``) for the first time: off the demos a change no demo
     shows (a pickaxe taken in hand from an empty one) can look like the event to the detector, and
-    before that payment no step is one."""
+    before that payment no step is one. ``held``: counted phases an env enters at its count and not
+    before: an env the scheduler hands on to one while its count is under the threshold stays in
+    the phase before it (off the demos' inventories the scheduler can hand an env to
+    CraftIronPickaxe with one or two iron ores, where it stalls for the rest of its episode)."""
 
     def __init__(
         self,
@@ -104,6 +107,7 @@ class Hierarchy:
         returns: ReturnRule | None = None,
         stall_returns: tuple[int, ...] = (),
         counted: tuple[tuple[int, Callable[[np.ndarray, np.ndarray], np.ndarray], int], ...] = (),
+        held: tuple[int, ...] = (),
     ):
         self.scheduler, self.agents, self.gated, self.patience = scheduler, agents, gated, patience
         self.shield, self.returns = shield, returns
@@ -127,7 +131,9 @@ class Hierarchy:
             raise ValueError(
                 f"counted phases {[c[0] for c in counted]}: each needs a phase before it"
             )
-        self.counted = counted
+        if not set(held) <= {phase for phase, _, _ in counted}:
+            raise ValueError(f"held phases {held}: each must be a counted phase")
+        self.counted, self.held = counted, held
         # (len(counted),) the column of ``memory["paid"]`` of each counted event's reward
         self.counted_columns = np.array(
             [reward_column(detector.reward_bit) for _, detector, _ in counted], np.int64
@@ -187,13 +193,16 @@ class Hierarchy:
     ) -> np.ndarray:
         """``phase`` with the counted hand-overs: each env's events since the sparse rewards first
         paid one are counted, and an env wanted in the phase before a counted phase whose count has
-        reached its threshold goes to the counted phase."""
+        reached its threshold goes to the counted phase; one wanted in a held phase whose count has
+        not stays in the phase before it."""
         events, previous = self.memory["events"], self.memory["vector"][rows]
         paid = self.memory["paid"][rows][:, self.counted_columns] > 0
         for k, (counted_phase, detector, threshold) in enumerate(self.counted):
             events[rows, k] += ~fresh & paid[:, k] & detector(previous, vector)
-            reached = (phase == counted_phase - 1) & (events[rows, k] >= threshold)
-            phase = np.where(reached, counted_phase, phase)
+            reached = events[rows, k] >= threshold
+            phase = np.where((phase == counted_phase - 1) & reached, counted_phase, phase)
+            if counted_phase in self.held:
+                phase = np.where((phase == counted_phase) & ~reached, counted_phase - 1, phase)
         return phase
 
     def end_visits(

@@ -648,3 +648,33 @@ def test_a_counted_phase_begins_where_its_paid_events_reach_the_threshold():
     assert again[0, 0] == iron_search
     with pytest.raises(ValueError, match="counted phases"):
         Hierarchy(scheduler, agents, counted=((0, _OnFirstDimension(), 3),))
+
+
+def test_a_held_phase_is_entered_at_its_count_and_not_before():
+    agents = [_Marker(p) for p in range(len(seihai.PHASES))]
+    iron_search, craft_iron_phase = seihai.RANDOM_SEARCH, seihai.CRAFT_IRON
+    # the scheduler hands both envs to CraftIronPickaxe at once; env 1 is in SearchDiamond
+    scheduler = _Always(craft_iron_phase)
+    scheduler.predict = lambda obs: np.array([craft_iron_phase, seihai.SEARCH_DIAMOND])
+    counted = ((craft_iron_phase, _OnFirstDimension(), 2),)
+    vectors = np.zeros((6, 2, 64), np.float32)
+    vectors[:, :, 0] = np.array([0, 1, 1, 2, 2, 2])[:, None]  # events at t = 1 and 3
+    paying = np.zeros(6)
+    paying[0] = seihai.IRON_ORE  # paid on the step into t = 1: both events count
+    phases = {}
+    for held in ((), (craft_iron_phase,)):
+        hierarchy = Hierarchy(scheduler, agents, counted=counted, held=held)
+        acted = []
+        for t in range(6):
+            obs = {"pov": np.zeros((2, 64, 64, 3), np.uint8), "vector": vectors[t]}
+            acted.append(hierarchy.act(obs, np.full(2, t == 0), np.arange(2))[:, 0].astype(int))
+            hierarchy.observe_reward(np.full(2, paying[t]), np.arange(2))
+        phases[held] = np.array(acted)
+    # counted only: the scheduler's early hand-over stands
+    assert list(phases[()][:, 0]) == [craft_iron_phase] * 6
+    # held: the phase before it until the second event is counted (t = 3), then the phase
+    held = phases[(craft_iron_phase,)]
+    assert list(held[:, 0]) == [iron_search] * 3 + [craft_iron_phase] * 3
+    assert list(held[:, 1]) == [seihai.SEARCH_DIAMOND] * 6  # only the held phase itself
+    with pytest.raises(ValueError, match="held phases"):
+        Hierarchy(scheduler, agents, counted=counted, held=(seihai.SEARCH_DIAMOND,))
