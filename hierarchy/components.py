@@ -312,6 +312,19 @@ EXTENDED = dataclasses.replace(
     shielded=False,
     films="hierarchy_extended",
 )
+# SEIHAI (extended, chosen iron, ore count) whose envs, stalled in CraftStonePickaxe, go back to
+# DigStone for a visit: off the demos' inventories the scheduler can hand an env to it short of the
+# cobblestones for the furnace and the pickaxe both, and its crafting agent, capped as
+# CraftWoodenPickaxe's is, then stops changing the vector instead of looping on planks and crafting
+# tables.
+STONE_RETURNS = dataclasses.replace(
+    EXTENDED,
+    capped=(seihai.CRAFT_WOODEN, seihai.CRAFT_STONE),
+    stall_returns=(seihai.CRAFT_STONE,),
+    counted=(seihai.CRAFT_IRON,),
+    alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
+    films="hierarchy_extended_stone_returns",
+)
 HIERARCHIES = {
     "SEIHAI (paper)": HierarchySpec(
         PAPER_AGENTS + (RANDOM_SEARCH_AT_ONE, RANDOM_SEARCH_AT_ONE),
@@ -345,30 +358,12 @@ HIERARCHIES = {
         alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
         films="hierarchy_extended_ore_count",
     ),
-    # SEIHAI (extended, chosen iron, ore count) whose envs, stalled in CraftStonePickaxe, go back to
-    # DigStone for a visit: off the demos' inventories the scheduler can hand an env to it short of
-    # the cobblestones for the furnace and the pickaxe both, and its crafting agent, capped as
-    # CraftWoodenPickaxe's is, then stops changing the vector instead of looping on planks and
-    # crafting tables.
-    "SEIHAI (extended, chosen iron, ore count, stone returns)": dataclasses.replace(
-        EXTENDED,
-        capped=(seihai.CRAFT_WOODEN, seihai.CRAFT_STONE),
-        stall_returns=(seihai.CRAFT_STONE,),
-        counted=(seihai.CRAFT_IRON,),
-        alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
-        films="hierarchy_extended_stone_returns",
-    ),
+    "SEIHAI (extended, chosen iron, ore count, stone returns)": STONE_RETURNS,
     # SEIHAI (extended, chosen iron, ore count, stone returns) whose envs enter CraftIronPickaxe at
     # the ore count and not before: the scheduler can hand an env on with one or two iron ores of
     # the iron threshold's, and the crafting agent then stalls for the rest of the episode.
     "SEIHAI (extended, chosen iron, ore count held, stone returns)": dataclasses.replace(
-        EXTENDED,
-        capped=(seihai.CRAFT_WOODEN, seihai.CRAFT_STONE),
-        stall_returns=(seihai.CRAFT_STONE,),
-        counted=(seihai.CRAFT_IRON,),
-        held=(seihai.CRAFT_IRON,),
-        alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
-        films="hierarchy_extended_ore_held",
+        STONE_RETURNS, held=(seihai.CRAFT_IRON,), films="hierarchy_extended_ore_held"
     ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
