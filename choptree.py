@@ -1,32 +1,25 @@
 """ChopTree agent (SEIHAI paper, Method: "The ChopTree Agent"): SQIL with a pixel-reconstruction
 auxiliary loss.
 
-Soft Q Imitation Learning over the 60-action codebook of discretize.py: every demo action is mapped
-to its nearest codebook action; demo transitions get reward 1 and the agent's own transitions reward
-0, each batch is half demo, half agent, and the target is the soft (log-sum-exp) value of a target
-network. The Q-network is the paper's: three conv layers and two fully connected layers with a
-dueling head, on the grey pov (frame stack and frame skip are flags). A small transposed-conv head
-on the conv features reconstructs the newest frame at 32x32 (the auxiliary task that helps the
-features find trees under unfamiliar textures).
+Soft Q Imitation Learning over the 60-action codebook of discretize.py: each demo action maps to
+its nearest codebook action; demo transitions get reward 1 and the agent's own reward 0, each batch
+is half demo, half agent, and the target is the soft (log-sum-exp) value of a target network. The
+Q-network is the paper's (three convs, two fully connected layers, a dueling head) on the grey pov;
+a transposed-conv head on the conv features rebuilds the newest frame at 32x32 (the auxiliary task
+that helps the features find trees under unfamiliar textures).
+
+Two stages split ``--total-steps`` env frames by ``--treechop-fraction``: 1. the Treechop env with
+the Treechop demos; 2. ObtainDiamond with its demos cut before their first planks reward (sparse
+reward bit 2), so crafting and digging never enter the buffer. Stage 2 plays the Dense variant only
+to count logs for logging; SQIL itself never sees an env reward. Training episodes are cut at
+``--max-episode-steps``. The policy samples from softmax(Q / alpha), in training and evaluation;
+the evaluation compares it with uniformly random codebook actions in the same worlds.
 
 Flat SQIL, the baseline that plays the whole task without a hierarchy, is this script on
-ObtainDiamond alone with the whole demos (``--treechop-fraction 0 --no-truncate-demos``), over every
-phase's actions, crafting included (``--action-set flat``), with the observation vector (where the
-inventory is) as a second input (``--obs-vector``).
+ObtainDiamond alone with the whole demos, every phase's actions and the observation vector as a
+second input (``--treechop-fraction 0 --no-truncate-demos --action-set flat --obs-vector``).
 
-Two stages, splitting ``--total-steps`` env frames by ``--treechop-fraction`` (default half and
-half):
-1. the Treechop env with the Treechop demos;
-2. ObtainDiamond fine-tuning with the ObtainDiamond demos truncated before their first planks reward
-   (sparse reward bit 2), so crafting and digging never enter the buffer. The agent plays the Dense
-   variant of the same world only so that logs can be counted for logging (a log is the only odd
-   dense reward); SQIL itself never sees an env reward.
-Training episodes are cut at ``--max-episode-steps`` so 100k frames hold many episodes (Treechop's
-own limit is 2000). The acting policy samples from softmax(Q / alpha); the evaluation acts the same
-way and is compared with uniformly random codebook actions in the same worlds.
-
-    python choptree.py --data-dir data
-        # -> artifacts/choptree.pt, runs/<run_name>/choptree.json
+    python choptree.py --data-dir data  # -> artifacts/choptree.pt, runs/<run_name>/choptree.json
 """
 
 from __future__ import annotations
@@ -138,7 +131,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--batch-size",
-        type=cli.positive_int,
+        type=cli.pair_batch,
         default=64,
         help="minibatch size (half demo, half agent)",
     )
@@ -172,11 +165,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     seihai.add_compute_flags(parser, threads=True)
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
-    if args.batch_size < 2:
-        parser.error(
-            f"argument --batch-size: '{args.batch_size}' is not an integer >= 2 (half demo, half "
-            "agent)"
-        )
     args.run_name = args.run_name or seihai.default_run_name("choptree", args.seed)
     return args
 
@@ -224,10 +212,7 @@ class QNetwork(nn.Module):
         )
 
     def forward(
-        self,
-        frames: torch.Tensor,
-        vector: torch.Tensor | None = None,
-        reconstruct: bool = False,
+        self, frames: torch.Tensor, vector: torch.Tensor | None = None, reconstruct: bool = False
     ):
         features = self.encoder(frames.float() / 255.0)
         joined = [features.flatten(1)]
@@ -243,13 +228,8 @@ class QNetwork(nn.Module):
 def make_network(args: argparse.Namespace, n_actions: int) -> QNetwork:
     """The Q-network ``args`` describe (frame stack, widths, the vector input) over ``n_actions``
     actions."""
-    return QNetwork(
-        args.frame_stack,
-        n_actions,
-        args.channels,
-        args.hidden,
-        seihai.OBS_VECTOR_SIZE if args.obs_vector else 0,
-    )
+    vector_size = seihai.OBS_VECTOR_SIZE if args.obs_vector else 0
+    return QNetwork(args.frame_stack, n_actions, args.channels, args.hidden, vector_size)
 
 
 def soft_value(q: torch.Tensor, alpha: float) -> torch.Tensor:
@@ -293,13 +273,8 @@ def gradient_step(
     """One SQIL update (soft TD loss plus the weighted reconstruction loss); returns (td_loss,
     recon_loss, q)."""
     with torch.no_grad():
-        target = sqil_target(
-            target_network(batch.next_obs, batch.next_vector),
-            batch.reward,
-            batch.done,
-            args.gamma,
-            args.alpha,
-        )
+        next_q = target_network(batch.next_obs, batch.next_vector)
+        target = sqil_target(next_q, batch.reward, batch.done, args.gamma, args.alpha)
     q, reconstruction = q_network(batch.obs, batch.vector, reconstruct=True)
     td_loss = F.mse_loss(q.gather(1, batch.action[:, None])[:, 0], target)
     recon_loss = F.mse_loss(reconstruction, reconstruction_target(batch.obs))
@@ -367,9 +342,8 @@ class ChopTreePolicy:
         ).cpu()
         if self.greedy:
             return q.argmax(dim=1).numpy()
-        return torch.multinomial(F.softmax(q / self.alpha, dim=1), 1, generator=self.generator)[
-            :, 0
-        ].numpy()
+        probabilities = F.softmax(q / self.alpha, dim=1)
+        return torch.multinomial(probabilities, 1, generator=self.generator)[:, 0].numpy()
 
     def act(
         self,
@@ -552,8 +526,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                         "q_demo": q[:half].mean().item(),
                         "q_agent": q[half:].mean().item(),
                     }
-                    for key, value in logged.items():
-                        writer.add_scalar(f"losses/{key}", value, last_train)
+                    writer.add_scalars("losses", logged, last_train)
                     sps = int(global_step / (time.time() - start))
                     writer.add_scalar("charts/SPS", sps, last_train)
                     values = ", ".join(f"{key}={value:.4f}" for key, value in logged.items())

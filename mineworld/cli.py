@@ -77,6 +77,11 @@ def nonnegative_int(text: str) -> int:
     return _parsed(text, int, lambda v: v >= 0, "an integer >= 0")
 
 
+def pair_batch(text: str) -> int:
+    """A minibatch size >= 2, drawn half from each of two sources (SQIL's demo and agent data)."""
+    return _parsed(text, int, lambda v: v >= 2, "an integer >= 2 (half demo, half agent)")
+
+
 def seed(text: str) -> int:
     """A seed: an integer in [0, 2**32 - 1], what numpy, torch and the envs all take."""
     return _parsed(

@@ -59,6 +59,11 @@ class MetricsWriter:
         if self.tensorboard is not None:
             self.tensorboard.add_scalar(tag, value, int(global_step))
 
+    def add_scalars(self, prefix: str, values: dict[str, float], global_step: int) -> None:
+        """Each ``values[name]`` as the scalar ``<prefix>/<name>``."""
+        for name, value in values.items():
+            self.add_scalar(f"{prefix}/{name}", value, global_step)
+
     def close(self) -> None:
         if not self.lines.closed:
             self.lines.close()

@@ -1,6 +1,7 @@
-"""The project's shape: every top-level script is installed, every component page lists its
-script's flags, and nothing in the project names a work period or a tracker issue (comments say
-why in the present tense; history lives in docs/findings.md by topic)."""
+"""The project's shape: every top-level script is installed and short enough to read in one
+sitting, every component page lists its script's flags, and nothing in the project names a work
+period or a tracker issue (comments say why in the present tense; history lives in
+docs/findings.md by topic)."""
 
 import argparse
 import importlib
@@ -28,6 +29,17 @@ def test_every_top_level_script_is_an_installed_module():
     installed = set(re.findall(r'"(\w+)"', listing.group(1)))
     scripts = {p.stem for p in ROOT.glob("*.py")}
     assert scripts == installed, f"installed: {sorted(installed)}, scripts: {sorted(scripts)}"
+
+
+# A script a reader can hold: what is not its algorithm lives in the shared packages.
+MOST_LINES = {"run_hierarchy.py": 500}
+SCRIPT_LINES = 610
+
+
+def test_no_top_level_script_outgrows_a_reader():
+    lines = {p.name: len(p.read_text().splitlines()) for p in ROOT.glob("*.py")}
+    long = {n: k for n, k in lines.items() if k > MOST_LINES.get(n, SCRIPT_LINES)}
+    assert not long, f"over {SCRIPT_LINES} lines ({MOST_LINES} for these): {long}"
 
 
 def test_no_work_period_or_issue_number_is_named_in_the_project():
