@@ -29,12 +29,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.stats
 
 import seihai
 from hierarchy.components import METHODS
 from hierarchy.milestones import AGENT_GOALS, goal_rate
-from hierarchy.stats import bootstrap_ci, interquartile_mean
+from hierarchy.stats import headline, mean_ci, runs_ci
 from mineworld import cli
 from mineworld.demos import write_dataset
 
@@ -371,45 +370,12 @@ def merged_runs(args: argparse.Namespace, keys: list[KeyTriple]) -> list[dict[st
     return sorted(runs, key=lambda r: (order[r["key"]], r["seed"]))
 
 
-def mean_ci(scores: np.ndarray, samples: int = 2000, seed: int = 0) -> tuple[float, float]:
-    """95% percentile bootstrap interval of the mean over one run's episodes."""
-    if np.ptp(scores) == 0:  # every episode alike: nothing to resample
-        return float(scores[0]), float(scores[0])
-    interval = scipy.stats.bootstrap(
-        (scores,), np.mean, n_resamples=samples, method="percentile", rng=seed
-    ).confidence_interval
-    return float(interval.low), float(interval.high)
-
-
-def headline(runs: list[dict[str, Any]], samples: int = 2000, seed: int = 0) -> dict[str, Any]:
-    """The report's figure over one method's runs: the mean over every run's episodes with a 95%
-    three-level percentile bootstrap (resample the keys, then each drawn key's training seeds, then
-    each drawn run's episodes, so the interval holds the key-to-key, the seed-to-seed and the
-    world-to-world variation), the IQM over all episodes, the mean rate of each milestone over the
-    runs, the worst key (the mean over its seeds) and the worst training seed (the mean over the
-    keys)."""
-    keys = sorted({r["key"] for r in runs})
-    seeds = sorted({r["seed"] for r in runs})
-    by_key = {k: [r["scores"] for r in runs if r["key"] == k] for k in keys}
-    low, high = bootstrap_ci(
-        [by_key[k] for k in keys], np.mean, samples, np.random.default_rng(seed)
-    )
-    key_means = {k: float(np.mean([x.mean() for x in by_key[k]])) for k in keys}
-    seed_means = {
-        s: float(np.mean([r["scores"].mean() for r in runs if r["seed"] == s])) for s in seeds
-    }
-    worst_key, worst_seed = min(key_means, key=key_means.get), min(seed_means, key=seed_means.get)
-    pooled = np.concatenate([r["scores"] for r in runs])
-    return {
-        "mean": float(pooled.mean()),
-        "ci95": (float(low), float(high)),
-        "iqm": interquartile_mean(pooled),
-        "rates": {g: float(np.mean([r["rates"][g] for r in runs])) for g in runs[0]["rates"]},
-        "key_means": key_means,
-        "seed_means": {str(s): m for s, m in seed_means.items()},
-        "worst_key": {"key": worst_key, "mean": key_means[worst_key]},
-        "worst_seed": {"seed": worst_seed, "mean": seed_means[worst_seed]},
-    }
+def by_key(rows: list[dict[str, Any]], value: Any) -> dict[str, list[float]]:
+    """``value(row)`` of each row, grouped by the row's key (for ``runs_ci``)."""
+    grouped: dict[str, list[float]] = {}
+    for row in rows:
+        grouped.setdefault(row["key"], []).append(value(row))
+    return grouped
 
 
 def robustness(
@@ -418,11 +384,11 @@ def robustness(
     paired_with: str = "SEIHAI",
     default_key: str = "default",
 ) -> dict[str, Any]:
-    """Per method of ``methods`` that has runs: every run's mean [CI], the worst run, how many runs
-    collapsed (a mean under half the method's median run), per milestone on how many runs its rate
-    is at least 80% of the default key's (mean over its seeds), and, paired on the same worlds,
-    every run against ``paired_with`` where both were played (how many are below it: the paired
-    interval under 0)."""
+    """Per method of ``methods`` that has runs: every run's mean [CI], the mean of runs [CI], the
+    worst run, how many runs collapsed (a mean under half the method's median run), per milestone
+    on how many runs its rate is at least 80% of the default key's (mean over its seeds), and,
+    paired on the same worlds, every run against ``paired_with`` where both were played (how many
+    are below it: the paired interval under 0) and the mean difference over those runs [CI]."""
     table: dict[str, Any] = {}
     by = {(r["method"], r["key"], r["seed"]): r for r in runs}
     for method in [m for m in methods if any(r["method"] == m for r in runs)]:
@@ -450,15 +416,28 @@ def robustness(
                 row["paired"] = (float(diff.mean()), mean_ci(diff))
             rows.append(row)
         worst = rows[int(np.argmin(means))]
+        paired = [row for row in rows if "paired" in row]
+        differences = np.array([row["paired"][0] for row in paired])
         table[method] = {
             "headline": headline(mine),
             "runs": rows,
             "mean_of_runs": float(means.mean()),
+            "mean_of_runs_ci95": runs_ci(by_key(rows, lambda row: row["mean"])),
             "worst": {"key": worst["key"], "seed": worst["seed"], "mean": worst["mean"]},
             "collapsed": int(sum(row["collapsed"] for row in rows)),
             "paired_with": paired_with,
             "paired_runs": int(sum("paired" in row for row in rows)),
-            "below_paired": int(sum(row["paired"][1][1] < 0 for row in rows if "paired" in row)),
+            "below_paired": int(sum(row["paired"][1][1] < 0 for row in paired)),
+            # the choice between two methods: their mean difference over the runs both played
+            "paired_over_runs": {
+                "mean": float(differences.mean()),
+                "ci95": runs_ci(by_key(paired, lambda row: row["paired"][0])),
+                "up": int((differences > 0).sum()),
+                "down": int((differences < 0).sum()),
+                "same": int((differences == 0).sum()),
+            }
+            if paired
+            else None,
             "default_rates": default_rates if defaults else None,
             "at_least_80_percent_of_default": {
                 g: int(sum(row["rates"][g] >= 0.8 * default_rates[g] for row in rows))
@@ -513,8 +492,10 @@ def format_robustness(table: dict[str, Any]) -> str:
                 + busiest(row["agent_steps"])
                 + kept(row["choice"])
             )
+        low, high = t["mean_of_runs_ci95"]
         lines.append(
-            f"{len(t['runs'])} runs, mean of runs {t['mean_of_runs']:.2f}; worst "
+            f"{len(t['runs'])} runs, mean of runs {t['mean_of_runs']:.2f} [{low:.2f}, {high:.2f}] "
+            f"(keys, then seeds resampled); worst "
             f"{t['worst']['key']} seed {t['worst']['seed']} ({t['worst']['mean']:.2f}); "
             f"{t['collapsed']} collapsed (mean under half the median run); "
             + (
@@ -524,6 +505,13 @@ def format_robustness(table: dict[str, Any]) -> str:
                 else f"{t['paired_with']} not played on these runs"
             )
         )
+        if t["paired_over_runs"]:
+            p = t["paired_over_runs"]
+            lines.append(
+                f"paired with {t['paired_with']} over the {t['paired_runs']} runs both played: "
+                f"{p['mean']:+.2f} [{p['ci95'][0]:+.2f}, {p['ci95'][1]:+.2f}] (keys, then seeds "
+                f"resampled); {p['up']} runs up, {p['down']} down, {p['same']} the same"
+            )
         h = t["headline"]
         lines.append(
             f"over all runs: mean {h['mean']:.2f} [{h['ci95'][0]:.2f}, {h['ci95'][1]:.2f}] (keys, "

@@ -1,5 +1,7 @@
-"""The score distribution over training seeds: per method the mean over seeds and the interquartile
-mean over all episodes (rliable's IQM), each with a two-level 95% bootstrap interval."""
+"""The score distribution: over training seeds, per method the mean over seeds and the interquartile
+mean over all episodes (rliable's IQM), each with a two-level 95% bootstrap interval; over keys, a
+run's interval, the report's headline and the intervals over runs that the robustness table
+chooses on."""
 
 from __future__ import annotations
 
@@ -44,6 +46,58 @@ def bootstrap_ci(
         values = np.array([statistic(r) for r in resamples])
     low, high = np.percentile(values, [2.5, 97.5])
     return float(low), float(high)
+
+
+def mean_ci(scores: np.ndarray, samples: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """95% percentile bootstrap interval of the mean over one run's episodes."""
+    if np.ptp(scores) == 0:  # every episode alike: nothing to resample
+        return float(scores[0]), float(scores[0])
+    interval = scipy.stats.bootstrap(
+        (scores,), np.mean, n_resamples=samples, method="percentile", rng=seed
+    ).confidence_interval
+    return float(interval.low), float(interval.high)
+
+
+def headline(runs: list[dict[str, Any]], samples: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """The report's figure over one method's runs: the mean over every run's episodes with a 95%
+    three-level percentile bootstrap (resample the keys, then each drawn key's training seeds, then
+    each drawn run's episodes, so the interval holds the key-to-key, the seed-to-seed and the
+    world-to-world variation), the IQM over all episodes, the mean rate of each milestone over the
+    runs, the worst key (the mean over its seeds) and the worst training seed (the mean over the
+    keys)."""
+    keys = sorted({r["key"] for r in runs})
+    seeds = sorted({r["seed"] for r in runs})
+    by_key = {k: [r["scores"] for r in runs if r["key"] == k] for k in keys}
+    low, high = bootstrap_ci(
+        [by_key[k] for k in keys], np.mean, samples, np.random.default_rng(seed)
+    )
+    key_means = {k: float(np.mean([x.mean() for x in by_key[k]])) for k in keys}
+    seed_means = {
+        s: float(np.mean([r["scores"].mean() for r in runs if r["seed"] == s])) for s in seeds
+    }
+    worst_key, worst_seed = min(key_means, key=key_means.get), min(seed_means, key=seed_means.get)
+    pooled = np.concatenate([r["scores"] for r in runs])
+    return {
+        "mean": float(pooled.mean()),
+        "ci95": (float(low), float(high)),
+        "iqm": interquartile_mean(pooled),
+        "rates": {g: float(np.mean([r["rates"][g] for r in runs])) for g in runs[0]["rates"]},
+        "key_means": key_means,
+        "seed_means": {str(s): m for s, m in seed_means.items()},
+        "worst_key": {"key": worst_key, "mean": key_means[worst_key]},
+        "worst_seed": {"seed": worst_seed, "mean": seed_means[worst_seed]},
+    }
+
+
+def runs_ci(
+    values: dict[str, list[float]], samples: int = 2000, seed: int = 0
+) -> tuple[float, float]:
+    """95% interval of the mean over runs of one value per run (a run's mean, or its mean
+    difference from another method on the same worlds), ``values`` holding each key's runs: a
+    two-level percentile bootstrap that resamples the keys, then each drawn key's training seeds,
+    so a key with two seeds does not count as two independent keys."""
+    groups = [[np.array([v]) for v in runs] for runs in values.values()]
+    return bootstrap_ci(groups, np.mean, samples, np.random.default_rng(seed))
 
 
 def summarize(per_seed: dict[int, dict[str, Any]], samples: int, seed: int = 0) -> dict[str, Any]:

@@ -189,3 +189,48 @@ def test_the_table_says_which_candidate_each_run_kept(tmp_path, monkeypatch, cap
         e for e in json.loads(Path("t.json").read_text())["episodes"] if e["method"] != "SEIHAI"
     ]
     assert chosen["choice"] == choice
+
+
+def test_the_table_pairs_two_methods_over_the_runs_both_played(tmp_path, monkeypatch, capsys):
+    """The choice between two methods is their mean difference over the runs both played, with an
+    interval that resamples the keys, then each key's seeds; a run only one of them played is not
+    paired."""
+    keys = sweep_keys.draw_keys(3, 3, "t")
+    default = sweep_keys.KeyTriple("default", 0, 0, 0, 1)
+    monkeypatch.setattr(sweep_keys, "DEV_KEYS", (default, *keys))
+    up = {"default": 10.0, "t-1": 20.0, "t-2": -5.0, "t-3": 0.0}
+    for key, lead in up.items():
+        (tmp_path / key).mkdir()
+        for seed in (1, 2):
+            runs = {"SEIHAI": [100.0, 50.0]}
+            if key != "t-3" or seed == 1:
+                runs["SEIHAI (extended)"] = [100.0 + lead, 50.0 + lead]
+            result = json.dumps(_result(runs, seed))
+            (tmp_path / key / f"results_seed{seed}.json").write_text(result)
+    argv = ["--out", str(tmp_path), "--table-only", "--seeds", "1", "2"]
+    table = sweep_keys.main(
+        sweep_keys.parse_args(argv + ["--methods", "SEIHAI (extended)", "SEIHAI"])
+    )
+    extended = table["SEIHAI (extended)"]
+    paired = extended["paired_over_runs"]
+    assert extended["paired_runs"] == 7
+    assert paired["mean"] == pytest.approx((2 * 10.0 + 2 * 20.0 - 2 * 5.0) / 7)
+    assert (paired["up"], paired["down"], paired["same"]) == (4, 2, 1)
+    low, high = paired["ci95"]
+    assert -5.0 <= low < paired["mean"] < high <= 20.0
+    low, high = extended["mean_of_runs_ci95"]
+    assert low < extended["mean_of_runs"] < high
+    assert table["SEIHAI"]["paired_over_runs"] is None  # not paired with itself
+    printed = capsys.readouterr().out
+    assert "paired with SEIHAI over the 7 runs both played: +7.14 [" in printed
+    assert "4 runs up, 2 down, 1 the same" in printed
+    # where every run leads by the same amount the interval is that amount
+    for key in up:
+        for seed in (1, 2):
+            path = tmp_path / key / f"results_seed{seed}.json"
+            runs = {"SEIHAI": [100.0, 50.0], "SEIHAI (extended)": [103.0, 53.0]}
+            path.write_text(json.dumps(_result(runs, seed)))
+    table = sweep_keys.main(
+        sweep_keys.parse_args(argv + ["--methods", "SEIHAI (extended)", "SEIHAI"])
+    )
+    assert table["SEIHAI (extended)"]["paired_over_runs"]["ci95"] == pytest.approx((3.0, 3.0))
