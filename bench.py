@@ -2,8 +2,8 @@
 same computation, measured in the same run on the same machine.
 
 ``python bench.py`` runs the default pipeline from nothing (``run_hierarchy.main`` with
-``--compare`` into a fresh temp dir: dataset, codebooks, the five agents, the scheduler, the flat
-baselines, then the evaluations of SEIHAI and of each baseline) and then measures, for each stage,
+``--compare`` into a fresh temp dir: the dataset, the codebooks and every method's agents,
+schedulers and baselines, then the evaluation of every method) and then measures, for each stage,
 what it cannot beat on this machine:
 
 * a pixel agent's training (choptree.py and flat SQIL, digstone.py, flat_bc.py and its GRU):
@@ -28,7 +28,7 @@ the ratio (even past 100%); compare ratios from idle runs.
 
     python bench.py                     # the default pipeline from nothing, then the table
     python bench.py --quick             # run_hierarchy's --quick sizes: every row, at tiny sizes
-    python bench.py --methods "SEIHAI (extended)"   # only that hierarchy's pipeline
+    python bench.py --methods "SEIHAI (extended, chosen iron)"   # only that hierarchy's pipeline
     python bench.py --json bench.json   # also write the rows, the machine and the raw limits
 """
 
@@ -115,8 +115,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         nargs="+",
         choices=METHODS,
         default=None,
-        help='benchmark the pipeline of only these methods, e.g. "SEIHAI (extended)" (default: '
-        "run_hierarchy's --compare, every method)",
+        help="benchmark the pipeline of only these methods, e.g. 'SEIHAI (extended, chosen iron)' "
+        "(default: run_hierarchy's --compare, every method)",
     )
     parser.add_argument(
         "--episodes",

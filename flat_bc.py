@@ -68,8 +68,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default="flat",
         help="flat: every phase's actions, crafting included; iron: those and the smelting and "
         "iron-crafting actions of the --craft-iron checkpoint, so that it can make an iron "
-        "pickaxe; codebook: the 60 move/mine actions only (the old handicapped baseline, which "
-        "cannot craft a pickaxe)",
+        "pickaxe; codebook: the 60 move/mine actions only (a handicapped baseline, which cannot "
+        "craft a pickaxe)",
     )
     parser.add_argument(
         "--craft-iron",
@@ -82,7 +82,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--obs-vector",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="also feed the observation vector (--no-obs-vector: pov only, the old baseline)",
+        help="also feed the observation vector (--no-obs-vector: the pov only)",
     )
     parser.add_argument(
         "--memory",

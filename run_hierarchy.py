@@ -13,15 +13,15 @@ every env at every step, and prints Table 3 for this run.
 on the same data. ``--seeds`` trains and evaluates every method once per training seed (jobs run
 here, in ``--workers`` processes or as Ray tasks) and prints per method the mean score over seeds
 and the interquartile mean over all episodes, each with a 95% bootstrap interval. Evaluation
-worlds are ``--eval-seed tuning`` (the default: every choice is made there), ``reporting`` or an
-integer.
+worlds are ``--eval-seed tuning`` (the default), ``reporting`` or an integer; choices and headline
+figures come from sweep_keys.py's many keys (docs/robustness.md), not from these worlds.
 
     python run_hierarchy.py                       # default pipeline, Table 3 of 200 episodes
-    python run_hierarchy.py --methods "SEIHAI (extended)"     # the hierarchy that reaches iron
+    python run_hierarchy.py --methods "SEIHAI (extended, chosen iron)"  # iron and the diamond
     python run_hierarchy.py --quick
         # tiny sizes into data_quick/ and artifacts_quick/, minutes
     python run_hierarchy.py --compare
-        # random, the flat baselines and every hierarchy
+        # random, the flat baselines and every hierarchy of hierarchy/components.py
     python run_hierarchy.py --compare --seeds 1 2 3 --eval-seed reporting   # a multi-seed table
 """
 
@@ -65,8 +65,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--compare",
         action="store_true",
-        help="also evaluate random actions and the flat baselines (flat BC, flat BC with a GRU, "
-        "flat BC with the iron vocabulary, flat SQIL; made if missing) and print one table",
+        help="evaluate every method: random actions, the flat baselines (flat BC, with a GRU, with "
+        "the iron vocabulary, flat SQIL) and every hierarchy, each made if missing, in one table",
     )
     parser.add_argument(
         "--methods",
@@ -171,8 +171,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--eval-seed",
         type=seihai.eval_seed,
         default="tuning",
-        help="evaluation worlds (env i plays world eval-seed + i): tuning (every choice is made "
-        "there), reporting (headline figures only) or an integer",
+        help="evaluation worlds (env i plays world eval-seed + i): tuning (1,000,000), reporting "
+        "(2,000,000) or an integer",
     )
     parser.add_argument(
         "--workers",

@@ -5,8 +5,9 @@ and a new obfuscation, so a method is only as good as it is on a key nobody tune
 retrains methods from nothing on the datasets of many key triples (obfuscation key, texture key,
 dataset seed), plays each on worlds of its own, and prints a robustness table per method.
 
-    python sweep_keys.py --methods "SEIHAI (iron search)" SEIHAI --seeds 1 2 --workers 2
-    python sweep_keys.py --keys report --report-seed S --seeds 1 2 3 --episodes 200  # the headline
+    python sweep_keys.py --methods "SEIHAI (extended, chosen iron)" SEIHAI --seeds 1 2 --workers 2
+    python sweep_keys.py --keys report --report-seed S --methods "SEIHAI (extended, chosen iron)" \
+        --seeds 1 2 3 --episodes 200 --out sweeps/reportS  # the headline, once choices are frozen
 
 ``--keys dev`` (the default) is the development list DEV_KEYS: every choice is made on its table.
 ``--keys report`` draws three fresh triples and their worlds from ``--report-seed`` by the same
@@ -112,8 +113,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--methods",
         nargs="+",
         choices=METHODS,
-        default=["SEIHAI (iron search)", "SEIHAI"],
-        help="the methods retrained and played on every key",
+        default=["SEIHAI (extended, chosen iron)", "SEIHAI"],
+        help="the methods retrained and played on every key (default: the hierarchy the README "
+        "puts forward and the paper's five agents)",
     )
     parser.add_argument(
         "--seeds", type=cli.seed, nargs="+", default=[1, 2], help="training seeds on every key"

@@ -18,8 +18,15 @@ threshold at one after the first iron ore (its scheduler divides the demos there
   CraftStonePickaxe), both crafting agents greedy with retries, the scheduler and both crafting
   agents ensembles of five; with ``--shield`` it plays behind a shield (shield.py) fitted to its
   own episodes on training worlds;
-* ``SEIHAI (extended)``, the one the README puts forward: the iron search without the shield, with
-  bounded returns (``--return-patience``) and capped crafts (``--craft-cap-quantile``).
+* ``SEIHAI (extended)``: the iron search without the shield, with bounded returns
+  (``--return-patience``) and capped crafts (``--craft-cap-quantile``);
+* ``SEIHAI (extended, colour iron)``: its iron search on the RGB pov instead of the grey one;
+  ``SEIHAI (extended, chosen iron)``, the one the README puts forward: grey or colour, whichever
+  scores higher on training worlds;
+* on top of chosen iron: ``ore count`` (CraftIronPickaxe once the iron threshold's ores are
+  counted), ``stone returns`` (CraftStonePickaxe capped, and a stalled env goes back to DigStone for
+  a visit) and ``ore count held`` (CraftIronPickaxe not before that count); ``SEIHAI (extended,
+  stall returns)``: SEIHAI (extended) with stall returns out of CraftIronPickaxe.
 
 The baselines, each one policy for the whole task that acts over every phase's actions and sees the
 pov and the observation vector: uniformly random actions, flat behaviour cloning (feed-forward,
@@ -261,8 +268,8 @@ class HierarchySpec:
     films: str = "hierarchy"
 
     def __repr__(self) -> str:
-        # the fields added since the first results files are left out where empty, so that the
-        # hierarchies without them keep the definitions (and hashes) those files record
+        # these fields are left out where empty, so that the hierarchies without them keep the
+        # definitions (and hashes) that the results files record
         fields = [
             f"{f.name}={getattr(self, f.name)!r}"
             for f in dataclasses.fields(self)
