@@ -428,7 +428,7 @@ def robustness(
             "worst": {"key": worst["key"], "seed": worst["seed"], "mean": worst["mean"]},
             "collapsed": int(sum(row["collapsed"] for row in rows)),
             "paired_with": paired_with,
-            "paired_runs": int(sum("paired" in row for row in rows)),
+            "paired_runs": len(paired),
             "below_paired": int(sum(row["paired"][1][1] < 0 for row in paired)),
             # the choice between two methods: their mean difference over the runs both played
             "paired_over_runs": {
