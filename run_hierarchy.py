@@ -140,6 +140,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "(default: 400, or 8 with --quick; their env frames count in the training budget)",
     )
     parser.add_argument(
+        "--own-episodes",
+        type=cli.positive_int,
+        default=None,
+        help="episodes a self-imitating hierarchy's imitated one plays on training worlds, whose "
+        "paid ones its search agents learn from (default: 200, or 8 with --quick; their env "
+        "frames count in the training budget)",
+    )
+    parser.add_argument(
         "--env-id",
         type=cli.env_id,
         default=seihai.ENV_ID,
@@ -223,6 +231,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.episodes = args.episodes if args.episodes is not None else (8 if args.quick else 200)
     args.shield_episodes = args.shield_episodes or (8 if args.quick else 400)
     args.choice_episodes = args.choice_episodes or (8 if args.quick else 100)
+    args.own_episodes = args.own_episodes or (8 if args.quick else 200)
     args.max_steps = (
         args.max_steps
         if args.max_steps is not None

@@ -103,6 +103,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "where the demonstrator walks to the goal and mines it; 0: every step of the phase",
     )
     parser.add_argument(
+        "--self-data-dir",
+        type=str,
+        default=None,
+        help="also learn from the phase's steps in this data root of the hierarchy's own paid "
+        "episodes (hierarchy.play.record_paid_episodes: self-imitation), with the same "
+        "--before-goal, always in the training set; default: the demos alone",
+    )
+    parser.add_argument(
         "--margin", type=cli.positive_float, default=0.8, help="LarMI margin T (DigStone's)"
     )
     parser.add_argument(
@@ -245,12 +253,14 @@ def phase_demos(
     phase: int,
     before_goal: int = 0,
     colour: bool = False,
+    required: bool = True,
 ) -> dict[str, np.ndarray]:
     """The ``phase`` steps of every ObtainDiamond demo (seven-phase split), or with
     ``before_goal`` only those at most that many steps before one of the phase's goal rewards in
     the dense demos: ``frames`` (N, C, 64, 64) uint8 povs (``frames_of``), ``action`` (N,)
     codebook indices and ``trajectory`` (N,) demo indices. The povs of the demos that reach the
-    phase are read once each, and only the kept steps' are held."""
+    phase are read once each, and only the kept steps' are held. No demo reaching the phase is an
+    error where ``required``, else no rows."""
     thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
     data = seihai.phased_transitions(demos, *thresholds)
     keep = data.phase == phase
@@ -275,11 +285,15 @@ def phase_demos(
             seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions)
         )
         trajectory.append(np.full(rows.size, i))
-    if not frames:
+    if not frames and required:
         raise ValueError(
             f"no demo under {demos.pipe.data_dir} reaches the {seihai.PHASES[phase]} phase; make a "
             "larger dataset"
         )
+    if not frames:
+        channels = 3 if colour else 1
+        frames = [np.zeros((0, channels, 64, 64), np.uint8)]
+        actions, trajectory = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
     return {
         "frames": np.concatenate(frames),
         "action": np.concatenate(actions),
@@ -437,12 +451,28 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     is_val = seihai.split_trajectories(
         phase_data["n_trajectories"], args.validation_fraction, args.seed
     )[phase_data["trajectory"]]
+    own = {}
+    if args.self_data_dir:
+        own_demos = seihai.load_demos(args.self_data_dir, required=False)
+        if own_demos.env_kwargs != demos.env_kwargs:
+            raise ValueError(
+                f"--self-data-dir {args.self_data_dir}: its episodes were played with "
+                f"{own_demos.env_kwargs}, the demos with {demos.env_kwargs}"
+            )
+        own = phase_demos(own_demos, codebooks, phase, args.before_goal, args.colour, False)
+        print(f"{len(own['action'])} {args.phase} steps of the hierarchy's own episodes")
+        # the own steps join the training set; the validation set stays the held-out demos'
+        phase_data = {
+            key: np.concatenate([phase_data[key], own[key]])
+            for key in ("frames", "action", "trajectory")
+        }
+        is_val = np.concatenate([is_val, np.zeros(len(own["action"]), dtype=bool)])
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     allowed = seihai.action_support(
         phase_data["action"][train_idx], len(codebooks.discrete_actions), args.min_action_share
     )
     print(
-        f"{len(phase_data['action'])} {args.phase} demo steps ({len(train_idx)} train / "
+        f"{len(phase_data['action'])} {args.phase} steps ({len(train_idx)} train / "
         f"{len(val_idx)} validation), acting among {allowed.sum()} of "
         f"{len(codebooks.discrete_actions)} actions, iron threshold {thresholds[2]}"
     )
@@ -515,6 +545,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         env_kwargs=env_kwargs,
         env_frames=0,
         iron_threshold=thresholds[2],
+        **({"self_data_fingerprint": own_demos.fingerprint} if own else {}),
     )
     seihai.save_artifact(
         args.out,

@@ -25,8 +25,9 @@ threshold at one after the first iron ore (its scheduler divides the demos there
   scores higher on training worlds;
 * on top of chosen iron: ``ore count`` (CraftIronPickaxe once the iron threshold's ores are
   counted), ``stone returns`` (CraftStonePickaxe capped, and a stalled env goes back to DigStone for
-  a visit) and ``ore count held`` (CraftIronPickaxe not before that count); ``SEIHAI (extended,
-  stall returns)``: SEIHAI (extended) with stall returns out of CraftIronPickaxe.
+  a visit) and ``ore count held`` (CraftIronPickaxe not before that count); on top of that,
+  ``self-imitation`` (its search agents trained again on its own paid episodes); ``SEIHAI
+  (extended, stall returns)``: SEIHAI (extended) with stall returns out of CraftIronPickaxe.
 
 The baselines, each one policy for the whole task that acts over every phase's actions and sees the
 pov and the observation vector: uniformly random actions, flat behaviour cloning (feed-forward,
@@ -248,6 +249,10 @@ class HierarchySpec:
     ``alternatives``: (phase, component) pairs, each a candidate hierarchy with that phase's agent
     replaced; the pipeline plays this hierarchy and every candidate on training worlds and keeps the
     one whose episodes score highest (``--choice-episodes``, pipeline.ensure_choice).
+    ``imitates``: a method whose own paid episodes on training worlds (``--own-episodes``,
+    pipeline.ensure_own_episodes) this hierarchy learns from, self-imitation: it plays that
+    method's hierarchy (its choice made) with the agents of the phases in ``retrained`` trained
+    again on the demos and those episodes.
     ``shielded``: it plays behind a shield fitted to its own episodes (``--shield``).
     ``seven_rows``: its Table 3 has a row for each of seven agents (else the paper's five rows).
     ``films``: its videos' folder."""
@@ -263,6 +268,8 @@ class HierarchySpec:
     counted: tuple[int, ...] = ()
     held: tuple[int, ...] = ()
     alternatives: tuple[tuple[int, Component], ...] = ()
+    imitates: str = ""
+    retrained: tuple[int, ...] = ()
     shielded: bool = False
     seven_rows: bool = False
     films: str = "hierarchy"
@@ -273,7 +280,8 @@ class HierarchySpec:
         fields = [
             f"{f.name}={getattr(self, f.name)!r}"
             for f in dataclasses.fields(self)
-            if f.name not in ("stall_returns", "counted", "held", "alternatives")
+            if f.name
+            not in ("stall_returns", "counted", "held", "alternatives", "imitates", "retrained")
             or getattr(self, f.name)
         ]
         return f"HierarchySpec({', '.join(fields)})"
@@ -332,6 +340,13 @@ STONE_RETURNS = dataclasses.replace(
     alternatives=((seihai.RANDOM_SEARCH, SEARCH_IRON_COLOUR),),
     films="hierarchy_extended_stone_returns",
 )
+# SEIHAI (extended, chosen iron, ore count, stone returns) whose envs enter CraftIronPickaxe at the
+# ore count and not before: the scheduler can hand an env on with one or two iron ores of the iron
+# threshold's, and the crafting agent then stalls for the rest of the episode.
+HELD = "SEIHAI (extended, chosen iron, ore count held, stone returns)"
+ORE_COUNT_HELD = dataclasses.replace(
+    STONE_RETURNS, held=(seihai.CRAFT_IRON,), films="hierarchy_extended_ore_held"
+)
 HIERARCHIES = {
     "SEIHAI (paper)": HierarchySpec(
         PAPER_AGENTS + (RANDOM_SEARCH_AT_ONE, RANDOM_SEARCH_AT_ONE),
@@ -366,11 +381,17 @@ HIERARCHIES = {
         films="hierarchy_extended_ore_count",
     ),
     "SEIHAI (extended, chosen iron, ore count, stone returns)": STONE_RETURNS,
-    # SEIHAI (extended, chosen iron, ore count, stone returns) whose envs enter CraftIronPickaxe at
-    # the ore count and not before: the scheduler can hand an env on with one or two iron ores of
-    # the iron threshold's, and the crafting agent then stalls for the rest of the episode.
-    "SEIHAI (extended, chosen iron, ore count held, stone returns)": dataclasses.replace(
-        STONE_RETURNS, held=(seihai.CRAFT_IRON,), films="hierarchy_extended_ore_held"
+    HELD: ORE_COUNT_HELD,
+    # The held count with its four search agents trained again on the demos plus the paid episodes
+    # it plays on training worlds (self-imitation, as JueWu-MC, SEIHAI's successor, does): its own
+    # steps before each goal come from the states the hierarchy reaches, which the demonstrators'
+    # routes do not cover.
+    f"{HELD[:-1]}, self-imitation)": dataclasses.replace(
+        ORE_COUNT_HELD,
+        alternatives=(),
+        imitates=HELD,
+        retrained=(seihai.CHOP_TREE, seihai.DIG_STONE, seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
+        films="hierarchy_self_imitation",
     ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
@@ -432,6 +453,7 @@ METHODS = (
     "SEIHAI (extended, chosen iron, ore count)",
     "SEIHAI (extended, chosen iron, ore count, stone returns)",
     "SEIHAI (extended, chosen iron, ore count held, stone returns)",
+    "SEIHAI (extended, chosen iron, ore count held, stone returns, self-imitation)",
     "SEIHAI (extended, stall returns)",
     "SEIHAI (gated)",
     "SEIHAI",

@@ -10,6 +10,7 @@ always runs with (``Component.flags``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -38,7 +39,7 @@ from hierarchy.components import (
     HierarchySpec,
 )
 from hierarchy.events import EventDetector, learn_event_detector
-from hierarchy.play import evaluate, record_endings
+from hierarchy.play import evaluate, record_endings, record_paid_episodes
 from hierarchy.policy import Hierarchy, ReturnRule
 from mineworld.demos import write_dataset
 
@@ -64,6 +65,7 @@ EVALUATED = (
 )
 QUICK_DATASET = {"treechop": 6, "obtain_diamond": 8}
 CHOICE = "choice"  # the metadata key of a hierarchy's choice among its candidates (ensure_choice)
+OWN = "own_episodes"  # the metadata key of a self-imitating hierarchy's own episodes
 
 
 @dataclass
@@ -272,6 +274,8 @@ def method_components(pipeline: Pipeline, method: str) -> list[tuple[Component, 
     """(component, extra flags) for each artifact a method plays: a hierarchy's agents and
     scheduler, a baseline's network (flat SQIL on the env frames of this pipeline's ChopTree), none
     for random actions."""
+    if method in HIERARCHIES and HIERARCHIES[method].imitates:
+        return method_components(pipeline, HIERARCHIES[method].imitates)
     if method in HIERARCHIES:
         spec = HIERARCHIES[method]
         alternatives = [c for _, c in spec.alternatives]
@@ -298,8 +302,10 @@ def method_definition(method: str, args: argparse.Namespace) -> dict[str, str]:
         "craft_cap_quantile": args.craft_cap_quantile,
         "shield": args.shield,
     }
-    if getattr(spec, "alternatives", ()):
+    if getattr(spec, "alternatives", ()) or getattr(spec, "imitates", ""):
         rules["choice_episodes"] = args.choice_episodes
+    if getattr(spec, "imitates", ""):
+        rules["own_episodes"] = args.own_episodes
     definition = f"{spec!r} {rules!r}"
     return {"definition": definition, "hash": seihai.hash_strings([definition])[:12]}
 
@@ -483,9 +489,85 @@ def ensure_choice(
 
 
 def method_spec(method: str, metas: dict[str, dict[str, Any]]) -> HierarchySpec:
-    """The hierarchy ``method`` plays: its spec, or the candidate its choice kept."""
+    """The hierarchy ``method`` plays: its spec, the candidate its choice kept, or for a
+    self-imitating method the hierarchy it imitates with the retrained agents."""
     spec = HIERARCHIES[method]
+    if spec.imitates:
+        played = method_spec(spec.imitates, metas).agents
+        agents = tuple(
+            retrained(c, spec.imitates) if i in spec.retrained else c for i, c in enumerate(played)
+        )
+        return dataclasses.replace(spec, agents=agents)
     return spec.candidates()[metas[CHOICE]["chosen"]] if spec.alternatives else spec
+
+
+def own_episodes_dir(imitated: str) -> str:
+    """The data root, in the artifacts, of ``imitated``'s own paid episodes."""
+    return f"own_episodes_{seihai.hash_strings([imitated])[:8]}"
+
+
+def retrained(component: Component, imitated: str) -> Component:
+    """``component`` trained again on the demos plus ``imitated``'s own paid episodes."""
+    stem = Path(component.artifact).stem
+    return dataclasses.replace(
+        component,
+        artifact=f"{stem}_own_{seihai.hash_strings([imitated])[:8]}.pt",
+        inputs=(*component.inputs, ("--self-data-dir", own_episodes_dir(imitated))),
+    )
+
+
+def ensure_own_episodes(
+    pipeline: Pipeline,
+    args: argparse.Namespace,
+    imitated: str,
+    codebooks: seihai.Codebooks,
+    metas: dict[str, dict[str, Any]],
+) -> dict[str, Any]:
+    """The metadata of ``imitated``'s own paid episodes, recording them first where they are
+    missing or were played by other agents, codebooks or episodes' number or length: its hierarchy
+    (choice made) plays ``--own-episodes`` episodes on this seed's training worlds, and every
+    episode paid a reward is written up to its last paid step (record_paid_episodes)."""
+    spec = method_spec(imitated, metas)
+    root = pipeline.artifacts / own_episodes_dir(imitated)
+    path = root.with_suffix(".json")
+    wanted = {
+        **training_play_provenance(
+            pipeline, args, imitated, codebooks, metas, (*spec.agents, spec.scheduler)
+        ),
+        "episodes": args.own_episodes,
+    }
+    try:
+        recorded = json.loads(path.read_text())
+        seihai.check_provenance(recorded, wanted, path)
+        if recorded["fingerprint"] == seihai.demos_fingerprint(str(root)):
+            return recorded
+        print(f"{root} is not the data {path} records, recording it again")
+    except (FileNotFoundError, json.JSONDecodeError, seihai.ArtifactMismatchError) as why:
+        print(f"own episodes missing or unusable, recording them: {why}")
+    except mineworld.data.DatasetError as why:
+        print(f"own episodes unreadable, recording them again: {why}")
+    make = hierarchy_maker(pipeline, args, spec, codebooks, metas[spec.scheduler.name])
+    seihai.seed_everything(pipeline.seed)
+    summary = pipeline.stage(
+        f"record {imitated} (seed {pipeline.seed}) on training worlds for self-imitation",
+        lambda: record_paid_episodes(
+            make(),
+            args.env_id,
+            codebooks.meta["env_kwargs"],
+            args.own_episodes,
+            args.max_steps,
+            wanted["worlds"],
+            root,
+            {"method": imitated, "seed": pipeline.seed},
+        ),
+    )
+    own = {
+        **wanted,
+        **summary,
+        "fingerprint": seihai.demos_fingerprint(str(root)),
+    }
+    seihai.write_json(path, own)
+    return own
 
 
 def ensure_method(
@@ -493,6 +575,15 @@ def ensure_method(
 ) -> dict[str, dict[str, Any]]:
     """The metadata of every artifact ``method`` plays (its shield's too, in a shielded run), by
     component name, making the missing ones first."""
+    spec = HIERARCHIES.get(method)
+    if spec is not None and spec.imitates:
+        metas = ensure_method(pipeline, args, spec.imitates, codebooks)
+        metas[OWN] = ensure_own_episodes(pipeline, args, spec.imitates, codebooks, metas)
+        for phase in spec.retrained:
+            agent = method_spec(method, metas).agents[phase]
+            expect = {"self_data_fingerprint": metas[OWN]["fingerprint"]}
+            metas[agent.name] = pipeline.ensure(agent, codebooks, expect=expect)
+        return metas
     metas = {
         c.name: pipeline.ensure(c, codebooks, *flags)
         for c, flags in method_components(pipeline, method)

@@ -1,12 +1,16 @@
 """Playing a policy on ObtainDiamond: every env's first episode on seeded worlds, Table 3 of them
-(``evaluate``), and the rollouts shield.py learns from (``record_endings``)."""
+(``evaluate``), the rollouts shield.py learns from (``record_endings``), and the hierarchy's own
+paid episodes in the demos' layout, for self-imitation (``record_paid_episodes``)."""
 
 from __future__ import annotations
 
 import time
+import zlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import gymnasium
 import numpy as np
 
 import mineworld
@@ -20,6 +24,10 @@ from hierarchy.milestones import (
     reward_counts,
     table3,
 )
+from mineworld.data import FILE_PREFIX
+from mineworld.demonstrator import Episode
+from mineworld.demos import write_episodes
+from mineworld.minerl_compat import is_minerl_id
 
 PROGRESS_EVERY = 500  # evaluation steps between progress lines
 
@@ -156,3 +164,182 @@ def record_endings(
     return shield.save_rollouts(
         path, rows, {**meta, "episodes": episodes, "env_frames": int(played.sum())}
     )
+
+
+CHUNK_STEPS = 64  # steps of an env's streams held raw before they are compressed
+DENSE_REWARD = "dense_reward"  # RolloutStep.step_info key of the dense twins' rewards
+
+
+class _WithDenseRewards(gymnasium.vector.VectorWrapper):
+    """Sparse ObtainDiamond envs stepped beside dense twins on the same worlds with the same
+    actions: the policy plays the sparse envs as an evaluation does, and each step's info also holds
+    what the dense twins paid (``DENSE_REWARD``), which the phases of a recorded episode are read
+    from as they are from the dense demos. mineworld's worlds are deterministic, so the twins stay
+    in step; their observation vectors are checked to be the same at every step."""
+
+    def __init__(self, envs: gymnasium.vector.VectorEnv, twins: gymnasium.vector.VectorEnv):
+        super().__init__(envs)
+        self.twins = twins
+
+    def reset(self, *, seed: Any = None, options: Any = None) -> tuple[dict, dict]:
+        self.twins.reset(seed=seed, options=options)
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, actions: Any) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray, dict]:
+        obs, reward, terminated, truncated, info = self.env.step(actions)
+        twin_obs, dense, *_ = self.twins.step(actions)
+        if not np.array_equal(twin_obs["vector"], obs["vector"]):
+            raise RuntimeError("the dense twin envs left the sparse envs' worlds")
+        return obs, reward, terminated, truncated, {**info, DENSE_REWARD: dense}
+
+    def close(self, **kwargs: Any) -> None:
+        self.twins.close()
+        super().close(**kwargs)
+
+
+class _EpisodeStreams:
+    """Every env's streams so far (name -> per-step shape and dtype), CHUNK_STEPS steps at a time
+    compressed as they fill: an episode of 6,000 steps holds its povs in a few MB, not 74."""
+
+    def __init__(self, n_envs: int, streams: dict[str, tuple[tuple[int, ...], Any]]):
+        self.raw = {
+            name: np.zeros((n_envs, CHUNK_STEPS, *shape), dtype)
+            for name, (shape, dtype) in streams.items()
+        }
+        self.filled = np.zeros(n_envs, dtype=np.int64)
+        self.chunks: list[list[dict[str, bytes]]] = [[] for _ in range(n_envs)]
+
+    def append(self, rows: np.ndarray, values: dict[str, np.ndarray]) -> None:
+        """Append one step of ``values`` (name -> (rows.size, *shape)) to the envs ``rows``."""
+        slot = self.filled[rows]
+        for name, value in values.items():
+            self.raw[name][rows, slot] = value
+        self.filled[rows] += 1
+        for env in rows[self.filled[rows] == CHUNK_STEPS]:  # 1 in CHUNK_STEPS envs a step
+            self.chunks[env].append(
+                {name: zlib.compress(raw[env].tobytes(), 1) for name, raw in self.raw.items()}
+            )
+            self.filled[env] = 0
+
+    def take(self, env: int) -> dict[str, np.ndarray]:
+        """Env ``env``'s whole streams (name -> (steps, *shape)), released from memory."""
+        taken = {}
+        for name, raw in self.raw.items():
+            parts = [
+                np.frombuffer(zlib.decompress(chunk[name]), raw.dtype).reshape(raw.shape[1:])
+                for chunk in self.chunks[env]
+            ]
+            taken[name] = np.concatenate([*parts, raw[env, : self.filled[env]]])
+        self.chunks[env], self.filled[env] = [], 0
+        return taken
+
+
+def dense_env_id(env_id: str) -> str:
+    """The dense-reward twin of a mineworld sparse ObtainDiamond env id."""
+    if is_minerl_id(env_id) or "ObtainDiamond" not in env_id or "Dense" in env_id:
+        raise ValueError(
+            f"{env_id}: recording the hierarchy's own episodes needs a sparse mineworld "
+            "ObtainDiamond env, whose dense twin replays the same world (MineRL's envs are not "
+            "deterministic, so no twin can follow them)"
+        )
+    return env_id.replace("ObtainDiamond", "ObtainDiamondDense")
+
+
+def record_paid_episodes(
+    policy: Any,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    episodes: int,
+    max_steps: int,
+    seed: int,
+    out: Path,
+    made_with: dict[str, Any],
+) -> dict[str, Any]:
+    """Play the first episode of ``episodes`` envs from ordinary resets (env i on the world of
+    ``seed + i``), as an evaluation plays them, and write to the data root ``out`` every episode
+    that was paid a reward, up to and including its last paid step, as a trajectory of the
+    ObtainDiamond VectorObf datasets (sparse and dense rewards, the dense ones from twin envs): the
+    hierarchy's own successful segments, in the demos' layout, for its agents to learn from beside
+    the demos (self-imitation). Returns the episodes played and written, the steps kept and the env
+    frames played (twins not counted: they replay the same frames)."""
+    envs = _WithDenseRewards(
+        mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps),
+        mineworld.make_data_vec_env(
+            dense_env_id(env_id), episodes, env_kwargs, max_episode_steps=max_steps
+        ),
+    )
+    streams = _EpisodeStreams(
+        episodes,
+        {
+            "pov": ((64, 64, 3), np.uint8),
+            "vector": ((64,), np.float32),
+            "action": ((64,), np.float32),
+            "sparse": ((), np.float32),
+            "dense": ((), np.float32),
+        },
+    )
+    played, kept = np.zeros(episodes, dtype=np.int64), []
+
+    def finished(step: seihai.RolloutStep) -> Iterator[tuple[str, Episode, dict[str, Any]]]:
+        for env in np.flatnonzero(step.live & step.ended):
+            steps = streams.take(int(env))
+            last = np.flatnonzero(steps["dense"] > 0)
+            if not last.size:
+                continue
+            n = int(last[-1]) + 1
+            final = step.step_info["final_obs"][env]
+            pov = np.concatenate([steps["pov"], np.asarray(final["pov"])[None]])[: n + 1]
+            vector = np.concatenate([steps["vector"], np.asarray(final["vector"])[None]])[: n + 1]
+            world = seed + int(env)
+            kept.append(n)
+            yield (
+                f"{FILE_PREFIX}{int(env):04d}-world{world}",
+                Episode(
+                    pov=pov,
+                    obs_vector=vector.astype(np.float32),
+                    action_vector=steps["action"][:n],
+                    rewards={
+                        "ObtainDiamond": steps["sparse"][:n],
+                        "ObtainDiamondDense": steps["dense"][:n],
+                    },
+                    success=bool(
+                        (np.rint(steps["sparse"][:n]).astype(np.int64) & seihai.DIAMOND).any()
+                    ),
+                ),
+                {"world_seed": world, "recorded_by": made_with},
+            )
+
+    def rollout() -> Iterator[tuple[str, Episode, dict[str, Any]]]:
+        start = time.time()
+        for t, step in enumerate(seihai.play_first_episodes(policy, envs, seed, max_steps), 1):
+            rows = np.flatnonzero(step.live)
+            streams.append(
+                rows,
+                {
+                    "pov": np.asarray(step.obs["pov"])[rows],
+                    "vector": np.asarray(step.obs["vector"])[rows],
+                    "action": step.action[rows],
+                    "sparse": step.reward[rows],
+                    "dense": step.step_info[DENSE_REWARD][rows],
+                },
+            )
+            played[rows] += 1
+            yield from finished(step)
+            if t % PROGRESS_EVERY == 0:
+                print(
+                    f"  step {t}/{max_steps}: {rows.size} of {episodes} episodes running, "
+                    f"{len(kept)} paid episodes written, "
+                    f"SPS={int(played.sum() / (time.time() - start))}",
+                    flush=True,
+                )
+        envs.close()
+
+    written = write_episodes(
+        out, rollout(), env_kwargs["obf_key"], env_kwargs["texture_key"], made_with
+    )
+    return {
+        "episodes": episodes,
+        "written": written,
+        "kept_steps": int(sum(kept)),
+        "env_frames": int(played.sum()),
+    }

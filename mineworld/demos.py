@@ -36,7 +36,7 @@ import struct
 import time
 import zipfile
 import zlib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from multiprocessing import Pool
 from pathlib import Path
@@ -79,6 +79,8 @@ DEFAULT_DATASETS = (
     "MineRLObtainDiamondVectorObf-v0",
     "MineRLObtainDiamondDenseVectorObf-v0",
 )
+# the datasets seihai.load_demos reads: an ObtainDiamond episode under both reward streams
+OBTAIN_DIAMOND_VECTOR_OBF = DEFAULT_DATASETS[1:]
 ALL_DATASETS = tuple(MINERL_NAMES.values())
 # prefix of unfinished writes; hidden from mineworld.data (it skips dot-names)
 TEMP = TEMP_WRITE_PREFIX
@@ -160,8 +162,14 @@ def write_dataset(
         raise ValueError(f"demonstration counts {counts} must be >= 0 and workers ({workers}) >= 1")
     with dataset_lock(out):
         _prepare_root(out)
+        made_with = {
+            "writer": "mineworld.demos",
+            "demonstrator": "mineworld.demonstrator.play_episode",
+            "seed": seed,
+            "video": video,
+        }
         for dataset in datasets:
-            _prepare_env_dir(out, dataset, seed, obf_key, texture_key, video)
+            _prepare_env_dir(out, dataset, obf_key, texture_key, made_with)
         todo = [
             _Job(out, task, i, seed, obf_key, texture_key, datasets, video, play)
             for task in ("ObtainDiamond", "Treechop")  # the long episodes first, for load balance
@@ -257,10 +265,10 @@ def _prepare_root(out: str) -> None:
 
 
 def _prepare_env_dir(
-    out: str, dataset: str, seed: int, obf_key: int, texture_key: int, video: bool
+    out: str, dataset: str, obf_key: int, texture_key: int, made_with: dict[str, Any]
 ) -> None:
-    """Create the env dir with its dataset.json, or check an existing one matches; remove stale
-    temps."""
+    """Create the env dir with its dataset.json (its env, keys and ``made_with``: what wrote it),
+    or check an existing one matches; remove stale temps."""
     env_dir = os.path.join(out, dataset)
     os.makedirs(env_dir, exist_ok=True)
     for name in os.listdir(env_dir):
@@ -272,12 +280,7 @@ def _prepare_env_dir(
         "env_id": f"mineworld/{env}{'VectorObf' if obfuscated else ''}-v0",
         "obf_key": obf_key,
         "texture_key": texture_key,
-        "made_with": {
-            "writer": "mineworld.demos",
-            "demonstrator": "mineworld.demonstrator.play_episode",
-            "seed": seed,
-            "video": video,
-        },
+        "made_with": made_with,
     }
     path = os.path.join(env_dir, DATASET_FILE)
     if os.path.exists(path):
@@ -341,6 +344,39 @@ def _run_job(job: _Job) -> dict:
     name = trajectory_name(job.index, world_seed)
     episode = job.play(job.task, world_seed, skill_seed, job.obf_key, job.texture_key)
     _check_episode(episode, job.task, name)
+    _write_episode(
+        job.out,
+        name,
+        episode,
+        _missing(job.out, job.task, job.index, job.seed, datasets=job.datasets),
+        {
+            "world_seed": world_seed,
+            "skill_seed": skill_seed,
+            "obf_key": job.obf_key,
+            "texture_key": job.texture_key,
+            "demonstrator": episode.meta,
+        },
+        job.video,
+    )
+    return {
+        "task": job.task,
+        "name": name,
+        "steps": len(episode.action_vector),
+        "success": bool(episode.success),
+        "seconds": time.perf_counter() - begin,
+    }
+
+
+def _write_episode(
+    out: str,
+    name: str,
+    episode: Episode,
+    datasets: Sequence[str],
+    provenance: dict[str, Any],
+    video: bool = False,
+) -> None:
+    """Write ``episode`` as trajectory ``name`` of each of ``datasets`` under ``out``, with
+    ``provenance`` added to each metadata.json. The arrays the datasets share are deflated once."""
     # (npz key, steps kept) -> deflated once, shared by datasets
     members: dict[tuple[str, int], _Member] = {}
     videos: dict[int, str] = {}  # steps kept -> a recording.mp4 already written
@@ -350,7 +386,7 @@ def _run_job(job: _Job) -> dict:
             members[key, steps] = _deflate(key, array())
         return members[key, steps]
 
-    for dataset in _missing(job.out, job.task, job.index, job.seed, datasets=job.datasets):
+    for dataset in datasets:
         env, obfuscated = dataset_env(dataset)
         steps, success = _kept_steps(episode, env)
         reward = episode.rewards[env.replace("IronPickaxe", "Diamond")][:steps].astype(np.float32)
@@ -364,9 +400,7 @@ def _run_job(job: _Job) -> dict:
         else:
             npz = [pov] + [
                 member(key, steps, lambda v=value: v)
-                for key, value in _raw_streams(
-                    episode, steps, f"demonstration {job.task} {name}"
-                ).items()
+                for key, value in _raw_streams(episode, steps, f"episode {name}").items()
             ]
         metadata = {
             "success": str(success),
@@ -376,30 +410,54 @@ def _run_job(job: _Job) -> dict:
             "stream_name": name,
             "true_video_frame_count": steps + 1,
             "env_id": f"mineworld/{env}{'VectorObf' if obfuscated else ''}-v0",
-            "world_seed": world_seed,
-            "skill_seed": skill_seed,
-            "obf_key": job.obf_key,
-            "texture_key": job.texture_key,
-            "demonstrator": episode.meta,
+            **provenance,
         }
-        video = None
-        if job.video:
-            video = functools.partial(_video, videos.get(steps), episode.pov[: steps + 1])
+        write_video = None
+        if video:
+            write_video = functools.partial(_video, videos.get(steps), episode.pov[: steps + 1])
         written = _write_trajectory(
-            os.path.join(job.out, dataset),
+            os.path.join(out, dataset),
             name,
             npz + [_deflate(REWARD_KEY, reward)],
             metadata,
-            video,
+            write_video,
         )
         videos.setdefault(steps, os.path.join(written, VIDEO_FILE))
-    return {
-        "task": job.task,
-        "name": name,
-        "steps": len(episode.action_vector),
-        "success": bool(episode.success),
-        "seconds": time.perf_counter() - begin,
-    }
+
+
+def write_episodes(
+    out: str | os.PathLike,
+    episodes: Iterable[tuple[str, Episode, dict[str, Any]]],
+    obf_key: int,
+    texture_key: int,
+    made_with: dict[str, Any],
+    datasets: Sequence[str] = OBTAIN_DIAMOND_VECTOR_OBF,
+) -> int:
+    """Write a new data root ``out`` of ``episodes`` (name, ObtainDiamond Episode, provenance for
+    its metadata.json), each a trajectory of every one of ``datasets``, played elsewhere (not by
+    the demonstrator: ``made_with`` says by what, in each dataset.json). The root is built in a
+    hidden temp dir beside ``out`` and renamed into place at the end, replacing what was there: an
+    interrupted write leaves the old root or none, never part of one. Returns the episodes
+    written."""
+    out = os.fspath(out).rstrip(os.sep)
+    parent, base = os.path.dirname(out) or ".", os.path.basename(out)
+    os.makedirs(parent, exist_ok=True)
+    for stale in os.listdir(parent):  # an interrupted write's
+        if stale.startswith(f"{TEMP}{base}-"):
+            shutil.rmtree(os.path.join(parent, stale))
+    temp = os.path.join(parent, f"{TEMP}{base}-{os.getpid()}")
+    _prepare_root(temp)
+    for dataset in datasets:
+        _prepare_env_dir(temp, dataset, obf_key, texture_key, made_with)
+    written = 0
+    for name, episode, provenance in episodes:
+        _check_episode(episode, "ObtainDiamond", name)
+        _write_episode(temp, name, episode, datasets, provenance)
+        written += 1
+    if os.path.exists(out):
+        shutil.rmtree(out)
+    os.rename(temp, out)
+    return written
 
 
 def _kept_steps(episode: Episode, env: str) -> tuple[int, bool]:

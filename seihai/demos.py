@@ -121,9 +121,10 @@ class Demos:
     pipe: mineworld.data.DataPipeline
 
 
-def load_demos(data_dir: str | None) -> Demos:
+def load_demos(data_dir: str | None, required: bool = True) -> Demos:
     """Load the ObtainDiamond demos with both reward streams. The sparse and dense datasets hold the
-    same trajectories; this checks that they do (names and observations) before joining them."""
+    same trajectories; this checks that they do (names and observations) before joining them. A
+    dataset without any is an error where ``required``."""
     sparse_pipe = mineworld.data.make(OBTAIN_DIAMOND, data_dir=data_dir)
     dense_pipe = mineworld.data.make(OBTAIN_DIAMOND_DENSE, data_dir=data_dir)
     names = list(sparse_pipe.get_trajectory_names())
@@ -132,7 +133,7 @@ def load_demos(data_dir: str | None) -> Demos:
             f"{OBTAIN_DIAMOND} and {OBTAIN_DIAMOND_DENSE} under {data_dir} hold different "
             "trajectories; regenerate the dataset"
         )
-    if not names:
+    if not names and required:
         raise ValueError(f"no {OBTAIN_DIAMOND} demos under {data_dir}")
     sparse_tr = sparse_pipe.transitions()
     dense_tr = dense_pipe.transitions()
