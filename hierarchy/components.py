@@ -382,15 +382,15 @@ HIERARCHIES = {
     ),
     "SEIHAI (extended, chosen iron, ore count, stone returns)": STONE_RETURNS,
     HELD: ORE_COUNT_HELD,
-    # The held count with its four search agents trained again on the demos plus the paid episodes
-    # it plays on training worlds (self-imitation, as JueWu-MC, SEIHAI's successor, does): its own
-    # steps before each goal come from the states the hierarchy reaches, which the demonstrators'
-    # routes do not cover.
+    # The held count with its iron and diamond searches trained again on the demos plus the paid
+    # episodes it plays on training worlds (self-imitation, as JueWu-MC, SEIHAI's successor, does):
+    # its own steps before each ore come from the states the hierarchy reaches, which the
+    # demonstrators' routes do not cover. Its logs and stone come in 95% of episodes already.
     f"{HELD[:-1]}, self-imitation)": dataclasses.replace(
         ORE_COUNT_HELD,
         alternatives=(),
         imitates=HELD,
-        retrained=(seihai.CHOP_TREE, seihai.DIG_STONE, seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
+        retrained=(seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
         films="hierarchy_self_imitation",
     ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short

@@ -140,6 +140,9 @@ def test_evaluate_times_the_milestones_and_counts_early_ends(monkeypatch):
     assert result["median_steps"][:3] == [0.0, 2.5, 5.0] and result["scores"] == [3, 1]
 
 
+# The search agents the self-imitating hierarchy trains again, beside the iron search its choice
+# kept.
+RETRAINED = ("search_diamond",)
 # ChopTree's and flat SQIL's SQIL on fewer, smaller gradient steps than --quick's: the pipeline's
 # plumbing is under test here, not the training, and these two stages were most of its time.
 SMALLER_SQIL = ("--total-steps", "400", "--learning-starts", "40", "--batch-size", "16")
@@ -239,6 +242,16 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     assert chosen["scores"] == written["per_seed"]["1"][played]["scores"]
     # 8 episodes (--quick) of at most 100 steps per candidate
     assert 0 < chosen["env_frames"]["choice"] == chosen["env_frames"]["total"] <= 2 * 8 * 100
+    # self-imitation: the held count's hierarchy (its choice made) recorded on training worlds, then
+    # its iron and diamond searches trained again on the demos and those episodes
+    held = "SEIHAI (extended, chosen iron, ore count held, stone returns)"
+    own = written["per_seed"]["1"][f"{held[:-1]}, self-imitation)"]
+    assert f"record {held} (seed 1) on training worlds for self-imitation" in made
+    retrained = {f"{agent}_own_{seihai.hash_strings([held])[:8]}" for agent in RETRAINED}
+    iron = ("search_iron", "search_iron_colour")[written["per_seed"]["1"][held]["choice"]["chosen"]]
+    assert retrained | {f"{iron}_own_{seihai.hash_strings([held])[:8]}"} <= made
+    assert 0 < own["env_frames"]["own_episodes"] <= 8 * 100  # --quick: 8 episodes
+    assert own["env_frames"]["choice"] == written["per_seed"]["1"][held]["env_frames"]["choice"]
     seihai_frames = written["per_seed"]["1"]["SEIHAI"]["env_frames"]
     # every agent of SEIHAI (iron search) learns offline (its ChopTree is search_ore's);
     # its env frames are its shield's rollouts, 8 episodes (--quick) of at most 100 steps
