@@ -285,12 +285,12 @@ def phase_demos(
             seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions)
         )
         trajectory.append(np.full(rows.size, i))
-    if not frames and required:
-        raise ValueError(
-            f"no demo under {demos.pipe.data_dir} reaches the {seihai.PHASES[phase]} phase; make a "
-            "larger dataset"
-        )
     if not frames:
+        if required:
+            raise ValueError(
+                f"no demo under {demos.pipe.data_dir} reaches the {seihai.PHASES[phase]} phase; "
+                "make a larger dataset"
+            )
         channels = 3 if colour else 1
         frames = [np.zeros((0, channels, 64, 64), np.uint8)]
         actions, trajectory = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]

@@ -446,7 +446,7 @@ def ensure_choice(
     choice_<method>.json, and played again only when an agent, the codebooks or the episodes'
     number, length or hand-over flags change; its ``env_frames`` count in the training budget."""
     spec = HIERARCHIES[method]
-    path = pipeline.artifacts / f"choice_{seihai.hash_strings([method])[:8]}.json"
+    path = pipeline.artifacts / f"choice_{method_tag(method)}.json"
     candidates = spec.candidates()
     members = tuple(c for candidate in candidates for c in (*candidate.agents, candidate.scheduler))
     wanted = {
@@ -501,9 +501,14 @@ def method_spec(method: str, metas: dict[str, dict[str, Any]]) -> HierarchySpec:
     return spec.candidates()[metas[CHOICE]["chosen"]] if spec.alternatives else spec
 
 
+def method_tag(method: str) -> str:
+    """A short hash of a method's name, for the files in the artifacts that belong to it."""
+    return seihai.hash_strings([method])[:8]
+
+
 def own_episodes_dir(imitated: str) -> str:
     """The data root, in the artifacts, of ``imitated``'s own paid episodes."""
-    return f"own_episodes_{seihai.hash_strings([imitated])[:8]}"
+    return f"own_episodes_{method_tag(imitated)}"
 
 
 def retrained(component: Component, imitated: str) -> Component:
@@ -511,7 +516,7 @@ def retrained(component: Component, imitated: str) -> Component:
     stem = Path(component.artifact).stem
     return dataclasses.replace(
         component,
-        artifact=f"{stem}_own_{seihai.hash_strings([imitated])[:8]}.pt",
+        artifact=f"{stem}_own_{method_tag(imitated)}.pt",
         inputs=(*component.inputs, ("--self-data-dir", own_episodes_dir(imitated))),
     )
 
@@ -579,10 +584,10 @@ def ensure_method(
     if spec is not None and spec.imitates:
         metas = ensure_method(pipeline, args, spec.imitates, codebooks)
         metas[OWN] = ensure_own_episodes(pipeline, args, spec.imitates, codebooks, metas)
+        agents = method_spec(method, metas).agents
+        expect = {"self_data_fingerprint": metas[OWN]["fingerprint"]}
         for phase in spec.retrained:
-            agent = method_spec(method, metas).agents[phase]
-            expect = {"self_data_fingerprint": metas[OWN]["fingerprint"]}
-            metas[agent.name] = pipeline.ensure(agent, codebooks, expect=expect)
+            metas[agents[phase].name] = pipeline.ensure(agents[phase], codebooks, expect=expect)
         return metas
     metas = {
         c.name: pipeline.ensure(c, codebooks, *flags)

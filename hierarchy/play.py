@@ -24,9 +24,8 @@ from hierarchy.milestones import (
     reward_counts,
     table3,
 )
-from mineworld.data import FILE_PREFIX
 from mineworld.demonstrator import Episode
-from mineworld.demos import write_episodes
+from mineworld.demos import trajectory_name, write_episodes
 from mineworld.minerl_compat import is_minerl_id
 
 PROGRESS_EVERY = 500  # evaluation steps between progress lines
@@ -293,7 +292,7 @@ def record_paid_episodes(
             world = seed + int(env)
             kept.append(n)
             yield (
-                f"{FILE_PREFIX}{int(env):04d}-world{world}",
+                trajectory_name(int(env), world),
                 Episode(
                     pov=pov,
                     obs_vector=vector.astype(np.float32),
