@@ -13,11 +13,9 @@ frames), on the demos of the phase it plays:
   mining iron ore;
 * ``--phase SearchDiamond``: from the iron pickaxe to the end: equipping it, digging down to a
   diamond;
-* ``--phase DigStone``: the paper's DigStone phase (from the wooden pickaxe to the learned stone
-  threshold of cobblestones); the extended hierarchies play it in digstone.py's
-  place;
-* ``--phase ChopTree``: the paper's ChopTree phase of the ObtainDiamond demos (to the learned log
-  threshold of logs); the extended hierarchies play it in choptree.py's place.
+* ``--phase DigStone`` / ``ChopTree``: the paper's phases of those names in the ObtainDiamond demos
+  (to the learned stone threshold of cobblestones / log threshold of logs); the extended
+  hierarchies play them in digstone.py's and choptree.py's place.
 
 Each step is labelled with its nearest action of discretize.py's 60-action codebook, and the network
 (DigStone's: three convs, two fully connected layers with a dueling last layer, on the grey pov, or
@@ -104,11 +102,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--self-data-dir",
-        type=str,
+        action="append",
         default=None,
         help="also learn from the phase's steps in this data root of the hierarchy's own paid "
         "episodes (hierarchy.play.record_paid_episodes: self-imitation), with the same "
-        "--before-goal, always in the training set; default: the demos alone",
+        "--before-goal, always in the training set; repeat it for several roots (one per round); "
+        "default: the demos alone",
     )
     parser.add_argument(
         "--margin", type=cli.positive_float, default=0.8, help="LarMI margin T (DigStone's)"
@@ -138,8 +137,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=cli.positive_int,
         default=None,
         help="steps over which the threshold rises linearly to 1 (default: 24000 for the "
-        "RandomSearch phase, which lasts about 2,400 steps of an episode, so that the network "
-        "leads for more of them; 6000, RandomSearch's schedule, for the others)",
+        "RandomSearch phase, so that the network leads for longer; 6000 for the others)",
     )
     parser.add_argument(
         "--channels",
@@ -319,12 +317,8 @@ class SearchPolicy:
         device: str,
         seed: int,
     ):
-        self.model, self.codebook, self.allowed, self.device = (
-            model.eval(),
-            codebook,
-            allowed,
-            device,
-        )
+        self.model, self.codebook, self.allowed = model.eval(), codebook, allowed
+        self.device = device
         self.temperature, self.start, self.steps_to_one = temperature, start, steps_to_one
         self.colour = model.encoder[0].in_channels == 3  # an RGB network (--colour)
         self.rng = np.random.default_rng(seed)
@@ -451,22 +445,23 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     is_val = seihai.split_trajectories(
         phase_data["n_trajectories"], args.validation_fraction, args.seed
     )[phase_data["trajectory"]]
-    own = {}
-    if args.self_data_dir:
-        own_demos = seihai.load_demos(args.self_data_dir, required=False)
+    own_fingerprints = []
+    for own_dir in args.self_data_dir or []:
+        own_demos = seihai.load_demos(own_dir, required=False)
         if own_demos.env_kwargs != demos.env_kwargs:
             raise ValueError(
-                f"--self-data-dir {args.self_data_dir}: its episodes were played with "
+                f"--self-data-dir {own_dir}: its episodes were played with "
                 f"{own_demos.env_kwargs}, the demos with {demos.env_kwargs}"
             )
         own = phase_demos(own_demos, codebooks, phase, args.before_goal, args.colour, False)
-        print(f"{len(own['action'])} {args.phase} steps of the hierarchy's own episodes")
+        print(f"{len(own['action'])} {args.phase} steps of the own episodes in {own_dir}")
         # the own steps join the training set; the validation set stays the held-out demos'
         phase_data = {
             key: np.concatenate([phase_data[key], own[key]])
             for key in ("frames", "action", "trajectory")
         }
         is_val = np.concatenate([is_val, np.zeros(len(own["action"]), dtype=bool)])
+        own_fingerprints.append(own_demos.fingerprint)
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     allowed = seihai.action_support(
         phase_data["action"][train_idx], len(codebooks.discrete_actions), args.min_action_share
@@ -545,7 +540,11 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         env_kwargs=env_kwargs,
         env_frames=0,
         iron_threshold=thresholds[2],
-        **({"self_data_fingerprint": own_demos.fingerprint} if own else {}),
+        **(
+            {"self_data_fingerprint": seihai.joined_fingerprint(own_fingerprints)}
+            if own_fingerprints
+            else {}
+        ),
     )
     seihai.save_artifact(
         args.out,

@@ -177,8 +177,8 @@ EXTENDED_AGENTS = (
 # and the CraftStonePickaxe phase behaviour-cloned like CraftWoodenPickaxe in place of the paper's
 # uniform agent, which spends the furnace's cobblestones on stone pickaxes; both crafting agents
 # act greedily with retries, so that no planks go on sampled clicks. Its exploration threshold
-# rises to one over 24000 steps, not RandomSearch's 6000: the phase lasts about 2,400 steps of an
-# episode, and the slower rise leaves the network in charge for more of them.
+# rises to one over 24000 steps, not RandomSearch's 6000: the phase is a long one, and the slower
+# rise leaves the network in charge for more of it.
 SEARCH_IRON = search_component("search_iron.pt", "RandomSearch", "--steps-to-one", "24000")
 # The same iron search on the pov's colours: on some texture keys the iron ore and the stone
 # around it are close in grey (docs/findings.md), and a grey network cannot tell them apart there.
@@ -211,8 +211,7 @@ SEVEN_SCHEDULER_ENSEMBLE = Component(
 # steps than the paper's DigStone, and the steps saved go to the iron search.
 SEARCH_STONE = search_component("search_stone.pt", "DigStone")
 # The same recipe chops the trees, on the ObtainDiamond demos' ChopTree steps at most 30 before a
-# log (0 env frames): it collects the log threshold's logs in about half the steps of SQIL's
-# ChopTree.
+# log: no env frames, in place of SQIL's ChopTree (docs/findings.md compares the two).
 SEARCH_LOG = search_component("search_log.pt", "ChopTree")
 # The shield (shield.py), fitted to the rollouts ENDINGS the unshielded hierarchy recorded on its
 # training worlds (record_endings).
@@ -347,6 +346,7 @@ HELD = "SEIHAI (extended, chosen iron, ore count held, stone returns)"
 ORE_COUNT_HELD = dataclasses.replace(
     STONE_RETURNS, held=(seihai.CRAFT_IRON,), films="hierarchy_extended_ore_held"
 )
+SELF_IMITATION = f"{HELD[:-1]}, self-imitation)"
 HIERARCHIES = {
     "SEIHAI (paper)": HierarchySpec(
         PAPER_AGENTS + (RANDOM_SEARCH_AT_ONE, RANDOM_SEARCH_AT_ONE),
@@ -385,13 +385,22 @@ HIERARCHIES = {
     # The held count with its iron and diamond searches trained again on the demos plus the paid
     # episodes it plays on training worlds (self-imitation, as JueWu-MC, SEIHAI's successor, does):
     # its own steps before each ore come from the states the hierarchy reaches, which the
-    # demonstrators' routes do not cover. Its logs and stone come in 95% of episodes already.
-    f"{HELD[:-1]}, self-imitation)": dataclasses.replace(
+    # demonstrators' routes do not cover. Its logs and stone come in nearly every episode already.
+    SELF_IMITATION: dataclasses.replace(
         ORE_COUNT_HELD,
         alternatives=(),
         imitates=HELD,
         retrained=(seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
         films="hierarchy_self_imitation",
+    ),
+    # A second round: the first round's hierarchy plays as many training worlds again, fresh ones,
+    # and the same two searches train again on the demos and both rounds' episodes.
+    f"{SELF_IMITATION[:-1]}, 2 rounds)": dataclasses.replace(
+        ORE_COUNT_HELD,
+        alternatives=(),
+        imitates=SELF_IMITATION,
+        retrained=(seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
+        films="hierarchy_self_imitation_2_rounds",
     ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
@@ -454,6 +463,7 @@ METHODS = (
     "SEIHAI (extended, chosen iron, ore count, stone returns)",
     "SEIHAI (extended, chosen iron, ore count held, stone returns)",
     "SEIHAI (extended, chosen iron, ore count held, stone returns, self-imitation)",
+    "SEIHAI (extended, chosen iron, ore count held, stone returns, self-imitation, 2 rounds)",
     "SEIHAI (extended, stall returns)",
     "SEIHAI (gated)",
     "SEIHAI",

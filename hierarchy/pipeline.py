@@ -66,6 +66,7 @@ EVALUATED = (
 QUICK_DATASET = {"treechop": 6, "obtain_diamond": 8}
 CHOICE = "choice"  # the metadata key of a hierarchy's choice among its candidates (ensure_choice)
 OWN = "own_episodes"  # the metadata key of a self-imitating hierarchy's own episodes
+WORLDS_PER_SEED = 10_000  # training seed s plays the training worlds from 10,000 s on
 
 
 @dataclass
@@ -384,7 +385,7 @@ def training_play_provenance(
         "agents_fingerprint": seihai.hash_strings(
             [json.dumps(metas[c.name], sort_keys=True, default=str) for c in components]
         ),
-        "worlds": seihai.HIERARCHY_TRAINING_WORLDS + 10_000 * pipeline.seed,
+        "worlds": seihai.HIERARCHY_TRAINING_WORLDS + WORLDS_PER_SEED * pipeline.seed,
         "max_steps": args.max_steps,
         "hand_over": [args.gate, args.gate_patience, args.hand_over_confidence]
         + ([args.return_patience] if spec.returns else [])
@@ -506,13 +507,27 @@ def method_tag(method: str) -> str:
     return seihai.hash_strings([method])[:8]
 
 
+def imitated_methods(method: str) -> list[str]:
+    """The methods whose own episodes ``method``'s retrained agents learn from, one per round of
+    self-imitation, the first round's first; none for a hierarchy of the demos alone."""
+    spec = HIERARCHIES[method]
+    return [*imitated_methods(spec.imitates), spec.imitates] if spec.imitates else []
+
+
+def own_key(imitated: str) -> str:
+    """The metadata key of ``imitated``'s own episodes: ``OWN`` for the first round's."""
+    done = len(imitated_methods(imitated))
+    return OWN if done == 0 else f"{OWN} (round {done + 1})"
+
+
 def own_episodes_dir(imitated: str) -> str:
     """The data root, in the artifacts, of ``imitated``'s own paid episodes."""
     return f"own_episodes_{method_tag(imitated)}"
 
 
 def retrained(component: Component, imitated: str) -> Component:
-    """``component`` trained again on the demos plus ``imitated``'s own paid episodes."""
+    """``component`` trained again on the demos plus ``imitated``'s own paid episodes, and the
+    earlier rounds' that ``component`` learnt from already."""
     stem = Path(component.artifact).stem
     return dataclasses.replace(
         component,
@@ -531,7 +546,8 @@ def ensure_own_episodes(
     """The metadata of ``imitated``'s own paid episodes, recording them first where they are
     missing or were played by other agents, codebooks or episodes' number or length: its hierarchy
     (choice made) plays ``--own-episodes`` episodes on this seed's training worlds, and every
-    episode paid a reward is written up to its last paid step (record_paid_episodes)."""
+    episode paid a reward is written up to its last paid step (record_paid_episodes). Each round
+    plays worlds of its own, after the earlier rounds'."""
     spec = method_spec(imitated, metas)
     root = pipeline.artifacts / own_episodes_dir(imitated)
     path = root.with_suffix(".json")
@@ -541,6 +557,13 @@ def ensure_own_episodes(
         ),
         "episodes": args.own_episodes,
     }
+    rounds_before = len(imitated_methods(imitated))
+    if (rounds_before + 1) * args.own_episodes > WORLDS_PER_SEED:
+        raise ValueError(
+            f"--own-episodes {args.own_episodes}: {rounds_before + 1} rounds of self-imitation "
+            f"need more than the {WORLDS_PER_SEED} training worlds of a seed"
+        )
+    wanted["worlds"] += rounds_before * args.own_episodes
     try:
         recorded = json.loads(path.read_text())
         seihai.check_provenance(recorded, wanted, path)
@@ -583,9 +606,13 @@ def ensure_method(
     spec = HIERARCHIES.get(method)
     if spec is not None and spec.imitates:
         metas = ensure_method(pipeline, args, spec.imitates, codebooks)
-        metas[OWN] = ensure_own_episodes(pipeline, args, spec.imitates, codebooks, metas)
+        metas[own_key(spec.imitates)] = ensure_own_episodes(
+            pipeline, args, spec.imitates, codebooks, metas
+        )
         agents = method_spec(method, metas).agents
-        expect = {"self_data_fingerprint": metas[OWN]["fingerprint"]}
+        # the retrained agents learn from every round's own episodes (retrained's inputs)
+        rounds = [metas[own_key(m)]["fingerprint"] for m in imitated_methods(method)]
+        expect = {"self_data_fingerprint": seihai.joined_fingerprint(rounds)}
         for phase in spec.retrained:
             metas[agents[phase].name] = pipeline.ensure(agents[phase], codebooks, expect=expect)
         return metas

@@ -186,6 +186,12 @@ def demos_fingerprint(data_dir: str | None) -> str:
     )
 
 
+def joined_fingerprint(fingerprints: list[str]) -> str:
+    """One fingerprint for the data of several roots, in order: a single root's own fingerprint,
+    so that an agent trained on one root records that root's."""
+    return fingerprints[0] if len(fingerprints) == 1 else hash_strings(fingerprints)
+
+
 def phased_transitions(
     demos: Demos, log_threshold: int, stone_threshold: int, iron_threshold: int | None = None
 ) -> PhasedTransitions:

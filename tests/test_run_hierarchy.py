@@ -252,6 +252,19 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     assert retrained | {f"{iron}_own_{seihai.hash_strings([held])[:8]}"} <= made
     assert 0 < own["env_frames"]["own_episodes"] <= 8 * 100  # --quick: 8 episodes
     assert own["env_frames"]["choice"] == written["per_seed"]["1"][held]["env_frames"]["choice"]
+    # a second round: the first round's hierarchy recorded on the next 8 training worlds, the same
+    # searches trained again on the demos and both rounds' episodes
+    first, tags = f"{held[:-1]}, self-imitation)", [seihai.hash_strings([held])[:8]]
+    tags.append(seihai.hash_strings([first])[:8])
+    second = written["per_seed"]["1"][f"{first[:-1]}, 2 rounds)"]
+    assert f"record {first} (seed 1) on training worlds for self-imitation" in made
+    assert {f"{agent}_own_{tags[0]}_own_{tags[1]}" for agent in (*RETRAINED, iron)} <= made
+    rounds = [
+        json.loads((tmp_path / "artifacts" / f"own_episodes_{t}.json").read_text()) for t in tags
+    ]
+    assert rounds[1]["worlds"] == rounds[0]["worlds"] + 8
+    assert second["env_frames"]["own_episodes"] == own["env_frames"]["own_episodes"]
+    assert 0 < second["env_frames"]["own_episodes (round 2)"] <= 8 * 100
     seihai_frames = written["per_seed"]["1"]["SEIHAI"]["env_frames"]
     # every agent of SEIHAI (iron search) learns offline (its ChopTree is search_ore's);
     # its env frames are its shield's rollouts, 8 episodes (--quick) of at most 100 steps

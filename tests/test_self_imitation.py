@@ -136,6 +136,17 @@ def test_search_ore_learns_from_own_episodes_in_its_training_set_only(
     meta = seihai.load_artifact("own.pt")[1]
     assert meta["self_data_fingerprint"] == seihai.demos_fingerprint(str(own))
     assert "self_data_fingerprint" not in seihai.load_artifact("demos.pt")[1]
+    # a second round's root: both rounds' steps join the training set, under one fingerprint
+    shutil.copytree(own, tmp_path / "own_2")
+    two_rounds = train("--out", "two.pt", "--self-data-dir", str(own), "--self-data-dir", "own_2")
+    assert two_rounds["n_train"] == demos_only["n_train"] + 2 * n_demo_rows
+    assert two_rounds["n_validation"] == demos_only["n_validation"]
+    fingerprints = [seihai.demos_fingerprint(str(own)), seihai.demos_fingerprint("own_2")]
+    assert (
+        seihai.load_artifact("two.pt")[1]["self_data_fingerprint"]
+        == (seihai.joined_fingerprint(fingerprints))
+        != fingerprints[0]
+    )
     # episodes played under another obfuscation key are refused, naming the flag
     info = json.loads((own / SPARSE / "dataset.json").read_text())
     (own / SPARSE / "dataset.json").write_text(json.dumps({**info, "obf_key": 99}))
