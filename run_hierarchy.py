@@ -31,6 +31,7 @@ import argparse
 import time
 from typing import Any
 
+import mineworld.data
 import seihai
 import video
 from hierarchy.components import HIERARCHIES, METHODS
@@ -304,7 +305,11 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     result = {
         "record": {
             **seihai.run_record(args.threads),
-            "data": {"data_dir": str(args.data_dir), **codebooks.meta["env_kwargs"]},
+            "data": {
+                "data_dir": str(args.data_dir),
+                **codebooks.meta["env_kwargs"],
+                "made_with": mineworld.data.make(seihai.OBTAIN_DIAMOND, args.data_dir).made_with,
+            },
             "methods": {m: method_definition(m, args) for m in methods},
         },
         "summary": summary,

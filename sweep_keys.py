@@ -311,8 +311,14 @@ def load_runs(args: argparse.Namespace, keys: list[KeyTriple]) -> list[dict[str,
                     continue
                 record = json.loads(path.read_text())
                 worlds[(record["eval_seed"], record["episodes"], record["max_steps"])] = path
+                made = record.get("record", {})
                 for method, result in record["per_seed"][str(seed)].items():
-                    taken.setdefault(method, result)
+                    definition = made.get("methods", {}).get(method, {})
+                    made_by = {
+                        "commit": made.get("commit"),
+                        "definition_hash": definition.get("hash"),
+                    }
+                    taken.setdefault(method, {**result, **made_by})
             if len(worlds) > 1:
                 raise ValueError(
                     f"{key.name}, seed {seed}: the results files played other worlds (eval seed, "
@@ -327,8 +333,9 @@ def load_runs(args: argparse.Namespace, keys: list[KeyTriple]) -> list[dict[str,
 
 def run_record(key: str, seed: int, method: str, result: dict[str, Any]) -> dict[str, Any]:
     """What the table needs of one (key, seed, method) result: its per-episode scores and
-    milestones, each milestone's rate, its agents' steps and, for a hierarchy that chooses among
-    candidates, its choice (None otherwise)."""
+    milestones, each milestone's rate, its agents' steps, for a hierarchy that chooses among
+    candidates its choice (None otherwise), and the commit and definition hash that made it (None
+    where its file does not record them)."""
     milestones = np.asarray(result["milestones"], dtype=np.int64)
     return {
         "key": key,
@@ -339,6 +346,8 @@ def run_record(key: str, seed: int, method: str, result: dict[str, Any]) -> dict
         "rates": {goal: goal_rate(milestones, goal) for goal in AGENT_GOALS.values()},
         "agent_steps": result.get("agent_steps", {}),
         "choice": result.get("choice"),
+        "commit": result.get("commit"),
+        "definition_hash": result.get("definition_hash"),
     }
 
 
@@ -546,6 +555,16 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     runs = merged_runs(args, keys)
     table = robustness(runs, args.methods, args.paired_with)
     print(format_robustness(table))
+    # the definitions behind each method's runs: one hash, unless a name hid two compositions
+    definitions = {
+        method: sorted({r["definition_hash"] for r in runs if r["method"] == method} - {None})
+        for method in table
+    }
+    for method, hashes in definitions.items():
+        if len(hashes) > 1:
+            print(
+                f"warning: the runs of {method} were played by {len(hashes)} definitions {hashes}"
+            )
     print(f"\nwall time {time.time() - start:.0f}s")
     if args.json:
         seihai.write_json(
@@ -554,6 +573,7 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
                 "record": seihai.run_record(args.threads),
                 "keys": [asdict(k) for k in keys],
                 "table": table,
+                "methods": definitions,
                 "args": vars(args),
                 # every run's episodes, so that a later table can take them (--runs-from)
                 "episodes": [
@@ -565,6 +585,8 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
                         "milestones": r["milestones"].tolist(),
                         "agent_steps": r["agent_steps"],
                         "choice": r["choice"],
+                        "commit": r["commit"],
+                        "definition_hash": r["definition_hash"],
                     }
                     for r in runs
                     if r["method"] in table

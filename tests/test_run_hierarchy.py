@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import scipy.stats
 import torch
-from conftest import codebooks_in
+from conftest import TINY, codebooks_in
 
 import craft_iron
 import film_hierarchy
@@ -205,6 +205,7 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     assert {"commit", "command", "cpu_model", "threads", "versions"} <= set(record)
     assert record["versions"]["torch"] == torch.__version__
     assert {"obf_key", "texture_key"} <= set(record["data"])
+    assert record["data"]["made_with"]["seed"] == TINY["seed"]  # the dataset's own seed
     hashes = {m: d["hash"] for m, d in record["methods"].items()}
     assert set(hashes) == set(METHODS) and len(set(hashes.values())) == len(hashes)
     for name in METHODS:

@@ -165,6 +165,34 @@ def test_a_table_written_as_json_rebuilds_with_runs_held_elsewhere(tmp_path, mon
         )
 
 
+def test_the_json_records_each_runs_commit_and_definition_and_warns_of_two(
+    tmp_path, monkeypatch, capsys
+):
+    """Each run's commit and definition hash come from its results file into --json, with one
+    list of hashes per method; a method whose runs were played by two definitions is warned of."""
+    default = sweep_keys.KeyTriple("default", 0, 0, 0, 1)
+    monkeypatch.setattr(sweep_keys, "DEV_KEYS", (default,))
+    for seed, definition in ((1, "aaa"), (2, "bbb")):
+        result = _result({"SEIHAI (extended)": [100.0, 300.0], "SEIHAI": [75.0, 70.0]}, seed)
+        methods = {"SEIHAI (extended)": {"hash": definition}, "SEIHAI": {"hash": "ccc"}}
+        result["record"] = {"commit": f"commit{seed}", "methods": methods}
+        (tmp_path / "default").mkdir(exist_ok=True)
+        (tmp_path / "default" / f"results_seed{seed}.json").write_text(json.dumps(result))
+    argv = ["--out", str(tmp_path), "--table-only", "--seeds", "1", "2", "--json", "t.json"]
+    monkeypatch.chdir(tmp_path)
+    sweep_keys.main(sweep_keys.parse_args([*argv, "--methods", "SEIHAI (extended)", "SEIHAI"]))
+    written = json.loads((tmp_path / "t.json").read_text())
+    assert written["methods"] == {"SEIHAI (extended)": ["aaa", "bbb"], "SEIHAI": ["ccc"]}
+    made = {
+        (e["seed"], e["method"]): (e["commit"], e["definition_hash"]) for e in written["episodes"]
+    }
+    assert made[(2, "SEIHAI (extended)")] == ("commit2", "bbb")
+    assert made[(1, "SEIHAI")] == ("commit1", "ccc")
+    out = capsys.readouterr().out
+    assert "the runs of SEIHAI (extended) were played by 2 definitions" in out
+    assert "the runs of SEIHAI were" not in out
+
+
 def test_the_table_says_which_candidate_each_run_kept(tmp_path, monkeypatch, capsys):
     """A hierarchy that chooses among candidates on training worlds shows, run by run, the one it
     kept and the means it chose on, in the printed table and in --json (so a near tie is seen)."""
