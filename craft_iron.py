@@ -217,7 +217,7 @@ def load_policy(
     model = CraftClassifier(len(payload["centroids"]), meta["flags"]["hidden"]).to(device)
     model.load_state_dict(payload["model"])
     flags = meta["flags"]
-    # (an artifact made before --retry existed acted without it)
+    # an artifact whose flags name no --retry acts without it
     retry = flags.get("retry", False)
     return CraftIronPolicy(
         model, payload["centroids"], flags["temperature"], retry, meta["seed"], device

@@ -232,10 +232,10 @@ def load_policy(
     made it."""
     payload, meta = seihai.load_artifact(path, expect, script=SCRIPT)
     flags = meta["flags"]
-    # (an artifact made before --ensemble existed is one classifier)
+    # an artifact whose flags name no --ensemble is one classifier
     model = make_model(len(payload["centroids"]), flags["hidden"], flags.get("ensemble", 1))
     model.to(device).load_state_dict(payload["model"])
-    # (an artifact made before --retry existed acted without it)
+    # an artifact whose flags name no --retry acts without it
     retry = flags.get("retry", False)
     return CraftWoodenPolicy(
         model, payload["centroids"], flags["greedy"], retry, meta["seed"], device

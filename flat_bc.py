@@ -24,7 +24,7 @@ held out; the epoch count is chosen by the held-out demos' loss (early stopping:
 weights are kept, training stops after ``--patience`` epochs without improvement). The policy
 samples softmax(logits / ``--temperature``). No env frames are used in training.
 
-The old, handicapped baseline (pov only, the 60 move/mine actions, one epoch) is
+A handicapped baseline (pov only, the 60 move/mine actions, one epoch) is
 ``--action-set codebook --no-obs-vector --no-prev-action --frame-stack 1
 --max-epochs 1``: it cannot craft a wooden pickaxe, so it cannot pass 11 points.
 

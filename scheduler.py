@@ -192,7 +192,7 @@ def load_policy(
     model = make_model(flags["hidden"], n_phases, k).to(device)
     try:
         model.load_state_dict(payload["model"])
-    except RuntimeError as err:  # e.g. seven outputs saved by a version that had no --phases flag
+    except RuntimeError as err:  # e.g. seven outputs in a file whose flags name no --phases
         raise seihai.ArtifactMismatchError(
             f"{path}: its network does not fit its flags ({str(err).splitlines()[0]}); rerun "
             "scheduler.py"

@@ -3,8 +3,8 @@ episodes (past the paper).
 
 The paper's agents learn only from demonstrations, and the demonstrators never die. In mineworld an
 episode ends early where the agent walks into lava (MineRL's episodes end at death too), and the
-search agents past the paper, which roam the deep stone where the lava is, lose about a third of
-their episodes that way (docs/findings.md). Nothing in the demos says which steps are fatal; the
+search agents past the paper, which roam the deep stone where the lava is, lose many of their
+episodes that way (docs/findings.md). Nothing in the demos says which steps are fatal; the
 hierarchy's own episodes do: every episode that ends before its step limit without being paid ends
 on a fatal action.
 

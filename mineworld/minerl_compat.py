@@ -167,7 +167,8 @@ def _make_minerl(env_id: str) -> Any:
         import gym  # noqa: F401 - minerl's envs are old-gym envs
         import minerl  # noqa: F401 - importing registers the MineRL ids with gym
 
-        if minerl.__name__ != "minerl":  # sys.modules["minerl"] is mineworld itself (README's shim)
+        # sys.modules["minerl"] is mineworld itself (the shim of docs/compatibility.md)
+        if minerl.__name__ != "minerl":
             raise ImportError
     except ImportError:
         raise ModuleNotFoundError(

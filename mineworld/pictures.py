@@ -1,4 +1,4 @@
-"""README pictures of a seeded world: pov frames and the whole map.
+"""Pictures of a seeded world (docs/world.md): pov frames and the whole map.
 
     python -m mineworld.pictures --out docs [--seed 0]
 

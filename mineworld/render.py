@@ -118,8 +118,7 @@ def render(tiles: np.ndarray, pos: np.ndarray, facing: np.ndarray, atlas: np.nda
     # Row index into the atlas for every (tile row, pixel row, tile col): the gather lands in frame
     # layout.
     rows = ids[:, :, None, :] * TILE + _PIXEL_ROWS[None, None, :, None]
-    # np.take copies whole rows; the equivalent fancy index atlas[rows] is ~5x slower here (numpy
-    # 2.4).
+    # np.take copies whole rows, faster than the equivalent fancy index atlas[rows].
     view = np.take(atlas.reshape(-1, TILE * 3), rows, axis=0)  # (B, VIEW, TILE, VIEW, TILE*3)
     frame = np.zeros((b, POV, POV, 3), dtype=np.uint8)
     frame[:, BORDER : BORDER + VIEW * TILE, BORDER : BORDER + VIEW * TILE] = view.reshape(
@@ -131,7 +130,7 @@ def render(tiles: np.ndarray, pos: np.ndarray, facing: np.ndarray, atlas: np.nda
 def render_map(
     tiles: np.ndarray, pos: tuple[int, int] | None = None, texture_key: int = 0
 ) -> np.ndarray:
-    """A whole map (H, W) as an image (H*7, W*7, 3), for the README and debugging."""
+    """A whole map (H, W) as an image (H*7, W*7, 3), for docs/world.md and debugging."""
     atlas = make_atlas(texture_key).reshape(-1, TILE, TILE, 3)
     ids = tiles.astype(np.int64).copy()
     if pos is not None:

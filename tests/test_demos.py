@@ -385,7 +385,7 @@ def test_trajectories_written_before_checksums_count_if_their_zip_checks(tmp_pat
     demos.write_dataset(tmp_path, treechop=1, obtain_diamond=2, workers=1, play=fake_play, **QUIET)
     env_dir = tmp_path / ENV_DIRS[1]
     legacy = data.make(ENV_DIRS[1], tmp_path).get_trajectory_names()[:2]
-    for name in legacy:  # as the writer left them before it recorded checksums
+    for name in legacy:  # trajectories whose metadata records no checksums
         meta = json.loads((env_dir / name / "metadata.json").read_text())
         del meta[data.NPZ_SHA256_KEY], meta[data.NPZ_BYTES_KEY]
         (env_dir / name / "metadata.json").write_text(json.dumps(meta))

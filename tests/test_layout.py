@@ -12,6 +12,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 # a work period or a tracker issue followed by its number, in prose or in a file name
 HISTORY = re.compile(r"\b[Ss]ession[s-]?\s*\d|\b[Ii]ssue\s*#?\s*\d|\bissue\d|\(#\d+\)")
+# a work period abbreviated in a file name, e.g. results_s12_seed_1.json
+NAMED_PERIOD = re.compile(r"(?:^|[_/-])s\d+(?:[_.-]|$)")
 
 
 def tracked_files() -> list[Path]:
@@ -46,7 +48,7 @@ def test_no_work_period_or_issue_number_is_named_in_the_project():
     named = []
     for path in tracked_files():
         relative = path.relative_to(ROOT)
-        if HISTORY.search(str(relative)):
+        if HISTORY.search(str(relative)) or NAMED_PERIOD.search(str(relative)):
             named.append(f"{relative} (its name)")
         if path.suffix in {".py", ".md", ".toml", ".txt", ".cfg", ".json"} or path.name == "run":
             for number, line in enumerate(path.read_text(errors="replace").splitlines(), 1):

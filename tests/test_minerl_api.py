@@ -1,10 +1,10 @@
 """Third-party MineRL and gymnasium code, as it calls the API, run against mineworld with
-``import minerl`` mapped to mineworld (README's shim) and nothing else changed. Each test is written
-from what that code calls: minerl 0.3.7's docs tutorials (data sampling, k-means over VectorObf
-actions), the PFRL-based 2020 baselines' data loading (k-means caches, SQIL's trajectory walker and
-reward boundaries, DQfD's buffer filling, the data check every submission ran) and gymnasium's own
-vector-env idioms. Also real MineRL data's exact layout (rendered.npz without the
-pov + recording.mp4 + metadata.json, no dataset.json), built here."""
+``import minerl`` mapped to mineworld (the shim of docs/compatibility.md) and nothing else changed.
+Each test is written from what that code calls: minerl 0.3.7's docs tutorials (data sampling,
+k-means over VectorObf actions), the PFRL-based 2020 baselines' data loading (k-means caches,
+SQIL's trajectory walker and reward boundaries, DQfD's buffer filling, the data check every
+submission ran) and gymnasium's own vector-env idioms. Also real MineRL data's exact layout
+(rendered.npz without the pov + recording.mp4 + metadata.json, no dataset.json), built here."""
 
 from __future__ import annotations
 
@@ -27,8 +27,8 @@ from mineworld import items as T
 
 @pytest.fixture
 def minerl(monkeypatch, every_dataset):
-    """``import minerl`` gives mineworld (the README's three-line shim), with MINERL_DATA_ROOT set
-    as the tutorials expect."""
+    """``import minerl`` gives mineworld (the three-line shim of docs/compatibility.md), with
+    MINERL_DATA_ROOT set as the tutorials expect."""
     monkeypatch.setitem(sys.modules, "minerl", mineworld)
     monkeypatch.setitem(sys.modules, "minerl.data", mineworld.data)
     monkeypatch.setenv("MINERL_DATA_ROOT", str(every_dataset))
