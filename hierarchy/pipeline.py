@@ -525,6 +525,19 @@ def own_episodes_dir(imitated: str) -> str:
     return f"own_episodes_{method_tag(imitated)}"
 
 
+def own_worlds(imitated: str, episodes: int, first: int) -> int:
+    """The first training world of ``imitated``'s own episodes, from the seed's ``first``: each
+    round plays ``episodes`` worlds of its own, after the earlier rounds'. Refused where the rounds
+    would need more than a seed's training worlds."""
+    rounds_before = len(imitated_methods(imitated))
+    if (rounds_before + 1) * episodes > WORLDS_PER_SEED:
+        raise ValueError(
+            f"--own-episodes {episodes}: {rounds_before + 1} rounds of self-imitation need more "
+            f"than the {WORLDS_PER_SEED} training worlds of a seed"
+        )
+    return first + rounds_before * episodes
+
+
 def retrained(component: Component, imitated: str) -> Component:
     """``component`` trained again on the demos plus ``imitated``'s own paid episodes, and the
     earlier rounds' that ``component`` learnt from already."""
@@ -557,13 +570,7 @@ def ensure_own_episodes(
         ),
         "episodes": args.own_episodes,
     }
-    rounds_before = len(imitated_methods(imitated))
-    if (rounds_before + 1) * args.own_episodes > WORLDS_PER_SEED:
-        raise ValueError(
-            f"--own-episodes {args.own_episodes}: {rounds_before + 1} rounds of self-imitation "
-            f"need more than the {WORLDS_PER_SEED} training worlds of a seed"
-        )
-    wanted["worlds"] += rounds_before * args.own_episodes
+    wanted["worlds"] = own_worlds(imitated, args.own_episodes, wanted["worlds"])
     try:
         recorded = json.loads(path.read_text())
         seihai.check_provenance(recorded, wanted, path)

@@ -12,6 +12,8 @@ from conftest import codebooks_in
 
 import search_ore
 import seihai
+from hierarchy.components import HIERARCHIES, SELF_IMITATION
+from hierarchy.pipeline import own_worlds
 from hierarchy.play import dense_env_id, record_paid_episodes
 from mineworld import data, demos
 from mineworld.demonstrator import Episode
@@ -152,3 +154,11 @@ def test_search_ore_learns_from_own_episodes_in_its_training_set_only(
     (own / SPARSE / "dataset.json").write_text(json.dumps({**info, "obf_key": 99}))
     with pytest.raises(ValueError, match="--self-data-dir"):
         train("--out", "refused.pt", "--self-data-dir", str(own))
+
+
+def test_each_round_plays_worlds_of_its_own_within_the_seeds():
+    first_round, held = SELF_IMITATION, HIERARCHIES[SELF_IMITATION].imitates
+    assert own_worlds(held, 200, 3_010_000) == 3_010_000  # the first round: the seed's first worlds
+    assert own_worlds(first_round, 200, 3_010_000) == 3_010_200  # the second: the next 200
+    with pytest.raises(ValueError, match="--own-episodes 6000: 2 rounds"):
+        own_worlds(first_round, 6000, 3_010_000)
