@@ -308,7 +308,7 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
             "data": {
                 "data_dir": str(args.data_dir),
                 **codebooks.meta["env_kwargs"],
-                "made_with": mineworld.data.make(seihai.OBTAIN_DIAMOND, args.data_dir).made_with,
+                "made_with": mineworld.data.made_with(args.data_dir, seihai.OBTAIN_DIAMOND),
             },
             "methods": {m: method_definition(m, args) for m in methods},
         },

@@ -243,7 +243,6 @@ class DataPipeline:
         self.seed = random_seed
         self.video_reader = video_reader or read_video
         self.env_kwargs = _read_env_kwargs(self.data_dir, self.environment)
-        self.made_with = _read_made_with(self.data_dir)
         self.obfuscated = self.environment.endswith("VectorObf-v0")
         self._env_id = {v: k for k, v in MINERL_NAMES.items()}[self.environment]
 
@@ -699,9 +698,11 @@ def _read_env_kwargs(env_dir: str, environment: str) -> dict[str, Any]:
     return {k: info[k] for k in ("env_id", "obf_key", "texture_key")}
 
 
-def _read_made_with(env_dir: str) -> dict[str, Any] | None:
-    """What wrote a mineworld dataset (its writer and dataset seed); None for real MineRL data."""
-    path = os.path.join(env_dir, DATASET_FILE)
+def made_with(data_dir: str | os.PathLike, environment: str) -> dict[str, Any] | None:
+    """What wrote the mineworld dataset of ``environment`` under ``data_dir`` (its writer and
+    dataset seed), for a results file's record; None where nothing says, e.g. real MineRL data,
+    whose directories hold no dataset.json."""
+    path = os.path.join(data_dir, minerl_name(environment), DATASET_FILE)
     return _read_json(path).get("made_with") if os.path.exists(path) else None
 
 
