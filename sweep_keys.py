@@ -113,7 +113,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--methods",
         nargs="+",
         choices=METHODS,
-        default=["SEIHAI (extended, chosen iron)", "SEIHAI"],
+        default=["SEIHAI (extended, chosen iron, ore count held, stone returns)", "SEIHAI"],
         help="the methods retrained and played on every key (default: the hierarchy the README "
         "puts forward and the paper's five agents)",
     )

@@ -21,12 +21,12 @@ threshold at one after the first iron ore (its scheduler divides the demos there
 * ``SEIHAI (extended)``: the iron search without the shield, with bounded returns
   (``--return-patience``) and capped crafts (``--craft-cap-quantile``);
 * ``SEIHAI (extended, colour iron)``: its iron search on the RGB pov instead of the grey one;
-  ``SEIHAI (extended, chosen iron)``, the one the README puts forward: grey or colour, whichever
-  scores higher on training worlds;
+  ``SEIHAI (extended, chosen iron)``: grey or colour, whichever scores higher on training worlds;
 * on top of chosen iron: ``ore count`` (CraftIronPickaxe once the iron threshold's ores are
   counted), ``stone returns`` (CraftStonePickaxe capped, and a stalled env goes back to DigStone for
-  a visit) and ``ore count held`` (CraftIronPickaxe not before that count); on top of that,
-  ``self-imitation`` (its search agents trained again on its own paid episodes); ``SEIHAI
+  a visit) and ``ore count held`` (CraftIronPickaxe not before that count: the one the README puts
+  forward); on top of that, ``self-imitation`` (its search agents trained again on its own paid
+  episodes) and its second round; ``SEIHAI
   (extended, stall returns)``: SEIHAI (extended) with stall returns out of CraftIronPickaxe.
 
 The baselines, each one policy for the whole task that acts over every phase's actions and sees the
