@@ -347,6 +347,20 @@ ORE_COUNT_HELD = dataclasses.replace(
     STONE_RETURNS, held=(seihai.CRAFT_IRON,), films="hierarchy_extended_ore_held"
 )
 SELF_IMITATION = f"{HELD[:-1]}, self-imitation)"
+
+
+def self_imitating(imitated: str, films: str) -> HierarchySpec:
+    """The held count's hierarchy with its iron and diamond searches trained again on the demos
+    plus ``imitated``'s own paid episodes (and those ``imitated``'s searches learnt from)."""
+    return dataclasses.replace(
+        ORE_COUNT_HELD,
+        alternatives=(),
+        imitates=imitated,
+        retrained=(seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
+        films=films,
+    )
+
+
 HIERARCHIES = {
     "SEIHAI (paper)": HierarchySpec(
         PAPER_AGENTS + (RANDOM_SEARCH_AT_ONE, RANDOM_SEARCH_AT_ONE),
@@ -386,21 +400,11 @@ HIERARCHIES = {
     # episodes it plays on training worlds (self-imitation, as JueWu-MC, SEIHAI's successor, does):
     # its own steps before each ore come from the states the hierarchy reaches, which the
     # demonstrators' routes do not cover. Its logs and stone come in nearly every episode already.
-    SELF_IMITATION: dataclasses.replace(
-        ORE_COUNT_HELD,
-        alternatives=(),
-        imitates=HELD,
-        retrained=(seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
-        films="hierarchy_self_imitation",
-    ),
+    SELF_IMITATION: self_imitating(HELD, "hierarchy_self_imitation"),
     # A second round: the first round's hierarchy plays as many training worlds again, fresh ones,
     # and the same two searches train again on the demos and both rounds' episodes.
-    f"{SELF_IMITATION[:-1]}, 2 rounds)": dataclasses.replace(
-        ORE_COUNT_HELD,
-        alternatives=(),
-        imitates=SELF_IMITATION,
-        retrained=(seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
-        films="hierarchy_self_imitation_2_rounds",
+    f"{SELF_IMITATION[:-1]}, 2 rounds)": self_imitating(
+        SELF_IMITATION, "hierarchy_self_imitation_2_rounds"
     ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
