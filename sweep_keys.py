@@ -173,6 +173,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "played",
     )
     parser.add_argument(
+        "--bootstrap-samples",
+        type=cli.positive_int,
+        default=2000,
+        help="bootstrap resamples of the table's intervals over runs (the headline's and the "
+        "paired ones)",
+    )
+    parser.add_argument(
         "--table-only",
         action="store_true",
         help="run nothing: print the table of the results already under --out",
@@ -394,6 +401,7 @@ def robustness(
     methods: list[str],
     paired_with: str = "SEIHAI",
     default_key: str = "default",
+    samples: int = 2000,
 ) -> dict[str, Any]:
     """Per method of ``methods`` that has runs: every run's mean [CI], the mean of runs [CI], the
     worst run, how many runs collapsed (a mean under half the method's median run), per milestone
@@ -430,10 +438,10 @@ def robustness(
         paired = [row for row in rows if "paired" in row]
         differences = np.array([row["paired"][0] for row in paired])
         table[method] = {
-            "headline": headline(mine),
+            "headline": headline(mine, samples),
             "runs": rows,
             "mean_of_runs": float(means.mean()),
-            "mean_of_runs_ci95": runs_ci(by_key(rows, lambda row: row["mean"])),
+            "mean_of_runs_ci95": runs_ci(by_key(rows, lambda row: row["mean"]), samples),
             "worst": {"key": worst["key"], "seed": worst["seed"], "mean": worst["mean"]},
             "collapsed": int(sum(row["collapsed"] for row in rows)),
             "paired_with": paired_with,
@@ -442,7 +450,7 @@ def robustness(
             # the choice between two methods: their mean difference over the runs both played
             "paired_over_runs": {
                 "mean": float(differences.mean()),
-                "ci95": runs_ci(by_key(paired, lambda row: row["paired"][0])),
+                "ci95": runs_ci(by_key(paired, lambda row: row["paired"][0]), samples),
                 "up": int((differences > 0).sum()),
                 "down": int((differences < 0).sum()),
                 "same": int((differences == 0).sum()),
@@ -553,7 +561,7 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     if not args.table_only:
         run_sweep(args, keys)
     runs = merged_runs(args, keys)
-    table = robustness(runs, args.methods, args.paired_with)
+    table = robustness(runs, args.methods, args.paired_with, samples=args.bootstrap_samples)
     print(format_robustness(table))
     # the definitions behind each method's runs: one hash, unless a name hid two compositions
     definitions = {

@@ -3,11 +3,11 @@ command (with tiny sizes): what it needs beyond itself (the world, the data, the
 sibling's checkpoint loader) comes from the installed project (`pip install -e .`), never from files
 lying beside it."""
 
+import json
 import os
 import shutil
 import subprocess
 import sys
-from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from pathlib import Path
 
 import numpy as np
@@ -59,22 +59,39 @@ def _clean_env() -> dict[str, str]:
     return {**env, "PYTHONDONTWRITEBYTECODE": "1"}
 
 
-# What each script reads that another wrote under artifacts/, in the order they are started: a
-# script starts once those are written, two at a time (the CI machine's cores), the longest chain
-# (discretize, digstone, random_search, search_ore) first.
-NEEDS = {
-    "discretize": (),
-    "digstone": ("discretize",),
-    "craft_iron": ("discretize",),
-    "random_search": ("digstone",),
-    "search_ore": ("random_search",),
-    "choptree": ("discretize",),
-    "flat_bc": ("discretize",),
-    "craft_wooden": ("discretize",),
-    "scheduler": ("discretize",),
-    "shield": ("discretize",),
-    "craft_stone": ("discretize",),
-}
+# Runs each script given as a JSON list of [directory, argv] as `python <script>` would: from its
+# own directory, which is also the first entry of sys.path, under the name __main__. One such
+# interpreter runs several scripts one after another, so torch's imports (four of a tiny run's
+# five seconds) are paid once per interpreter, not once per script; the imports a script makes
+# still resolve through sys.path, where nothing but the installed project holds a sibling.
+RUNNER = """
+import json, os, runpy, sys, traceback
+for home, argv in json.loads(sys.argv[1]):
+    os.chdir(home)
+    sys.path[0], sys.argv = home, argv
+    print(f"== {argv[0]}", flush=True)
+    try:
+        runpy.run_path(os.path.join(home, argv[0]), run_name="__main__")
+    except SystemExit as stop:
+        if stop.code not in (None, 0):
+            print(f"== {argv[0]} exited with {stop.code}", flush=True)
+            sys.exit(1)
+    except BaseException:
+        traceback.print_exc()
+        print(f"== {argv[0]} failed", flush=True)
+        sys.exit(1)
+"""
+# The scripts each interpreter runs, in order: discretize first and alone (every other script reads
+# its codebooks), then two interpreters at once (the CI machine's two cores), each ordered so that
+# a script's inputs under artifacts/ are written before it starts (digstone, random_search,
+# search_ore is the one chain).
+WAVES = (
+    (("discretize",),),
+    (
+        ("digstone", "random_search", "search_ore", "craft_iron", "shield"),
+        ("choptree", "flat_bc", "craft_wooden", "scheduler", "craft_stone"),
+    ),
+)
 
 
 def _write_rollouts(artifacts: Path) -> None:
@@ -94,22 +111,26 @@ def _write_rollouts(artifacts: Path) -> None:
     shield.save_rollouts(artifacts / "endings.npz", rows, meta)
 
 
-def _run_alone(name: str, tiny_dataset: Path, tmp_path: Path) -> subprocess.CompletedProcess:
+def _copy_alone(name: str, tiny_dataset: Path, tmp_path: Path) -> list:
     """Copy ``name``.py alone into a directory of its own, whose artifacts/ is the one every script
-    shares, and run it there."""
+    shares; return its [directory, argv] for RUNNER."""
     home = tmp_path / name
     home.mkdir()
     (home / "artifacts").symlink_to(tmp_path / "artifacts", target_is_directory=True)
     shutil.copy(ROOT / f"{name}.py", home)
     assert sorted(p.name for p in home.glob("*.py")) == [f"{name}.py"]  # alone
     data = [] if name in WITHOUT_DATA else ["--data-dir", str(tiny_dataset)]
-    return subprocess.run(
-        [sys.executable, f"{name}.py", *data, *SCRIPTS[name]],
-        cwd=home,
+    return [str(home), [f"{name}.py", *data, *SCRIPTS[name]]]
+
+
+def _start(scripts: list, tmp_path: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-c", RUNNER, json.dumps(scripts)],
+        cwd=tmp_path,
         env=_clean_env(),
-        capture_output=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
         text=True,
-        timeout=300,
     )
 
 
@@ -124,28 +145,23 @@ def test_every_agent_script_copied_alone_runs(tiny_dataset, tmp_path):
     assert found.returncode == 0, (
         "the project is not installed: run `pip install -e .` (see README)"
     )
-    assert sorted(NEEDS) == sorted(SCRIPTS)
+    assert sorted(name for wave in WAVES for names in wave for name in names) == sorted(SCRIPTS)
     (tmp_path / "artifacts").mkdir()
-    done: set[str] = set()
-    running: dict[Future, str] = {}
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        while len(done) < len(NEEDS):
-            ready = [
-                name
-                for name, needs in NEEDS.items()
-                if name not in done and name not in running.values() and set(needs) <= done
+    for wave in WAVES:
+        runners = [
+            (names, _start([_copy_alone(n, tiny_dataset, tmp_path) for n in names], tmp_path))
+            for names in wave
+        ]
+        for names, runner in runners:
+            out, _ = runner.communicate(timeout=300)
+            assert runner.returncode == 0, (
+                f"{names} copied alone, one of them failed:\n{out[-5000:]}"
+            )
+            assert [line[3:] for line in out.splitlines() if line.startswith("== ")] == [
+                f"{n}.py" for n in names
             ]
-            for name in ready[: 2 - len(running)]:
-                running[pool.submit(_run_alone, name, tiny_dataset, tmp_path)] = name
-            finished, _ = wait(running, return_when=FIRST_COMPLETED)
-            for future in finished:
-                name, run = running.pop(future), future.result()
-                assert run.returncode == 0, (
-                    f"{name}.py copied alone failed:\n{run.stdout[-2000:]}\n{run.stderr[-3000:]}"
-                )
-                done.add(name)
-                if name == "discretize":
-                    _write_rollouts(tmp_path / "artifacts")
+        if wave == WAVES[0]:
+            _write_rollouts(tmp_path / "artifacts")
     made = {p.name for p in (tmp_path / "artifacts").iterdir()}
     assert {
         "codebooks.npz",

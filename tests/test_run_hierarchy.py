@@ -143,9 +143,11 @@ def test_evaluate_times_the_milestones_and_counts_early_ends(monkeypatch):
 # The search agents the self-imitating hierarchy trains again, beside the iron search its choice
 # kept.
 RETRAINED = ("search_diamond",)
+# The pipeline test's episode length: every method plays its few episodes to this step.
+MAX_STEPS = 50
 # ChopTree's and flat SQIL's SQIL on fewer, smaller gradient steps than --quick's: the pipeline's
-# plumbing is under test here, not the training, and these two stages were most of its time.
-SMALLER_SQIL = ("--total-steps", "400", "--learning-starts", "40", "--batch-size", "16")
+# plumbing is under test here, not the training, and these two stages are its longest.
+SMALLER_SQIL = ("--total-steps", "200", "--learning-starts", "40", "--batch-size", "16")
 
 
 def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monkeypatch):
@@ -166,7 +168,7 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         "--episodes",
         "4",
         "--max-steps",
-        "100",
+        str(MAX_STEPS),
         "--bootstrap-samples",
         "200",
     ]
@@ -226,11 +228,11 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         reached = np.array(table["milestone_steps"])
         assert reached.shape == (4, len(MILESTONES))
         assert np.array_equal(reached >= 0, np.arange(len(MILESTONES)) <= milestones[:, None])
-        assert np.all(np.diff(np.where(reached < 0, 101, reached), axis=1) >= 0)
+        assert np.all(np.diff(np.where(reached < 0, MAX_STEPS + 1, reached), axis=1) >= 0)
         steps = np.array(table["episode_steps"])
-        assert np.all(reached.max(axis=1) <= steps) and steps.max() <= 100
+        assert np.all(reached.max(axis=1) <= steps) and steps.max() <= MAX_STEPS
         diamond = MILESTONES.index(("SearchDiamond", "diamond"))
-        assert table["ended_early"] == int(((steps < 100) & (milestones < diamond)).sum())
+        assert table["ended_early"] == int(((steps < MAX_STEPS) & (milestones < diamond)).sum())
         summary = written["summary"][name]
         assert summary["seed_means"] == [pytest.approx(np.mean(scores))]
         assert summary["ci95"][0] <= summary["mean"] <= summary["ci95"][1]
@@ -241,8 +243,8 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     assert len(means) == 2 and chosen["choice"]["chosen"] == int(np.argmax(means))
     played = ("SEIHAI (extended)", "SEIHAI (extended, colour iron)")[chosen["choice"]["chosen"]]
     assert chosen["scores"] == written["per_seed"]["1"][played]["scores"]
-    # 8 episodes (--quick) of at most 100 steps per candidate
-    assert 0 < chosen["env_frames"]["choice"] == chosen["env_frames"]["total"] <= 2 * 8 * 100
+    # 8 episodes (--quick) of at most MAX_STEPS steps per candidate
+    assert 0 < chosen["env_frames"]["choice"] == chosen["env_frames"]["total"] <= 2 * 8 * MAX_STEPS
     # self-imitation: the held count's hierarchy (its choice made) recorded on training worlds, then
     # its iron and diamond searches trained again on the demos and those episodes
     held = "SEIHAI (extended, chosen iron, ore count held, stone returns)"
@@ -251,7 +253,7 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     retrained = {f"{agent}_own_{seihai.hash_strings([held])[:8]}" for agent in RETRAINED}
     iron = ("search_iron", "search_iron_colour")[written["per_seed"]["1"][held]["choice"]["chosen"]]
     assert retrained | {f"{iron}_own_{seihai.hash_strings([held])[:8]}"} <= made
-    assert 0 < own["env_frames"]["own_episodes"] <= 8 * 100  # --quick: 8 episodes
+    assert 0 < own["env_frames"]["own_episodes"] <= 8 * MAX_STEPS  # --quick: 8 episodes
     assert own["env_frames"]["choice"] == written["per_seed"]["1"][held]["env_frames"]["choice"]
     # a second round: the first round's hierarchy recorded on the next 8 training worlds, the same
     # searches trained again on the demos and both rounds' episodes
@@ -265,14 +267,14 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     ]
     assert rounds[1]["worlds"] == rounds[0]["worlds"] + 8
     assert second["env_frames"]["own_episodes"] == own["env_frames"]["own_episodes"]
-    assert 0 < second["env_frames"]["own_episodes (round 2)"] <= 8 * 100
+    assert 0 < second["env_frames"]["own_episodes (round 2)"] <= 8 * MAX_STEPS
     seihai_frames = written["per_seed"]["1"]["SEIHAI"]["env_frames"]
     # every agent of SEIHAI (iron search) learns offline (its ChopTree is search_ore's);
-    # its env frames are its shield's rollouts, 8 episodes (--quick) of at most 100 steps
+    # its env frames are its shield's rollouts, 8 episodes (--quick) of at most MAX_STEPS steps
     iron_search = written["per_seed"]["1"]["SEIHAI (iron search)"]
     iron_search_frames = iron_search["env_frames"]
     assert "search_log" in iron_search_frames and "choptree" not in iron_search_frames
-    assert 0 < iron_search_frames["total"] == iron_search_frames["shield"] <= 8 * 100
+    assert 0 < iron_search_frames["total"] == iron_search_frames["shield"] <= 8 * MAX_STEPS
     assert 0 <= iron_search["shield_replaced"] <= iron_search["env_steps"]
     assert seihai_frames["total"] == seihai_frames["choptree"] > 0
     # The same --total-steps budget; each stage rounds it up to whole batched steps of 8 envs.
@@ -333,7 +335,9 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     assert list(capped) == [seihai.CRAFT_WOODEN]
     assert len(capped[seihai.CRAFT_WOODEN]) == len(agents[seihai.CRAFT_WOODEN].centroids)
     if filming:
-        assert [v["frames"] for v in again_seihai["videos"]] == [101] * 3  # 100 steps and the start
+        assert [v["frames"] for v in again_seihai["videos"]] == [
+            MAX_STEPS + 1
+        ] * 3  # every step and the start
         videos = (
             tmp_path / "videos" / seed_pipeline(rh.parse_args(flags), 1).run_prefix / "hierarchy"
         )

@@ -8,6 +8,9 @@ import pytest
 
 import sweep_keys
 
+# Fewer resamples than the default: the intervals' checks hold, at a tenth of the time.
+RESAMPLES = ["--bootstrap-samples", "200"]
+
 
 def test_the_drawn_triples_follow_the_stated_rule():
     drawn = sweep_keys.draw_keys(5, 3, "x")
@@ -74,6 +77,7 @@ def test_jobs_run_once_and_the_table_finds_the_collapsed_run(tmp_path, monkeypat
 
     monkeypatch.setattr(sweep_keys, "run_job", fake_job)
     argv = ["--out", str(tmp_path), "--methods", "SEIHAI (extended)", "SEIHAI", "--seeds", "1", "2"]
+    argv += RESAMPLES
     args = sweep_keys.parse_args(argv + ["--workers", "1"])
     table = sweep_keys.main(args)
     assert sorted(ran) == sorted((k, s) for k in ["default", "t-1", "t-2", "t-3"] for s in (1, 2))
@@ -108,6 +112,7 @@ def test_the_table_takes_a_replayed_method_from_the_first_results_name(tmp_path,
     replayed = _result({"SEIHAI (extended)": [300.0, 200.0]}, 1)
     (tmp_path / "default" / "replay_seed1.json").write_text(json.dumps(replayed))
     argv = ["--out", str(tmp_path), "--methods", "SEIHAI (extended)", "SEIHAI", "--seeds", "1"]
+    argv += RESAMPLES
     args = sweep_keys.parse_args(argv + ["--table-only", "--results-name", "replay", "table"])
     table = sweep_keys.main(args)
     run = table["SEIHAI (extended)"]["runs"][0]
@@ -136,7 +141,7 @@ def test_a_table_written_as_json_rebuilds_with_runs_held_elsewhere(tmp_path, mon
         for seed in seeds:
             path = out / "default" / f"results_seed{seed}.json"
             path.write_text(json.dumps(_result(seed_runs[seed], seed)))
-    table_args = ["--table-only", "--seeds", "1", "2", *methods]
+    table_args = ["--table-only", "--seeds", "1", "2", *methods, *RESAMPLES]
     together = sweep_keys.main(sweep_keys.parse_args(["--out", str(both), *table_args]))
     sweep_keys.main(
         sweep_keys.parse_args(
@@ -179,6 +184,7 @@ def test_the_json_records_each_runs_commit_and_definition_and_warns_of_two(
         (tmp_path / "default").mkdir(exist_ok=True)
         (tmp_path / "default" / f"results_seed{seed}.json").write_text(json.dumps(result))
     argv = ["--out", str(tmp_path), "--table-only", "--seeds", "1", "2", "--json", "t.json"]
+    argv += RESAMPLES
     monkeypatch.chdir(tmp_path)
     sweep_keys.main(sweep_keys.parse_args([*argv, "--methods", "SEIHAI (extended)", "SEIHAI"]))
     written = json.loads((tmp_path / "t.json").read_text())
@@ -204,6 +210,7 @@ def test_the_table_says_which_candidate_each_run_kept(tmp_path, monkeypatch, cap
     (tmp_path / "default").mkdir()
     (tmp_path / "default" / "results_seed1.json").write_text(json.dumps(result))
     argv = ["--out", str(tmp_path), "--table-only", "--seeds", "1", "--json", "t.json"]
+    argv += RESAMPLES
     monkeypatch.chdir(tmp_path)
     table = sweep_keys.main(
         sweep_keys.parse_args(argv + ["--methods", "SEIHAI (extended, chosen iron)", "SEIHAI"])
@@ -235,7 +242,7 @@ def test_the_table_pairs_two_methods_over_the_runs_both_played(tmp_path, monkeyp
                 runs["SEIHAI (extended)"] = [100.0 + lead, 50.0 + lead]
             result = json.dumps(_result(runs, seed))
             (tmp_path / key / f"results_seed{seed}.json").write_text(result)
-    argv = ["--out", str(tmp_path), "--table-only", "--seeds", "1", "2"]
+    argv = ["--out", str(tmp_path), "--table-only", "--seeds", "1", "2", *RESAMPLES]
     table = sweep_keys.main(
         sweep_keys.parse_args(argv + ["--methods", "SEIHAI (extended)", "SEIHAI"])
     )

@@ -4,7 +4,7 @@ SB3 example, where SB3 is installed (requirements-sb3.txt)."""
 from __future__ import annotations
 
 import importlib.util
-import subprocess
+import runpy
 import sys
 from pathlib import Path
 
@@ -48,22 +48,20 @@ def test_box_action_serves_minerls_vectorobf_envs(monkeypatch):
 
 @pytest.mark.skipif(not HAS_SB3, reason="needs requirements-sb3.txt")
 @pytest.mark.filterwarnings("ignore:.*symmetric and normalized")  # MineRL's own box, +-1.05
-def test_stable_baselines3_checks_and_trains_ppo_through_box_action(tmp_path):
+def test_stable_baselines3_checks_and_trains_ppo_through_box_action(tmp_path, monkeypatch, capsys):
     from stable_baselines3.common.env_checker import check_env
 
     check_env(BoxAction(make_env("mineworld/TreechopVectorObf-v0", max_episode_steps=10)))
-    # the documented example, at a small size, from another directory
+    # the documented example, at a small size, from another directory: run as `python` runs it,
+    # in this process so that torch and SB3 are imported once
     flags = ["--total-timesteps", "64", "--n-envs", "2", "--n-steps", "32"]
     flags += ["--max-episode-steps", "16", "--eval-episodes", "2"]
-    result = subprocess.run(
-        [sys.executable, str(ROOT / "examples" / "sb3_ppo_treechop.py"), *flags],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert result.returncode == 0, result.stderr
-    assert "PPO on mineworld/TreechopVectorObf-v0: 64 steps" in result.stdout
-    assert "2 episodes of the trained policy" in result.stdout
+    example = ROOT / "examples" / "sb3_ppo_treechop.py"
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", [str(example), *flags])
+    runpy.run_path(str(example), run_name="__main__")
+    out = capsys.readouterr().out
+    assert "PPO on mineworld/TreechopVectorObf-v0: 64 steps" in out
+    assert "2 episodes of the trained policy" in out
     (progress,) = (tmp_path / "runs").glob("sb3_ppo_treechop__1__*/progress.csv")
     assert "time/total_timesteps" in progress.read_text()
