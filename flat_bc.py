@@ -10,8 +10,8 @@ iron) and sees what SEIHAI's agents see together: the
 grey pov (``--frame-stack`` frames) and the 64-d observation vector (where the inventory lives), and
 the set action it took at the previous step (``--prev-action``: the demos hold attack for the
 consecutive steps a block needs and pause for runs of steps, so a policy of the frame alone puts the
-same ~40% on attack at every step facing a tree and almost never lands the 6 hits in a row; with its
-last action it can go on doing what it was doing). The network is the pixel agents' (three conv
+same probability on attack at every step facing a tree and rarely lands the 6 hits in a row; with
+its last action it can go on doing what it was doing). The network is the pixel agents' (three conv
 layers, two fully connected layers) with a small MLP branch for the vector and an embedding of the
 previous action joined before the fully connected layers; ``--memory gru`` adds a recurrent core, as
 the strongest 2020 BC entries had memory: a GRU trained by truncated backpropagation through time

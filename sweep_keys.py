@@ -6,8 +6,8 @@ retrains methods from nothing on the datasets of many key triples (obfuscation k
 dataset seed), plays each on worlds of its own, and prints a robustness table per method.
 
     python sweep_keys.py --methods "SEIHAI (extended, chosen iron)" SEIHAI --seeds 1 2 --workers 2
-    python sweep_keys.py --keys report --report-seed S --methods "SEIHAI (extended, chosen iron)" \
-        --seeds 1 2 3 --episodes 200 --out sweeps/reportS  # the headline, once choices are frozen
+    python sweep_keys.py --keys report --report-seed S --seeds 1 2 3 --episodes 200 \\
+        --out sweeps/reportS  # the headline (the default --methods), once choices are frozen
 
 ``--keys dev`` (the default) is the development list DEV_KEYS: every choice is made on its table.
 ``--keys report`` draws three fresh triples and their worlds from ``--report-seed`` by the same

@@ -85,8 +85,8 @@ ALL_DATASETS = tuple(MINERL_NAMES.values())
 # prefix of unfinished writes; hidden from mineworld.data (it skips dot-names)
 TEMP = TEMP_WRITE_PREFIX
 FPS = 20  # MineRL's recording.mp4 frame rate
-# zlib level, np.savez_compressed's. On the default dataset's pov: 284 B/frame at 69 us/frame; level
-# 1 is 754 B/frame at 28 us/frame. Both fit the budgets; 6 keeps the dataset under 0.4 GB.
+# zlib level, np.savez_compressed's: smaller files than level 1's at a higher write cost
+# (docs/world.md).
 LEVEL = 6
 STEP_MS = 50  # MineRL's metadata duration_ms: 20 ticks a second
 LOCK_FILE = ".mineworld-demos.lock"  # in the data root; a dot-name, like the temps

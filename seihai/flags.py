@@ -82,8 +82,8 @@ def add_eval_flags(
         "--eval-seed",
         type=eval_seed,
         default="tuning",
-        help="evaluation worlds: tuning (every choice is made there), reporting or an integer "
-        "world seed (env i plays eval-seed + i)",
+        help="evaluation worlds: tuning, reporting or an integer world seed (env i plays "
+        "eval-seed + i)",
     )
     if max_steps is not None:
         parser.add_argument(

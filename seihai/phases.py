@@ -40,9 +40,8 @@ DIAMOND = REWARD_VALUES["diamond"]  # 1024
 assert REWARD_VALUES["furnace"] == STONE_TOOL
 
 # Evaluation worlds: env i of an evaluation plays the world seeded ``TUNING_WORLDS + i`` or
-# ``REPORTING_WORLDS + i``. Every default, flag value and ablation is chosen on the tuning worlds;
-# the reporting worlds are development worlds too now; headline figures come from sweep_keys.py's
-# report protocol (fresh keys and worlds).
+# ``REPORTING_WORLDS + i``. Both are development worlds: choices are made on sweep_keys.py's
+# development table and headline figures come from its report protocol (fresh keys and worlds).
 # Training envs use small seeds (--seed + i).
 EVAL_WORLDS = {"tuning": 1_000_000, "reporting": 2_000_000}
 # The hierarchy's own training episodes (hierarchy.play.record_endings, for shield.py): training

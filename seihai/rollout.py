@@ -135,7 +135,7 @@ GREY = np.array([77, 150, 29], dtype=np.uint16)  # ITU-R 601 luma weights, out o
 
 def grey(pov: np.ndarray) -> np.ndarray:
     """(..., 64, 64, 3) uint8 RGB -> (..., 64, 64) uint8 luma."""
-    # uint16 (at most 255 * 256), channel by channel: 10x a sum over the last axis
+    # uint16 (at most 255 * 256), channel by channel: cheaper than a sum over the last axis
     luma = pov[..., 0] * GREY[0]
     luma += pov[..., 1] * GREY[1]
     luma += pov[..., 2] * GREY[2]
