@@ -62,11 +62,23 @@ def _clean_env() -> dict[str, str]:
 # Runs each script given as a JSON list of [directory, argv] as `python <script>` would: from its
 # own directory, which is also the first entry of sys.path, under the name __main__. One such
 # interpreter runs several scripts one after another, so torch's imports (four of a tiny run's
-# five seconds) are paid once per interpreter, not once per script; the imports a script makes
-# still resolve through sys.path, where nothing but the installed project holds a sibling.
+# five seconds) are paid once per interpreter, not once per script. Between scripts it forgets the
+# project's modules (those under the project root, argv[2]) and gymnasium's registrations, so a
+# script that leans on what an earlier one imported or registered fails as it would alone; the
+# imports a script makes resolve through sys.path, where nothing but the installed project holds a
+# sibling.
 RUNNER = """
 import json, os, runpy, sys, traceback
+import gymnasium
+registered = dict(gymnasium.registry)
+root = os.path.realpath(sys.argv[2])
 for home, argv in json.loads(sys.argv[1]):
+    for name, module in list(sys.modules.items()):
+        path = os.path.realpath(getattr(module, "__file__", None) or "/")
+        if path.startswith(root + os.sep) and "site-packages" not in path:
+            del sys.modules[name]
+    gymnasium.registry.clear()
+    gymnasium.registry.update(registered)
     os.chdir(home)
     sys.path[0], sys.argv = home, argv
     print(f"== {argv[0]}", flush=True)
@@ -125,7 +137,7 @@ def _copy_alone(name: str, tiny_dataset: Path, tmp_path: Path) -> list:
 
 def _start(scripts: list, tmp_path: Path) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-c", RUNNER, json.dumps(scripts)],
+        [sys.executable, "-c", RUNNER, json.dumps(scripts), str(ROOT)],
         cwd=tmp_path,
         env=_clean_env(),
         stdout=subprocess.PIPE,
