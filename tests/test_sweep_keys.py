@@ -1,6 +1,7 @@
 """sweep_keys.py: the key lists, the resumable (key, seed) jobs and the robustness table."""
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -123,6 +124,22 @@ def test_the_table_takes_a_replayed_method_from_the_first_results_name(tmp_path,
     (tmp_path / "default" / "replay_seed1.json").write_text(json.dumps(replayed))
     with pytest.raises(ValueError, match="default, seed 1: the results files played other worlds"):
         sweep_keys.main(args)
+
+
+def test_a_table_without_the_default_key_has_no_default_rates_and_no_warning(tmp_path, monkeypatch):
+    default, other = (sweep_keys.KeyTriple(name, 0, 0, 0, 1) for name in ("default", "t-1"))
+    monkeypatch.setattr(sweep_keys, "DEV_KEYS", (default, other))
+    (tmp_path / "t-1").mkdir()
+    first = _result({"SEIHAI (extended)": [100.0, 200.0], "SEIHAI": [75.0, 70.0]}, 1)
+    (tmp_path / "t-1" / "results_seed1.json").write_text(json.dumps(first))
+    argv = ["--out", str(tmp_path), "--methods", "SEIHAI (extended)", "SEIHAI", "--seeds", "1"]
+    args = sweep_keys.parse_args([*argv, "--only", "t-1", "--table-only", *RESAMPLES])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no mean of an empty list of default-key runs
+        table = sweep_keys.main(args)
+    extended = table["SEIHAI (extended)"]
+    assert extended["default_rates"] is None and extended["at_least_80_percent_of_default"] == {}
+    assert extended["runs"][0]["paired"][0] == 77.5
 
 
 def test_a_table_written_as_json_rebuilds_with_runs_held_elsewhere(tmp_path, monkeypatch):
