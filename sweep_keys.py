@@ -416,9 +416,11 @@ def robustness(
         median = float(np.median(means))
         defaults = [r for r in mine if r["key"] == default_key]
         goals = list(AGENT_GOALS.values())
-        default_rates = {
-            g: float(np.mean([r["rates"][g] for r in defaults])) for g in goals if defaults
-        }
+        default_rates = (
+            {g: float(np.mean([r["rates"][g] for r in defaults])) for g in goals}
+            if defaults
+            else None
+        )
         rows = []
         for r, m in zip(mine, means):
             row = {
@@ -459,11 +461,11 @@ def robustness(
             }
             if paired
             else None,
-            "default_rates": default_rates if defaults else None,
+            "default_rates": default_rates,
             "at_least_80_percent_of_default": {
                 g: int(sum(row["rates"][g] >= 0.8 * default_rates[g] for row in rows))
                 for g in goals
-                if defaults and default_rates[g] > 0
+                if default_rates and default_rates[g] > 0
             },
         }
     return table

@@ -164,8 +164,15 @@ def test_every_agent_script_copied_alone_runs(tiny_dataset, tmp_path):
             (names, _start([_copy_alone(n, tiny_dataset, tmp_path) for n in names], tmp_path))
             for names in wave
         ]
-        for names, runner in runners:
-            out, _ = runner.communicate(timeout=300)
+        finished = []
+        for names, runner in runners:  # every runner ends (a hung one killed) before any assert
+            try:
+                out, _ = runner.communicate(timeout=300)
+            except subprocess.TimeoutExpired:
+                runner.kill()
+                out, _ = runner.communicate()
+            finished.append((names, runner, out))
+        for names, runner, out in finished:
             assert runner.returncode == 0, (
                 f"{names} copied alone, one of them failed:\n{out[-5000:]}"
             )

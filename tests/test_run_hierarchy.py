@@ -335,9 +335,8 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     assert list(capped) == [seihai.CRAFT_WOODEN]
     assert len(capped[seihai.CRAFT_WOODEN]) == len(agents[seihai.CRAFT_WOODEN].centroids)
     if filming:
-        assert [v["frames"] for v in again_seihai["videos"]] == [
-            MAX_STEPS + 1
-        ] * 3  # every step and the start
+        frames = [v["frames"] for v in again_seihai["videos"]]
+        assert frames == [MAX_STEPS + 1] * 3  # every step and the start
         videos = (
             tmp_path / "videos" / seed_pipeline(rh.parse_args(flags), 1).run_prefix / "hierarchy"
         )
