@@ -416,11 +416,9 @@ def robustness(
         median = float(np.median(means))
         defaults = [r for r in mine if r["key"] == default_key]
         goals = list(AGENT_GOALS.values())
-        default_rates = (
-            {g: float(np.mean([r["rates"][g] for r in defaults])) for g in goals}
-            if defaults
-            else None
-        )
+        default_rates = None
+        if defaults:
+            default_rates = {g: float(np.mean([r["rates"][g] for r in defaults])) for g in goals}
         rows = []
         for r, m in zip(mine, means):
             row = {
