@@ -3,11 +3,17 @@ codebooks."""
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
-import pytest
-import torch
+# The suite runs in one process per core (`pytest -n auto`), each with torch's threads: while one
+# waits, its OpenMP threads sleep instead of spinning on the cores the other process needs. It is
+# read once, when torch loads its OpenMP runtime, so it is set before torch is imported.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
 
 from mineworld.demos import ALL_DATASETS, write_dataset
 
