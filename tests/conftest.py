@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 # The suite runs in one process per core (`pytest -n auto`), each with torch's threads: while one
@@ -14,6 +15,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import pytest  # noqa: E402
 import torch  # noqa: E402
+from filelock import FileLock  # noqa: E402
 
 from mineworld.demos import ALL_DATASETS, write_dataset
 
@@ -30,23 +32,46 @@ EVERY = {
 }
 
 
+def made_once(factory: pytest.TempPathFactory, name: str, make: Callable[[Path], None]) -> Path:
+    """The directory ``name`` filled by ``make``, once per test run: under ``pytest -n`` the first
+    process to ask makes it in the run's directory, above each process's own, and the others wait
+    for it. It is made under another name and renamed, so no process reads half of it."""
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        root = factory.mktemp(name, numbered=False)
+        make(root)
+        return root
+    root = factory.getbasetemp().parent / name
+    with FileLock(f"{root}.lock"):
+        if not root.exists():
+            partial = root.with_name(f"{name}.partial")
+            shutil.rmtree(partial, ignore_errors=True)
+            partial.mkdir()
+            make(partial)
+            partial.rename(root)
+    return root
+
+
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A data root (MINERL_DATA_ROOT) with 3 Treechop and 3 ObtainDiamond (+ Dense) real
     demonstrations written by ``mineworld.demos`` with ``TINY``'s settings. Read-only: tests that
     modify data copy it."""
-    root = tmp_path_factory.mktemp("tiny_dataset")
-    write_dataset(root, workers=2, log=lambda line: None, **TINY)
-    return root
+    return made_once(
+        tmp_path_factory,
+        "tiny_dataset",
+        lambda root: write_dataset(root, workers=2, log=lambda line: None, **TINY),
+    )
 
 
 @pytest.fixture(scope="session")
 def every_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A data root with all of mineworld's MineRL datasets (raw, VectorObf, ObtainIronPickaxe)
     written by ``mineworld.demos`` with ``EVERY``'s settings. Read-only."""
-    root = tmp_path_factory.mktemp("every_dataset")
-    write_dataset(root, workers=2, log=lambda line: None, **EVERY)
-    return root
+    return made_once(
+        tmp_path_factory,
+        "every_dataset",
+        lambda root: write_dataset(root, workers=2, log=lambda line: None, **EVERY),
+    )
 
 
 @pytest.fixture(scope="session")
@@ -55,26 +80,27 @@ def tiny_codebooks(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory)
     tests copy it into their working directory with ``codebooks_in``."""
     import discretize
 
-    out = tmp_path_factory.mktemp("tiny_codebooks")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.chdir(out)  # discretize writes runs/ under the working directory
-        discretize.train(
-            discretize.parse_args(
-                [
-                    "--data-dir",
-                    str(tiny_dataset),
-                    "--out",
-                    "codebooks.npz",
-                    "--kmeans-n-init",
-                    "1",
-                    "--dp-n-init",
-                    "1",
-                    "--max-kmeans-samples",
-                    "2000",
-                ]
+    def make(out: Path) -> None:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.chdir(out)  # discretize writes runs/ under the working directory
+            discretize.train(
+                discretize.parse_args(
+                    [
+                        "--data-dir",
+                        str(tiny_dataset),
+                        "--out",
+                        "codebooks.npz",
+                        "--kmeans-n-init",
+                        "1",
+                        "--dp-n-init",
+                        "1",
+                        "--max-kmeans-samples",
+                        "2000",
+                    ]
+                )
             )
-        )
-    return out / "codebooks.npz"
+
+    return made_once(tmp_path_factory, "tiny_codebooks", make) / "codebooks.npz"
 
 
 def codebooks_in(directory: Path, tiny_codebooks: Path) -> Path:
