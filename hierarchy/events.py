@@ -34,7 +34,12 @@ class EventDetector:
         if self.model is None or not fired.any():
             return np.zeros(len(current), dtype=bool)
         change = np.asarray(current, np.float64)[fired] - np.asarray(previous, np.float64)[fired]
-        fired[fired] = self.model.predict(change).astype(bool)
+        # The fitted pipeline's own arithmetic (StandardScaler.transform, then the logistic
+        # regression's decision function, the event where it is above 0), without scikit-learn's
+        # checks of every call's input: they cost more than the sum on a handful of rows each step.
+        scaler, logistic = self.model[0], self.model[-1]
+        scores = ((change - scaler.mean_) / scaler.scale_) @ logistic.coef_.T + logistic.intercept_
+        fired[fired] = scores[:, 0] > 0
         return fired
 
 
