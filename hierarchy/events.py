@@ -28,18 +28,33 @@ class EventDetector:
 
     def __init__(self, model: Pipeline | None, reward_bit: int):
         self.model, self.reward_bit = model, reward_bit
+        if model is not None:
+            scaler, logistic = model[0], model[-1]
+            if not (
+                len(model) == 2
+                and isinstance(scaler, StandardScaler)
+                and scaler.with_mean
+                and scaler.with_std
+                and isinstance(logistic, LogisticRegression)
+                and list(logistic.classes_) == [False, True]
+            ):
+                raise ValueError(f"not a fitted scaler and binary logistic regression: {model}")
+            self.mean, self.scale = scaler.mean_, scaler.scale_
+            self.coef, self.intercept = logistic.coef_, logistic.intercept_
+
+    def scores(self, change: np.ndarray) -> np.ndarray:
+        """(N,) the model's decision function on (N, 64) float64 vector changes, the event where it
+        is above 0: the fitted pipeline's own arithmetic (StandardScaler.transform, then
+        LogisticRegression.decision_function) without scikit-learn's checks of every call's input,
+        which cost more than the sum on the handful of rows a step gives it."""
+        return (((change - self.mean) / self.scale) @ self.coef.T + self.intercept)[:, 0]
 
     def __call__(self, previous: np.ndarray, current: np.ndarray) -> np.ndarray:
         fired = seihai.inventory_changed(previous, current)
         if self.model is None or not fired.any():
             return np.zeros(len(current), dtype=bool)
         change = np.asarray(current, np.float64)[fired] - np.asarray(previous, np.float64)[fired]
-        # The fitted pipeline's own arithmetic (StandardScaler.transform, then the logistic
-        # regression's decision function, the event where it is above 0), without scikit-learn's
-        # checks of every call's input: they cost more than the sum on a handful of rows each step.
-        scaler, logistic = self.model[0], self.model[-1]
-        scores = ((change - scaler.mean_) / scaler.scale_) @ logistic.coef_.T + logistic.intercept_
-        fired[fired] = scores[:, 0] > 0
+        fired[fired] = self.scores(change) > 0
         return fired
 
 

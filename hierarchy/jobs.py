@@ -138,7 +138,7 @@ def run_jobs(
         import ray  # optional: requirements-ray.txt
 
         if not ray.is_initialized():
-            ray.init(address=None if args.ray_address == "local" else args.ray_address)
+            ray.init(address=args.ray_address)  # Ray's "local": a new instance, not a running one
         # Each task imports this project and resolves paths as the driver does: on a cluster, every
         # node needs the project at the same path and the data and artifacts on a shared filesystem.
         here = str(Path(__file__).resolve().parent.parent)

@@ -8,7 +8,7 @@ import shutil
 from collections.abc import Callable
 from pathlib import Path
 
-# The suite runs in one process per core (`pytest -n auto`), each with torch's threads: while one
+# The suite runs in one process per core (`pytest -n logical`), each with torch's threads: while one
 # waits, its OpenMP threads sleep instead of spinning on the cores the other process needs. It is
 # read once, when torch loads its OpenMP runtime, so it is set before torch is imported.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -34,16 +34,17 @@ EVERY = {
 
 def made_once(factory: pytest.TempPathFactory, name: str, make: Callable[[Path], None]) -> Path:
     """The directory ``name`` filled by ``make``, once per test run: under ``pytest -n`` the first
-    process to ask makes it in the run's directory, above each process's own, and the others wait
-    for it. It is made under another name and renamed, so no process reads half of it."""
+    process to ask makes it beside each process's own directory, named for the run, and the others
+    wait for it. It is made under another name and renamed, so no process reads half of it."""
     if os.environ.get("PYTEST_XDIST_WORKER") is None:
         root = factory.mktemp(name, numbered=False)
         make(root)
         return root
-    root = factory.getbasetemp().parent / name
+    # the run's id: a directory of an earlier run (an older dataset) is never taken for this one's
+    root = factory.getbasetemp().parent / f"{name}-{os.environ['PYTEST_XDIST_TESTRUNUID']}"
     with FileLock(f"{root}.lock"):
         if not root.exists():
-            partial = root.with_name(f"{name}.partial")
+            partial = root.with_name(f"{root.name}.partial")
             shutil.rmtree(partial, ignore_errors=True)
             partial.mkdir()
             make(partial)

@@ -606,13 +606,13 @@ def test_the_event_detector_learned_from_demos_finds_pickups_off_the_demos_inven
     found = detector(before, after)
     assert np.array_equal(found, reward == seihai.IRON_ORE)
     assert not detector(after, after).any()  # no change, no event
-    # it says what its fitted scikit-learn pipeline predicts, also on changes near the boundary
-    blurred = after + rng.normal(0.0, np.abs(after - before).max(), after.shape)
-    for current in (after, blurred):
-        changed = seihai.inventory_changed(before, current)
-        predicted = detector.model.predict(current[changed] - before[changed]).astype(bool)
-        assert np.array_equal(detector(before, current)[changed], predicted)
-        assert 0 < predicted.sum() < len(predicted)
+    # its sum is its fitted scikit-learn pipeline's decision function, bit for bit, so it fires
+    # where the pipeline predicts the event
+    changed = seihai.inventory_changed(before, after)
+    change = after[changed].astype(np.float64) - before[changed]
+    assert np.array_equal(detector.scores(change), detector.model.decision_function(change))
+    assert np.array_equal(found[changed], detector.model.predict(change).astype(bool))
+    assert not found[~changed].any()
     # demos without the event give a detector that never fires
     quiet = dataclasses.replace(data, dense_reward=np.zeros_like(data.dense_reward))
     assert not learn_event_detector(quiet, seihai.IRON_ORE)(before, after).any()
