@@ -613,6 +613,15 @@ def test_the_event_detector_learned_from_demos_finds_pickups_off_the_demos_inven
     assert np.array_equal(detector.scores(change), detector.model.decision_function(change))
     assert np.array_equal(found[changed], detector.model.predict(change).astype(bool))
     assert not found[~changed].any()
+    # and on changes between a pickup's and another's, whose scores (linear in the change) pass
+    # through the boundary
+    event, other = change[found[changed]][0], change[~found[changed]][0]
+    between = other + np.linspace(0.0, 1.0, 2001)[:, None] * (event - other)
+    previous = np.repeat(before[:1].astype(np.float64), len(between), axis=0)
+    assert 0 < (np.abs(detector.scores(between)) < 0.1).sum() < len(between)
+    assert np.array_equal(
+        detector(previous, previous + between), detector.model.predict(between).astype(bool)
+    )
     # demos without the event give a detector that never fires
     quiet = dataclasses.replace(data, dense_reward=np.zeros_like(data.dense_reward))
     assert not learn_event_detector(quiet, seihai.IRON_ORE)(before, after).any()
