@@ -227,9 +227,10 @@ class QNetwork(nn.Module):
 
 def make_network(args: argparse.Namespace, n_actions: int) -> QNetwork:
     """The Q-network ``args`` describe (frame stack, widths, the vector input) over ``n_actions``
-    actions."""
+    actions, channels-last: oneDNN's layout, a cheaper CPU step, the floats rounded otherwise."""
     vector_size = seihai.OBS_VECTOR_SIZE if args.obs_vector else 0
-    return QNetwork(args.frame_stack, n_actions, args.channels, args.hidden, vector_size)
+    network = QNetwork(args.frame_stack, n_actions, args.channels, args.hidden, vector_size)
+    return network.to(memory_format=torch.channels_last)
 
 
 def soft_value(q: torch.Tensor, alpha: float) -> torch.Tensor:

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import torch.nn as nn
 from conftest import codebooks_in
 
 import choptree
@@ -104,6 +105,23 @@ def test_network_shapes_and_reconstruction_target():
     assert target.shape == (3, 32, 32)
     # newest frame, 2x2 mean
     assert torch.isclose(target[0, 0, 0], frames[0, 1, :2, :2].float().mean() / 255)
+
+
+def test_the_network_is_channels_last_and_computes_what_channels_first_weights_do():
+    args = choptree.parse_args(["--channels", "4", "8", "8", "--hidden", "16"])
+    net = choptree.make_network(args, n_actions=60)
+    convs = [m for m in net.modules() if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d))]
+    assert convs and all(m.weight.is_contiguous(memory_format=torch.channels_last) for m in convs)
+    # the same weights in the default layout
+    channels_first = choptree.QNetwork(1, 60, [4, 8, 8], 16)
+    channels_first.load_state_dict(net.state_dict())
+    assert not channels_first.encoder[2].weight.is_contiguous(memory_format=torch.channels_last)
+    frames = torch.randint(0, 256, (5, 1, 64, 64), dtype=torch.uint8)
+    with torch.no_grad():
+        q, reconstruction = net(frames, reconstruct=True)
+        q_first, reconstruction_first = channels_first(frames, reconstruct=True)
+    torch.testing.assert_close(q, q_first, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(reconstruction, reconstruction_first, rtol=1e-5, atol=1e-6)
 
 
 def test_grey_is_the_luma_formula():
