@@ -227,7 +227,7 @@ class QNetwork(nn.Module):
 
 def make_network(args: argparse.Namespace, n_actions: int) -> QNetwork:
     """The Q-network ``args`` describe (frame stack, widths, the vector input) over ``n_actions``
-    actions, channels-last: oneDNN's layout, a cheaper CPU step, the floats rounded otherwise."""
+    actions, channels-last: oneDNN's layout, a cheaper CPU step, floats rounded unlike NCHW's."""
     vector_size = seihai.OBS_VECTOR_SIZE if args.obs_vector else 0
     network = QNetwork(args.frame_stack, n_actions, args.channels, args.hidden, vector_size)
     return network.to(memory_format=torch.channels_last)
