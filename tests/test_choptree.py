@@ -113,7 +113,7 @@ def test_the_network_is_channels_last_and_computes_what_channels_first_weights_d
     convs = [m for m in net.modules() if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d))]
     assert convs and all(m.weight.is_contiguous(memory_format=torch.channels_last) for m in convs)
     # the same weights in the default layout
-    channels_first = choptree.QNetwork(1, 60, [4, 8, 8], 16)
+    channels_first = choptree.QNetwork(args.frame_stack, 60, args.channels, args.hidden)
     channels_first.load_state_dict(net.state_dict())
     assert not channels_first.encoder[2].weight.is_contiguous(memory_format=torch.channels_last)
     frames = torch.randint(0, 256, (5, 1, 64, 64), dtype=torch.uint8)
