@@ -2,17 +2,15 @@
 a phase's own demos.
 
 The paper searches for iron ore (and, with the threshold at one, for everything after it) with
-RandomSearch: DigStone's network, trained on digging stone, mixed with random actions. Its future
-work: "well-designed agents for obtaining Iron_Ore and subsequent items can further improve the
-overall performance". This agent keeps RandomSearch's rising exploration threshold but replaces
-DigStone's network with one trained, with DigStone's loss (Large Margin Imitation, offline, no env
-frames), on the demos of the phase it plays:
+RandomSearch: DigStone's network mixed with random actions; its future work asks for "well-designed
+agents for obtaining Iron_Ore and subsequent items". This agent keeps RandomSearch's rising
+exploration threshold, with a network trained by DigStone's loss (Large Margin Imitation, offline,
+no env frames) on the demos of the phase it plays:
 
 * ``--phase RandomSearch``: from the stone tools to the learned iron threshold of iron ores
   (seihai.division_points with the codebooks' ``iron_threshold``): the demonstrators walking to and
   mining iron ore;
-* ``--phase SearchDiamond``: from the iron pickaxe to the end: equipping it, digging down to a
-  diamond;
+* ``--phase SearchDiamond``: from the iron pickaxe to the end, digging down to a diamond;
 * ``--phase DigStone`` / ``ChopTree``: the paper's phases of those names in the ObtainDiamond demos
   (to the learned stone threshold of cobblestones / log threshold of logs); the extended
   hierarchies play them in digstone.py's and choptree.py's place.
@@ -30,12 +28,13 @@ uniformly random one of them instead (linear from ``--start-threshold`` to 1 ove
 steps, RandomSearch's schedule).
 
 At the end it plays from a reset holding the phase's start (seihai.phase_starts) and reports the
-conditional success rate, counted from ObtainDiamondDense rewards: the iron threshold's iron ores
-(+64 each), the diamond (+1024), the stone threshold's cobblestones (+16 each) or the log
-threshold's logs (+1 each), beside the agent's own network at threshold 1 (pure random actions of
-its set) and, with ``--random-search``, the paper's RandomSearch from the same start.
+conditional success rate from ObtainDiamondDense rewards (the threshold's iron ores, cobblestones
+or logs, or the diamond), beside its own network at threshold 1 (random actions of its set) and,
+with ``--random-search``, the paper's RandomSearch from the same start.
 
-Its defaults are the recipe run_hierarchy.py trains every search agent with.
+Its defaults are the recipe run_hierarchy.py trains every search agent with. ``--self-data-dir``
+adds the hierarchy's own paid episodes (self-imitation), with ``--self-data-finished`` only those
+that finished the phase.
 
     python search_ore.py --data-dir data                         # -> artifacts/search_iron.pt
     python search_ore.py --data-dir data --phase SearchDiamond   # -> artifacts/search_diamond.pt
@@ -108,6 +107,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "episodes (hierarchy.play.record_paid_episodes: self-imitation), with the same "
         "--before-goal, always in the training set; repeat it for several roots (one per round); "
         "default: the demos alone",
+    )
+    parser.add_argument(
+        "--self-data-finished",
+        action="store_true",
+        help="learn only from own episodes that finished the phase; default: every paid episode",
     )
     parser.add_argument(
         "--margin", type=cli.positive_float, default=0.8, help="LarMI margin T (DigStone's)"
@@ -252,13 +256,14 @@ def phase_demos(
     before_goal: int = 0,
     colour: bool = False,
     required: bool = True,
+    finished_only: bool = False,
 ) -> dict[str, np.ndarray]:
     """The ``phase`` steps of every ObtainDiamond demo (seven-phase split), or with
     ``before_goal`` only those at most that many steps before one of the phase's goal rewards in
     the dense demos: ``frames`` (N, C, 64, 64) uint8 povs (``frames_of``), ``action`` (N,)
     codebook indices and ``trajectory`` (N,) demo indices. The povs of the demos that reach the
     phase are read once each, and only the kept steps' are held. No demo reaching the phase is an
-    error where ``required``, else no rows."""
+    error where ``required``, else no rows. ``finished_only``: the finished demos' steps only."""
     thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
     data = seihai.phased_transitions(demos, *thresholds)
     keep = data.phase == phase
@@ -273,6 +278,8 @@ def phase_demos(
             later = np.append(goal_steps, np.iinfo(np.int64).max)[ahead]
             near[rows] = later - data.step[rows] <= before_goal
         keep &= near
+    if finished_only:
+        keep &= seihai.finished_phase(data, phase)[data.trajectory]
     frames, actions, trajectory = [], [], []
     for i in np.unique(data.trajectory[keep]):
         rows = np.flatnonzero((data.trajectory == i) & keep)
@@ -289,8 +296,7 @@ def phase_demos(
                 f"no demo under {demos.pipe.data_dir} reaches the {seihai.PHASES[phase]} phase; "
                 "make a larger dataset"
             )
-        channels = 3 if colour else 1
-        frames = [np.zeros((0, channels, 64, 64), np.uint8)]
+        frames = [np.zeros((0, 3 if colour else 1, 64, 64), np.uint8)]
         actions, trajectory = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
     return {
         "frames": np.concatenate(frames),
@@ -441,7 +447,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     )
     phase = seihai.PHASES.index(args.phase)
     env_kwargs = dict(demos.env_kwargs)
-    phase_data = phase_demos(demos, codebooks, phase, args.before_goal, args.colour)
+    recipe = (args.before_goal, args.colour)  # which steps each demo gives, and in which planes
+    phase_data = phase_demos(demos, codebooks, phase, *recipe)
     is_val = seihai.split_trajectories(
         phase_data["n_trajectories"], args.validation_fraction, args.seed
     )[phase_data["trajectory"]]
@@ -453,7 +460,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 f"--self-data-dir {own_dir}: its episodes were played with "
                 f"{own_demos.env_kwargs}, the demos with {demos.env_kwargs}"
             )
-        own = phase_demos(own_demos, codebooks, phase, args.before_goal, args.colour, False)
+        own = phase_demos(own_demos, codebooks, phase, *recipe, False, args.self_data_finished)
         print(f"{len(own['action'])} {args.phase} steps of the own episodes in {own_dir}")
         # the own steps join the training set; the validation set stays the held-out demos'
         phase_data = {
@@ -562,18 +569,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     if args.eval_episodes > 0:
         expect = {"codebook_fingerprint": codebooks.fingerprint}
         policy = load_policy(args.out, args.device, expect=expect)
+        at_one = (policy.model, policy.codebook, allowed, args.temperature, 1.0, 1)  # threshold 1
         variants = {
             "search_ore": policy,
-            "random_actions": SearchPolicy(
-                policy.model,
-                policy.codebook,
-                allowed,
-                args.temperature,
-                1.0,
-                1,
-                args.device,
-                args.seed,
-            ),
+            "random_actions": SearchPolicy(*at_one, args.device, args.seed),
         }
         if args.random_search:
             variants["random_search"] = random_search.load_policy(

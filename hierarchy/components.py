@@ -251,7 +251,7 @@ class HierarchySpec:
     ``imitates``: a method whose own paid episodes on training worlds (``--own-episodes``,
     pipeline.ensure_own_episodes) this hierarchy learns from, self-imitation: it plays that
     method's hierarchy (its choice made) with the agents of the phases in ``retrained`` trained
-    again on the demos and those episodes.
+    again on the demos and those episodes, with the ``retrained_flags`` too.
     ``shielded``: it plays behind a shield fitted to its own episodes (``--shield``).
     ``seven_rows``: its Table 3 has a row for each of seven agents (else the paper's five rows).
     ``films``: its videos' folder."""
@@ -269,6 +269,7 @@ class HierarchySpec:
     alternatives: tuple[tuple[int, Component], ...] = ()
     imitates: str = ""
     retrained: tuple[int, ...] = ()
+    retrained_flags: tuple[str, ...] = ()
     shielded: bool = False
     seven_rows: bool = False
     films: str = "hierarchy"
@@ -280,7 +281,15 @@ class HierarchySpec:
             f"{f.name}={getattr(self, f.name)!r}"
             for f in dataclasses.fields(self)
             if f.name
-            not in ("stall_returns", "counted", "held", "alternatives", "imitates", "retrained")
+            not in (
+                "stall_returns",
+                "counted",
+                "held",
+                "alternatives",
+                "imitates",
+                "retrained",
+                "retrained_flags",
+            )
             or getattr(self, f.name)
         ]
         return f"HierarchySpec({', '.join(fields)})"
@@ -347,16 +356,19 @@ ORE_COUNT_HELD = dataclasses.replace(
     STONE_RETURNS, held=(seihai.CRAFT_IRON,), films="hierarchy_extended_ore_held"
 )
 SELF_IMITATION = f"{HELD[:-1]}, self-imitation)"
+SELF_IMITATION_FINISHED = f"{SELF_IMITATION[:-1]}, finished phases)"
 
 
-def self_imitating(imitated: str, films: str) -> HierarchySpec:
-    """The held count's hierarchy with its iron and diamond searches trained again on the demos
-    plus ``imitated``'s own paid episodes (and those ``imitated``'s searches learnt from)."""
+def self_imitating(imitated: str, films: str, flags: tuple[str, ...] = ()) -> HierarchySpec:
+    """The held count's hierarchy with its iron and diamond searches trained again, with search_ore
+    ``flags``, on the demos plus ``imitated``'s own paid episodes (and those ``imitated``'s searches
+    learnt from)."""
     return dataclasses.replace(
         ORE_COUNT_HELD,
         alternatives=(),
         imitates=imitated,
         retrained=(seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
+        retrained_flags=flags,
         films=films,
     )
 
@@ -405,6 +417,12 @@ HIERARCHIES = {
     # and the same two searches train again on the demos and both rounds' episodes.
     f"{SELF_IMITATION[:-1]}, 2 rounds)": self_imitating(
         SELF_IMITATION, "hierarchy_self_imitation_2_rounds"
+    ),
+    # The first round from the same own episodes, each search learning only from the episodes that
+    # finished its phase: an episode that found one iron ore of the threshold's and no more shows
+    # the iron search a route that stops short of the count.
+    SELF_IMITATION_FINISHED: self_imitating(
+        HELD, "hierarchy_self_imitation_finished", ("--self-data-finished",)
     ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
@@ -468,6 +486,7 @@ METHODS = (
     "SEIHAI (extended, chosen iron, ore count held, stone returns)",
     "SEIHAI (extended, chosen iron, ore count held, stone returns, self-imitation)",
     "SEIHAI (extended, chosen iron, ore count held, stone returns, self-imitation, 2 rounds)",
+    SELF_IMITATION_FINISHED,
     "SEIHAI (extended, stall returns)",
     "SEIHAI (gated)",
     "SEIHAI",

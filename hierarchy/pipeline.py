@@ -496,7 +496,8 @@ def method_spec(method: str, metas: dict[str, dict[str, Any]]) -> HierarchySpec:
     if spec.imitates:
         played = method_spec(spec.imitates, metas).agents
         agents = tuple(
-            retrained(c, spec.imitates) if i in spec.retrained else c for i, c in enumerate(played)
+            retrained(c, spec.imitates, spec.retrained_flags) if i in spec.retrained else c
+            for i, c in enumerate(played)
         )
         return dataclasses.replace(spec, agents=agents)
     return spec.candidates()[metas[CHOICE]["chosen"]] if spec.alternatives else spec
@@ -538,14 +539,15 @@ def own_worlds(imitated: str, episodes: int, first: int) -> int:
     return first + rounds_before * episodes
 
 
-def retrained(component: Component, imitated: str) -> Component:
-    """``component`` trained again on the demos plus ``imitated``'s own paid episodes, and the
-    earlier rounds' that ``component`` learnt from already."""
-    stem = Path(component.artifact).stem
+def retrained(component: Component, imitated: str, flags: tuple[str, ...] = ()) -> Component:
+    """``component`` trained again, with ``flags`` too, on the demos plus ``imitated``'s own paid
+    episodes, and the earlier rounds' that ``component`` learnt from already."""
+    named = "".join("_" + flag.lstrip("-").replace("-", "_") for flag in flags)
     return dataclasses.replace(
         component,
-        artifact=f"{stem}_own_{method_tag(imitated)}.pt",
+        artifact=f"{Path(component.artifact).stem}_own_{method_tag(imitated)}{named}.pt",
         inputs=(*component.inputs, ("--self-data-dir", own_episodes_dir(imitated))),
+        flags=(*component.flags, *flags),
     )
 
 

@@ -13,6 +13,7 @@ import numpy as np
 import mineworld.data  # also registers the mineworld envs
 from seihai.artifacts import hash_strings
 from seihai.phases import (
+    DIAMOND,
     OBTAIN_DIAMOND,
     OBTAIN_DIAMOND_DENSE,
     division_points,
@@ -225,6 +226,21 @@ def phased_transitions(
         names=demos.names,
         points=points,
     )
+
+
+def finished_phase(data: PhasedTransitions, phase: int) -> np.ndarray:
+    """(n_trajectories,) bool: whether each demo finished ``phase`` (an index into its division
+    points' phases), that is reached the next phase's division point, or for the phase after the
+    last point got the diamond."""
+    if not data.names:
+        return np.zeros(0, dtype=bool)
+    points = np.array([data.points[name] for name in data.names], dtype=np.int64)
+    if phase < points.shape[1]:
+        # a point never reached is the demo's observation count (transitions + 1)
+        return points[:, phase] <= np.bincount(data.trajectory, minlength=len(data.names))
+    won = np.zeros(len(data.names), dtype=bool)
+    won[data.trajectory[(data.dense_reward & DIAMOND) > 0]] = True
+    return won
 
 
 def split_trajectories(n_trajectories: int, validation_fraction: float, seed: int) -> np.ndarray:

@@ -268,6 +268,11 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     assert rounds[1]["worlds"] == rounds[0]["worlds"] + 8
     assert second["env_frames"]["own_episodes"] == own["env_frames"]["own_episodes"]
     assert 0 < second["env_frames"]["own_episodes (round 2)"] <= 8 * MAX_STEPS
+    # the first round's searches again, from the same own episodes (recorded once: the stages are
+    # unique), each learning only from the episodes that finished its phase
+    finished = written["per_seed"]["1"][f"{first[:-1]}, finished phases)"]
+    assert {f"{agent}_own_{tags[0]}_self_data_finished" for agent in (*RETRAINED, iron)} <= made
+    assert finished["env_frames"]["own_episodes"] == own["env_frames"]["own_episodes"]
     seihai_frames = written["per_seed"]["1"]["SEIHAI"]["env_frames"]
     # every agent of SEIHAI (iron search) learns offline (its ChopTree is search_ore's);
     # its env frames are its shield's rollouts, 8 episodes (--quick) of at most MAX_STEPS steps

@@ -149,6 +149,17 @@ def test_search_ore_learns_from_own_episodes_in_its_training_set_only(
         == (seihai.joined_fingerprint(fingerprints))
         != fingerprints[0]
     )
+    # --self-data-finished: only the own episodes that finished the phase, here the one demo that
+    # counts the log threshold's logs (the other two never do)
+    finished = train("--out", "finished.pt", "--self-data-dir", str(own), "--self-data-finished")
+    codebooks = seihai.load_codebooks("codebooks.npz")
+    data = seihai.phased_transitions(
+        seihai.load_demos(str(own)), codebooks.log_threshold, codebooks.stone_threshold
+    )
+    done = seihai.finished_phase(data, seihai.CHOP_TREE)
+    assert 0 < done.sum() < len(done)
+    chop_rows = (data.phase == seihai.CHOP_TREE) & done[data.trajectory]
+    assert finished["n_train"] == demos_only["n_train"] + chop_rows.sum()
     # episodes played under another obfuscation key are refused, naming the flag
     info = json.loads((own / SPARSE / "dataset.json").read_text())
     (own / SPARSE / "dataset.json").write_text(json.dumps({**info, "obf_key": 99}))
@@ -162,3 +173,25 @@ def test_each_round_plays_worlds_of_its_own_within_the_seeds():
     assert own_worlds(first_round, 200, 3_010_000) == 3_010_200  # the second: the next 200
     with pytest.raises(ValueError, match="--own-episodes 6000: 2 rounds"):
         own_worlds(first_round, 6000, 3_010_000)
+
+
+def test_a_demo_finished_a_phase_when_its_last_observation_is_past_it_or_it_got_the_diamond(
+    tiny_dataset, tiny_codebooks
+):
+    demos = seihai.load_demos(str(tiny_dataset))
+    codebooks = seihai.load_codebooks(str(tiny_codebooks))
+    thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
+    data = seihai.phased_transitions(demos, *thresholds)
+    last = np.array(
+        [
+            seihai.phase_labels(np.array(data.points[name]), len(rewards) + 1)[-1]
+            for name, rewards in zip(data.names, demos.dense_rewards)
+        ]
+    )
+    diamond = np.array(
+        [(np.rint(r).astype(np.int64) == seihai.DIAMOND).any() for r in demos.sparse_rewards]
+    )
+    assert diamond.any() and not diamond.all()  # the tiny demos: one gets the diamond
+    for phase in range(seihai.SEARCH_DIAMOND):
+        np.testing.assert_array_equal(seihai.finished_phase(data, phase), last > phase)
+    np.testing.assert_array_equal(seihai.finished_phase(data, seihai.SEARCH_DIAMOND), diamond)
