@@ -37,7 +37,7 @@ import video
 from hierarchy.components import HIERARCHIES, METHODS
 from hierarchy.jobs import run_job, run_jobs, seed_pipeline, train_seed
 from hierarchy.milestones import format_table3
-from hierarchy.pipeline import method_definition
+from hierarchy.pipeline import method_definition, planned_env_frames
 from hierarchy.stats import format_summary, summarize
 from mineworld import cli
 from mineworld.rules import TASKS
@@ -220,6 +220,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "does (a diagnostic in its runs/ file; the hierarchy reads none of them)",
     )
     parser.add_argument(
+        "--frame-budget",
+        type=cli.positive_int,
+        default=8_000_000,
+        help="env frames a method's training may use (the competition's 8,000,000): every stage "
+        "that steps an env before the evaluation, at most as its flags allow; a method that could "
+        "use more is refused before anything runs",
+    )
+    parser.add_argument(
         "--threads", type=cli.positive_int, default=2, help="torch CPU threads of each job"
     )
     parser.add_argument(
@@ -241,16 +249,30 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+def check_frame_budget(args: argparse.Namespace, methods: tuple[str, ...]) -> None:
+    """Print each method's env frames in training at most, stage by stage, and refuse the run
+    before anything is made where one could use more than ``--frame-budget``."""
+    pipeline = seed_pipeline(args, args.seeds[0])  # the same flags for every seed
+    over = []
+    for method in methods:
+        planned = planned_env_frames(pipeline, args, method)
+        if planned:
+            stages = ", ".join(f"{stage} {frames:,}" for stage, frames in planned.items())
+            print(f"{method}: env frames in training at most {sum(planned.values()):,} ({stages})")
+        if sum(planned.values()) > args.frame_budget:
+            over.append(f"{method} ({sum(planned.values()):,})")
+    if over:
+        raise ValueError(
+            f"--frame-budget {args.frame_budget:,}: these methods' training could use more env "
+            f"frames: {'; '.join(over)}; lower their stages' flags (--own-episodes, "
+            "--choice-episodes, --shield-episodes, --max-steps) or raise the budget"
+        )
+
+
 def main(args: argparse.Namespace) -> dict[str, Any]:
     """Make what is missing, evaluate SEIHAI (and with --compare the baselines) once per training
     seed, print and return the tables."""
     start = time.time()
-    setup = []
-    for seed in args.seeds:  # the dataset, then each seed's codebooks: every job builds on them
-        pipeline = seed_pipeline(args, seed)
-        pipeline.ensure_dataset()
-        codebooks = pipeline.codebooks()
-        setup += pipeline.stages
     methods = (
         tuple(m for m in METHODS if m in args.methods)
         if args.methods
@@ -258,6 +280,13 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
         if args.compare
         else ("SEIHAI",)
     )
+    check_frame_budget(args, methods)
+    setup = []
+    for seed in args.seeds:  # the dataset, then each seed's codebooks: every job builds on them
+        pipeline = seed_pipeline(args, seed)
+        pipeline.ensure_dataset()
+        codebooks = pipeline.codebooks()
+        setup += pipeline.stages
     # Every seed's artifacts first, one job per seed, so no two workers train the same one.
     setup += [
         stage
@@ -292,7 +321,8 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
         )
         print(
             "env frames used in training: "
-            + ", ".join(f"{k} {v}" for k, v in table["env_frames"].items())
+            + ", ".join(f"{k} {v:,}" for k, v in table["env_frames"].items())
+            + f" (of the --frame-budget {args.frame_budget:,})"
         )
     summary = summarize(per_seed, args.bootstrap_samples)
     print("\n" + format_summary(summary, args.seeds))

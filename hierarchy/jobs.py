@@ -91,14 +91,12 @@ def run_job(
             return make(pipeline.load(SHIELD) if shielded(args, method) else None)
 
         policy = hierarchy()
-        frames = {name: env_frames(meta) for name, meta in metas.items()}
-        extra["env_frames"] = {**frames, "total": sum(frames.values())}
     elif method == "random":
         policy = seihai.RandomCodebookPolicy(codebooks.flat_actions, seed)
-        extra["env_frames"] = {"total": 0}
     else:
         policy = pipeline.load(BASELINES[method])
-        extra["env_frames"] = {"total": sum(env_frames(meta) for meta in metas.values())}
+    frames = {name: env_frames(meta) for name, meta in metas.items()}
+    extra["env_frames"] = {**frames, "total": sum(frames.values())}
     seihai.seed_everything(seed)
     result = pipeline.stage(
         f"evaluate {method} (seed {seed})",

@@ -290,6 +290,36 @@ def method_components(pipeline: Pipeline, method: str) -> list[tuple[Component, 
     return [*first, (component, budget)]
 
 
+def sqil_env_frames(sqil: argparse.Namespace) -> int:
+    """The env frames a choptree.py run with these flags plays: each of its two stages (Treechop,
+    then ObtainDiamond) its share of ``--total-steps``, in whole batched steps of every env."""
+    chunk = sqil.num_envs * sqil.frame_skip
+    treechop = int(sqil.total_steps * sqil.treechop_fraction)
+    return sum(-(-frames // chunk) * chunk for frames in (treechop, sqil.total_steps - treechop))
+
+
+def planned_env_frames(pipeline: Pipeline, args: argparse.Namespace, method: str) -> dict[str, int]:
+    """The most env frames each stage of ``method``'s training can use with this run's flags, under
+    the names its results' ``env_frames`` count them by: the SQIL frames of ChopTree and flat SQIL
+    (choptree.py's ``--total-steps``), and the choice's plays, self-imitation's own episodes and
+    the shield's rollouts on training worlds (``--max-steps`` each at most). The evaluation, and
+    the component scripts' own diagnostic evaluations (``--component-evals``), are not training."""
+    spec = HIERARCHIES.get(method)
+    if spec is not None and spec.imitates:
+        own = {own_key(spec.imitates): args.own_episodes * args.max_steps}
+        return {**planned_env_frames(pipeline, args, spec.imitates), **own}
+    frames = {
+        component.name: sqil_env_frames(choptree.parse_args(pipeline.flags(component, *extra)))
+        for component, extra in method_components(pipeline, method)
+        if component.module == "choptree"
+    }
+    if spec is not None and spec.alternatives:
+        frames[CHOICE] = len(spec.candidates()) * args.choice_episodes * args.max_steps
+    if shielded(args, method):
+        frames[SHIELD.name] = args.shield_episodes * args.max_steps
+    return frames
+
+
 def method_definition(method: str, args: argparse.Namespace) -> dict[str, str]:
     """What ``method`` means in this run, for its results file: its HierarchySpec (or baseline
     component) and the hand-over flags, and a hash of both, so that one name never hides two

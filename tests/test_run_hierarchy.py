@@ -32,7 +32,14 @@ from hierarchy.milestones import (
     reward_counts,
     table3,
 )
-from hierarchy.pipeline import EVALUATED, THREADED, Pipeline, ensure_method, hierarchy_maker
+from hierarchy.pipeline import (
+    EVALUATED,
+    THREADED,
+    Pipeline,
+    ensure_method,
+    hierarchy_maker,
+    planned_env_frames,
+)
 from hierarchy.play import evaluate
 from hierarchy.stats import bootstrap_ci, format_summary, interquartile_mean, summarize
 
@@ -273,6 +280,16 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     finished = written["per_seed"]["1"][f"{first[:-1]}, finished phases)"]
     assert {f"{agent}_own_{tags[0]}_self_data_finished" for agent in (*RETRAINED, iron)} <= made
     assert finished["env_frames"]["own_episodes"] == own["env_frames"]["own_episodes"]
+    # each stage that played env frames in training is planned (the --frame-budget check) to play
+    # at least as many, the SQIL stages exactly as many
+    args = rh.parse_args(flags + ["--compare", "--shield"])
+    for name in METHODS:
+        used = {k: v for k, v in written["per_seed"]["1"][name]["env_frames"].items() if v}
+        used.pop("total", None)
+        planned = planned_env_frames(seed_pipeline(args, 1), args, name)
+        assert set(used) <= set(planned) <= set(written["per_seed"]["1"][name]["env_frames"])
+        assert all(used.get(stage, 0) <= frames for stage, frames in planned.items())
+        assert all(used[s] == planned[s] for s in ("choptree", "flat_sqil") if s in used)
     seihai_frames = written["per_seed"]["1"]["SEIHAI"]["env_frames"]
     # every agent of SEIHAI (iron search) learns offline (its ChopTree is search_ore's);
     # its env frames are its shield's rollouts, 8 episodes (--quick) of at most MAX_STEPS steps
@@ -467,6 +484,23 @@ def test_minerl_env_id_never_writes_a_dataset(tmp_path):
         "--env-id": "MineRLObtainDiamondDenseVectorObf-v0",
     }
     assert all(c.minerl_flags == ("--eval-episodes", "0") for c in (*AGENTS[1:], SCHEDULER))
+
+
+def test_a_method_that_could_pass_the_frame_budget_is_refused_before_anything_is_made(tmp_path):
+    held = "SEIHAI (extended, chosen iron, ore count held, stone returns)"
+    flags = ["--data-dir", str(tmp_path / "data"), "--artifacts", str(tmp_path / "artifacts")]
+    flags += ["--methods", "SEIHAI", held, f"{held[:-1]}, self-imitation)"]
+    # the competition's budget holds the defaults: ChopTree's 100,000 SQIL frames, the choice's
+    # two 100-episode plays and the 200 own episodes, each of at most 6000 steps
+    args = rh.parse_args([*flags, "--own-episodes", "1000"])
+    pipeline = seed_pipeline(args, 1)
+    assert sum(planned_env_frames(pipeline, args, "SEIHAI").values()) == 100_000
+    assert planned_env_frames(pipeline, args, held) == {"choice": 2 * 100 * 6000}
+    with pytest.raises(
+        ValueError, match=r"--frame-budget 7,000,000: .*self-imitation\) \(7,200,000"
+    ):
+        rh.main(rh.parse_args([*flags, "--own-episodes", "1000", "--frame-budget", "7000000"]))
+    assert not (tmp_path / "data").exists() and not (tmp_path / "artifacts").exists()
 
 
 def test_jobs_run_as_ray_tasks(tiny_dataset, tmp_path, monkeypatch):
