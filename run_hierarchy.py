@@ -256,11 +256,12 @@ def check_frame_budget(args: argparse.Namespace, methods: tuple[str, ...]) -> No
     over = []
     for method in methods:
         planned = planned_env_frames(pipeline, args, method)
+        total = sum(planned.values())
         if planned:
             stages = ", ".join(f"{stage} {frames:,}" for stage, frames in planned.items())
-            print(f"{method}: env frames in training at most {sum(planned.values()):,} ({stages})")
-        if sum(planned.values()) > args.frame_budget:
-            over.append(f"{method} ({sum(planned.values()):,})")
+            print(f"{method}: env frames in training at most {total:,} ({stages})")
+        if total > args.frame_budget:
+            over.append(f"{method} ({total:,})")
     if over:
         raise ValueError(
             f"--frame-budget {args.frame_budget:,}: these methods' training could use more env "

@@ -490,8 +490,8 @@ def test_a_method_that_could_pass_the_frame_budget_is_refused_before_anything_is
     held = "SEIHAI (extended, chosen iron, ore count held, stone returns)"
     flags = ["--data-dir", str(tmp_path / "data"), "--artifacts", str(tmp_path / "artifacts")]
     flags += ["--methods", "SEIHAI", held, f"{held[:-1]}, self-imitation)"]
-    # the competition's budget holds the defaults: ChopTree's 100,000 SQIL frames, the choice's
-    # two 100-episode plays and the 200 own episodes, each of at most 6000 steps
+    # ChopTree's 100,000 SQIL frames, the choice's two 100-episode plays of at most 6000 steps; with
+    # 1000 own episodes self-imitation could play 7,200,000 frames, within the default budget
     args = rh.parse_args([*flags, "--own-episodes", "1000"])
     pipeline = seed_pipeline(args, 1)
     assert sum(planned_env_frames(pipeline, args, "SEIHAI").values()) == 100_000
