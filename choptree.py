@@ -102,10 +102,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--num-envs", type=cli.positive_int, default=16, help="parallel envs of the batched env"
     )
     parser.add_argument(
-        "--max-episode-steps",
-        type=cli.positive_int,
-        default=500,
-        help="training episodes' step limit",
+        "--max-episode-steps", type=cli.positive_int, default=500, help="steps per training episode"
     )
     parser.add_argument(
         "--frame-stack", type=cli.positive_int, default=1, help="grey frames stacked as channels"
@@ -117,11 +114,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="env frames each chosen action is repeated for (demos are subsampled to match)",
     )
     parser.add_argument(
-        "--channels",
+        "--channels", type=cli.positive_int, nargs=3, default=[32, 64, 64], help="conv widths"
+    )
+    parser.add_argument(
+        "--decoder-channels",
         type=cli.positive_int,
-        nargs=3,
-        default=[32, 64, 64],
-        help="widths of the three conv layers",
+        nargs=2,
+        default=[64, 32],
+        help="the reconstruction head's hidden widths (32 16: a cheaper step that scored lower)",
     )
     parser.add_argument(
         "--hidden", type=cli.positive_int, default=256, help="width of the first linear layer"
@@ -130,10 +130,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--buffer-size", type=cli.positive_int, default=100_000, help="agent replay capacity"
     )
     parser.add_argument(
-        "--batch-size",
-        type=cli.pair_batch,
-        default=64,
-        help="minibatch size (half demo, half agent)",
+        "--batch-size", type=cli.pair_batch, default=64, help="minibatch (half demo, half agent)"
     )
     parser.add_argument(
         "--learning-rate", type=cli.positive_float, default=2.5e-4, help="Adam learning rate"
@@ -182,9 +179,11 @@ class QNetwork(nn.Module):
         channels: list[int],
         hidden: int,
         vector_size: int = 0,
+        decoder_channels: list[int] | None = None,
     ):
         super().__init__()
         c1, c2, c3 = channels
+        d1, d2 = decoder_channels or (c2, c1)
         self.encoder = nn.Sequential(
             nn.Conv2d(frame_stack, c1, 8, stride=4),
             nn.ReLU(),  # 64 -> 15
@@ -197,11 +196,11 @@ class QNetwork(nn.Module):
         self.fc = nn.Sequential(nn.Flatten(), nn.Linear(joined, hidden), nn.ReLU())
         self.value, self.advantage = nn.Linear(hidden, 1), nn.Linear(hidden, n_actions)
         self.reconstruction_head = nn.Sequential(
-            nn.ConvTranspose2d(c3, c2, 4, stride=2, padding=1),
+            nn.ConvTranspose2d(c3, d1, 4, stride=2, padding=1),
             nn.ReLU(),  # 4 -> 8
-            nn.ConvTranspose2d(c2, c1, 4, stride=2, padding=1),
+            nn.ConvTranspose2d(d1, d2, 4, stride=2, padding=1),
             nn.ReLU(),  # -> 16
-            nn.ConvTranspose2d(c1, 1, 4, stride=2, padding=1),
+            nn.ConvTranspose2d(d2, 1, 4, stride=2, padding=1),
         )  # -> 32
         # Made after the pov layers, so that a pov-only network and one with the branch draw the
         # same initial weights for the layers they share.
@@ -229,8 +228,9 @@ def make_network(args: argparse.Namespace, n_actions: int) -> QNetwork:
     """The Q-network ``args`` describe (frame stack, widths, the vector input) over ``n_actions``
     actions, channels-last: oneDNN's layout, a cheaper CPU step, floats rounded unlike NCHW's."""
     vector_size = seihai.OBS_VECTOR_SIZE if args.obs_vector else 0
-    network = QNetwork(args.frame_stack, n_actions, args.channels, args.hidden, vector_size)
-    return network.to(memory_format=torch.channels_last)
+    return QNetwork(
+        args.frame_stack, n_actions, args.channels, args.hidden, vector_size, args.decoder_channels
+    ).to(memory_format=torch.channels_last)
 
 
 def soft_value(q: torch.Tensor, alpha: float) -> torch.Tensor:
@@ -368,8 +368,8 @@ class ChopTreePolicy:
 
 def recorded_flags(flags: dict[str, Any]) -> argparse.Namespace:
     """An artifact's recorded flags as ``make_network`` takes them; a file that records no
-    --obs-vector was made without that input."""
-    return argparse.Namespace(**{"obs_vector": False, **flags})
+    --obs-vector was made without that input, and one with no --decoder-channels with c2, c1."""
+    return argparse.Namespace(**{"obs_vector": False, "decoder_channels": None, **flags})
 
 
 def load_policy(

@@ -107,13 +107,29 @@ def test_network_shapes_and_reconstruction_target():
     assert torch.isclose(target[0, 0, 0], frames[0, 1, :2, :2].float().mean() / 255)
 
 
+def test_decoder_channels_set_the_reconstruction_head_and_old_records_keep_theirs():
+    def head_widths(net: choptree.QNetwork) -> list[int]:
+        return [
+            m.out_channels for m in net.reconstruction_head if isinstance(m, nn.ConvTranspose2d)
+        ]
+
+    args = choptree.parse_args(["--channels", "4", "8", "12", "--decoder-channels", "6", "2"])
+    assert head_widths(choptree.make_network(args, n_actions=5)) == [6, 2, 1]
+    # a record from before the flag: the head widened as the convs, c2 then c1
+    old = {k: v for k, v in vars(args).items() if k != "decoder_channels"}
+    assert head_widths(choptree.make_network(choptree.recorded_flags(old), 5)) == [8, 4, 1]
+    assert choptree.parse_args([]).decoder_channels == [64, 32]
+
+
 def test_the_network_is_channels_last_and_computes_what_channels_first_weights_do():
     args = choptree.parse_args(["--channels", "4", "8", "8", "--hidden", "16"])
     net = choptree.make_network(args, n_actions=60)
     convs = [m for m in net.modules() if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d))]
     assert convs and all(m.weight.is_contiguous(memory_format=torch.channels_last) for m in convs)
     # the same weights in the default layout
-    channels_first = choptree.QNetwork(args.frame_stack, 60, args.channels, args.hidden)
+    channels_first = choptree.QNetwork(
+        args.frame_stack, 60, args.channels, args.hidden, decoder_channels=args.decoder_channels
+    )
     channels_first.load_state_dict(net.state_dict())
     assert not channels_first.encoder[2].weight.is_contiguous(memory_format=torch.channels_last)
     frames = torch.randint(0, 256, (5, 1, 64, 64), dtype=torch.uint8)
