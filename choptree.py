@@ -120,8 +120,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--decoder-channels",
         type=cli.positive_int,
         nargs=2,
-        default=[64, 32],
-        help="the reconstruction head's hidden widths (32 16: a cheaper step that scored lower)",
+        default=None,
+        help="the reconstruction head's hidden widths (default: --channels' c2 c1; 32 16: cheaper)",
     )
     parser.add_argument(
         "--hidden", type=cli.positive_int, default=256, help="width of the first linear layer"
@@ -183,7 +183,7 @@ class QNetwork(nn.Module):
     ):
         super().__init__()
         c1, c2, c3 = channels
-        d1, d2 = decoder_channels or (c2, c1)
+        d1, d2 = decoder_channels or (c2, c1)  # None: as wide as the convs
         self.encoder = nn.Sequential(
             nn.Conv2d(frame_stack, c1, 8, stride=4),
             nn.ReLU(),  # 64 -> 15
@@ -368,7 +368,7 @@ class ChopTreePolicy:
 
 def recorded_flags(flags: dict[str, Any]) -> argparse.Namespace:
     """An artifact's recorded flags as ``make_network`` takes them; a file that records no
-    --obs-vector was made without that input, and one with no --decoder-channels with c2, c1."""
+    --obs-vector was made without that input, one with no --decoder-channels with the default."""
     return argparse.Namespace(**{"obs_vector": False, "decoder_channels": None, **flags})
 
 

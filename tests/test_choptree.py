@@ -118,7 +118,8 @@ def test_decoder_channels_set_the_reconstruction_head_and_old_records_keep_their
     # a record from before the flag: the head widened as the convs, c2 then c1
     old = {k: v for k, v in vars(args).items() if k != "decoder_channels"}
     assert head_widths(choptree.make_network(choptree.recorded_flags(old), 5)) == [8, 4, 1]
-    assert choptree.parse_args([]).decoder_channels == [64, 32]
+    default = choptree.make_network(choptree.parse_args([]), n_actions=5)
+    assert head_widths(default) == [64, 32, 1]  # c2, c1 of the default --channels 32 64 64
 
 
 def test_the_network_is_channels_last_and_computes_what_channels_first_weights_do():
