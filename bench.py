@@ -58,6 +58,7 @@ from hierarchy.limits import (
     bc_step_seconds,
     dataset_steps,
     demonstrator_steps_per_second,
+    dqfd_step_seconds,
     larmi_step_seconds,
     sqil_step_seconds,
 )
@@ -297,6 +298,21 @@ def training_row(name: str, wall: float, limits: Limits) -> dict[str, Any]:
             f"SQIL, batch {flags['batch_size']}, a gradient step per "
             f"{flags['train_frequency']} frames" + evaluation,
         )
+    if module == "finetune_search":
+        step = dqfd_step_seconds(flags, meta["init_flags"], payload["codebook"], calls)
+        updates = metrics["updates"]
+        limits.raw[f"gradient step seconds: {name}"] = step
+        return stage_row(
+            name,
+            wall,
+            updates * 2 * flags["batch_size"],
+            "samples",
+            metrics["train_seconds"],
+            updates * step,
+            f"DQfD, {flags['batch_size']} own and {flags['batch_size']} demo steps a batch, "
+            f"{updates:,} updates; its time includes reading the rollouts and the demos"
+            + evaluation,
+        )
     if module in ("digstone", "search_ore"):
         step = larmi_step_seconds(module, flags, payload["codebook"], calls)
         # Both split each epoch's permutation into n_train // batch_size batches of about
@@ -403,13 +419,14 @@ def stage_rows(result: dict[str, Any], data_dir: Path, limits: Limits) -> list[d
             rows.append(stage_row(name, wall, note=NO_LIMIT[name]))
         elif name == "random_search":
             rows.append(random_search_row(wall, limits))
-        elif name.startswith("choose "):
+        elif name.startswith(("choose ", "record ")):
             rows.append(
                 stage_row(
                     name,
                     wall,
-                    note="no limit of its own: a candidate hierarchy's play on training worlds, "
-                    "which the choice scores (its cost per step is the evaluation's)",
+                    note="no limit of its own: a hierarchy's play on training worlds, which a "
+                    "choice scores or a later stage learns from (its cost per step is the "
+                    "evaluation's)",
                 )
             )
         elif name in evaluations:

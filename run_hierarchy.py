@@ -144,9 +144,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--own-episodes",
         type=cli.positive_int,
         default=None,
-        help="episodes a self-imitating hierarchy's imitated one plays on training worlds, whose "
-        "paid ones its search agents learn from (default: 200, or 8 with --quick; their env "
-        "frames count in the training budget)",
+        help="episodes a self-imitating (or fine-tuned) hierarchy's base plays on training "
+        "worlds, whose paid ones its search agents learn from (whose steps in the fine-tuned "
+        "agent's phase it learns from) (default: 200, or 8 with --quick; their env frames count "
+        "in the training budget)",
     )
     parser.add_argument(
         "--env-id",

@@ -26,8 +26,9 @@ threshold at one after the first iron ore (its scheduler divides the demos there
   counted), ``stone returns`` (CraftStonePickaxe capped, and a stalled env goes back to DigStone for
   a visit) and ``ore count held`` (CraftIronPickaxe not before that count: the one the README puts
   forward); on top of that, ``self-imitation`` (its search agents trained again on its own paid
-  episodes) and its second round; ``SEIHAI
-  (extended, stall returns)``: SEIHAI (extended) with stall returns out of CraftIronPickaxe.
+  episodes) and its second round, and ``diamond fine-tuned`` (its SearchDiamond fine-tuned online
+  on its own SearchDiamond steps, finetune_search.py); ``SEIHAI (extended, stall returns)``:
+  SEIHAI (extended) with stall returns out of CraftIronPickaxe.
 
 The baselines, each one policy for the whole task that acts over every phase's actions and sees the
 pov and the observation vector: uniformly random actions, flat behaviour cloning (feed-forward,
@@ -47,6 +48,7 @@ import craft_stone
 import craft_wooden
 import digstone
 import discretize
+import finetune_search
 import flat_bc
 import random_search
 import scheduler
@@ -251,7 +253,10 @@ class HierarchySpec:
     ``imitates``: a method whose own paid episodes on training worlds (``--own-episodes``,
     pipeline.ensure_own_episodes) this hierarchy learns from, self-imitation: it plays that
     method's hierarchy (its choice made) with the agents of the phases in ``retrained`` trained
-    again on the demos and those episodes, with the ``retrained_flags`` too.
+    again on the demos and those episodes, with the ``retrained_flags`` too. ``finetunes``: a
+    method whose hierarchy (its choice made) this one plays with the agents of the phases in
+    ``finetuned`` fine-tuned online (finetune_search.py) on that hierarchy's own steps in their
+    phase, recorded on training worlds (``--own-episodes``, pipeline.ensure_phase_rollouts).
     ``shielded``: it plays behind a shield fitted to its own episodes (``--shield``).
     ``seven_rows``: its Table 3 has a row for each of seven agents (else the paper's five rows).
     ``films``: its videos' folder."""
@@ -270,6 +275,8 @@ class HierarchySpec:
     imitates: str = ""
     retrained: tuple[int, ...] = ()
     retrained_flags: tuple[str, ...] = ()
+    finetunes: str = ""
+    finetuned: tuple[int, ...] = ()
     shielded: bool = False
     seven_rows: bool = False
     films: str = "hierarchy"
@@ -289,6 +296,8 @@ class HierarchySpec:
                 "imitates",
                 "retrained",
                 "retrained_flags",
+                "finetunes",
+                "finetuned",
             )
             or getattr(self, f.name)
         ]
@@ -357,6 +366,7 @@ ORE_COUNT_HELD = dataclasses.replace(
 )
 SELF_IMITATION = f"{HELD[:-1]}, self-imitation)"
 SELF_IMITATION_FINISHED = f"{SELF_IMITATION[:-1]}, finished phases)"
+DIAMOND_FINETUNED = f"{HELD[:-1]}, diamond fine-tuned)"
 
 
 def self_imitating(imitated: str, films: str, flags: tuple[str, ...] = ()) -> HierarchySpec:
@@ -424,6 +434,16 @@ HIERARCHIES = {
     SELF_IMITATION_FINISHED: self_imitating(
         HELD, "hierarchy_self_imitation_finished", ("--self-data-finished",)
     ),
+    # The held count with SearchDiamond fine-tuned online (DQfD, finetune_search.py) on the held
+    # count's own SearchDiamond steps from the episode's start on training worlds: the diamond's
+    # sparse reward, where the demos show only the demonstrators' routes.
+    DIAMOND_FINETUNED: dataclasses.replace(
+        ORE_COUNT_HELD,
+        alternatives=(),
+        finetunes=HELD,
+        finetuned=(seihai.SEARCH_DIAMOND,),
+        films="hierarchy_diamond_finetuned",
+    ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
     "SEIHAI (extended, stall returns)": dataclasses.replace(
@@ -487,6 +507,7 @@ METHODS = (
     "SEIHAI (extended, chosen iron, ore count held, stone returns, self-imitation)",
     "SEIHAI (extended, chosen iron, ore count held, stone returns, self-imitation, 2 rounds)",
     SELF_IMITATION_FINISHED,
+    DIAMOND_FINETUNED,
     "SEIHAI (extended, stall returns)",
     "SEIHAI (gated)",
     "SEIHAI",
@@ -522,6 +543,7 @@ SCRIPTS = {
         flat_bc,
         craft_iron,
         search_ore,
+        finetune_search,
         shield,
     )
 }

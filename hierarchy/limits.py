@@ -29,8 +29,8 @@ import random_search
 import scheduler
 import search_ore
 import seihai
-from hierarchy.components import BASELINES, CODEBOOKS, HIERARCHIES
-from hierarchy.pipeline import Pipeline
+from hierarchy.components import BASELINES, CODEBOOKS, HIERARCHIES, Component
+from hierarchy.pipeline import CHOICE, Pipeline, method_spec
 from mineworld.data import DATASET_FILE, METADATA_FILE
 from mineworld.demonstrator import play_episode
 from mineworld.demos import episode_seeds
@@ -38,14 +38,25 @@ from mineworld.obfuscation import ACTION_HIGH, ACTION_LOW
 
 # task -> its dataset
 DEMONSTRATIONS = {"Treechop": seihai.TREECHOP, "ObtainDiamond": seihai.OBTAIN_DIAMOND}
-COMPONENTS = {
-    c.name: c
-    for c in (
-        CODEBOOKS,
-        *(c for spec in HIERARCHIES.values() for c in (*spec.agents, spec.scheduler)),
-        *BASELINES.values(),
-    )
-}
+
+
+def possible_components() -> dict[str, Component]:
+    """Every component a pipeline can make, by stage name: the codebooks, the baselines, and each
+    hierarchy's agents and scheduler under every choice among its candidates (a self-imitating
+    hierarchy's retrained agents and a fine-tuned one's agents too)."""
+    found = {c.name: c for c in (CODEBOOKS, *BASELINES.values())}
+    most = 1 + max(len(spec.alternatives) for spec in HIERARCHIES.values())
+    for method in HIERARCHIES:
+        for chosen in range(most):
+            try:
+                spec = method_spec(method, {CHOICE: {"chosen": chosen}})
+            except IndexError:  # fewer candidates than that
+                continue
+            found.update((c.name, c) for c in (*spec.agents, spec.scheduler))
+    return found
+
+
+COMPONENTS = possible_components()
 TIMED_BLOCKS = 5
 
 
@@ -98,6 +109,39 @@ def larmi_step_seconds(
 
     def step() -> None:
         loss = loss_of(model(frames), actions, margins)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+    return seconds_per_call(step, calls)
+
+
+def dqfd_step_seconds(
+    flags: dict[str, Any], acting: dict[str, Any], codebook: np.ndarray, calls: int
+) -> float:
+    """Seconds per gradient step of finetune_search.py's update alone (the init agent's network,
+    ``acting`` its flags: the online and target networks on the own steps' successors, forward on
+    the own and the demo steps, the two losses, backward, Adam) at its flags' batch shape."""
+    torch.set_num_threads(flags["threads"])
+    batch = flags["batch_size"]
+    k = search_ore.input_channels(acting)
+    model, target = (
+        search_ore.QNetwork(len(codebook), acting["channels"], acting["hidden"], k)
+        for _ in range(2)
+    )
+    optimizer = torch.optim.Adam(model.parameters(), lr=flags["learning_rate"])
+    margins = search_ore.margin_matrix(codebook, flags["margin"])
+    own, demo, successor = (random_frames(batch, k) for _ in range(3))
+    actions = torch.randint(len(codebook), (batch,))
+
+    def step() -> None:
+        with torch.no_grad():
+            best = model(successor).argmax(1, keepdim=True)
+            goal = target(successor).gather(1, best)[:, 0]
+        taken = model(own).gather(1, actions[:, None])[:, 0]
+        loss = torch.nn.functional.smooth_l1_loss(taken, goal) + search_ore.larmi_loss(
+            model(demo), actions, margins
+        )
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
@@ -265,8 +309,8 @@ def acting_network(
             module
         ]
         return mlp.load_policy(path).model, lambda batch: (random_vectors(batch),)
-    if module == "search_ore":
-        model = search_ore.load_policy(path).model
+    if module in ("search_ore", "finetune_search"):
+        model = COMPONENTS[name].script.load_policy(path).model
         return model, lambda batch: (random_frames(batch, model.encoder[0].in_channels),)
     if module == "flat_bc":  # (B, 1, ...): sequences of one step
         policy = flat_bc.load_policy(path)

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 import choptree
+import finetune_search
 import mineworld
 import mineworld.data
 import seihai
@@ -39,14 +40,14 @@ from hierarchy.components import (
     HierarchySpec,
 )
 from hierarchy.events import EventDetector, learn_event_detector
-from hierarchy.play import evaluate, record_endings, record_paid_episodes
+from hierarchy.play import evaluate, record_endings, record_paid_episodes, record_phase_steps
 from hierarchy.policy import Hierarchy, ReturnRule
 from mineworld.demos import write_dataset
 
 # The scripts with a --threads flag: they get run_hierarchy's --threads, so that --workers N jobs of
 # T threads each never ask for more threads than cores (torch stalls badly when its threads
 # outnumber the idle cores).
-THREADED = ("choptree", "digstone", "flat_bc", "search_ore", "shield")
+THREADED = ("choptree", "digstone", "flat_bc", "search_ore", "finetune_search", "shield")
 # The scripts that read no dataset (no --data-dir): the shield fits the hierarchy's own episodes.
 WITHOUT_DATA = ("shield",)
 # The scripts with their own evaluation after training (--eval-episodes). A pipeline passes them
@@ -62,6 +63,7 @@ EVALUATED = (
     "flat_bc",
     "craft_iron",
     "search_ore",
+    "finetune_search",
 )
 QUICK_DATASET = {"treechop": 6, "obtain_diamond": 8}
 CHOICE = "choice"  # the metadata key of a hierarchy's choice among its candidates (ensure_choice)
@@ -275,8 +277,9 @@ def method_components(pipeline: Pipeline, method: str) -> list[tuple[Component, 
     """(component, extra flags) for each artifact a method plays: a hierarchy's agents and
     scheduler, a baseline's network (flat SQIL on the env frames of this pipeline's ChopTree), none
     for random actions."""
-    if method in HIERARCHIES and HIERARCHIES[method].imitates:
-        return method_components(pipeline, HIERARCHIES[method].imitates)
+    if method in HIERARCHIES and (HIERARCHIES[method].imitates or HIERARCHIES[method].finetunes):
+        spec = HIERARCHIES[method]
+        return method_components(pipeline, spec.imitates or spec.finetunes)
     if method in HIERARCHIES:
         spec = HIERARCHIES[method]
         alternatives = [c for _, c in spec.alternatives]
@@ -308,6 +311,12 @@ def planned_env_frames(pipeline: Pipeline, args: argparse.Namespace, method: str
     if spec is not None and spec.imitates:
         own = {own_key(spec.imitates): args.own_episodes * args.max_steps}
         return {**planned_env_frames(pipeline, args, spec.imitates), **own}
+    if spec is not None and spec.finetunes:
+        rollouts = {
+            finetuned(spec.agents[phase], spec.finetunes).name: args.own_episodes * args.max_steps
+            for phase in spec.finetuned
+        }
+        return {**planned_env_frames(pipeline, args, spec.finetunes), **rollouts}
     frames = {
         component.name: sqil_env_frames(choptree.parse_args(pipeline.flags(component, *extra)))
         for component, extra in method_components(pipeline, method)
@@ -333,9 +342,10 @@ def method_definition(method: str, args: argparse.Namespace) -> dict[str, str]:
         "craft_cap_quantile": args.craft_cap_quantile,
         "shield": args.shield,
     }
-    if getattr(spec, "alternatives", ()) or getattr(spec, "imitates", ""):
+    based = getattr(spec, "imitates", "") or getattr(spec, "finetunes", "")
+    if getattr(spec, "alternatives", ()) or based:
         rules["choice_episodes"] = args.choice_episodes
-    if getattr(spec, "imitates", ""):
+    if based:
         rules["own_episodes"] = args.own_episodes
     definition = f"{spec!r} {rules!r}"
     return {"definition": definition, "hash": seihai.hash_strings([definition])[:12]}
@@ -530,6 +540,12 @@ def method_spec(method: str, metas: dict[str, dict[str, Any]]) -> HierarchySpec:
             for i, c in enumerate(played)
         )
         return dataclasses.replace(spec, agents=agents)
+    if spec.finetunes:
+        played = method_spec(spec.finetunes, metas).agents
+        agents = tuple(
+            finetuned(c, spec.finetunes) if i in spec.finetuned else c for i, c in enumerate(played)
+        )
+        return dataclasses.replace(spec, agents=agents)
     return spec.candidates()[metas[CHOICE]["chosen"]] if spec.alternatives else spec
 
 
@@ -637,6 +653,71 @@ def ensure_own_episodes(
     return own
 
 
+def rollouts_file(component: Component, played: str) -> str:
+    """The file, in the artifacts, of ``played``'s own steps in ``component``'s phase."""
+    return f"{Path(component.artifact).stem}_rollouts_{method_tag(played)}.npz"
+
+
+def finetuned(component: Component, played: str) -> Component:
+    """``component`` (a search_ore.py agent) fine-tuned online by finetune_search.py on ``played``'s
+    own steps in its phase."""
+    stem = Path(component.artifact).stem
+    return Component(
+        "finetune_search",
+        f"{stem}_finetuned_{method_tag(played)}.pt",
+        ("--updates", "20", "--eval-episodes", "0"),
+        inputs=(("--init", component.artifact), ("--rollouts", rollouts_file(component, played))),
+    )
+
+
+def ensure_phase_rollouts(
+    pipeline: Pipeline,
+    args: argparse.Namespace,
+    played: str,
+    phase: int,
+    codebooks: seihai.Codebooks,
+    metas: dict[str, dict[str, Any]],
+) -> dict[str, Any]:
+    """The metadata of ``played``'s own steps in ``phase``, recording them first where they are
+    missing or were played by other agents, codebooks or episodes' number or length: its hierarchy
+    (choice made) plays ``--own-episodes`` episodes from the start on this seed's training worlds
+    (the first round of self-imitation's), and every step an env spent in ``phase`` is kept
+    (record_phase_steps)."""
+    spec = method_spec(played, metas)
+    path = pipeline.artifacts / rollouts_file(spec.agents[phase], played)
+    wanted = {
+        **training_play_provenance(
+            pipeline, args, played, codebooks, metas, (*spec.agents, spec.scheduler)
+        ),
+        "episodes": args.own_episodes,
+        "phase": seihai.PHASES[phase],
+    }
+    try:
+        recorded = finetune_search.load_rollouts(path, meta_only=True)[1]
+        seihai.check_provenance(recorded, wanted, path)
+        return recorded
+    except (FileNotFoundError, seihai.ArtifactMismatchError) as why:
+        print(f"rollouts missing or unusable, recording them: {why}")
+    make = hierarchy_maker(pipeline, args, spec, codebooks, metas[spec.scheduler.name])
+    seihai.seed_everything(pipeline.seed)
+    return pipeline.stage(
+        f"record {played} (seed {pipeline.seed}) on training worlds: its "
+        f"{seihai.PHASES[phase]} steps",
+        lambda: record_phase_steps(
+            make(),
+            phase,
+            codebooks.discrete_actions,
+            args.env_id,
+            codebooks.meta["env_kwargs"],
+            args.own_episodes,
+            args.max_steps,
+            wanted["worlds"],
+            path,
+            wanted,
+        ),
+    )
+
+
 def ensure_method(
     pipeline: Pipeline, args: argparse.Namespace, method: str, codebooks: seihai.Codebooks
 ) -> dict[str, dict[str, Any]]:
@@ -653,6 +734,17 @@ def ensure_method(
         rounds = [metas[own_key(m)]["fingerprint"] for m in imitated_methods(method)]
         expect = {"self_data_fingerprint": seihai.joined_fingerprint(rounds)}
         for phase in spec.retrained:
+            metas[agents[phase].name] = pipeline.ensure(agents[phase], codebooks, expect=expect)
+        return metas
+    if spec is not None and spec.finetunes:
+        metas = ensure_method(pipeline, args, spec.finetunes, codebooks)
+        agents = method_spec(method, metas).agents
+        for phase in spec.finetuned:
+            # the rollouts' frames count once: in the fine-tuned agent's env_frames
+            rollouts = ensure_phase_rollouts(
+                pipeline, args, spec.finetunes, phase, codebooks, metas
+            )
+            expect = {"rollouts_fingerprint": rollouts["fingerprint"]}
             metas[agents[phase].name] = pipeline.ensure(agents[phase], codebooks, expect=expect)
         return metas
     metas = {

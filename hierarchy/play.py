@@ -1,6 +1,7 @@
 """Playing a policy on ObtainDiamond: every env's first episode on seeded worlds, Table 3 of them
-(``evaluate``), the rollouts shield.py learns from (``record_endings``), and the hierarchy's own
-paid episodes in the demos' layout, for self-imitation (``record_paid_episodes``)."""
+(``evaluate``), the rollouts shield.py learns from (``record_endings``), the hierarchy's own
+paid episodes in the demos' layout, for self-imitation (``record_paid_episodes``), and its steps
+in one phase, for finetune_search.py (``record_phase_steps``)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
+import finetune_search
 import mineworld
 import seihai
 import shield
@@ -342,3 +344,65 @@ def record_paid_episodes(
         "kept_steps": int(sum(kept)),
         "env_frames": int(played.sum()),
     }
+
+
+def record_phase_steps(
+    hierarchy: Any,
+    phase: int,
+    codebook: np.ndarray,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    episodes: int,
+    max_steps: int,
+    seed: int,
+    path: Path,
+    meta: dict[str, Any],
+) -> dict[str, Any]:
+    """Play the first episode of ``episodes`` envs from ordinary resets (env i on the world of
+    ``seed + i``), as an evaluation plays them, and write to ``path`` finetune_search.py's rollouts:
+    every step an env spent in ``phase`` (the Hierarchy's phase for it at that step), with its pov,
+    its action's nearest ``codebook`` index, its sparse reward, and whether the episode ended on it,
+    by itself or at the step limit, in the order played. Returns the file's meta: ``meta``
+    plus the episodes, their mean score and the env frames played."""
+    kept: dict[str, list[np.ndarray]] = {key: [] for key in finetune_search.ROLLOUT_KEYS}
+    envs = mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps)
+    counts = np.zeros((episodes, len(REWARD_BITS)), dtype=np.int64)
+    played, start = np.zeros(episodes, dtype=np.int64), time.time()
+    for t, step in enumerate(seihai.play_first_episodes(hierarchy, envs, seed, max_steps), 1):
+        rows = np.flatnonzero(step.live)
+        counts[rows] += reward_counts(step.reward[rows])
+        played[rows] += 1
+        mine = rows[hierarchy.memory["phase"][rows] == phase]
+        for key, value in zip(
+            finetune_search.ROLLOUT_KEYS,
+            (
+                np.asarray(step.obs["pov"])[mine],
+                seihai.nearest_codebook_action(step.action[mine], codebook),
+                step.reward[mine].astype(np.float32),
+                mine,
+                np.full(mine.size, t - 1, dtype=np.int64),
+                step.ended[mine],
+                step.terminated[mine],
+            ),
+        ):
+            kept[key].append(value)
+        if t % PROGRESS_EVERY == 0:
+            print(
+                f"  step {t}/{max_steps}: {rows.size} of {episodes} episodes running, "
+                f"{sum(len(a) for a in kept['step'])} {seihai.PHASES[phase]} steps kept, "
+                f"SPS={int(played.sum() / (time.time() - start))}",
+                flush=True,
+            )
+    envs.close()
+    rows = {key: np.concatenate(kept.pop(key)) for key in finetune_search.ROLLOUT_KEYS}
+    return finetune_search.save_rollouts(
+        path,
+        rows,
+        {
+            **meta,
+            "phase": seihai.PHASES[phase],
+            "episodes": episodes,
+            "env_frames": int(played.sum()),
+            "mean_score": float((counts @ REWARD_BITS).mean()),
+        },
+    )

@@ -17,6 +17,8 @@ import run_hierarchy
 import search_ore
 import seihai
 from hierarchy import limits
+from hierarchy.components import HELD
+from hierarchy.limits import COMPONENTS
 from hierarchy.play import evaluate
 
 TINY_NETWORK = ["--channels", "4", "4", "4", "--hidden", "8", "--batch-size", "4", "--threads", "1"]
@@ -140,3 +142,13 @@ def test_methods_pick_the_benchmarked_pipeline():
     )
     parsed = run_hierarchy.parse_args(extended)
     assert parsed.methods == ["SEIHAI (extended)"] and not parsed.compare and parsed.quick
+
+
+def test_every_artifact_a_pipeline_can_make_has_its_limit_component():
+    # the retrained searches of self-imitation (either iron search, as the choice keeps it) and
+    # the fine-tuned SearchDiamond are made under names no HierarchySpec lists
+    tag = seihai.hash_strings([HELD])[:8]
+    made = {f"{stem}_own_{tag}" for stem in ("search_iron", "search_iron_colour", "search_diamond")}
+    assert made | {"finetune_search", "search_diamond", "choptree", "discretize"} <= set(COMPONENTS)
+    assert COMPONENTS["finetune_search"].module == "finetune_search"
+    assert COMPONENTS[f"search_diamond_own_{tag}"].artifact == f"search_diamond_own_{tag}.pt"

@@ -51,6 +51,23 @@ SCRIPTS = {
     ],
     "flat_bc": ["--max-epochs", "1", *TINY_NETWORK, *EVAL],
     "shield": ["--epochs", "1", *TINY_NETWORK],  # reads artifacts/endings.npz (_write_rollouts)
+    # fine-tunes search_ore's artifacts/search_iron.pt on artifacts/search_iron_rollouts.npz
+    # (_write_rollouts)
+    "finetune_search": [
+        "--init",
+        "artifacts/search_iron.pt",
+        "--rollouts",
+        "artifacts/search_iron_rollouts.npz",
+        "--out",
+        "artifacts/search_iron_finetuned.pt",
+        "--updates",
+        "2",
+        "--batch-size",
+        "4",
+        "--threads",
+        "1",
+        *EVAL,
+    ],
 }
 
 
@@ -96,19 +113,20 @@ for home, argv in json.loads(sys.argv[1]):
 # The scripts each interpreter runs, in order: discretize first and alone (every other script reads
 # its codebooks), then two interpreters at once (the CI machine's two cores), each ordered so that
 # a script's inputs under artifacts/ are written before it starts (digstone, random_search,
-# search_ore is the one chain).
+# search_ore, finetune_search is the one chain).
 WAVES = (
     (("discretize",),),
     (
-        ("digstone", "random_search", "search_ore", "craft_iron", "shield"),
+        ("digstone", "random_search", "search_ore", "finetune_search", "craft_iron", "shield"),
         ("choptree", "flat_bc", "craft_wooden", "scheduler", "craft_stone"),
     ),
 )
 
 
 def _write_rollouts(artifacts: Path) -> None:
-    """The shield's input, which run_hierarchy records by playing the whole hierarchy: here a few
-    synthetic rows for the codebooks the first wave wrote."""
+    """The shield's and finetune_search's inputs, which run_hierarchy records by playing the whole
+    hierarchy: here a few synthetic rows for the codebooks the first wave wrote."""
+    import finetune_search
     import seihai
     import shield
 
@@ -121,6 +139,18 @@ def _write_rollouts(artifacts: Path) -> None:
     }
     meta = {"episodes": 2, "env_frames": 8, "codebook_fingerprint": codebooks.fingerprint}
     shield.save_rollouts(artifacts / "endings.npz", rows, meta)
+    steps = {  # one env's 12 steps of the iron search, the last paid and ending the episode
+        "pov": np.zeros((12, 64, 64, 3), np.uint8),
+        "action": np.arange(12) % 4,
+        "reward": (np.arange(12) == 11) * 64.0,
+        "episode": np.zeros(12, np.int64),
+        "step": np.arange(12),
+        "ended": np.arange(12) == 11,
+        "terminated": np.arange(12) == 11,
+    }
+    finetune_search.save_rollouts(
+        artifacts / "search_iron_rollouts.npz", steps, {**meta, "phase": "RandomSearch"}
+    )
 
 
 def _copy_alone(name: str, tiny_dataset: Path, tmp_path: Path) -> list:
@@ -193,5 +223,6 @@ def test_every_agent_script_copied_alone_runs(tiny_dataset, tmp_path):
         "flat_bc.pt",
         "craft_iron.pt",
         "search_iron.pt",
+        "search_iron_finetuned.pt",
         "shield.pt",
     } <= made

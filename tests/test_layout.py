@@ -102,6 +102,7 @@ LAYERS = (
         "flat_bc",
         "craft_iron",
         "search_ore",
+        "finetune_search",
         "shield",
     ),
     ("hierarchy",),
@@ -141,12 +142,14 @@ def test_imports_point_down():
 
 def test_agent_scripts_import_no_sibling_but_to_load_its_checkpoint():
     """Within the agents' layer, a script imports another only to load that sibling's checkpoint
-    (random_search: digstone; search_ore: random_search, the baseline it is compared with)."""
+    (random_search: digstone; search_ore: random_search, the baseline it is compared with;
+    finetune_search: search_ore, the agent it starts from)."""
     agents = set(LAYERS[2])
     siblings = {name: _imported(ROOT / f"{name}.py") & agents - {name} for name in agents}
     assert {name: s for name, s in siblings.items() if s} == {
         "random_search": {"digstone"},
         "search_ore": {"random_search"},
+        "finetune_search": {"search_ore"},
     }
 
 

@@ -22,6 +22,7 @@ import run_hierarchy as rh
 import seihai
 from hierarchy.components import AGENTS, BASELINES, CODEBOOKS, HIERARCHIES, METHODS, SCHEDULER
 from hierarchy.jobs import run_job, run_jobs, seed_pipeline, train_seed
+from hierarchy.limits import possible_components
 from hierarchy.milestones import (
     MILESTONE_SCORES,
     MILESTONES,
@@ -280,6 +281,13 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     finished = written["per_seed"]["1"][f"{first[:-1]}, finished phases)"]
     assert {f"{agent}_own_{tags[0]}_self_data_finished" for agent in (*RETRAINED, iron)} <= made
     assert finished["env_frames"]["own_episodes"] == own["env_frames"]["own_episodes"]
+    # the fine-tuned SearchDiamond: the held count's SearchDiamond steps recorded on the same 8
+    # training worlds, then finetune_search.py from its search_diamond.pt
+    tuned = written["per_seed"]["1"][f"{held[:-1]}, diamond fine-tuned)"]
+    assert {f"record {held} (seed 1) on training worlds: its SearchDiamond steps"} <= made
+    assert "finetune_search" in made
+    assert 0 < tuned["env_frames"]["finetune_search"] <= 8 * MAX_STEPS
+    assert tuned["env_frames"]["choice"] == written["per_seed"]["1"][held]["env_frames"]["choice"]
     # each stage that played env frames in training is planned (the --frame-budget check) to play
     # at least as many, the SQIL stages exactly as many
     args = rh.parse_args(flags + ["--compare", "--shield"])
@@ -615,9 +623,8 @@ def test_a_pipeline_skips_each_scripts_own_evaluation_unless_asked(
     tiny_dataset, tiny_codebooks, tmp_path, monkeypatch
 ):
     monkeypatch.chdir(tmp_path)
-    components = {
-        c.artifact: c for spec in HIERARCHIES.values() for c in (*spec.agents, spec.scheduler)
-    } | {c.artifact: c for c in BASELINES.values()}
+    # every component a pipeline can make (retrained and fine-tuned agents too) but the codebooks
+    components = {c.artifact: c for c in possible_components().values() if c is not CODEBOOKS}
     evaluating = {
         c.module for c in components.values() if hasattr(c.script.parse_args([]), "eval_episodes")
     }

@@ -1,0 +1,153 @@
+"""finetune_search.py: the hierarchy's own steps in a phase, recorded, and DQfD on them from a
+search_ore.py agent."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import codebooks_in
+
+import finetune_search
+import search_ore
+import seihai
+from hierarchy.play import record_phase_steps
+
+
+def test_n_step_returns_end_with_the_episode_and_bootstrap_inside_a_run():
+    # env 0: steps 0-3 in the phase, the diamond (paid, ended by itself) on step 3; env 1: steps
+    # 5-7, a time limit on 7; env 2: steps 0-2, then out of the phase, back for steps 6-7, lava on 7
+    rows = {
+        "episode": np.array([0, 0, 0, 0, 1, 1, 1, 2, 2, 2, 2, 2]),
+        "step": np.array([0, 1, 2, 3, 5, 6, 7, 0, 1, 2, 6, 7]),
+        "reward": np.array([0, 0, 0, 1024, 0, 0, 0, 0, 0, 0, 0, 0], np.float32),
+        "terminated": np.array([0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 1], bool),
+    }
+    learned, bootstrap, discount, returns = finetune_search.n_step_targets(rows, 2, 0.5)
+    # a row bootstraps two rows on inside its run; near a run's end only an episode that ended by
+    # itself gives a target (the diamond's and the lava's rows), a time limit or a step out of the
+    # phase none
+    assert learned.tolist() == [0, 1, 2, 3, 4, 7, 10, 11]
+    assert bootstrap.tolist() == [2, 3, -1, -1, 6, 9, -1, -1]
+    assert discount.tolist() == [0.25, 0.25, 0, 0, 0.25, 0.25, 0, 0]
+    # the diamond pays 1 (clipped), half of it a step before; nothing else is paid
+    assert returns.tolist() == [0, 0, 0.5, 1, 0, 0, 0, 0]
+
+
+class PhaseStub:
+    """A hierarchy whose env 0 is in SearchDiamond from its fourth step and every other env in
+    ChopTree, acting uniformly among ``actions``."""
+
+    def __init__(self, actions: np.ndarray):
+        self.actions, self.rng = actions, np.random.default_rng(0)
+        self.memory = seihai.EnvMemory(phase=np.int64(-1), step=np.int64(0))
+
+    def act(self, obs, reset_mask, env_ids):
+        rows, _ = self.memory.rows(len(env_ids), reset_mask, env_ids)
+        step = self.memory["step"][rows]
+        searching = (rows == 0) & (step >= 3)
+        self.memory["phase"][rows] = np.where(searching, seihai.SEARCH_DIAMOND, seihai.CHOP_TREE)
+        self.memory["step"][rows] = step + 1
+        return self.actions[self.rng.integers(len(self.actions), size=len(rows))]
+
+
+@pytest.fixture
+def workdir(tiny_codebooks, tmp_path):
+    return codebooks_in(tmp_path, tiny_codebooks)
+
+
+@pytest.fixture
+def init_and_rollouts(workdir, tiny_dataset, monkeypatch):
+    """A tiny SearchDiamond agent (search_ore.py) and its hierarchy's rollouts: 40 steps of 3
+    envs, env 0's steps from its fourth on in SearchDiamond."""
+    monkeypatch.chdir(workdir)
+    tiny = ["--channels", "4", "8", "8", "--hidden", "16", "--threads", "1"]
+    search_ore.train(
+        search_ore.parse_args(
+            ["--data-dir", str(tiny_dataset), "--out", "init.pt", "--phase", "SearchDiamond"]
+            + ["--codebooks", "codebooks.npz", "--epochs", "1", "--eval-episodes", "0", *tiny]
+        )
+    )
+    init = search_ore.load_policy("init.pt")
+    codebooks = seihai.load_codebooks("codebooks.npz")
+    env_kwargs = seihai.load_demos(str(tiny_dataset)).env_kwargs
+    meta = record_phase_steps(
+        PhaseStub(init.codebook[init.allowed]),
+        seihai.SEARCH_DIAMOND,
+        codebooks.discrete_actions,
+        seihai.ENV_ID,
+        env_kwargs,
+        3,
+        40,
+        7,
+        workdir / "rollouts.npz",
+        {"made_by": "test"},
+    )
+    return tiny_dataset, init, meta
+
+
+def finetune(data_dir, *extra: str) -> dict:
+    return finetune_search.train(
+        finetune_search.parse_args(
+            ["--data-dir", str(data_dir), "--init", "init.pt", "--rollouts", "rollouts.npz"]
+            + ["--codebooks", "codebooks.npz", "--updates", "6", "--batch-size", "8"]
+            + ["--n-step", "3", "--threads", "1"]
+            + ["--eval-episodes", "0", *extra]
+        )
+    )
+
+
+def test_the_phase_steps_are_recorded_and_fine_tuned_reproducibly(init_and_rollouts):
+    data_dir, init, meta = init_and_rollouts
+    rows, recorded = finetune_search.load_rollouts("rollouts.npz")
+    # env 0's steps 3 to 39, nothing of the envs in ChopTree; every env's 40 steps are counted
+    assert rows["episode"].tolist() == [0] * 37 and rows["step"].tolist() == list(range(3, 40))
+    assert rows["pov"].shape == (37, 64, 64, 3) and recorded == meta
+    assert meta["phase"] == "SearchDiamond" and meta["env_frames"] == 3 * 40
+    assert set(rows["action"]) <= set(np.flatnonzero(init.allowed))
+    metrics = finetune(data_dir, "--out", "a.pt")
+    # the last 3 steps end at the time limit: no target
+    assert metrics["learned_steps"] == 37 - 3 and metrics["env_frames"] == 3 * 40
+    tuned = finetune_search.load_policy("a.pt")
+    changed = [
+        not torch.equal(a, b)
+        for a, b in zip(tuned.model.state_dict().values(), init.model.state_dict().values())
+    ]
+    assert any(changed)
+    # it acts as the init agent does: the same actions, temperature and schedule
+    assert np.array_equal(tuned.allowed, init.allowed) and tuned.colour
+    assert (tuned.temperature, tuned.start, tuned.steps_to_one) == (
+        init.temperature,
+        init.start,
+        init.steps_to_one,
+    )
+    # the same seed trains the same network; --temperature only sets how it samples
+    finetune(data_dir, "--out", "b.pt", "--temperature", "0.3")
+    again = finetune_search.load_policy("b.pt")
+    assert again.temperature == 0.3
+    for a, b in zip(tuned.model.state_dict().values(), again.model.state_dict().values()):
+        assert torch.equal(a, b)
+
+
+def test_rollouts_without_a_step_to_learn_keep_the_init_network(init_and_rollouts, workdir):
+    data_dir, init, _ = init_and_rollouts
+    rows, meta = finetune_search.load_rollouts("rollouts.npz")
+    finetune_search.save_rollouts(
+        "rollouts.npz", {key: value[:0] for key, value in rows.items()}, meta
+    )
+    metrics = finetune(data_dir, "--out", "kept.pt")
+    assert metrics["updates"] == 0
+    kept = finetune_search.load_policy("kept.pt")
+    for a, b in zip(kept.model.state_dict().values(), init.model.state_dict().values()):
+        assert torch.equal(a, b)
+
+
+def test_rollouts_of_another_phase_or_no_rollouts_file_are_refused(init_and_rollouts, workdir):
+    data_dir, _, _ = init_and_rollouts
+    rows, meta = finetune_search.load_rollouts("rollouts.npz")
+    finetune_search.save_rollouts("rollouts.npz", rows, {**meta, "phase": "RandomSearch"})
+    with pytest.raises(ValueError, match=r"rollouts\.npz holds RandomSearch steps"):
+        finetune(data_dir)
+    (workdir / "broken.npz").write_bytes(b"not a zip")
+    with pytest.raises(seihai.CorruptArtifactError, match="broken.npz: not a rollouts file"):
+        finetune_search.load_rollouts(workdir / "broken.npz")
