@@ -39,7 +39,6 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-import mineworld.data
 import search_ore
 import seihai
 from mineworld import cli
@@ -123,15 +122,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def save_rollouts(path: str | Path, rows: dict[str, np.ndarray], meta: dict[str, Any]) -> dict:
     """Write a rollouts file (``rows`` by ROLLOUT_KEYS; ``meta`` with at least ``episodes`` and
-    ``env_frames``) atomically; returns its meta with the rows' fingerprint added."""
-    meta = {**meta, "fingerprint": seihai.hash_arrays(rows)}
-
-    def write(tmp: str) -> None:
-        with open(tmp, "wb") as file:  # a file object: np.savez would add .npz to a name
-            np.savez(file, **rows, meta=json.dumps(meta))
-
-    mineworld.data.atomic_write(path, write)
-    return meta
+    ``env_frames``) atomically, uncompressed (gigabytes of povs); returns its meta with the rows'
+    fingerprint added."""
+    return seihai.save_rows(path, rows, meta, compress=False)
 
 
 def load_rollouts(
@@ -139,20 +132,13 @@ def load_rollouts(
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """(rows, meta) of a rollouts file (save_rollouts); with ``meta_only`` no rows are read (they
     can be gigabytes)."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(
-            f"{path} not found: run_hierarchy.py records it (a fine-tuned method)"
-        )
-    try:
-        with np.load(path) as blob:
-            rows = {} if meta_only else {key: blob[key] for key in ROLLOUT_KEYS}
-            meta = json.loads(str(blob["meta"]))
-    except (KeyError, ValueError, OSError) as err:
-        raise seihai.CorruptArtifactError(
-            f"{path}: not a rollouts file of hierarchy.play.record_phase_steps ({err})"
-        ) from err
-    return rows, meta
+    return seihai.load_rows(
+        path,
+        ROLLOUT_KEYS,
+        "hierarchy.play.record_phase_steps",
+        "run_hierarchy.py records it (a fine-tuned method)",
+        meta_only,
+    )
 
 
 def n_step_targets(
@@ -216,6 +202,21 @@ def dqfd_loss(
     return td_loss, margin_loss, taken
 
 
+def init_network(
+    payload: dict[str, Any], acting: dict[str, Any], device: str | torch.device
+) -> search_ore.QNetwork:
+    """The init agent's network (search_ore.QNetwork, built from its flags ``acting``) holding the
+    weights of ``payload``."""
+    model = search_ore.QNetwork(
+        len(payload["codebook"]),
+        acting["channels"],
+        acting["hidden"],
+        search_ore.input_channels(acting),
+    ).to(device)
+    model.load_state_dict(payload["model"])
+    return model
+
+
 def load_policy(
     path: str = "artifacts/search_diamond_finetuned.pt",
     device: str = "cpu",
@@ -227,15 +228,8 @@ def load_policy(
         path, expect, script=SCRIPT, payload_keys=("model", "codebook", "allowed")
     )
     acting = meta["init_flags"]
-    model = search_ore.QNetwork(
-        len(payload["codebook"]),
-        acting["channels"],
-        acting["hidden"],
-        search_ore.input_channels(acting),
-    ).to(device)
-    model.load_state_dict(payload["model"])
     return search_ore.SearchPolicy(
-        model,
+        init_network(payload, acting, device),
         payload["codebook"],
         payload["allowed"],
         meta["temperature"],
@@ -296,13 +290,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         f"{len(demo['action'])} demo steps"
     )
 
-    model = search_ore.QNetwork(
-        len(payload["codebook"]),
-        init_flags["channels"],
-        init_flags["hidden"],
-        search_ore.input_channels(init_flags),
-    ).to(device)
-    model.load_state_dict(payload["model"])
+    model = init_network(payload, init_flags, device)
     target = copy.deepcopy(model).eval()
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
     margins = search_ore.margin_matrix(codebooks.discrete_actions, args.margin).to(device)

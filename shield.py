@@ -33,7 +33,6 @@ replaced.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -42,7 +41,6 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-import mineworld.data
 import seihai
 from mineworld import cli
 
@@ -173,32 +171,17 @@ def save_rollouts(
 ) -> dict[str, Any]:
     """Write a rollouts file (``rows`` by ROLLOUT_KEYS; ``meta`` with at least ``episodes`` and
     ``env_frames``) atomically, and return its meta, with the rows' fingerprint added."""
-    meta = {**meta, "fingerprint": seihai.hash_arrays(rows)}
-
-    def write(tmp: str) -> None:
-        with open(tmp, "wb") as file:  # a file object: np.savez would add .npz to a name
-            np.savez_compressed(file, **rows, meta=json.dumps(meta))
-
-    mineworld.data.atomic_write(path, write)
-    return meta
+    return seihai.save_rows(path, rows, meta)
 
 
 def load_rollouts(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """(rows, meta) of a rollouts file (save_rollouts; hierarchy.play.record_endings)."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(
-            f"{path} not found: run_hierarchy.py records it (a hierarchy with the shield)"
-        )
-    try:
-        with np.load(path) as blob:
-            rows = {key: blob[key] for key in ROLLOUT_KEYS}
-            meta = json.loads(str(blob["meta"]))
-    except (KeyError, ValueError, OSError) as err:
-        raise seihai.CorruptArtifactError(
-            f"{path}: not a rollouts file of hierarchy.play.record_endings ({err})"
-        ) from err
-    return rows, meta
+    return seihai.load_rows(
+        path,
+        ROLLOUT_KEYS,
+        "hierarchy.play.record_endings",
+        "run_hierarchy.py records it (a hierarchy with the shield)",
+    )
 
 
 def evaluate(

@@ -79,6 +79,41 @@ def write_json(path: str | Path, value: Any) -> None:
     )
 
 
+def save_rows(
+    path: str | Path, rows: dict[str, np.ndarray], meta: dict[str, Any], compress: bool = True
+) -> dict[str, Any]:
+    """Write a rows file (arrays by name, and ``meta``) atomically as an .npz, compressed unless
+    ``compress`` is False (gigabytes of povs compress slowly); returns ``meta`` with the rows'
+    fingerprint added."""
+    meta = {**meta, "fingerprint": hash_arrays(rows)}
+    savez = np.savez_compressed if compress else np.savez
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as file:  # a file object: np.savez would add .npz to a name
+            savez(file, **rows, meta=json.dumps(meta))
+
+    atomic_write(path, write)
+    return meta
+
+
+def load_rows(
+    path: str | Path, keys: tuple[str, ...], made_by: str, missing: str, meta_only: bool = False
+) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """(rows ``keys``, meta) of a file save_rows wrote (``made_by`` names its writer, ``missing``
+    says how to make it); with ``meta_only`` no rows are read. A file that is not one is a
+    CorruptArtifactError naming it."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path} not found: {missing}")
+    try:
+        with np.load(path) as blob:
+            rows = {} if meta_only else {key: blob[key] for key in keys}
+            meta = json.loads(str(blob["meta"]))
+    except (KeyError, ValueError, OSError) as err:
+        raise CorruptArtifactError(f"{path}: not a rollouts file of {made_by} ({err})") from err
+    return rows, meta
+
+
 def save_artifact(path: str | Path, payload: dict[str, Any], meta: dict[str, Any]) -> None:
     """Save a component's artifact (``payload``: tensors, arrays, state dicts) with its provenance
     ``meta``."""
