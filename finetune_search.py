@@ -148,8 +148,9 @@ def n_step_targets(
     steps on that each bootstraps from (-1: none), its discount gamma^n (0: none), and the
     discounted sum of its n rewards (each clipped to 1). A run of rows is one env's consecutive
     steps in the phase; a row within n steps of its run's end bootstraps from nothing where the
-    episode ended by itself there, and is not learned from where it did not (a time limit, or a
-    step out of the phase)."""
+    episode ended by itself there or the run ends on a reward (the phase's goal: the diamond ends
+    the episode, the iron threshold's ore hands the env on), and is not learned from where it
+    ended otherwise (a time limit, or a step out of the phase)."""
     episode, step = rows["episode"], rows["step"]
     count = len(step)
     # each row's run: its env's consecutive steps
@@ -157,8 +158,8 @@ def n_step_targets(
     breaks[1:] = (episode[1:] != episode[:-1]) | (step[1:] != step[:-1] + 1)
     run = np.cumsum(breaks) - 1
     run_end = np.flatnonzero(np.append(breaks[1:], True))[run]  # each row's run's last row
-    ends_by_itself = rows["terminated"][run_end]
     reward = (rows["reward"] > 0).astype(np.float32)
+    ends_by_itself = rows["terminated"][run_end] | (reward[run_end] > 0)
     returns, alive = np.zeros(count, np.float32), np.ones(count, dtype=bool)
     for k in range(n):
         ahead = np.arange(count) + k

@@ -26,8 +26,9 @@ threshold at one after the first iron ore (its scheduler divides the demos there
   counted), ``stone returns`` (CraftStonePickaxe capped, and a stalled env goes back to DigStone for
   a visit) and ``ore count held`` (CraftIronPickaxe not before that count: the one the README puts
   forward); on top of that, ``self-imitation`` (its search agents trained again on its own paid
-  episodes) and its second round, and ``diamond fine-tuned`` (its SearchDiamond fine-tuned online
-  on its own SearchDiamond steps, finetune_search.py); ``SEIHAI (extended, stall returns)``:
+  episodes) and its second round, ``diamond fine-tuned`` (its SearchDiamond fine-tuned online
+  on its own SearchDiamond steps, finetune_search.py) and ``iron and diamond fine-tuned`` (its
+  iron search too, on its own iron-search steps); ``SEIHAI (extended, stall returns)``:
   SEIHAI (extended) with stall returns out of CraftIronPickaxe.
 
 The baselines, each one policy for the whole task that acts over every phase's actions and sees the
@@ -62,7 +63,8 @@ class Component:
     """One component script: its module, artifact file, the flags ``--quick`` adds to its defaults,
     (flag, artifact) pairs naming the other artifacts it builds on, flags it always runs with (a
     baseline made by another script, or another configuration of its own), and the flags it needs on
-    real MineRL (its env ids; no phase-start evaluation, which needs mineworld)."""
+    real MineRL (its env ids; no phase-start evaluation, which needs mineworld), and the stage's
+    name where the script makes several of a hierarchy's artifacts from other inputs alone."""
 
     module: str
     artifact: str
@@ -71,6 +73,7 @@ class Component:
     inputs: tuple[tuple[str, str], ...] = ()
     flags: tuple[str, ...] = ()
     minerl_flags: tuple[str, ...] = ("--eval-episodes", "0")
+    stage: str = ""
 
     @property
     def script(self) -> Any:
@@ -79,9 +82,9 @@ class Component:
 
     @property
     def name(self) -> str:
-        """The stage's name: the script's, or the artifact's for another configuration of a
-        script."""
-        return Path(self.artifact).stem if self.flags else self.module
+        """The stage's name: ``stage``, or the script's, or the artifact's for another
+        configuration of a script."""
+        return self.stage or (Path(self.artifact).stem if self.flags else self.module)
 
 
 CODEBOOKS = Component(
@@ -367,6 +370,7 @@ ORE_COUNT_HELD = dataclasses.replace(
 SELF_IMITATION = f"{HELD[:-1]}, self-imitation)"
 SELF_IMITATION_FINISHED = f"{SELF_IMITATION[:-1]}, finished phases)"
 DIAMOND_FINETUNED = f"{HELD[:-1]}, diamond fine-tuned)"
+IRON_DIAMOND_FINETUNED = f"{HELD[:-1]}, iron and diamond fine-tuned)"
 
 
 def self_imitating(imitated: str, films: str, flags: tuple[str, ...] = ()) -> HierarchySpec:
@@ -444,6 +448,16 @@ HIERARCHIES = {
         finetuned=(seihai.SEARCH_DIAMOND,),
         films="hierarchy_diamond_finetuned",
     ),
+    # The same with its chosen iron search fine-tuned too, on the held count's own iron-search steps
+    # (rewarded at each iron ore the hierarchy counts): half the episodes that find a first iron
+    # ore never make the iron pickaxe, most of them out of steps in the search.
+    IRON_DIAMOND_FINETUNED: dataclasses.replace(
+        ORE_COUNT_HELD,
+        alternatives=(),
+        finetunes=HELD,
+        finetuned=(seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
+        films="hierarchy_iron_diamond_finetuned",
+    ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
     "SEIHAI (extended, stall returns)": dataclasses.replace(
@@ -508,6 +522,7 @@ METHODS = (
     "SEIHAI (extended, chosen iron, ore count held, stone returns, self-imitation, 2 rounds)",
     SELF_IMITATION_FINISHED,
     DIAMOND_FINETUNED,
+    IRON_DIAMOND_FINETUNED,
     "SEIHAI (extended, stall returns)",
     "SEIHAI (gated)",
     "SEIHAI",

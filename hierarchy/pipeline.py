@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -313,7 +314,8 @@ def planned_env_frames(pipeline: Pipeline, args: argparse.Namespace, method: str
         return {**planned_env_frames(pipeline, args, spec.imitates), **own}
     if spec is not None and spec.finetunes:
         rollouts = {
-            finetuned(spec.agents[phase], spec.finetunes).name: args.own_episodes * args.max_steps
+            finetuned(spec.agents[phase], spec.finetunes, phase).name: args.own_episodes
+            * args.max_steps
             for phase in spec.finetuned
         }
         return {**planned_env_frames(pipeline, args, spec.finetunes), **rollouts}
@@ -543,7 +545,8 @@ def method_spec(method: str, metas: dict[str, dict[str, Any]]) -> HierarchySpec:
     if spec.finetunes:
         played = method_spec(spec.finetunes, metas).agents
         agents = tuple(
-            finetuned(c, spec.finetunes) if i in spec.finetuned else c for i, c in enumerate(played)
+            finetuned(c, spec.finetunes, i) if i in spec.finetuned else c
+            for i, c in enumerate(played)
         )
         return dataclasses.replace(spec, agents=agents)
     return spec.candidates()[metas[CHOICE]["chosen"]] if spec.alternatives else spec
@@ -658,15 +661,17 @@ def rollouts_file(component: Component, played: str) -> str:
     return f"{Path(component.artifact).stem}_rollouts_{method_tag(played)}.npz"
 
 
-def finetuned(component: Component, played: str) -> Component:
-    """``component`` (a search_ore.py agent) fine-tuned online by finetune_search.py on ``played``'s
-    own steps in its phase."""
+def finetuned(component: Component, played: str, phase: int) -> Component:
+    """``component`` (a search_ore.py agent of ``phase``) fine-tuned online by finetune_search.py on
+    ``played``'s own steps in its phase. The stage is named by the phase
+    (``finetune_search_diamond``, ``finetune_random_search``), whichever candidate a choice kept."""
     stem = Path(component.artifact).stem
     return Component(
         "finetune_search",
         f"{stem}_finetuned_{method_tag(played)}.pt",
         ("--updates", "20", "--eval-episodes", "0"),
         inputs=(("--init", component.artifact), ("--rollouts", rollouts_file(component, played))),
+        stage="finetune" + re.sub("([A-Z])", r"_\1", seihai.PHASES[phase]).lower(),
     )
 
 

@@ -361,17 +361,29 @@ def record_phase_steps(
     """Play the first episode of ``episodes`` envs from ordinary resets (env i on the world of
     ``seed + i``), as an evaluation plays them, and write to ``path`` finetune_search.py's rollouts:
     every step an env spent in ``phase`` (the Hierarchy's phase for it at that step), with its pov,
-    its action's nearest ``codebook`` index, its sparse reward, and whether the episode ended on it,
-    by itself or at the step limit, in the order played. Returns the file's meta: ``meta``
-    plus the episodes, their mean score and the env frames played."""
+    its action's nearest ``codebook`` index, its reward, and whether the episode ended on it, by
+    itself or at the step limit, in the order played. The reward is the sparse one, and 1 on the
+    steps the hierarchy counted as an event of the counted phase after ``phase`` (the iron
+    threshold's iron ores, which the sparse rewards pay only the first of). Returns the file's
+    meta: ``meta`` plus the episodes, their mean score and the env frames played."""
     kept: dict[str, list[np.ndarray]] = {key: [] for key in finetune_search.ROLLOUT_KEYS}
     envs = mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps)
     counts = np.zeros((episodes, len(REWARD_BITS)), dtype=np.int64)
     played, start = np.zeros(episodes, dtype=np.int64), time.time()
+    counted_phases = [counted for counted, _, _ in getattr(hierarchy, "counted", ())]
+    goal = [k for k, counted in enumerate(counted_phases) if counted == phase + 1]
+    # (episodes, max_steps) the steps whose move the hierarchy counted as the phase's goal event
+    counted_goal = np.zeros((episodes, max_steps), dtype=bool)
+    events_seen = np.zeros(episodes, dtype=np.int64)
     for t, step in enumerate(seihai.play_first_episodes(hierarchy, envs, seed, max_steps), 1):
         rows = np.flatnonzero(step.live)
         counts[rows] += reward_counts(step.reward[rows])
         played[rows] += 1
+        if goal and t > 1:
+            # acting on this step's observation, the hierarchy counted the previous step's move
+            events = hierarchy.memory["events"][rows, goal[0]]
+            counted_goal[rows[events > events_seen[rows]], t - 2] = True
+            events_seen[rows] = events
         mine = rows[hierarchy.memory["phase"][rows] == phase]
         for key, value in zip(
             finetune_search.ROLLOUT_KEYS,
@@ -395,6 +407,7 @@ def record_phase_steps(
             )
     envs.close()
     rows = {key: np.concatenate(kept.pop(key)) for key in finetune_search.ROLLOUT_KEYS}
+    rows["reward"][counted_goal[rows["episode"], rows["step"]]] = 1.0
     return finetune_search.save_rollouts(
         path,
         rows,

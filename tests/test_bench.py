@@ -146,9 +146,11 @@ def test_methods_pick_the_benchmarked_pipeline():
 
 def test_every_artifact_a_pipeline_can_make_has_its_limit_component():
     # the retrained searches of self-imitation (either iron search, as the choice keeps it) and
-    # the fine-tuned SearchDiamond are made under names no HierarchySpec lists
+    # the fine-tuned searches are made under names no HierarchySpec lists
     tag = seihai.hash_strings([HELD])[:8]
     made = {f"{stem}_own_{tag}" for stem in ("search_iron", "search_iron_colour", "search_diamond")}
-    assert made | {"finetune_search", "search_diamond", "choptree", "discretize"} <= set(COMPONENTS)
-    assert COMPONENTS["finetune_search"].module == "finetune_search"
+    tuned = {"finetune_search_diamond", "finetune_random_search"}
+    assert made | tuned | {"search_diamond", "choptree", "discretize"} <= set(COMPONENTS)
+    assert {COMPONENTS[name].module for name in tuned} == {"finetune_search"}
+    assert COMPONENTS["finetune_search_diamond"].artifact == f"search_diamond_finetuned_{tag}.pt"
     assert COMPONENTS[f"search_diamond_own_{tag}"].artifact == f"search_diamond_own_{tag}.pt"

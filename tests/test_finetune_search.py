@@ -34,6 +34,62 @@ def test_n_step_returns_end_with_the_episode_and_bootstrap_inside_a_run():
     assert returns.tolist() == [0, 0, 0.5, 1, 0, 0, 0, 0]
 
 
+def test_a_run_that_ends_on_its_goal_reward_ends_its_return_there():
+    # the iron search's steps 0-3, the iron threshold's ore counted on step 3 (reward 1), then the
+    # env is handed to CraftIronPickaxe: no episode end, but the return ends at the goal
+    rows = {
+        "episode": np.array([0, 0, 0, 0]),
+        "step": np.array([0, 1, 2, 3]),
+        "reward": np.array([0, 0, 0, 1], np.float32),
+        "terminated": np.zeros(4, bool),
+    }
+    learned, bootstrap, discount, returns = finetune_search.n_step_targets(rows, 2, 0.5)
+    assert learned.tolist() == [0, 1, 2, 3] and bootstrap.tolist() == [2, 3, -1, -1]
+    assert discount.tolist() == [0.25, 0.25, 0, 0] and returns.tolist() == [0, 0, 0.5, 1]
+
+
+class CountingStub:
+    """A hierarchy with every env in the iron search (RandomSearch) and CraftIronPickaxe counted:
+    acting on step 6's observation it counts an event for env 1 (step 5's move), and on step 12's
+    one for env 0 and env 1 (step 11's)."""
+
+    def __init__(self, actions: np.ndarray):
+        self.actions, self.rng = actions, np.random.default_rng(0)
+        self.counted = ((seihai.CRAFT_IRON, None, 3),)
+        self.memory = seihai.EnvMemory(
+            phase=np.int64(-1), step=np.int64(0), events=np.zeros(1, np.int64)
+        )
+
+    def act(self, obs, reset_mask, env_ids):
+        rows, _ = self.memory.rows(len(env_ids), reset_mask, env_ids)
+        step = self.memory["step"][rows]
+        self.memory["phase"][rows] = seihai.RANDOM_SEARCH
+        self.memory["events"][rows, 0] += ((step == 6) & (rows == 1)) | ((step == 12) & (rows < 2))
+        self.memory["step"][rows] = step + 1
+        return self.actions[self.rng.integers(len(self.actions), size=len(rows))]
+
+
+def test_the_steps_the_hierarchy_counts_as_its_phase_goal_are_paid(
+    tiny_codebooks, tiny_dataset, tmp_path
+):
+    codebooks = seihai.load_codebooks(tiny_codebooks)
+    meta = record_phase_steps(
+        CountingStub(codebooks.discrete_actions[:4]),
+        seihai.RANDOM_SEARCH,
+        codebooks.discrete_actions,
+        seihai.ENV_ID,
+        seihai.load_demos(str(tiny_dataset)).env_kwargs,
+        3,
+        20,
+        7,
+        tmp_path / "iron_rollouts.npz",
+        {"made_by": "test"},
+    )
+    rows, _ = finetune_search.load_rollouts(tmp_path / "iron_rollouts.npz")
+    paid = sorted(zip(rows["episode"][rows["reward"] > 0], rows["step"][rows["reward"] > 0]))
+    assert paid == [(0, 11), (1, 5), (1, 11)] and meta["env_frames"] == 3 * 20
+
+
 class PhaseStub:
     """A hierarchy whose env 0 is in SearchDiamond from its fourth step and every other env in
     ChopTree, acting uniformly among ``actions``."""

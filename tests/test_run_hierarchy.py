@@ -285,9 +285,18 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     # training worlds, then finetune_search.py from its search_diamond.pt
     tuned = written["per_seed"]["1"][f"{held[:-1]}, diamond fine-tuned)"]
     assert {f"record {held} (seed 1) on training worlds: its SearchDiamond steps"} <= made
-    assert "finetune_search" in made
-    assert 0 < tuned["env_frames"]["finetune_search"] <= 8 * MAX_STEPS
+    assert "finetune_search_diamond" in made
+    assert 0 < tuned["env_frames"]["finetune_search_diamond"] <= 8 * MAX_STEPS
     assert tuned["env_frames"]["choice"] == written["per_seed"]["1"][held]["env_frames"]["choice"]
+    # and the iron search too: the held count's iron-search steps, recorded apart; the same
+    # fine-tuned SearchDiamond (one stage)
+    both = written["per_seed"]["1"][f"{held[:-1]}, iron and diamond fine-tuned)"]
+    assert {f"record {held} (seed 1) on training worlds: its RandomSearch steps"} <= made
+    assert "finetune_random_search" in made
+    assert 0 < both["env_frames"]["finetune_random_search"] <= 8 * MAX_STEPS
+    assert both["env_frames"]["finetune_search_diamond"] == tuned["env_frames"][
+        "finetune_search_diamond"
+    ]
     # each stage that played env frames in training is planned (the --frame-budget check) to play
     # at least as many, the SQIL stages exactly as many
     args = rh.parse_args(flags + ["--compare", "--shield"])
