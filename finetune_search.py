@@ -226,7 +226,11 @@ def load_policy(
     """Load a fine-tuned agent, acting with the schedule of the agent it started from; ``expect``
     must match what made it."""
     payload, meta = seihai.load_artifact(
-        path, expect, script=SCRIPT, payload_keys=("model", "codebook", "allowed")
+        path,
+        expect,
+        script=SCRIPT,
+        payload_keys=("model", "codebook", "allowed"),
+        meta_keys=("init_flags", "temperature"),
     )
     acting = meta["init_flags"]
     return search_ore.SearchPolicy(

@@ -125,10 +125,11 @@ def load_artifact(
     expect: dict[str, Any] | None = None,
     script: str | None = None,
     payload_keys: tuple[str, ...] = (),
+    meta_keys: tuple[str, ...] = (),
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Load (payload, meta) of an artifact, refusing it if ``script`` did not make it, ``expect``
-    disagrees with its provenance or its payload lacks one of ``payload_keys`` (made by an older
-    version of the script)."""
+    disagrees with its provenance or its payload lacks one of ``payload_keys`` or its meta one of
+    ``meta_keys`` (made by an older version of the script)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(
@@ -157,6 +158,7 @@ def load_artifact(
         check_provenance(meta, {"script": script}, path)
     check_provenance(meta, expect, path)
     missing = [key for key in payload_keys if key not in blob["payload"]]
+    missing += [key for key in meta_keys if key not in meta]
     if missing:
         raise ArtifactMismatchError(
             f"{path} lacks {missing}: an older {meta.get('script')} made it; rerun it"

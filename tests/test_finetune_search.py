@@ -207,3 +207,13 @@ def test_rollouts_of_another_phase_or_no_rollouts_file_are_refused(init_and_roll
     (workdir / "broken.npz").write_bytes(b"not a zip")
     with pytest.raises(seihai.CorruptArtifactError, match="broken.npz: not a rollouts file"):
         finetune_search.load_rollouts(workdir / "broken.npz")
+
+
+def test_an_agent_an_older_finetune_search_made_is_refused_as_a_mismatch(init_and_rollouts):
+    # the pipeline rebuilds a mismatched artifact; an older script's meta had no temperature
+    finetune(init_and_rollouts[0], "--out", "old.pt")
+    blob = torch.load("old.pt", weights_only=False)
+    del blob["meta"]["temperature"]
+    torch.save(blob, "old.pt")
+    with pytest.raises(seihai.ArtifactMismatchError, match=r"old\.pt lacks \['temperature'\]"):
+        finetune_search.load_policy("old.pt")

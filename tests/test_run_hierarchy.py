@@ -294,9 +294,10 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     assert {f"record {held} (seed 1) on training worlds: its RandomSearch steps"} <= made
     assert "finetune_random_search" in made
     assert 0 < both["env_frames"]["finetune_random_search"] <= 8 * MAX_STEPS
-    assert both["env_frames"]["finetune_search_diamond"] == tuned["env_frames"][
-        "finetune_search_diamond"
-    ]
+    assert (
+        both["env_frames"]["finetune_search_diamond"]
+        == tuned["env_frames"]["finetune_search_diamond"]
+    )
     # each stage that played env frames in training is planned (the --frame-budget check) to play
     # at least as many, the SQIL stages exactly as many
     args = rh.parse_args(flags + ["--compare", "--shield"])
