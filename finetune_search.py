@@ -1,10 +1,10 @@
 """Online fine-tuning of a search agent (past the paper): DQfD on the states its hierarchy reaches.
 
 search_ore.py's agents learn offline, from the demonstrators' routes; the competition allowed
-8,000,000 env frames. Here a search agent (SearchDiamond first) starts from its LarMI network
+8,000,000 env frames. Here a search agent (SearchDiamond, the iron search) starts from its LarMI network
 (``--init``) and learns from the hierarchy's own play: the pipeline plays the hierarchy from the
 episode's start on training worlds and records every step an env spent in the agent's phase
-(hierarchy.play.record_phase_steps: its pov, action, sparse reward, and how the episode ended),
+(hierarchy.play.record_phase_steps: its pov, action, reward, and how the episode ended),
 and this script fits the network to those steps with the loss of DQfD (Hester et al. 2018, whose
 large margin is the LarMI loss the agent was cloned with):
 
@@ -14,10 +14,13 @@ large margin is the LarMI loss the agent was cloned with):
     J_E(Q) = max_a [Q(s, a) + l(a_D, a)] - Q(s, a_D)   on the phase's demo steps,
 
 with n-step double Q-learning on the own steps (Q' a target network, max and argmax over the
-agent's allowed actions; a reward is 1 where the env paid one, as DQN clips them) and the margin
-on the demo steps at most ``--before-goal`` before a goal, as search_ore.py learns them. An
-episode that ended by itself (the diamond, or lava) ends the return; the steps within n of a time
-limit, or of a step out of the phase, have no target and are not learned from.
+agent's allowed actions; a reward is 1 where the env paid one, as DQN clips them, or where the
+hierarchy counted its phase's goal event: the iron threshold's later ores, which the sparse
+rewards do not pay) and the margin on the demo steps at most ``--before-goal`` before a goal, as
+search_ore.py learns them. An episode that ended by itself (the diamond, or lava), or a run of
+the phase's steps that ends on a reward (the goal reached hands the env on), ends the return; the
+steps within n of a time limit, or of another step out of the phase, have no target and are not
+learned from.
 
 The agent acts as search_ore.py's does (softmax(Q / temperature) among the allowed actions, with
 the exploration threshold's random ones), with the init agent's temperature and schedule.

@@ -346,6 +346,20 @@ def record_paid_episodes(
     }
 
 
+def concatenate_releasing(chunks: list[np.ndarray]) -> np.ndarray:
+    """``np.concatenate(chunks)`` (at least one chunk), emptying ``chunks`` as it copies them: at
+    most the result and one chunk are held, not twice the result (an iron search's povs of 200
+    episodes are gigabytes)."""
+    out = np.empty((sum(len(c) for c in chunks), *chunks[0].shape[1:]), chunks[0].dtype)
+    at = 0
+    chunks.reverse()
+    while chunks:
+        chunk = chunks.pop()
+        out[at : at + len(chunk)] = chunk
+        at += len(chunk)
+    return out
+
+
 def record_phase_steps(
     hierarchy: Any,
     phase: int,
@@ -406,7 +420,7 @@ def record_phase_steps(
                 flush=True,
             )
     envs.close()
-    rows = {key: np.concatenate(kept.pop(key)) for key in finetune_search.ROLLOUT_KEYS}
+    rows = {key: concatenate_releasing(kept[key]) for key in finetune_search.ROLLOUT_KEYS}
     rows["reward"][counted_goal[rows["episode"], rows["step"]]] = 1.0
     return finetune_search.save_rollouts(
         path,

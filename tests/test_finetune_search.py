@@ -11,7 +11,7 @@ from conftest import codebooks_in
 import finetune_search
 import search_ore
 import seihai
-from hierarchy.play import record_phase_steps
+from hierarchy.play import concatenate_releasing, record_phase_steps
 
 
 def test_n_step_returns_end_with_the_episode_and_bootstrap_inside_a_run():
@@ -32,6 +32,13 @@ def test_n_step_returns_end_with_the_episode_and_bootstrap_inside_a_run():
     assert discount.tolist() == [0.25, 0.25, 0, 0, 0.25, 0.25, 0, 0]
     # the diamond pays 1 (clipped), half of it a step before; nothing else is paid
     assert returns.tolist() == [0, 0, 0.5, 1, 0, 0, 0, 0]
+
+
+def test_the_recorded_chunks_are_joined_in_order_and_released():
+    chunks = [np.arange(6).reshape(3, 2), np.zeros((0, 2), int), np.arange(4).reshape(2, 2)]
+    expected = np.concatenate(chunks)
+    joined = concatenate_releasing(chunks)
+    assert np.array_equal(joined, expected) and joined.dtype == expected.dtype and chunks == []
 
 
 def test_a_run_that_ends_on_its_goal_reward_ends_its_return_there():
