@@ -384,8 +384,7 @@ def record_phase_steps(
     envs = mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps)
     counts = np.zeros((episodes, len(REWARD_BITS)), dtype=np.int64)
     played, start = np.zeros(episodes, dtype=np.int64), time.time()
-    counted_phases = [counted for counted, _, _ in getattr(hierarchy, "counted", ())]
-    goal = [k for k, counted in enumerate(counted_phases) if counted == phase + 1]
+    goal = [k for k, (counted, _, _) in enumerate(hierarchy.counted) if counted == phase + 1]
     # (episodes, max_steps) the steps whose move the hierarchy counted as the phase's goal event
     counted_goal = np.zeros((episodes, max_steps), dtype=bool)
     events_seen = np.zeros(episodes, dtype=np.int64)

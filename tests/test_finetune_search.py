@@ -99,7 +99,9 @@ def test_the_steps_the_hierarchy_counts_as_its_phase_goal_are_paid(
 
 class PhaseStub:
     """A hierarchy whose env 0 is in SearchDiamond from its fourth step and every other env in
-    ChopTree, acting uniformly among ``actions``."""
+    ChopTree, acting uniformly among ``actions``; it counts no events."""
+
+    counted = ()
 
     def __init__(self, actions: np.ndarray):
         self.actions, self.rng = actions, np.random.default_rng(0)
