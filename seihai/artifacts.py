@@ -32,7 +32,8 @@ def hash_arrays(arrays: dict[str, np.ndarray]) -> str:
     for key in sorted(arrays):
         value = np.ascontiguousarray(arrays[key])
         digest.update(f"{key}:{value.dtype}:{value.shape}".encode())
-        digest.update(value.tobytes())
+        # the array's own bytes, not a copy of them (a rollouts file's povs are gigabytes)
+        digest.update(value.reshape(-1).view(np.uint8))
     return digest.hexdigest()[:16]
 
 
