@@ -1,10 +1,10 @@
 """Online fine-tuning of a search agent (past the paper): DQfD on the states its hierarchy reaches.
 
 search_ore.py's agents learn offline, from the demonstrators' routes; the competition allowed
-8,000,000 env frames. Here a search agent (SearchDiamond, the iron search) starts from its LarMI network
-(``--init``) and learns from the hierarchy's own play: the pipeline plays the hierarchy from the
-episode's start on training worlds and records every step an env spent in the agent's phase
-(hierarchy.play.record_phase_steps: its pov, action, reward, and how the episode ended),
+8,000,000 env frames. Here a search agent (SearchDiamond, the iron search) starts from its LarMI
+network (``--init``) and learns from the hierarchy's own play: the pipeline plays the hierarchy
+from the episode's start on training worlds and records every step an env spent in the agent's
+phase (hierarchy.play.record_phase_steps: its pov, action, reward, and how the episode ended),
 and this script fits the network to those steps with the loss of DQfD (Hester et al. 2018, whose
 large margin is the LarMI loss the agent was cloned with):
 

@@ -346,18 +346,38 @@ def record_paid_episodes(
     }
 
 
-def concatenate_releasing(chunks: list[np.ndarray]) -> np.ndarray:
-    """``np.concatenate(chunks)`` (at least one chunk), emptying ``chunks`` as it copies them: at
-    most the result and one chunk are held, not twice the result (an iron search's povs of 200
-    episodes are gigabytes)."""
-    out = np.empty((sum(len(c) for c in chunks), *chunks[0].shape[1:]), chunks[0].dtype)
-    at = 0
-    chunks.reverse()
-    while chunks:
-        chunk = chunks.pop()
-        out[at : at + len(chunk)] = chunk
-        at += len(chunk)
-    return out
+class RowBlocks:
+    """Rows of ``shape`` and ``dtype`` appended in place into blocks of ``block`` rows allocated
+    as they fill: a block is large enough to be its own memory mapping, so the system gets it back
+    once it is freed (many small per-step arrays would leave gigabytes in the process's heap)."""
+
+    def __init__(self, dtype: Any, shape: tuple[int, ...] = (), block: int = 8192):
+        self.dtype, self.shape, self.block = dtype, shape, block
+        self.blocks: list[np.ndarray] = []
+        self.used = 0  # rows of the last block
+
+    def __len__(self) -> int:
+        return self.block * max(len(self.blocks) - 1, 0) + self.used
+
+    def append(self, rows: np.ndarray) -> None:
+        at = 0
+        while at < len(rows):
+            if not self.blocks or self.used == self.block:
+                self.blocks.append(np.empty((self.block, *self.shape), self.dtype))
+                self.used = 0
+            take = min(len(rows) - at, self.block - self.used)
+            self.blocks[-1][self.used : self.used + take] = rows[at : at + take]
+            self.used, at = self.used + take, at + take
+
+    def join(self) -> np.ndarray:
+        """Every row appended, in order, as one array, releasing the blocks as they are copied: at
+        most the result and one block are held."""
+        out = np.empty((len(self), *self.shape), self.dtype)
+        self.blocks.reverse()
+        for at in range(0, len(out), self.block):
+            out[at : at + self.block] = self.blocks.pop()[: len(out) - at]
+        self.used = 0
+        return out
 
 
 def record_phase_steps(
@@ -380,10 +400,19 @@ def record_phase_steps(
     steps the hierarchy counted as an event of the counted phase after ``phase`` (the iron
     threshold's iron ores, which the sparse rewards pay only the first of). Returns the file's
     meta: ``meta`` plus the episodes, their mean score and the env frames played."""
-    kept: dict[str, list[np.ndarray]] = {key: [] for key in finetune_search.ROLLOUT_KEYS}
     envs = mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps)
     counts = np.zeros((episodes, len(REWARD_BITS)), dtype=np.int64)
     played, start = np.zeros(episodes, dtype=np.int64), time.time()
+    pov = envs.single_observation_space["pov"]
+    kept = {
+        "pov": RowBlocks(pov.dtype, pov.shape),
+        "action": RowBlocks(np.int64),
+        "reward": RowBlocks(np.float32),
+        "episode": RowBlocks(np.int64),
+        "step": RowBlocks(np.int64),
+        "ended": RowBlocks(bool),
+        "terminated": RowBlocks(bool),
+    }
     goal = [k for k, (counted, _, _) in enumerate(hierarchy.counted) if counted == phase + 1]
     # (episodes, max_steps) the steps whose move the hierarchy counted as the phase's goal event
     counted_goal = np.zeros((episodes, max_steps), dtype=bool)
@@ -414,12 +443,12 @@ def record_phase_steps(
         if t % PROGRESS_EVERY == 0:
             print(
                 f"  step {t}/{max_steps}: {rows.size} of {episodes} episodes running, "
-                f"{sum(len(a) for a in kept['step'])} {seihai.PHASES[phase]} steps kept, "
+                f"{len(kept['step'])} {seihai.PHASES[phase]} steps kept, "
                 f"SPS={int(played.sum() / (time.time() - start))}",
                 flush=True,
             )
     envs.close()
-    rows = {key: concatenate_releasing(kept[key]) for key in finetune_search.ROLLOUT_KEYS}
+    rows = {key: kept[key].join() for key in finetune_search.ROLLOUT_KEYS}
     rows["reward"][counted_goal[rows["episode"], rows["step"]]] = 1.0
     return finetune_search.save_rollouts(
         path,

@@ -11,7 +11,7 @@ from conftest import codebooks_in
 import finetune_search
 import search_ore
 import seihai
-from hierarchy.play import concatenate_releasing, record_phase_steps
+from hierarchy.play import RowBlocks, record_phase_steps
 
 
 def test_n_step_returns_end_with_the_episode_and_bootstrap_inside_a_run():
@@ -34,11 +34,16 @@ def test_n_step_returns_end_with_the_episode_and_bootstrap_inside_a_run():
     assert returns.tolist() == [0, 0, 0.5, 1, 0, 0, 0, 0]
 
 
-def test_the_recorded_chunks_are_joined_in_order_and_released():
-    chunks = [np.arange(6).reshape(3, 2), np.zeros((0, 2), int), np.arange(4).reshape(2, 2)]
-    expected = np.concatenate(chunks)
-    joined = concatenate_releasing(chunks)
-    assert np.array_equal(joined, expected) and joined.dtype == expected.dtype and chunks == []
+def test_the_recorded_rows_are_joined_in_order_and_their_blocks_released():
+    chunks = [np.arange(6).reshape(3, 2), np.zeros((0, 2), int), np.arange(10, 18).reshape(4, 2)]
+    kept = RowBlocks(np.uint8, (2,), block=2)
+    for chunk in chunks:
+        kept.append(chunk)
+    assert len(kept) == 7 and len(kept.blocks) == 4
+    joined = kept.join()
+    assert np.array_equal(joined, np.concatenate(chunks)) and joined.dtype == np.uint8
+    assert kept.blocks == [] and len(kept) == 0
+    assert RowBlocks(bool, (3,)).join().shape == (0, 3)
 
 
 def test_a_run_that_ends_on_its_goal_reward_ends_its_return_there():
