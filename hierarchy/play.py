@@ -348,8 +348,8 @@ def record_paid_episodes(
 
 class RowBlocks:
     """Rows of ``shape`` and ``dtype`` appended in place into blocks of ``block`` rows allocated
-    as they fill: a block is large enough to be its own memory mapping, so the system gets it back
-    once it is freed (many small per-step arrays would leave gigabytes in the process's heap)."""
+    as they fill: a block of povs (8,192 of 12 KB) is its own memory mapping, so the system gets it
+    back once it is freed (small per-step arrays would leave gigabytes in the process's heap)."""
 
     def __init__(self, dtype: Any, shape: tuple[int, ...] = (), block: int = 8192):
         self.dtype, self.shape, self.block = dtype, shape, block
