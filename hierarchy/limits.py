@@ -22,6 +22,7 @@ import choptree
 import craft_iron
 import craft_wooden
 import digstone
+import finetune_search
 import flat_bc
 import mineworld
 import mineworld.data
@@ -120,8 +121,8 @@ def dqfd_step_seconds(
     flags: dict[str, Any], acting: dict[str, Any], codebook: np.ndarray, calls: int
 ) -> float:
     """Seconds per gradient step of finetune_search.py's update alone (the init agent's network,
-    ``acting`` its flags: the online and target networks on the own steps' successors, forward on
-    the own and the demo steps, the two losses, backward, Adam) at its flags' batch shape."""
+    ``acting`` its flags, as online and target network; the script's own dqfd_loss on the own
+    steps and their successors and on the demo steps, backward, Adam) at its flags' batch shape."""
     torch.set_num_threads(flags["threads"])
     batch = flags["batch_size"]
     k = search_ore.input_channels(acting)
@@ -133,15 +134,24 @@ def dqfd_step_seconds(
     margins = search_ore.margin_matrix(codebook, flags["margin"])
     own, demo, successor = (random_frames(batch, k) for _ in range(3))
     actions = torch.randint(len(codebook), (batch,))
+    returns, discount = torch.zeros(batch), torch.full((batch,), flags["gamma"] ** flags["n_step"])
+    blocked = torch.zeros(len(codebook), dtype=torch.bool)
 
     def step() -> None:
-        with torch.no_grad():
-            best = model(successor).argmax(1, keepdim=True)
-            goal = target(successor).gather(1, best)[:, 0]
-        taken = model(own).gather(1, actions[:, None])[:, 0]
-        loss = torch.nn.functional.smooth_l1_loss(taken, goal) + search_ore.larmi_loss(
-            model(demo), actions, margins
+        td_loss, margin_loss, _ = finetune_search.dqfd_loss(
+            model,
+            target,
+            own,
+            actions,
+            successor,
+            returns,
+            discount,
+            demo,
+            actions,
+            margins,
+            blocked,
         )
+        loss = td_loss + flags["margin_weight"] * margin_loss
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
