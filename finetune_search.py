@@ -162,7 +162,8 @@ def n_step_targets(
     run = np.cumsum(breaks) - 1
     run_end = np.flatnonzero(np.append(breaks[1:], True))[run]  # each row's run's last row
     reward = (rows["reward"] > 0).astype(np.float32)
-    ends_by_itself = rows["terminated"][run_end] | (reward[run_end] > 0)
+    # the return ends there: the episode ended by itself, or the run ends on its goal's reward
+    return_ends = rows["terminated"][run_end] | (reward[run_end] > 0)
     returns, alive = np.zeros(count, np.float32), np.ones(count, dtype=bool)
     for k in range(n):
         ahead = np.arange(count) + k
@@ -171,7 +172,7 @@ def n_step_targets(
         alive = inside
     bootstrap = np.arange(count) + n
     has_next = bootstrap <= run_end
-    learned = has_next | ends_by_itself
+    learned = has_next | return_ends
     return (
         np.flatnonzero(learned),
         np.where(has_next, bootstrap, -1)[learned],
