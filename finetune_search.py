@@ -364,6 +364,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         temperature=temperature,
         init_fingerprint=seihai.hash_strings([json.dumps(init_meta, sort_keys=True, default=str)]),
         rollouts_fingerprint=rollouts_meta["fingerprint"],
+        # one play can record several phases' rollouts: its frames count once (hierarchy.jobs)
+        rollouts_play=rollouts_meta.get("play"),
     )
     seihai.save_artifact(
         args.out,

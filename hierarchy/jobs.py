@@ -23,10 +23,10 @@ from hierarchy.pipeline import (
     CHOICE,
     Pipeline,
     ensure_method,
-    env_frames,
     hierarchy_maker,
     method_spec,
     shielded,
+    training_frames,
 )
 from hierarchy.play import evaluate
 from hierarchy.policy import Hierarchy
@@ -95,7 +95,7 @@ def run_job(
         policy = seihai.RandomCodebookPolicy(codebooks.flat_actions, seed)
     else:
         policy = pipeline.load(BASELINES[method])
-    frames = {name: env_frames(meta) for name, meta in metas.items()}
+    frames = training_frames(metas)
     extra["env_frames"] = {**frames, "total": sum(frames.values())}
     seihai.seed_everything(seed)
     result = pipeline.stage(

@@ -235,6 +235,17 @@ def env_frames(meta: dict[str, Any]) -> int:
     return int(meta.get("env_frames", 0))
 
 
+def training_frames(metas: dict[str, dict[str, Any]]) -> dict[str, int]:
+    """Env frames each artifact of ``metas`` used in training, by name, a play whose rollouts
+    several fine-tuned agents learn from counted once: in the first of them."""
+    frames, plays = {}, set()
+    for name, meta in metas.items():
+        play = meta.get("rollouts_play")
+        frames[name] = 0 if play is not None and play in plays else env_frames(meta)
+        plays.add(play)
+    return frames
+
+
 def scheduler_phases(
     pipeline: Pipeline, codebooks: seihai.Codebooks, scheduler_meta: dict[str, Any]
 ) -> seihai.PhasedTransitions:
@@ -679,45 +690,51 @@ def ensure_phase_rollouts(
     pipeline: Pipeline,
     args: argparse.Namespace,
     played: str,
-    phase: int,
+    phases: tuple[int, ...],
     codebooks: seihai.Codebooks,
     metas: dict[str, dict[str, Any]],
-) -> dict[str, Any]:
-    """The metadata of ``played``'s own steps in ``phase``, recording them first where they are
-    missing or were played by other agents, codebooks or episodes' number or length: its hierarchy
-    (choice made) plays ``--own-episodes`` episodes from the start on this seed's training worlds
-    (the first round of self-imitation's), and every step an env spent in ``phase`` is kept
-    (record_phase_steps)."""
+) -> dict[int, dict[str, Any]]:
+    """The metadata of ``played``'s own steps in each of ``phases``, recording the missing ones
+    first (or those played by other agents, codebooks or episodes' number or length), all in one
+    play: its hierarchy (choice made) plays ``--own-episodes`` episodes from the start on this
+    seed's training worlds (the first round of self-imitation's), and every step an env spent in
+    each phase is kept (record_phase_steps)."""
     spec = method_spec(played, metas)
-    path = pipeline.artifacts / rollouts_file(spec.agents[phase], played)
     wanted = {
         **training_play_provenance(
             pipeline, args, played, codebooks, metas, (*spec.agents, spec.scheduler)
         ),
         "episodes": args.own_episodes,
-        "phase": seihai.PHASES[phase],
     }
-    try:
-        recorded = finetune_search.load_rollouts(path, meta_only=True)[1]
-        seihai.check_provenance(recorded, wanted, path)
+    paths = {
+        phase: pipeline.artifacts / rollouts_file(spec.agents[phase], played) for phase in phases
+    }
+    recorded, missing = {}, {}
+    for phase, path in paths.items():
+        try:
+            recorded[phase] = finetune_search.load_rollouts(path, meta_only=True)[1]
+            seihai.check_provenance(
+                recorded[phase], {**wanted, "phase": seihai.PHASES[phase]}, path
+            )
+        except (FileNotFoundError, seihai.ArtifactMismatchError) as why:
+            print(f"rollouts missing or unusable, recording them: {why}")
+            missing[phase] = path
+    if not missing:
         return recorded
-    except (FileNotFoundError, seihai.ArtifactMismatchError) as why:
-        print(f"rollouts missing or unusable, recording them: {why}")
     make = hierarchy_maker(pipeline, args, spec, codebooks, metas[spec.scheduler.name])
     seihai.seed_everything(pipeline.seed)
-    return pipeline.stage(
-        f"record {played} (seed {pipeline.seed}) on training worlds: its "
-        f"{seihai.PHASES[phase]} steps",
+    steps = " and ".join(seihai.PHASES[phase] for phase in missing)
+    return recorded | pipeline.stage(
+        f"record {played} (seed {pipeline.seed}) on training worlds: its {steps} steps",
         lambda: record_phase_steps(
             make(),
-            phase,
+            missing,
             codebooks.discrete_actions,
             args.env_id,
             codebooks.meta["env_kwargs"],
             args.own_episodes,
             args.max_steps,
             wanted["worlds"],
-            path,
             wanted,
         ),
     )
@@ -744,12 +761,14 @@ def ensure_method(
     if spec is not None and spec.finetunes:
         metas = ensure_method(pipeline, args, spec.finetunes, codebooks)
         agents = method_spec(method, metas).agents
+        # the rollouts' frames count in the fine-tuned agents' env_frames, once per play
+        rollouts = ensure_phase_rollouts(
+            pipeline, args, spec.finetunes, spec.finetuned, codebooks, metas
+        )
         for phase in spec.finetuned:
-            # the rollouts' frames count once: in the fine-tuned agent's env_frames
-            rollouts = ensure_phase_rollouts(
-                pipeline, args, spec.finetunes, phase, codebooks, metas
-            )
-            expect = {"rollouts_fingerprint": rollouts["fingerprint"]}
+            expect = {"rollouts_fingerprint": rollouts[phase]["fingerprint"]}
+            if "play" in rollouts[phase]:  # files recorded before plays were named have none
+                expect["rollouts_play"] = rollouts[phase]["play"]
             metas[agents[phase].name] = pipeline.ensure(agents[phase], codebooks, expect=expect)
         return metas
     metas = {

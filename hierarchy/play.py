@@ -1,10 +1,11 @@
 """Playing a policy on ObtainDiamond: every env's first episode on seeded worlds, Table 3 of them
 (``evaluate``), the rollouts shield.py learns from (``record_endings``), the hierarchy's own
 paid episodes in the demos' layout, for self-imitation (``record_paid_episodes``), and its steps
-in one phase, for finetune_search.py (``record_phase_steps``)."""
+in its phases, for finetune_search.py (``record_phase_steps``)."""
 
 from __future__ import annotations
 
+import json
 import time
 import zlib
 from collections.abc import Iterator
@@ -382,82 +383,100 @@ class RowBlocks:
 
 def record_phase_steps(
     hierarchy: Any,
-    phase: int,
+    paths: dict[int, Path],
     codebook: np.ndarray,
     env_id: str,
     env_kwargs: dict[str, Any],
     episodes: int,
     max_steps: int,
     seed: int,
-    path: Path,
     meta: dict[str, Any],
-) -> dict[str, Any]:
+) -> dict[int, dict[str, Any]]:
     """Play the first episode of ``episodes`` envs from ordinary resets (env i on the world of
-    ``seed + i``), as an evaluation plays them, and write to ``path`` finetune_search.py's rollouts:
-    every step an env spent in ``phase`` (the Hierarchy's phase for it at that step), with its pov,
-    its action's nearest ``codebook`` index, its reward, and whether the episode ended on it, by
-    itself or at the step limit, in the order played. The reward is the sparse one, and 1 on the
-    steps the hierarchy counted as an event of the counted phase after ``phase`` (the iron
-    threshold's iron ores, which the sparse rewards pay only the first of). Returns the file's
-    meta: ``meta`` plus the episodes, their mean score and the env frames played."""
+    ``seed + i``), as an evaluation plays them, and write finetune_search.py's rollouts of each
+    phase of ``paths`` to its path, all from this one play: every step an env spent in the phase
+    (the Hierarchy's phase for it at that step), with its pov, its action's nearest ``codebook``
+    index, its reward, and whether the episode ended on it, by itself or at the step limit, in the
+    order played. The reward is the sparse one, and 1 on the steps the hierarchy counted as an
+    event of the counted phase after the phase (the iron threshold's iron ores, which the sparse
+    rewards pay only the first of). Returns each phase's file meta: ``meta`` plus the phase, the
+    episodes, their mean score, the env frames played and ``play``, the same in every file of one
+    play (its frames count once however many agents learn from it)."""
     envs = mineworld.make_data_vec_env(env_id, episodes, env_kwargs, max_episode_steps=max_steps)
     counts = np.zeros((episodes, len(REWARD_BITS)), dtype=np.int64)
     played, start = np.zeros(episodes, dtype=np.int64), time.time()
     pov = envs.single_observation_space["pov"]
     kept = {
-        "pov": RowBlocks(pov.dtype, pov.shape),
-        "action": RowBlocks(np.int64),
-        "reward": RowBlocks(np.float32),
-        "episode": RowBlocks(np.int64),
-        "step": RowBlocks(np.int64),
-        "ended": RowBlocks(bool),
-        "terminated": RowBlocks(bool),
+        phase: {
+            "pov": RowBlocks(pov.dtype, pov.shape),
+            "action": RowBlocks(np.int64),
+            "reward": RowBlocks(np.float32),
+            "episode": RowBlocks(np.int64),
+            "step": RowBlocks(np.int64),
+            "ended": RowBlocks(bool),
+            "terminated": RowBlocks(bool),
+        }
+        for phase in paths
     }
-    goal = [k for k, (counted, _, _) in enumerate(hierarchy.counted) if counted == phase + 1]
-    # (episodes, max_steps) the steps whose move the hierarchy counted as the phase's goal event
-    counted_goal = np.zeros((episodes, max_steps), dtype=bool)
-    events_seen = np.zeros(episodes, dtype=np.int64)
+    # (episodes, max_steps) the steps whose move the hierarchy counted as an event of each
+    # counted phase (the goal of the phase before it)
+    counted_at = {
+        k: np.zeros((episodes, max_steps), dtype=bool)
+        for k, (counted, _, _) in enumerate(hierarchy.counted)
+        if counted - 1 in paths
+    }
+    events_seen = np.zeros((episodes, len(hierarchy.counted)), dtype=np.int64)
     for t, step in enumerate(seihai.play_first_episodes(hierarchy, envs, seed, max_steps), 1):
         rows = np.flatnonzero(step.live)
         counts[rows] += reward_counts(step.reward[rows])
         played[rows] += 1
-        if goal and t > 1:
-            # acting on this step's observation, the hierarchy counted the previous step's move
-            events = hierarchy.memory["events"][rows, goal[0]]
-            counted_goal[rows[events > events_seen[rows]], t - 2] = True
-            events_seen[rows] = events
-        mine = rows[hierarchy.memory["phase"][rows] == phase]
-        for key, value in zip(
-            finetune_search.ROLLOUT_KEYS,
-            (
-                np.asarray(step.obs["pov"])[mine],
-                seihai.nearest_codebook_action(step.action[mine], codebook),
-                step.reward[mine].astype(np.float32),
-                mine,
-                np.full(mine.size, t - 1, dtype=np.int64),
-                step.ended[mine],
-                step.terminated[mine],
-            ),
-        ):
-            kept[key].append(value)
+        for k, counted in counted_at.items():
+            if t > 1:
+                # acting on this step's observation, the hierarchy counted the previous step's move
+                events = hierarchy.memory["events"][rows, k]
+                counted[rows[events > events_seen[rows, k]], t - 2] = True
+                events_seen[rows, k] = events
+        for phase, rows_kept in kept.items():
+            mine = rows[hierarchy.memory["phase"][rows] == phase]
+            for key, value in zip(
+                finetune_search.ROLLOUT_KEYS,
+                (
+                    np.asarray(step.obs["pov"])[mine],
+                    seihai.nearest_codebook_action(step.action[mine], codebook),
+                    step.reward[mine].astype(np.float32),
+                    mine,
+                    np.full(mine.size, t - 1, dtype=np.int64),
+                    step.ended[mine],
+                    step.terminated[mine],
+                ),
+            ):
+                rows_kept[key].append(value)
         if t % PROGRESS_EVERY == 0:
+            steps_kept = ", ".join(
+                f"{len(kept[phase]['step'])} {seihai.PHASES[phase]}" for phase in kept
+            )
             print(
                 f"  step {t}/{max_steps}: {rows.size} of {episodes} episodes running, "
-                f"{len(kept['step'])} {seihai.PHASES[phase]} steps kept, "
-                f"SPS={int(played.sum() / (time.time() - start))}",
+                f"steps kept: {steps_kept}, SPS={int(played.sum() / (time.time() - start))}",
                 flush=True,
             )
     envs.close()
-    rows = {key: kept[key].join() for key in finetune_search.ROLLOUT_KEYS}
-    rows["reward"][counted_goal[rows["episode"], rows["step"]]] = 1.0
-    return finetune_search.save_rollouts(
-        path,
-        rows,
-        {
-            **meta,
-            "phase": seihai.PHASES[phase],
-            "episodes": episodes,
-            "env_frames": int(played.sum()),
-            "mean_score": float((counts @ REWARD_BITS).mean()),
-        },
-    )
+    names = [seihai.PHASES[phase] for phase in paths]
+    play = {
+        **meta,
+        "phases": names,
+        "episodes": episodes,
+        "env_frames": int(played.sum()),
+        "mean_score": float((counts @ REWARD_BITS).mean()),
+    }
+    play_id = seihai.hash_strings([json.dumps(play, sort_keys=True, default=str)])
+    metas = {}
+    for phase, path in paths.items():
+        rows = {key: kept[phase].pop(key).join() for key in finetune_search.ROLLOUT_KEYS}
+        for k, counted in counted_at.items():
+            if hierarchy.counted[k][0] == phase + 1:
+                rows["reward"][counted[rows["episode"], rows["step"]]] = 1.0
+        file_meta = {**play, "phase": seihai.PHASES[phase], "play": play_id}
+        metas[phase] = finetune_search.save_rollouts(path, rows, file_meta)
+        del rows  # freed before the next phase's rows are joined
+    return metas

@@ -11,6 +11,7 @@ from conftest import codebooks_in
 import finetune_search
 import search_ore
 import seihai
+from hierarchy.pipeline import training_frames
 from hierarchy.play import RowBlocks, record_phase_steps
 
 
@@ -87,19 +88,66 @@ def test_the_steps_the_hierarchy_counts_as_its_phase_goal_are_paid(
     codebooks = seihai.load_codebooks(tiny_codebooks)
     meta = record_phase_steps(
         CountingStub(codebooks.discrete_actions[:4]),
-        seihai.RANDOM_SEARCH,
+        {seihai.RANDOM_SEARCH: tmp_path / "iron_rollouts.npz"},
         codebooks.discrete_actions,
         seihai.ENV_ID,
         seihai.load_demos(str(tiny_dataset)).env_kwargs,
         3,
         20,
         7,
-        tmp_path / "iron_rollouts.npz",
         {"made_by": "test"},
-    )
+    )[seihai.RANDOM_SEARCH]
     rows, _ = finetune_search.load_rollouts(tmp_path / "iron_rollouts.npz")
     paid = sorted(zip(rows["episode"][rows["reward"] > 0], rows["step"][rows["reward"] > 0]))
     assert paid == [(0, 11), (1, 5), (1, 11)] and meta["env_frames"] == 3 * 20
+
+
+class TwoPhaseStub(CountingStub):
+    """CountingStub with env 0 in SearchDiamond from its fourth step."""
+
+    def act(self, obs, reset_mask, env_ids):
+        actions = super().act(obs, reset_mask, env_ids)
+        rows = np.flatnonzero(self.memory["step"] > 3)  # the steps were counted by super().act
+        self.memory["phase"][rows[rows == 0]] = seihai.SEARCH_DIAMOND
+        return actions
+
+
+def test_one_play_records_each_phase_as_a_play_of_its_own_does_and_counts_once(
+    tiny_codebooks, tiny_dataset, tmp_path
+):
+    codebooks = seihai.load_codebooks(tiny_codebooks)
+    env_kwargs = seihai.load_demos(str(tiny_dataset)).env_kwargs
+
+    def record(*phases: int) -> dict:
+        paths = {phase: tmp_path / f"{'_'.join(map(str, phases))}_{phase}.npz" for phase in phases}
+        stub = TwoPhaseStub(codebooks.discrete_actions[:4])
+        metas = record_phase_steps(
+            stub, paths, codebooks.discrete_actions, seihai.ENV_ID, env_kwargs, 3, 20, 7, {}
+        )
+        return {p: (finetune_search.load_rollouts(paths[p])[0], metas[p]) for p in phases}
+
+    both = record(seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND)
+    for phase in (seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND):
+        (alone_rows, alone), (rows, meta) = record(phase)[phase], both[phase]
+        assert alone["fingerprint"] == meta["fingerprint"] and len(rows["step"]) > 0
+        assert all(np.array_equal(alone_rows[k], rows[k]) for k in finetune_search.ROLLOUT_KEYS)
+        assert alone["play"] != meta["play"] and meta["env_frames"] == 3 * 20
+    # env 0's steps before its fourth, and every step of envs 1 and 2, were the iron search's;
+    # its counted ores paid, none of SearchDiamond's steps
+    iron, diamond = both[seihai.RANDOM_SEARCH][0], both[seihai.SEARCH_DIAMOND][0]
+    assert len(iron["step"]) + len(diamond["step"]) == 3 * 20 and (diamond["episode"] == 0).all()
+    assert not diamond["reward"].any() and iron["reward"].sum() == 2
+    # agents fine-tuned on one play's rollouts count its frames once, another play's apart
+    plays = [both[p][1]["play"] for p in both] + [
+        record(seihai.SEARCH_DIAMOND)[seihai.SEARCH_DIAMOND][1]["play"]
+    ]
+    metas = {f"agent{i}": {"env_frames": 60, "rollouts_play": p} for i, p in enumerate(plays)}
+    assert training_frames(metas | {"offline": {}}) == {
+        "agent0": 60,
+        "agent1": 0,
+        "agent2": 60,
+        "offline": 0,
+    }
 
 
 class PhaseStub:
@@ -143,16 +191,15 @@ def init_and_rollouts(workdir, tiny_dataset, monkeypatch):
     env_kwargs = seihai.load_demos(str(tiny_dataset)).env_kwargs
     meta = record_phase_steps(
         PhaseStub(init.codebook[init.allowed]),
-        seihai.SEARCH_DIAMOND,
+        {seihai.SEARCH_DIAMOND: workdir / "rollouts.npz"},
         codebooks.discrete_actions,
         seihai.ENV_ID,
         env_kwargs,
         3,
         40,
         7,
-        workdir / "rollouts.npz",
         {"made_by": "test"},
-    )
+    )[seihai.SEARCH_DIAMOND]
     return tiny_dataset, init, meta
 
 

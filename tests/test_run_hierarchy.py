@@ -39,6 +39,7 @@ from hierarchy.pipeline import (
     Pipeline,
     ensure_method,
     hierarchy_maker,
+    method_tag,
     planned_env_frames,
 )
 from hierarchy.play import evaluate
@@ -354,6 +355,27 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     assert (
         again_chosen["per_seed"]["1"]["SEIHAI (extended, chosen iron)"]["scores"]
         == (chosen["scores"])
+    )
+    # from nothing the iron and diamond fine-tuned hierarchy records both searches' steps in one
+    # play: the same rows as the two plays above, so the agents fine-tuned again on them play the
+    # same episodes; its frames count once
+    iron_ft = f"{held[:-1]}, iron and diamond fine-tuned)"
+    for rollouts in (tmp_path / "artifacts").glob(f"search_*_rollouts_{method_tag(held)}.npz"):
+        rollouts.unlink()
+    one_play = rh.main(rh.parse_args(flags + ["--methods", iron_ft]))
+    assert [s["stage"] for s in one_play["stages"]] == [
+        f"record {held} (seed 1) on training worlds: its RandomSearch and SearchDiamond steps",
+        "finetune_random_search",
+        "finetune_search_diamond",
+        f"evaluate {iron_ft} (seed 1)",
+    ]
+    frames = one_play["per_seed"]["1"][iron_ft]["env_frames"]
+    assert one_play["per_seed"]["1"][iron_ft]["scores"] == both["scores"]
+    assert frames["finetune_random_search"] == both["env_frames"]["finetune_random_search"]
+    assert frames["finetune_search_diamond"] == 0
+    assert (
+        frames["total"]
+        == both["env_frames"]["total"] - tuned["env_frames"]["finetune_search_diamond"]
     )
     # without --shield (the default) it plays its unshielded composition, on no env frames
     plain = rh.main(rh.parse_args(flags + ["--methods", "SEIHAI (iron search)"]))
