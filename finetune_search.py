@@ -288,10 +288,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     learned, bootstrap = order[learned], np.where(bootstrap >= 0, order[bootstrap], -1)
 
     def own_frames(index: np.ndarray) -> torch.Tensor:
-        return torch.as_tensor(search_ore.frames_of(rows["pov"][index], colour), device=device)
+        return torch.as_tensor(seihai.frames_of(rows["pov"][index], colour), device=device)
 
     own_actions = torch.as_tensor(rows["action"])
-    demo = search_ore.phase_demos(demos, codebooks, phase, args.before_goal, colour)
+    demo = seihai.phase_demos(demos, codebooks, phase, args.before_goal, colour)
     demo_frames, demo_actions = torch.as_tensor(demo["frames"]), torch.as_tensor(demo["action"])
     print(
         f"{len(rows['step'])} own {init_flags['phase']} steps of {rollouts_meta['episodes']} "

@@ -23,7 +23,8 @@ with ``--colour`` on the RGB one) learns relative values with
     l(a_D, a) = T * min(1, |a - a_D| / median distance).
 
 The agent samples softmax(Q / ``--temperature``) among the actions the phase's demos took in at
-least ``--min-action-share`` of its steps; with the exploration threshold's probability it takes a
+least ``--min-action-share`` of the steps it learns from, or that at least ``--min-demo-share`` of
+the phase's demos take anywhere in it; with the exploration threshold's probability it takes a
 uniformly random one of them instead (linear from ``--start-threshold`` to 1 over ``--steps-to-one``
 steps, RandomSearch's schedule).
 
@@ -59,13 +60,6 @@ from mineworld import cli
 
 SCRIPT = "search_ore.py"
 OBTAIN_DIAMOND_DENSE_ENV = "mineworld/ObtainDiamondDenseVectorObf-v0"
-# The phases this agent can play, and the dense reward bit its success counts.
-GOALS = {
-    "RandomSearch": seihai.IRON_ORE,
-    "SearchDiamond": seihai.DIAMOND,
-    "DigStone": seihai.COBBLESTONE,
-    "ChopTree": seihai.LOG,
-}
 DEFAULT_OUT = {
     "RandomSearch": "artifacts/search_iron.pt",
     "SearchDiamond": "artifacts/search_diamond.pt",
@@ -87,7 +81,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--phase",
-        choices=tuple(GOALS),
+        choices=tuple(seihai.SEARCH_GOALS),
         default="RandomSearch",
         help="the phase whose demos it learns and plays",
     )
@@ -127,7 +121,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=cli.fraction,
         default=0.001,
         help="act only among codebook actions that are at least this share of the phase's demo "
-        "steps",
+        "steps (the steps learned from), or are common (--min-demo-share)",
+    )
+    parser.add_argument(
+        "--min-demo-share",
+        type=cli.fraction,
+        default=0.5,
+        help="also act among codebook actions that at least this share of the phase's demos take, "
+        "anywhere in the phase: an action each demo takes once is a tiny share of the steps, and "
+        "of the steps near the goal only where the goal is near (0: none added)",
     )
     parser.add_argument(
         "--start-threshold",
@@ -243,69 +245,6 @@ def input_channels(flags: dict[str, Any]) -> int:
     return 3 if flags.get("colour") else 1
 
 
-def frames_of(pov: np.ndarray, colour: bool) -> np.ndarray:
-    """(N, 64, 64, 3) uint8 povs -> the network's (N, C, 64, 64) uint8 input: RGB planes with
-    ``colour``, else the grey pov."""
-    return np.ascontiguousarray(pov.transpose(0, 3, 1, 2)) if colour else seihai.grey(pov)[:, None]
-
-
-def phase_demos(
-    demos: seihai.Demos,
-    codebooks: seihai.Codebooks,
-    phase: int,
-    before_goal: int = 0,
-    colour: bool = False,
-    required: bool = True,
-    finished_only: bool = False,
-) -> dict[str, np.ndarray]:
-    """The ``phase`` steps of every ObtainDiamond demo (seven-phase split), or with
-    ``before_goal`` only those at most that many steps before one of the phase's goal rewards in
-    the dense demos: ``frames`` (N, C, 64, 64) uint8 povs (``frames_of``), ``action`` (N,)
-    codebook indices and ``trajectory`` (N,) demo indices. The povs of the demos that reach the
-    phase are read once each, and only the kept steps' are held. No demo reaching the phase is an
-    error where ``required``, else no rows. ``finished_only``: the finished demos' steps only."""
-    thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
-    data = seihai.phased_transitions(demos, *thresholds)
-    keep = data.phase == phase
-    if before_goal:
-        goal_bit = GOALS[seihai.PHASES[phase]]
-        near = np.zeros_like(keep)
-        for i, dense in enumerate(demos.dense_rewards):
-            goal_steps = np.flatnonzero((np.rint(dense).astype(np.int64) & goal_bit) > 0)
-            rows = np.flatnonzero(data.trajectory == i)
-            # steps to the next goal reward at or after each step
-            ahead = np.searchsorted(goal_steps, data.step[rows])
-            later = np.append(goal_steps, np.iinfo(np.int64).max)[ahead]
-            near[rows] = later - data.step[rows] <= before_goal
-        keep &= near
-    if finished_only:
-        keep &= seihai.finished_phase(data, phase)[data.trajectory]
-    frames, actions, trajectory = [], [], []
-    for i in np.unique(data.trajectory[keep]):
-        rows = np.flatnonzero((data.trajectory == i) & keep)
-        frames.append(
-            frames_of(demos.pipe.load_trajectory(data.names[i]).pov[data.step[rows]], colour)
-        )
-        actions.append(
-            seihai.nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions)
-        )
-        trajectory.append(np.full(rows.size, i))
-    if not frames:
-        if required:
-            raise ValueError(
-                f"no demo under {demos.pipe.data_dir} reaches the {seihai.PHASES[phase]} phase; "
-                "make a larger dataset"
-            )
-        frames = [np.zeros((0, 3 if colour else 1, 64, 64), np.uint8)]
-        actions, trajectory = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
-    return {
-        "frames": np.concatenate(frames),
-        "action": np.concatenate(actions),
-        "trajectory": np.concatenate(trajectory),
-        "n_trajectories": len(data.names),
-    }
-
-
 class SearchPolicy:
     """Samples softmax(Q / temperature) among the ``allowed`` actions; with the exploration
     threshold's probability (rising with each env's steps in the phase) a uniformly random allowed
@@ -340,7 +279,9 @@ class SearchPolicy:
         batch = len(obs["pov"])
         rows, _ = self.memory.rows(batch, reset_mask, env_ids)
         step = self.memory["step"][rows]
-        frames = torch.as_tensor(frames_of(np.asarray(obs["pov"]), self.colour), device=self.device)
+        frames = torch.as_tensor(
+            seihai.frames_of(np.asarray(obs["pov"]), self.colour), device=self.device
+        )
         q = np.where(self.allowed, self.model(frames).cpu().numpy(), -np.inf)
         if self.temperature == 0:
             choice = q.argmax(axis=1)
@@ -367,7 +308,12 @@ def load_policy(
     """Load a trained agent; ``expect`` (e.g. ``{"codebook_fingerprint": ...}``) must match what
     made it."""
     payload, meta = seihai.load_artifact(
-        path, expect, script=SCRIPT, payload_keys=("model", "codebook", "allowed")
+        path,
+        expect,
+        script=SCRIPT,
+        payload_keys=("model", "codebook", "allowed"),
+        # an agent made before the common actions joined its set may lack one it needs
+        meta_keys=("common_actions",),
     )
     flags = meta["flags"]
     model = QNetwork(
@@ -400,7 +346,7 @@ def evaluate(
     iron ores, the diamond, the stone threshold's cobblestones or the log threshold's logs) within
     ``max_steps``, and the share that got at least one of it."""
     start_inventory, equipped = seihai.phase_starts(*thresholds)[phase]
-    goal_bit = GOALS[seihai.PHASES[phase]]
+    goal_bit = seihai.SEARCH_GOALS[seihai.PHASES[phase]]
     goal_count = {
         seihai.CHOP_TREE: thresholds[0],
         seihai.DIG_STONE: thresholds[1],
@@ -448,10 +394,19 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     phase = seihai.PHASES.index(args.phase)
     env_kwargs = dict(demos.env_kwargs)
     recipe = (args.before_goal, args.colour)  # which steps each demo gives, and in which planes
-    phase_data = phase_demos(demos, codebooks, phase, *recipe)
-    is_val = seihai.split_trajectories(
+    phase_data = seihai.phase_demos(demos, codebooks, phase, *recipe)
+    val_demos = seihai.split_trajectories(
         phase_data["n_trajectories"], args.validation_fraction, args.seed
-    )[phase_data["trajectory"]]
+    )
+    is_val = val_demos[phase_data["trajectory"]]
+    # the training demos' actions over the whole phase, for the common actions
+    in_training = ~val_demos[phase_data["phase_trajectory"]]
+    common = seihai.common_actions(
+        phase_data["phase_action"][in_training],
+        phase_data["phase_trajectory"][in_training],
+        len(codebooks.discrete_actions),
+        args.min_demo_share,
+    )
     own_fingerprints = []
     for own_dir in args.self_data_dir or []:
         own_demos = seihai.load_demos(own_dir, required=False)
@@ -460,7 +415,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 f"--self-data-dir {own_dir}: its episodes were played with "
                 f"{own_demos.env_kwargs}, the demos with {demos.env_kwargs}"
             )
-        own = phase_demos(own_demos, codebooks, phase, *recipe, False, args.self_data_finished)
+        own = seihai.phase_demos(
+            own_demos, codebooks, phase, *recipe, False, args.self_data_finished
+        )
         print(f"{len(own['action'])} {args.phase} steps of the own episodes in {own_dir}")
         # the own steps join the training set; the validation set stays the held-out demos'
         phase_data = {
@@ -470,13 +427,15 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         is_val = np.concatenate([is_val, np.zeros(len(own["action"]), dtype=bool)])
         own_fingerprints.append(own_demos.fingerprint)
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
-    allowed = seihai.action_support(
+    step_share = seihai.action_support(
         phase_data["action"][train_idx], len(codebooks.discrete_actions), args.min_action_share
     )
+    allowed = step_share | common
     print(
         f"{len(phase_data['action'])} {args.phase} steps ({len(train_idx)} train / "
         f"{len(val_idx)} validation), acting among {allowed.sum()} of "
-        f"{len(codebooks.discrete_actions)} actions, iron threshold {thresholds[2]}"
+        f"{len(codebooks.discrete_actions)} actions ({(common & ~step_share).sum()} of them common "
+        f"but under the step share), iron threshold {thresholds[2]}"
     )
 
     device = torch.device(args.device)
@@ -547,6 +506,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         env_kwargs=env_kwargs,
         env_frames=0,
         iron_threshold=thresholds[2],
+        # the actions the demos' spread adds to the step share's set (--min-demo-share)
+        common_actions=np.flatnonzero(common & ~step_share).tolist(),
         **(
             {"self_data_fingerprint": seihai.joined_fingerprint(own_fingerprints)}
             if own_fingerprints

@@ -7,6 +7,7 @@ re-exported here, so a script reads ``seihai.load_demos`` whichever module holds
 * ``rollout``: the one evaluation rollout every policy plays through, and per-env memory;
 * ``replay``: the replay an online learner samples from, and the demos' steps read once;
 * ``codebooks``: the action codebooks, their I/O and the nearest codebook action;
+* ``search_steps``: the demo steps a search agent learns from, with the povs in its planes;
 * ``artifacts``: provenance, atomic writes, the run record every file carries;
 * ``metrics``: the run metrics every script streams (CleanRL's ``add_scalar``);
 * ``flags``: the command-line flags every script shares.
@@ -41,6 +42,7 @@ from seihai.codebooks import (
     RandomCodebookPolicy,
     action_support,
     codebook_distances,
+    common_actions,
     crafting_caps,
     load_codebooks,
     nearest_codebook_action,
@@ -129,6 +131,7 @@ from seihai.rollout import (
     play_first_episodes,
     take_rows,
 )
+from seihai.search_steps import SEARCH_GOALS, frames_of, phase_demos
 
 __all__ = [
     "ArtifactMismatchError",
@@ -153,6 +156,7 @@ __all__ = [
     "GreedyRetry",
     "RandomCodebookPolicy",
     "action_support",
+    "common_actions",
     "codebook_distances",
     "crafting_caps",
     "load_codebooks",
@@ -229,4 +233,7 @@ __all__ = [
     "phase_starts",
     "play_first_episodes",
     "take_rows",
+    "SEARCH_GOALS",
+    "frames_of",
+    "phase_demos",
 ]

@@ -162,6 +162,22 @@ def action_support(actions: np.ndarray, n_actions: int, min_share: float) -> np.
     return support
 
 
+def common_actions(
+    actions: np.ndarray, trajectory: np.ndarray, n_actions: int, min_demo_share: float
+) -> np.ndarray:
+    """(n_actions,) bool: the codebook actions that at least ``min_demo_share`` of the demos in
+    ``trajectory`` (each step's demo) take at least once among ``actions`` (codebook indices of one
+    phase's steps); 0 marks none. A step every demo takes once in a phase (equipping the tool the
+    phase needs) is a tiny share of its steps, and action_support can drop it on one key's data
+    and not another's."""
+    if min_demo_share <= 0 or not len(actions):
+        return np.zeros(n_actions, dtype=bool)
+    demos = np.unique(trajectory)
+    taken = np.zeros((len(demos), n_actions), dtype=bool)
+    taken[np.searchsorted(demos, trajectory), actions] = True
+    return taken.mean(axis=0) >= min_demo_share
+
+
 class GreedyRetry:
     """The greedy choice of a crafting classifier, per env: its most likely action, and with
     ``retry``, while the env's observation vector stays unchanged (the last action failed: no

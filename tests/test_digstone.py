@@ -183,3 +183,13 @@ def test_action_support_keeps_actions_of_at_least_the_share():
     assert seihai.action_support(actions, 4, 0.0).all()
     with pytest.raises(ValueError, match="lower the share"):
         seihai.action_support(actions, 4, 0.95)
+
+
+def test_common_actions_are_those_enough_demos_take_however_rarely():
+    # demo 0 takes action 2 once in 100 steps, demo 1 once too, demo 2 never; action 3 only demo 2
+    actions = np.array([0] * 99 + [2] + [1] * 99 + [2] + [0] * 99 + [3])
+    trajectory = np.repeat([0, 1, 2], 100)
+    assert seihai.action_support(actions, 4, 0.05)[2] == np.False_
+    assert seihai.common_actions(actions, trajectory, 4, 0.5).tolist() == [True, False, True, False]
+    assert seihai.common_actions(actions, trajectory, 4, 1.0).tolist() == [False] * 4
+    assert not seihai.common_actions(actions, trajectory, 4, 0.0).any()

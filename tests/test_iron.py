@@ -205,13 +205,13 @@ def test_search_ore_colour_tells_apart_what_the_grey_pov_merges():
     luma = int(seihai.grey(colour[None, None, None])[0, 0, 0])
     grey = np.full(3, luma, dtype=np.uint8)
     povs = np.stack([np.broadcast_to(c, (64, 64, 3)) for c in (colour, grey)] * 4)
-    assert np.array_equal(*search_ore.frames_of(povs[:2], colour=False))
+    assert np.array_equal(*seihai.frames_of(povs[:2], colour=False))
     demo_action = torch.tensor([0, 1] * 4)
     margins = search_ore.margin_matrix(np.eye(2, 64, dtype=np.float32), 0.8)
     accuracy = {}
     for in_colour in (False, True):
         torch.manual_seed(0)
-        frames = torch.as_tensor(search_ore.frames_of(povs, in_colour))
+        frames = torch.as_tensor(seihai.frames_of(povs, in_colour))
         model = search_ore.QNetwork(2, [4, 8, 8], 16, in_channels=frames.shape[1])
         optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
         for _ in range(100):
@@ -450,8 +450,8 @@ def test_a_capped_craft_is_not_chosen_again_once_it_has_worked_that_often():
 def test_search_ore_before_goal_keeps_the_steps_that_lead_to_an_ore(workdir, tiny_dataset):
     demos = seihai.load_demos(str(tiny_dataset))
     codebooks = seihai.load_codebooks(workdir / "codebooks.npz")
-    whole = search_ore.phase_demos(demos, codebooks, seihai.RANDOM_SEARCH)
-    near = search_ore.phase_demos(demos, codebooks, seihai.RANDOM_SEARCH, before_goal=5)
+    whole = seihai.phase_demos(demos, codebooks, seihai.RANDOM_SEARCH)
+    near = seihai.phase_demos(demos, codebooks, seihai.RANDOM_SEARCH, before_goal=5)
     assert 0 < len(near["action"]) < len(whole["action"])
     # every kept step is at most 5 steps before an iron ore (+64) in its demo's dense rewards
     data = seihai.phased_transitions(
@@ -694,3 +694,37 @@ def test_a_held_phase_is_entered_at_its_count_and_not_before():
     assert list(held[:, 1]) == [seihai.SEARCH_DIAMOND] * 6  # only the held phase itself
     with pytest.raises(ValueError, match="held phases"):
         Hierarchy(scheduler, agents, counted=counted, held=(seihai.SEARCH_DIAMOND,))
+
+
+def test_search_ore_acts_among_the_actions_most_demos_take_anywhere_in_the_phase(
+    workdir, tiny_dataset, monkeypatch
+):
+    monkeypatch.chdir(workdir)
+    flags = ["--data-dir", str(tiny_dataset), "--codebooks", "codebooks.npz", "--epochs", "1"]
+    flags += ["--channels", "4", "8", "8", "--hidden", "16", "--threads", "1"]
+    flags += ["--eval-episodes", "0"]
+    # a step share no action reaches but the commonest: the set is what the demos' spread adds
+    flags += ["--min-action-share", "0.2"]
+    allowed = {}
+    for share in ("0", "0.5"):
+        out = f"search_iron_{share}.pt"
+        search_ore.train(search_ore.parse_args(flags + ["--out", out, "--min-demo-share", share]))
+        allowed[share] = search_ore.load_policy(out).allowed
+    codebooks = seihai.load_codebooks("codebooks.npz")
+    phase = seihai.phase_demos(
+        seihai.load_demos(str(tiny_dataset)), codebooks, seihai.RANDOM_SEARCH, 30
+    )
+    val_demos = seihai.split_trajectories(phase["n_trajectories"], 0.2, 1)
+    training = ~val_demos[phase["phase_trajectory"]]
+    common = seihai.common_actions(
+        phase["phase_action"][training], phase["phase_trajectory"][training], 60, 0.5
+    )
+    assert common.any() and (allowed["0.5"] == (allowed["0"] | common)).all()
+    assert allowed["0.5"].sum() > allowed["0"].sum()
+    # an agent whose set the common actions never joined is refused, so the pipeline rebuilds it
+    blob = torch.load("search_iron_0.5.pt", weights_only=False)
+    assert blob["meta"]["common_actions"] == np.flatnonzero(common & ~allowed["0"]).tolist()
+    del blob["meta"]["common_actions"]
+    torch.save(blob, "older.pt")
+    with pytest.raises(seihai.ArtifactMismatchError, match="common_actions"):
+        search_ore.load_policy("older.pt")
