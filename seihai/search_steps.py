@@ -60,15 +60,18 @@ def phase_demos(
             later = np.append(goal_steps, np.iinfo(np.int64).max)[ahead]
             near[rows] = later - data.step[rows] <= before_goal
         keep &= near
+    # every step of the phase labelled once: the kept steps' actions are a subset of them
+    label = np.full(len(data.phase), -1, dtype=np.int64)
+    label[in_phase] = nearest_codebook_action(
+        data.action_vector[in_phase], codebooks.discrete_actions
+    )
     frames, actions, trajectory = [], [], []
     for i in np.unique(data.trajectory[keep]):
         rows = np.flatnonzero((data.trajectory == i) & keep)
         frames.append(
             frames_of(demos.pipe.load_trajectory(data.names[i]).pov[data.step[rows]], colour)
         )
-        actions.append(
-            nearest_codebook_action(data.action_vector[rows], codebooks.discrete_actions)
-        )
+        actions.append(label[rows])
         trajectory.append(np.full(rows.size, i))
     if not frames:
         if required:
@@ -82,9 +85,7 @@ def phase_demos(
         "frames": np.concatenate(frames),
         "action": np.concatenate(actions),
         "trajectory": np.concatenate(trajectory),
-        "phase_action": nearest_codebook_action(
-            data.action_vector[in_phase], codebooks.discrete_actions
-        ),
+        "phase_action": label[in_phase],
         "phase_trajectory": data.trajectory[in_phase],
         "n_trajectories": len(data.names),
     }
