@@ -43,6 +43,17 @@ from mineworld import cli
 from mineworld.rules import TASKS
 
 
+def phase_quantile(text: str) -> tuple[int, float]:
+    """``PHASE=Q`` (``--phase-cap-quantile``): a crafting phase some hierarchy caps, and its
+    quantile in [0, 1]."""
+    name, _, value = text.partition("=")
+    capped = sorted({phase for spec in HIERARCHIES.values() for phase in spec.capped})
+    if name not in [seihai.PHASES[phase] for phase in capped]:
+        names = ", ".join(seihai.PHASES[phase] for phase in capped)
+        raise argparse.ArgumentTypeError(f"{text!r}: {name!r} is not a capped phase ({names})")
+    return seihai.PHASES.index(name), cli.fraction(value)
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=cli.HelpFormatter)
     parser.add_argument(
@@ -116,6 +127,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "(seihai.crafting_caps): a greedy crafting agent takes each craft at most this quantile "
         "of the demos' uses of it in the phase, per visit (default 1: as often as any demo; 0: "
         "uncapped)",
+    )
+    parser.add_argument(
+        "--phase-cap-quantile",
+        type=phase_quantile,
+        nargs="+",
+        default=[],
+        metavar="PHASE=Q",
+        help="--craft-cap-quantile for the named capped phases only, e.g. "
+        "CraftWoodenPickaxe=0.99 (default: none, every capped phase takes --craft-cap-quantile)",
     )
     parser.add_argument(
         "--shield",

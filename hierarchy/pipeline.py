@@ -355,6 +355,8 @@ def method_definition(method: str, args: argparse.Namespace) -> dict[str, str]:
         "craft_cap_quantile": args.craft_cap_quantile,
         "shield": args.shield,
     }
+    if args.phase_cap_quantile:
+        rules["phase_cap_quantile"] = args.phase_cap_quantile
     based = getattr(spec, "imitates", "") or getattr(spec, "finetunes", "")
     if getattr(spec, "alternatives", ()) or based:
         rules["choice_episodes"] = args.choice_episodes
@@ -362,6 +364,22 @@ def method_definition(method: str, args: argparse.Namespace) -> dict[str, str]:
         rules["own_episodes"] = args.own_episodes
     definition = f"{spec!r} {rules!r}"
     return {"definition": definition, "hash": seihai.hash_strings([definition])[:12]}
+
+
+def cap_quantiles(args: argparse.Namespace, spec: HierarchySpec) -> dict[int, float]:
+    """Each capped phase of ``spec`` and its crafts' cap quantile (seihai.crafting_caps): its
+    ``--phase-cap-quantile`` where one names it, else ``--craft-cap-quantile``; 0 is uncapped."""
+    named = dict(args.phase_cap_quantile)
+    return {phase: named.get(phase, args.craft_cap_quantile) for phase in spec.capped}
+
+
+def cap_provenance(args: argparse.Namespace, spec: HierarchySpec) -> list[float]:
+    """What a play of ``spec`` depends on of the caps: nothing if uncapped, one number where every
+    capped phase takes ``--craft-cap-quantile``, else each capped phase's quantile."""
+    quantiles = list(cap_quantiles(args, spec).values())
+    if set(quantiles) <= {args.craft_cap_quantile}:
+        return [args.craft_cap_quantile] if quantiles else []
+    return quantiles
 
 
 def shielded(args: argparse.Namespace, method: str) -> bool:
@@ -380,10 +398,10 @@ def hierarchy_maker(
     hand-over rules."""
     gated = args.gate and spec.gated
     bounded = spec.returns and args.return_patience > 0
-    capped = bool(spec.capped) and args.craft_cap_quantile > 0
+    quantiles = {phase: q for phase, q in cap_quantiles(args, spec).items() if q > 0}
     data = (
         scheduler_phases(pipeline, codebooks, scheduler_meta)
-        if gated or bounded or capped or spec.counted
+        if gated or bounded or quantiles or spec.counted
         else None
     )
     n_phases = len(spec.agents)
@@ -394,11 +412,10 @@ def hierarchy_maker(
 
     def load_agents() -> list[Any]:
         agents = [pipeline.load(c) for c in spec.agents]
-        for phase in spec.capped if capped else ():
-            caps = seihai.crafting_caps(
-                data, phase, agents[phase].centroids, args.craft_cap_quantile
+        for phase, quantile in quantiles.items():
+            agents[phase].cap_uses(
+                seihai.crafting_caps(data, phase, agents[phase].centroids, quantile)
             )
-            agents[phase].cap_uses(caps)
         return agents
 
     def make(shield: Any = None) -> Hierarchy:
@@ -442,7 +459,7 @@ def training_play_provenance(
         "max_steps": args.max_steps,
         "hand_over": [args.gate, args.gate_patience, args.hand_over_confidence]
         + ([args.return_patience] if spec.returns else [])
-        + ([args.craft_cap_quantile] if spec.capped else []),
+        + cap_provenance(args, spec),
     }
 
 

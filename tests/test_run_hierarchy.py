@@ -37,8 +37,11 @@ from hierarchy.pipeline import (
     EVALUATED,
     THREADED,
     Pipeline,
+    cap_provenance,
+    cap_quantiles,
     ensure_method,
     hierarchy_maker,
+    method_definition,
     method_tag,
     planned_env_frames,
 )
@@ -696,3 +699,20 @@ def test_a_choice_is_among_the_hierarchy_and_one_candidate_per_alternative():
     # fields a hierarchy leaves empty stay out of its definition (and its hash)
     assert "alternatives" in repr(spec) and "alternatives" not in repr(grey)
     assert "stall_returns" not in repr(grey)
+
+
+def test_a_phase_cap_quantile_overrides_the_craft_cap_quantile_in_that_phase_only():
+    spec = HIERARCHIES["SEIHAI (extended, chosen iron, ore count held, stone returns)"]
+    assert spec.capped == (seihai.CRAFT_WOODEN, seihai.CRAFT_STONE)
+    default = rh.parse_args([])
+    assert cap_quantiles(default, spec) == {seihai.CRAFT_WOODEN: 1.0, seihai.CRAFT_STONE: 1.0}
+    assert cap_provenance(default, spec) == [1.0]  # one number while every phase takes the flag
+    wooden = rh.parse_args(["--phase-cap-quantile", "CraftWoodenPickaxe=0.99"])
+    assert cap_quantiles(wooden, spec) == {seihai.CRAFT_WOODEN: 0.99, seihai.CRAFT_STONE: 1.0}
+    assert cap_provenance(wooden, spec) == [0.99, 1.0]
+    assert method_definition("SEIHAI (extended)", wooden) != method_definition(
+        "SEIHAI (extended)", default
+    )
+    for bad in ("DigStone=0.9", "CraftWoodenPickaxe=1.5", "CraftWoodenPickaxe"):
+        with pytest.raises(SystemExit):
+            rh.parse_args(["--phase-cap-quantile", bad])
