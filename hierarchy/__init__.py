@@ -7,7 +7,8 @@
 * ``components``: each artifact as a component script's run, and every method of ``--methods``;
 * ``pipeline``: making what is missing, and loading a method's artifacts into a policy;
 * ``jobs``: one training seed's (seed, method) jobs, here, in worker processes or as Ray tasks;
-* ``stats``: the score distribution over seeds with bootstrap intervals.
+* ``stats``: the score distribution over seeds with bootstrap intervals;
+* ``robustness``: sweep_keys.py's table over many keys, each run paired with another method's.
 
 Imports point down: the world (mineworld) and the shared helpers (seihai) below the component
 scripts, the scripts below this package, and this package below run_hierarchy.py, sweep_keys.py

@@ -32,6 +32,16 @@ def test_the_drawn_triples_follow_the_stated_rule():
     assert all(b - a >= 1000 for a, b in zip(starts, starts[1:]))
 
 
+def test_the_wide_list_is_the_development_list_then_the_next_draws_of_its_rule():
+    wide = sweep_keys.key_list(sweep_keys.parse_args(["--keys", "wide"]))
+    drawn = sweep_keys.draw_keys(sweep_keys.DEVELOPMENT_DRAW_SEED, 14, "dev")
+    assert wide[: len(sweep_keys.DEV_KEYS)] == list(sweep_keys.DEV_KEYS)
+    assert wide[len(sweep_keys.DEV_KEYS) :] == drawn[6:] and wide[-1].name == "dev-14"
+    assert len({(k.obf_key, k.worlds) for k in wide}) == len(wide) == 16
+    only = sweep_keys.parse_args(["--keys", "wide", "--only", "dev-7", "default"])
+    assert [k.name for k in sweep_keys.key_list(only)] == ["default", "dev-7"]
+
+
 def test_the_report_keys_are_fresh_and_refuse_the_development_seed():
     report = sweep_keys.report_keys(20261221)
     assert len(report) == sweep_keys.REPORT_KEYS
