@@ -131,11 +131,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--phase-cap-quantile",
         type=phase_quantile,
-        nargs="+",
-        default=[],
+        nargs="*",
+        default=[(seihai.CRAFT_WOODEN, 0.99)],
         metavar="PHASE=Q",
-        help="--craft-cap-quantile for the named capped phases only, e.g. "
-        "CraftWoodenPickaxe=0.99 (default: none, every capped phase takes --craft-cap-quantile)",
+        help="--craft-cap-quantile for the named capped phases only (default: "
+        "CraftWoodenPickaxe=0.99, so that no single demo sets its caps; none given: every "
+        "capped phase takes --craft-cap-quantile)",
     )
     parser.add_argument(
         "--shield",

@@ -19,7 +19,7 @@ threshold at one after the first iron ore (its scheduler divides the demos there
   agents ensembles of five; with ``--shield`` it plays behind a shield (shield.py) fitted to its
   own episodes on training worlds;
 * ``SEIHAI (extended)``: the iron search without the shield, with bounded returns
-  (``--return-patience``) and capped crafts (``--craft-cap-quantile``);
+  (``--return-patience``) and capped crafts (``--craft-cap-quantile``, ``--phase-cap-quantile``);
 * ``SEIHAI (extended, colour iron)``: its iron search on the RGB pov instead of the grey one;
   ``SEIHAI (extended, chosen iron)``: grey or colour, whichever scores higher on training worlds;
 * on top of chosen iron: ``ore count`` (CraftIronPickaxe once the iron threshold's ores are
@@ -243,9 +243,10 @@ class HierarchySpec:
     phase of ``pinned`` or later once the rewards have paid its division event. ``returns``: its
     steps back to an earlier phase are bounded by the demos' measure of that phase
     (``--return-patience``, ReturnRule). ``capped``: the agents of these phases (greedy crafting
-    agents) use each craft at most as often a visit as the demos do in that phase
-    (``--craft-cap-quantile``, seihai.crafting_caps). ``stall_returns``: with ``returns``, an env
-    that stalls in one of these phases goes back to the phase before it for a visit (Hierarchy).
+    agents) use each craft at most as often a visit as a quantile of the demos do in that phase
+    (``--craft-cap-quantile``, ``--phase-cap-quantile``, seihai.crafting_caps).
+    ``stall_returns``: with ``returns``, an env that stalls in one of these phases goes back to the
+    phase before it for a visit (Hierarchy).
     ``counted``: an env the scheduler keeps in the phase before one of these is handed to it once
     its episode has counted the phase's threshold of events (the iron threshold's iron ores for
     CraftIronPickaxe, Hierarchy's ``counted``, hierarchy.events). ``held``: counted phases an env

@@ -705,12 +705,12 @@ def test_a_phase_cap_quantile_overrides_the_craft_cap_quantile_in_that_phase_onl
     spec = HIERARCHIES["SEIHAI (extended, chosen iron, ore count held, stone returns)"]
     assert spec.capped == (seihai.CRAFT_WOODEN, seihai.CRAFT_STONE)
     default = rh.parse_args([])
-    assert cap_quantiles(default, spec) == {seihai.CRAFT_WOODEN: 1.0, seihai.CRAFT_STONE: 1.0}
-    assert cap_provenance(default, spec) == [1.0]  # one number while every phase takes the flag
-    wooden = rh.parse_args(["--phase-cap-quantile", "CraftWoodenPickaxe=0.99"])
-    assert cap_quantiles(wooden, spec) == {seihai.CRAFT_WOODEN: 0.99, seihai.CRAFT_STONE: 1.0}
-    assert cap_provenance(wooden, spec) == [0.99, 1.0]
-    assert method_definition("SEIHAI (extended)", wooden) != method_definition(
+    assert cap_quantiles(default, spec) == {seihai.CRAFT_WOODEN: 0.99, seihai.CRAFT_STONE: 1.0}
+    assert cap_provenance(default, spec) == [0.99, 1.0]
+    uniform = rh.parse_args(["--phase-cap-quantile"])  # none named: every phase takes the flag
+    assert cap_quantiles(uniform, spec) == {seihai.CRAFT_WOODEN: 1.0, seihai.CRAFT_STONE: 1.0}
+    assert cap_provenance(uniform, spec) == [1.0]  # one number while every phase takes the flag
+    assert method_definition("SEIHAI (extended)", uniform) != method_definition(
         "SEIHAI (extended)", default
     )
     for bad in ("DigStone=0.9", "CraftWoodenPickaxe=1.5", "CraftWoodenPickaxe"):
