@@ -72,14 +72,15 @@ def draw_keys(draw_seed: int, n: int, prefix: str) -> list[KeyTriple]:
 
 
 # The development list: the default data (played on the tuning worlds), the other key (played on
-# the reporting worlds, so its layouts differ from the default's), and six drawn triples.
+# the reporting worlds, so its layouts differ from the default's), and the draw's first six
+# triples; the next eight of the same draw (dev-7 to dev-14) join them in --keys wide.
+_DEV_DRAWN = draw_keys(DEVELOPMENT_DRAW_SEED, 14, "dev")
 DEV_KEYS = (
     KeyTriple("default", 0, 0, 0, seihai.EVAL_WORLDS["tuning"]),
     KeyTriple("other", 5, 3, 7, seihai.EVAL_WORLDS["reporting"]),
-    *draw_keys(DEVELOPMENT_DRAW_SEED, 6, "dev"),
+    *_DEV_DRAWN[:6],
 )
-# The next eight triples of the same draw (dev-7 to dev-14): with DEV_KEYS, --keys wide
-MORE_DEV_KEYS = tuple(draw_keys(DEVELOPMENT_DRAW_SEED, 14, "dev")[6:])
+MORE_DEV_KEYS = tuple(_DEV_DRAWN[6:])
 
 
 def report_keys(report_seed: int) -> list[KeyTriple]:

@@ -241,8 +241,9 @@ def training_frames(metas: dict[str, dict[str, Any]]) -> dict[str, int]:
     frames, plays = {}, set()
     for name, meta in metas.items():
         play = meta.get("rollouts_play")
-        frames[name] = 0 if play is not None and play in plays else env_frames(meta)
-        plays.add(play)
+        frames[name] = 0 if play in plays else env_frames(meta)
+        if play is not None:
+            plays.add(play)
     return frames
 
 
