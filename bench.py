@@ -374,16 +374,27 @@ def evaluation_row(
 ) -> dict[str, Any]:
     """An evaluation of run_hierarchy against one forward pass per env step of its acting networks
     plus the world."""
+    own_batches = None
     if method in HIERARCHIES:
         spec = HIERARCHIES[method]
-        networks = [(spec.scheduler.name, result["env_steps"])] + [
-            (component.name, result["agent_steps"][phase])
+        agents = [
+            (phase, component.name)
             for phase, component in zip(seihai.PHASES, spec.agents)
             if component.name != "craft_stone"
         ]  # it has no network
+        networks = [(spec.scheduler.name, result["env_steps"])] + [
+            (name, result["agent_steps"][phase]) for phase, name in agents
+        ]
         note = "the scheduler on every step, each agent on its own: " + ", ".join(
             f"{phase} {steps:,}" for phase, steps in result["agent_steps"].items()
         )
+        if "agent_calls" in result:
+            own_batches = own_batch_limit(result, spec.scheduler.name, agents, limits)
+            ratio = own_batches / result["wall_seconds"]
+            note += (
+                f"; at the rows each agent's passes had (their mean), the limit is "
+                f"{own_batches:.1f} s, a ratio of {ratio:.0%}: the rest is the host's work"
+            )
     elif method == "random":
         networks, note = [], "no network (uniform actions): the limit is the world alone"
     else:
@@ -392,7 +403,7 @@ def evaluation_row(
             [(component.name, result["env_steps"])],
             f"{component.module}.py's network on every step",
         )
-    return stage_row(
+    row = stage_row(
         stage,
         wall,
         result["env_steps"],
@@ -401,6 +412,25 @@ def evaluation_row(
         limits.evaluation(networks, result["episodes"], result["batched_steps"]),
         f"{result['episodes']} episodes, {result['batched_steps']:,} batched steps; {note}",
     )
+    return {**row, "own_batch_limit_seconds": own_batches}
+
+
+def own_batch_limit(
+    result: dict[str, Any], scheduler: str, agents: list[tuple[str, str]], limits: Limits
+) -> float:
+    """An evaluation's limit with each agent's forward passes at the rows they had: the calls an
+    agent acted in, each at its mean rows per call (a hierarchy splits every batched step among
+    its agents, and a network costs more per row on fewer rows), plus the scheduler and the world
+    as in the whole-batch limit."""
+    seconds = limits.evaluation(
+        [(scheduler, result["env_steps"])], result["episodes"], result["batched_steps"]
+    )
+    for phase, name in agents:
+        steps, calls = result["agent_steps"][phase], result["agent_calls"][phase]
+        if calls:
+            rows = max(1, round(steps / calls))
+            seconds += steps * limits.per_row(name, rows)
+    return seconds
 
 
 def stage_rows(result: dict[str, Any], data_dir: Path, limits: Limits) -> list[dict[str, Any]]:

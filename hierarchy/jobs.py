@@ -108,6 +108,7 @@ def run_job(
         if not spec.seven_rows:
             result.update(table3(result["milestones"], result["scores"], paper=True))
         result["agent_steps"] = dict(zip(seihai.PHASES, policy.phase_steps.tolist()))
+        result["agent_calls"] = dict(zip(seihai.PHASES, policy.phase_calls.tolist()))
         if policy.shield is not None:
             result["shield_replaced"] = policy.shield.replaced
     # fresh agents: filming neither depends on nor changes the play

@@ -155,8 +155,10 @@ class Hierarchy:
             sent_back=np.int64(-1),
             events=np.zeros(len(counted), dtype=np.int64),
         )
-        # env steps each agent acted (diagnostic)
+        # env steps each agent acted and the calls it acted them in (diagnostics: the mean rows
+        # of an agent's network pass, which its cost per row depends on)
         self.phase_steps = np.zeros(len(agents), dtype=np.int64)
+        self.phase_calls = np.zeros(len(agents), dtype=np.int64)
 
     def observe_reward(self, reward: np.ndarray, env_ids: np.ndarray) -> None:
         """Count the sparse rewards the envs ``env_ids`` were just paid (the rollout calls this
@@ -286,6 +288,7 @@ class Hierarchy:
             action[mine] = self.agents[p].act(
                 seihai.take_rows(obs, mine), handed_over[mine], rows[mine]
             )
+            self.phase_calls[p] += 1
         self.memory["phase"][rows] = phase
         self.phase_steps += np.bincount(phase, minlength=len(self.agents))
         return action if self.shield is None else self.shield(obs, action)

@@ -134,6 +134,38 @@ def test_table_of_synthetic_stages():
     assert table[-1].startswith("| **total** | **20.0 s** |") and "**57%**" in table[-1]
 
 
+class _FixedLimits:
+    """Limits with a fixed world and a network cost per row that falls with the batch."""
+
+    def per_row(self, name: str, batch: int) -> float:
+        return 1.0 / batch
+
+    def evaluation(self, networks, batch, batched_steps):
+        world = {"reset_seconds": 1.0, "step_seconds": 0.5}
+        return limits.evaluation_limit_seconds(
+            [(steps, self.per_row(n, batch)) for n, steps in networks], batched_steps, 1, world
+        )
+
+
+def test_the_own_batch_limit_charges_each_agent_its_mean_rows_per_call():
+    result = {
+        "env_steps": 100,
+        "episodes": 10,
+        "batched_steps": 10,
+        "agent_steps": {"ChopTree": 60, "DigStone": 40, "CraftStonePickaxe": 0},
+        "agent_calls": {"ChopTree": 10, "DigStone": 20, "CraftStonePickaxe": 0},
+    }
+    agents = [("ChopTree", "choptree"), ("DigStone", "digstone")]
+    seconds = bench.own_batch_limit(result, "scheduler", agents, _FixedLimits())
+    # the scheduler on every step at the whole batch, the world, then 60 rows at 6 a call and
+    # 40 rows at 2 a call
+    assert seconds == pytest.approx(100 / 10 + 1 + 10 * 0.5 + 60 / 6 + 40 / 2)
+    whole = _FixedLimits().evaluation(
+        [("scheduler", 100), ("choptree", 60), ("digstone", 40)], 10, 10
+    )
+    assert whole == pytest.approx(10 + 1 + 5 + 10) and whole < seconds  # fewer rows, dearer rows
+
+
 def test_methods_pick_the_benchmarked_pipeline():
     every = bench.pipeline_flags(bench.parse_args([]), Path("d"), Path("a"))
     assert every[0] == "--compare"
