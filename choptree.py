@@ -143,13 +143,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--recon-weight", type=cli.nonnegative_float, default=1.0, help="reconstruction loss weight"
     )
     parser.add_argument(
-        "--recon-fraction",
-        type=cli.positive_fraction,
-        default=1.0,
-        help="share of each minibatch's demo half and agent half the reconstruction loss is "
-        "taken on (1: the whole batch; 0.5 halves the head's cost)",
-    )
-    parser.add_argument(
         "--learning-starts",
         type=cli.nonnegative_int,
         default=1_000,
@@ -218,13 +211,8 @@ class QNetwork(nn.Module):
         )
 
     def forward(
-        self,
-        frames: torch.Tensor,
-        vector: torch.Tensor | None = None,
-        reconstruct: bool = False,
-        rows: torch.Tensor | None = None,
+        self, frames: torch.Tensor, vector: torch.Tensor | None = None, reconstruct: bool = False
     ):
-        """Q-values; with ``reconstruct``, also the reconstructions of ``rows`` (None: all)."""
         features = self.encoder(frames.float() / 255.0)
         joined = [features.flatten(1)]
         if self.vector_branch is not None:
@@ -233,9 +221,7 @@ class QNetwork(nn.Module):
         hidden = self.fc(joined)
         advantage = self.advantage(hidden)
         q = self.value(hidden) + advantage - advantage.mean(dim=1, keepdim=True)
-        if not reconstruct:
-            return q
-        return q, self.reconstruction_head(features if rows is None else features[rows])[:, 0]
+        return (q, self.reconstruction_head(features)[:, 0]) if reconstruct else q
 
 
 def make_network(args: argparse.Namespace, n_actions: int) -> QNetwork:
@@ -265,17 +251,6 @@ def reconstruction_target(frames: torch.Tensor) -> torch.Tensor:
     return F.avg_pool2d(frames[:, -1:].float() / 255.0, 2)[:, 0]
 
 
-def reconstruction_rows(batch_size: int, fraction: float) -> torch.Tensor | None:
-    """The rows of a half-demo, half-agent minibatch the reconstruction loss is taken on: the
-    first ``fraction`` of each half (None: every row). Rows are sampled at random, so these are a
-    uniform subsample of each half, and the loss an unbiased estimate of the whole batch's."""
-    half = batch_size // 2
-    keep = max(1, round(fraction * half))
-    if keep >= half:
-        return None
-    return torch.cat([torch.arange(keep), torch.arange(half, half + keep)])
-
-
 class Batch(NamedTuple):
     """A minibatch on the device: frame stacks (B, k, 64, 64) uint8, their newest observation
     vectors (B, 64)."""
@@ -301,11 +276,9 @@ def gradient_step(
     with torch.no_grad():
         next_q = target_network(batch.next_obs, batch.next_vector)
         target = sqil_target(next_q, batch.reward, batch.done, args.gamma, args.alpha)
-    rows = reconstruction_rows(len(batch.obs), args.recon_fraction)
-    q, reconstruction = q_network(batch.obs, batch.vector, reconstruct=True, rows=rows)
+    q, reconstruction = q_network(batch.obs, batch.vector, reconstruct=True)
     td_loss = F.mse_loss(q.gather(1, batch.action[:, None])[:, 0], target)
-    frames = batch.obs if rows is None else batch.obs[rows]
-    recon_loss = F.mse_loss(reconstruction, reconstruction_target(frames))
+    recon_loss = F.mse_loss(reconstruction, reconstruction_target(batch.obs))
     loss = td_loss + args.recon_weight * recon_loss
     optimizer.zero_grad()
     loss.backward()
@@ -394,11 +367,9 @@ class ChopTreePolicy:
 
 
 def recorded_flags(flags: dict[str, Any]) -> argparse.Namespace:
-    """An artifact's recorded flags as ``make_network`` and ``gradient_step`` take them; a file that
-    records no --obs-vector was made without that input, one with no --decoder-channels with the
-    default head, one with no --recon-fraction with the whole batch reconstructed."""
-    defaults = {"obs_vector": False, "decoder_channels": None, "recon_fraction": 1.0}
-    return argparse.Namespace(**{**defaults, **flags})
+    """An artifact's recorded flags as ``make_network`` takes them; a file that records no
+    --obs-vector was made without that input, one with no --decoder-channels with the default."""
+    return argparse.Namespace(**{"obs_vector": False, "decoder_channels": None, **flags})
 
 
 def load_policy(

@@ -104,11 +104,6 @@ def fraction(text: str) -> float:
     return _parsed(text, float, lambda v: 0 <= v <= 1, "a number in [0, 1]")
 
 
-def positive_fraction(text: str) -> float:
-    """A number in (0, 1] (a share that must keep something)."""
-    return _parsed(text, float, lambda v: 0 < v <= 1, "a number in (0, 1]")
-
-
 def run_name(text: str) -> str:
     """A relative path inside ``runs/``: not empty, not absolute, no ``..``."""
     parts = PurePath(text).parts

@@ -119,7 +119,6 @@ BAD_FLAGS = [  # (module, flag, value, what the error shows): each a reported on
     ("choptree", "--batch-size", "1"),
     ("choptree", "--gamma", "1.5"),
     ("choptree", "--alpha", "0"),
-    ("choptree", "--recon-fraction", "0"),
     ("choptree", "--env-id", "mineworld/Nope-v0"),
     ("choptree", "--device", "gpu9"),
     ("choptree", "--run-name", "../elsewhere"),

@@ -107,39 +107,6 @@ def test_network_shapes_and_reconstruction_target():
     assert torch.isclose(target[0, 0, 0], frames[0, 1, :2, :2].float().mean() / 255)
 
 
-def test_recon_fraction_takes_the_loss_on_the_first_rows_of_each_half():
-    torch.testing.assert_close(choptree.reconstruction_rows(8, 0.5), torch.tensor([0, 1, 4, 5]))
-    assert choptree.reconstruction_rows(8, 1.0) is None  # every row, unindexed
-    assert choptree.reconstruction_rows(8, 0.01).tolist() == [0, 4]  # at least one of each half
-    args = choptree.parse_args(
-        ["--channels", "4", "8", "8", "--hidden", "16", "--recon-fraction", "0.5"]
-    )
-    torch.manual_seed(0)
-    net, target_net = choptree.make_network(args, 5), choptree.make_network(args, 5)
-    frames = torch.randint(0, 256, (8, 1, 64, 64), dtype=torch.uint8)
-    batch = choptree.Batch(
-        frames,
-        torch.zeros(8, 64),
-        torch.zeros(8, dtype=torch.long),
-        torch.ones(8),
-        frames,
-        torch.zeros(8, 64),
-        torch.zeros(8),
-    )
-    with torch.no_grad():
-        _, whole = net(frames, reconstruct=True)
-    rows = torch.tensor([0, 1, 4, 5])
-    expected = torch.nn.functional.mse_loss(
-        whole[rows], choptree.reconstruction_target(frames)[rows]
-    )
-    optimizer = torch.optim.SGD(net.parameters(), lr=0.0)
-    _, recon_loss, _ = choptree.gradient_step(net, target_net, optimizer, batch, args)
-    torch.testing.assert_close(recon_loss, expected)
-    # a record from before the flag reconstructs the whole batch
-    old = {k: v for k, v in vars(args).items() if k != "recon_fraction"}
-    assert choptree.recorded_flags(old).recon_fraction == 1.0
-
-
 def test_decoder_channels_set_the_reconstruction_head_and_old_records_keep_theirs():
     def head_widths(net: choptree.QNetwork) -> list[int]:
         return [
