@@ -14,7 +14,8 @@ what it cannot beat on this machine:
   forward pass of the acting network per env step played (time per row at the evaluation's batch
   size; in SEIHAI the scheduler on every step and each phase's agent on its own steps), plus the
   world's own cost at that batch size (a batched reset, then batched steps of random action vectors,
-  times the batched steps the evaluation took);
+  times the batched steps the evaluation took); for a hierarchy, also that limit with each agent's
+  passes at the mean rows they had (the split of each step among the agents);
 * the dataset: the scripted demonstrator playing in the world (a sample of the dataset's own
   episodes, without compression or writing), one process per core.
 
@@ -393,7 +394,8 @@ def evaluation_row(
             ratio = own_batches / result["wall_seconds"]
             note += (
                 f"; at the rows each agent's passes had (their mean), the limit is "
-                f"{own_batches:.1f} s, a ratio of {ratio:.0%}: the rest is the host's work"
+                f"{own_batches:.1f} s, a ratio of {ratio:.0%}: the rest is outside the passes and "
+                "the world's step"
             )
     elif method == "random":
         networks, note = [], "no network (uniform actions): the limit is the world alone"
