@@ -389,14 +389,12 @@ def evaluation_row(
         note = "the scheduler on every step, each agent on its own: " + ", ".join(
             f"{phase} {steps:,}" for phase, steps in result["agent_steps"].items()
         )
-        if "agent_calls" in result:
-            own_batches = own_batch_limit(result, spec.scheduler.name, agents, limits)
-            ratio = own_batches / result["wall_seconds"]
-            note += (
-                f"; at the rows each agent's passes had (their mean), the limit is "
-                f"{own_batches:.1f} s, a ratio of {ratio:.0%}: the rest is outside the passes and "
-                "the world's step"
-            )
+        own_batches = own_batch_limit(result, spec.scheduler.name, agents, limits)
+        note += (
+            f"; at the rows each agent's passes had (their mean), the limit is "
+            f"{own_batches:.1f} s, a ratio of {own_batches / result['wall_seconds']:.0%}: the rest "
+            "is outside the passes and the world's step"
+        )
     elif method == "random":
         networks, note = [], "no network (uniform actions): the limit is the world alone"
     else:

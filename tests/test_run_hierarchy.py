@@ -336,7 +336,7 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     assert flat_sets["flat_bc_iron"] == flat_sets["flat_bc"] + iron_actions
     seihai_steps = written["per_seed"]["1"]["SEIHAI"]
     assert sum(seihai_steps["agent_steps"].values()) == seihai_steps["env_steps"] > 0
-    # an agent acts in at most one call a batched step, and in at least one per step it had rows
+    # an agent acts in at most one call a batched step and a row, and in some call if it had rows
     calls, steps = seihai_steps["agent_calls"], seihai_steps["agent_steps"]
     assert all(
         min(1, steps[p]) <= calls[p] <= min(steps[p], seihai_steps["batched_steps"]) for p in steps
