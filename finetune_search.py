@@ -23,7 +23,9 @@ steps within n of a time limit, or of another step out of the phase, have no tar
 learned from.
 
 The agent acts as search_ore.py's does (softmax(Q / temperature) among the allowed actions, with
-the exploration threshold's random ones), with the init agent's temperature and schedule.
+the exploration threshold's random ones), with the init agent's temperature and schedule. A later
+round starts from an agent this script made (``--init`` a fine-tuned agent) and learns from the
+steps of the hierarchy that plays it, recorded on training worlds of their own.
 
     python finetune_search.py --init artifacts/search_diamond.pt \
         --rollouts artifacts/search_diamond_rollouts.npz   # -> search_diamond_finetuned.pt
@@ -64,7 +66,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--init",
         type=str,
         default="artifacts/search_diamond.pt",
-        help="the search_ore.py agent it starts from (network, actions, schedule and phase)",
+        help="the agent it starts from (network, actions, schedule and phase): a search_ore.py "
+        "agent, or one this script fine-tuned in an earlier round",
     )
     parser.add_argument(
         "--rollouts",
@@ -249,6 +252,29 @@ def load_policy(
     )
 
 
+def load_init(
+    path: str, expect: dict[str, Any]
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any], float]:
+    """(payload, meta, search_ore.py flags, temperature) of the agent fine-tuning starts from: a
+    search_ore.py agent, or one this script made (an earlier round), which carries its first
+    agent's flags and the temperature it acts at."""
+    payload, meta = seihai.load_artifact(
+        path, expect, payload_keys=("model", "codebook", "allowed")
+    )
+    if meta.get("script") == SCRIPT:
+        return payload, meta, meta["init_flags"], meta["temperature"]
+    seihai.check_provenance(meta, {"script": search_ore.SCRIPT}, path)
+    return payload, meta, meta["flags"], meta["flags"]["temperature"]
+
+
+def load_init_policy(
+    path: str, device: str, expect: dict[str, Any] | None = None
+) -> search_ore.SearchPolicy:
+    """The agent at ``path`` as it acts, whichever of search_ore.py and this script made it."""
+    made_here = seihai.load_artifact(path, expect)[1].get("script") == SCRIPT
+    return (load_policy if made_here else search_ore.load_policy)(path, device, expect)
+
+
 def iron_threshold_of(args: argparse.Namespace, codebooks: seihai.Codebooks) -> int:
     """The iron threshold the agent's phases are divided at: the codebooks' (as search_ore.py's)."""
     return codebooks.iron_threshold
@@ -265,10 +291,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     )
     expect = {"codebook_fingerprint": codebooks.fingerprint}
     device = torch.device(args.device)
-    payload, init_meta = seihai.load_artifact(
-        args.init, expect, script=search_ore.SCRIPT, payload_keys=("model", "codebook", "allowed")
-    )
-    init_flags = init_meta["flags"]
+    payload, init_meta, init_flags, init_temperature = load_init(args.init, expect)
     phase = seihai.PHASES.index(init_flags["phase"])
     colour = bool(init_flags.get("colour"))
     rows, rollouts_meta = load_rollouts(args.rollouts)
@@ -352,7 +375,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 writer.add_scalar(f"losses/{tag}", history[-1][tag], update + 1)
             writer.add_scalar("values/q_taken", history[-1]["q_taken"], update + 1)
             td_sum = margin_sum = 0.0
-    temperature = init_flags["temperature"] if args.temperature is None else args.temperature
+    temperature = init_temperature if args.temperature is None else args.temperature
     meta = seihai.provenance(
         SCRIPT,
         args,
@@ -394,7 +417,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 args.eval_seed,
             )
             for label, acting in (
-                ("init", search_ore.load_policy(args.init, args.device, expect)),
+                ("init", load_init_policy(args.init, args.device, expect)),
                 ("finetuned", load_policy(args.out, args.device, expect)),
             )
         }

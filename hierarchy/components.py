@@ -28,8 +28,9 @@ threshold at one after the first iron ore (its scheduler divides the demos there
   forward); on top of that, ``self-imitation`` (its search agents trained again on its own paid
   episodes) and its second round, ``diamond fine-tuned`` (its SearchDiamond fine-tuned online
   on its own SearchDiamond steps, finetune_search.py) and ``iron and diamond fine-tuned`` (its
-  iron search too, on its own iron-search steps); ``SEIHAI (extended, stall returns)``:
-  SEIHAI (extended) with stall returns out of CraftIronPickaxe.
+  iron search too, on its own iron-search steps) and its second round (``2 rounds``: both again,
+  on the fine-tuned hierarchy's own steps on fresh training worlds); ``SEIHAI (extended, stall
+  returns)``: SEIHAI (extended) with stall returns out of CraftIronPickaxe.
 
 The baselines, each one policy for the whole task that acts over every phase's actions and sees the
 pov and the observation vector: uniformly random actions, flat behaviour cloning (feed-forward,
@@ -372,6 +373,7 @@ SELF_IMITATION = f"{HELD[:-1]}, self-imitation)"
 SELF_IMITATION_FINISHED = f"{SELF_IMITATION[:-1]}, finished phases)"
 DIAMOND_FINETUNED = f"{HELD[:-1]}, diamond fine-tuned)"
 IRON_DIAMOND_FINETUNED = f"{HELD[:-1]}, iron and diamond fine-tuned)"
+IRON_DIAMOND_FINETUNED_2 = f"{IRON_DIAMOND_FINETUNED[:-1]}, 2 rounds)"
 
 
 def self_imitating(imitated: str, films: str, flags: tuple[str, ...] = ()) -> HierarchySpec:
@@ -459,6 +461,16 @@ HIERARCHIES = {
         finetuned=(seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
         films="hierarchy_iron_diamond_finetuned",
     ),
+    # A second round: the fine-tuned hierarchy plays as many training worlds again, fresh ones,
+    # and its two fine-tuned searches go on from their weights on its own steps there, which reach
+    # the states the fine-tuned agents lead to (the first round's steps came from the cloned ones).
+    IRON_DIAMOND_FINETUNED_2: dataclasses.replace(
+        ORE_COUNT_HELD,
+        alternatives=(),
+        finetunes=IRON_DIAMOND_FINETUNED,
+        finetuned=(seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
+        films="hierarchy_iron_diamond_finetuned_2_rounds",
+    ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.
     "SEIHAI (extended, stall returns)": dataclasses.replace(
@@ -524,6 +536,7 @@ METHODS = (
     SELF_IMITATION_FINISHED,
     DIAMOND_FINETUNED,
     IRON_DIAMOND_FINETUNED,
+    IRON_DIAMOND_FINETUNED_2,
     "SEIHAI (extended, stall returns)",
     "SEIHAI (gated)",
     "SEIHAI",

@@ -604,17 +604,29 @@ def own_episodes_dir(imitated: str) -> str:
     return f"own_episodes_{method_tag(imitated)}"
 
 
-def own_worlds(imitated: str, episodes: int, first: int) -> int:
-    """The first training world of ``imitated``'s own episodes, from the seed's ``first``: each
-    round plays ``episodes`` worlds of its own, after the earlier rounds'. Refused where the rounds
-    would need more than a seed's training worlds."""
-    rounds_before = len(imitated_methods(imitated))
+def round_worlds(rounds_before: int, episodes: int, first: int) -> int:
+    """The first training world of a round of plays on training worlds, from the seed's ``first``:
+    each round plays ``episodes`` worlds of its own, after the ``rounds_before`` earlier rounds'.
+    Refused where the rounds would need more than a seed's training worlds."""
     if (rounds_before + 1) * episodes > WORLDS_PER_SEED:
         raise ValueError(
-            f"--own-episodes {episodes}: {rounds_before + 1} rounds of self-imitation need more "
+            f"--own-episodes {episodes}: {rounds_before + 1} rounds of own episodes need more "
             f"than the {WORLDS_PER_SEED} training worlds of a seed"
         )
     return first + rounds_before * episodes
+
+
+def own_worlds(imitated: str, episodes: int, first: int) -> int:
+    """The first training world of ``imitated``'s own episodes for self-imitation (round_worlds,
+    after the earlier rounds of self-imitation)."""
+    return round_worlds(len(imitated_methods(imitated)), episodes, first)
+
+
+def finetune_rounds(method: str) -> int:
+    """How many rounds of online fine-tuning ``method``'s agents have had: 0 for a hierarchy of the
+    demos alone, one more for each hierarchy fine-tuned on the one before."""
+    spec = HIERARCHIES.get(method)
+    return 1 + finetune_rounds(spec.finetunes) if spec is not None and spec.finetunes else 0
 
 
 def retrained(component: Component, imitated: str, flags: tuple[str, ...] = ()) -> Component:
@@ -691,16 +703,21 @@ def rollouts_file(component: Component, played: str) -> str:
 
 
 def finetuned(component: Component, played: str, phase: int) -> Component:
-    """``component`` (a search_ore.py agent of ``phase``) fine-tuned online by finetune_search.py on
-    ``played``'s own steps in its phase. The stage is named by the phase
-    (``finetune_search_diamond``, ``finetune_random_search``), whichever candidate a choice kept."""
+    """``component`` (a search_ore.py agent of ``phase``, or one fine-tuned in an earlier round)
+    fine-tuned online by finetune_search.py on ``played``'s own steps in its phase. The stage is
+    named by the phase (``finetune_search_diamond``, ``finetune_random_search``), whichever
+    candidate a choice kept, and past the first round by its round
+    (``finetune_search_diamond_round2``)."""
     stem = Path(component.artifact).stem
+    round_ = finetune_rounds(played) + 1
     return Component(
         "finetune_search",
         f"{stem}_finetuned_{method_tag(played)}.pt",
         ("--updates", "20", "--eval-episodes", "0"),
         inputs=(("--init", component.artifact), ("--rollouts", rollouts_file(component, played))),
-        stage="finetune" + re.sub("([A-Z])", r"_\1", seihai.PHASES[phase]).lower(),
+        stage="finetune"
+        + re.sub("([A-Z])", r"_\1", seihai.PHASES[phase]).lower()
+        + (f"_round{round_}" if round_ > 1 else ""),
     )
 
 
@@ -715,8 +732,9 @@ def ensure_phase_rollouts(
     """The metadata of ``played``'s own steps in each of ``phases``, recording the missing ones
     first (or those played by other agents, codebooks or episodes' number or length), all in one
     play: its hierarchy (choice made) plays ``--own-episodes`` episodes from the start on this
-    seed's training worlds (the first round of self-imitation's), and every step an env spent in
-    each phase is kept (record_phase_steps)."""
+    seed's training worlds (the first round of self-imitation's; a later round of fine-tuning the
+    next worlds, round_worlds), and every step an env spent in each phase is kept
+    (record_phase_steps)."""
     spec = method_spec(played, metas)
     wanted = {
         **training_play_provenance(
@@ -724,6 +742,7 @@ def ensure_phase_rollouts(
         ),
         "episodes": args.own_episodes,
     }
+    wanted["worlds"] = round_worlds(finetune_rounds(played), args.own_episodes, wanted["worlds"])
     paths = {
         phase: pipeline.artifacts / rollouts_file(spec.agents[phase], played) for phase in phases
     }

@@ -16,6 +16,7 @@ from conftest import TINY, codebooks_in
 
 import craft_iron
 import film_hierarchy
+import finetune_search
 import flat_bc
 import mineworld
 import run_hierarchy as rh
@@ -302,6 +303,43 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
         both["env_frames"]["finetune_search_diamond"]
         == tuned["env_frames"]["finetune_search_diamond"]
     )
+    # a second round: the fine-tuned hierarchy's own steps of both searches, recorded in one play
+    # on the next 8 training worlds, and each fine-tuned search fine-tuned again from its weights
+    iron_ft = f"{held[:-1]}, iron and diamond fine-tuned)"
+    second_ft = written["per_seed"]["1"][f"{iron_ft[:-1]}, 2 rounds)"]
+    assert {
+        f"record {iron_ft} (seed 1) on training worlds: its RandomSearch and SearchDiamond steps",
+        "finetune_random_search_round2",
+        "finetune_search_diamond_round2",
+    } <= made
+    first_worlds, second_worlds = (
+        finetune_search.load_rollouts(path, meta_only=True)[1]["worlds"]
+        for path in (
+            tmp_path / "artifacts" / f"search_diamond_rollouts_{method_tag(held)}.npz",
+            tmp_path
+            / "artifacts"
+            / f"search_diamond_finetuned_{method_tag(held)}_rollouts_{method_tag(iron_ft)}.npz",
+        )
+    )
+    assert second_worlds == first_worlds + 8
+    round_two = seihai.load_artifact(
+        tmp_path
+        / "artifacts"
+        / f"search_diamond_finetuned_{method_tag(held)}_finetuned_{method_tag(iron_ft)}.pt"
+    )[1]
+    round_one = seihai.load_artifact(
+        tmp_path / "artifacts" / f"search_diamond_finetuned_{method_tag(held)}.pt"
+    )[1]
+    # it starts from the first round's agent, and acts at the cloned agent's temperature
+    assert round_two["init_fingerprint"] == seihai.hash_strings(
+        [json.dumps(round_one, sort_keys=True, default=str)]
+    )
+    assert round_two["temperature"] == round_one["temperature"]
+    assert round_two["init_flags"] == round_one["init_flags"]
+    for stage in ("finetune_random_search", "finetune_search_diamond"):
+        assert second_ft["env_frames"][stage] == both["env_frames"][stage]
+    assert 0 < second_ft["env_frames"]["finetune_random_search_round2"] <= 8 * MAX_STEPS
+    assert second_ft["env_frames"]["finetune_search_diamond_round2"] == 0  # the same play
     # each stage that played env frames in training is planned (the --frame-budget check) to play
     # at least as many, the SQIL stages exactly as many
     args = rh.parse_args(flags + ["--compare", "--shield"])
@@ -367,7 +405,6 @@ def test_pipeline_end_to_end_then_reuses_artifacts(tiny_dataset, tmp_path, monke
     # from nothing the iron and diamond fine-tuned hierarchy records both searches' steps in one
     # play: the same rows as the two plays above, so the agents fine-tuned again on them play the
     # same episodes; its frames count once
-    iron_ft = f"{held[:-1]}, iron and diamond fine-tuned)"
     for rollouts in (tmp_path / "artifacts").glob(f"search_*_rollouts_{method_tag(held)}.npz"):
         rollouts.unlink()
     one_play = rh.main(rh.parse_args(flags + ["--methods", iron_ft]))
