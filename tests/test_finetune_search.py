@@ -3,6 +3,8 @@ search_ore.py agent."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -244,6 +246,29 @@ def test_the_phase_steps_are_recorded_and_fine_tuned_reproducibly(init_and_rollo
     assert again.temperature == 0.3
     for a, b in zip(tuned.model.state_dict().values(), again.model.state_dict().values()):
         assert torch.equal(a, b)
+
+
+def test_a_later_round_starts_from_a_fine_tuned_agent_and_acts_as_it_does(init_and_rollouts):
+    data_dir, init, _ = init_and_rollouts
+    finetune(data_dir, "--out", "round1.pt", "--temperature", "0.3")
+    finetune(data_dir, "--out", "round2.pt", "--init", "round1.pt")
+    first, second = (finetune_search.load_policy(p) for p in ("round1.pt", "round2.pt"))
+    first_meta, second_meta = (seihai.load_artifact(p)[1] for p in ("round1.pt", "round2.pt"))
+    # the first agent's flags and the first round's temperature carry over; the weights go on
+    assert second_meta["init_flags"] == first_meta["init_flags"]
+    assert second.temperature == 0.3 and np.array_equal(second.allowed, init.allowed)
+    assert second_meta["init_fingerprint"] == seihai.hash_strings(
+        [json.dumps(first_meta, sort_keys=True, default=str)]
+    )
+    assert any(
+        not torch.equal(a, b)
+        for a, b in zip(first.model.state_dict().values(), second.model.state_dict().values())
+    )
+    # an init neither script made is refused, naming the file
+    payload = seihai.load_artifact("round1.pt")[0]
+    seihai.save_artifact("other.pt", payload, {**first_meta, "script": "shield.py"})
+    with pytest.raises(seihai.ArtifactMismatchError, match="other.pt.*script"):
+        finetune(data_dir, "--out", "refused.pt", "--init", "other.pt")
 
 
 def test_rollouts_without_a_step_to_learn_keep_the_init_network(init_and_rollouts, workdir):
