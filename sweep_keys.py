@@ -168,6 +168,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--threads", type=cli.positive_int, default=1, help="torch CPU threads of each job"
     )
     parser.add_argument(
+        "--drop-rollouts",
+        action="store_true",
+        help="delete a finished job's rollouts files (the fine-tuned hierarchies' recorded steps, "
+        "3 to 14 GB a job): its results are kept, and a later job on the same artifacts records "
+        "them again",
+    )
+    parser.add_argument(
         "--json", type=cli.output_file, default=None, help="also write the tables as JSON here"
     )
     parser.add_argument(
@@ -235,6 +242,11 @@ def ensure_dataset(key: KeyTriple, out: Path, workers: int) -> Path:
     return data
 
 
+def job_artifacts(args: argparse.Namespace, key: KeyTriple, seed: int) -> Path:
+    """Where one (key, seed) job's artifacts go."""
+    return Path(args.out) / key.name / f"seed{seed}"
+
+
 def job_command(
     args: argparse.Namespace, key: KeyTriple, seed: int, data: Path, result: Path
 ) -> list[str]:
@@ -245,7 +257,7 @@ def job_command(
         "--data-dir",
         str(data),
         "--artifacts",
-        str(Path(args.out) / key.name / f"seed{seed}"),
+        str(job_artifacts(args, key, seed)),
         "--seeds",
         str(seed),
         "--methods",
@@ -280,6 +292,15 @@ def done(result: Path, command: list[str]) -> bool:
         return False
 
 
+def drop_rollouts(artifacts: Path) -> None:
+    """Delete the rollouts files in a job's ``artifacts`` (hierarchy.pipeline.rollouts_file)."""
+    dropped = sorted(artifacts.glob("*_rollouts_*.npz"))
+    for path in dropped:
+        path.unlink()
+    if dropped:
+        print(f"dropped {len(dropped)} rollouts files in {artifacts}", flush=True)
+
+
 def run_sweep(args: argparse.Namespace, keys: list[KeyTriple]) -> None:
     out = Path(args.out)
     datasets = {}
@@ -291,23 +312,29 @@ def run_sweep(args: argparse.Namespace, keys: list[KeyTriple]) -> None:
             result = out / key.name / f"{args.results_name[0]}_seed{seed}.json"
             command = job_command(args, key, seed, datasets[key.name], result)
             if not done(result, command):
-                jobs.append((command, result))
+                jobs.append((command, result, job_artifacts(args, key, seed)))
     print(f"{len(jobs)} (key, seed) jobs to run, {args.workers} at a time", flush=True)
     with (
         concurrent.futures.ThreadPoolExecutor(args.workers) as pool,
         cli.progress(len(jobs), "sweep", "job") as bar,
     ):
-        futures = {pool.submit(run_job, command, result): command for command, result in jobs}
+        futures = {
+            pool.submit(run_job, command, result): (command, artifacts)
+            for command, result, artifacts in jobs
+        }
         for future in concurrent.futures.as_completed(futures):
             result, seconds, status = future.result()
             bar.update()
             if status != 0:
                 print(f"FAILED ({status}) in {seconds:.0f}s: {result.with_suffix('.log')}")
                 continue
+            command, artifacts = futures[future]
             record = json.loads(result.read_text())
-            record["sweep_command"] = futures[future]
+            record["sweep_command"] = command
             seihai.write_json(result, record)
             print(f"done in {seconds:.0f}s: {result}", flush=True)
+            if args.drop_rollouts:
+                drop_rollouts(artifacts)
 
 
 # ------------------------------------------------------------------------------------- the table

@@ -296,3 +296,30 @@ def test_the_table_pairs_two_methods_over_the_runs_both_played(tmp_path, monkeyp
         sweep_keys.parse_args(argv + ["--methods", "SEIHAI (extended)", "SEIHAI"])
     )
     assert table["SEIHAI (extended)"]["paired_over_runs"]["ci95"] == pytest.approx((3.0, 3.0))
+
+
+def test_drop_rollouts_deletes_a_finished_jobs_rollouts_and_keeps_a_failed_ones(
+    tmp_path, monkeypatch
+):
+    default = sweep_keys.KeyTriple("default", 0, 0, 0, 1)
+    other = sweep_keys.KeyTriple("other", 5, 3, 7, 2)
+    monkeypatch.setattr(sweep_keys, "DEV_KEYS", (default, other))
+    monkeypatch.setattr(sweep_keys, "ensure_dataset", lambda key, out, workers: out / key.name)
+
+    def fake_job(command, result):
+        artifacts = Path(command[command.index("--artifacts") + 1])
+        artifacts.mkdir(parents=True, exist_ok=True)
+        for name in ("search_diamond_rollouts_ab12cd34.npz", "search_diamond.pt"):
+            (artifacts / name).write_bytes(b"x")
+        if result.parent.name == "other":  # this job fails: its files stay for a rerun
+            return result, 1.0, 1
+        result.write_text(json.dumps(_result({"SEIHAI": [75.0] * 4}, 1)))
+        return result, 1.0, 0
+
+    monkeypatch.setattr(sweep_keys, "run_job", fake_job)
+    argv = ["--out", str(tmp_path), "--methods", "SEIHAI", "--seeds", "1", "--workers", "1"]
+    sweep_keys.main(sweep_keys.parse_args(argv + RESAMPLES + ["--drop-rollouts"]))
+    assert sorted(p.name for p in (tmp_path / "default" / "seed1").iterdir()) == [
+        "search_diamond.pt"
+    ]
+    assert len(list((tmp_path / "other" / "seed1").iterdir())) == 2
