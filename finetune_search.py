@@ -267,14 +267,6 @@ def load_init(
     return payload, meta, meta["flags"], meta["flags"]["temperature"]
 
 
-def load_init_policy(
-    path: str, device: str, expect: dict[str, Any] | None = None
-) -> search_ore.SearchPolicy:
-    """The agent at ``path`` as it acts, whichever of search_ore.py and this script made it."""
-    made_here = seihai.load_artifact(path, expect)[1].get("script") == SCRIPT
-    return (load_policy if made_here else search_ore.load_policy)(path, device, expect)
-
-
 def iron_threshold_of(args: argparse.Namespace, codebooks: seihai.Codebooks) -> int:
     """The iron threshold the agent's phases are divided at: the codebooks' (as search_ore.py's)."""
     return codebooks.iron_threshold
@@ -405,6 +397,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         "train_seconds": time.time() - start,
     }
     if args.eval_episodes > 0:
+        # the init agent as it acts, loaded by the script that made it
+        init_loader = load_policy if init_meta["script"] == SCRIPT else search_ore.load_policy
         thresholds = (codebooks.log_threshold, codebooks.stone_threshold, codebooks.iron_threshold)
         metrics["eval"] = {
             label: search_ore.evaluate(
@@ -417,7 +411,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 args.eval_seed,
             )
             for label, acting in (
-                ("init", load_init_policy(args.init, args.device, expect)),
+                ("init", init_loader(args.init, args.device, expect)),
                 ("finetuned", load_policy(args.out, args.device, expect)),
             )
         }

@@ -390,6 +390,14 @@ def self_imitating(imitated: str, films: str, flags: tuple[str, ...] = ()) -> Hi
     )
 
 
+def fine_tuning(played: str, phases: tuple[int, ...], films: str) -> HierarchySpec:
+    """The held count's hierarchy with the searches of ``phases`` fine-tuned online
+    (finetune_search.py) on ``played``'s own steps in their phases."""
+    return dataclasses.replace(
+        ORE_COUNT_HELD, alternatives=(), finetunes=played, finetuned=phases, films=films
+    )
+
+
 HIERARCHIES = {
     "SEIHAI (paper)": HierarchySpec(
         PAPER_AGENTS + (RANDOM_SEARCH_AT_ONE, RANDOM_SEARCH_AT_ONE),
@@ -444,32 +452,20 @@ HIERARCHIES = {
     # The held count with SearchDiamond fine-tuned online (DQfD, finetune_search.py) on the held
     # count's own SearchDiamond steps from the episode's start on training worlds: the diamond's
     # sparse reward, where the demos show only the demonstrators' routes.
-    DIAMOND_FINETUNED: dataclasses.replace(
-        ORE_COUNT_HELD,
-        alternatives=(),
-        finetunes=HELD,
-        finetuned=(seihai.SEARCH_DIAMOND,),
-        films="hierarchy_diamond_finetuned",
-    ),
+    DIAMOND_FINETUNED: fine_tuning(HELD, (seihai.SEARCH_DIAMOND,), "hierarchy_diamond_finetuned"),
     # The same with its chosen iron search fine-tuned too, on the held count's own iron-search steps
     # (rewarded at each iron ore the hierarchy counts): half the episodes that find a first iron
     # ore never make the iron pickaxe, most of them out of steps in the search.
-    IRON_DIAMOND_FINETUNED: dataclasses.replace(
-        ORE_COUNT_HELD,
-        alternatives=(),
-        finetunes=HELD,
-        finetuned=(seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
-        films="hierarchy_iron_diamond_finetuned",
+    IRON_DIAMOND_FINETUNED: fine_tuning(
+        HELD, (seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND), "hierarchy_iron_diamond_finetuned"
     ),
     # A second round: the fine-tuned hierarchy plays as many training worlds again, fresh ones,
     # and its two fine-tuned searches go on from their weights on its own steps there, which reach
     # the states the fine-tuned agents lead to (the first round's steps came from the cloned ones).
-    IRON_DIAMOND_FINETUNED_2: dataclasses.replace(
-        ORE_COUNT_HELD,
-        alternatives=(),
-        finetunes=IRON_DIAMOND_FINETUNED,
-        finetuned=(seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
-        films="hierarchy_iron_diamond_finetuned_2_rounds",
+    IRON_DIAMOND_FINETUNED_2: fine_tuning(
+        IRON_DIAMOND_FINETUNED,
+        (seihai.RANDOM_SEARCH, seihai.SEARCH_DIAMOND),
+        "hierarchy_iron_diamond_finetuned_2_rounds",
     ),
     # SEIHAI (extended) with stall returns out of CraftIronPickaxe: an env handed the phase short
     # of iron ores, stalled there, goes back to the iron search for a visit.

@@ -251,7 +251,19 @@ def test_the_phase_steps_are_recorded_and_fine_tuned_reproducibly(init_and_rollo
 def test_a_later_round_starts_from_a_fine_tuned_agent_and_acts_as_it_does(init_and_rollouts):
     data_dir, init, _ = init_and_rollouts
     finetune(data_dir, "--out", "round1.pt", "--temperature", "0.3")
-    finetune(data_dir, "--out", "round2.pt", "--init", "round1.pt")
+    # with an online evaluation, the init agent is loaded by the script that made it
+    second_metrics = finetune(
+        data_dir,
+        "--out",
+        "round2.pt",
+        "--init",
+        "round1.pt",
+        "--eval-episodes",
+        "1",
+        "--eval-max-steps",
+        "5",
+    )
+    assert set(second_metrics["eval"]) == {"init", "finetuned"}
     first, second = (finetune_search.load_policy(p) for p in ("round1.pt", "round2.pt"))
     first_meta, second_meta = (seihai.load_artifact(p)[1] for p in ("round1.pt", "round2.pt"))
     # the first agent's flags and the first round's temperature carry over; the weights go on
