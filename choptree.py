@@ -160,8 +160,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     seihai.add_eval_flags(parser, 16, 500, what="evaluation episodes per env and policy")
     video.add_capture_video_flag(parser, per_env=True)
     seihai.add_compute_flags(parser, threads=True)
+    parser.add_argument(
+        "--precision",
+        choices=("auto", "float32", "bfloat16"),
+        default="auto",
+        help="arithmetic of the convs and the first linear layer, most of the step's cost (the "
+        "dueling head stays float32): bfloat16 makes the CPU step about 1.5x cheaper where the CPU "
+        "has native bfloat16 (AVX-512 BF16, AMX); auto: bfloat16 where the device has it, else "
+        "float32 (the file records which ran)",
+    )
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
+    if args.precision == "auto":
+        args.precision = "bfloat16" if seihai.has_native_bfloat16(args.device) else "float32"
     args.run_name = args.run_name or seihai.default_run_name("choptree", args.seed)
     return args
 
@@ -170,7 +181,9 @@ class QNetwork(nn.Module):
     """(B, k, 64, 64) uint8 frames (and, with ``vector_size``, (B, vector_size) observation vectors
     through a small ReLU layer joined to the conv features) -> Q-values over the action set; three
     convs, two fully connected layers with a dueling last layer, and a transposed-conv head that
-    rebuilds the newest frame at 32x32 from the conv features."""
+    rebuilds the newest frame at 32x32 from the conv features. ``precision="bfloat16"`` runs the
+    convs and the first linear layer under bfloat16 autocast; Q-values and the reconstruction come
+    out float32 either way."""
 
     def __init__(
         self,
@@ -180,8 +193,10 @@ class QNetwork(nn.Module):
         hidden: int,
         vector_size: int = 0,
         decoder_channels: list[int] | None = None,
+        precision: str = "float32",
     ):
         super().__init__()
+        self.low_precision = precision == "bfloat16"
         c1, c2, c3 = channels
         d1, d2 = decoder_channels or (c2, c1)  # None: as wide as the convs
         self.encoder = nn.Sequential(
@@ -213,15 +228,20 @@ class QNetwork(nn.Module):
     def forward(
         self, frames: torch.Tensor, vector: torch.Tensor | None = None, reconstruct: bool = False
     ):
-        features = self.encoder(frames.float() / 255.0)
-        joined = [features.flatten(1)]
-        if self.vector_branch is not None:
-            joined.append(self.vector_branch(vector))
-        joined = torch.cat(joined, dim=1) if len(joined) > 1 else joined[0]
-        hidden = self.fc(joined)
+        with torch.autocast(frames.device.type, torch.bfloat16, enabled=self.low_precision):
+            features = self.encoder(frames.float() / 255.0)
+            joined = [features.flatten(1)]
+            if self.vector_branch is not None:
+                joined.append(self.vector_branch(vector))
+            joined = torch.cat(joined, dim=1) if len(joined) > 1 else joined[0]
+            hidden = self.fc(joined)
+            reconstruction = self.reconstruction_head(features)[:, 0] if reconstruct else None
+        # The dueling head in float32: SQIL's Q-values grow towards 1 / (1 - gamma), where
+        # bfloat16's 8-bit mantissa would round away the gaps between actions.
+        hidden = hidden.float()
         advantage = self.advantage(hidden)
         q = self.value(hidden) + advantage - advantage.mean(dim=1, keepdim=True)
-        return (q, self.reconstruction_head(features)[:, 0]) if reconstruct else q
+        return (q, reconstruction.float()) if reconstruct else q
 
 
 def make_network(args: argparse.Namespace, n_actions: int) -> QNetwork:
@@ -229,7 +249,13 @@ def make_network(args: argparse.Namespace, n_actions: int) -> QNetwork:
     actions, channels-last: oneDNN's layout, a cheaper CPU step, floats rounded unlike NCHW's."""
     vector_size = seihai.OBS_VECTOR_SIZE if args.obs_vector else 0
     return QNetwork(
-        args.frame_stack, n_actions, args.channels, args.hidden, vector_size, args.decoder_channels
+        args.frame_stack,
+        n_actions,
+        args.channels,
+        args.hidden,
+        vector_size,
+        args.decoder_channels,
+        args.precision,
     ).to(memory_format=torch.channels_last)
 
 
@@ -368,8 +394,10 @@ class ChopTreePolicy:
 
 def recorded_flags(flags: dict[str, Any]) -> argparse.Namespace:
     """An artifact's recorded flags as ``make_network`` takes them; a file that records no
-    --obs-vector was made without that input, one with no --decoder-channels with the default."""
-    return argparse.Namespace(**{"obs_vector": False, "decoder_channels": None, **flags})
+    --obs-vector was made without that input, one with no --decoder-channels with the default, one
+    with no --precision in float32."""
+    made_before = {"obs_vector": False, "decoder_channels": None, "precision": "float32"}
+    return argparse.Namespace(**{**made_before, **flags})
 
 
 def load_policy(

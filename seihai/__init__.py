@@ -68,6 +68,7 @@ from seihai.flags import (
     add_eval_flags,
     add_run_flags,
     default_run_name,
+    has_native_bfloat16,
     torch_device,
 )
 from seihai.metrics import (
@@ -179,6 +180,7 @@ __all__ = [
     "add_eval_flags",
     "add_run_flags",
     "default_run_name",
+    "has_native_bfloat16",
     "torch_device",
     "METRICS_FILE",
     "MetricsWriter",

@@ -7,6 +7,7 @@ import argparse
 import itertools
 import os
 import time
+from pathlib import Path
 
 import torch
 
@@ -27,6 +28,21 @@ def torch_device(text: str) -> str:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise argparse.ArgumentTypeError(f"{text!r}: this torch has no CUDA device (use cpu)")
     return text
+
+
+def has_native_bfloat16(device: str) -> bool:
+    """Whether ``device`` computes in bfloat16 natively, so that autocast to it is cheaper than
+    float32: a CUDA device that supports it, or a CPU whose flags (Linux's /proc/cpuinfo) include
+    AVX-512 BF16 or AMX-BF16. Elsewhere oneDNN emulates bfloat16, often slower than float32."""
+    if torch.device(device).type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if torch.device(device).type != "cpu":
+        return False
+    try:
+        flags = Path("/proc/cpuinfo").read_text().split()
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
 def add_run_flags(

@@ -123,7 +123,9 @@ def test_decoder_channels_set_the_reconstruction_head_and_old_records_keep_their
 
 
 def test_the_network_is_channels_last_and_computes_what_channels_first_weights_do():
-    args = choptree.parse_args(["--channels", "4", "8", "8", "--hidden", "16"])
+    args = choptree.parse_args(
+        ["--channels", "4", "8", "8", "--hidden", "16", "--precision", "float32"]
+    )
     net = choptree.make_network(args, n_actions=60)
     convs = [m for m in net.modules() if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d))]
     assert convs and all(m.weight.is_contiguous(memory_format=torch.channels_last) for m in convs)
@@ -139,6 +141,48 @@ def test_the_network_is_channels_last_and_computes_what_channels_first_weights_d
         q_first, reconstruction_first = channels_first(frames, reconstruct=True)
     torch.testing.assert_close(q, q_first, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(reconstruction, reconstruction_first, rtol=1e-5, atol=1e-6)
+
+
+def test_bfloat16_runs_the_body_in_bfloat16_and_returns_float32():
+    flags = ["--channels", "8", "16", "16", "--hidden", "32"]
+    low = choptree.make_network(choptree.parse_args([*flags, "--precision", "bfloat16"]), 60)
+    full = choptree.make_network(choptree.parse_args([*flags, "--precision", "float32"]), 60)
+    full.load_state_dict(low.state_dict())
+    frames = torch.randint(0, 256, (6, 1, 64, 64), dtype=torch.uint8)
+    with torch.no_grad():
+        q, reconstruction = low(frames, reconstruct=True)
+        q_full, reconstruction_full = full(frames, reconstruct=True)
+    assert q.dtype == reconstruction.dtype == torch.float32
+    assert not torch.equal(q, q_full)  # the body did round to bfloat16
+    torch.testing.assert_close(q, q_full, rtol=0.05, atol=0.02)
+    torch.testing.assert_close(reconstruction, reconstruction_full, rtol=0.05, atol=0.02)
+    # a training step under bfloat16 moves the float32 weights
+    args = choptree.parse_args([*flags, "--precision", "bfloat16"])
+    target = choptree.make_network(args, 60)
+    optimizer = torch.optim.Adam(low.parameters(), lr=1e-3)
+    before = low.advantage.weight.detach().clone()
+    batch = choptree.Batch(
+        frames,
+        torch.zeros(6, 64),
+        torch.arange(6),
+        torch.ones(6),
+        frames,
+        torch.zeros(6, 64),
+        torch.zeros(6),
+    )
+    td_loss, recon_loss, _ = choptree.gradient_step(low, target, optimizer, batch, args)
+    assert low.encoder[0].weight.dtype == torch.float32 and td_loss.dtype == torch.float32
+    assert not torch.equal(low.advantage.weight, before)
+
+
+def test_precision_auto_follows_the_device_and_old_files_read_as_float32(monkeypatch):
+    assert not seihai.has_native_bfloat16("meta")
+    monkeypatch.setattr(seihai, "has_native_bfloat16", lambda device: False)
+    assert choptree.parse_args([]).precision == "float32"
+    monkeypatch.setattr(seihai, "has_native_bfloat16", lambda device: True)
+    assert choptree.parse_args([]).precision == "bfloat16"
+    assert choptree.parse_args(["--precision", "float32"]).precision == "float32"
+    assert choptree.recorded_flags({"frame_stack": 1}).precision == "float32"
 
 
 def test_grey_is_the_luma_formula():
