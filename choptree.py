@@ -160,19 +160,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     seihai.add_eval_flags(parser, 16, 500, what="evaluation episodes per env and policy")
     video.add_capture_video_flag(parser, per_env=True)
     seihai.add_compute_flags(parser, threads=True)
-    parser.add_argument(
-        "--precision",
-        choices=("auto", "float32", "bfloat16"),
-        default="auto",
-        help="arithmetic of the convs and the first linear layer, most of the step's cost (the "
-        "dueling head stays float32): bfloat16 makes the CPU step about 1.5x cheaper where the CPU "
-        "has native bfloat16 (AVX-512 BF16, AMX); auto: bfloat16 where the device has it, else "
-        "float32 (the file records which ran)",
-    )
+    seihai.add_precision_flag(parser)
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
-    if args.precision == "auto":
-        args.precision = "bfloat16" if seihai.has_native_bfloat16(args.device) else "float32"
+    seihai.resolve_precision(args)
     args.run_name = args.run_name or seihai.default_run_name("choptree", args.seed)
     return args
 

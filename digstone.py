@@ -110,18 +110,29 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     seihai.add_eval_flags(parser, 32, 1000)
     video.add_capture_video_flag(parser)
     seihai.add_compute_flags(parser, threads=True)
+    seihai.add_precision_flag(parser)
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
+    seihai.resolve_precision(args)
     args.run_name = args.run_name or seihai.default_run_name("digstone", args.seed)
     return args
 
 
 class QNetwork(nn.Module):
     """(B, k, 64, 64) uint8 frames -> relative values over the codebook: ChopTree's three convs and
-    two fully connected layers with a dueling last layer."""
+    two fully connected layers with a dueling last layer. ``precision="bfloat16"`` runs the convs
+    and the first linear layer under bfloat16 autocast; the values come out float32 either way."""
 
-    def __init__(self, frame_stack: int, n_actions: int, channels: list[int], hidden: int):
+    def __init__(
+        self,
+        frame_stack: int,
+        n_actions: int,
+        channels: list[int],
+        hidden: int,
+        precision: str = "float32",
+    ):
         super().__init__()
+        self.low_precision = precision == "bfloat16"
         c1, c2, c3 = channels
         self.encoder = nn.Sequential(
             nn.Conv2d(frame_stack, c1, 8, stride=4),
@@ -136,7 +147,10 @@ class QNetwork(nn.Module):
         self.value, self.advantage = nn.Linear(hidden, 1), nn.Linear(hidden, n_actions)
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        hidden = self.fc(self.encoder(frames.float() / 255.0))
+        with torch.autocast(frames.device.type, torch.bfloat16, enabled=self.low_precision):
+            hidden = self.fc(self.encoder(frames.float() / 255.0))
+        # the dueling head in float32, where the margins between actions' values are resolved
+        hidden = hidden.float()
         advantage = self.advantage(hidden)
         return self.value(hidden) + advantage - advantage.mean(dim=1, keepdim=True)
 
@@ -267,7 +281,11 @@ def load_policy(
     )
     flags = meta["flags"]
     model = QNetwork(
-        flags["frame_stack"], len(payload["codebook"]), flags["channels"], flags["hidden"]
+        flags["frame_stack"],
+        len(payload["codebook"]),
+        flags["channels"],
+        flags["hidden"],
+        flags.get("precision", "float32"),  # files made before --precision: float32
     ).to(device)
     model.load_state_dict(payload["model"])
     return DigStonePolicy(
@@ -340,7 +358,11 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
 
     device = torch.device(args.device)
     model = QNetwork(
-        args.frame_stack, len(codebooks.discrete_actions), args.channels, args.hidden
+        args.frame_stack,
+        len(codebooks.discrete_actions),
+        args.channels,
+        args.hidden,
+        args.precision,
     ).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate)
     margins = margin_matrix(codebooks.discrete_actions, args.margin, args.margin_by_distance).to(

@@ -95,7 +95,9 @@ def larmi_step_seconds(
     batch = flags["batch_size"]
     if module == "digstone":
         k = flags["frame_stack"]
-        model = digstone.QNetwork(k, len(codebook), flags["channels"], flags["hidden"])
+        model = digstone.QNetwork(
+            k, len(codebook), flags["channels"], flags["hidden"], flags.get("precision", "float32")
+        )
         margins = digstone.margin_matrix(codebook, flags["margin"], flags["margin_by_distance"])
         loss_of = digstone.larmi_loss
     else:

@@ -66,9 +66,11 @@ from seihai.demos import (
 from seihai.flags import (
     add_compute_flags,
     add_eval_flags,
+    add_precision_flag,
     add_run_flags,
     default_run_name,
     has_native_bfloat16,
+    resolve_precision,
     torch_device,
 )
 from seihai.metrics import (
@@ -177,10 +179,12 @@ __all__ = [
     "phased_transitions",
     "split_trajectories",
     "add_compute_flags",
+    "add_precision_flag",
     "add_eval_flags",
     "add_run_flags",
     "default_run_name",
     "has_native_bfloat16",
+    "resolve_precision",
     "torch_device",
     "METRICS_FILE",
     "MetricsWriter",

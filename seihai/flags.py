@@ -45,6 +45,26 @@ def has_native_bfloat16(device: str) -> bool:
     return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
+def add_precision_flag(parser: argparse.ArgumentParser) -> None:
+    """``--precision``, the arithmetic of a pixel network's body; ``resolve_precision`` turns its
+    ``auto`` into what runs."""
+    parser.add_argument(
+        "--precision",
+        choices=("auto", "float32", "bfloat16"),
+        default="auto",
+        help="arithmetic of the convs and the first linear layer, most of the network's cost (the "
+        "dueling head stays float32): bfloat16 makes a CPU step about 1.5x cheaper where the CPU "
+        "has native bfloat16 (AVX-512 BF16, AMX); auto: bfloat16 where the device has it, else "
+        "float32 (the file records which ran)",
+    )
+
+
+def resolve_precision(args: argparse.Namespace) -> None:
+    """Replace ``args.precision == "auto"`` by the precision ``args.device`` runs."""
+    if args.precision == "auto":
+        args.precision = "bfloat16" if has_native_bfloat16(args.device) else "float32"
+
+
 def add_run_flags(
     parser: argparse.ArgumentParser,
     script: str,

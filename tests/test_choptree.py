@@ -177,9 +177,9 @@ def test_bfloat16_runs_the_body_in_bfloat16_and_returns_float32():
 
 def test_precision_auto_follows_the_device_and_old_files_read_as_float32(monkeypatch):
     assert not seihai.has_native_bfloat16("meta")
-    monkeypatch.setattr(seihai, "has_native_bfloat16", lambda device: False)
+    monkeypatch.setattr(seihai.flags, "has_native_bfloat16", lambda device: False)
     assert choptree.parse_args([]).precision == "float32"
-    monkeypatch.setattr(seihai, "has_native_bfloat16", lambda device: True)
+    monkeypatch.setattr(seihai.flags, "has_native_bfloat16", lambda device: True)
     assert choptree.parse_args([]).precision == "bfloat16"
     assert choptree.parse_args(["--precision", "float32"]).precision == "float32"
     assert choptree.recorded_flags({"frame_stack": 1}).precision == "float32"

@@ -141,6 +141,22 @@ def test_digstone_trains_loads_acts_and_refuses_mismatch(workdir, tiny_dataset, 
         digstone.load_policy("ds.pt", expect={"obf_key": codebooks.meta["obf_key"] + 1})
     with pytest.raises(seihai.ArtifactMismatchError, match="script"):
         choptree.load_policy("ds.pt")
+    # the file records the precision it trained in, and acts in it
+    recorded = seihai.load_artifact("ds.pt")[1]["flags"]["precision"]
+    assert recorded in ("float32", "bfloat16") and policy.model.low_precision == (
+        recorded == "bfloat16"
+    )
+
+
+def test_bfloat16_body_returns_float32_values_close_to_float32():
+    low = digstone.QNetwork(1, 60, [8, 16, 16], 32, precision="bfloat16")
+    full = digstone.QNetwork(1, 60, [8, 16, 16], 32)
+    full.load_state_dict(low.state_dict())
+    frames = torch.randint(0, 256, (6, 1, 64, 64), dtype=torch.uint8)
+    with torch.no_grad():
+        q, q_full = low(frames), full(frames)
+    assert q.dtype == torch.float32 and not torch.equal(q, q_full)
+    torch.testing.assert_close(q, q_full, rtol=0.05, atol=0.02)
 
 
 def test_policy_samples_softmax_of_values_and_is_greedy_at_zero_temperature():
