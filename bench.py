@@ -61,6 +61,7 @@ from hierarchy.limits import (
     demonstrator_steps_per_second,
     dqfd_step_seconds,
     larmi_step_seconds,
+    precision_limits,
     sqil_step_seconds,
 )
 from mineworld import cli
@@ -157,6 +158,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=cli.output_file,
         default=None,
         help="also write the rows, the machine and the limits here",
+    )
+    parser.add_argument(
+        "--precisions",
+        action="store_true",
+        help="run no pipeline: time ChopTree's and DigStone's steps and acting passes at each "
+        "--precision, alternately at --threads, and print the table",
     )
     cli.add_debug_flag(parser)
     return parser.parse_args(argv)
@@ -484,9 +491,26 @@ def pipeline_flags(args: argparse.Namespace, data_dir: Path, artifacts: Path) ->
     return flags + (["--episodes", str(args.episodes)] if args.episodes else [])
 
 
+def precisions(args: argparse.Namespace) -> dict[str, Any]:
+    """``--precisions``: the limits at each precision, the best of three alternated rounds."""
+    rounds = [precision_limits(args.threads, args.limit_calls) for _ in range(3)]
+    best = {p: {k: min(r[p][k] for r in rounds) for k in rounds[0][p]} for p in rounds[0]}
+    print(f"CPU: {seihai.cpu_model()}, nproc {cores()}, --threads {args.threads}")
+    print("| limit | float32 | bfloat16 | ratio |\n|---|---|---|---|")
+    for key, full in best["float32"].items():
+        low = best["bfloat16"][key]
+        print(f"| {key} | {full:.2f} | {low:.2f} | {full / low:.2f}x |")
+    report = {"cpu_model": seihai.cpu_model(), "threads": args.threads, "best": best}
+    if args.json:
+        seihai.write_json(args.json, {**report, "rounds": rounds})
+    return report
+
+
 def main(args: argparse.Namespace) -> dict[str, Any]:
     """Run the pipeline (from nothing by default), measure every stage's limit, print and return the
-    table."""
+    table (``--precisions``: only the precision limits)."""
+    if args.precisions:
+        return precisions(args)
     machine = {
         "cpu_model": seihai.cpu_model(),
         "nproc": cores(),

@@ -172,9 +172,9 @@ class QNetwork(nn.Module):
     """(B, k, 64, 64) uint8 frames (and, with ``vector_size``, (B, vector_size) observation vectors
     through a small ReLU layer joined to the conv features) -> Q-values over the action set; three
     convs, two fully connected layers with a dueling last layer, and a transposed-conv head that
-    rebuilds the newest frame at 32x32 from the conv features. ``precision="bfloat16"`` runs the
-    convs and the first linear layer under bfloat16 autocast; Q-values and the reconstruction come
-    out float32 either way."""
+    rebuilds the newest frame at 32x32 from the conv features. ``precision="bfloat16"`` runs all
+    but the dueling head under bfloat16 autocast: SQIL's Q-values grow towards 1 / (1 - gamma),
+    where bfloat16's 8-bit mantissa would round away the gaps between actions."""
 
     def __init__(
         self,
@@ -221,14 +221,11 @@ class QNetwork(nn.Module):
     ):
         with torch.autocast(frames.device.type, torch.bfloat16, enabled=self.low_precision):
             features = self.encoder(frames.float() / 255.0)
-            joined = [features.flatten(1)]
+            joined = features.flatten(1)
             if self.vector_branch is not None:
-                joined.append(self.vector_branch(vector))
-            joined = torch.cat(joined, dim=1) if len(joined) > 1 else joined[0]
+                joined = torch.cat([joined, self.vector_branch(vector)], dim=1)
             hidden = self.fc(joined)
             reconstruction = self.reconstruction_head(features)[:, 0] if reconstruct else None
-        # The dueling head in float32: SQIL's Q-values grow towards 1 / (1 - gamma), where
-        # bfloat16's 8-bit mantissa would round away the gaps between actions.
         hidden = hidden.float()
         advantage = self.advantage(hidden)
         q = self.value(hidden) + advantage - advantage.mean(dim=1, keepdim=True)
@@ -239,15 +236,9 @@ def make_network(args: argparse.Namespace, n_actions: int) -> QNetwork:
     """The Q-network ``args`` describe (frame stack, widths, the vector input) over ``n_actions``
     actions, channels-last: oneDNN's layout, a cheaper CPU step, floats rounded unlike NCHW's."""
     vector_size = seihai.OBS_VECTOR_SIZE if args.obs_vector else 0
-    return QNetwork(
-        args.frame_stack,
-        n_actions,
-        args.channels,
-        args.hidden,
-        vector_size,
-        args.decoder_channels,
-        args.precision,
-    ).to(memory_format=torch.channels_last)
+    shape = (args.frame_stack, n_actions, args.channels, args.hidden, vector_size)
+    network = QNetwork(*shape, args.decoder_channels, args.precision)
+    return network.to(memory_format=torch.channels_last)
 
 
 def soft_value(q: torch.Tensor, alpha: float) -> torch.Tensor:
@@ -384,9 +375,8 @@ class ChopTreePolicy:
 
 
 def recorded_flags(flags: dict[str, Any]) -> argparse.Namespace:
-    """An artifact's recorded flags as ``make_network`` takes them; a file that records no
-    --obs-vector was made without that input, one with no --decoder-channels with the default, one
-    with no --precision in float32."""
+    """An artifact's recorded flags as ``make_network`` takes them, a file made before --obs-vector,
+    --decoder-channels or --precision read as made without the input, the default head, float32."""
     made_before = {"obs_vector": False, "decoder_channels": None, "precision": "float32"}
     return argparse.Namespace(**{**made_before, **flags})
 

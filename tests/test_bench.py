@@ -2,6 +2,7 @@
 step counters they are multiplied by, and the table arithmetic on synthetic stages (the whole
 benchmark is the pipeline itself: too long for a test)."""
 
+import json
 import math
 from pathlib import Path
 
@@ -66,6 +67,24 @@ def test_forward_and_world_limits():
         world,
     )
     assert not model.training  # measured as it acts
+
+
+def test_precisions_times_both_networks_at_both_precisions(tmp_path, capsys):
+    out = tmp_path / "precisions.json"
+    args = bench.parse_args(
+        ["--precisions", "--threads", "1", "--limit-calls", "5", "--json", str(out)]
+    )
+    report = bench.main(args)
+    best = report["best"]
+    assert (
+        set(best) == {"float32", "bfloat16"} and best["float32"].keys() == best["bfloat16"].keys()
+    )
+    assert {"choptree step ms", "digstone step ms", "digstone acting us a row at 200"} <= set(
+        best["float32"]
+    )
+    assert all(v > 0 for p in best.values() for v in p.values())
+    assert "| choptree step ms |" in capsys.readouterr().out
+    assert len(json.loads(out.read_text())["rounds"]) == 3
 
 
 def test_evaluation_limit_adds_network_rows_and_world_steps():
