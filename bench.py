@@ -492,8 +492,10 @@ def pipeline_flags(args: argparse.Namespace, data_dir: Path, artifacts: Path) ->
 
 
 def precisions(args: argparse.Namespace) -> dict[str, Any]:
-    """``--precisions``: the limits at each precision, the best of three alternated rounds."""
-    rounds = [precision_limits(args.threads, args.limit_calls) for _ in range(3)]
+    """``--precisions``: the limits at each precision, the best of three rounds, the order of the
+    precisions reversed in the second."""
+    orders = [("float32", "bfloat16"), ("bfloat16", "float32"), ("float32", "bfloat16")]
+    rounds = [precision_limits(args.threads, args.limit_calls, order) for order in orders]
     best = {p: {k: min(r[p][k] for r in rounds) for k in rounds[0][p]} for p in rounds[0]}
     print(f"CPU: {seihai.cpu_model()}, nproc {cores()}, --threads {args.threads}")
     print("| limit | float32 | bfloat16 | ratio |\n|---|---|---|---|")

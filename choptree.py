@@ -187,7 +187,7 @@ class QNetwork(nn.Module):
         precision: str = "float32",
     ):
         super().__init__()
-        self.low_precision = precision == "bfloat16"
+        self.low_precision = seihai.is_bfloat16(precision)
         c1, c2, c3 = channels
         d1, d2 = decoder_channels or (c2, c1)  # None: as wide as the convs
         self.encoder = nn.Sequential(
@@ -377,8 +377,8 @@ class ChopTreePolicy:
 def recorded_flags(flags: dict[str, Any]) -> argparse.Namespace:
     """An artifact's recorded flags as ``make_network`` takes them, a file made before --obs-vector,
     --decoder-channels or --precision read as made without the input, the default head, float32."""
-    made_before = {"obs_vector": False, "decoder_channels": None, "precision": "float32"}
-    return argparse.Namespace(**{**made_before, **flags})
+    unrecorded = {"obs_vector": False, "decoder_channels": None, "precision": "float32"}
+    return argparse.Namespace(**{**unrecorded, **flags})
 
 
 def load_policy(

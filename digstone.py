@@ -132,7 +132,7 @@ class QNetwork(nn.Module):
         precision: str = "float32",
     ):
         super().__init__()
-        self.low_precision = precision == "bfloat16"
+        self.low_precision = seihai.is_bfloat16(precision)
         c1, c2, c3 = channels
         self.encoder = nn.Sequential(
             nn.Conv2d(frame_stack, c1, 8, stride=4),
@@ -285,7 +285,7 @@ def load_policy(
         len(payload["codebook"]),
         flags["channels"],
         flags["hidden"],
-        flags.get("precision", "float32"),  # files made before --precision: float32
+        flags.get("precision", "float32"),  # a file that records no precision ran float32
     ).to(device)
     model.load_state_dict(payload["model"])
     return DigStonePolicy(

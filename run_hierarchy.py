@@ -255,6 +255,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--device", type=seihai.torch_device, default="cpu", help="torch device of the agents"
     )
+    parser.add_argument(
+        "--precision",
+        choices=("auto", "float32", "bfloat16"),
+        default="auto",
+        help="--precision of choptree.py and digstone.py (auto: bfloat16 where the device has it "
+        "natively); an artifact made in another precision is made again",
+    )
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
     args.data_dir = args.data_dir or ("data_quick" if args.quick else "data")

@@ -47,6 +47,7 @@ def seed_pipeline(args: argparse.Namespace, seed: int) -> Pipeline:
         seed,
         args.threads,
         args.component_evals,
+        args.precision,
     )
 
 

@@ -240,28 +240,31 @@ def forward_seconds_per_row(
         return seconds_per_call(lambda: model(*inputs), calls) / len(inputs[0])
 
 
-def precision_limits(threads: int, calls: int, rows: tuple[int, ...] = (200, 69)) -> dict:
-    """ChopTree's and DigStone's limits at each ``--precision`` their scripts take, measured
-    alternately at the default flags: the SQIL and LarMI steps (ms) and each network's acting
-    forward pass per row (us) at ``rows`` rows a call (an evaluation's whole batch, and ChopTree's
-    mean rows a call in it)."""
+def precision_limits(
+    threads: int, calls: int, order: tuple[str, ...], rows: tuple[int, ...] = (200, 69)
+) -> dict:
+    """ChopTree's and DigStone's limits at each ``--precision`` of ``order``, one after another at
+    the default flags: the SQIL and LarMI steps (ms) and each network's acting forward pass per row
+    (us) at ``rows`` rows a call (an evaluation's whole batch, and ChopTree's mean rows a call in
+    it)."""
     codebook = np.random.default_rng(0).uniform(-1.0, 1.0, (60, 64)).astype(np.float32)
     found = {}
-    for precision in ("float32", "bfloat16"):
+    for precision in order:
         flags = ["--precision", precision, "--threads", str(threads)]
         sqil, larmi = vars(choptree.parse_args(flags)), vars(digstone.parse_args(flags))
         networks = {
             "choptree": choptree.make_network(choptree.recorded_flags(sqil), len(codebook)),
             "digstone": digstone.QNetwork(
-                1, len(codebook), larmi["channels"], larmi["hidden"], precision
+                larmi["frame_stack"], len(codebook), larmi["channels"], larmi["hidden"], precision
             ),
         }
+        stacks = {"choptree": sqil["frame_stack"], "digstone": larmi["frame_stack"]}
         found[precision] = {
             "choptree step ms": sqil_step_seconds(sqil, len(codebook), calls) * 1e3,
             "digstone step ms": larmi_step_seconds("digstone", larmi, codebook, calls) * 1e3,
             **{
                 f"{name} acting us a row at {n}": 1e6
-                * forward_seconds_per_row(net, (random_frames(n, 1),), threads, calls)
+                * forward_seconds_per_row(net, (random_frames(n, stacks[name]),), threads, calls)
                 for name, net in networks.items()
                 for n in rows
             },

@@ -49,6 +49,8 @@ from mineworld.demos import write_dataset
 # T threads each never ask for more threads than cores (torch stalls badly when its threads
 # outnumber the idle cores).
 THREADED = ("choptree", "digstone", "flat_bc", "search_ore", "finetune_search", "shield")
+# The scripts with a --precision flag: they get run_hierarchy's --precision.
+PRECISIONED = ("choptree", "digstone")
 # The scripts that read no dataset (no --data-dir): the shield fits the hierarchy's own episodes.
 WITHOUT_DATA = ("shield",)
 # The scripts with their own evaluation after training (--eval-episodes). A pipeline passes them
@@ -88,6 +90,8 @@ class Pipeline:
     threads: int = 2
     # run each component script's own evaluation after its training (a diagnostic in its runs/ file)
     component_evals: bool = False
+    # --precision of the scripts that take it (auto: bfloat16 where the device has it natively)
+    precision: str = "auto"
     stages: list[dict[str, Any]] = field(default_factory=list)
 
     @property
@@ -160,6 +164,8 @@ class Pipeline:
             flags += [flag, str(self.artifacts / artifact)]
         if component.module in THREADED:
             flags += ["--threads", str(self.threads)]
+        if component.module in PRECISIONED:
+            flags += ["--precision", self.precision]
         if self.quick:
             flags += list(component.quick_flags)
         if component.module in EVALUATED and not self.component_evals:
@@ -195,6 +201,10 @@ class Pipeline:
             self.load(component, expect)
             meta = seihai.load_artifact(path, expect, script=f"{component.module}.py")[1]
             wrong = other_flags(component, args, meta["flags"])
+            if hasattr(args, "precision") and meta["flags"].get("precision", "float32") != (
+                args.precision
+            ):  # a file that records no precision ran float32
+                wrong = "; ".join(filter(None, [wrong, f"precision: not {args.precision}"]))
             if not wrong:
                 return meta
             raise seihai.ArtifactMismatchError(f"{path} was made with other flags ({wrong})")

@@ -34,8 +34,8 @@ def has_native_bfloat16(device: str) -> bool:
     """Whether ``device`` computes in bfloat16 natively, so that autocast to it is cheaper than
     float32: a CUDA device that supports it, or a CPU whose flags (Linux's /proc/cpuinfo) include
     AVX-512 BF16 or AMX-BF16. Elsewhere oneDNN emulates bfloat16, often slower than float32."""
-    if torch.device(device).type == "cuda":
-        return torch.cuda.is_bf16_supported()
+    if torch.device(device).type == "cuda":  # Ampere (compute capability 8) and later
+        return torch.cuda.get_device_capability(torch.device(device))[0] >= 8
     if torch.device(device).type != "cpu":
         return False
     try:
@@ -52,11 +52,19 @@ def add_precision_flag(parser: argparse.ArgumentParser) -> None:
         "--precision",
         choices=("auto", "float32", "bfloat16"),
         default="auto",
-        help="arithmetic of the convs and the first linear layer, most of the network's cost (the "
-        "dueling head stays float32): bfloat16 makes a CPU step about 1.5x cheaper where the CPU "
-        "has native bfloat16 (AVX-512 BF16, AMX); auto: bfloat16 where the device has it, else "
-        "float32 (the file records which ran)",
+        help="arithmetic of all but the network's dueling head, which stays float32: bfloat16 "
+        "makes a CPU step about 1.1 to 1.4x cheaper where the CPU has native bfloat16 (AVX-512 "
+        "BF16, AMX); auto: bfloat16 where the device has it, else float32 (the file records which "
+        "ran and acts in it)",
     )
+
+
+def is_bfloat16(precision: str) -> bool:
+    """Whether a resolved ``--precision`` is bfloat16; anything but float32 or bfloat16 (an
+    unresolved auto, a typo) is refused."""
+    if precision not in ("float32", "bfloat16"):
+        raise ValueError(f"precision {precision!r}: expected float32 or bfloat16")
+    return precision == "bfloat16"
 
 
 def resolve_precision(args: argparse.Namespace) -> None:

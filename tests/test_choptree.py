@@ -185,6 +185,14 @@ def test_precision_auto_follows_the_device_and_old_files_read_as_float32(monkeyp
     assert choptree.recorded_flags({"frame_stack": 1}).precision == "float32"
 
 
+def test_native_bfloat16_is_read_from_the_cpu_flags(monkeypatch):
+    for flags, native in (("fpu avx512f avx512_bf16 sse", True), ("fpu avx2 sse", False)):
+        monkeypatch.setattr(seihai.flags.Path, "read_text", lambda self, flags=flags: flags)
+        assert seihai.has_native_bfloat16("cpu") is native
+    with pytest.raises(ValueError, match="'auto'"):
+        choptree.QNetwork(1, 60, [4, 8, 8], 16, precision="auto")
+
+
 def test_grey_is_the_luma_formula():
     pov = np.random.default_rng(0).integers(0, 256, (2, 64, 64, 3), dtype=np.uint8)
     pov[0, 0, 0] = 255  # the largest sum must not overflow

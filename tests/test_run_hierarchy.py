@@ -36,6 +36,7 @@ from hierarchy.milestones import (
 )
 from hierarchy.pipeline import (
     EVALUATED,
+    PRECISIONED,
     THREADED,
     Pipeline,
     cap_provenance,
@@ -674,6 +675,16 @@ def test_threads_reach_every_script_that_takes_them():
                 flags[flags.index("--threads") + 1] == "1"
                 and component.script.parse_args(flags).threads == 1
             )
+
+
+def test_precision_reaches_every_script_that_takes_it():
+    pipeline = seed_pipeline(rh.parse_args(["--precision", "float32"]), seed=1)
+    for component in (*AGENTS, SCHEDULER, CODEBOOKS, *BASELINES.values()):
+        flags = pipeline.flags(component)
+        takes = hasattr(component.script.parse_args([]), "precision")
+        assert (component.module in PRECISIONED) == takes, component.module
+        if takes:
+            assert component.script.parse_args(flags).precision == "float32"
 
 
 def test_methods_evaluates_only_those_and_needs_no_seihai(tiny_dataset, tmp_path, monkeypatch):
