@@ -285,7 +285,7 @@ def load_policy(
         len(payload["codebook"]),
         flags["channels"],
         flags["hidden"],
-        flags.get("precision", "float32"),  # a file that records no precision ran float32
+        seihai.recorded_precision(flags),
     ).to(device)
     model.load_state_dict(payload["model"])
     return DigStonePolicy(

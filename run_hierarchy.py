@@ -257,7 +257,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--precision",
-        choices=("auto", "float32", "bfloat16"),
+        choices=seihai.PRECISIONS,
         default="auto",
         help="--precision of choptree.py and digstone.py (auto: bfloat16 where the device has it "
         "natively); an artifact made in another precision is made again",

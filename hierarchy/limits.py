@@ -96,7 +96,7 @@ def larmi_step_seconds(
     if module == "digstone":
         k = flags["frame_stack"]
         model = digstone.QNetwork(
-            k, len(codebook), flags["channels"], flags["hidden"], flags.get("precision", "float32")
+            k, len(codebook), flags["channels"], flags["hidden"], seihai.recorded_precision(flags)
         )
         margins = digstone.margin_matrix(codebook, flags["margin"], flags["margin_by_distance"])
         loss_of = digstone.larmi_loss
@@ -258,13 +258,14 @@ def precision_limits(
                 larmi["frame_stack"], len(codebook), larmi["channels"], larmi["hidden"], precision
             ),
         }
-        stacks = {"choptree": sqil["frame_stack"], "digstone": larmi["frame_stack"]}
         found[precision] = {
             "choptree step ms": sqil_step_seconds(sqil, len(codebook), calls) * 1e3,
             "digstone step ms": larmi_step_seconds("digstone", larmi, codebook, calls) * 1e3,
             **{
                 f"{name} acting us a row at {n}": 1e6
-                * forward_seconds_per_row(net, (random_frames(n, stacks[name]),), threads, calls)
+                * forward_seconds_per_row(
+                    net, (random_frames(n, net.encoder[0].in_channels),), threads, calls
+                )
                 for name, net in networks.items()
                 for n in rows
             },

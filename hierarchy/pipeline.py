@@ -201,9 +201,9 @@ class Pipeline:
             self.load(component, expect)
             meta = seihai.load_artifact(path, expect, script=f"{component.module}.py")[1]
             wrong = other_flags(component, args, meta["flags"])
-            if hasattr(args, "precision") and meta["flags"].get("precision", "float32") != (
-                args.precision
-            ):  # a file that records no precision ran float32
+            if component.module in PRECISIONED and (
+                seihai.recorded_precision(meta["flags"]) != args.precision
+            ):
                 wrong = "; ".join(filter(None, [wrong, f"precision: not {args.precision}"]))
             if not wrong:
                 return meta

@@ -64,6 +64,7 @@ from seihai.demos import (
     split_trajectories,
 )
 from seihai.flags import (
+    PRECISIONS,
     add_compute_flags,
     add_eval_flags,
     add_precision_flag,
@@ -71,6 +72,7 @@ from seihai.flags import (
     default_run_name,
     has_native_bfloat16,
     is_bfloat16,
+    recorded_precision,
     resolve_precision,
     torch_device,
 )
@@ -185,7 +187,9 @@ __all__ = [
     "add_run_flags",
     "default_run_name",
     "has_native_bfloat16",
+    "PRECISIONS",
     "is_bfloat16",
+    "recorded_precision",
     "resolve_precision",
     "torch_device",
     "METRICS_FILE",

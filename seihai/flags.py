@@ -34,9 +34,10 @@ def has_native_bfloat16(device: str) -> bool:
     """Whether ``device`` computes in bfloat16 natively, so that autocast to it is cheaper than
     float32: a CUDA device that supports it, or a CPU whose flags (Linux's /proc/cpuinfo) include
     AVX-512 BF16 or AMX-BF16. Elsewhere oneDNN emulates bfloat16, often slower than float32."""
-    if torch.device(device).type == "cuda":  # Ampere (compute capability 8) and later
-        return torch.cuda.get_device_capability(torch.device(device))[0] >= 8
-    if torch.device(device).type != "cpu":
+    device = torch.device(device)
+    if device.type == "cuda":  # Ampere (compute capability 8) and later
+        return torch.cuda.get_device_capability(device)[0] >= 8
+    if device.type != "cpu":
         return False
     try:
         flags = Path("/proc/cpuinfo").read_text().split()
@@ -45,12 +46,16 @@ def has_native_bfloat16(device: str) -> bool:
     return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
+# --precision's values; a file records one of the two resolved ones (PRECISIONS[1:])
+PRECISIONS = ("auto", "float32", "bfloat16")
+
+
 def add_precision_flag(parser: argparse.ArgumentParser) -> None:
     """``--precision``, the arithmetic of a pixel network's body; ``resolve_precision`` turns its
     ``auto`` into what runs."""
     parser.add_argument(
         "--precision",
-        choices=("auto", "float32", "bfloat16"),
+        choices=PRECISIONS,
         default="auto",
         help="arithmetic of all but the network's dueling head, which stays float32: bfloat16 "
         "makes a CPU step about 1.1 to 1.4x cheaper where the CPU has native bfloat16 (AVX-512 "
@@ -62,9 +67,15 @@ def add_precision_flag(parser: argparse.ArgumentParser) -> None:
 def is_bfloat16(precision: str) -> bool:
     """Whether a resolved ``--precision`` is bfloat16; anything but float32 or bfloat16 (an
     unresolved auto, a typo) is refused."""
-    if precision not in ("float32", "bfloat16"):
+    if precision not in PRECISIONS[1:]:
         raise ValueError(f"precision {precision!r}: expected float32 or bfloat16")
     return precision == "bfloat16"
+
+
+def recorded_precision(flags: dict) -> str:
+    """The precision an artifact's recorded flags say it ran in: a file that records none ran
+    float32, as every file did before the flag."""
+    return flags.get("precision", "float32")
 
 
 def resolve_precision(args: argparse.Namespace) -> None:
