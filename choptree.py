@@ -26,7 +26,8 @@ from __future__ import annotations
 
 import argparse
 import time
-from functools import partial
+from concurrent.futures import ThreadPoolExecutor
+from functools import partial, reduce
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -160,6 +161,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     seihai.add_eval_flags(parser, 16, 500, what="evaluation episodes per env and policy")
     video.add_capture_video_flag(parser, per_env=True)
     seihai.add_compute_flags(parser, threads=True)
+    parser.add_argument(
+        "--data-parallel",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="on the CPU, split each minibatch into --threads shards whose passes run at once, one "
+        "torch thread each, and add their gradients (the same update, rounded otherwise): small "
+        "convs gain little from torch's own threads; --no-data-parallel: one pass on --threads",
+    )
     seihai.add_precision_flag(parser)
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
@@ -241,6 +250,12 @@ def make_network(args: argparse.Namespace, n_actions: int) -> QNetwork:
     return network.to(memory_format=torch.channels_last)
 
 
+def make_optimizer(q_network: QNetwork, args: argparse.Namespace) -> torch.optim.Adam:
+    """Adam over the Q-network's weights, fused: one kernel updates them all, on the CPU about ten
+    times cheaper than a kernel per weight tensor."""
+    return torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=True)
+
+
 def soft_value(q: torch.Tensor, alpha: float) -> torch.Tensor:
     """V(s) = alpha * log sum_a exp(Q(s, a) / alpha), the soft Q-learning state value."""
     return alpha * torch.logsumexp(q / alpha, dim=1)
@@ -272,26 +287,58 @@ class Batch(NamedTuple):
     done: torch.Tensor
 
 
+def shard_gradients(
+    q_network: QNetwork,
+    target_network: QNetwork,
+    shard: Batch,
+    weight: float,
+    args: argparse.Namespace,
+) -> tuple[tuple[torch.Tensor, ...], torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The gradients of ``weight`` times one shard's SQIL loss (soft TD loss plus the weighted
+    reconstruction loss); returns (gradients, td_loss, recon_loss, q) of the shard."""
+    with torch.no_grad():
+        next_q = target_network(shard.next_obs, shard.next_vector)
+        target = sqil_target(next_q, shard.reward, shard.done, args.gamma, args.alpha)
+    q, reconstruction = q_network(shard.obs, shard.vector, reconstruct=True)
+    td_loss = F.mse_loss(q.gather(1, shard.action[:, None])[:, 0], target)
+    recon_loss = F.mse_loss(reconstruction, reconstruction_target(shard.obs))
+    loss = weight * (td_loss + args.recon_weight * recon_loss)
+    gradients = torch.autograd.grad(loss, list(q_network.parameters()))
+    return gradients, td_loss.detach(), recon_loss.detach(), q.detach()
+
+
 def gradient_step(
     q_network: QNetwork,
     target_network: QNetwork,
     optimizer: torch.optim.Optimizer,
     batch: Batch,
     args: argparse.Namespace,
+    pool: ThreadPoolExecutor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """One SQIL update (soft TD loss plus the weighted reconstruction loss); returns (td_loss,
-    recon_loss, q)."""
-    with torch.no_grad():
-        next_q = target_network(batch.next_obs, batch.next_vector)
-        target = sqil_target(next_q, batch.reward, batch.done, args.gamma, args.alpha)
-    q, reconstruction = q_network(batch.obs, batch.vector, reconstruct=True)
-    td_loss = F.mse_loss(q.gather(1, batch.action[:, None])[:, 0], target)
-    recon_loss = F.mse_loss(reconstruction, reconstruction_target(batch.obs))
-    loss = td_loss + args.recon_weight * recon_loss
-    optimizer.zero_grad()
-    loss.backward()
+    """One SQIL update of the minibatch; returns its (td_loss, recon_loss, q). With ``pool``
+    (step_pool) the minibatch splits into a shard per worker, whose passes run at once, and the
+    shards' gradients, each weighted by its share of the rows, add up to the minibatch's; added in
+    a fixed order, so a seeded run stays the same run."""
+    shards = list(zip(*(field.tensor_split(args.threads) for field in batch))) if pool else [batch]
+    weights = [len(shard[0]) / len(batch.obs) for shard in shards]
+    work = partial(shard_gradients, q_network, target_network, args=args)
+    results = list((pool.map if pool else map)(work, (Batch(*s) for s in shards), weights))
+    for parameter, *gradients in zip(q_network.parameters(), *(r[0] for r in results)):
+        parameter.grad = reduce(torch.add, gradients)
     optimizer.step()
-    return td_loss, recon_loss, q
+    td_loss, recon_loss = (sum(w * r[i] for w, r in zip(weights, results)) for i in (1, 2))
+    return td_loss, recon_loss, torch.cat([r[3] for r in results])
+
+
+def step_pool(args: argparse.Namespace) -> ThreadPoolExecutor | None:
+    """With --data-parallel on the CPU, a pool of --threads workers for gradient_step's shards, and
+    torch on one thread (each shard's passes run on its worker's); None: one pass over the
+    minibatch on --threads torch threads."""
+    if not (args.data_parallel and args.threads > 1 and torch.device(args.device).type == "cpu"):
+        torch.set_num_threads(args.threads)
+        return None
+    torch.set_num_threads(1)
+    return ThreadPoolExecutor(args.threads, thread_name_prefix="sqil-shard")
 
 
 def demo_transitions(
@@ -375,9 +422,15 @@ class ChopTreePolicy:
 
 
 def recorded_flags(flags: dict[str, Any]) -> argparse.Namespace:
-    """An artifact's recorded flags as ``make_network`` takes them, a file made before --obs-vector,
-    --decoder-channels or --precision read as made without the input, the default head, float32."""
-    unrecorded = {"obs_vector": False, "decoder_channels": None, "precision": "float32"}
+    """An artifact's recorded flags as ``make_network`` and ``gradient_step`` take them, a file made
+    before --obs-vector, --decoder-channels, --precision or --data-parallel read as made without the
+    input, with the default head, in float32, in one pass."""
+    unrecorded = {
+        "obs_vector": False,
+        "decoder_channels": None,
+        "precision": "float32",
+        "data_parallel": False,
+    }
     return argparse.Namespace(**{**unrecorded, **flags})
 
 
@@ -438,7 +491,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     runs/<run_name>/."""
     start = time.time()
     seihai.seed_everything(args.seed)
-    torch.set_num_threads(args.threads)
+    pool = step_pool(args)
     rng = np.random.default_rng(args.seed)
     treechop_pipe = mineworld.data.make(seihai.TREECHOP, data_dir=args.data_dir)
     diamond_pipe = mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=args.data_dir)
@@ -459,7 +512,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     q_network = make_network(args, len(actions)).to(device)
     target_network = make_network(args, len(actions)).to(device)
     target_network.load_state_dict(q_network.state_dict())
-    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate)
+    optimizer = make_optimizer(q_network, args)
     policy = ChopTreePolicy(
         q_network, actions, args.frame_stack, args.frame_skip, args.alpha, args.seed, args.device
     )
@@ -527,7 +580,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                     demos.sample(half, rng), agent.sample(args.batch_size - half, rng), device
                 )
                 td_loss, recon_loss, q = gradient_step(
-                    q_network, target_network, optimizer, batch, args
+                    q_network, target_network, optimizer, batch, args, pool
                 )
                 if not losses or last_train - losses[-1]["global_step"] >= 2_000:
                     logged = {
@@ -547,6 +600,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 target_network.load_state_dict(q_network.state_dict())
         envs.close()
     bar.close()
+    if pool is not None:
+        pool.shutdown()
+        torch.set_num_threads(args.threads)
     q_network.eval()
     train_seconds = time.time() - start
     meta = seihai.provenance(SCRIPT, args, codebooks, env_kwargs=env_kwargs, env_frames=global_step)

@@ -163,16 +163,16 @@ def dqfd_step_seconds(
 
 def sqil_step_seconds(flags: dict[str, Any], n_actions: int, calls: int) -> float:
     """Seconds per gradient step of choptree.py's SQIL update alone (target forward on the next
-    stacks, forward, reconstruction, backward, Adam) at its flags' batch shape; global RNGs are
-    untouched."""
-    torch.set_num_threads(flags["threads"])
+    stacks, forward, reconstruction, backward, Adam) at its flags' batch shape, on its threads, in
+    shards where it trained so; global RNGs are untouched."""
     args = choptree.recorded_flags(flags)
+    pool = choptree.step_pool(args)
     with torch.random.fork_rng(devices=[]):
         q_network, target_network = (
             choptree.make_network(args, n_actions),
             choptree.make_network(args, n_actions),
         )
-        optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate)
+        optimizer = choptree.make_optimizer(q_network, args)
         b, k = args.batch_size, args.frame_stack
         batch = choptree.Batch(
             random_frames(b, k),
@@ -183,10 +183,13 @@ def sqil_step_seconds(flags: dict[str, Any], n_actions: int, calls: int) -> floa
             random_vectors(b),
             torch.zeros(b),
         )
-        return seconds_per_call(
-            lambda: choptree.gradient_step(q_network, target_network, optimizer, batch, args),
+        seconds = seconds_per_call(
+            lambda: choptree.gradient_step(q_network, target_network, optimizer, batch, args, pool),
             calls,
         )
+    if pool is not None:
+        pool.shutdown()
+    return seconds
 
 
 def bc_sequences(flags: dict[str, Any]) -> tuple[int, int]:
