@@ -160,15 +160,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     seihai.add_eval_flags(parser, 16, 500, what="evaluation episodes per env and policy")
     video.add_capture_video_flag(parser, per_env=True)
-    seihai.add_compute_flags(parser, threads=True)
-    parser.add_argument(
-        "--data-parallel",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="on the CPU, split each minibatch into --threads shards whose passes run at once, one "
-        "torch thread each, and add their gradients (the same update, rounded otherwise): small "
-        "convs gain little from torch's own threads; --no-data-parallel: one pass on --threads",
-    )
+    seihai.add_compute_flags(parser, threads=True, data_parallel=True)
     seihai.add_precision_flag(parser)
     cli.add_debug_flag(parser)
     args = parser.parse_args(argv)
@@ -315,30 +307,21 @@ def gradient_step(
     args: argparse.Namespace,
     pool: ThreadPoolExecutor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """One SQIL update of the minibatch; returns its (td_loss, recon_loss, q). With ``pool``
-    (step_pool) the minibatch splits into a shard per worker, whose passes run at once, and the
-    shards' gradients, each weighted by its share of the rows, add up to the minibatch's; added in
-    a fixed order, so a seeded run stays the same run."""
-    shards = list(zip(*(field.tensor_split(args.threads) for field in batch))) if pool else [batch]
-    weights = [len(shard[0]) / len(batch.obs) for shard in shards]
+    """One SQIL update; returns the minibatch's (td_loss, recon_loss, q). With ``pool``
+    (seihai.data_parallel_pool) the minibatch splits into a shard per worker, their passes run at
+    once, and their gradients, each weighted by its share of the rows, add up in a fixed order."""
+    split = zip(*(field.tensor_split(args.threads) for field in batch))
+    shards = [Batch(*fields) for fields in split] if pool else [batch]
+    weights = [len(shard.obs) / len(batch.obs) for shard in shards]
     work = partial(shard_gradients, q_network, target_network, args=args)
-    results = list((pool.map if pool else map)(work, (Batch(*s) for s in shards), weights))
-    for parameter, *gradients in zip(q_network.parameters(), *(r[0] for r in results)):
-        parameter.grad = reduce(torch.add, gradients)
+    grads, td_losses, recon_losses, qs = zip(*(pool.map if pool else map)(work, shards, weights))
+    for parameter, *parts in zip(q_network.parameters(), *grads):
+        parameter.grad = reduce(torch.add, parts)
     optimizer.step()
-    td_loss, recon_loss = (sum(w * r[i] for w, r in zip(weights, results)) for i in (1, 2))
-    return td_loss, recon_loss, torch.cat([r[3] for r in results])
-
-
-def step_pool(args: argparse.Namespace) -> ThreadPoolExecutor | None:
-    """With --data-parallel on the CPU, a pool of --threads workers for gradient_step's shards, and
-    torch on one thread (each shard's passes run on its worker's); None: one pass over the
-    minibatch on --threads torch threads."""
-    if not (args.data_parallel and args.threads > 1 and torch.device(args.device).type == "cpu"):
-        torch.set_num_threads(args.threads)
-        return None
-    torch.set_num_threads(1)
-    return ThreadPoolExecutor(args.threads, thread_name_prefix="sqil-shard")
+    td_loss, recon_loss = (
+        sum(w * x for w, x in zip(weights, xs)) for xs in (td_losses, recon_losses)
+    )
+    return td_loss, recon_loss, torch.cat(qs)
 
 
 def demo_transitions(
@@ -425,12 +408,9 @@ def recorded_flags(flags: dict[str, Any]) -> argparse.Namespace:
     """An artifact's recorded flags as ``make_network`` and ``gradient_step`` take them, a file made
     before --obs-vector, --decoder-channels, --precision or --data-parallel read as made without the
     input, with the default head, in float32, in one pass."""
-    unrecorded = {
-        "obs_vector": False,
-        "decoder_channels": None,
-        "precision": "float32",
-        "data_parallel": False,
-    }
+    unrecorded = dict(
+        obs_vector=False, decoder_channels=None, precision="float32", data_parallel=False
+    )
     return argparse.Namespace(**{**unrecorded, **flags})
 
 
@@ -491,7 +471,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     runs/<run_name>/."""
     start = time.time()
     seihai.seed_everything(args.seed)
-    pool = step_pool(args)
+    pool = seihai.data_parallel_pool(args)
     rng = np.random.default_rng(args.seed)
     treechop_pipe = mineworld.data.make(seihai.TREECHOP, data_dir=args.data_dir)
     diamond_pipe = mineworld.data.make(seihai.OBTAIN_DIAMOND, data_dir=args.data_dir)

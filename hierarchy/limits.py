@@ -166,7 +166,7 @@ def sqil_step_seconds(flags: dict[str, Any], n_actions: int, calls: int) -> floa
     stacks, forward, reconstruction, backward, Adam) at its flags' batch shape, on its threads, in
     shards where it trained so; global RNGs are untouched."""
     args = choptree.recorded_flags(flags)
-    pool = choptree.step_pool(args)
+    pool = seihai.data_parallel_pool(args)
     with torch.random.fork_rng(devices=[]):
         q_network, target_network = (
             choptree.make_network(args, n_actions),
@@ -189,6 +189,7 @@ def sqil_step_seconds(flags: dict[str, Any], n_actions: int, calls: int) -> floa
         )
     if pool is not None:
         pool.shutdown()
+        torch.set_num_threads(args.threads)
     return seconds
 
 
@@ -247,7 +248,8 @@ def precision_limits(
     threads: int, calls: int, order: tuple[str, ...], rows: tuple[int, ...] = (200, 69)
 ) -> dict:
     """ChopTree's and DigStone's limits at each ``--precision`` of ``order``, one after another at
-    the default flags: the SQIL and LarMI steps (ms) and each network's acting forward pass per row
+    the default flags: the SQIL and LarMI steps (ms; at more than one thread, the SQIL step both in
+    --threads shards, the default, and in one pass) and each network's acting forward pass per row
     (us) at ``rows`` rows a call (an evaluation's whole batch, and ChopTree's mean rows a call in
     it)."""
     codebook = np.random.default_rng(0).uniform(-1.0, 1.0, (60, 64)).astype(np.float32)
@@ -263,6 +265,14 @@ def precision_limits(
         }
         found[precision] = {
             "choptree step ms": sqil_step_seconds(sqil, len(codebook), calls) * 1e3,
+            **(
+                {
+                    "choptree step ms, one pass": 1e3
+                    * sqil_step_seconds({**sqil, "data_parallel": False}, len(codebook), calls)
+                }
+                if threads > 1
+                else {}
+            ),
             "digstone step ms": larmi_step_seconds("digstone", larmi, codebook, calls) * 1e3,
             **{
                 f"{name} acting us a row at {n}": 1e6

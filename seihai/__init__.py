@@ -10,7 +10,7 @@ re-exported here, so a script reads ``seihai.load_demos`` whichever module holds
 * ``search_steps``: the demo steps a search agent learns from, with the povs in its planes;
 * ``artifacts``: provenance, atomic writes, the run record every file carries;
 * ``metrics``: the run metrics every script streams (CleanRL's ``add_scalar``);
-* ``flags``: the command-line flags every script shares.
+* ``flags``: the command-line flags every script shares, and the threads they set up.
 
 Rewards, the obfuscated vectors and their changes are what an agent may see; nothing here decodes
 the obfuscation or reads a raw inventory. The reward values are MineRL's published table.
@@ -69,6 +69,7 @@ from seihai.flags import (
     add_eval_flags,
     add_precision_flag,
     add_run_flags,
+    data_parallel_pool,
     default_run_name,
     has_native_bfloat16,
     is_bfloat16,
@@ -185,6 +186,7 @@ __all__ = [
     "add_eval_flags",
     "add_precision_flag",
     "add_run_flags",
+    "data_parallel_pool",
     "default_run_name",
     "has_native_bfloat16",
     "PRECISIONS",

@@ -1,5 +1,5 @@
 """The command-line flags every component script shares: the run's seed, output and name, the
-phase-start evaluation, the device and threads."""
+phase-start evaluation, the device, threads and data parallelism."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import argparse
 import itertools
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import torch
@@ -149,11 +150,36 @@ def add_eval_flags(
         )
 
 
-def add_compute_flags(parser: argparse.ArgumentParser, threads: bool = False) -> None:
-    """``--device`` and, for scripts whose training is torch-bound, ``--threads``."""
+def add_compute_flags(
+    parser: argparse.ArgumentParser, threads: bool = False, data_parallel: bool = False
+) -> None:
+    """``--device``; for scripts whose training is torch-bound, ``--threads``; for those whose
+    gradient step can split its minibatch (data_parallel_pool), ``--data-parallel``."""
     if threads:
         parser.add_argument("--threads", type=cli.positive_int, default=2, help="torch CPU threads")
+    if data_parallel:
+        parser.add_argument(
+            "--data-parallel",
+            action=argparse.BooleanOptionalAction,
+            default=True,
+            help="on the CPU, split each minibatch into --threads shards whose passes run at once, "
+            "one torch thread each, and add their gradients (the same update, rounded otherwise): "
+            "small convs gain little from torch's own threads; --no-data-parallel: one pass on "
+            "--threads torch threads",
+        )
     parser.add_argument("--device", type=torch_device, default="cpu", help="torch device")
+
+
+def data_parallel_pool(args: argparse.Namespace) -> ThreadPoolExecutor | None:
+    """With ``args.data_parallel`` on the CPU and more than one thread: torch on one thread, and a
+    pool of ``args.threads`` workers, one per minibatch shard, each running its shard's passes on
+    its own thread (torch's kernels release the GIL); otherwise None, torch on ``args.threads``
+    threads."""
+    if args.data_parallel and args.threads > 1 and torch.device(args.device).type == "cpu":
+        torch.set_num_threads(1)
+        return ThreadPoolExecutor(args.threads, thread_name_prefix="minibatch-shard")
+    torch.set_num_threads(args.threads)
+    return None
 
 
 _RUNS = itertools.count()

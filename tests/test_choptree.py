@@ -453,3 +453,51 @@ def test_the_policy_holds_each_choice_for_frame_skip_frames_and_restarts_on_rese
     assert chose == [2, 2, 1]
     assert all((acted[t][0] == acted[0][0]).all() for t in (1, 2))
     assert (acted[5][1] == acted[4][1]).all()
+
+
+def _step_after(pool, args, batch):
+    """The Q-network's weights and the losses after one gradient step from a seeded start."""
+    torch.manual_seed(0)
+    q_network, target = choptree.make_network(args, 60), choptree.make_network(args, 60)
+    optimizer = choptree.make_optimizer(q_network, args)
+    td_loss, recon_loss, q = choptree.gradient_step(q_network, target, optimizer, batch, args, pool)
+    return [p.detach().clone() for p in q_network.parameters()], td_loss, recon_loss, q
+
+
+def test_data_parallel_step_is_the_one_pass_update_and_the_same_every_time():
+    flags = ["--channels", "4", "8", "8", "--hidden", "16", "--threads", "2", "--obs-vector"]
+    args = choptree.parse_args([*flags, "--precision", "float32"])
+    generator = torch.Generator().manual_seed(1)
+    frames = torch.randint(0, 256, (2, 7, 1, 64, 64), dtype=torch.uint8, generator=generator)
+    vectors = torch.rand(2, 7, 64, generator=generator)
+    action = torch.randint(0, 60, (7,), generator=generator)
+    reward = (torch.arange(7) < 3).float()
+    batch = choptree.Batch(frames[0], vectors[0], action, reward, frames[1], vectors[1], reward)
+    threads = torch.get_num_threads()
+    pool = seihai.data_parallel_pool(args)  # 2 shards of 4 and 3 rows (an odd minibatch)
+    try:
+        assert pool is not None and torch.get_num_threads() == 1
+        sharded, again = _step_after(pool, args, batch), _step_after(pool, args, batch)
+    finally:
+        pool.shutdown()
+        torch.set_num_threads(threads)
+    one_pass = _step_after(None, args, batch)
+    for a, b, c in zip(sharded[0], again[0], one_pass[0]):
+        assert torch.equal(a, b)  # a seeded run stays the same run
+        torch.testing.assert_close(a, c, rtol=1e-5, atol=1e-6)
+    for a, c in zip(sharded[1:], one_pass[1:]):
+        torch.testing.assert_close(a, c, rtol=1e-5, atol=1e-6)
+    assert sharded[3].shape == (7, 60)  # the rows' Q-values in the minibatch's order
+
+
+def test_data_parallel_only_on_the_cpu_with_threads_to_spare():
+    threads = torch.get_num_threads()
+    try:
+        for flags in (["--threads", "1"], ["--threads", "2", "--no-data-parallel"]):
+            args = choptree.parse_args(flags)
+            assert seihai.data_parallel_pool(args) is None
+            assert torch.get_num_threads() == args.threads
+    finally:
+        torch.set_num_threads(threads)
+    # a file made before the flag trained in one pass
+    assert choptree.recorded_flags({"frame_stack": 1}).data_parallel is False

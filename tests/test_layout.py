@@ -34,8 +34,8 @@ def test_every_top_level_script_is_an_installed_module():
 
 
 # A script a reader can hold: what is not its algorithm lives in the shared packages. choptree.py
-# holds two SQIL stages, flat SQIL's inputs and the reconstruction head in one file.
-MOST_LINES = {"run_hierarchy.py": 500, "choptree.py": 620}
+# holds two SQIL stages, flat SQIL's inputs, the reconstruction head and the sharded step.
+MOST_LINES = {"run_hierarchy.py": 500, "choptree.py": 660}
 SCRIPT_LINES = 610
 
 
