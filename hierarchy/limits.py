@@ -249,7 +249,7 @@ def precision_limits(
 ) -> dict:
     """ChopTree's and DigStone's limits at each ``--precision`` of ``order``, one after another at
     the default flags: the SQIL and LarMI steps (ms; at more than one thread, the SQIL step both in
-    --threads shards, the default, and in one pass) and each network's acting forward pass per row
+    one pass, the default, and in --threads shards) and each network's acting forward pass per row
     (us) at ``rows`` rows a call (an evaluation's whole batch, and ChopTree's mean rows a call in
     it)."""
     codebook = np.random.default_rng(0).uniform(-1.0, 1.0, (60, 64)).astype(np.float32)
@@ -267,8 +267,8 @@ def precision_limits(
             "choptree step ms": sqil_step_seconds(sqil, len(codebook), calls) * 1e3,
             **(
                 {
-                    "choptree step ms, one pass": 1e3
-                    * sqil_step_seconds({**sqil, "data_parallel": False}, len(codebook), calls)
+                    "choptree step ms, in shards": 1e3
+                    * sqil_step_seconds({**sqil, "data_parallel": True}, len(codebook), calls)
                 }
                 if threads > 1
                 else {}

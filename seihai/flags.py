@@ -161,11 +161,11 @@ def add_compute_flags(
         parser.add_argument(
             "--data-parallel",
             action=argparse.BooleanOptionalAction,
-            default=True,
+            default=False,
             help="on the CPU, split each minibatch into --threads shards whose passes run at once, "
             "one torch thread each, and add their gradients (the same update, rounded otherwise): "
-            "small convs gain little from torch's own threads; --no-data-parallel: one pass on "
-            "--threads torch threads",
+            "the step 1.47x cheaper where OpenMP's threads sleep (OMP_WAIT_POLICY=PASSIVE), no "
+            "cheaper where they spin; off: one pass on --threads torch threads",
         )
     parser.add_argument("--device", type=torch_device, default="cpu", help="torch device")
 

@@ -42,7 +42,7 @@ def test_gradient_step_limits_on_tiny_networks():
         ),
         # the minibatch in two shards at once (--data-parallel)
         limits.sqil_step_seconds(
-            vars(choptree.parse_args(TINY_NETWORK + ["--threads", "2"])), 5, 3
+            vars(choptree.parse_args(TINY_NETWORK + ["--threads", "2", "--data-parallel"])), 5, 3
         ),
         limits.larmi_step_seconds(
             "digstone", vars(digstone.parse_args(TINY_NETWORK)), codebook, calls=3
@@ -89,9 +89,9 @@ def test_precisions_times_both_networks_at_both_precisions(tmp_path, capsys):
     assert all(v > 0 for p in best.values() for v in p.values())
     assert "| choptree step ms |" in capsys.readouterr().out
     assert len(json.loads(out.read_text())["rounds"]) == 3
-    # at 2 threads the SQIL step is timed in two shards (the default) and in one pass
+    # at 2 threads the SQIL step is timed in one pass (the default) and in two shards
     two = limits.precision_limits(2, 1, ("float32",), rows=(2,))["float32"]
-    assert two["choptree step ms"] > 0 and two["choptree step ms, one pass"] > 0
+    assert two["choptree step ms"] > 0 and two["choptree step ms, in shards"] > 0
 
 
 def test_evaluation_limit_adds_network_rows_and_world_steps():

@@ -465,7 +465,8 @@ def _step_after(pool, args, batch):
 
 
 def test_data_parallel_step_is_the_one_pass_update_and_the_same_every_time():
-    flags = ["--channels", "4", "8", "8", "--hidden", "16", "--threads", "2", "--obs-vector"]
+    flags = ["--channels", "4", "8", "8", "--hidden", "16", "--threads", "2", "--data-parallel"]
+    flags += ["--obs-vector"]
     args = choptree.parse_args([*flags, "--precision", "float32"])
     generator = torch.Generator().manual_seed(1)
     frames = torch.randint(0, 256, (2, 7, 1, 64, 64), dtype=torch.uint8, generator=generator)
@@ -493,7 +494,7 @@ def test_data_parallel_step_is_the_one_pass_update_and_the_same_every_time():
 def test_data_parallel_only_on_the_cpu_with_threads_to_spare():
     threads = torch.get_num_threads()
     try:
-        for flags in (["--threads", "1"], ["--threads", "2", "--no-data-parallel"]):
+        for flags in (["--threads", "1", "--data-parallel"], ["--threads", "2"]):
             args = choptree.parse_args(flags)
             assert seihai.data_parallel_pool(args) is None
             assert torch.get_num_threads() == args.threads
