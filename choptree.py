@@ -310,8 +310,9 @@ def gradient_step(
     """One SQIL update; returns the minibatch's (td_loss, recon_loss, q). With ``pool``
     (seihai.data_parallel_pool) the minibatch splits into a shard per worker, their passes run at
     once, and their gradients, each weighted by its share of the rows, add up in a fixed order."""
-    split = zip(*(field.tensor_split(args.threads) for field in batch))
-    shards = [Batch(*fields) for fields in split] if pool else [batch]
+    shards = [batch]
+    if pool:  # split only where the shards run at once: one pass needs no views of the batch
+        shards = [Batch(*fields) for fields in zip(*(f.tensor_split(args.threads) for f in batch))]
     weights = [len(shard.obs) / len(batch.obs) for shard in shards]
     work = partial(shard_gradients, q_network, target_network, args=args)
     grads, td_losses, recon_losses, qs = zip(*(pool.map if pool else map)(work, shards, weights))

@@ -661,30 +661,24 @@ def test_each_seed_is_trained_in_one_job_before_any_evaluation(monkeypatch, tmp_
     )
 
 
-def test_threads_reach_every_script_that_takes_them():
+@pytest.mark.parametrize(
+    "name, value, parsed, takers",
+    [("threads", "1", 1, THREADED), ("precision", "float32", "float32", PRECISIONED)],
+)
+def test_a_pipeline_flag_reaches_every_script_that_takes_it(name, value, parsed, takers):
     """--workers N jobs of --threads T must not each train at the scripts' default threads
-    (oversubscribed cores stall torch); every script in THREADED has the flag, and the others do
-    not."""
-    pipeline = seed_pipeline(rh.parse_args(["--threads", "1"]), seed=1)
+    (oversubscribed cores stall torch), and --precision float32 must reach every script that has
+    it; every script in THREADED (PRECISIONED) has the flag, and the others do not."""
+    pipeline = seed_pipeline(rh.parse_args([f"--{name}", value]), seed=1)
     for component in (*AGENTS, SCHEDULER, CODEBOOKS, *BASELINES.values()):
         flags = pipeline.flags(component)
-        takes = hasattr(component.script.parse_args([]), "threads")
-        assert (component.module in THREADED) == takes, component.module
+        takes = hasattr(component.script.parse_args([]), name)
+        assert (component.module in takers) == takes, component.module
         if takes:
             assert (
-                flags[flags.index("--threads") + 1] == "1"
-                and component.script.parse_args(flags).threads == 1
+                flags[flags.index(f"--{name}") + 1] == value
+                and getattr(component.script.parse_args(flags), name) == parsed
             )
-
-
-def test_precision_reaches_every_script_that_takes_it():
-    pipeline = seed_pipeline(rh.parse_args(["--precision", "float32"]), seed=1)
-    for component in (*AGENTS, SCHEDULER, CODEBOOKS, *BASELINES.values()):
-        flags = pipeline.flags(component)
-        takes = hasattr(component.script.parse_args([]), "precision")
-        assert (component.module in PRECISIONED) == takes, component.module
-        if takes:
-            assert component.script.parse_args(flags).precision == "float32"
 
 
 def test_methods_evaluates_only_those_and_needs_no_seihai(tiny_dataset, tmp_path, monkeypatch):
